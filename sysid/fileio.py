@@ -1,0 +1,97 @@
+"""Atomic file output and provenance records (the I/O edge of the library).
+
+Every output is written to a temporary file in the target folder and renamed
+into place, so a failed command leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterable
+
+import tomli_w
+
+from .logs import sha256_file
+
+__all__ = ["atomic_path", "write_text", "write_bytes", "write_toml", "write_csv", "provenance", "now_iso", "tool_version"]
+
+
+@contextmanager
+def atomic_path(target: str | Path, suffix: str = ""):
+    """Yield a temporary path next to ``target``; rename it onto ``target`` on success."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp", dir=target.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_bytes(target: str | Path, data: bytes) -> Path:
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(data)
+    return Path(target)
+
+
+def write_text(target: str | Path, text: str) -> Path:
+    return write_bytes(target, text.encode("utf-8"))
+
+
+def write_toml(target: str | Path, doc: dict) -> Path:
+    return write_bytes(target, tomli_w.dumps(doc).encode("utf-8"))
+
+
+def write_csv(target: str | Path, frame, float_format: str = "%.10g") -> Path:
+    """Write a DataFrame as CSV (gzip-compressed when the name ends in .gz)."""
+    target = Path(target)
+    compression = "gzip" if target.name.endswith(".gz") else None
+    with atomic_path(target) as tmp:
+        if compression:
+            # mtime 0 keeps gzip output byte-reproducible
+            frame.to_csv(tmp, index=False, float_format=float_format, compression={"method": "gzip", "mtime": 0})
+        else:
+            frame.to_csv(tmp, index=False, float_format=float_format)
+    return target
+
+
+def tool_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("twomass-sysid")
+    except Exception:
+        return "unknown"
+
+
+def now_iso() -> str:
+    """Current UTC time, or SOURCE_DATE_EPOCH when set (reproducible builds)."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    when = (
+        _dt.datetime.fromtimestamp(int(epoch), tz=_dt.timezone.utc)
+        if epoch
+        else _dt.datetime.now(tz=_dt.timezone.utc).replace(microsecond=0)
+    )
+    return when.isoformat().replace("+00:00", "Z")
+
+
+def provenance(inputs: Iterable[str | Path] = (), command: list[str] | None = None) -> dict:
+    """The ``[provenance]`` table: tool version, inputs with SHA-256, date, command line."""
+    files = [Path(p) for p in inputs]
+    argv = command if command is not None else ["sysid", *sys.argv[1:]]
+    return {
+        "tool": "twomass-sysid",
+        "version": tool_version(),
+        "date": now_iso(),
+        "command": " ".join(argv),
+        "inputs": [{"file": p.name, "sha256": sha256_file(p)} for p in files],
+    }

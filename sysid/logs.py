@@ -1,0 +1,355 @@
+"""Reading experiment logs (CSV, gzip CSV, Parquet) into canonical SI signals.
+
+A log has one row per sample. Columns are mapped to canonical signals
+(:data:`sysid.units.SIGNAL_KIND`) by, in rising priority: a column already
+named like the signal (taken as SI), the sidecar TOML's ``[signals]`` table,
+and ``--map SIGNAL=COLUMN[:UNIT]`` entries. The sidecar is ``LOG.toml`` next
+to the log unless a path is given. Reading never changes the input file.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import hashlib
+import io
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .units import SIGNAL_KIND, unit_factor
+
+__all__ = [
+    "Log",
+    "SignalSource",
+    "parse_map",
+    "sidecar_path",
+    "read_sidecar",
+    "read_log",
+    "sha256_file",
+    "MIN_SAMPLES",
+    "GAP_FACTOR",
+]
+
+#: Fewest rows a log may have.
+MIN_SAMPLES = 16
+#: A step longer than this many nominal periods is a gap of dropped samples.
+GAP_FACTOR = 1.5
+
+_LOG_SUFFIXES = (".csv.gz", ".csv", ".parquet", ".pq")
+
+
+@dataclass(frozen=True)
+class SignalSource:
+    """Where a canonical signal came from: column name and unit as given."""
+
+    column: str
+    unit: str | None = None
+
+    def describe(self) -> str:
+        return f"{self.column}" + (f" [{self.unit}]" if self.unit else "")
+
+
+@dataclass(frozen=True)
+class Log:
+    """A log read into SI units.
+
+    Attributes
+    ----------
+    path : Path
+        The file read.
+    data : pandas.DataFrame
+        Canonical signals in SI (``t`` in s, angles in rad, torques in N m).
+    sources : dict
+        Signal name -> :class:`SignalSource` it was read from.
+    meta : dict
+        The sidecar TOML (all tables, ``[signals]`` included), empty if none.
+    meta_path : Path or None
+        The sidecar read, if any.
+    dt : float
+        Nominal sample period [s]: the median time step.
+    jitter : float
+        Largest deviation of a time step from ``dt``, relative to ``dt``.
+    jitter_std : float
+        Standard deviation of the time steps relative to ``dt``.
+    sha256 : str
+        SHA-256 of the file's bytes.
+    """
+
+    path: Path
+    data: pd.DataFrame
+    sources: dict
+    meta: dict
+    meta_path: Path | None
+    dt: float
+    jitter: float
+    jitter_std: float
+    sha256: str
+    n_columns: int = 0
+
+    @property
+    def fs(self) -> float:
+        """Nominal sample rate [Hz]."""
+        return 1.0 / self.dt
+
+    @property
+    def duration(self) -> float:
+        """Time from the first to the last sample plus one period [s]."""
+        t = self.data["t"].to_numpy()
+        return float(t[-1] - t[0] + self.dt)
+
+    def has(self, *signals: str) -> bool:
+        return all(s in self.data.columns for s in signals)
+
+    def signal(self, name: str) -> np.ndarray:
+        """A signal as a float array; a clear error when the log lacks it."""
+        if name not in self.data.columns:
+            have = ", ".join(self.data.columns)
+            raise InputError(
+                f"{self.path.name}: signal {name!r} is needed but not in the log (have {have}); "
+                f"map a column with --map {name}=COLUMN[:UNIT]"
+            )
+        return self.data[name].to_numpy()
+
+    def table(self, name: str) -> dict:
+        """A sidecar table (empty dict when absent)."""
+        value = self.meta.get(name, {})
+        return value if isinstance(value, dict) else {}
+
+    @property
+    def gear_ratio(self) -> float | None:
+        """Gear ratio from the sidecar (``[experiment] R`` / ``gear_ratio``, ``[model] R``,
+        ``[truth] R``, ``[controller.nominal] R``), or None."""
+        for tname in ("experiment", "model", "controller"):
+            t = self.table(tname)
+            if tname == "controller":
+                t = t.get("nominal", {}) if isinstance(t.get("nominal", {}), dict) else {}
+            for key in ("R", "gear_ratio"):
+                if key in t:
+                    return float(t[key])
+        return None
+
+
+def parse_map(entries: Iterable[str] | Mapping[str, str] | None) -> dict[str, SignalSource]:
+    """Parse ``SIGNAL=COLUMN[:UNIT]`` entries (or a ``[signals]`` table).
+
+    The unit is everything after the first colon, so ``theta_m=enc:counts:16777216``
+    maps column ``enc`` in counts of 2^24 per revolution.
+    """
+    out: dict[str, SignalSource] = {}
+    if entries is None:
+        return out
+    items = entries.items() if isinstance(entries, Mapping) else []
+    if not isinstance(entries, Mapping):
+        parsed = []
+        for entry in entries:
+            signal, eq, rest = str(entry).partition("=")
+            if not eq or not signal.strip() or not rest.strip():
+                raise InputError(f"--map {entry!r}: expected SIGNAL=COLUMN[:UNIT]")
+            parsed.append((signal.strip(), rest.strip()))
+        items = parsed
+    for signal, spec in items:
+        where = f"--map {signal}={spec}"
+        if not isinstance(spec, str):
+            raise InputError(f"[signals] {signal}: expected a string 'COLUMN[:UNIT]', got {spec!r}")
+        column, _, unit = spec.partition(":")
+        unit = unit or None
+        unit_factor(signal, unit, where)  # validates signal and unit
+        if not column:
+            raise InputError(f"{where}: the column name is empty")
+        out[signal] = SignalSource(column, unit)
+    return out
+
+
+def sidecar_path(log_path: Path) -> Path:
+    """``LOG.toml`` next to ``LOG.csv`` / ``LOG.csv.gz`` / ``LOG.parquet``."""
+    name = log_path.name
+    for suf in _LOG_SUFFIXES:
+        if name.endswith(suf):
+            return log_path.with_name(name[: -len(suf)] + ".toml")
+    return log_path.with_suffix(".toml")
+
+
+def read_sidecar(path: Path) -> dict:
+    """Read a sidecar TOML; a clear error when it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: sidecar file not found")
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not valid TOML (not UTF-8 text)") from None
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _csv_header(path: Path) -> list[str]:
+    opener = gzip.open if path.name.endswith(".gz") else open
+    try:
+        with opener(path, "rt", newline="", encoding="utf-8-sig") as fh:
+            line = fh.readline()
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
+        raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+    if not line.strip():
+        raise InputError(f"{path}: empty file, expected a CSV header line")
+    return next(csv.reader(io.StringIO(line)))
+
+
+def _is_parquet(path: Path) -> bool:
+    return path.suffix.lower() in (".parquet", ".pq")
+
+
+def _resolve_sources(path: Path, header: Sequence[str], mapping: dict[str, SignalSource]) -> dict[str, SignalSource]:
+    names = [h.strip() for h in header]
+    sources: dict[str, SignalSource] = {}
+    for signal in SIGNAL_KIND:
+        if signal in names:
+            sources[signal] = SignalSource(signal, None)
+    sources.update(mapping)
+    for signal, src in sources.items():
+        count = names.count(src.column)
+        if count == 0:
+            raise InputError(f"{path}: column {src.column!r} (for signal {signal}) not found in the header")
+        if count > 1:
+            raise InputError(f"{path}: column {src.column!r} (for signal {signal}) appears {count} times in the header")
+    if "t" not in sources:
+        raise InputError(f"{path}: no time column; expected a column 't' [s] or --map t=COLUMN[:UNIT]")
+    used = [s.column for s in sources.values()]
+    for col in set(used):
+        if used.count(col) > 1:
+            sigs = [k for k, v in sources.items() if v.column == col]
+            raise InputError(f"{path}: column {col!r} is mapped to more than one signal ({', '.join(sigs)})")
+    return sources
+
+
+def _numeric(path: Path, raw: pd.Series, column: str) -> np.ndarray:
+    """A column as float64; names the first non-numeric, NaN or inf row."""
+    if raw.dtype.kind in "iuf":
+        values = raw.to_numpy(dtype=float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"{path}: column {column!r} row {i + 1}: {raw.iloc[i]!r} is not a finite number")
+        return values
+    coerced = pd.to_numeric(raw, errors="coerce")
+    values = coerced.to_numpy(dtype=float)
+    bad = ~np.isfinite(values)
+    i = int(np.argmax(bad))
+    raise InputError(f"{path}: column {column!r} row {i + 1}: {raw.iloc[i]!r} is not a finite number")
+
+
+def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, float]:
+    steps = np.diff(t)
+    nonpos = steps <= 0
+    if nonpos.any():
+        i = int(np.argmax(nonpos)) + 1
+        raise InputError(
+            f"{path}: column {column!r} row {i + 1}: time {t[i]!r} does not increase (previous {t[i - 1]!r}); "
+            "expected strictly increasing time"
+        )
+    dt = float(np.median(steps))
+    gap = steps > GAP_FACTOR * dt
+    if gap.any():
+        i = int(np.argmax(gap)) + 1
+        raise InputError(
+            f"{path}: column {column!r} row {i + 1}: a step of {steps[i - 1]:.6g} s after {dt:.6g} s nominal "
+            f"(more than {GAP_FACTOR} periods): samples were dropped"
+        )
+    rel = steps / dt - 1.0
+    return dt, float(np.max(np.abs(rel))), float(np.std(rel))
+
+
+def read_log(
+    path: str | Path,
+    maps: Iterable[str] | None = None,
+    meta: str | Path | None = None,
+    min_samples: int = MIN_SAMPLES,
+) -> Log:
+    """Read a log into canonical SI signals.
+
+    Parameters
+    ----------
+    path : path-like
+        CSV (optionally gzip-compressed, ``.csv.gz``) or Parquet file.
+    maps : iterable of str, optional
+        ``SIGNAL=COLUMN[:UNIT]`` entries; they override the sidecar.
+    meta : path-like, optional
+        Sidecar TOML; default ``LOG.toml`` next to the log, if it exists.
+    min_samples : int
+        Fewest rows accepted.
+
+    Raises
+    ------
+    InputError
+        For every kind of bad input; the message names file, column and row.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    if not path.is_file():
+        raise InputError(f"{path}: not a file")
+    meta_path = Path(meta) if meta is not None else sidecar_path(path)
+    if meta is not None or meta_path.is_file():
+        meta_dict = read_sidecar(meta_path)
+    else:
+        meta_dict, meta_path = {}, None
+    mapping = parse_map(meta_dict.get("signals", {}))
+    mapping.update(parse_map(list(maps or [])))
+
+    if _is_parquet(path):
+        try:
+            import pyarrow.parquet as pq
+
+            pf = pq.ParquetFile(path)
+            header = list(pf.schema_arrow.names)
+        except Exception as exc:  # pyarrow raises many types for a bad file
+            raise InputError(f"{path}: cannot read as Parquet ({exc})") from None
+    else:
+        header = _csv_header(path)
+    sources = _resolve_sources(path, header, mapping)
+    columns = sorted({s.column for s in sources.values()}, key=header.index)
+
+    try:
+        if _is_parquet(path):
+            frame = pd.read_parquet(path, columns=columns)
+        else:
+            frame = pd.read_csv(path, usecols=columns, engine="c", skipinitialspace=True)
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError) as exc:
+        raise InputError(f"{path}: cannot parse ({str(exc).splitlines()[0]})") from None
+
+    if len(frame) < min_samples:
+        raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
+
+    data = {}
+    for signal, src in sources.items():
+        values = _numeric(path, frame[src.column], src.column)
+        factor = unit_factor(signal, src.unit, f"{path}: column {src.column!r}")
+        data[signal] = values * factor if factor != 1.0 else values
+    dt, jitter, jitter_std = _time_checks(path, data["t"], sources["t"].column)
+    ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
+    return Log(
+        path=path,
+        data=pd.DataFrame(ordered),
+        sources=sources,
+        meta=meta_dict,
+        meta_path=meta_path,
+        dt=dt,
+        jitter=jitter,
+        jitter_std=jitter_std,
+        sha256=sha256_file(path),
+        n_columns=len(header),
+    )
