@@ -32,12 +32,16 @@ __all__ = [
     "frf",
     "state_space",
     "ss_frf",
+    "STATE_RATES",
     "resonance_hz",
     "antiresonance_hz",
 ]
 
 #: Physical parameters a fit can estimate, in file order.
 PARAMETER_NAMES = ("J_M", "J_L", "D_M", "D_L", "K")
+
+#: Differentiation order of each state of :func:`state_space` (angle 0, velocity 1).
+STATE_RATES = (0, 1, 0, 1)
 
 #: Outputs of the torque-excited model, in the order :func:`frf` returns them.
 OUTPUTS = ("theta_m", "theta_l", "tau_s")
@@ -178,7 +182,8 @@ def state_space(p: TwoMassParams):
 
     States ``[theta_M, omega_M, theta_L, omega_L]``, inputs ``[T_M, d_L]``,
     outputs ``[theta_M, theta_L, T_S]``. Returns ``(A, B, C, D)`` arrays.
-    The input delay is not part of this form.
+    The input delay is not part of this form. Pass ``rates=STATE_RATES`` to
+    :func:`ss_frf` for accurate evaluation at high frequency.
     """
     R, K = p.R, p.K
     A = np.array(
@@ -195,14 +200,27 @@ def state_space(p: TwoMassParams):
     return A, B, C, D
 
 
-def ss_frf(A, B, C, D, s: np.ndarray) -> np.ndarray:
-    """Evaluate ``C (sI - A)^-1 B + D`` at each ``s``; shape ``(len(s), ny, nu)``."""
+def ss_frf(A, B, C, D, s: np.ndarray, rates: np.ndarray | None = None) -> np.ndarray:
+    """Evaluate ``C (sI - A)^-1 B + D`` at each ``s``; shape ``(len(s), ny, nu)``.
+
+    ``rates`` (optional, one integer per state) scales state i by ``|s|**rates[i]``
+    before the solve (a similarity transform, so the result is unchanged):
+    with ``rates = [0, 1, 0, 1]`` for the (angle, velocity) states of
+    :func:`state_space`, outputs that fall off steeply (theta_M / d_L decays
+    as 1/s^4) keep their digits at high frequency.
+    """
     s = np.atleast_1d(np.asarray(s, dtype=complex))
+    A = np.asarray(A, dtype=float)
     n = A.shape[0]
     eye = np.eye(n)
-    M = s[:, None, None] * eye - A[None]
-    X = np.linalg.solve(M, np.broadcast_to(B, (len(s),) + B.shape))
-    return C[None] @ X + D[None]
+    rates = np.zeros(n) if rates is None else np.asarray(rates, dtype=float)
+    out = np.empty((len(s), C.shape[0], B.shape[1]), dtype=complex)
+    for i, si in enumerate(s):
+        scale = np.abs(si) ** rates if np.abs(si) > 0 else np.ones(n)
+        M = si * eye - A * (scale[None, :] / scale[:, None])
+        X = np.linalg.solve(M, B / scale[:, None])
+        out[i] = (C * scale[None, :]) @ X + D
+    return out
 
 
 def antiresonance_hz(p: TwoMassParams) -> float:

@@ -1,0 +1,219 @@
+"""Log ingestion: canonical and vendor logs, units, sidecars, and every bad-input case of DESIGN 4.1."""
+
+import hashlib
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sysid.errors import InputError
+from sysid.logs import parse_map, read_log, sidecar_path
+
+N = 400
+DT = 1e-3
+
+
+def _canonical(n=N):
+    t = np.arange(n) * DT
+    return pd.DataFrame(
+        {"t": t, "tau_m": np.sin(t), "tau_s": 0.5 * np.cos(t), "theta_m": 0.01 * t, "theta_l": 0.009 * t}
+    )
+
+
+def _vendor(path, n=N, seed=0):
+    """A log as real controllers write it: index column, many columns, counts, ms with jitter."""
+    rng = np.random.default_rng(seed)
+    t_ms = (np.arange(n) + rng.uniform(-0.15, 0.15, n)) * DT * 1e3
+    cols = {f"aux{i}": rng.normal(size=n) for i in range(95)}
+    cols["time_ms"] = t_ms
+    cols["q[0]"] = np.round(rng.normal(size=n) * 1000 + 2**25).astype(np.int64)  # multi-turn 24-bit counts
+    cols["q[1]"] = rng.normal(size=n) * 10  # degrees
+    cols["jt[0]"] = rng.normal(size=n) * 1000  # mNm
+    cols["cmd"] = rng.normal(size=n)
+    frame = pd.DataFrame(cols)
+    frame.to_csv(path)  # leading unnamed index column
+    return frame
+
+
+VENDOR_MAP = ["t=time_ms:ms", "theta_m=q[0]:counts:16777216", "theta_l=q[1]:deg", "tau_s=jt[0]:mNm", "tau_m=cmd:Nm"]
+
+
+def test_canonical_csv_needs_no_sidecar(tmp_path):
+    p = tmp_path / "run.csv"
+    _canonical().to_csv(p, index=False)
+    log = read_log(p)
+    assert list(log.data.columns) == ["t", "tau_m", "tau_s", "theta_m", "theta_l"]
+    assert log.dt == pytest.approx(DT)
+    assert log.jitter < 1e-9
+    assert log.meta == {} and log.meta_path is None
+
+
+def test_vendor_log_through_map(tmp_path):
+    p = tmp_path / "vendor.csv"
+    raw = _vendor(p)
+    log = read_log(p, maps=VENDOR_MAP)
+    np.testing.assert_allclose(log.signal("t"), raw["time_ms"] * 1e-3)
+    np.testing.assert_allclose(log.signal("theta_m"), raw["q[0]"] * 2 * math.pi / 2**24)
+    np.testing.assert_allclose(log.signal("theta_l"), np.deg2rad(raw["q[1]"]))
+    np.testing.assert_allclose(log.signal("tau_s"), raw["jt[0]"] * 1e-3)
+    assert log.dt == pytest.approx(DT, rel=0.02)
+    assert 0.1 < log.jitter <= 0.31  # +-15 % jitter is reported, not refused
+    assert log.n_columns == 101
+    assert log.sources["theta_m"].unit == "counts:16777216"
+
+
+def test_sidecar_signals_and_flag_override(tmp_path):
+    p = tmp_path / "vendor.csv"
+    raw = _vendor(p)
+    side = tmp_path / "vendor.toml"
+    side.write_text(
+        '[signals]\nt = "time_ms:ms"\ntheta_m = "q[0]:counts:16777216"\ntheta_l = "q[1]:deg"\n'
+        'tau_s = "jt[0]:mNm"\ntau_m = "cmd"\n[experiment]\nR = 101.0\n'
+    )
+    assert sidecar_path(p) == side
+    log = read_log(p)
+    assert log.gear_ratio == 101.0
+    np.testing.assert_allclose(log.signal("tau_s"), raw["jt[0]"] * 1e-3)
+    log2 = read_log(p, maps=["tau_s=jt[0]:Nm"])  # the flag wins over the sidecar
+    np.testing.assert_allclose(log2.signal("tau_s"), raw["jt[0]"])
+    other = tmp_path / "other.toml"
+    other.write_text('[signals]\nt = "time_ms:ms"\n')
+    log3 = read_log(p, meta=other)
+    assert list(log3.data.columns) == ["t"]
+
+
+def test_gzip_and_parquet(tmp_path):
+    frame = _canonical()
+    gz = tmp_path / "run.csv.gz"
+    frame.to_csv(gz, index=False)
+    pq = tmp_path / "run.parquet"
+    frame.to_parquet(pq)
+    (tmp_path / "run.toml").write_text("[experiment]\nR = 2.0\n")
+    a, b = read_log(gz), read_log(pq)
+    pd.testing.assert_frame_equal(a.data, b.data)
+    assert a.gear_ratio == b.gear_ratio == 2.0
+
+
+def test_reading_never_changes_the_file(tmp_path):
+    p = tmp_path / "vendor.csv"
+    _vendor(p)
+    before = hashlib.sha256(p.read_bytes()).hexdigest()
+    log = read_log(p, maps=VENDOR_MAP)
+    assert log.sha256 == before == hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def test_parse_map_unit_with_colon():
+    m = parse_map(["theta_m=enc:counts:4096", "t=time"])
+    assert m["theta_m"].column == "enc" and m["theta_m"].unit == "counts:4096"
+    assert m["t"].unit is None
+
+
+# ---------------------------------------------------------------- bad input, one case each
+
+
+def _write(tmp_path, frame, name="bad.csv"):
+    p = tmp_path / name
+    frame.to_csv(p, index=False)
+    return p
+
+
+def _case_missing_file(tmp_path):
+    return tmp_path / "nope.csv", [], "file not found"
+
+
+def _case_missing_column(tmp_path):
+    return _write(tmp_path, _canonical()), ["theta_l=enc2:deg"], "column 'enc2'"
+
+
+def _case_duplicate_column(tmp_path):
+    p = tmp_path / "bad.csv"
+    f = _canonical()
+    p.write_text("t,tau_m,tau_m\n" + "\n".join(f"{a},{b},{b}" for a, b in zip(f.t, f.tau_m)))
+    return p, [], "'tau_m'.*appears 2 times"
+
+
+def _case_non_numeric(tmp_path):
+    f = _canonical().astype(object)
+    f.loc[17, "tau_s"] = "abc"
+    return _write(tmp_path, f), [], "column 'tau_s' row 18: 'abc'"
+
+
+def _case_nan(tmp_path):
+    f = _canonical()
+    f.loc[5, "theta_m"] = np.nan
+    return _write(tmp_path, f), [], "column 'theta_m' row 6"
+
+
+def _case_inf(tmp_path):
+    f = _canonical()
+    f.loc[9, "theta_l"] = np.inf
+    return _write(tmp_path, f), [], "column 'theta_l' row 10"
+
+
+def _case_time_not_increasing(tmp_path):
+    f = _canonical()
+    f.loc[30, "t"] = f.loc[29, "t"]
+    return _write(tmp_path, f), [], "row 31.*does not increase"
+
+
+def _case_gap(tmp_path):
+    f = _canonical().drop(index=[50, 51]).reset_index(drop=True)
+    return _write(tmp_path, f), [], "row 51.*dropped"
+
+
+def _case_too_few(tmp_path):
+    return _write(tmp_path, _canonical(5)), [], "5 samples, expected at least"
+
+
+def _case_unknown_unit(tmp_path):
+    return _write(tmp_path, _canonical()), ["theta_m=theta_m:grad"], "unknown angle unit 'grad'"
+
+
+def _case_bad_map(tmp_path):
+    return _write(tmp_path, _canonical()), ["theta_m"], "expected SIGNAL=COLUMN"
+
+
+def _case_no_time(tmp_path):
+    return _write(tmp_path, _canonical().drop(columns="t")), [], "no time column"
+
+
+def _case_bad_sidecar(tmp_path):
+    p = _write(tmp_path, _canonical())
+    (tmp_path / "bad.toml").write_text("[signals\n")
+    return p, [], "bad.toml: not valid TOML"
+
+
+def _case_empty(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("")
+    return p, [], "empty file"
+
+
+BAD = [
+    _case_missing_file, _case_missing_column, _case_duplicate_column, _case_non_numeric, _case_nan, _case_inf,
+    _case_time_not_increasing, _case_gap, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
+    _case_bad_sidecar, _case_empty,
+]
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c.__name__[6:] for c in BAD])
+def test_bad_input_is_one_input_error(tmp_path, case):
+    path, maps, pattern = case(tmp_path)
+    with pytest.raises(InputError, match=pattern) as info:
+        read_log(path, maps=maps)
+    assert "\n" not in str(info.value)
+    assert path.stem in str(info.value) or "--map" in str(info.value)
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c.__name__[6:] for c in BAD])
+def test_bad_input_cli_exit_2_one_line(tmp_path, case, cli_run):
+    path, maps, pattern = case(tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    args = ["info", path] + [x for m in maps for x in ("--map", m)]
+    code, out, err = cli_run(args)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sysid: error:"), err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
