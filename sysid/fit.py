@@ -1,0 +1,873 @@
+"""Grey-box fit of the two-mass model to measured FRFs (frequency-domain ML / SML).
+
+The estimator
+-------------
+At every line ``k`` the measured FRF vector ``G_k`` (outputs of :class:`~sysid.frf.FRFData`)
+differs from the model by ``e_k(theta) = G_k - G(theta, s_k) exp(-s_k tau)``. With circular
+complex Gaussian errors of covariance ``C_k`` (correlated across outputs: torque ripple and
+friction enter every output), the negative log-likelihood is, up to constants, the cost
+
+    V(theta) = sum_k e_k^H C_k^-1 e_k,
+
+which is minimised by Levenberg-Marquardt on the whitened residuals ``L_k^-1 e_k``
+(``C_k = L_k L_k^H``), stacked as real and imaginary parts times sqrt(2) so that each real
+residual has unit variance. The parameters are ``log J_M, log J_L, log D_M, log D_L, log K``
+(positive by construction) and the delay ``tau`` in units of ``1 / (2 pi f_max)``.
+
+Sample maximum likelihood (SML)
+-------------------------------
+When ``C_k`` is a sample covariance with ``n = frf.dof`` degrees of freedom (``n`` = periods - 1)
+it is ``C^1/2 S C^1/2`` with ``n S`` complex Wishart ``CW_p(n, I)``, ``p`` = number of outputs,
+independent of the sample mean ``G_k``. The complex Wishart moments
+
+    E[S^-1]  = a I,   a = n / (n - p)
+    E[S^-2]  = b I,   b = n^3 / ((n - p - 1)(n - p)(n - p + 1))
+
+give, after linearising the estimator around the truth and averaging over many lines:
+
+* expected cost ``E[V] = a N - (b / a) n_theta / 2`` (``N`` = lines x outputs); for known ``C``
+  (``a = b = 1``) this is ``N - n_theta / 2`` (``2 V`` is chi-square with ``2 N - n_theta`` dof);
+* the Gauss-Newton inverse ``(J^T J)^-1`` evaluated with ``C_hat`` is about ``CRB / a``, while the
+  true covariance of the estimate is ``(b / a^2) CRB``; the reported covariance is therefore
+  ``(b / a) (J^T J)^-1``, with ``b / a = n^2 / ((n - p)^2 - 1)`` (``(M - 1) / (M - 3)`` for one
+  output, Pintelon and Schoukens' SML result);
+* the efficiency loss of SML against the Cramer-Rao bound with known noise is
+  ``sqrt(b) / a = sqrt(n (n - p) / ((n - p)^2 - 1))`` in standard deviation.
+
+Per-line residual test: ``q_k = e_k^H C_hat_k^-1 e_k`` is a complex Hotelling T^2 with
+``q (n - p + 1) / (n p) ~ F(2 p, 2 (n - p + 1))`` (``2 q ~ chi2(2 p)`` for known ``C``).
+
+Initial values come from the data only: resonance and anti-resonance from the extrema of
+``|theta_M / T_M| w^2`` (or the resonance of the other outputs), the total inertia from the
+magnitude level, damping and delay from a coarse grid of the cost; a multi-start over the
+inertia split, stiffness and delay follows when the local fit is poor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, stats
+
+from .errors import ConvergenceError, InputError
+from .frf import FRFData
+from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
+from .params import ParamFile
+
+__all__ = [
+    "FIT_NAMES",
+    "FitResult",
+    "ResidualCheck",
+    "fit_two_mass",
+    "initial_guess",
+    "model_frf",
+    "model_jacobian",
+    "cramer_rao",
+    "sml_factors",
+    "expected_cost",
+    "parse_fix",
+    "synthetic_frf",
+]
+
+#: Names a fit can estimate or fix, in order: the physical parameters and the delay [s].
+FIT_NAMES = PARAMETER_NAMES + ("delay",)
+
+_MAX_NFEV = 400
+_CORR_WARN = 0.995
+_REL_SD_WARN = 0.3
+
+
+# --------------------------------------------------------------------------- model and Jacobian
+def _poly(p: dict, R: float, s: np.ndarray):
+    """Denominator D(s) of eq. (8) and its derivatives with respect to J_M, J_L, D_M, D_L, K."""
+    JM, JL, DM, DL, K = (p[n] for n in PARAMETER_NAMES)
+    R2 = R * R
+    s2, s3 = s * s, s * s * s
+    D = s * (JM * JL * s3 + (JL * DM + JM * DL) * s2 + (K * JM + K * JL / R2 + DM * DL) * s + K * DM + K * DL / R2)
+    dD = {
+        "J_M": s * (JL * s3 + DL * s2 + K * s),
+        "J_L": s * (JM * s3 + DM * s2 + K * s / R2),
+        "D_M": s * (JL * s2 + DL * s + K),
+        "D_L": s * (JM * s2 + DM * s + K / R2),
+        "K": s * ((JM + JL / R2) * s + DM + DL / R2),
+    }
+    return D, dD
+
+
+def _numerators(p: dict, R: float, s: np.ndarray, output: str):
+    """Numerator of T_M -> ``output`` and its nonzero parameter derivatives."""
+    JL, DL, K = p["J_L"], p["D_L"], p["K"]
+    s2 = s * s
+    if output == "theta_m":
+        return JL * s2 + DL * s + K, {"J_L": s2, "D_L": s, "K": np.ones_like(s)}
+    if output == "theta_l":
+        return np.full_like(s, K / R), {"K": np.full_like(s, 1.0 / R)}
+    if output == "tau_s":
+        return (K / R) * (JL * s2 + DL * s), {"J_L": (K / R) * s2, "D_L": (K / R) * s, "K": (JL * s2 + DL * s) / R}
+    raise InputError(f"output {output!r}: expected one of {', '.join(OUTPUTS)}")
+
+
+def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobian: bool = False):
+    """Model FRF with input delay, optionally with its derivatives.
+
+    Parameters
+    ----------
+    values : dict
+        ``J_M, J_L`` [kg m^2], ``D_M, D_L`` [N m s/rad], ``K`` [N m/rad], ``delay`` [s].
+    R : float
+        Gear ratio.
+    f_hz : array_like
+        Frequencies [Hz].
+    outputs : sequence of str
+        Outputs, subset of ``("theta_m", "theta_l", "tau_s")``.
+    jacobian : bool
+        Also return ``dG / dvalue`` for every name of :data:`FIT_NAMES`.
+
+    Returns
+    -------
+    G : ndarray, complex, shape (nf, ny)
+    dG : dict name -> ndarray (nf, ny), only when ``jacobian`` is True.
+    """
+    f_hz = np.asarray(f_hz, dtype=float)
+    s = 2j * np.pi * f_hz
+    D, dD = _poly(values, R, s)
+    delay = np.exp(-s * float(values.get("delay", 0.0)))
+    cols, dcols = [], {n: [] for n in FIT_NAMES}
+    for out in outputs:
+        N, dN = _numerators(values, R, s, out)
+        g = N / D
+        cols.append(g * delay)
+        if jacobian:
+            for name in PARAMETER_NAMES:
+                dg = (dN.get(name, 0.0) - g * dD[name]) / D
+                dcols[name].append(dg * delay)
+            dcols["delay"].append(-s * g * delay)
+    G = np.stack(cols, axis=-1)
+    if not jacobian:
+        return G
+    return G, {n: np.stack(v, axis=-1) for n, v in dcols.items()}
+
+
+def model_jacobian(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS) -> dict:
+    """``dG / dvalue`` of :func:`model_frf` for every name of :data:`FIT_NAMES` (nf, ny) each."""
+    return model_frf(values, R, f_hz, outputs, jacobian=True)[1]
+
+
+# --------------------------------------------------------------------------- noise statistics
+def sml_factors(dof: int | None, ny: int) -> tuple[float, float]:
+    """SML factors ``(a, b)``: ``E[S^-1] = a I`` and ``E[S^-2] = b I`` for a sample covariance.
+
+    ``dof`` None means the covariance is exact (``a = b = 1``). Requires ``dof > ny + 1``.
+    """
+    if dof is None:
+        return 1.0, 1.0
+    n, p = float(dof), float(ny)
+    if n - p - 1 <= 0:
+        raise InputError(
+            f"FRF covariance: dof = {dof} with {ny} outputs; a sample-covariance fit needs dof > {ny + 1} "
+            f"(at least {ny + 3} periods or realizations)"
+        )
+    return n / (n - p), n**3 / ((n - p - 1) * (n - p) * (n - p + 1))
+
+
+def expected_cost(n_lines: int, ny: int, n_free: int, dof: int | None) -> tuple[float, float]:
+    """Expected value and standard deviation of the cost at the optimum (see module notes).
+
+    The standard deviation neglects the fitted parameters (they change it by O(n_free / N)).
+    """
+    a, b = sml_factors(dof, ny)
+    N = n_lines * ny
+    mean = a * N - (b / a) * n_free / 2.0
+    if dof is None:
+        var = (2.0 * N - n_free) / 2.0
+    else:
+        # per line q = (n p / (n - p + 1)) F(2p, 2(n - p + 1))
+        n, p = float(dof), float(ny)
+        d1, d2 = 2 * p, 2 * (n - p + 1)
+        c = n * p / (n - p + 1)
+        var_f = 2 * d2**2 * (d1 + d2 - 2) / (d1 * (d2 - 2) ** 2 * (d2 - 4)) if d2 > 4 else math.inf
+        var = n_lines * c * c * var_f
+    return mean, math.sqrt(var)
+
+
+def _whitener(cov: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Inverse Cholesky factors ``L_k^-1`` (nf, ny, ny) of the per-line covariances."""
+    cov = np.asarray(cov, dtype=complex)
+    herm = 0.5 * (cov + np.conj(np.swapaxes(cov, -1, -2)))
+    diag = np.real(np.diagonal(herm, axis1=-2, axis2=-1))
+    bad = ~np.all(np.isfinite(herm.reshape(len(f), -1)), axis=1) | np.any(diag <= 0, axis=1)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise InputError(
+            f"FRF covariance at {f[k]:.6g} Hz: variances {diag[k].tolist()} are not finite and positive "
+            "(a fit needs the noise (co)variance at every line)"
+        )
+    try:
+        L = np.linalg.cholesky(herm)
+    except np.linalg.LinAlgError:
+        eig = np.linalg.eigvalsh(herm)
+        k = int(np.argmin(eig.min(axis=1)))
+        raise InputError(
+            f"FRF covariance at {f[k]:.6g} Hz is not positive definite (smallest eigenvalue {eig[k].min():.3g}); "
+            "outputs may be exact copies of each other"
+        ) from None
+    eye = np.broadcast_to(np.eye(cov.shape[-1]), cov.shape)
+    return np.linalg.solve(L, eye)
+
+
+def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES) -> np.ndarray:
+    """Cramer-Rao bound of the ``free`` parameters (their units, not logs) for known noise.
+
+    Parameters
+    ----------
+    params : TwoMassParams
+        True parameters (incl. delay [s]).
+    f_hz : array_like, shape (nf,)
+        Lines [Hz].
+    cov : ndarray, complex, shape (nf, ny, ny)
+        True covariance of the measured FRF at each line.
+    outputs, free : sequence of str
+        FRF outputs and the estimated parameters (names of :data:`FIT_NAMES`).
+
+    Returns
+    -------
+    ndarray (n_free, n_free): covariance lower bound.
+    """
+    f_hz = np.asarray(f_hz, dtype=float)
+    Linv = _whitener(cov, f_hz)
+    dG = model_jacobian(params.as_dict(), params.R, f_hz, outputs)
+    cols = []
+    for name in free:
+        w = np.einsum("kij,kj->ki", Linv, dG[name]).ravel()
+        cols.append(np.sqrt(2.0) * np.concatenate([w.real, w.imag]))
+    J = np.stack(cols, axis=1)
+    return np.linalg.inv(J.T @ J)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class ResidualCheck:
+    """Per-line normalized residuals and a test for unmodelled dynamics.
+
+    Attributes
+    ----------
+    f : ndarray (nf,)
+        Lines [Hz].
+    q : ndarray (nf,)
+        ``e_k^H C_k^-1 e_k`` at each line (expected ``a * ny``).
+    p_value : ndarray (nf,)
+        Probability of a ``q`` at least this large under an adequate model.
+    flagged_hz : tuple of float
+        Lines in clusters of improbable residuals (three neighbours with p < 0.01, or one with
+        p below the Bonferroni level 0.001 / nf).
+    lag1_z : float
+        z-score of the correlation of whitened residuals between neighbouring lines (white: N(0, 1)).
+    adequate : bool
+        No flagged line and ``|lag1_z| < 4``.
+    """
+
+    f: np.ndarray
+    q: np.ndarray
+    p_value: np.ndarray
+    flagged_hz: tuple
+    lag1_z: float
+    adequate: bool
+
+    def summary(self) -> dict:
+        return {
+            "adequate": bool(self.adequate),
+            "flagged_hz": [float(x) for x in self.flagged_hz],
+            "lag1_z": float(self.lag1_z),
+        }
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of :func:`fit_two_mass`.
+
+    Attributes
+    ----------
+    params : TwoMassParams
+        Estimates (SI; delay [s]), fixed values included.
+    stddev : dict
+        One standard deviation of every name of :data:`FIT_NAMES` (0 for fixed ones), SI units.
+    cov : ndarray (n_free, n_free)
+        Covariance of the free parameters in their units, order ``names``.
+    names : tuple of str
+        Free parameters.
+    correlation : ndarray (n_free, n_free)
+    fixed : dict
+        Fixed parameters and their values.
+    cost, expected_cost, cost_std : float
+        ``V = sum e^H C^-1 e`` at the optimum, its expected value and spread for an adequate model.
+    normalized_cost : float
+        ``cost / expected_cost`` (about 1 when model and noise levels are adequate).
+    fit_percent : dict
+        Per output ``100 (1 - RMS_k |G_meas - G_model| / |G_meas|)``.
+    residual_check : ResidualCheck
+    warnings : list of str
+    converged : bool
+    n_iter : int
+        Function evaluations of the final local fit.
+    frf : FRFData
+        The data fitted.
+    dof : int or None
+        Degrees of freedom of the covariance weighting (None: taken as exact).
+    method : str
+        Estimator description.
+    starts : int
+        Number of starting points tried.
+    """
+
+    params: TwoMassParams
+    stddev: dict
+    cov: np.ndarray
+    names: tuple
+    correlation: np.ndarray
+    fixed: dict
+    cost: float
+    expected_cost: float
+    cost_std: float
+    normalized_cost: float
+    fit_percent: dict
+    residual_check: ResidualCheck
+    warnings: list
+    converged: bool
+    n_iter: int
+    frf: FRFData
+    dof: int | None = None
+    method: str = "ml"
+    starts: int = 1
+    initial: TwoMassParams | None = None
+
+    def interval95(self) -> dict:
+        """95 % confidence intervals (normal approximation) for every parameter, SI units."""
+        z = stats.norm.ppf(0.975)
+        values = self.params.as_dict()
+        return {n: (values[n] - z * self.stddev[n], values[n] + z * self.stddev[n]) for n in FIT_NAMES}
+
+    def model(self) -> np.ndarray:
+        """Model FRF at the data's lines (nf, ny)."""
+        return model_frf(self.params.as_dict(), self.params.R, self.frf.f, self.frf.outputs)
+
+    def fit_table(self) -> dict:
+        """The ``[fit]`` table of the parameter file."""
+        table = {
+            "method": self.method,
+            "outputs": list(self.frf.outputs),
+            "lines": int(len(self.frf.f)),
+            "band_hz": [float(self.frf.f[0]), float(self.frf.f[-1])],
+            "dof": int(self.dof) if self.dof is not None else -1,
+            "cost": float(self.cost),
+            "expected_cost": float(self.expected_cost),
+            "normalized_cost": float(self.normalized_cost),
+            "fit_percent": {k: float(v) for k, v in self.fit_percent.items()},
+            "converged": bool(self.converged),
+            "function_evaluations": int(self.n_iter),
+            "starts": int(self.starts),
+            "fixed": {k: float(v) for k, v in self.fixed.items()},
+            "residual_check": self.residual_check.summary(),
+            "warnings": list(self.warnings),
+        }
+        return table
+
+    def correlation_table(self) -> dict:
+        return {"names": list(self.names), "matrix": [[float(x) for x in row] for row in self.correlation]}
+
+    def to_paramfile(self, provenance: dict | None = None) -> ParamFile:
+        """The parameter file of DESIGN 4.2 with ``[fit]`` and ``[correlation]`` tables."""
+        values = self.params.as_dict()
+        return ParamFile(
+            R=self.params.R,
+            parameters={n: float(values[n]) for n in FIT_NAMES},
+            stddev={n: float(self.stddev[n]) for n in FIT_NAMES},
+            provenance=dict(provenance or {}),
+            tables={"fit": self.fit_table(), "correlation": self.correlation_table()},
+        )
+
+
+# --------------------------------------------------------------------------- helpers
+def parse_fix(entries) -> dict:
+    """Parse ``NAME=VALUE`` strings (``--fix K=93.6``) into a dict of SI floats."""
+    out: dict = {}
+    for entry in entries or ():
+        if "=" not in entry:
+            raise InputError(f"--fix {entry!r}: expected NAME=VALUE with NAME one of {', '.join(FIT_NAMES)}")
+        name, text = (x.strip() for x in entry.split("=", 1))
+        if name not in FIT_NAMES:
+            raise InputError(f"--fix {entry!r}: unknown parameter {name!r}, expected one of {', '.join(FIT_NAMES)}")
+        try:
+            value = float(text)
+        except ValueError:
+            raise InputError(f"--fix {entry!r}: {text!r} is not a number") from None
+        out[name] = value
+    return out
+
+
+def _check_fix(fix: dict) -> dict:
+    fixed = {}
+    for name, value in (fix or {}).items():
+        if name not in FIT_NAMES:
+            raise InputError(f"fix: unknown parameter {name!r}, expected one of {', '.join(FIT_NAMES)}")
+        v = float(value)
+        if not math.isfinite(v) or v < 0 or (v == 0 and name in ("J_M", "J_L", "K")):
+            rule = "> 0" if name in ("J_M", "J_L", "K") else ">= 0"
+            raise InputError(f"fix: {name} = {value!r} must be finite and {rule}")
+        if v == 0 and name in ("D_M", "D_L"):
+            raise InputError(f"fix: {name} = 0 cannot be fitted around (log parametrization); use a small value > 0")
+        fixed[name] = v
+    return fixed
+
+
+class _Problem:
+    """Whitened residuals of one FRF data set for a set of free parameters."""
+
+    def __init__(self, frf: FRFData, R: float, free: tuple, fixed: dict):
+        self.f = np.asarray(frf.f, dtype=float)
+        self.G = np.asarray(frf.G, dtype=complex)
+        self.outputs = tuple(frf.outputs)
+        self.R = float(R)
+        self.free = free
+        self.fixed = dict(fixed)
+        self.Linv = _whitener(frf.cov, self.f)
+        self.tau_scale = 1.0 / (2 * math.pi * self.f[-1])
+        self.WG = np.einsum("kij,kj->ki", self.Linv, self.G)
+
+    def values(self, x: np.ndarray) -> dict:
+        v = dict(self.fixed)
+        for name, xi in zip(self.free, x):
+            v[name] = xi * self.tau_scale if name == "delay" else math.exp(xi)
+        return v
+
+    def to_x(self, values: dict) -> np.ndarray:
+        return np.array(
+            [values[n] / self.tau_scale if n == "delay" else math.log(values[n]) for n in self.free], dtype=float
+        )
+
+    def _stack(self, w: np.ndarray) -> np.ndarray:
+        w = w.ravel()
+        return np.sqrt(2.0) * np.concatenate([w.real, w.imag])
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        G = model_frf(self.values(x), self.R, self.f, self.outputs)
+        return self._stack(self.WG - np.einsum("kij,kj->ki", self.Linv, G))
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        v = self.values(x)
+        _, dG = model_frf(v, self.R, self.f, self.outputs, jacobian=True)
+        cols = []
+        for name in self.free:
+            scale = self.tau_scale if name == "delay" else v[name]
+            cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, dG[name] * scale)))
+        return np.stack(cols, axis=1)
+
+    def cost_of(self, values: dict) -> float:
+        G = model_frf(values, self.R, self.f, self.outputs)
+        w = self.WG - np.einsum("kij,kj->ki", self.Linv, G)
+        return float(np.sum(np.abs(w) ** 2))
+
+
+def _local_minima(y: np.ndarray) -> np.ndarray:
+    return np.flatnonzero((y[1:-1] < y[:-2]) & (y[1:-1] <= y[2:])) + 1
+
+
+def _smooth3(y: np.ndarray) -> np.ndarray:
+    if len(y) < 3:
+        return y
+    pad = np.concatenate([y[:1], y, y[-1:]])
+    return np.median(np.stack([pad[:-2], pad[1:-1], pad[2:]]), axis=0)
+
+
+def _modal_candidates(frf: FRFData) -> list[tuple[float, float]]:
+    """Candidate (anti-resonance, resonance) pairs [rad/s] from the magnitude of the data."""
+    f = np.asarray(frf.f, dtype=float)
+    w = 2 * np.pi * f
+    out = []
+    if "theta_m" in frf.outputs:
+        y = _smooth3(np.log(np.abs(frf.G[:, frf.column("theta_m")]) * w**2))
+        i_max = int(np.argmax(y))
+        if 0 < i_max:
+            i_min = int(np.argmin(y[: i_max + 1]))
+            if i_min < i_max:
+                out.append((w[i_min], w[i_max]))
+        # a notch followed by a peak elsewhere (noisy data, or the peak beyond the band)
+        i_min = int(np.argmin(y))
+        if i_min < len(y) - 1:
+            j = i_min + int(np.argmax(y[i_min:]))
+            out.append((w[i_min], w[j] if j > i_min else w[i_min] * 1.5))
+    for name in ("theta_l", "tau_s"):
+        if name in frf.outputs:
+            power = 4 if name == "theta_l" else 2
+            y = _smooth3(np.log(np.abs(frf.G[:, frf.column(name)]) * w**power))
+            i_max = int(np.argmax(y))
+            wr = w[i_max]
+            for ratio in (1.2, 2.0, 5.0):
+                out.append((wr / math.sqrt(ratio), wr))
+    # keep distinct pairs
+    uniq = []
+    for wa, wr in out:
+        if wr > wa > 0 and not any(abs(wa / u[0] - 1) < 1e-3 and abs(wr / u[1] - 1) < 1e-3 for u in uniq):
+            uniq.append((float(wa), float(wr)))
+    return uniq
+
+
+def _physical(wa: float, wr: float, zeta_a: float, zeta_r: float, R: float, J_tot: float = 1.0) -> dict:
+    """Parameters with anti-resonance ``wa``, resonance ``wr`` [rad/s], damping ratios and total inertia."""
+    r = wr**2 / wa**2 - 1.0  # J_L / (R^2 J_M)
+    J_M = J_tot / (1.0 + r)
+    J_L = R * R * (J_tot - J_M)
+    K = wa**2 * J_L
+    D_L = 2 * zeta_a * wa * J_L
+    # load-referred masses m1 = R^2 J_M, m2 = J_L; elastic-mode damping 2 zeta_r wr
+    m1, m2 = R * R * J_M, J_L
+    c_modal = 2 * zeta_r * wr * m1 * m2 * (m1 + m2)
+    c1 = max((c_modal - D_L * m1 * m1) / (m2 * m2), 1e-3 * c_modal / (m2 * m2))
+    return {"J_M": J_M, "J_L": J_L, "D_M": c1 / (R * R), "D_L": D_L, "K": K}
+
+
+def _scaled_level(prob: _Problem, values: dict) -> dict:
+    """Scale all parameters (J, D, K alike) so that the model magnitude matches the data."""
+    G = model_frf(values, prob.R, prob.f, prob.outputs)
+    ratio = np.log(np.abs(G)) - np.log(np.abs(prob.G))
+    c = math.exp(float(np.median(ratio)))
+    out = dict(values)
+    for n in PARAMETER_NAMES:
+        out[n] = values[n] * c
+    return out
+
+
+def initial_guess(frf: FRFData, R: float, delay_max: float | None = None) -> list[dict]:
+    """Starting values from the data only, best first (by the weighted cost).
+
+    Resonance and anti-resonance from the extrema of the magnitude, the total inertia from its
+    level, damping ratios and delay from a coarse grid of the cost.
+
+    Returns
+    -------
+    list of dict with keys of :data:`FIT_NAMES` (SI), at most six, best first.
+    """
+    prob = _Problem(frf, R, FIT_NAMES, {})
+    fs = frf.meta.get("fs") if isinstance(frf.meta, dict) else None
+    if delay_max is None:
+        delay_max = 6.0 / float(fs) if fs else 2.0 / float(frf.f[-1])
+    delays = np.linspace(0.0, delay_max, 49)
+    s = 2j * np.pi * prob.f
+    phasors = np.exp(-s[None, :] * delays[:, None])  # (nd, nf)
+    scored = []
+    for wa, wr in _modal_candidates(frf):
+        for za in (0.02, 0.08, 0.3):
+            for zr in (0.02, 0.08, 0.3):
+                v = _scaled_level(prob, {**_physical(wa, wr, za, zr, R), "delay": 0.0})
+                G0 = model_frf(v, R, prob.f, prob.outputs)
+                WG0 = np.einsum("kij,kj->ki", prob.Linv, G0)
+                # cost over the delay grid, vectorized: |WG - WG0 e^{-s tau}|^2
+                diff = prob.WG[None] - WG0[None] * phasors[:, :, None]
+                costs = np.sum(np.abs(diff) ** 2, axis=(1, 2))
+                i = int(np.argmin(costs))
+                scored.append((float(costs[i]), {**v, "delay": float(delays[i])}))
+    if not scored:
+        raise ConvergenceError("no starting values: the FRF shows neither a resonance nor an anti-resonance")
+    scored.sort(key=lambda t: t[0])
+    return [v for _, v in scored[:6]]
+
+
+def _fit_percent(G: np.ndarray, Gm: np.ndarray, outputs) -> dict:
+    rel = np.abs(G - Gm) / np.abs(G)
+    return {o: float(100.0 * (1.0 - np.sqrt(np.mean(rel[:, j] ** 2)))) for j, o in enumerate(outputs)}
+
+
+def _residual_check(prob: _Problem, values: dict, dof: int | None) -> ResidualCheck:
+    ny = len(prob.outputs)
+    G = model_frf(values, prob.R, prob.f, prob.outputs)
+    w = prob.WG - np.einsum("kij,kj->ki", prob.Linv, G)
+    q = np.sum(np.abs(w) ** 2, axis=1)
+    if dof is None:
+        pv = stats.chi2.sf(2 * q, 2 * ny)
+    else:
+        n, p = float(dof), float(ny)
+        pv = stats.f.sf(q * (n - p + 1) / (n * p), 2 * p, 2 * (n - p + 1))
+    nf = len(q)
+    low = pv < 0.01
+    cluster = np.zeros(nf, dtype=bool)
+    if nf >= 3:
+        run = low[:-2] & low[1:-1] & low[2:]
+        for k in np.flatnonzero(run):
+            cluster[k : k + 3] = True
+    single = pv < 0.001 / max(nf, 1)
+    flagged = cluster | single
+    # whiteness across frequency: correlation of neighbouring whitened residuals (real-stacked)
+    if nf >= 4:
+        a = np.concatenate([w[:-1].real.ravel(), w[:-1].imag.ravel()])
+        b = np.concatenate([w[1:].real.ravel(), w[1:].imag.ravel()])
+        rho = float(np.dot(a, b) / math.sqrt(np.dot(a, a) * np.dot(b, b)))
+        z = rho * math.sqrt(len(a))
+    else:
+        z = 0.0
+    return ResidualCheck(
+        f=prob.f.copy(),
+        q=q,
+        p_value=pv,
+        flagged_hz=tuple(float(x) for x in prob.f[flagged]),
+        lag1_z=z,
+        adequate=bool(not np.any(flagged) and abs(z) < 4.0),
+    )
+
+
+def _run_lm(prob: _Problem, start: dict, max_nfev: int):
+    x0 = prob.to_x(start)
+    try:
+        sol = optimize.least_squares(
+            prob.residual, x0, jac=prob.jac, method="lm", x_scale="jac", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10
+        )
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError):
+        return None
+    if not np.all(np.isfinite(sol.x)) or not np.isfinite(sol.cost):
+        return None
+    return sol
+
+
+def _cluster_hz(f: np.ndarray) -> str:
+    return ", ".join(f"{x:.4g}" for x in f[:6]) + (" ..." if len(f) > 6 else "")
+
+
+# --------------------------------------------------------------------------- the fit
+def fit_two_mass(
+    frf: FRFData,
+    R: float,
+    fix: dict | None = None,
+    estimate_delay: bool = True,
+    *,
+    max_nfev: int = _MAX_NFEV,
+    multistart: bool = True,
+) -> FitResult:
+    """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
+
+    Parameters
+    ----------
+    frf : FRFData
+        Measured FRFs from the motor torque with their per-line covariance across outputs
+        (``frf.dof`` degrees of freedom, None for an exact covariance).
+    R : float
+        Gear ratio (known, not fitted).
+    fix : dict, optional
+        Parameters held at given values (SI units, ``delay`` in s), e.g. ``{"K": 93.6}``.
+    estimate_delay : bool
+        Estimate a pure input delay ``exp(-s tau)`` common to all outputs; if False the delay is
+        fixed (at ``fix["delay"]`` or 0).
+    max_nfev : int
+        Function evaluations allowed to each local Levenberg-Marquardt run.
+    multistart : bool
+        Try further automatic starting points when the first local fit is poor.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    InputError
+        Bad data (covariance not positive definite, too few lines or dof, bad ``fix``).
+    ConvergenceError
+        No local fit converged, or a free parameter is not identifiable (singular information).
+    """
+    try:
+        R = float(R)
+    except (TypeError, ValueError):
+        raise InputError(f"gear ratio R = {R!r} is not a number") from None
+    if not math.isfinite(R) or R <= 0:
+        raise InputError(f"gear ratio R = {R!r} must be finite and > 0")
+    fixed = _check_fix(fix)
+    if not estimate_delay:
+        fixed.setdefault("delay", 0.0)
+    free = tuple(n for n in FIT_NAMES if n not in fixed)
+    if not free:
+        raise InputError("fix: every parameter is fixed; nothing to fit")
+    unknown = [o for o in frf.outputs if o not in OUTPUTS]
+    if unknown:
+        raise InputError(f"FRF output {unknown[0]!r}: expected a subset of {', '.join(OUTPUTS)}")
+    f = np.asarray(frf.f, dtype=float)
+    ny = len(frf.outputs)
+    if len(f) == 0 or np.any(~np.isfinite(f)) or np.any(f <= 0) or np.any(np.diff(f) <= 0):
+        raise InputError("FRF frequencies: expected positive, finite, strictly increasing lines (no DC)")
+    if not np.all(np.isfinite(frf.G)) or np.any(frf.G == 0):
+        k = int(np.argmax(~np.isfinite(frf.G).all(axis=1) | (frf.G == 0).any(axis=1)))
+        raise InputError(f"FRF at {f[k]:.6g} Hz: value {frf.G[k].tolist()} is not finite and nonzero")
+    if 2 * len(f) * ny <= len(free) + 1:
+        raise InputError(f"FRF: {len(f)} lines x {ny} outputs are too few to fit {len(free)} parameters")
+    dof = frf.dof
+    a, b = sml_factors(dof, ny)
+
+    prob = _Problem(frf, R, free, fixed)
+    starts = [{**v, **fixed} for v in initial_guess(frf, R)]
+    e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
+    threshold = e_mean + 5 * e_std + 0.05 * e_mean
+
+    best, tried = None, 0
+    for i, start in enumerate(starts):
+        if i > 0 and (not multistart or (best is not None and best.cost <= threshold)):
+            break
+        tried += 1
+        sol = _run_lm(prob, start, max_nfev)
+        if sol is not None and sol.status > 0 and (best is None or sol.cost < best.cost):
+            best = sol
+    if multistart and (best is None or best.cost > threshold):
+        # global fallback: grid over stiffness and inertia split around the best start
+        base = prob.values(best.x) if best is not None else starts[0]
+        for kf in (0.5, 2.0):
+            for sf in (0.3, 3.0):
+                start = dict(base)
+                start["K"] = base["K"] * kf
+                start["J_M"] = base["J_M"] / sf
+                start = {**start, **fixed}
+                tried += 1
+                sol = _run_lm(prob, start, max_nfev)
+                if sol is not None and sol.status > 0 and (best is None or sol.cost < best.cost):
+                    best = sol
+    if best is None:
+        raise ConvergenceError(
+            f"the fit did not converge from {tried} automatic starting points "
+            f"({len(f)} lines {f[0]:.4g}-{f[-1]:.4g} Hz); check the excited band and the data"
+        )
+
+    warnings: list[str] = []
+    values = prob.values(best.x)
+    if "delay" in free and values["delay"] < 0:
+        warnings.append(
+            f"delay estimate {values['delay']:.3g} s is negative (non-causal); refitted with delay fixed at 0"
+        )
+        fixed["delay"] = 0.0
+        free = tuple(n for n in free if n != "delay")
+        prob = _Problem(frf, R, free, fixed)
+        sol = _run_lm(prob, {**values, "delay": 0.0}, max_nfev)
+        if sol is None or sol.status <= 0:
+            raise ConvergenceError("the fit with the delay fixed at 0 did not converge")
+        best = sol
+        values = prob.values(best.x)
+        e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
+
+    Jr = prob.jac(best.x)
+    info = Jr.T @ Jr
+    try:
+        cond = np.linalg.cond(info)
+        if not np.isfinite(cond) or cond > 1e14:
+            raise np.linalg.LinAlgError
+        cov_x = np.linalg.inv(info) * (b / a)
+    except np.linalg.LinAlgError:
+        raise ConvergenceError(
+            "the information matrix is singular: some parameter is not identifiable from these lines "
+            f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix NAME=VALUE"
+        ) from None
+    # from log / scaled parameters to SI units
+    scale = np.array([prob.tau_scale if n == "delay" else values[n] for n in free])
+    cov = cov_x * np.outer(scale, scale)
+    sd = np.sqrt(np.diag(cov))
+    corr = cov / np.outer(sd, sd)
+    stddev = {n: 0.0 for n in FIT_NAMES}
+    stddev.update({n: float(v) for n, v in zip(free, sd)})
+
+    params = TwoMassParams(**{n: values[n] for n in FIT_NAMES}, R=R)
+    cost = float(best.cost)  # least_squares cost = 0.5 sum r^2 = sum |w|^2 = V
+    norm_cost = cost / e_mean
+    Gm = model_frf(values, R, f, frf.outputs)
+    fitp = _fit_percent(np.asarray(frf.G), Gm, frf.outputs)
+    check = _residual_check(prob, values, dof)
+
+    # ---- warnings: identifiability, adequacy
+    f_a = math.sqrt(params.K / params.J_L) / (2 * math.pi)
+    f_r = math.sqrt(params.K / params.J_L + params.K / (R * R * params.J_M)) / (2 * math.pi)
+    for label, fx in (("resonance", f_r), ("anti-resonance", f_a)):
+        near = np.any(np.abs(f / fx - 1.0) < 0.15)
+        if not near:
+            warnings.append(
+                f"no excited line within 15 % of the {label} at {fx:.4g} Hz (band {f[0]:.4g}-{f[-1]:.4g} Hz): "
+                "K and the inertia split are poorly determined"
+            )
+    for n, v in zip(free, sd):
+        ref = abs(values[n])
+        if n == "delay":
+            ref = max(ref, 1.0 / (2 * math.pi * f[-1]))
+        if v > _REL_SD_WARN * ref:
+            warnings.append(f"{n} is poorly identifiable from these data: stddev {v:.3g} vs estimate {values[n]:.3g}")
+    for i in range(len(free)):
+        for j in range(i + 1, len(free)):
+            if abs(corr[i, j]) > _CORR_WARN:
+                warnings.append(f"{free[i]} and {free[j]} are almost fully correlated (r = {corr[i, j]:.4f})")
+    if cost > e_mean + 4 * e_std:
+        warnings.append(
+            f"normalized cost {norm_cost:.3g} is far above 1 (expected {e_mean:.4g} +- {e_std:.3g}): "
+            "unmodelled dynamics or underestimated noise"
+        )
+    if check.flagged_hz:
+        warnings.append(
+            f"residuals exceed the noise at {len(check.flagged_hz)} lines ({_cluster_hz(np.array(check.flagged_hz))} Hz): "
+            "possible unmodelled dynamics there"
+        )
+    if abs(check.lag1_z) >= 4.0:
+        warnings.append(f"residuals are correlated between neighbouring lines (z = {check.lag1_z:.3g}): model error")
+
+    return FitResult(
+        params=params,
+        stddev=stddev,
+        cov=cov,
+        names=free,
+        correlation=corr,
+        fixed=dict(fixed),
+        cost=cost,
+        expected_cost=e_mean,
+        cost_std=e_std,
+        normalized_cost=norm_cost,
+        fit_percent=fitp,
+        residual_check=check,
+        warnings=warnings,
+        converged=True,
+        n_iter=int(best.nfev),
+        frf=frf,
+        dof=dof,
+        method="sml" if dof is not None else "ml",
+        starts=tried,
+        initial=None,
+    )
+
+
+# --------------------------------------------------------------------------- synthetic data
+def synthetic_frf(
+    params: TwoMassParams,
+    f_hz,
+    outputs=("theta_m", "theta_l"),
+    snr_db: float = 40.0,
+    periods: int | None = 10,
+    common: float = 0.5,
+    rng: np.random.Generator | None = None,
+) -> tuple[FRFData, np.ndarray]:
+    """FRF data of the model with correlated complex Gaussian noise, for Monte Carlo studies.
+
+    The error of the averaged FRF at each line has the covariance
+    ``C = 10^(-snr/10) (common g g^H + (1 - common) diag |g|^2)`` (``g`` the true FRF vector):
+    a part common to all outputs, like torque ripple, and independent sensor noise; the line SNR
+    is ``snr_db`` on every output. With ``periods = M`` the data are the mean of ``M`` noisy
+    periods and ``cov`` their sample covariance / M (``dof = M - 1``); with None the true ``C``.
+
+    Returns
+    -------
+    (FRFData, true_cov) with ``true_cov`` of shape (nf, ny, ny).
+    """
+    rng = np.random.default_rng() if rng is None else rng
+    f_hz = np.asarray(f_hz, dtype=float)
+    g = model_frf(params.as_dict(), params.R, f_hz, outputs)
+    var = 10.0 ** (-snr_db / 10.0)
+    C = var * (common * g[:, :, None] * np.conj(g[:, None, :]) + (1 - common) * np.einsum("ki,ij->kij", np.abs(g) ** 2, np.eye(len(outputs))))
+    L = np.linalg.cholesky(C)
+    nf, ny = g.shape
+    if periods is None:
+        z = (rng.standard_normal((nf, ny)) + 1j * rng.standard_normal((nf, ny))) / np.sqrt(2)
+        G = g + np.einsum("kij,kj->ki", L, z)
+        return FRFData(f=f_hz, outputs=tuple(outputs), G=G, cov=C, dof=None, meta={"R": params.R}), C
+    M = int(periods)
+    z = (rng.standard_normal((M, nf, ny)) + 1j * rng.standard_normal((M, nf, ny))) / np.sqrt(2)
+    Gp = g[None] + np.sqrt(M) * np.einsum("kij,mkj->mki", L, z)
+    G = Gp.mean(axis=0)
+    d = Gp - G[None]
+    S = np.einsum("mki,mkj->kij", d, np.conj(d)) / (M - 1) / M
+    return FRFData(f=f_hz, outputs=tuple(outputs), G=G, cov=S, dof=M - 1, meta={"R": params.R}), C
