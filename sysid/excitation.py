@@ -42,6 +42,7 @@ __all__ = [
     "crest_factor",
     "detect_period",
     "guess_grid",
+    "excited_lines",
     "write_excitation",
     "read_excitation_csv",
     "GRIDS",
@@ -425,30 +426,32 @@ def _minimize_lp(ms: Multisine, p_max: int, maxiter: int) -> np.ndarray:
     return best
 
 
-def _minimize_clip(ms: Multisine, iterations: int) -> np.ndarray:
-    """Van der Ouderaa style: clip the peaks, keep the phases of the clipped signal, restore amplitudes."""
+def _minimize_clip(ms: Multisine, iterations: int, stage: int = 50, depth: float = 0.85) -> np.ndarray:
+    """Van der Ouderaa style: clip the peaks, keep the phases of the clipped signal, restore amplitudes.
+
+    Clipping is at a fixed level (``depth`` times the best crest factor so far,
+    times the rms); every ``stage`` iterations the search restarts from the
+    best phases with a level lowered accordingly.
+    """
     n, lines, amps = ms.samples_per_period, ms.lines, ms.amplitudes
+    rms = ms.rms
     theta = ms.phases.astype(float).copy()
-    best, best_cf = theta.copy(), math.inf
-    level = 0.9
-    stall = 0
-    for _ in range(iterations):
+    best, best_cf = theta.copy(), ms.crest_factor
+    level = depth * best_cf * rms
+    for i in range(iterations):
         x = _synthesize(n, lines, amps, theta)
         cf = crest_factor(x)
-        if cf < best_cf - 1e-9:
-            best, best_cf, stall = theta.copy(), cf, 0
-        else:
-            stall += 1
-            if stall > 10:  # the current clip level no longer helps: clip less deep
-                level = min(0.99, level + 0.5 * (1.0 - level))
-                theta, stall = best.copy(), 0
-        peak = np.max(np.abs(x))
-        clipped = np.clip(x, -level * peak, level * peak)
-        theta = np.angle(np.fft.rfft(clipped)[lines])
+        if cf < best_cf:
+            best, best_cf = theta.copy(), cf
+        if i % stage == stage - 1:
+            level = depth * best_cf * rms
+            theta = best.copy()
+            x = _synthesize(n, lines, amps, theta)
+        theta = np.angle(np.fft.rfft(np.clip(x, -level, level))[lines])
     return best
 
 
-def minimize_crest(ms: Multisine, method: str = "lp", iterations: int = 200, p_max: int = 256) -> Multisine:
+def minimize_crest(ms: Multisine, method: str = "lp", iterations: int | None = None, p_max: int = 256) -> Multisine:
     """Lower the crest factor by changing the phases only.
 
     The amplitude spectrum is kept exactly (the result is rebuilt from the same
@@ -464,13 +467,15 @@ def minimize_crest(ms: Multisine, method: str = "lp", iterations: int = 200, p_m
         gradient, L-BFGS) for p = 4, 8, ... ``p_max``, which tends to the peak
         value. ``"clip"``: iterative clipping of the peaks and restoration of
         the amplitude spectrum (Van der Ouderaa et al., 1988).
-    iterations : int
-        L-BFGS iterations per p, or clipping iterations.
+    iterations : int, optional
+        L-BFGS iterations per p (default 200), or clipping iterations (default 1000).
+    p_max : int
+        Largest p of the Lp method.
     """
     if method == "lp":
-        phases = _minimize_lp(ms, p_max, iterations)
+        phases = _minimize_lp(ms, p_max, 200 if iterations is None else iterations)
     elif method == "clip":
-        phases = _minimize_clip(ms, iterations)
+        phases = _minimize_clip(ms, 1000 if iterations is None else iterations)
     else:
         raise InputError(f"--crest {method!r}: expected one of {', '.join(CRESTS)}")
     out = ms.with_phases(np.mod(phases, _TWO_PI))
@@ -703,13 +708,16 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
 def excited_lines(x, period: int, ratio: float = 100.0) -> np.ndarray:
     """Bins excited in a signal of known period [samples].
 
-    Averages the whole periods at the end of ``x`` and keeps the bins whose
-    energy exceeds ``ratio`` times the noise floor (and 1e-12 of the largest).
+    Averages the whole periods at the end of ``x`` (leaving out the earliest
+    one when there are three or more) and keeps the bins whose energy exceeds
+    ``ratio`` times the noise floor (and 1e-12 of the largest).
     """
     x = np.asarray(x, dtype=float)
     m = x.size // period
     if m < 1:
         return np.zeros(0, dtype=np.int64)
+    if m >= 3:
+        m -= 1  # the earliest whole period may still hold a start-up transient
     blocks = x[x.size - m * period :].reshape(m, period)
     spectra = np.fft.rfft(blocks, axis=1)[:, 1 : (period + 1) // 2]
     mean = spectra.mean(axis=0)
