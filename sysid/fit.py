@@ -451,8 +451,14 @@ class _Problem:
         return np.sqrt(2.0) * np.concatenate([w.real, w.imag])
 
     def residual(self, x: np.ndarray) -> np.ndarray:
-        G = model_frf(self.values(x), self.R, self.f, self.outputs)
-        return self._stack(self.WG - np.einsum("kij,kj->ki", self.Linv, G))
+        # a trial step far outside the physical range (overflow) gets a huge residual: LM rejects it
+        try:
+            with np.errstate(over="raise", invalid="raise", divide="raise"):
+                G = model_frf(self.values(x), self.R, self.f, self.outputs)
+                r = self._stack(self.WG - np.einsum("kij,kj->ki", self.Linv, G))
+        except (OverflowError, FloatingPointError, ZeroDivisionError):
+            return np.full(2 * self.WG.size, 1e100)
+        return r
 
     def jac(self, x: np.ndarray) -> np.ndarray:
         v = self.values(x)
@@ -734,9 +740,17 @@ def fit_two_mass(
     warnings: list[str] = []
     values = prob.values(best.x)
     if "delay" in free and values["delay"] < 0:
-        warnings.append(
-            f"delay estimate {values['delay']:.3g} s is negative (non-causal); refitted with delay fixed at 0"
-        )
+        Jd = prob.jac(best.x)
+        k = free.index("delay")
+        try:
+            sd_delay = math.sqrt(np.linalg.inv(Jd.T @ Jd)[k, k] * b / a) * prob.tau_scale
+        except np.linalg.LinAlgError:
+            sd_delay = math.inf
+        if values["delay"] < -3 * sd_delay:
+            warnings.append(
+                f"delay estimate {values['delay']:.3g} s (stddev {sd_delay:.2g} s) is significantly negative "
+                "(non-causal: check that input and outputs are aligned); refitted with the delay fixed at 0"
+            )
         fixed["delay"] = 0.0
         free = tuple(n for n in free if n != "delay")
         prob = _Problem(frf, R, free, fixed)
@@ -827,7 +841,7 @@ def fit_two_mass(
         dof=dof,
         method="sml" if dof is not None else "ml",
         starts=tried,
-        initial=None,
+        initial=TwoMassParams(**{n: starts[0][n] for n in FIT_NAMES}, R=R),
     )
 
 

@@ -1,0 +1,271 @@
+"""Grey-box fit: model and Jacobian against independent forms, estimator against synthetic data
+with known parameters and known noise, reported uncertainty against Monte Carlo spread."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sysid.errors import ConvergenceError, InputError
+from sysid.fit import (
+    FIT_NAMES,
+    cramer_rao,
+    expected_cost,
+    fit_two_mass,
+    model_frf,
+    model_jacobian,
+    parse_fix,
+    sml_factors,
+    synthetic_frf,
+)
+from sysid.frf import FRFData
+from sysid.model import PAPER_TABLE1, TwoMassParams, ss_frf, state_space
+from sysid.params import loads_params, dumps_params
+
+PAPER = PAPER_TABLE1.replace(delay=1.5e-4)
+COBOT = TwoMassParams(J_M=1.2e-4, J_L=1.1, D_M=4e-4, D_L=2.0, K=1.2e4, R=100.0, delay=7.5e-4)
+F_PAPER = np.arange(2.0, 200.0, 1.0)
+F_COBOT = np.arange(1.0, 150.0, 1.0)
+OUT2 = ("theta_m", "theta_l")
+OUT3 = ("theta_m", "theta_l", "tau_s")
+
+
+def _vec(p: TwoMassParams) -> np.ndarray:
+    return np.array([getattr(p, n) for n in FIT_NAMES])
+
+
+# ------------------------------------------------------------------ model and Jacobian
+@pytest.mark.parametrize("p", [PAPER, COBOT])
+def test_model_frf_matches_state_space(p):
+    f = np.array([0.7, 5.0, 21.0, 40.0, 333.0])
+    s = 2j * np.pi * f
+    A, B, C, D = state_space(p)
+    H = ss_frf(A, B, C, D, s)[:, :, 0] * np.exp(-s * p.delay)[:, None]
+    G = model_frf(p.as_dict(), p.R, f, OUT3)
+    np.testing.assert_allclose(G, H, rtol=1e-9)
+
+
+@pytest.mark.parametrize("p", [PAPER, COBOT])
+def test_jacobian_matches_finite_differences(p):
+    f = np.array([1.0, 15.0, 22.0, 41.0, 120.0])
+    v = p.as_dict()
+    dG = model_jacobian(v, p.R, f, OUT3)
+    for name in FIT_NAMES:
+        h = 1e-6 * (v[name] if v[name] else 1e-4)
+        up, dn = dict(v), dict(v)
+        up[name] += h
+        dn[name] -= h
+        fd = (model_frf(up, p.R, f, OUT3) - model_frf(dn, p.R, f, OUT3)) / (2 * h)
+        np.testing.assert_allclose(dG[name], fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max(), err_msg=name)
+
+
+# ------------------------------------------------------------------ sample-covariance statistics
+@pytest.mark.parametrize("n,p", [(5, 1), (9, 2), (11, 3)])
+def test_sml_factors_match_complex_wishart(n, p):
+    rng = np.random.default_rng(10 + n)
+    T = 40000
+    X = (rng.standard_normal((T, n, p)) + 1j * rng.standard_normal((T, n, p))) / math.sqrt(2)
+    S = np.einsum("tki,tkj->tij", X.conj(), X) / n
+    Si = np.linalg.inv(S)
+    a_mc = np.real(np.trace(Si, axis1=1, axis2=2)) / p
+    b_mc = np.real(np.trace(Si @ Si, axis1=1, axis2=2)) / p
+    a, b = sml_factors(n, p)
+    # tolerances: 5 standard errors of the Monte Carlo means
+    assert abs(a_mc.mean() - a) < 5 * a_mc.std() / math.sqrt(T)
+    assert abs(b_mc.mean() - b) < 5 * b_mc.std() / math.sqrt(T)
+
+
+def test_sml_needs_enough_dof():
+    with pytest.raises(InputError, match="dof"):
+        sml_factors(3, 2)
+
+
+# ------------------------------------------------------------------ point estimates
+@pytest.mark.parametrize("p,f", [(PAPER, F_PAPER), (COBOT, F_COBOT)])
+@pytest.mark.parametrize("outputs", [OUT2, OUT3, ("theta_m",), ("theta_l", "tau_s")])
+def test_recovers_parameters_from_automatic_start(p, f, outputs):
+    data, _ = synthetic_frf(p, f, outputs, snr_db=80.0, periods=None, rng=np.random.default_rng(1))
+    r = fit_two_mass(data, p.R)
+    assert r.converged
+    # the start comes from the data, not from the truth
+    assert np.max(np.abs(_vec(r.initial) / _vec(p) - 1)) > 1e-3
+    est, true = _vec(r.params), _vec(p)
+    sd = np.array([r.stddev[n] for n in FIT_NAMES])
+    assert np.all(np.abs(est - true) < 6 * sd), (est, true, sd)
+    assert np.all(sd < 1e-3 * np.abs(true))
+    assert r.params.R == p.R
+    assert 0.8 < r.normalized_cost < 1.2
+    assert min(r.fit_percent.values()) > 99.0
+
+
+def test_robustness_grid_small():
+    """Delay 0-3 samples, fs 1-20 kHz, line SNR 20-60 dB: converges from the automatic start."""
+    rng = np.random.default_rng(7)
+    for fs, delay, snr in [(1000, 3, 20), (20000, 0, 60), (10000, 1, 20), (2000, 2, 40), (5000, 3, 60)]:
+        for p0 in (PAPER_TABLE1, COBOT):
+            p = p0.replace(delay=delay / fs)
+            fr = math.sqrt(p.K / p.J_L + p.K / (p.R**2 * p.J_M)) / (2 * math.pi)
+            f = np.arange(1.0, min(fs / 4, 8 * fr), 1.0)
+            data, _ = synthetic_frf(p, f, OUT2, snr_db=snr, periods=8, rng=rng)
+            r = fit_two_mass(data, p.R)
+            est, true = _vec(r.params), _vec(p)
+            sd = np.array([r.stddev[n] for n in FIT_NAMES])
+            ok = (np.abs(est - true) < 6 * sd) | (sd == 0)
+            assert ok.all(), (fs, delay, snr, est, true, sd)
+
+
+def test_fix_and_no_delay():
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=40, periods=10, rng=np.random.default_rng(3))
+    r = fit_two_mass(data, 1.0, fix={"K": 93.6137})
+    assert r.params.K == 93.6137 and r.stddev["K"] == 0.0 and "K" not in r.names
+    assert r.fixed == {"K": 93.6137}
+    assert r.cov.shape == (5, 5)
+    r0 = fit_two_mass(data, 1.0, estimate_delay=False)
+    assert r0.params.delay == 0.0 and "delay" not in r0.names
+    # leaving out a real delay of 1.5 samples biases the damping and the cost shows it
+    assert r0.normalized_cost > 3
+    assert any("normalized cost" in w for w in r0.warnings)
+
+
+def test_negative_delay_estimate_is_fixed_at_zero():
+    p = PAPER_TABLE1  # no delay
+    rng = np.random.default_rng(4)
+    seen = 0
+    for _ in range(6):
+        data, _ = synthetic_frf(p, F_PAPER, OUT2, snr_db=30, periods=10, rng=rng)
+        r = fit_two_mass(data, 1.0)
+        assert r.params.delay >= 0
+        if "delay" not in r.names:
+            seen += 1
+            assert r.fixed["delay"] == 0.0
+    assert seen >= 1  # about half the realizations estimate tau < 0
+
+
+# ------------------------------------------------------------------ calibration (small Monte Carlo)
+@pytest.mark.parametrize("periods", [10, None])
+def test_reported_stddev_matches_monte_carlo(periods):
+    rng = np.random.default_rng(20 if periods else 21)
+    runs = 120
+    est, sds, costs = [], [], []
+    for _ in range(runs):
+        data, C = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=30, periods=periods, rng=rng)
+        r = fit_two_mass(data, 1.0)
+        est.append(_vec(r.params))
+        sds.append([r.stddev[n] for n in FIT_NAMES])
+        costs.append(r.cost)
+    est, sds = np.array(est), np.array(sds)
+    z = (est - _vec(PAPER)) / sds
+    # the std of z is 1 within its sampling error 1/sqrt(2 runs) (4 sigma)
+    tol = 4 / math.sqrt(2 * runs)
+    assert np.all(np.abs(z.std(axis=0, ddof=1) - 1) < tol), z.std(axis=0, ddof=1)
+    # no bias beyond the sampling error of the mean (4 sigma)
+    assert np.all(np.abs(z.mean(axis=0)) < 4 / math.sqrt(runs)), z.mean(axis=0)
+    coverage = np.mean(np.abs(z) < 1.96, axis=0)
+    assert np.all(coverage > 0.95 - 4 * math.sqrt(0.95 * 0.05 / runs))
+    # expected cost
+    mean, sd = expected_cost(len(F_PAPER), 2, len(FIT_NAMES), data.dof)
+    assert abs(np.mean(costs) - mean) < 4 * sd / math.sqrt(runs)
+    assert 0.6 < np.std(costs) / sd < 1.4
+    # efficiency: spread against the Cramer-Rao bound of the true noise; SML loses sqrt(b)/a
+    crb = np.sqrt(np.diag(cramer_rao(PAPER, F_PAPER, C, OUT2)))
+    a, b = sml_factors(data.dof, 2)
+    ratio = est.std(axis=0, ddof=1) / (crb * math.sqrt(b) / a)
+    assert np.all(np.abs(ratio - 1) < tol), ratio
+
+
+def test_residual_p_values_are_uniform_for_an_adequate_model():
+    data, _ = synthetic_frf(COBOT, np.arange(1.0, 400.0, 0.5), OUT3, snr_db=40, periods=8, rng=np.random.default_rng(8))
+    r = fit_two_mass(data, COBOT.R)
+    pv = r.residual_check.p_value
+    n = len(pv)
+    for level in (0.05, 0.2, 0.5):
+        assert abs(np.mean(pv < level) - level) < 4 * math.sqrt(level * (1 - level) / n)
+    assert abs(r.residual_check.lag1_z) < 4
+    assert r.residual_check.adequate and not r.warnings
+
+
+# ------------------------------------------------------------------ adequacy and identifiability warnings
+def test_unmodelled_resonance_is_flagged():
+    rng = np.random.default_rng(9)
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=40, periods=10, rng=rng)
+    # a lightly damped extra mode at 120 Hz the two-mass model does not have
+    s = 2j * np.pi * data.f
+    w0, z0 = 2 * np.pi * 120, 0.02
+    extra = 1 + 0.15 * (s**2) / (s**2 + 2 * z0 * w0 * s + w0**2)
+    bad = FRFData(f=data.f, outputs=data.outputs, G=data.G * extra[:, None], cov=data.cov, dof=data.dof)
+    r = fit_two_mass(bad, 1.0)
+    assert r.normalized_cost > 2
+    flagged = np.array(r.residual_check.flagged_hz)
+    assert len(flagged) and np.any(np.abs(flagged - 120) < 10)
+    assert not r.residual_check.adequate
+    assert any("unmodelled" in w for w in r.warnings)
+
+
+def test_no_lines_near_resonance_warns():
+    data, _ = synthetic_frf(PAPER, np.arange(1.0, 16.0, 0.5), OUT2, snr_db=40, periods=None, rng=np.random.default_rng(2))
+    try:
+        r = fit_two_mass(data, 1.0)
+    except ConvergenceError as exc:  # also acceptable: an error rather than a number
+        assert "identifiable" in str(exc) or "converge" in str(exc)
+        return
+    assert any("resonance" in w for w in r.warnings)
+    assert any("poorly identifiable" in w or "correlated" in w for w in r.warnings)
+
+
+def test_not_converged_is_an_error():
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=40, periods=10, rng=np.random.default_rng(5))
+    with pytest.raises(ConvergenceError, match="did not converge"):
+        fit_two_mass(data, 1.0, max_nfev=1, multistart=False)
+
+
+# ------------------------------------------------------------------ bad input
+def test_bad_inputs():
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=40, periods=10, rng=np.random.default_rng(6))
+    with pytest.raises(InputError, match="gear ratio"):
+        fit_two_mass(data, 0.0)
+    with pytest.raises(InputError, match="unknown parameter 'Q'"):
+        fit_two_mass(data, 1.0, fix={"Q": 1.0})
+    with pytest.raises(InputError, match="K = -1"):
+        fit_two_mass(data, 1.0, fix={"K": -1})
+    cov = data.cov.copy()
+    cov[7] = 0
+    with pytest.raises(InputError, match=r"covariance at 9 Hz"):
+        fit_two_mass(FRFData(f=data.f, outputs=data.outputs, G=data.G, cov=cov, dof=9), 1.0)
+    singular = np.ones_like(data.cov) * data.cov[:, :1, :1]
+    with pytest.raises(InputError, match="not positive definite"):
+        fit_two_mass(FRFData(f=data.f, outputs=data.outputs, G=data.G, cov=singular, dof=9), 1.0)
+    with pytest.raises(InputError, match="dof = 2"):
+        fit_two_mass(FRFData(f=data.f, outputs=data.outputs, G=data.G, cov=data.cov, dof=2), 1.0)
+
+
+def test_parse_fix():
+    assert parse_fix(["K=93.6", " delay = 1e-4"]) == {"K": 93.6, "delay": 1e-4}
+    for bad, msg in [("K", "NAME=VALUE"), ("X=1", "unknown parameter"), ("K=abc", "not a number")]:
+        with pytest.raises(InputError, match=msg):
+            parse_fix([bad])
+
+
+# ------------------------------------------------------------------ parameter file
+def test_paramfile_round_trip():
+    data, _ = synthetic_frf(COBOT, F_COBOT, OUT3, snr_db=40, periods=10, rng=np.random.default_rng(11))
+    r = fit_two_mass(data, COBOT.R, fix={"D_M": 4e-4})
+    pf = r.to_paramfile({"tool": "twomass-sysid", "inputs": []})
+    text = dumps_params(pf)
+    back = loads_params(text)
+    assert back.R == 100.0
+    assert set(back.parameters) == set(FIT_NAMES) and set(back.stddev) == set(FIT_NAMES)
+    assert back.two_mass().K == pytest.approx(r.params.K, rel=1e-15)
+    assert back.stddev["D_M"] == 0.0
+    fit = back.tables["fit"]
+    assert fit["dof"] == 9 and fit["fixed"] == {"D_M": 4e-4}
+    assert fit["normalized_cost"] == pytest.approx(r.normalized_cost)
+    assert set(fit["fit_percent"]) == set(OUT3)
+    corr = back.tables["correlation"]
+    assert corr["names"] == list(r.names)
+    m = np.array(corr["matrix"])
+    np.testing.assert_allclose(np.diag(m), 1.0)
+    np.testing.assert_allclose(m, m.T)
+    lo, hi = r.interval95()["K"]
+    assert lo < r.params.K < hi
