@@ -1,0 +1,290 @@
+"""Time-stepping kernel of the bench simulator (numba, cached compilation).
+
+This module holds only the compiled inner loop; :mod:`sysid.simulator` builds
+its inputs from a :class:`sysid.simulator.BenchConfig` and is the public API.
+
+The plant (DESIGN section 3, with the non-ideal effects of the simulator) has
+six continuous states, integrated with classic RK4 in ``nsub`` equal substeps
+per controller sample:
+
+    x = [theta_M, omega_M, theta_L, omega_L, T_act, h]
+
+``T_act`` is the torque the current loop delivers (first-order lag of the
+command), ``h`` in [-1, 1] the hysteresis branch state (Dahl-type: it moves
+with the torsion, not with time, so the band is rate independent).
+
+Parameter vector ``p`` (all SI, float64), indices ``P_*`` below.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["N_PARAMS", "run_kernel", "curve_torque_array"]
+
+(
+    P_JM,
+    P_JL,
+    P_DM,
+    P_DL,
+    P_R,
+    P_KIND,  # 0 linear, 1 cubic, 2 three-segment
+    P_C1,  # linear K | cubic k1 | K1
+    P_C2,  # cubic k3 | K2
+    P_C3,  # K3
+    P_T1,
+    P_T2,
+    P_HYST,  # full width of the hysteresis band [N m]
+    P_HWIDTH,  # torsion over which the branch switches (Dahl constant) [rad]
+    P_LOST,  # full width of the lost-motion dead band [rad]
+    P_CGEAR,  # gear damping [N m s/rad] on d(dtheta)/dt
+    P_FCM,  # motor Coulomb [N m]
+    P_FSM,  # motor static (Stribeck peak) [N m]
+    P_VSM,  # motor Stribeck velocity [rad/s]
+    P_VCM,  # motor tanh smoothing velocity [rad/s]
+    P_FCL,  # load Coulomb [N m]
+    P_FSL,
+    P_VSL,
+    P_VCL,
+    P_WCUR,  # current-loop bandwidth [rad/s], 0 = ideal
+    P_RIPA,  # ripple amplitude [N m]
+    P_RIPN,  # ripple periods per motor revolution
+    P_RIPP,  # ripple phase [rad]
+    P_LOCK,  # 1 = load side held at theta_L = 0
+    P_CPRM,  # motor encoder counts per revolution, 0 = not quantized
+    P_CPRL,
+    P_OFFM,  # encoder offsets [rad]
+    P_OFFL,
+    P_TSOFF,  # torque-sensor offset [N m]
+) = range(33)
+N_PARAMS = 33
+
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def _curve(p, d):
+    """Spring torque of the backbone curve at torsion ``d`` [rad] (lost motion excluded)."""
+    kind = p[P_KIND]
+    if kind == 0.0:
+        return p[P_C1] * d
+    if kind == 1.0:
+        return p[P_C1] * d + p[P_C2] * d * d * d
+    # three-segment, odd-symmetric, inverse of the catalog dtheta(T)
+    K1 = p[P_C1]
+    K2 = p[P_C2]
+    K3 = p[P_C3]
+    T1 = p[P_T1]
+    T2 = p[P_T2]
+    a = abs(d)
+    d1 = T1 / K1
+    d2 = d1 + (T2 - T1) / K2
+    if a <= d1:
+        t = K1 * a
+    elif a <= d2:
+        t = T1 + K2 * (a - d1)
+    else:
+        t = T2 + K3 * (a - d2)
+    return t if d >= 0.0 else -t
+
+
+@njit(cache=True)
+def _dead(p, d):
+    """Torsion after the lost-motion dead band; flag 1.0 when in contact."""
+    half = 0.5 * p[P_LOST]
+    if half <= 0.0:
+        return d, 1.0
+    if d > half:
+        return d - half, 1.0
+    if d < -half:
+        return d + half, 1.0
+    return 0.0, 0.0
+
+
+@njit(cache=True)
+def _joint_torque(p, thm, wm, thl, wl, h):
+    """Torque transmitted by the gear (what the torque sensor sees) [N m]."""
+    R = p[P_R]
+    d = thm / R - thl
+    dd = wm / R - wl
+    de, contact = _dead(p, d)
+    return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + p[P_CGEAR] * dd)
+
+
+@njit(cache=True)
+def _friction(w, fc, fs, vs, vc):
+    if fc == 0.0 and fs == 0.0:
+        return 0.0
+    level = fc
+    if vs > 0.0 and fs != fc:
+        level = fc + (fs - fc) * math.exp(-(w / vs) * (w / vs))
+    return level * math.tanh(w / vc)
+
+
+@njit(cache=True)
+def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
+    """Time derivative of the six states for command ``u`` and load torque ``dl``."""
+    R = p[P_R]
+    lock = p[P_LOCK] != 0.0
+    if lock:
+        x2 = 0.0
+        x3 = 0.0
+    ts = _joint_torque(p, x0, x1, x2, x3, x5)
+    rip = 0.0
+    if p[P_RIPA] != 0.0:
+        rip = p[P_RIPA] * math.sin(p[P_RIPN] * x0 + p[P_RIPP])
+    fm = _friction(x1, p[P_FCM], p[P_FSM], p[P_VSM], p[P_VCM])
+    dw_m = (x4 + rip - ts / R - p[P_DM] * x1 - fm) / p[P_JM]
+    if lock:
+        dth_l = 0.0
+        dw_l = 0.0
+    else:
+        fl = _friction(x3, p[P_FCL], p[P_FSL], p[P_VSL], p[P_VCL])
+        dth_l = x3
+        dw_l = (ts - p[P_DL] * x3 - dl - fl) / p[P_JL]
+    wc = p[P_WCUR]
+    di = wc * (u - x4) if wc > 0.0 else 0.0
+    dh = 0.0
+    if p[P_HYST] != 0.0:
+        d = x0 / R - x2
+        _, contact = _dead(p, d)
+        dd = contact * (x1 / R - x3)
+        dh = (dd - x5 * abs(dd)) / p[P_HWIDTH]
+    return x1, dw_m, dth_l, dw_l, di, dh
+
+
+@njit(cache=True)
+def _quantize(theta, offset, cpr):
+    v = theta + offset
+    if cpr <= 0.0:
+        return v
+    step = TWO_PI / cpr
+    return math.floor(v / step) * step
+
+
+@njit(cache=True)
+def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc, Cc, Dc, out, states):
+    """Simulate ``n`` controller samples.
+
+    Parameters
+    ----------
+    p : (N_PARAMS,) float64
+        Plant and sensor parameters (indices ``P_*``).
+    n, nsub : int
+        Samples and RK4 substeps per sample.
+    fs : float
+        Sample rate [Hz].
+    delay : int
+        Actuation delay [samples]: the command of row k acts over [k+delay, k+delay+1).
+    tau_ff : (n,) float64
+        Feedforward torque added to the controller output [N m].
+    ext : (n, 6) float64
+        Controller input signals per row in :data:`sysid.lti.CONTROLLER_INPUTS`
+        order; columns 1-3 (tau_s, theta_m, theta_l) are overwritten by the
+        measurements.
+    d_l : (n,) float64
+        Load disturbance torque held over each sample [N m].
+    i_noise, s_noise : (n,) float64
+        Current-loop torque noise and torque-sensor noise per sample [N m].
+    Ac, Bc, Cc, Dc : float64 arrays
+        Controller (nc, nc), (nc, 6), (nc,), (6,); nc may be 0.
+    out : (n, 4) float64
+        Written: command tau_m, measured tau_s, measured theta_m, theta_l.
+    states : (n, 7) float64
+        Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
+    """
+    dt = 1.0 / fs / nsub
+    nc = Ac.shape[0]
+    xc = np.zeros(nc)
+    xn = np.zeros(nc)
+    m = np.zeros(6)
+    x0 = 0.0
+    x1 = 0.0
+    x2 = 0.0
+    x3 = 0.0
+    x4 = 0.0
+    x5 = 0.0
+    lock = p[P_LOCK] != 0.0
+    ideal_current = p[P_WCUR] <= 0.0
+    for k in range(n):
+        # sensors sampled at t_k
+        ts = _joint_torque(p, x0, x1, x2, x3, x5)
+        states[k, 0] = x0
+        states[k, 1] = x1
+        states[k, 2] = x2
+        states[k, 3] = x3
+        states[k, 4] = ts
+        states[k, 5] = x4
+        states[k, 6] = x5
+        ts_meas = ts + p[P_TSOFF] + s_noise[k]
+        thm_meas = _quantize(x0, p[P_OFFM], p[P_CPRM])
+        thl_meas = _quantize(x2, p[P_OFFL], p[P_CPRL])
+        # controller step
+        for j in range(6):
+            m[j] = ext[k, j]
+        m[1] = ts_meas
+        m[2] = thm_meas
+        m[3] = thl_meas
+        y = tau_ff[k]
+        for j in range(6):
+            y += Dc[j] * m[j]
+        for i in range(nc):
+            y += Cc[i] * xc[i]
+        for i in range(nc):
+            acc = 0.0
+            for j in range(nc):
+                acc += Ac[i, j] * xc[j]
+            for j in range(6):
+                acc += Bc[i, j] * m[j]
+            xn[i] = acc
+        for i in range(nc):
+            xc[i] = xn[i]
+        out[k, 0] = y
+        out[k, 1] = ts_meas
+        out[k, 2] = thm_meas
+        out[k, 3] = thl_meas
+        # the command that acts over [t_k, t_k+1): computed at row k - delay, held (ZOH)
+        u = out[k - delay, 0] if k >= delay else 0.0
+        u += i_noise[k]
+        if ideal_current:
+            x4 = u
+        dl = d_l[k]
+        for _ in range(nsub):
+            a0, a1, a2, a3, a4, a5 = _rhs(p, x0, x1, x2, x3, x4, x5, u, dl)
+            h = 0.5 * dt
+            b0, b1, b2, b3, b4, b5 = _rhs(
+                p, x0 + h * a0, x1 + h * a1, x2 + h * a2, x3 + h * a3, x4 + h * a4, x5 + h * a5, u, dl
+            )
+            c0, c1, c2, c3, c4, c5 = _rhs(
+                p, x0 + h * b0, x1 + h * b1, x2 + h * b2, x3 + h * b3, x4 + h * b4, x5 + h * b5, u, dl
+            )
+            e0, e1, e2, e3, e4, e5 = _rhs(
+                p, x0 + dt * c0, x1 + dt * c1, x2 + dt * c2, x3 + dt * c3, x4 + dt * c4, x5 + dt * c5, u, dl
+            )
+            s = dt / 6.0
+            x0 += s * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
+            x1 += s * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+            x2 += s * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
+            x3 += s * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
+            x4 += s * (a4 + 2.0 * b4 + 2.0 * c4 + e4)
+            x5 += s * (a5 + 2.0 * b5 + 2.0 * c5 + e5)
+            if x5 > 1.0:
+                x5 = 1.0
+            elif x5 < -1.0:
+                x5 = -1.0
+            if lock:
+                x2 = 0.0
+                x3 = 0.0
+
+
+@njit(cache=True)
+def curve_torque_array(p, d):
+    """Static spring torque (backbone with lost motion, no hysteresis) at torsions ``d`` [rad]."""
+    out = np.empty(d.shape[0])
+    for i in range(d.shape[0]):
+        de, contact = _dead(p, d[i])
+        out[i] = contact * _curve(p, de)
+    return out

@@ -1,0 +1,926 @@
+"""Bench simulator: logs like a real elastic-joint bench, with known truth.
+
+The plant is the two-mass model of DESIGN section 3 made nonlinear and
+non-ideal the way hardware is: a selectable torsion stiffness curve (linear,
+cubic, harmonic-drive three-segment) with optional rate-independent hysteresis
+and lost motion, gear damping, motor and load friction (Coulomb, Stribeck,
+viscous), an actuation delay in whole samples with zero-order hold, a
+first-order current loop with torque noise, torque ripple periodic in the
+motor angle, quantized encoders with offsets, a noisy torque sensor with
+offset, and logging-thread timestamp jitter. It is integrated with RK4 in
+``substeps`` substeps per controller sample by the numba kernel of
+:mod:`sysid.simkernel`; controllers are stepped inside that kernel.
+
+Row k of the output holds the sensors sampled at ``t_k = k / fs`` and the
+command ``tau_m`` computed from them; that command acts on the motor over
+``[t_{k+d}, t_{k+d+1})``, ``d = delay_samples``. For a linear ideal bench the
+sampled response therefore equals the zero-order-hold discretization of
+:func:`sysid.model.state_space` times ``z^-d``, which below Nyquist is close to
+:func:`sysid.model.frf` with a delay of ``(d + 1/2) / fs``.
+
+Units are SI: torques [N m], angles [rad], time [s], frequencies [Hz].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from . import simkernel as _k
+from .errors import InputError
+from .lti import CONTROLLER_INPUTS, DiscreteLTI
+from .model import PAPER_TABLE1, TwoMassParams
+
+__all__ = [
+    "StiffnessCurve",
+    "Friction",
+    "BenchConfig",
+    "SimResult",
+    "SimLog",
+    "COBOT_PLANT",
+    "PLANTS",
+    "ideal_bench",
+    "paper_bench",
+    "cobot_bench",
+    "catalog_curve",
+    "curve_torque",
+    "three_segment_dtheta",
+    "simulate",
+    "position_hold_gains",
+    "position_hold_controller",
+    "multisine_run",
+    "stiffness_sweep",
+    "sidecar",
+    "vendor_frame",
+    "VENDOR_COUNTS",
+]
+
+#: A cobot joint (gear ratio 101, harmonic drive), the example of DESIGN 4.2.
+COBOT_PLANT = TwoMassParams(J_M=1.2e-4, J_L=2.1, D_M=5.0e-4, D_L=3.0, K=2.4e4, R=101.0)
+
+#: Plants by name (``sysid simulate --plant``).
+PLANTS = {"paper": PAPER_TABLE1, "cobot": COBOT_PLANT}
+
+#: Counts per revolution of the vendor log's raw encoder columns (24-bit, multi-turn).
+VENDOR_COUNTS = 2**24
+
+_KINDS = ("linear", "cubic", "three-segment")
+
+
+def _finite(name: str, value, minimum: float | None = 0.0, strict: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"parameter {name}: {value!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"parameter {name}: {value!r} is not finite")
+    if minimum is not None and (v < minimum or (strict and v == minimum)):
+        raise InputError(f"parameter {name}: {value!r} must be {'>' if strict else '>='} {minimum:g}")
+    return v
+
+
+@dataclass(frozen=True)
+class StiffnessCurve:
+    """Torsion stiffness of the gear: spring torque as a function of dtheta.
+
+    Attributes
+    ----------
+    kind : str
+        ``"linear"`` (T = K dtheta), ``"cubic"`` (T = k1 dtheta + k3 dtheta^3) or
+        ``"three-segment"`` (harmonic-drive catalog model, below).
+    K : float
+        Linear stiffness [N m/rad] (``linear``).
+    k1, k3 : float
+        Cubic coefficients [N m/rad], [N m/rad^3] (``cubic``).
+    T1, T2 : float
+        Torque thresholds 0 < T1 < T2 [N m] (``three-segment``).
+    K1, K2, K3 : float
+        Slopes of the three segments [N m/rad] (``three-segment``). The catalog
+        gives the torsion as a function of torque, odd-symmetric:
+        ``dtheta = T/K1`` for ``|T| <= T1``, ``T1/K1 + (T - T1)/K2`` up to T2,
+        then ``+ (T - T2)/K3``; the simulator uses its inverse.
+    hysteresis : float
+        Full width of the hysteresis torque band [N m]: loading and unloading
+        branches lie ``hysteresis`` apart once switched. The branch state follows
+        a Dahl-type law ``dh/d(dtheta) = (1 - h sign(d dtheta/dt)) / hysteresis_width``,
+        so the band depends on the path of the torsion, not on its rate.
+    hysteresis_width : float
+        Torsion over which the branch switches (e-folding) after a reversal [rad].
+    lost_motion : float
+        Full width of a dead band in dtheta [rad]: no torque is transmitted while
+        ``|dtheta| < lost_motion / 2``, and the curve starts at its edges.
+    """
+
+    kind: str = "linear"
+    K: float = 0.0
+    k1: float = 0.0
+    k3: float = 0.0
+    T1: float = 0.0
+    T2: float = 0.0
+    K1: float = 0.0
+    K2: float = 0.0
+    K3: float = 0.0
+    hysteresis: float = 0.0
+    hysteresis_width: float = 2.0e-4
+    lost_motion: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise InputError(f"stiffness curve kind {self.kind!r}: expected one of {', '.join(_KINDS)}")
+        for name in ("K", "k1", "k3", "T1", "T2", "K1", "K2", "K3", "hysteresis", "lost_motion"):
+            object.__setattr__(self, name, _finite(f"stiffness {name}", getattr(self, name)))
+        object.__setattr__(
+            self, "hysteresis_width", _finite("stiffness hysteresis_width", self.hysteresis_width, strict=True)
+        )
+        if self.kind == "linear" and self.K <= 0:
+            raise InputError(f"stiffness K: {self.K!r} must be > 0 for a linear curve")
+        if self.kind == "cubic" and self.k1 <= 0:
+            raise InputError(f"stiffness k1: {self.k1!r} must be > 0 for a cubic curve")
+        if self.kind == "three-segment":
+            for name in ("K1", "K2", "K3", "T1"):
+                if getattr(self, name) <= 0:
+                    raise InputError(f"stiffness {name}: {getattr(self, name)!r} must be > 0 for a three-segment curve")
+            if not self.T2 > self.T1:
+                raise InputError(f"stiffness T2: {self.T2!r} must be > T1 = {self.T1!r}")
+
+    @classmethod
+    def linear(cls, K: float, **extra) -> "StiffnessCurve":
+        return cls(kind="linear", K=K, **extra)
+
+    @classmethod
+    def cubic(cls, k1: float, k3: float, **extra) -> "StiffnessCurve":
+        return cls(kind="cubic", k1=k1, k3=k3, **extra)
+
+    @classmethod
+    def three_segment(cls, T1: float, T2: float, K1: float, K2: float, K3: float, **extra) -> "StiffnessCurve":
+        return cls(kind="three-segment", T1=T1, T2=T2, K1=K1, K2=K2, K3=K3, **extra)
+
+    @property
+    def coefficients(self) -> dict[str, float]:
+        """The coefficients that define this kind."""
+        names = {"linear": ("K",), "cubic": ("k1", "k3"), "three-segment": ("T1", "T2", "K1", "K2", "K3")}[self.kind]
+        return {n: getattr(self, n) for n in names}
+
+    @property
+    def k0(self) -> float:
+        """Small-signal stiffness at dtheta = 0 (outside lost motion) [N m/rad]."""
+        return {"linear": self.K, "cubic": self.k1, "three-segment": self.K1}[self.kind]
+
+    def as_dict(self) -> dict:
+        """Flat table for the sidecar: kind, its coefficients, hysteresis, lost motion."""
+        d = {"kind": self.kind, **self.coefficients, "hysteresis": self.hysteresis}
+        if self.hysteresis:
+            d["hysteresis_width"] = self.hysteresis_width
+        d["lost_motion"] = self.lost_motion
+        return d
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Coulomb (optionally Stribeck) friction torque on one side [N m].
+
+    ``F(w) = (coulomb + (static - coulomb) exp(-(w / stribeck_velocity)^2)) tanh(w / smoothing_velocity)``;
+    ``static = None`` means equal to ``coulomb`` (plain smoothed Coulomb).
+    Viscous friction is the plant's D_M / D_L.
+    """
+
+    coulomb: float = 0.0
+    static: float | None = None
+    stribeck_velocity: float = 0.05
+    smoothing_velocity: float = 0.01
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "coulomb", _finite("friction coulomb", self.coulomb))
+        if self.static is not None:
+            object.__setattr__(self, "static", _finite("friction static", self.static))
+        for name in ("stribeck_velocity", "smoothing_velocity"):
+            object.__setattr__(self, name, _finite(f"friction {name}", getattr(self, name), strict=True))
+
+    @property
+    def static_level(self) -> float:
+        return self.coulomb if self.static is None else self.static
+
+    def as_dict(self) -> dict:
+        return {
+            "coulomb": self.coulomb,
+            "static": self.static_level,
+            "stribeck_velocity": self.stribeck_velocity,
+            "smoothing_velocity": self.smoothing_velocity,
+        }
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Everything the simulated bench is made of.
+
+    Attributes
+    ----------
+    plant : TwoMassParams
+        Inertias, viscous friction, gear ratio; ``plant.K`` is the torsion
+        stiffness unless ``curve`` is given. ``plant.delay`` is ignored: the
+        actuation delay is ``delay_samples``.
+    curve : StiffnessCurve or None
+        Torsion stiffness curve; None means linear with ``plant.K``.
+    gear_damping : float
+        Internal gear damping on d(dtheta)/dt [N m s/rad], part of the measured joint torque.
+    motor_friction, load_friction : Friction
+        Coulomb/Stribeck friction on the motor and the load side.
+    delay_samples : int
+        Samples between computing a command (row k) and applying it.
+    current_bandwidth : float
+        Current-loop bandwidth [Hz] (first-order lag); 0 means an ideal current loop.
+    current_noise : float
+        Standard deviation of the white torque noise the current loop adds, held over each sample [N m].
+    ripple_amplitude, ripple_order, ripple_phase : float
+        Torque ripple ``amplitude * sin(order * theta_M + phase)`` [N m] acting on the motor.
+    counts_m, counts_l : int
+        Encoder counts per revolution, motor and load side; 0 means not quantized.
+        The reading is ``floor((theta + offset) / q) * q`` with ``q = 2 pi / counts``.
+    encoder_offset_m, encoder_offset_l : float
+        Encoder zero offsets [rad].
+    tau_s_noise, tau_s_offset : float
+        Torque-sensor white noise standard deviation and offset [N m].
+    substeps : int
+        RK4 substeps per controller sample.
+    fs : float
+        Controller (and log) sample rate [Hz].
+    seed : int or None
+        Seed of the numpy Generator for every random stream; None draws one (recorded in the truth).
+    load_lock : bool
+        Load side held at theta_L = 0 (stiffness sweep).
+    jitter : float
+        Logging-thread timestamp jitter: each time step deviates by up to ``jitter``
+        (relative, e.g. 0.15) from ``1/fs``; the physics stays on the regular grid.
+    """
+
+    plant: TwoMassParams = PAPER_TABLE1
+    curve: StiffnessCurve | None = None
+    gear_damping: float = 0.0
+    motor_friction: Friction = field(default_factory=Friction)
+    load_friction: Friction = field(default_factory=Friction)
+    delay_samples: int = 0
+    current_bandwidth: float = 0.0
+    current_noise: float = 0.0
+    ripple_amplitude: float = 0.0
+    ripple_order: float = 0.0
+    ripple_phase: float = 0.0
+    counts_m: int = 0
+    counts_l: int = 0
+    encoder_offset_m: float = 0.0
+    encoder_offset_l: float = 0.0
+    tau_s_noise: float = 0.0
+    tau_s_offset: float = 0.0
+    substeps: int = 8
+    fs: float = 10000.0
+    seed: int | None = 0
+    load_lock: bool = False
+    jitter: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.plant, TwoMassParams):
+            raise InputError(f"parameter plant: expected TwoMassParams, got {type(self.plant).__name__}")
+        for name in ("gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise"):
+            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        for name in ("ripple_order", "ripple_phase", "encoder_offset_m", "encoder_offset_l", "tau_s_offset"):
+            object.__setattr__(self, name, _finite(name, getattr(self, name), minimum=None))
+        object.__setattr__(self, "fs", _finite("fs", self.fs, strict=True))
+        for name, lo in (("delay_samples", 0), ("counts_m", 0), ("counts_l", 0), ("substeps", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise InputError(f"parameter {name}: {v!r} must be an integer >= {lo}")
+            object.__setattr__(self, name, int(v))
+        j = _finite("jitter", self.jitter)
+        if j >= 0.5:
+            raise InputError(f"parameter jitter: {j!r} must be < 0.5 (relative deviation of a time step)")
+        object.__setattr__(self, "jitter", j)
+        object.__setattr__(self, "load_lock", bool(self.load_lock))
+        if self.seed is not None:
+            if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+                raise InputError(f"parameter seed: {self.seed!r} must be a non-negative integer or None")
+            object.__setattr__(self, "seed", int(self.seed))
+        if self.current_bandwidth and self.current_bandwidth * 2 * math.pi / (self.fs * self.substeps) > 1.0:
+            raise InputError(
+                f"parameter current_bandwidth: {self.current_bandwidth:g} Hz is too fast for fs*substeps = "
+                f"{self.fs * self.substeps:g} Hz; raise substeps"
+            )
+
+    @property
+    def stiffness(self) -> StiffnessCurve:
+        """The torsion curve in use (``curve`` or linear with ``plant.K``)."""
+        return self.curve if self.curve is not None else StiffnessCurve.linear(self.plant.K)
+
+    def replace(self, **changes) -> "BenchConfig":
+        return replace(self, **changes)
+
+    def truth(self) -> dict:
+        """Everything the simulator uses, as a TOML-ready table."""
+        p = self.plant
+        t = {
+            "J_M": p.J_M,
+            "J_L": p.J_L,
+            "D_M": p.D_M,
+            "D_L": p.D_L,
+            "K": self.stiffness.k0,
+            "R": p.R,
+            "delay_samples": self.delay_samples,
+            "delay": self.delay_samples / self.fs,
+            "delay_zoh": (self.delay_samples + 0.5) / self.fs,
+            "fs": self.fs,
+            "substeps": self.substeps,
+            "integrator": "rk4",
+            "gear_damping": self.gear_damping,
+            "current_bandwidth": self.current_bandwidth,
+            "current_noise": self.current_noise,
+            "ripple_amplitude": self.ripple_amplitude,
+            "ripple_order": self.ripple_order,
+            "ripple_phase": self.ripple_phase,
+            "counts_m": self.counts_m,
+            "counts_l": self.counts_l,
+            "encoder_offset_m": self.encoder_offset_m,
+            "encoder_offset_l": self.encoder_offset_l,
+            "tau_s_noise": self.tau_s_noise,
+            "tau_s_offset": self.tau_s_offset,
+            "load_lock": self.load_lock,
+            "jitter": self.jitter,
+            "stiffness": self.stiffness.as_dict(),
+            "motor_friction": self.motor_friction.as_dict(),
+            "load_friction": self.load_friction.as_dict(),
+        }
+        if self.seed is not None:
+            t["seed"] = self.seed
+        return t
+
+
+def ideal_bench(plant: TwoMassParams = PAPER_TABLE1, fs: float = 10000.0, **changes) -> BenchConfig:
+    """A linear bench with every non-ideal effect off (the model's equations only)."""
+    return BenchConfig(plant=plant, fs=fs, **changes)
+
+
+def paper_bench(fs: float = 10000.0, seed: int | None = 0, **changes) -> BenchConfig:
+    """The paper's motor bench (Table 1, R = 1) with realistic hardware effects.
+
+    One sample of actuation delay, a 1.5 kHz current loop with 2 mN m noise,
+    6th-order cogging ripple of 5 mN m, motor Coulomb friction 10 mN m, load
+    Coulomb 5 mN m, 2^18 / 2^20 counts per revolution, torque sensor noise
+    5 mN m with a 20 mN m offset.
+    """
+    base = dict(
+        plant=PAPER_TABLE1,
+        delay_samples=1,
+        current_bandwidth=1500.0,
+        current_noise=0.002,
+        ripple_amplitude=0.005,
+        ripple_order=6.0,
+        motor_friction=Friction(coulomb=0.01, smoothing_velocity=0.01),
+        load_friction=Friction(coulomb=0.005, smoothing_velocity=0.01),
+        counts_m=2**18,
+        counts_l=2**20,
+        tau_s_noise=0.005,
+        tau_s_offset=0.02,
+        fs=fs,
+        seed=seed,
+    )
+    base.update(changes)
+    return BenchConfig(**base)
+
+
+def catalog_curve(hysteresis: float = 2.0, lost_motion: float = 0.0) -> StiffnessCurve:
+    """A harmonic-drive-like three-segment curve (load side, size-25 class, ratio 100)."""
+    return StiffnessCurve.three_segment(
+        T1=14.0, T2=48.0, K1=3.1e4, K2=5.0e4, K3=5.7e4, hysteresis=hysteresis, hysteresis_width=2e-5,
+        lost_motion=lost_motion,
+    )
+
+
+def cobot_bench(fs: float = 4000.0, seed: int | None = 0, **changes) -> BenchConfig:
+    """A cobot joint (R = 101, harmonic drive with the catalog three-segment curve)."""
+    base = dict(
+        plant=COBOT_PLANT,
+        curve=catalog_curve(),
+        delay_samples=1,
+        current_bandwidth=1000.0,
+        current_noise=0.001,
+        ripple_amplitude=0.002,
+        ripple_order=8.0,
+        motor_friction=Friction(coulomb=0.02, static=0.03, stribeck_velocity=0.5, smoothing_velocity=0.02),
+        load_friction=Friction(),
+        counts_m=2**17,
+        counts_l=2**19,
+        tau_s_noise=0.1,
+        tau_s_offset=0.5,
+        fs=fs,
+        seed=seed,
+    )
+    base.update(changes)
+    return BenchConfig(**base)
+
+
+def _param_vector(cfg: BenchConfig) -> np.ndarray:
+    p = np.zeros(_k.N_PARAMS)
+    pl = cfg.plant
+    c = cfg.stiffness
+    p[_k.P_JM], p[_k.P_JL], p[_k.P_DM], p[_k.P_DL], p[_k.P_R] = pl.J_M, pl.J_L, pl.D_M, pl.D_L, pl.R
+    _fill_curve(p, c)
+    p[_k.P_CGEAR] = cfg.gear_damping
+    for side, fr in (("M", cfg.motor_friction), ("L", cfg.load_friction)):
+        p[getattr(_k, f"P_FC{side}")] = fr.coulomb
+        p[getattr(_k, f"P_FS{side}")] = fr.static_level
+        p[getattr(_k, f"P_VS{side}")] = fr.stribeck_velocity
+        p[getattr(_k, f"P_VC{side}")] = fr.smoothing_velocity
+    p[_k.P_WCUR] = 2 * math.pi * cfg.current_bandwidth
+    p[_k.P_RIPA], p[_k.P_RIPN], p[_k.P_RIPP] = cfg.ripple_amplitude, cfg.ripple_order, cfg.ripple_phase
+    p[_k.P_LOCK] = 1.0 if cfg.load_lock else 0.0
+    p[_k.P_CPRM], p[_k.P_CPRL] = cfg.counts_m, cfg.counts_l
+    p[_k.P_OFFM], p[_k.P_OFFL] = cfg.encoder_offset_m, cfg.encoder_offset_l
+    p[_k.P_TSOFF] = cfg.tau_s_offset
+    return p
+
+
+def _fill_curve(p: np.ndarray, c: StiffnessCurve) -> None:
+    p[_k.P_KIND] = float(_KINDS.index(c.kind))
+    if c.kind == "linear":
+        p[_k.P_C1] = c.K
+    elif c.kind == "cubic":
+        p[_k.P_C1], p[_k.P_C2] = c.k1, c.k3
+    else:
+        p[_k.P_C1], p[_k.P_C2], p[_k.P_C3], p[_k.P_T1], p[_k.P_T2] = c.K1, c.K2, c.K3, c.T1, c.T2
+    p[_k.P_HYST], p[_k.P_HWIDTH], p[_k.P_LOST] = c.hysteresis, c.hysteresis_width, c.lost_motion
+
+
+def curve_torque(curve: StiffnessCurve, dtheta) -> np.ndarray:
+    """Static spring torque of ``curve`` at torsions ``dtheta`` [rad] -> [N m].
+
+    The backbone curve with its lost motion; the hysteresis band (``+-hysteresis/2``
+    around it, depending on the branch) is not included.
+    """
+    p = np.zeros(_k.N_PARAMS)
+    _fill_curve(p, curve)
+    d = np.asarray(dtheta, dtype=float)
+    return _k.curve_torque_array(p, np.ascontiguousarray(d.ravel())).reshape(d.shape)
+
+
+def three_segment_dtheta(curve: StiffnessCurve, torque) -> np.ndarray:
+    """The catalog form: torsion [rad] as a function of torque [N m] (lost motion excluded)."""
+    if curve.kind != "three-segment":
+        raise InputError(f"stiffness curve kind {curve.kind!r}: three_segment_dtheta needs 'three-segment'")
+    T = np.asarray(torque, dtype=float)
+    a = np.abs(T)
+    d = np.where(
+        a <= curve.T1,
+        a / curve.K1,
+        np.where(
+            a <= curve.T2,
+            curve.T1 / curve.K1 + (a - curve.T1) / curve.K2,
+            curve.T1 / curve.K1 + (curve.T2 - curve.T1) / curve.K2 + (a - curve.T2) / curve.K3,
+        ),
+    )
+    return np.sign(T) * d
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Output of :func:`simulate`.
+
+    Attributes
+    ----------
+    frame : pandas.DataFrame
+        The log in canonical signals, SI: ``t`` [s] (with jitter when set),
+        ``tau_m`` (the command computed at each row) [N m], ``tau_s`` (measured)
+        [N m], ``theta_m``, ``theta_l`` (quantized, with offsets) [rad], and
+        ``r``, ``tau_ref``, ``d_l`` [N m] where they were given.
+    truth : dict
+        Every setting the simulator used (TOML-ready), see :meth:`BenchConfig.truth`.
+    states : pandas.DataFrame
+        True plant states at the sample instants: ``theta_m``, ``omega_m``,
+        ``theta_l``, ``omega_l``, ``tau_s`` (transmitted torque, no sensor
+        effects), ``tau_act`` (current-loop output torque), ``h`` (hysteresis branch).
+    """
+
+    frame: pd.DataFrame
+    truth: dict
+    states: pd.DataFrame
+
+
+def _per_sample(name: str, values, n: int) -> np.ndarray | None:
+    if values is None:
+        return None
+    a = np.asarray(values, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise InputError(f"parameter {name}: expected {n} samples (one per row), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        i = int(np.argmax(~np.isfinite(a)))
+        raise InputError(f"parameter {name}: sample {i} is {a[i]!r}, expected a finite number")
+    return np.ascontiguousarray(a)
+
+
+def _controller_arrays(controller: DiscreteLTI | None, fs: float):
+    if controller is None:
+        return np.zeros((0, 0)), np.zeros((0, 6)), np.zeros(0), np.zeros(6), ()
+    if not isinstance(controller, DiscreteLTI):
+        raise InputError(f"parameter controller: expected a DiscreteLTI, got {type(controller).__name__}")
+    if not math.isclose(controller.sample_time * fs, 1.0, rel_tol=1e-9):
+        raise InputError(
+            f"parameter controller: sample_time {controller.sample_time:g} s does not match the bench's 1/fs = {1 / fs:g} s"
+        )
+    nc = controller.n_states
+    B = np.zeros((nc, 6))
+    D = np.zeros(6)
+    for j, name in enumerate(controller.inputs):
+        col = CONTROLLER_INPUTS.index(name)
+        B[:, col] += controller.B[:, j]
+        D[col] += controller.D[0, j]
+    return (
+        np.ascontiguousarray(controller.A),
+        B,
+        np.ascontiguousarray(controller.C[0]),
+        D,
+        controller.inputs,
+    )
+
+
+def _streams(seed: int, n: int, cfg: BenchConfig):
+    """Independent random streams (current noise, sensor noise, jitter) from one seed."""
+    gens = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)]
+    i_noise = gens[0].standard_normal(n) * cfg.current_noise if cfg.current_noise else np.zeros(n)
+    s_noise = gens[1].standard_normal(n) * cfg.tau_s_noise if cfg.tau_s_noise else np.zeros(n)
+    # +-jitter/2 on each stamp keeps every step within +-jitter of 1/fs
+    stamp = gens[2].uniform(-0.5, 0.5, n) * cfg.jitter / cfg.fs if cfg.jitter else np.zeros(n)
+    return i_noise, s_noise, stamp
+
+
+def simulate(
+    config: BenchConfig,
+    n_samples: int,
+    controller: DiscreteLTI | None = None,
+    tau_ff=None,
+    r=None,
+    tau_ref=None,
+    theta_ref=None,
+    d_l=None,
+) -> SimResult:
+    """Run the bench for ``n_samples`` controller samples.
+
+    Parameters
+    ----------
+    config : BenchConfig
+        The bench.
+    n_samples : int
+        Rows of the log.
+    controller : DiscreteLTI, optional
+        Closed loop: at each row the controller reads its ``inputs`` (tau_ref,
+        measured tau_s, quantized theta_m and theta_l, r, theta_ref) and its
+        output plus ``tau_ff`` is the command. None: open loop, the command is ``tau_ff``.
+    tau_ff : array (n_samples,), optional
+        Feedforward / open-loop motor torque command per row [N m].
+    r : array, optional
+        Injected excitation [N m], a controller input and logged as ``r``.
+    tau_ref : array, optional
+        Joint torque reference [N m], a controller input and logged.
+    theta_ref : array, optional
+        Motor position reference [rad], a controller input (not logged).
+    d_l : array, optional
+        Load disturbance torque per row [N m] (held over the sample), logged.
+
+    Returns
+    -------
+    SimResult
+        The log frame, the truth table and the true states.
+    """
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
+        raise InputError(f"parameter n_samples: {n_samples!r} must be a positive integer")
+    n = int(n_samples)
+    cfg = config
+    signals = {
+        name: _per_sample(name, v, n)
+        for name, v in (("tau_ff", tau_ff), ("r", r), ("tau_ref", tau_ref), ("theta_ref", theta_ref), ("d_l", d_l))
+    }
+    Ac, Bc, Cc, Dc, inputs = _controller_arrays(controller, cfg.fs)
+    for name in inputs:
+        if name in ("r", "tau_ref") and signals[name] is None:
+            raise InputError(f"parameter {name}: the controller reads {name!r}; give it to simulate()")
+    zeros = np.zeros(n)
+    ext = np.zeros((n, 6))
+    for j, name in enumerate(CONTROLLER_INPUTS):
+        if name in signals and signals[name] is not None:
+            ext[:, j] = signals[name]
+    seed = cfg.seed if cfg.seed is not None else int(np.random.SeedSequence().entropy % (2**63))
+    i_noise, s_noise, stamp = _streams(seed, n, cfg)
+    out = np.empty((n, 4))
+    states = np.empty((n, 7))
+    _k.run_kernel(
+        _param_vector(cfg),
+        n,
+        cfg.substeps,
+        cfg.fs,
+        cfg.delay_samples,
+        signals["tau_ff"] if signals["tau_ff"] is not None else zeros,
+        ext,
+        signals["d_l"] if signals["d_l"] is not None else zeros,
+        i_noise,
+        s_noise,
+        Ac,
+        Bc,
+        Cc,
+        Dc,
+        out,
+        states,
+    )
+    t = np.arange(n) / cfg.fs + stamp
+    frame = {"t": t, "tau_m": out[:, 0], "tau_s": out[:, 1], "theta_m": out[:, 2], "theta_l": out[:, 3]}
+    for name in ("tau_ref", "d_l", "r"):
+        if signals[name] is not None:
+            frame[name] = signals[name]
+    truth = cfg.truth()
+    truth["seed"] = seed
+    st = pd.DataFrame(states, columns=["theta_m", "omega_m", "theta_l", "omega_l", "tau_s", "tau_act", "h"])
+    return SimResult(frame=pd.DataFrame(frame), truth=truth, states=st)
+
+
+# ---------------------------------------------------------------- controllers
+
+
+def position_hold_gains(plant: TwoMassParams, bandwidth_hz: float = 5.0, damping: float = 0.7) -> dict:
+    """PD gains placing the rigid-body position loop on theta_M at ``bandwidth_hz``.
+
+    Total inertia at the motor ``J = J_M + J_L / R^2``: ``kp = J w^2`` [N m/rad],
+    ``kd = 2 damping J w`` [N m s/rad], derivative filter ``tau_d = 1 / (20 w)`` [s].
+    """
+    bw = _finite("bandwidth_hz", bandwidth_hz, strict=True)
+    z = _finite("damping", damping, strict=True)
+    J = plant.J_M + plant.J_L / plant.R**2
+    w = 2 * math.pi * bw
+    return {"kp": J * w * w, "ki": 0.0, "kd": 2 * z * J * w, "tau_d": 1.0 / (20 * w)}
+
+
+def position_hold_controller(
+    kp: float, kd: float, fs: float, ki: float = 0.0, tau_d: float = 1e-3, discretization: str = "tustin"
+) -> DiscreteLTI:
+    """The closed-loop identification controller: PID on theta_M plus the injected ``r``.
+
+    ``T_M = C(s) (theta_ref - theta_M) + r`` with
+    ``C(s) = kp + ki / s + kd s / (tau_d s + 1)``, discretized at ``1/fs``
+    (``"tustin"`` or ``"backward-euler"``). Inputs ``("theta_ref", "theta_m", "r")``.
+    """
+    kp = _finite("kp", kp)
+    kd = _finite("kd", kd)
+    ki = _finite("ki", ki)
+    tau_d = _finite("tau_d", tau_d, strict=True)
+    fs = _finite("fs", fs, strict=True)
+    # continuous realization from e: integrator xi (if ki), derivative-filter state xf
+    A = [[-1.0 / tau_d]]
+    B = [[1.0 / tau_d]]
+    C = [[-kd / tau_d]]
+    D = kp + kd / tau_d
+    if ki:
+        A = [[0.0, 0.0], [0.0, -1.0 / tau_d]]
+        B = [[1.0], [1.0 / tau_d]]
+        C = [[ki, -kd / tau_d]]
+    A, B, C = np.array(A), np.array(B), np.array(C)
+    Ad, Bd, Cd, Dd = _discretize(A, B, C, np.array([[D]]), 1.0 / fs, discretization)
+    return DiscreteLTI(
+        A=Ad,
+        B=np.hstack([Bd, -Bd, np.zeros_like(Bd)]),
+        C=Cd,
+        D=np.hstack([Dd, -Dd, np.ones_like(Dd)]),
+        inputs=("theta_ref", "theta_m", "r"),
+        sample_time=1.0 / fs,
+    )
+
+
+def _discretize(A, B, C, D, T, method):
+    n = A.shape[0]
+    eye = np.eye(n)
+    if method == "tustin":
+        M = np.linalg.inv(eye - A * T / 2)
+        Ad = M @ (eye + A * T / 2)
+        Bd = M @ B * T
+        Cd = C @ M
+        Dd = D + C @ M @ B * (T / 2)
+        return Ad, Bd, Cd, Dd
+    if method == "backward-euler":
+        M = np.linalg.inv(eye - A * T)
+        return M, M @ B * T, C @ M, D + C @ M @ B * T
+    raise InputError(f"discretization {method!r}: expected 'tustin' or 'backward-euler'")
+
+
+# ---------------------------------------------------------------- scenarios
+
+
+@dataclass(frozen=True)
+class SimLog:
+    """A simulated experiment ready to write: the log frame and its sidecar tables.
+
+    Attributes
+    ----------
+    frame : pandas.DataFrame
+        Canonical signals in SI (see :class:`SimResult`).
+    meta : dict
+        Sidecar tables: ``experiment``, ``signals``, ``excitation`` (multisine
+        runs), ``controller`` (closed loop), ``truth``.
+    result : SimResult
+        The underlying simulation (true states included).
+    """
+
+    frame: pd.DataFrame
+    meta: dict
+    result: SimResult
+
+
+def sidecar(result: SimResult, scenario: str, excitation: dict | None = None, controller: dict | None = None) -> dict:
+    """Sidecar tables for a simulated log (DESIGN 4.1 and the ``[excitation]`` contract)."""
+    frame = result.frame
+    truth = result.truth
+    fs = float(truth["fs"])
+    meta = {
+        "experiment": {
+            "scenario": scenario,
+            "synthetic": True,
+            "R": float(truth["R"]),
+            "fs": fs,
+            "duration": len(frame) / fs,
+            "samples": len(frame),
+            "seed": int(truth["seed"]),
+        },
+        "signals": {name: name for name in frame.columns},
+    }
+    if excitation is not None:
+        meta["excitation"] = excitation
+    if controller is not None:
+        meta["controller"] = controller
+    meta["truth"] = truth
+    return meta
+
+
+def _realization_phases(ms, realizations: int, seed: int) -> list[np.ndarray]:
+    """Phases per realization: the design's for the first, then fresh random ones."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6D73]))
+    phases = [np.asarray(ms.phases, dtype=float)]
+    for _ in range(1, realizations):
+        phases.append(rng.uniform(0.0, 2 * math.pi, len(ms.lines)))
+    return phases
+
+
+def multisine_run(
+    config: BenchConfig,
+    multisine,
+    periods: int = 4,
+    transient_periods: int = 1,
+    realizations: int = 2,
+    controller: DiscreteLTI | None = None,
+    controller_table: dict | None = None,
+    theta_ref=None,
+    scenario: str | None = None,
+) -> SimLog:
+    """A multisine identification experiment, open or closed loop.
+
+    Each realization (new random phases, the first keeps the design's) runs
+    ``periods`` periods back to back, the first ``transient_periods`` of which
+    are transient; the realizations follow each other without a pause.
+    Open loop (``controller=None``) the multisine is the command ``tau_m``;
+    closed loop it is injected as ``r`` (the controller must read ``r``) and
+    the log carries both ``r`` and the total command ``tau_m``.
+
+    Parameters
+    ----------
+    config : BenchConfig
+    multisine : sysid.excitation.Multisine
+        One period's design (``fs`` must equal ``config.fs``).
+    periods, transient_periods, realizations : int
+    controller : DiscreteLTI, optional
+    controller_table : dict, optional
+        The sidecar ``[controller]`` table for a closed-loop run.
+    theta_ref : array, optional
+        Position reference for the controller [rad].
+    scenario : str, optional
+        Name recorded in ``[experiment] scenario`` (default ``multisine`` or ``position-hold``).
+    """
+    ms = multisine
+    for name, v, lo in (("periods", periods, 1), ("transient_periods", transient_periods, 0), ("realizations", realizations, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise InputError(f"parameter {name}: {v!r} must be an integer >= {lo}")
+    if transient_periods >= periods:
+        raise InputError(f"parameter transient_periods: {transient_periods} must be < periods = {periods}")
+    if not math.isclose(float(ms.fs), config.fs, rel_tol=1e-12):
+        raise InputError(f"excitation fs: {ms.fs:g} Hz differs from the bench's fs = {config.fs:g} Hz")
+    seed = config.seed if config.seed is not None else int(np.random.SeedSequence().entropy % (2**63))
+    config = config.replace(seed=seed)
+    N = int(ms.samples_per_period)
+    phases = _realization_phases(ms, realizations, seed)
+    pieces = [ms.with_phases(ph).signal(periods=periods) for ph in phases]
+    u = np.concatenate(pieces)
+    n = len(u)
+    if controller is None:
+        res = simulate(config, n, tau_ff=u)
+        signal = "tau_m"
+    else:
+        res = simulate(config, n, controller=controller, r=u, theta_ref=theta_ref)
+        signal = "r"
+    table = dict(ms.to_table())
+    table.update(
+        {
+            "kind": "multisine",
+            "signal": signal,
+            "fs": float(ms.fs),
+            "samples_per_period": N,
+            "periods": int(periods),
+            "transient_periods": int(transient_periods),
+            "realizations": int(realizations),
+            "phases": [list(map(float, ph)) for ph in phases],
+            "start_samples": [i * periods * N for i in range(realizations)],
+        }
+    )
+    name = scenario or ("multisine" if controller is None else "position-hold")
+    meta = sidecar(res, name, excitation=table, controller=controller_table)
+    return SimLog(frame=res.frame, meta=meta, result=res)
+
+
+def stiffness_sweep(
+    config: BenchConfig, amplitude: float, cycles: int = 3, period: float = 10.0, ramp: float = 0.0
+) -> SimLog:
+    """Load side held, slow triangular motor-torque sweep with loading and unloading branches.
+
+    The command goes 0 -> +amplitude -> -amplitude -> 0 in each of ``cycles``
+    cycles of ``period`` seconds [N m, s]. ``ramp`` > 0 rounds the corners
+    over that many seconds (less ringing of the locked motor side).
+    """
+    amplitude = _finite("amplitude", amplitude, strict=True)
+    period = _finite("period", period, strict=True)
+    if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)) or cycles < 1:
+        raise InputError(f"parameter cycles: {cycles!r} must be an integer >= 1")
+    cfg = config.replace(load_lock=True)
+    n = int(round(cycles * period * cfg.fs))
+    t = np.arange(n) / cfg.fs
+    phase = (t / period) % 1.0
+    tri = np.where(phase < 0.25, 4 * phase, np.where(phase < 0.75, 2 - 4 * phase, 4 * phase - 4))
+    u = amplitude * tri
+    if ramp > 0:
+        w = max(1, int(round(ramp * cfg.fs)))
+        kernel = np.ones(w) / w
+        u = np.convolve(np.concatenate([np.zeros(w), u]), kernel, mode="full")[w : w + n]
+    res = simulate(cfg, n, tau_ff=u)
+    meta = sidecar(res, "stiffness")
+    meta["experiment"].update({"sweep": "triangular", "amplitude": amplitude, "cycles": int(cycles), "period": period})
+    return SimLog(frame=res.frame, meta=meta, result=res)
+
+
+# ---------------------------------------------------------------- vendor-style logs
+
+
+def vendor_frame(
+    frame: pd.DataFrame,
+    angle_unit: str = "counts",
+    n_extra: int = 95,
+    seed: int = 0,
+) -> tuple[pd.DataFrame, dict]:
+    """Rewrite a canonical log the way a robot vendor's logger writes it.
+
+    An unnamed leading index column, time in ms (``timestamp``), angles in raw
+    24-bit multi-turn counts (``q[0]`` motor, ``q[1]`` load, integers) or in
+    degrees (``angle_unit="deg"``), torques in mN m (``tau_cmd[0]``,
+    ``tau_J[0]``, ...), and ``n_extra`` irrelevant columns. Returns the frame
+    and the ``[signals]`` table that maps it back (``COLUMN:UNIT``).
+    """
+    if angle_unit not in ("counts", "deg"):
+        raise InputError(f"angle unit {angle_unit!r}: expected 'counts' or 'deg'")
+    n = len(frame)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x76656E]))
+    cols: dict[str, np.ndarray] = {"": np.arange(n)}
+    cols["timestamp"] = frame["t"].to_numpy() * 1e3
+    signals = {"t": "timestamp:ms"}
+    torque_names = {"tau_m": "tau_cmd[0]", "tau_s": "tau_J[0]", "tau_ref": "tau_J_d[0]", "d_l": "tau_ext[0]", "r": "tau_exc[0]"}
+    for i, sig in enumerate(("theta_m", "theta_l")):
+        name = f"q[{i}]"
+        v = frame[sig].to_numpy()
+        if angle_unit == "counts":
+            cols[name] = np.floor(v / (2 * math.pi) * VENDOR_COUNTS + 0.5).astype(np.int64)
+            signals[sig] = f"{name}:counts:{VENDOR_COUNTS}"
+        else:
+            cols[name] = np.degrees(v)
+            signals[sig] = f"{name}:deg"
+    for sig, name in torque_names.items():
+        if sig in frame.columns:
+            cols[name] = frame[sig].to_numpy() * 1e3
+            signals[sig] = f"{name}:mNm"
+    k = 0
+    extra_kinds = ("dq", "temp", "status", "i_q", "q_other")
+    while k < n_extra:
+        kind = extra_kinds[k % len(extra_kinds)]
+        j = k // len(extra_kinds)
+        if kind == "dq":
+            cols[f"dq[{j}]"] = np.round(rng.normal(0, 1e-3, n), 6)
+        elif kind == "temp":
+            cols[f"temp[{j}]"] = np.round(35.0 + j + np.linspace(0, 0.5, n), 2)
+        elif kind == "status":
+            cols[f"status[{j}]"] = np.full(n, 0x10 + j, dtype=np.int64)
+        elif kind == "i_q":
+            cols[f"i_q[{j}]"] = np.round(rng.normal(0, 0.01, n), 5)
+        else:
+            cols[f"q[{j + 2}]"] = np.full(n, int(rng.integers(0, VENDOR_COUNTS * 4)), dtype=np.int64)
+        k += 1
+    return pd.DataFrame(cols), signals
