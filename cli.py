@@ -232,9 +232,516 @@ def excite_cmd(
 
 
 # ---------------------------------------------------------------- simulate (foundation, evaluation)
+# `sysid simulate SCENARIO`: one sub-command per scenario. A new scenario is one
+# `@simulate_app.command(NAME)` function that takes `BenchOpts`-style options, builds its
+# `sysid.simulator.SimLog` through the library and hands it to `_write_simlog`.
+simulate_app = typer.Typer(
+    no_args_is_help=True,
+    help="Bench simulator: write a log and its sidecar (with a [truth] table) like a real bench would.",
+)
+app.add_typer(simulate_app, name="simulate")
+
+SimOut = Annotated[Path, typer.Option("--out", "-o", help="Log file: .csv, .csv.gz or .parquet; sidecar LOG.toml next to it.")]
+PlantOpt = Annotated[str, typer.Option("--plant", help="paper (Table 1, R = 1) | cobot (R = 101, harmonic drive).")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", metavar="NAME=VALUE", help="Override a plant or bench setting (repeatable), e.g. K=80, delay_samples=2, motor_coulomb=0.02, hysteresis=1.5.")]
+CurveOpt = Annotated[Optional[str], typer.Option("--curve", help="Stiffness curve: linear | cubic | three-segment (default: the plant's).")]
+FsOpt = Annotated[Optional[str], typer.Option("--fs", metavar="HZ", help="Sample rate [Hz] (default: paper 10000, cobot 4000).")]
+SeedOpt = Annotated[str, typer.Option("--seed", metavar="INT", help="Seed of every random stream (bit-reproducible output).")]
+DelayOpt = Annotated[Optional[str], typer.Option("--delay-samples", metavar="N", help="Actuation delay [samples] (default 1).")]
+TsNoiseOpt = Annotated[Optional[str], typer.Option("--tau-s-noise", metavar="NM", help="Torque-sensor noise std [N m].")]
+CurNoiseOpt = Annotated[Optional[str], typer.Option("--current-noise", metavar="NM", help="Current-loop torque noise std [N m].")]
+JitterOpt = Annotated[str, typer.Option("--jitter", metavar="REL", help="Timestamp jitter: max relative deviation of a time step (e.g. 0.15).")]
+IdealOpt = Annotated[bool, typer.Option("--ideal", help="Every non-ideal effect off: the model's equations only.")]
+ColumnsOpt = Annotated[str, typer.Option("--columns", help="canonical (SI, canonical names) | vendor (q[0] counts, ms, mNm, 100 columns).")]
+AngleUnitOpt = Annotated[str, typer.Option("--angle-unit", help="vendor columns: counts (24-bit multi-turn) | deg.")]
+NoSignalsOpt = Annotated[bool, typer.Option("--no-signals-table", help="vendor columns: leave [signals] out of the sidecar (read with --map).")]
+ExcFileOpt = Annotated[Optional[Path], typer.Option("--excitation", help="Multisine from `sysid excite` (CSV with sidecar) instead of the built-in design.")]
+PeriodsOpt = Annotated[str, typer.Option("--periods", metavar="N", help="Periods per realization, transient ones included.")]
+TransientOpt = Annotated[str, typer.Option("--transient-periods", metavar="N", help="Transient periods at the start of each realization.")]
+RealOpt = Annotated[str, typer.Option("--realizations", metavar="N", help="Realizations (new random phases each).")]
+MsSamplesOpt = Annotated[str, typer.Option("--samples", metavar="N", help="Built-in multisine: period [samples].")]
+FminOpt = Annotated[str, typer.Option("--fmin", metavar="HZ", help="Built-in multisine: lowest line [Hz].")]
+FmaxOpt = Annotated[str, typer.Option("--fmax", metavar="HZ", help="Built-in multisine: highest line [Hz].")]
+GridOpt = Annotated[str, typer.Option("--grid", help="Built-in multisine: full | odd | random-odd.")]
+RmsOpt = Annotated[str, typer.Option("--rms", metavar="NM", help="Built-in multisine: rms [N m].")]
+
+
+def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_):
+    """BenchConfig from the common simulate options (parsing only; the library validates)."""
+    from sysid import simulator as sim
+
+    if plant not in sim.PLANTS:
+        raise InputError(f"--plant {plant!r}: expected one of {', '.join(sim.PLANTS)}")
+    seed_v = _flag_number("--seed", seed, int)
+    fs_v = _flag_number("--fs", fs, float, " [Hz]")
+    base = sim.paper_bench(seed=seed_v) if plant == "paper" else sim.cobot_bench(seed=seed_v)
+    if fs_v is not None:
+        base = base.replace(fs=fs_v)
+    if ideal_:
+        base = sim.ideal(base)
+    values = {}
+    for entry in set_ or []:
+        name, eq, text = str(entry).partition("=")
+        if not eq or not name.strip():
+            raise InputError(f"--set {entry!r}: expected NAME=VALUE")
+        values[name.strip()] = _flag_number(f"--set {name.strip()}", text.strip(), float)
+    for flag, key, text, kind in (
+        ("--delay-samples", "delay_samples", delay, int),
+        ("--tau-s-noise", "tau_s_noise", ts_noise, float),
+        ("--current-noise", "current_noise", cur_noise, float),
+        ("--jitter", "jitter", jitter, float),
+    ):
+        v = _flag_number(flag, text, kind)
+        if v is not None:
+            values[key] = v
+    return sim.with_overrides(base, values, curve_kind=curve)
+
+
+def _check_sim_out(out: Path) -> None:
+    if out.is_dir():
+        raise InputError(f"--out {out}: is a folder, expected a log file name")
+    if not out.name.endswith((".csv", ".csv.gz", ".parquet")):
+        raise InputError(f"--out {out}: expected a file name ending in .csv, .csv.gz or .parquet")
+
+
+def _write_simlog(simlog, out: Path, columns: str = "canonical", angle_unit: str = "counts",
+                  signals_table: bool = True, inputs=(), json_: bool = False, quiet: bool = False) -> None:
+    """Write a simulated log and its sidecar atomically, then report (shared by all scenarios)."""
+    from sysid.fileio import atomic_path, provenance, write_csv, write_toml
+    from sysid.logs import sidecar_path
+    from sysid.simulator import vendor_frame
+
+    if columns not in ("canonical", "vendor"):
+        raise InputError(f"--columns {columns!r}: expected canonical or vendor")
+    meta = dict(simlog.meta)
+    frame = simlog.frame
+    if columns == "vendor":
+        frame, signals = vendor_frame(frame, angle_unit=angle_unit, seed=int(meta["experiment"]["seed"]))
+        meta["experiment"] = {**meta["experiment"], "columns": "vendor"}
+        meta["signals"] = signals
+    if columns == "vendor" and not signals_table:
+        meta.pop("signals")
+    ordered = {k: meta[k] for k in ("experiment", "signals", "excitation", "controller", "truth") if k in meta}
+    ordered.update({k: v for k, v in meta.items() if k not in ordered})
+    ordered["provenance"] = provenance(inputs)
+    if out.name.endswith(".parquet"):
+        with atomic_path(out) as tmp:
+            frame.to_parquet(tmp, index=False)
+    else:
+        write_csv(out, frame)
+    side = sidecar_path(out)
+    write_toml(side, ordered)
+    exp = ordered["experiment"]
+    summary = {"log": str(out), "sidecar": str(side), "scenario": exp["scenario"], "samples": len(frame),
+               "fs": exp["fs"], "duration": exp["duration"], "columns": list(map(str, frame.columns))[:12]}
+    if json_:
+        emit_json(summary)
+    else:
+        say(f"wrote {out} ({len(frame)} samples, {exp['duration']:.6g} s at {exp['fs']:g} Hz, "
+            f"scenario {exp['scenario']}) and {side}", quiet)
+
+
+def _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms):
+    from sysid.excitation import design_multisine, read_excitation_csv
+
+    if excitation is not None:
+        return read_excitation_csv(excitation), [excitation]
+    ms = design_multisine(
+        cfg.fs, _flag_number("--samples", samples, int), _flag_number("--fmin", fmin, float, " [Hz]"),
+        _flag_number("--fmax", fmax, float, " [Hz]"), grid=grid, rms=_flag_number("--rms", rms, float, " [N m]"),
+        seed=cfg.seed,
+    )
+    return ms, []
+
+
+@simulate_app.command("multisine")
+def simulate_multisine_cmd(
+    out: SimOut,
+    excitation: ExcFileOpt = None,
+    periods: PeriodsOpt = "4",
+    transient_periods: TransientOpt = "1",
+    realizations: RealOpt = "2",
+    samples: MsSamplesOpt = "20000",
+    fmin: FminOpt = "1",
+    fmax: FmaxOpt = "500",
+    grid: GridOpt = "random-odd",
+    rms: RmsOpt = "0.2",
+    plant: PlantOpt = "paper",
+    set_: SetOpt = None,
+    curve: CurveOpt = None,
+    fs: FsOpt = None,
+    seed: SeedOpt = "0",
+    delay_samples: DelayOpt = None,
+    tau_s_noise: TsNoiseOpt = None,
+    current_noise: CurNoiseOpt = None,
+    jitter: JitterOpt = "0",
+    ideal_: IdealOpt = False,
+    columns: ColumnsOpt = "canonical",
+    angle_unit: AngleUnitOpt = "counts",
+    no_signals_table: NoSignalsOpt = False,
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Open-loop multisine torque excitation (identification log)."""
+    from sysid.simulator import multisine_run
+
+    _check_sim_out(out)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
+    check_outputs_differ(inputs, [out])
+    simlog = multisine_run(
+        cfg, ms, periods=_flag_number("--periods", periods, int),
+        transient_periods=_flag_number("--transient-periods", transient_periods, int),
+        realizations=_flag_number("--realizations", realizations, int),
+    )
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet)
+
+
+@simulate_app.command("position-hold")
+def simulate_position_hold_cmd(
+    out: SimOut,
+    bandwidth: Annotated[str, typer.Option("--bandwidth", metavar="HZ", help="Position-loop bandwidth [Hz] (sets kp, kd).")] = "5",
+    kp: Annotated[Optional[str], typer.Option("--kp", metavar="NM/RAD", help="Proportional gain (overrides --bandwidth).")] = None,
+    kd: Annotated[Optional[str], typer.Option("--kd", metavar="NMS/RAD", help="Derivative gain (overrides --bandwidth).")] = None,
+    ki: Annotated[str, typer.Option("--ki", metavar="NM/RAD/S", help="Integral gain (0: PD).")] = "0",
+    tau_d: Annotated[Optional[str], typer.Option("--tau-d", metavar="S", help="Derivative filter time constant [s].")] = None,
+    excitation: ExcFileOpt = None,
+    periods: PeriodsOpt = "4",
+    transient_periods: TransientOpt = "1",
+    realizations: RealOpt = "2",
+    samples: MsSamplesOpt = "20000",
+    fmin: FminOpt = "1",
+    fmax: FmaxOpt = "500",
+    grid: GridOpt = "random-odd",
+    rms: RmsOpt = "0.2",
+    plant: PlantOpt = "paper",
+    set_: SetOpt = None,
+    curve: CurveOpt = None,
+    fs: FsOpt = None,
+    seed: SeedOpt = "0",
+    delay_samples: DelayOpt = None,
+    tau_s_noise: TsNoiseOpt = None,
+    current_noise: CurNoiseOpt = None,
+    jitter: JitterOpt = "0",
+    ideal_: IdealOpt = False,
+    columns: ColumnsOpt = "canonical",
+    angle_unit: AngleUnitOpt = "counts",
+    no_signals_table: NoSignalsOpt = False,
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Closed-loop identification: a PD/PID loop on theta_M holds the joint, the multisine is added as r."""
+    from sysid.simulator import multisine_run, position_hold_gains, position_hold_table
+
+    _check_sim_out(out)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
+    check_outputs_differ(inputs, [out])
+    gains = position_hold_gains(cfg.plant, _flag_number("--bandwidth", bandwidth, float, " [Hz]"))
+    for flag, key, text in (("--kp", "kp", kp), ("--kd", "kd", kd), ("--ki", "ki", ki), ("--tau-d", "tau_d", tau_d)):
+        v = _flag_number(flag, text, float)
+        if v is not None:
+            gains[key] = v
+    ctrl, table = position_hold_table(cfg, **gains)
+    simlog = multisine_run(
+        cfg, ms, periods=_flag_number("--periods", periods, int),
+        transient_periods=_flag_number("--transient-periods", transient_periods, int),
+        realizations=_flag_number("--realizations", realizations, int), controller=ctrl, controller_table=table,
+    )
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet)
+
+
+@simulate_app.command("stiffness")
+def simulate_stiffness_cmd(
+    out: SimOut,
+    amplitude: Annotated[Optional[str], typer.Option("--amplitude", metavar="NM", help="Peak motor torque [N m] (default: reaches about 1.5 T2 or 0.05 rad).")] = None,
+    cycles: Annotated[str, typer.Option("--cycles", metavar="N", help="Triangular sweep cycles.")] = "3",
+    period: Annotated[str, typer.Option("--period", metavar="S", help="Duration of one cycle [s].")] = "10",
+    ramp: Annotated[str, typer.Option("--ramp", metavar="S", help="Corner rounding of the sweep [s].")] = "0.2",
+    plant: PlantOpt = "cobot",
+    set_: SetOpt = None,
+    curve: CurveOpt = None,
+    fs: FsOpt = None,
+    seed: SeedOpt = "0",
+    delay_samples: DelayOpt = None,
+    tau_s_noise: TsNoiseOpt = None,
+    current_noise: CurNoiseOpt = None,
+    jitter: JitterOpt = "0",
+    ideal_: IdealOpt = False,
+    columns: ColumnsOpt = "canonical",
+    angle_unit: AngleUnitOpt = "counts",
+    no_signals_table: NoSignalsOpt = False,
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Load side held, slow triangular motor-torque sweep (loading and unloading branches)."""
+    from sysid.simulator import default_sweep_amplitude, stiffness_sweep
+
+    _check_sim_out(out)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    amp = _flag_number("--amplitude", amplitude, float, " [N m]")
+    simlog = stiffness_sweep(
+        cfg, amp if amp is not None else default_sweep_amplitude(cfg), cycles=_flag_number("--cycles", cycles, int),
+        period=_flag_number("--period", period, float, " [s]"), ramp=_flag_number("--ramp", ramp, float, " [s]"),
+    )
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet)
+
+
 # ---------------------------------------------------------------- frf (identification)
 # ---------------------------------------------------------------- fit (identification)
+_FRF_CSV_FIRST = ("f", "f_hz", "freq", "freq_hz", "frequency", "frequency_hz")
+
+
+def _is_frf_csv(path: Path) -> bool:
+    """An FRF CSV (``sysid frf`` output) rather than a log: decided by its header."""
+    name = path.name.lower()
+    if not name.endswith((".csv", ".csv.gz")) or not path.is_file():
+        return False
+    try:
+        from sysid import frfio
+
+        if hasattr(frfio, "is_frf_csv"):
+            return bool(frfio.is_frf_csv(path))
+    except ImportError:
+        pass
+    import gzip
+
+    opener = gzip.open if name.endswith(".gz") else open
+    try:
+        with opener(path, "rt", encoding="utf-8", errors="replace") as fh:
+            header = fh.readline()
+            while header.startswith("#"):
+                header = fh.readline()
+    except OSError:
+        return False
+    cols = [c.strip().strip('"').lower() for c in header.split(",")]
+    return bool(cols) and cols[0] in _FRF_CSV_FIRST and any(c.endswith(("_re", "_real", ".re")) for c in cols)
+
+
+def _fit_text(res, interval) -> str:
+    """Human-readable table of a :class:`sysid.fit.FitResult`."""
+    from sysid.fit import FIT_NAMES
+
+    units = {"J_M": "kg m^2", "J_L": "kg m^2", "D_M": "N m s/rad", "D_L": "N m s/rad", "K": "N m/rad", "delay": "s"}
+    values = res.params.as_dict()
+    lines = [f"two-mass fit, R = {res.params.R:g}, {len(res.frf.f)} lines {res.frf.f[0]:.4g}-{res.frf.f[-1]:.4g} Hz, "
+             f"outputs {', '.join(res.frf.outputs)}, {res.method.upper()} (dof {res.dof if res.dof is not None else 'exact'})",
+             f"  {'name':<6} {'value':>12} {'stddev':>11} {'rel %':>7}   {'95 % interval':<27} unit"]
+    for n in FIT_NAMES:
+        v, sd = values[n], res.stddev[n]
+        if n in res.fixed:
+            lines.append(f"  {n:<6} {v:>12.6g} {'fixed':>11} {'':>7}   {'':<27} {units[n]}")
+            continue
+        rel = 100 * sd / abs(v) if v else float("inf")
+        lo, hi = interval[n]
+        lines.append(f"  {n:<6} {v:>12.6g} {sd:>11.3g} {rel:>7.3g}   [{lo:.6g}, {hi:.6g}]".ljust(60) + f" {units[n]}")
+    lines.append(f"  cost {res.cost:.6g}, expected {res.expected_cost:.6g} +- {res.cost_std:.3g}: "
+                 f"normalized cost {res.normalized_cost:.4g} (about 1 when the model is adequate)")
+    lines.append("  fit " + ", ".join(f"{k} {v:.2f} %" for k, v in res.fit_percent.items())
+                 + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
+    lines.extend(f"warning: {w}" for w in res.warnings)
+    return "\n".join(lines)
+
+
+@app.command("fit")
+def fit_cmd(
+    inputs: Annotated[list[Path], typer.Argument(help="Multisine logs (several combine into one FRF) or one FRF CSV.")],
+    gear_ratio: GearOpt = None,
+    no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
+    fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
+                                                     help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o",
+                                                help="Parameter file (default: FIRST_INPUT.params.toml here).")] = None,
+    json_: JsonOpt = False,
+    map_: MapOpt = None,
+    meta: MetaOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (DESIGN 4.2)."""
+    from sysid.fileio import provenance
+    from sysid.fit import fit_two_mass, parse_fix
+    from sysid.params import write_params
+
+    fixed = parse_fix(fix)
+    if no_delay and "delay" in fixed and fixed["delay"] != 0:
+        raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
+    kinds = [_is_frf_csv(p) for p in inputs]
+    if any(kinds) and not all(kinds):
+        raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
+    out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
+    check_outputs_differ(inputs, [out])
+    used = list(inputs)
+    if all(kinds):
+        from sysid.frfio import read_frf_csv
+
+        if len(inputs) > 1:
+            raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
+        if map_ or meta:
+            raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
+        frf = read_frf_csv(inputs[0])
+        R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
+        where = f"{inputs[0]} has no R"
+    else:
+        from sysid.frf import frf_from_logs
+        from sysid.logs import read_log
+
+        logs = []
+        with progress("reading logs", total=len(inputs), quiet=quiet) as advance:
+            for p in inputs:
+                logs.append(read_log(p, maps=map_, meta=meta))
+                advance()
+        used += [lg.meta_path for lg in logs if getattr(lg, "meta_path", None) is not None]
+        R = gear_ratio if gear_ratio is not None else logs[0].gear_ratio
+        where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
+        if gear_ratio is None:
+            for lg in logs[1:]:
+                if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
+                    raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {inputs[0]}")
+        frf = frf_from_logs(logs)
+    if R is None:
+        raise InputError(f"{where}; give --gear-ratio R")
+    if not R > 0:
+        raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
+    res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay)
+    pf = res.to_paramfile(provenance(dict.fromkeys(used)))
+    write_params(out, pf)
+    if json_:
+        doc = pf.to_doc()
+        emit_json({
+            "parameters": doc["parameters"], "stddev": doc["stddev"], "R": doc["model"]["R"], "fit": doc["fit"],
+            "correlation": doc["correlation"], "interval95": {k: list(v) for k, v in res.interval95().items()},
+            "out": str(out),
+        })
+    say(_fit_text(res, res.interval95()), quiet)
+    say(f"wrote {out}", quiet)
+
+
 # ---------------------------------------------------------------- stiffness
+def _parse_range(text: str) -> tuple[float, float]:
+    lo, sep, hi = text.partition(":")
+    try:
+        a, b = float(lo), float(hi)
+    except ValueError:
+        a = b = float("nan")
+    if not sep or not (a == a and b == b) or abs(a) == float("inf") or abs(b) == float("inf") or not a < b:
+        raise InputError(f"--range {text!r}: expected LO:HI in rad with LO < HI (centred torsion, e.g. -5e-4:5e-4)")
+    return a, b
+
+
+@app.command("stiffness")
+def stiffness_cmd(
+    logs: Annotated[list[Path], typer.Argument(help="Torsion sweep logs (theta_m, theta_l, tau_s).")],
+    gear_ratio: GearOpt = None,
+    model: Annotated[
+        str, typer.Option("--model", help="linear | cubic | three-segment | spline | auto (BIC, default).")
+    ] = "auto",
+    params: Annotated[
+        Optional[Path], typer.Option("--params", help="Parameter file from `sysid fit`: keep it, add [stiffness], cross-check K.")
+    ] = None,
+    range_: Annotated[
+        Optional[str], typer.Option("--range", help="Torsion range LO:HI [rad] the multisine excited (cross-check).")
+    ] = None,
+    range_log: Annotated[
+        Optional[Path], typer.Option("--range-log", help="Multisine log whose torque gives the excited torsion range.")
+    ] = None,
+    points: Annotated[int, typer.Option("--points", help="Points of the dtheta/tau/k lookup table (11-1001).")] = 61,
+    out: OutOpt = None,
+    json_: JsonOpt = False,
+    map_: MapOpt = None,
+    meta: MetaOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """K(dtheta) curve, hysteresis, lost motion and stiffness models -> [stiffness] table of a parameter file."""
+    from sysid.fileio import provenance
+    from sysid.logs import read_log
+    from sysid.params import ParamFile, read_params, write_params
+    from sysid import stiffness as st
+
+    if model != "auto" and model not in st.MODEL_NAMES:
+        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(st.MODEL_NAMES)}")
+    if not 11 <= points <= 1001:
+        raise InputError(f"--points {points}: expected 11 to 1001")
+    if meta is not None and len(logs) > 1:
+        raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
+    rng = _parse_range(range_) if range_ is not None else None
+    inputs = list(logs) + [p for p in (params, range_log) if p is not None]
+    check_outputs_differ(inputs, [out])
+    fitfile = read_params(params) if params is not None else None
+    with progress("stiffness", total=len(logs) + 1, quiet=quiet or json_) as advance:
+        read = []
+        for path in logs:
+            read.append(read_log(path, maps=map_, meta=meta))
+            advance()
+        R = gear_ratio
+        if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
+            R = fitfile.R if fitfile is not None else 1.0
+            say(f"stiffness: no --gear-ratio and no R in the sidecar: R = {R:g}"
+                + (f" from {params.name}" if fitfile is not None else " assumed"), quiet or json_)
+        result = st.stiffness_from_logs(read, R=R, model=model)
+        advance()
+    check = None
+    if fitfile is not None:
+        K_fit = fitfile.parameters.get("K")
+        if K_fit is None:
+            raise InputError(f"{params}: [parameters] K is missing; the cross-check needs the fitted K")
+        recorded = fitfile.tables.get("fit", {}).get("dtheta_range") if isinstance(fitfile.tables.get("fit"), dict) else None
+        K_sd = fitfile.stddev.get("K", 0.0)
+        if range_log is not None:
+            rl = read_log(range_log)
+            samples = st.excited_range(result, rl.signal("tau_s"))
+            check = st.cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {range_log.name}")
+        elif rng is not None:
+            check = st.cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
+        elif recorded is not None:
+            check = st.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
+        else:
+            say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
+    table = result.to_table(points)
+    if check is not None:
+        table["cross_check"] = check.to_dict()
+    if out is not None:
+        prov = provenance(inputs)
+        if fitfile is not None:
+            pf = ParamFile(R=fitfile.R, parameters=dict(fitfile.parameters), stddev=dict(fitfile.stddev),
+                           structure=fitfile.structure, provenance=prov,
+                           tables={**fitfile.tables, "stiffness": table})
+        else:
+            pf = ParamFile(R=result.R, provenance=prov, tables={"stiffness": table})
+        write_params(out, pf)
+    if json_:
+        doc = result.to_json(points)
+        if check is not None:
+            doc["cross_check"] = check.to_dict()
+        emit_json(doc)
+        return
+    m = result.model
+    coef = ", ".join(f"{k} = {v:.5g}" + (f" +- {m.stddev[k]:.2g}" if k in m.stddev else "") for k, v in m.coefficients.items())
+    lo, hi = result.dtheta_range
+    lines = [
+        f"stiffness: {len(logs)} log(s), R = {result.R:g}, {result.n_samples} samples on the branches, "
+        f"torsion range {lo:.4g} .. {hi:.4g} rad",
+        f"  model {m.name} ({result.selection}): {coef}",
+        "  alternatives: " + ", ".join(f"{a.name} BIC {a.bic:.1f}" for a in result.alternatives),
+        f"  hysteresis {result.hysteresis_torque:.4g} +- {result.hysteresis_torque_stddev:.2g} N m, "
+        f"lost motion {result.lost_motion:.4g} +- {result.lost_motion_stddev:.2g} rad",
+        "  offsets: " + "; ".join(
+            f"dtheta0 {o['dtheta0']:.6g} rad, tau0 {o['tau0']:.4g} N m" + ("" if o["identified"] else " (centre taken at mid-span)")
+            for o in result.offsets),
+        f"  rate term c = {result.rate_coefficient:.4g} N m s/rad"
+        + (" (removed)" if result.rate_removed else " (not significant or not identifiable: kept at 0)"),
+    ]
+    if check is not None:
+        lines.append(
+            f"  cross-check: fitted K {check.K_fit:.5g} +- {check.K_fit_stddev:.2g}, curve over "
+            f"[{check.dtheta_range[0]:.3g}, {check.dtheta_range[1]:.3g}] rad ({check.range_source}) "
+            f"{check.K_curve:.5g} +- {check.K_curve_stddev:.2g} N m/rad: z = {check.z:.2f}, "
+            + ("agree" if check.agree else "DISAGREE") + " within 2 sigma"
+        )
+    if out is not None:
+        lines.append(f"  wrote {out}")
+    say("\n".join(lines), quiet)
+
+
 # ---------------------------------------------------------------- evaluate
 # ---------------------------------------------------------------- report, export
 # ---------------------------------------------------------------- demo

@@ -1,0 +1,1195 @@
+"""Torsion-angle-dependent stiffness K(dtheta) from encoders and the joint torque sensor.
+
+The torsion is ``dtheta = theta_M / R - theta_L`` [rad] and the joint torque the
+sensor's ``tau_s`` [N m]. The analysis (pure computation, no I/O):
+
+1. Branches. Turning points of ``dtheta`` are found with a noise-scaled
+   threshold (a zig-zag detector on a block-averaged copy); samples between
+   turning points belong to the loading (``d(dtheta)/dt > 0``) or unloading
+   branch. Samples just after a reversal (within a few per cent of the torsion
+   span of the turning point) are the transition between branches and are left
+   out of both.
+2. Offsets. Encoder offset ``dtheta0`` and sensor offset ``tau0`` at zero torque
+   are estimated, not assumed: the elastic mid-line of an odd curve is point
+   symmetric about ``(dtheta0, tau0)``, and the centre that best maps the curve
+   onto its reflection is taken. A straight line has no centre; the middle of
+   the swept span is then used (``offsets["identified"]`` is False).
+3. Sufficient statistics per (torsion bin, branch) cell. The rate-dependent
+   part ``T_S = f(dtheta) + c d(dtheta)/dt`` is fitted from the variation of the
+   rate within cells (the local slope in ``dtheta`` partialled out) and removed
+   when it is significant.
+4. Mid-line ``f`` = mean of the two branch curves at common torsion, the
+   hysteresis (torque width at dtheta = 0) and the lost motion (torsion width
+   at zero torque) from local linear fits of each branch.
+5. Models fitted to the mid-line: ``linear``, ``cubic`` (k1 u + k3 u^3),
+   ``three-segment`` (catalog K1, K2, K3, T1, T2, odd symmetric) and an odd,
+   monotone penalised B-spline (``spline``). All are constrained monotone
+   (a non-negative tangent stiffness). ``auto`` picks the smallest BIC with
+   the noise level taken from the spline's residuals and the number of points
+   reduced for their lag-1 correlation; AIC is reported as well.
+6. Tangent stiffness ``df/d(dtheta)`` and secant stiffness ``f / dtheta`` with
+   95 % bands from the fitted coefficients' covariance (parametric Monte
+   Carlo, fixed seed), over the torsion range both branches cover.
+
+Units: torsion [rad], torque [N m], stiffness [N m/rad], time [s].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import BSpline
+from scipy.optimize import minimize, minimize_scalar, nnls
+
+from .errors import InputError
+
+__all__ = [
+    "MODEL_NAMES",
+    "StiffnessModel",
+    "StiffnessResult",
+    "CrossCheck",
+    "Branches",
+    "three_segment_torque",
+    "three_segment_dtheta",
+    "three_segment_tangent",
+    "cubic_torque",
+    "torsion",
+    "detect_branches",
+    "fit_linear",
+    "fit_cubic",
+    "fit_three_segment",
+    "fit_spline",
+    "fit_models",
+    "stiffness_from_arrays",
+    "stiffness_from_log",
+    "stiffness_from_logs",
+    "log_gear_ratio",
+    "excited_range",
+    "cross_check",
+]
+
+#: Model names accepted by ``model=`` (plus ``"auto"``).
+MODEL_NAMES = ("linear", "cubic", "three-segment", "spline")
+
+#: Number of torsion bins of the mid-line.
+DEFAULT_BINS = 160
+#: Fraction of the torsion span after a turning point treated as branch transition.
+TRANSITION_FRACTION = 0.03
+#: Fewest samples in a (bin, branch) cell for it to count.
+MIN_CELL = 3
+#: Monte Carlo draws for the confidence bands.
+BAND_DRAWS = 400
+
+
+# ---------------------------------------------------------------- model functions
+def three_segment_torque(u, K1: float, K2: float, K3: float, T1: float, T2: float) -> np.ndarray:
+    """Catalog three-segment curve: torque [N m] at torsion ``u`` [rad].
+
+    Odd symmetric; ``dtheta(T) = T/K1`` for ``|T| <= T1``, ``T1/K1 + (T-T1)/K2``
+    up to ``T2``, then ``+ (T-T2)/K3``. Slopes K [N m/rad], thresholds T [N m].
+    """
+    u = np.asarray(u, dtype=float)
+    th1 = T1 / K1
+    th2 = th1 + (T2 - T1) / K2
+    a = np.abs(u)
+    t = K1 * np.minimum(a, th1) + K2 * np.clip(a - th1, 0.0, th2 - th1) + K3 * np.maximum(a - th2, 0.0)
+    return np.sign(u) * t
+
+
+def three_segment_dtheta(T, K1: float, K2: float, K3: float, T1: float, T2: float) -> np.ndarray:
+    """Inverse of :func:`three_segment_torque`: torsion [rad] at torque ``T`` [N m]."""
+    T = np.asarray(T, dtype=float)
+    a = np.abs(T)
+    d = np.minimum(a, T1) / K1 + np.clip(a - T1, 0.0, T2 - T1) / K2 + np.maximum(a - T2, 0.0) / K3
+    return np.sign(T) * d
+
+
+def three_segment_tangent(u, K1: float, K2: float, K3: float, T1: float, T2: float) -> np.ndarray:
+    """Tangent stiffness [N m/rad] of the three-segment curve at torsion ``u`` [rad]."""
+    a = np.abs(np.asarray(u, dtype=float))
+    th1 = T1 / K1
+    th2 = th1 + (T2 - T1) / K2
+    return np.where(a < th1, K1, np.where(a < th2, K2, K3)).astype(float)
+
+
+def cubic_torque(u, k1: float, k3: float) -> np.ndarray:
+    """Cubic curve ``k1 u + k3 u^3`` [N m] at torsion ``u`` [rad]."""
+    u = np.asarray(u, dtype=float)
+    return k1 * u + k3 * u**3
+
+
+# ---------------------------------------------------------------- fitted models
+@dataclass(frozen=True)
+class StiffnessModel:
+    """A stiffness model fitted to the mid-line.
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`MODEL_NAMES`.
+    coefficients, stddev : dict
+        Named coefficients in SI (slopes N m/rad, torques N m, ``k3`` N m/rad^3)
+        and one standard deviation each (the spline reports ``edf`` and ``lam``
+        and no stddev).
+    theta : ndarray
+        Internal parameter vector used by ``torque_fn`` / ``tangent_fn``.
+    cov : ndarray
+        Covariance of ``theta``.
+    n_params : float
+        Number of parameters (effective degrees of freedom for the spline).
+    rss : float
+        Residual sum of squares on the mid-line points [N^2 m^2].
+    n_points : int
+        Mid-line points fitted.
+    aic, bic : float
+        Information criteria (filled by :func:`fit_models`; nan before).
+    """
+
+    name: str
+    coefficients: dict
+    stddev: dict
+    theta: np.ndarray
+    cov: np.ndarray
+    n_params: float
+    rss: float
+    n_points: int
+    torque_fn: Callable = field(repr=False, compare=False)
+    tangent_fn: Callable = field(repr=False, compare=False)
+    aic: float = float("nan")
+    bic: float = float("nan")
+    extra: dict = field(default_factory=dict, compare=False)
+
+    def torque(self, u) -> np.ndarray:
+        """Mid-line torque [N m] at centred torsion ``u`` [rad]."""
+        return self.torque_fn(np.asarray(u, dtype=float), self.theta)
+
+    def tangent(self, u) -> np.ndarray:
+        """Tangent stiffness [N m/rad] at centred torsion ``u`` [rad]."""
+        return self.tangent_fn(np.asarray(u, dtype=float), self.theta)
+
+    def secant(self, u) -> np.ndarray:
+        """Secant stiffness ``f(u)/u`` [N m/rad]; the tangent at ``u = 0``."""
+        u = np.asarray(u, dtype=float)
+        return _secant(u, self.torque(u), self.tangent(np.zeros(1))[0])
+
+    def draws(self, n: int = BAND_DRAWS, seed: int = 0) -> np.ndarray:
+        """Parameter vectors drawn from N(theta, cov) (fixed seed: reproducible bands)."""
+        rng = np.random.default_rng(seed)
+        cov = np.asarray(self.cov, dtype=float)
+        if not np.all(np.isfinite(cov)):
+            return np.repeat(self.theta[None, :], n, axis=0)
+        w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+        w = np.clip(w, 0.0, None)
+        z = rng.standard_normal((n, len(self.theta)))
+        return self.theta[None, :] + (z * np.sqrt(w)) @ V.T
+
+    def with_scores(self, aic: float, bic: float) -> "StiffnessModel":
+        from dataclasses import replace
+
+        return replace(self, aic=float(aic), bic=float(bic))
+
+
+def _secant(u: np.ndarray, tau: np.ndarray, k0: float) -> np.ndarray:
+    out = np.empty_like(np.asarray(tau, dtype=float))
+    small = np.abs(u) < 1e-12
+    out[~small] = tau[~small] / u[~small]
+    out[small] = k0
+    return out
+
+
+def _sigma2(rss: float, n: int, p: float) -> float:
+    return rss / max(n - p, 1.0)
+
+
+def _lag1(r: np.ndarray) -> float:
+    r = np.asarray(r, dtype=float) - np.mean(r)
+    den = float(np.dot(r, r))
+    if len(r) < 4 or den <= 0:
+        return 0.0
+    return float(np.clip(np.dot(r[1:], r[:-1]) / den, 0.0, 0.95))
+
+
+def _corr_inflation(r: np.ndarray) -> float:
+    """Variance inflation (1 + rho) / (1 - rho) for lag-1 correlated residuals."""
+    rho = _lag1(r)
+    return (1.0 + rho) / (1.0 - rho)
+
+
+def fit_linear(u, y) -> StiffnessModel:
+    """Fit ``tau = k u`` (k >= 0) to mid-line points ``u`` [rad], ``y`` [N m]."""
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    sxx = float(np.dot(u, u))
+    k = max(float(np.dot(u, y)) / sxx, 0.0)
+    r = y - k * u
+    rss = float(np.dot(r, r))
+    var = _sigma2(rss, len(u), 1) / sxx * _corr_inflation(r)
+    return StiffnessModel(
+        name="linear",
+        coefficients={"k": k},
+        stddev={"k": math.sqrt(var)},
+        theta=np.array([k]),
+        cov=np.array([[var]]),
+        n_params=1,
+        rss=rss,
+        n_points=len(u),
+        torque_fn=lambda x, th: th[..., 0:1] * x if np.ndim(th) > 1 else th[0] * x,
+        tangent_fn=lambda x, th: th[..., 0:1] * np.ones_like(x) if np.ndim(th) > 1 else th[0] * np.ones_like(x),
+    )
+
+
+def _cubic_tau(x, th):
+    th = np.asarray(th)
+    if th.ndim > 1:
+        return th[:, 0:1] * x + th[:, 1:2] * x**3
+    return th[0] * x + th[1] * x**3
+
+
+def _cubic_k(x, th):
+    th = np.asarray(th)
+    if th.ndim > 1:
+        return th[:, 0:1] + 3.0 * th[:, 1:2] * x**2
+    return th[0] + 3.0 * th[1] * x**2
+
+
+def fit_cubic(u, y) -> StiffnessModel:
+    """Fit ``tau = k1 u + k3 u^3`` monotone over the data: k1 >= 0 and k1 + 3 k3 U^2 >= 0.
+
+    The tangent ``k1 + 3 k3 u^2`` is monotone in ``u^2``, so non-negative at
+    ``u = 0`` and at ``U = max |u|`` means non-negative over the range; fitted
+    by NNLS on those two end-point tangents.
+    """
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    U = float(np.max(np.abs(u)))
+    phi2 = u**3 / (3.0 * U * U)
+    A = np.column_stack([u - phi2, phi2])
+    (alpha, beta), _ = nnls(A, y)
+    k1 = alpha
+    k3 = (beta - alpha) / (3.0 * U * U)
+    r = y - (k1 * u + k3 * u**3)
+    rss = float(np.dot(r, r))
+    X = np.column_stack([u, u**3])
+    cov = _sigma2(rss, len(u), 2) * np.linalg.inv(X.T @ X) * _corr_inflation(r)
+    sd = np.sqrt(np.diag(cov))
+    return StiffnessModel(
+        name="cubic",
+        coefficients={"k1": float(k1), "k3": float(k3)},
+        stddev={"k1": float(sd[0]), "k3": float(sd[1])},
+        theta=np.array([k1, k3], float),
+        cov=cov,
+        n_params=2,
+        rss=rss,
+        n_points=len(u),
+        torque_fn=_cubic_tau,
+        tangent_fn=_cubic_k,
+    )
+
+
+def _ts_basis(a: np.ndarray, th1: float, th2: float) -> np.ndarray:
+    return np.column_stack([np.minimum(a, th1), np.clip(a - th1, 0.0, th2 - th1), np.maximum(a - th2, 0.0)])
+
+
+def _ts_tau(x, th):
+    """Three-segment torque from internal theta = (K1, K2, K3, th1, th2) (breakpoints in rad)."""
+    th = np.asarray(th, float)
+    if th.ndim > 1:
+        K1, K2, K3, b1, b2 = (th[:, i : i + 1] for i in range(5))
+    else:
+        K1, K2, K3, b1, b2 = th
+    a = np.abs(x)
+    b1 = np.maximum(b1, 0.0)
+    b2 = np.maximum(b2, b1)
+    t = K1 * np.minimum(a, b1) + K2 * np.clip(a - b1, 0.0, b2 - b1) + K3 * np.maximum(a - b2, 0.0)
+    return np.sign(x) * t
+
+
+def _ts_k(x, th):
+    th = np.asarray(th, float)
+    if th.ndim > 1:
+        K1, K2, K3, b1, b2 = (th[:, i : i + 1] for i in range(5))
+    else:
+        K1, K2, K3, b1, b2 = th
+    a = np.abs(x)
+    return np.where(a < b1, K1, np.where(a < b2, K2, K3)) * np.ones_like(a)
+
+
+def fit_three_segment(u, y) -> StiffnessModel:
+    """Fit the catalog three-segment model (K1, K2, K3 >= 0; T1, T2) to mid-line points.
+
+    The odd curve is fitted to the folded points ``(|u|, sign(u) y)``. For given
+    breakpoints ``th1 < th2`` [rad] the slopes follow from NNLS; the breakpoints
+    minimise the profiled residual (grid, then Nelder-Mead). Covariance from the
+    analytic Jacobian in (K1, K2, K3, th1, th2), mapped to (T1, T2) by the delta
+    method.
+    """
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    a = np.abs(u)
+    s = np.where(u < 0, -1.0, 1.0)
+    yf = s * y
+    U = float(np.max(a))
+
+    def profile(b):
+        b1, b2 = float(b[0]), float(b[1])
+        if not (0.0 < b1 < b2 < U):
+            return np.inf, None
+        A = _ts_basis(a, b1, b2)
+        k, rn = nnls(A, yf)
+        return rn * rn, k
+
+    grid = np.linspace(0.04, 0.96, 24) * U
+    best = (np.inf, None)
+    for i, b1 in enumerate(grid):
+        for b2 in grid[i + 1 :]:
+            val, _ = profile((b1, b2))
+            if val < best[0]:
+                best = (val, (b1, b2))
+    res = minimize(
+        lambda b: profile(b)[0],
+        np.array(best[1]),
+        method="Nelder-Mead",
+        options={"xatol": U * 1e-5, "fatol": 0.0, "maxiter": 400},
+    )
+    b = res.x if np.isfinite(res.fun) and res.fun <= best[0] else np.array(best[1])
+    rss, k = profile(b)
+    K1, K2, K3 = (float(v) for v in k)
+    b1, b2 = float(b[0]), float(b[1])
+    theta = np.array([K1, K2, K3, b1, b2])
+    r = yf - _ts_basis(a, b1, b2) @ k
+    # Jacobian in (K1, K2, K3, b1, b2)
+    J = np.column_stack([_ts_basis(a, b1, b2), (K1 - K2) * (a > b1), (K2 - K3) * (a > b2)])
+    s2 = _sigma2(rss, len(u), 5) * _corr_inflation(r[np.argsort(a)])
+    try:
+        cov = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((5, 5), np.inf)
+    # catalog parameters T1 = K1 b1, T2 = T1 + K2 (b2 - b1)
+    G = np.array(
+        [
+            [1, 0, 0, 0, 0],
+            [0, 1, 0, 0, 0],
+            [0, 0, 1, 0, 0],
+            [b1, 0, 0, K1, 0],
+            [b1, b2 - b1, 0, K1 - K2, K2],
+        ],
+        float,
+    )
+    cc = G @ cov @ G.T
+    names = ("K1", "K2", "K3", "T1", "T2")
+    vals = (K1, K2, K3, K1 * b1, K1 * b1 + K2 * (b2 - b1))
+    sd = np.sqrt(np.clip(np.diag(cc), 0.0, None))
+    return StiffnessModel(
+        name="three-segment",
+        coefficients={n: float(v) for n, v in zip(names, vals)},
+        stddev={n: float(v) for n, v in zip(names, sd)},
+        theta=theta,
+        cov=cov,
+        n_params=5,
+        rss=float(rss),
+        n_points=len(u),
+        torque_fn=_ts_tau,
+        tangent_fn=_ts_k,
+    )
+
+
+def _spline_parts(U: float, nseg: int):
+    """Odd B-spline basis on [-U, U]: knots and the map from free increments to coefficients."""
+    deg = 3
+    h = 2.0 * U / nseg
+    knots = -U + h * np.arange(-deg, nseg + deg + 1)
+    nb = nseg + deg  # odd when nseg is even
+    mid = nb // 2
+    m = nb - mid - 1
+    M = np.zeros((nb, m))
+    for j in range(m):
+        M[mid + 1 + j :, j] = 1.0
+        M[: mid - j, j] = -1.0  # mirror: c[mid - 1 - i] = -c[mid + 1 + i]
+    return knots, M
+
+
+def fit_spline(u, y, nseg: int = 24) -> StiffnessModel:
+    """Odd, monotone penalised cubic B-spline (P-spline) fitted to mid-line points.
+
+    Coefficients are antisymmetric about the centre (odd curve) and
+    non-decreasing (monotone curve: a B-spline with non-decreasing coefficients
+    is non-decreasing), parametrised by non-negative increments and fitted by
+    NNLS with a second-difference penalty. The penalty weight minimises GCV; the
+    effective degrees of freedom ``edf`` count as parameters in AIC/BIC.
+    """
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    U = float(np.max(np.abs(u))) * (1.0 + 1e-9)
+    nseg = int(nseg) + (int(nseg) % 2)
+    knots, M = _spline_parts(U, nseg)
+    B = BSpline.design_matrix(np.clip(u, -U, U), knots, 3).toarray()
+    A = B @ M
+    nb = M.shape[0]
+    D = np.diff(np.eye(nb), 2, axis=0) @ M
+    AtA, Aty, DtD = A.T @ A, A.T @ y, D.T @ D
+    n = len(u)
+    scale = np.trace(AtA) / max(np.trace(DtD), 1e-300)
+    best = None
+    for lg in np.linspace(-8, 4, 37):
+        lam = scale * 10.0**lg
+        H = np.linalg.solve(AtA + lam * DtD, np.eye(len(Aty)))
+        d = H @ Aty
+        r = y - A @ d
+        edf = float(np.trace(H @ AtA))
+        gcv = n * float(r @ r) / max(n - edf, 1e-9) ** 2
+        if best is None or gcv < best[0]:
+            best = (gcv, lam, edf, H)
+    _, lam, edf, H = best
+    d, _ = nnls(np.vstack([A, math.sqrt(lam) * D]), np.concatenate([y, np.zeros(D.shape[0])]))
+    r = y - A @ d
+    rss = float(r @ r)
+    s2 = _sigma2(rss, n, edf) * _corr_inflation(r)
+    cov = s2 * H @ AtA @ H
+
+    def tau_fn(x, th):
+        th = np.asarray(th, float)
+        Bx = BSpline.design_matrix(np.clip(np.ravel(x), -U, U), knots, 3).toarray() @ M
+        if th.ndim > 1:
+            return th @ Bx.T
+        return (Bx @ th).reshape(np.shape(x))
+
+    def k_fn(x, th):
+        th = np.asarray(th, float)
+        xx = np.clip(np.ravel(x), -U, U)
+        out = []
+        for row in np.atleast_2d(th):
+            spl = BSpline(knots, M @ row, 3)
+            out.append(spl.derivative()(xx))
+        out = np.array(out)
+        return out if th.ndim > 1 else out[0].reshape(np.shape(x))
+
+    return StiffnessModel(
+        name="spline",
+        coefficients={"edf": edf, "lam": float(lam)},
+        stddev={},
+        theta=d,
+        cov=cov,
+        n_params=edf,
+        rss=rss,
+        n_points=n,
+        torque_fn=tau_fn,
+        tangent_fn=k_fn,
+        extra={"knots": knots.tolist(), "bspline_coefficients": (M @ d).tolist()},
+    )
+
+
+_FITTERS = {"linear": fit_linear, "cubic": fit_cubic, "three-segment": fit_three_segment, "spline": fit_spline}
+
+
+def fit_models(u, y, names: Sequence[str] = MODEL_NAMES) -> tuple[StiffnessModel, ...]:
+    """Fit the named models to mid-line points and score them.
+
+    The noise variance is taken from the most flexible model (the spline's
+    residuals over its residual degrees of freedom); the number of points is
+    reduced to ``n_eff = n (1 - rho) / (1 + rho)`` for the lag-1 correlation
+    ``rho`` of those residuals. Then ``AIC = (n_eff/n) RSS/s2 + 2 p`` and
+    ``BIC = (n_eff/n) RSS/s2 + p ln n_eff``.
+    """
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    order = np.argsort(u)
+    u, y = u[order], y[order]
+    fitted = {name: _FITTERS[name](u, y) for name in names}
+    ref = fitted.get("spline") or fit_spline(u, y)
+    r_ref = y - ref.torque(u)
+    n = len(u)
+    s2 = max(ref.rss / max(n - ref.n_params, 1.0), 1e-300)
+    rho = _lag1(r_ref)
+    n_eff = max(n * (1.0 - rho) / (1.0 + rho), 2.0)
+    out = []
+    for name in names:
+        m = fitted[name]
+        chi = (n_eff / n) * m.rss / s2
+        out.append(m.with_scores(chi + 2.0 * m.n_params, chi + m.n_params * math.log(n_eff)))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------- branches and offsets
+def torsion(theta_m, theta_l, R: float) -> np.ndarray:
+    """``dtheta = theta_M / R - theta_L`` [rad] (R > 0)."""
+    if not (R > 0 and math.isfinite(R)):
+        raise InputError(f"gear ratio R = {R!r}: expected a positive finite number")
+    return np.asarray(theta_m, float) / R - np.asarray(theta_l, float)
+
+
+@dataclass(frozen=True)
+class Branches:
+    """Branch labels of a torsion signal.
+
+    Attributes
+    ----------
+    label : ndarray of int8
+        +1 loading (torsion increasing), -1 unloading, 0 transition / unused.
+    rate : ndarray
+        Smoothed ``d(dtheta)/dt`` [rad/s].
+    turns : ndarray of int
+        Sample indices of the turning points.
+    threshold : float
+        Reversal threshold used [rad].
+    rate_noise_var : float
+        Variance of the noise of ``rate`` [rad^2/s^2]: robust variance of the
+        rate minus a four times smoother rate, on labelled samples.
+    """
+
+    label: np.ndarray
+    rate: np.ndarray
+    turns: np.ndarray
+    threshold: float
+    rate_noise_var: float = 0.0
+
+
+def _robust_sigma(x: np.ndarray) -> float:
+    d2 = np.diff(x, 2)
+    if len(d2) == 0:
+        return 0.0
+    return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+
+
+def _zigzag(x: list, delta: float) -> list:
+    """Indices of turning points: extremes followed by a reversal of at least ``delta``."""
+    n = len(x)
+    turns = [0]
+    hi = lo = x[0]
+    hi_i = lo_i = 0
+    direction = 0
+    ext = x[0]
+    ext_i = 0
+    for i in range(1, n):
+        v = x[i]
+        if direction == 0:
+            if v > hi:
+                hi, hi_i = v, i
+            elif v < lo:
+                lo, lo_i = v, i
+            if hi - lo >= delta:
+                if hi_i > lo_i:
+                    direction, ext, ext_i = 1, hi, hi_i
+                    if lo_i > 0:
+                        turns.append(lo_i)
+                else:
+                    direction, ext, ext_i = -1, lo, lo_i
+                    if hi_i > 0:
+                        turns.append(hi_i)
+        elif direction > 0:
+            if v > ext:
+                ext, ext_i = v, i
+            elif ext - v >= delta:
+                turns.append(ext_i)
+                direction, ext, ext_i = -1, v, i
+        else:
+            if v < ext:
+                ext, ext_i = v, i
+            elif v - ext >= delta:
+                turns.append(ext_i)
+                direction, ext, ext_i = 1, v, i
+    if turns[-1] != n - 1:
+        turns.append(n - 1)
+    return turns
+
+
+def _smoothed_rate(x: np.ndarray, h: int, dt: float) -> np.ndarray:
+    """Difference of the means of the next and the previous ``h`` samples over ``h dt``."""
+    n = len(x)
+    h = int(max(1, min(h, n // 4)))
+    xp = np.concatenate([np.full(h, x[0]), x, np.full(h, x[-1])])
+    cs = np.concatenate([[0.0], np.cumsum(xp - x[0])])
+    i = np.arange(n) + h  # index in xp
+    fwd = (cs[i + h + 1] - cs[i + 1]) / h
+    bwd = (cs[i + 1] - cs[i + 1 - h]) / h
+    return (fwd - bwd) / (h * dt)
+
+
+def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) -> Branches:
+    """Loading / unloading labels from the turning points of ``dtheta`` [rad].
+
+    Parameters
+    ----------
+    dtheta : array
+        Torsion [rad], one value per sample.
+    dt : float
+        Sample period [s].
+    transition : float
+        Samples within this fraction of the torsion span of the last turning
+        point are the change-over between branches and get label 0.
+    """
+    x = np.asarray(dtheta, float)
+    n = len(x)
+    lo, hi = np.percentile(x, [0.1, 99.9])
+    span = float(hi - lo)
+    if not span > 0:
+        raise InputError("the torsion dtheta does not change; a stiffness curve needs a torsion sweep")
+    m = max(1, n // 20000)
+    nd = n // m
+    xd = x[: nd * m].reshape(nd, m).mean(axis=1)
+    delta = max(6.0 * _robust_sigma(xd), 0.01 * span)
+    turns_d = _zigzag(xd.tolist(), delta)
+    turns = np.minimum(np.asarray(turns_d) * m + m // 2, n - 1)
+    turns[0] = 0
+    turns[-1] = n - 1
+    seg = np.searchsorted(turns, np.arange(n), side="right") - 1
+    seg = np.clip(seg, 0, len(turns) - 2)
+    xt = xd[np.asarray(turns_d)]
+    direction = np.sign(np.diff(xt))
+    label = direction[seg].astype(np.int8)
+    start_level = xt[:-1][seg]
+    near = np.abs(x - start_level) < transition * span
+    near &= seg > 0  # the log's first sample is not a reversal
+    label[near] = 0
+    seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
+    h = int(max(2, seglen // 50))
+    rate = _smoothed_rate(x, h, dt)
+    dr = (rate - _smoothed_rate(x, 4 * h, dt))[label != 0]
+    noise = (1.4826 * float(np.median(np.abs(dr - np.median(dr))))) ** 2 if len(dr) else 0.0
+    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
+
+
+def _cell_stats(x, y, r, label, edges):
+    """Per (bin, branch) sums; branch index 0 = unloading, 1 = loading."""
+    nb = len(edges) - 1
+    use = label != 0
+    b = np.searchsorted(edges, x[use], side="right") - 1
+    ok = (b >= 0) & (b < nb)
+    xs, ys, rs = x[use][ok], y[use][ok], r[use][ok]
+    cell = b[ok] * 2 + (label[use][ok] > 0)
+    L = 2 * nb
+    bc = lambda w=None: np.bincount(cell, weights=w, minlength=L).reshape(nb, 2)  # noqa: E731
+    return {
+        "n": bc(),
+        "x": bc(xs),
+        "y": bc(ys),
+        "r": bc(rs),
+        "xx": bc(xs * xs),
+        "xy": bc(xs * ys),
+        "xr": bc(xs * rs),
+        "yr": bc(ys * rs),
+        "rr": bc(rs * rs),
+        "yy": bc(ys * ys),
+    }
+
+
+def _add_stats(a, b):
+    return {k: a[k] + b[k] for k in a}
+
+
+def _rate_coefficient(S, rate_noise_var: float = 0.0) -> tuple[float, float, bool]:
+    """Pooled within-cell fit of ``y = a_cell + k_cell x + c r``: (c, stddev c, identifiable).
+
+    ``c`` is identifiable only when the rate varies within cells well beyond the
+    noise of the rate estimate (``rate_noise_var`` [rad^2/s^2]); otherwise the
+    errors in the measured torsion (quantization, whose error is correlated in
+    time) bias it and it is returned as 0 with infinite stddev.
+    """
+    n = S["n"]
+    ok = n >= MIN_CELL
+    nn = np.where(ok, n, 1.0)
+    cxx = S["xx"] - S["x"] ** 2 / nn
+    cxy = S["xy"] - S["x"] * S["y"] / nn
+    cxr = S["xr"] - S["x"] * S["r"] / nn
+    cyr = S["yr"] - S["y"] * S["r"] / nn
+    crr = S["rr"] - S["r"] ** 2 / nn
+    cyy = S["yy"] - S["y"] ** 2 / nn
+    scale = np.max(np.abs(S["xx"][ok] / nn[ok])) if ok.any() else 1.0
+    hasx = ok & (cxx > 1e-12 * scale)
+    cxx_s = np.where(hasx, cxx, 1.0)
+    rr = np.where(ok, crr - np.where(hasx, cxr**2 / cxx_s, 0.0), 0.0)
+    yr = np.where(ok, cyr - np.where(hasx, cxy * cxr / cxx_s, 0.0), 0.0)
+    yy = np.where(ok, cyy - np.where(hasx, cxy**2 / cxx_s, 0.0), 0.0)
+    Srr, Syr = float(rr.sum()), float(yr.sum())
+    n_used = float(np.sum(np.where(ok, n, 0.0)))
+    if not Srr > 0 or Srr < 10.0 * rate_noise_var * n_used:
+        return 0.0, float("inf"), False
+    c = Syr / Srr
+    dof = float(np.sum(np.where(ok, n - 2 - hasx, 0.0))) - 1.0
+    s2 = max(float(yy.sum()) - c * Syr, 0.0) / max(dof, 1.0)
+    return c, math.sqrt(s2 / Srr), True
+
+
+def _branch_curves(S, c: float):
+    """Corrected cell means per branch: lists of (x, y, n) arrays, unloading then loading."""
+    out = []
+    for j in (0, 1):
+        n = S["n"][:, j]
+        ok = n >= MIN_CELL
+        xm = S["x"][ok, j] / n[ok]
+        ym = (S["y"][ok, j] - c * S["r"][ok, j]) / n[ok]
+        out.append((xm, ym, n[ok]))
+    return out
+
+
+def _midline(curves, centres):
+    """Mid-line and half-width at bin centres covered by both branches."""
+    (xd, yd, _), (xu, yu, _) = curves
+    if len(xd) < 2 or len(xu) < 2:
+        return np.array([]), np.array([]), np.array([])
+    lo = max(xd.min(), xu.min())
+    hi = min(xd.max(), xu.max())
+    g = centres[(centres >= lo) & (centres <= hi)]
+    od, ou = np.argsort(xd), np.argsort(xu)
+    yd_g = np.interp(g, xd[od], yd[od])
+    yu_g = np.interp(g, xu[ou], yu[ou])
+    return g, 0.5 * (yu_g + yd_g), 0.5 * (yu_g - yd_g)
+
+
+def _centre(g: np.ndarray, m: np.ndarray) -> tuple[float, float, bool]:
+    """Centre of point symmetry of the mid-line: (dtheta0, tau0, identified)."""
+    gmin, gmax = float(g.min()), float(g.max())
+    span = gmax - gmin
+    mid = 0.5 * (gmin + gmax)
+
+    def mismatch(t0):
+        refl = 2.0 * t0 - g
+        ok = (refl >= gmin) & (refl <= gmax)
+        if ok.sum() < max(8, 0.3 * len(g)):
+            return np.inf, np.nan, 0
+        s = m[ok] + np.interp(refl[ok], g, m)
+        return float(np.var(s)), 0.5 * float(np.mean(s)), int(ok.sum())
+
+    cands = mid + np.linspace(-0.25, 0.25, 101) * span
+    vals = np.array([mismatch(t)[0] for t in cands])
+    i = int(np.argmin(vals))
+    a = cands[max(i - 1, 0)]
+    b = cands[min(i + 1, len(cands) - 1)]
+    res = minimize_scalar(lambda t: mismatch(t)[0], bounds=(a, b), method="bounded", options={"xatol": span * 1e-6})
+    t_best = float(res.x) if res.fun <= vals[i] else float(cands[i])
+    j_best, _, n_ok = mismatch(t_best)
+    j_mid, tau_mid, n_mid = mismatch(mid)
+    # a straight line is symmetric about every point of it: no centre to find
+    if not np.isfinite(j_mid) or j_mid > j_best * (1.0 + 4.0 * math.sqrt(2.0 / max(n_ok, 1))):
+        return t_best, mismatch(t_best)[1], True
+    return mid, tau_mid, False
+
+
+def _local_value(x, y, at: float, half: float):
+    """Local linear fit y = a + b (x - at) on points within ``half`` of ``at``: (a, sd a, b)."""
+    sel = np.abs(x - at) <= half
+    if sel.sum() < 3:
+        idx = np.argsort(np.abs(x - at))[:3]
+        sel = np.zeros(len(x), bool)
+        sel[idx] = True
+    X = np.column_stack([np.ones(sel.sum()), x[sel] - at])
+    coef, *_ = np.linalg.lstsq(X, y[sel], rcond=None)
+    r = y[sel] - X @ coef
+    dof = max(sel.sum() - 2, 1)
+    cov = float(r @ r) / dof * np.linalg.pinv(X.T @ X) * _corr_inflation(r)
+    return float(coef[0]), math.sqrt(max(cov[0, 0], 0.0)), float(coef[1]), cov
+
+
+# ---------------------------------------------------------------- result
+@dataclass(frozen=True)
+class StiffnessResult:
+    """Stiffness analysis of one or more torsion sweeps.
+
+    Attributes
+    ----------
+    model : StiffnessModel
+        The model chosen (by ``auto`` or by the caller).
+    alternatives : tuple of StiffnessModel
+        Every model fitted, with AIC and BIC.
+    selection : str
+        ``"auto (BIC)"`` or ``"requested"``.
+    R : float
+        Gear ratio used.
+    offsets : list of dict
+        Per log: ``dtheta0`` [rad], ``tau0`` [N m], ``identified`` (False when
+        the curve is straight and the middle of the span was taken).
+    hysteresis_torque, hysteresis_torque_stddev : float
+        Torque width of the loop at dtheta = 0 [N m].
+    lost_motion, lost_motion_stddev : float
+        Torsion width of the loop at zero torque [rad].
+    rate_coefficient, rate_coefficient_stddev : float
+        ``c`` of ``T_S = f(dtheta) + c d(dtheta)/dt`` [N m s/rad].
+    rate_removed : bool
+        Whether ``c`` was significant (|c| > 3 sd) and removed from the branches.
+    dtheta_range : tuple
+        Centred torsion range [rad] covered by both branches.
+    midline : DataFrame
+        ``dtheta`` [rad], ``tau`` [N m], ``half_width`` [N m] of the mid-line.
+    branches : DataFrame
+        ``branch`` (+1 loading, -1 unloading), ``dtheta``, ``tau``, ``n``.
+    curve : DataFrame
+        On a grid over the range: ``dtheta``, ``tau``, ``k_tangent``,
+        ``k_tangent_lo``, ``k_tangent_hi``, ``k_secant``, ``k_secant_lo``,
+        ``k_secant_hi`` (95 % bands) [N m/rad].
+    n_samples : int
+        Samples on either branch.
+    """
+
+    model: StiffnessModel
+    alternatives: tuple
+    selection: str
+    R: float
+    offsets: list
+    hysteresis_torque: float
+    hysteresis_torque_stddev: float
+    lost_motion: float
+    lost_motion_stddev: float
+    rate_coefficient: float
+    rate_coefficient_stddev: float
+    rate_removed: bool
+    dtheta_range: tuple
+    midline: pd.DataFrame
+    branches: pd.DataFrame
+    curve: pd.DataFrame
+    n_samples: int
+
+    def lookup(self, points: int = 61) -> pd.DataFrame:
+        """``dtheta`` [rad], ``tau`` [N m], ``k`` [N m/rad] on ``points`` points over the range."""
+        lo, hi = self.dtheta_range
+        u = np.linspace(lo, hi, int(points))
+        return pd.DataFrame({"dtheta": u, "tau": self.model.torque(u), "k": self.model.tangent(u)})
+
+    def model_summary(self, m: StiffnessModel) -> dict:
+        return {"model": m.name, "coefficients": dict(m.coefficients), "stddev": dict(m.stddev),
+                "n_params": float(m.n_params), "rss": m.rss, "aic": m.aic, "bic": m.bic}
+
+    def to_table(self, points: int = 61) -> dict:
+        """The ``[stiffness]`` table of the parameter file (TOML-ready)."""
+        t = self.lookup(points)
+        table = {
+            "model": self.model.name,
+            "selection": self.selection,
+            "coefficients": {k: float(v) for k, v in self.model.coefficients.items()},
+            "stddev": {k: float(v) for k, v in self.model.stddev.items()},
+            "hysteresis_torque": float(self.hysteresis_torque),
+            "hysteresis_torque_stddev": float(self.hysteresis_torque_stddev),
+            "lost_motion": float(self.lost_motion),
+            "lost_motion_stddev": float(self.lost_motion_stddev),
+            "rate_coefficient": float(self.rate_coefficient),
+            "rate_coefficient_stddev": _finite(self.rate_coefficient_stddev),
+            "rate_removed": bool(self.rate_removed),
+            "dtheta_range": [float(v) for v in self.dtheta_range],
+            "offsets": [{k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in o.items()}
+                        for o in self.offsets],
+            "table": {c: [float(v) for v in t[c]] for c in ("dtheta", "tau", "k")},
+            "alternatives": [
+                {"model": m.name, "n_params": float(m.n_params), "aic": _finite(m.aic), "bic": _finite(m.bic),
+                 "coefficients": {k: float(v) for k, v in m.coefficients.items()}}
+                for m in self.alternatives
+            ],
+        }
+        if self.model.name == "spline":
+            table["spline"] = {"degree": 3, **self.model.extra}
+        return table
+
+    def to_json(self, points: int = 61) -> dict:
+        """Keys ``model``, ``coefficients``, ``stddev``, ``hysteresis_torque``, ``lost_motion``,
+        ``table`` and more (``alternatives``, ``offsets``, ``dtheta_range``, ``rate_coefficient``, ...)."""
+        doc = self.to_table(points)
+        doc["alternatives"] = [self.model_summary(m) for m in self.alternatives]
+        doc["R"] = self.R
+        doc["n_samples"] = self.n_samples
+        return doc
+
+
+def _finite(v: float) -> float:
+    v = float(v)
+    return v if math.isfinite(v) else float("nan")
+
+
+# ---------------------------------------------------------------- analysis
+def _bands(model: StiffnessModel, u: np.ndarray):
+    th = model.draws()
+    k = np.atleast_2d(model.tangent_fn(u, th))
+    tau = np.atleast_2d(model.torque_fn(u, th))
+    k0 = np.atleast_2d(model.tangent_fn(np.zeros(1), th))[:, :1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sec = np.where(np.abs(u) > 1e-12, tau / np.where(np.abs(u) > 1e-12, u, 1.0), k0)
+    klo, khi = np.percentile(k, [2.5, 97.5], axis=0)
+    slo, shi = np.percentile(sec, [2.5, 97.5], axis=0)
+    return klo, khi, slo, shi
+
+
+def stiffness_from_arrays(
+    segments: Sequence[tuple[np.ndarray, np.ndarray, float]],
+    R: float = 1.0,
+    model: str = "auto",
+    bins: int = DEFAULT_BINS,
+) -> StiffnessResult:
+    """Analyse torsion sweeps given as arrays.
+
+    Parameters
+    ----------
+    segments : sequence of (dtheta, tau, dt)
+        Per log: raw torsion [rad] (with its unknown encoder offset), sensor
+        torque [N m] (with its offset) and sample period [s].
+    R : float
+        Gear ratio (recorded in the result; the torsion is already load side).
+    model : str
+        ``auto`` or one of :data:`MODEL_NAMES`.
+    bins : int
+        Torsion bins of the mid-line.
+
+    Raises
+    ------
+    InputError
+        When the sweep does not cover enough torsion on both branches.
+    """
+    if model != "auto" and model not in MODEL_NAMES:
+        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(MODEL_NAMES)}")
+    prepared = []
+    offsets = []
+    for i, (x, y, dt) in enumerate(segments):
+        x = np.asarray(x, float)
+        y = np.asarray(y, float)
+        br = detect_branches(x, dt)
+        lo, hi = np.percentile(x, [0.1, 99.9])
+        edges = np.linspace(lo, hi, bins + 1)
+        S = _cell_stats(x, y, br.rate, br.label, edges)
+        g, m, _ = _midline(_branch_curves(S, 0.0), 0.5 * (edges[1:] + edges[:-1]))
+        if len(g) < 12:
+            raise InputError(
+                f"log {i + 1}: only {len(g)} torsion bins are covered by both loading and unloading; "
+                "expected a sweep that goes up and back down over the torsion range"
+            )
+        t0, y0, ident = _centre(g, m)
+        offsets.append({"dtheta0": t0, "tau0": y0, "identified": ident})
+        prepared.append((x - t0, y - y0, br))
+    lo = min(float(np.percentile(p[0], 0.1)) for p in prepared)
+    hi = max(float(np.percentile(p[0], 99.9)) for p in prepared)
+    edges = np.linspace(lo, hi, bins + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    S = None
+    nvar = 0.0
+    for x, y, br in prepared:
+        s = _cell_stats(x, y, br.rate, br.label, edges)
+        S = s if S is None else _add_stats(S, s)
+        nvar = max(nvar, br.rate_noise_var)
+    c, c_sd, c_ident = _rate_coefficient(S, nvar)
+    removed = bool(c_ident and abs(c) > 3.0 * c_sd)
+    curves = _branch_curves(S, c if removed else 0.0)
+    g, mline, half = _midline(curves, centres)
+    if len(g) < 12:
+        raise InputError(f"only {len(g)} torsion bins are covered by both branches; expected a wider sweep")
+
+    alts = fit_models(g, mline)
+    if model == "auto":
+        chosen = min(alts, key=lambda a: a.bic)
+        selection = "auto (BIC)"
+    else:
+        chosen = next(a for a in alts if a.name == model)
+        selection = "requested"
+
+    # hysteresis (torque width at dtheta = 0), lost motion (torsion width at zero torque)
+    (xd, yd, nd), (xu, yu, nu) = curves
+    halfwin = max(3.0 * (edges[1] - edges[0]), 0.04 * (g.max() - g.min()))
+    tu, tu_sd, ku, _ = _local_value(xu, yu, 0.0, halfwin)
+    td, td_sd, kd, _ = _local_value(xd, yd, 0.0, halfwin)
+    H = tu - td
+    H_sd = math.hypot(tu_sd, td_sd)
+    lm = []
+    for xb, yb in ((xu, yu), (xd, yd)):
+        a, a_sd, b, _ = _local_value(xb, yb, 0.0, halfwin)
+        x0 = -a / b if b > 0 else 0.0
+        a2, a2_sd, b2, cov = _local_value(xb, yb, x0, halfwin)
+        x0 = x0 - a2 / b2 if b2 > 0 else x0
+        lm.append((x0, a2_sd / abs(b2) if b2 else float("inf")))
+    L = lm[1][0] - lm[0][0]
+    L_sd = math.hypot(lm[0][1], lm[1][1])
+
+    u = np.linspace(g.min(), g.max(), 201)
+    klo, khi, slo, shi = _bands(chosen, u)
+    curve = pd.DataFrame(
+        {
+            "dtheta": u,
+            "tau": chosen.torque(u),
+            "k_tangent": chosen.tangent(u),
+            "k_tangent_lo": klo,
+            "k_tangent_hi": khi,
+            "k_secant": chosen.secant(u),
+            "k_secant_lo": slo,
+            "k_secant_hi": shi,
+        }
+    )
+    branches = pd.concat(
+        [
+            pd.DataFrame({"branch": -1, "dtheta": xd, "tau": yd, "n": nd}),
+            pd.DataFrame({"branch": 1, "dtheta": xu, "tau": yu, "n": nu}),
+        ],
+        ignore_index=True,
+    )
+    return StiffnessResult(
+        model=chosen,
+        alternatives=alts,
+        selection=selection,
+        R=float(R),
+        offsets=offsets,
+        hysteresis_torque=float(H),
+        hysteresis_torque_stddev=float(H_sd),
+        lost_motion=float(L),
+        lost_motion_stddev=float(L_sd),
+        rate_coefficient=float(c),
+        rate_coefficient_stddev=float(c_sd),
+        rate_removed=removed,
+        dtheta_range=(float(g.min()), float(g.max())),
+        midline=pd.DataFrame({"dtheta": g, "tau": mline, "half_width": half}),
+        branches=branches,
+        curve=curve,
+        n_samples=int(S["n"].sum()),
+    )
+
+
+def log_gear_ratio(log) -> float | None:
+    """The gear ratio a log's sidecar records (``Log.gear_ratio``, else ``[truth] R``), or None."""
+    r = log.gear_ratio
+    if r is None:
+        r = log.table("truth").get("R")
+    return float(r) if r is not None else None
+
+
+def _log_gear_ratio(log, R: float | None) -> float:
+    if R is not None:
+        return float(R)
+    r = log_gear_ratio(log)
+    return r if r is not None else 1.0
+
+
+def stiffness_from_logs(logs: Sequence, R: float | None = None, model: str = "auto", bins: int = DEFAULT_BINS) -> StiffnessResult:
+    """Analyse one or more logs (:class:`sysid.logs.Log`) with ``theta_m``, ``theta_l``, ``tau_s``.
+
+    ``R`` overrides the sidecar's gear ratio; without either, R = 1.
+    Each log gets its own encoder and sensor offsets.
+    """
+    segs = []
+    ratios = []
+    for log in logs:
+        r = _log_gear_ratio(log, R)
+        ratios.append(r)
+        x = torsion(log.signal("theta_m"), log.signal("theta_l"), r)
+        segs.append((x, log.signal("tau_s"), log.dt))
+    if len(set(ratios)) > 1:
+        raise InputError(f"the logs have different gear ratios {sorted(set(ratios))}; give --gear-ratio or analyse them apart")
+    try:
+        return stiffness_from_arrays(segs, R=ratios[0], model=model, bins=bins)
+    except InputError as exc:
+        if len(logs) == 1:
+            raise InputError(f"{logs[0].path.name}: {exc}") from None
+        raise
+
+
+def stiffness_from_log(log, R: float | None = None, model: str = "auto", bins: int = DEFAULT_BINS) -> StiffnessResult:
+    """Analyse one log; see :func:`stiffness_from_logs`."""
+    return stiffness_from_logs([log], R=R, model=model, bins=bins)
+
+
+# ---------------------------------------------------------------- cross-check with the FRF fit
+@dataclass(frozen=True)
+class CrossCheck:
+    """Small-signal K of the grey-box fit against the K(dtheta) curve.
+
+    Attributes
+    ----------
+    K_fit, K_fit_stddev : float
+        From the parameter file [N m/rad].
+    K_curve, K_curve_stddev : float
+        Tangent stiffness averaged over ``dtheta_range`` [N m/rad].
+    dtheta_range : tuple
+        Centred torsion range averaged over [rad].
+    range_source : str
+        Where the range came from.
+    z : float
+        ``(K_fit - K_curve) / sqrt(sd_fit^2 + sd_curve^2)``.
+    agree : bool
+        ``|z| <= 2``.
+    """
+
+    K_fit: float
+    K_fit_stddev: float
+    K_curve: float
+    K_curve_stddev: float
+    dtheta_range: tuple
+    range_source: str
+    z: float
+    agree: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "K_fit": self.K_fit,
+            "K_fit_stddev": self.K_fit_stddev,
+            "K_curve": self.K_curve,
+            "K_curve_stddev": self.K_curve_stddev,
+            "dtheta_range": list(self.dtheta_range),
+            "range_source": self.range_source,
+            "z": self.z,
+            "agree": self.agree,
+        }
+
+
+def _inverse(result: StiffnessResult, tau: np.ndarray) -> np.ndarray:
+    lo, hi = result.dtheta_range
+    u = np.linspace(lo, hi, 2001)
+    t = result.model.torque(u)
+    t = np.maximum.accumulate(t)
+    k_lo, k_hi = (max(float(v), 1e-300) for v in result.model.tangent(np.array([lo, hi])))
+    out = np.interp(tau, t, u)
+    out = np.where(tau < t[0], lo + (tau - t[0]) / k_lo, out)
+    return np.where(tau > t[-1], hi + (tau - t[-1]) / k_hi, out)
+
+
+def excited_range(result: StiffnessResult, tau_s: np.ndarray, tau0: float | None = None) -> np.ndarray:
+    """Centred torsion [rad] a log visited, from its sensor torque [N m] through the inverse curve.
+
+    The sensor offset ``tau0`` defaults to the one estimated from the (first)
+    sweep; encoder offsets of the other log are not needed.
+    """
+    t0 = result.offsets[0]["tau0"] if tau0 is None else tau0
+    return _inverse(result, np.asarray(tau_s, float) - t0)
+
+
+def cross_check(
+    result: StiffnessResult,
+    K_fit: float,
+    K_fit_stddev: float,
+    dtheta_range: tuple[float, float] | None = None,
+    samples: np.ndarray | None = None,
+    range_source: str = "given",
+) -> CrossCheck:
+    """Compare a small-signal K [N m/rad] with the tangent stiffness averaged over a torsion range.
+
+    Either ``dtheta_range`` (uniform average over [lo, hi], the chord slope) or
+    ``samples`` (centred torsion values a multisine visited; the average of the
+    tangent over their distribution) is given. The curve's uncertainty is the
+    spread of that average over the coefficients' covariance.
+    """
+    if samples is not None:
+        samples = np.asarray(samples, float)
+        lo, hi = float(np.percentile(samples, 0.5)), float(np.percentile(samples, 99.5))
+        hist, edges = np.histogram(np.clip(samples, lo, hi), bins=64, range=(lo, hi) if hi > lo else None)
+        u = 0.5 * (edges[1:] + edges[:-1])
+        w = hist / hist.sum()
+    elif dtheta_range is not None:
+        lo, hi = sorted(float(v) for v in dtheta_range)
+        u = np.linspace(lo, hi, 201) if hi > lo else np.array([lo])
+        w = np.full(len(u), 1.0 / len(u))
+    else:
+        raise InputError("cross-check: give the torsion range (--range LO:HI) or a multisine log")
+    rlo, rhi = result.dtheta_range
+    if lo < rlo - 0.05 * (rhi - rlo) or hi > rhi + 0.05 * (rhi - rlo):
+        raise InputError(
+            f"cross-check range [{lo:.4g}, {hi:.4g}] rad lies outside the torsion range the sweep supports "
+            f"[{rlo:.4g}, {rhi:.4g}] rad"
+        )
+    m = result.model
+    K_curve = float(np.dot(w, m.tangent(u)))
+    draws = np.atleast_2d(m.tangent_fn(u, m.draws()))
+    sd_curve = float(np.std(draws @ w))
+    den = math.hypot(float(K_fit_stddev), sd_curve)
+    z = (float(K_fit) - K_curve) / den if den > 0 else float("inf")
+    return CrossCheck(
+        K_fit=float(K_fit),
+        K_fit_stddev=float(K_fit_stddev),
+        K_curve=K_curve,
+        K_curve_stddev=sd_curve,
+        dtheta_range=(lo, hi),
+        range_source=range_source,
+        z=float(z),
+        agree=bool(abs(z) <= 2.0),
+    )
