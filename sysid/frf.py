@@ -2,15 +2,74 @@
 
 The result type :class:`FRFData` is the contract between FRF estimation, the
 grey-box fit and the reports.
+
+Estimators (Pintelon and Schoukens, *System Identification: A Frequency
+Domain Approach*, 2nd ed., chapters 2, 3 and 7):
+
+``periodic``
+    Multisine logs with an integer number of periods per realization. Each
+    period is transformed (one reshape and one ``rfft``), transient periods
+    are dropped, and ``G = mean(Y_p) / mean(U_p)`` at the excited lines. The
+    noise covariance of ``G`` comes from the spread of the per-period
+    residuals ``V_p = Y_p - G U_p`` (errors-in-variables: noise on the input
+    enters through ``-G U_p``, and noise common to the outputs shows as
+    off-diagonal covariance).
+``bla``
+    Several realizations (random phases): the best linear approximation is
+    the mean of the per-realization FRFs; the noise variance comes from the
+    periods, the total variance from the realizations, and the difference is
+    the variance of the stochastic nonlinear distortions.
+``closed-loop``
+    The excitation is the injected signal ``r``: ``G = S_YR / S_UR`` (ratio of
+    cross spectra with the reference), which feedback of the noise does not
+    bias. Periodic ``r`` uses the periodic estimator with ``r`` as reference,
+    non-periodic ``r`` the Welch form of :func:`frf_h1`.
+``h1``
+    Welch cross spectra ``G = S_YU / S_UU`` with coherence, for non-periodic
+    excitation (chirp, noise, normal operation).
+``lpm``
+    Local polynomial method: at each line, ``G`` and the transient/leakage
+    term are local polynomials (degree 2) over a window of neighbouring DFT
+    bins; the residuals give the noise covariance.
+
+Covariance convention (what the fit needs): ``FRFData.cov[k]`` is the
+covariance matrix of the *estimate* ``G[k]`` across outputs, i.e. the sample
+covariance of one period's FRF divided by the number of periods averaged
+(and, for a BLA, the per-realization covariances summed and divided by
+``M**2``). ``dof`` is the number of independent complex degrees of freedom
+behind that sample covariance (``P - 1`` for one realization of ``P`` used
+periods, ``M (P - 1)`` pooled over ``M`` realizations, ``n_w - 2 (degree + 1)``
+for the LPM, the equivalent number of Welch segments minus one for H1).
+A fit doing sample maximum likelihood corrects its cost with ``dof``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
-__all__ = ["FRFData"]
+from .errors import InputError
+
+__all__ = [
+    "FRFData",
+    "ESTIMATION_METHODS",
+    "frf_periodic",
+    "frf_h1",
+    "frf_lpm",
+    "frf_from_log",
+    "frf_from_logs",
+    "detect_transient_periods",
+    "default_outputs",
+    "frf_summary",
+]
+
+#: Values of ``method`` accepted by :func:`frf_from_log` (``auto`` chooses).
+ESTIMATION_METHODS = ("auto", "periodic", "h1", "lpm", "closed-loop")
+
+_KNOWN_OUTPUTS = ("theta_m", "theta_l", "tau_s")
 
 
 @dataclass(frozen=True)
@@ -69,3 +128,1006 @@ class FRFData:
 
     def column(self, output: str) -> int:
         return self.outputs.index(output)
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def _as_outputs(y: np.ndarray, outputs: Sequence[str] | None) -> tuple[np.ndarray, tuple]:
+    y = np.asarray(y, dtype=float)
+    if y.ndim == 1:
+        y = y[:, None]
+    if outputs is None:
+        outputs = tuple(_KNOWN_OUTPUTS[: y.shape[1]]) if y.shape[1] <= 3 else tuple(f"y{i}" for i in range(y.shape[1]))
+    outputs = tuple(outputs)
+    if len(outputs) != y.shape[1]:
+        raise ValueError(f"outputs names {len(outputs)} signals, y has {y.shape[1]} columns")
+    return y, outputs
+
+
+def _herm_outer(V: np.ndarray) -> np.ndarray:
+    """Sum over axis 0 of v v^H; V shape (n, nk, ny) -> (nk, ny, ny)."""
+    return np.einsum("pki,pkj->kij", V, V.conj())
+
+
+def _diag_real(cov: np.ndarray) -> np.ndarray:
+    return np.real(np.einsum("kii->ki", cov)).copy()
+
+
+def _stats(values: np.ndarray) -> dict:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {}
+    return {"min": float(v.min()), "median": float(np.median(v)), "max": float(v.max())}
+
+
+def _snr_db(G: np.ndarray, var: np.ndarray, outputs: tuple) -> dict:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        snr = 10.0 * np.log10(np.abs(G) ** 2 / var)
+    return {out: _stats(snr[:, j]) for j, out in enumerate(outputs)}
+
+
+def detect_transient_periods(Z: np.ndarray, max_drop: int | None = None) -> tuple[int, list[float]]:
+    """Number of leading periods that differ from the steady state.
+
+    Parameters
+    ----------
+    Z : ndarray, complex, shape (P, nk, ns)
+        Spectra of each period at the excited lines for ``ns`` signals (any units).
+    max_drop : int, optional
+        Most periods that may be dropped; default ``P - 2``.
+
+    Returns
+    -------
+    n_drop : int
+        Leading periods whose distance from the mean of the last half of the
+        periods exceeds what the noise (estimated from that last half) explains.
+    scores : list of float
+        The normalized distance of each period (about 1 for a steady-state
+        period, much larger during a transient).
+
+    Notes
+    -----
+    The reference is the mean of the last ``H = max(2, P // 2)`` periods; the
+    noise variance per line and signal is their sample variance. For a
+    steady-state period outside the reference the expected squared distance
+    is ``(1 + 1/H)`` times that variance; per signal the distances are summed
+    over the lines and divided by this expectation, and the largest ratio over
+    the signals is the score. A period is a transient while its score exceeds
+    ``1 + max(0.5, 6 sqrt(2 / ((H - 1) n_eff)))`` with ``n_eff`` the effective
+    number of lines (scores of periods inside the reference are ``(H - 1)/H``
+    on average).
+    """
+    Z = np.asarray(Z)
+    P = Z.shape[0]
+    if P < 3:
+        return 0, [1.0] * P
+    H = max(2, P // 2)
+    ref = Z[-H:].mean(axis=0)
+    s2 = (np.abs(Z[-H:] - ref) ** 2).sum(axis=0) / (H - 1)  # (nk, ns)
+    d = (np.abs(Z - ref) ** 2).sum(axis=1)  # (P, ns)
+    level = (np.abs(ref) ** 2).sum(axis=0)
+    denom = np.maximum((1.0 + 1.0 / H) * s2.sum(axis=0), 1e-24 * level + 1e-300)
+    scores = (d / denom).max(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_eff = s2.sum(axis=0) ** 2 / (s2**2).sum(axis=0)
+    n_eff = np.nanmin(np.where(np.isfinite(n_eff) & (n_eff > 0), n_eff, np.inf))
+    if not np.isfinite(n_eff):
+        n_eff = Z.shape[1]
+    threshold = 1.0 + max(0.5, 6.0 * math.sqrt(2.0 / ((H - 1) * n_eff)))
+    limit = P - H if max_drop is None else min(max_drop, P - 2)
+    n_drop = 0
+    while n_drop < limit and scores[n_drop] > threshold:
+        n_drop += 1
+    return n_drop, [float(s) for s in scores]
+
+
+def _excited_lines(X: np.ndarray, rel: float = 1e-3) -> np.ndarray:
+    """Bins (1..N/2-1) whose mean spectrum over periods stands out; X shape (P, nbin)."""
+    Xm = X.mean(axis=0)
+    mag2 = np.abs(Xm) ** 2
+    nb = len(Xm)
+    P = X.shape[0]
+    noise = (np.abs(X - Xm) ** 2).sum(axis=0) / max(P - 1, 1) / P
+    ok = (mag2 > (rel**2) * mag2[1 : nb - 1].max()) & (mag2 > 100.0 * noise)
+    ok[0] = False
+    ok[-1] = False
+    return np.flatnonzero(ok)
+
+
+# ---------------------------------------------------------------------------- periodic
+
+
+@dataclass(frozen=True)
+class _Realization:
+    G: np.ndarray  # (nk, ny)
+    cov: np.ndarray  # (nk, ny, ny) covariance of G (of the mean over periods)
+    coherence: np.ndarray  # (nk, ny)
+    periods: int  # used
+    dropped: int
+    scores: list
+    det_level: dict  # output -> {"odd": (Ybar2, noise2), "even": ...}
+    exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
+
+
+def _one_realization(
+    x: np.ndarray, n_per: int, P: int, lines: np.ndarray, n_in: int, transient: int | None, detrend: bool,
+    det_bins: dict,
+) -> _Realization:
+    """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r)."""
+    ns = x.shape[1]
+    seg = x[: P * n_per].reshape(P, n_per, ns)
+    spec = np.fft.rfft(seg, axis=1)  # (P, nbin, ns)
+    Z = spec[:, lines, :]
+    if transient is None:
+        dropped, scores = detect_transient_periods(Z)
+    else:
+        dropped, scores = int(transient), []
+    Pu = P - dropped
+    if Pu < 2:
+        raise InputError(
+            f"only {Pu} steady-state period(s) after dropping {dropped} transient period(s); "
+            "need at least 2 to estimate the noise"
+        )
+    spec = spec[dropped:]
+    if detrend:
+        # a ramp a*n (drift) is the same in every period: remove the slope fitted to the
+        # period means (exact for ramp + periodic signal), its DFT is a * rfft(arange(n_per))
+        means = spec[:, 0, :].real / n_per  # (Pu, ns)
+        pc = np.arange(Pu) - (Pu - 1) / 2.0
+        slope = (pc[:, None] * means).sum(axis=0) / (pc**2).sum() / n_per  # per sample
+        ramp = np.fft.rfft(np.arange(n_per, dtype=float))
+        spec = spec - slope[None, None, :] * ramp[None, :, None]
+    Z = spec[:, lines, :]
+    U = Z[:, :, 0]
+    Rf = Z[:, :, 1] if n_in == 2 else None
+    Y = Z[:, :, n_in:]
+    Ubar = U.mean(axis=0)
+    Ybar = Y.mean(axis=0)
+    if Rf is None:
+        Rp = np.broadcast_to(Ubar, U.shape)  # the periodic part of u is the reference
+    else:
+        Rp = Rf
+    Sur = (U * Rp.conj()).mean(axis=0)
+    Syr = (Y * Rp.conj()[:, :, None]).mean(axis=0)
+    Srr = (np.abs(Rp) ** 2).mean(axis=0)
+    G = Syr / Sur[:, None]
+    V = Y - G[None] * U[:, :, None]
+    SigV = _herm_outer(V) / (Pu - 1)
+    cov = SigV * (Srr / (Pu * np.abs(Sur) ** 2))[:, None, None]
+    Syy = (np.abs(Y) ** 2).mean(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coh = np.abs(Syr) ** 2 / (Srr[:, None] * Syy)
+    det = {}
+    Yall = spec[:, :, n_in:]
+    for name, bins in det_bins.items():
+        if len(bins) == 0:
+            continue
+        Yd = Yall[:, bins, :]
+        Ydbar = Yd.mean(axis=0)
+        noise = (np.abs(Yd - Ydbar) ** 2).sum(axis=0) / (Pu - 1) / Pu
+        det[name] = ((np.abs(Ydbar) ** 2).mean(axis=0), noise.mean(axis=0))
+    return _Realization(
+        G=G, cov=cov, coherence=np.clip(coh.real, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
+        det_level=det, exc_level=(np.abs(Ybar) ** 2).mean(axis=0),
+    )
+
+
+def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
+    """Non-excited bins inside the excited band, split by parity (odd grids only)."""
+    if len(lines) < 2 or not np.all(lines % 2 == 1):
+        return {}
+    band = np.arange(lines.min(), lines.max() + 1)
+    free = np.setdiff1d(band, lines)
+    free = free[(free > 0) & (free < n_per // 2)]
+    return {"odd": free[free % 2 == 1], "even": free[free % 2 == 0]}
+
+
+def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int):
+    """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info."""
+    M = len(reals)
+    Gm = np.stack([r.G for r in reals])
+    covm = np.stack([r.cov for r in reals])
+    G = Gm.mean(axis=0)
+    cov_n = covm.sum(axis=0) / M**2
+    noise_var = _diag_real(cov_n)
+    dof = int(sum(r.periods - 1 for r in reals))
+    coherence = np.mean([r.coherence for r in reals], axis=0)
+    info: dict = {}
+    dist_var = None
+    cov = cov_n
+    if M >= 2:
+        D = Gm - G
+        cov_t = _herm_outer(D) / (M * (M - 1))
+        total_var = _diag_real(cov_t)
+        dist_var = np.maximum(total_var - noise_var, 0.0)
+        # is there distortion at all?  mean of total/noise over the lines is about
+        # d/(d-1) (d = noise dof) without distortion, with std 1/sqrt((M-1) n_lines)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = total_var / noise_var
+        ratio = np.where(np.isfinite(ratio), ratio, np.nan)
+        mean_ratio = np.nanmean(ratio, axis=0)
+        nl = np.sum(np.isfinite(ratio), axis=0)
+        d_noise = max(dof / M, 1)
+        expected = d_noise / max(d_noise - 1, 0.5)
+        z = (mean_ratio - expected) * np.sqrt((M - 1) * np.maximum(nl, 1))
+        significant = bool(np.any(z > 4.0))
+        include = significant if include_distortion is None else bool(include_distortion)
+        if include:
+            cov = cov_n + np.einsum("ki,ij->kij", dist_var, np.eye(ny))
+        info = {
+            "total_to_noise_ratio": [float(v) for v in mean_ratio],
+            "distortion_z": [float(v) for v in z],
+            "distortion_significant": significant,
+            "distortion_in_cov": include,
+            "dist_dof": M - 1,
+        }
+    return G, cov, dof, noise_var, dist_var, coherence, info
+
+
+def frf_periodic(
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    fs: float,
+    samples_per_period: int,
+    lines: Sequence[int] | None = None,
+    outputs: Sequence[str] | None = None,
+    periods: int | None = None,
+    start_samples: Sequence[int] | None = None,
+    transient_periods: int | Sequence[int] | None = None,
+    reference: np.ndarray | None = None,
+    detrend: bool = True,
+    include_distortion: bool | None = None,
+    sources: Sequence[str] = (),
+    meta: dict | None = None,
+) -> FRFData:
+    """FRF of periodic (multisine) data, one or several realizations.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N,)
+        Input, the motor torque [N m].
+    y : ndarray, shape (N,) or (N, ny)
+        Outputs (angles [rad], joint torque [N m]).
+    fs : float
+        Sample rate [Hz].
+    samples_per_period : int
+        Period of the excitation in samples.
+    lines : sequence of int, optional
+        Excited DFT bins of one period (frequency ``k fs / samples_per_period``);
+        default: the bins where the reference (``r`` or ``u``) stands out.
+    outputs : sequence of str, optional
+        Names of the columns of ``y``.
+    periods : int, optional
+        Periods per realization, transient included; default: all whole
+        periods from each start (a non-integer remainder is not used).
+    start_samples : sequence of int, optional
+        First sample of each realization; default ``[0]``.
+    transient_periods : int or sequence of int, optional
+        Leading periods to drop per realization; default: detected with
+        :func:`detect_transient_periods`.
+    reference : ndarray, shape (N,), optional
+        The injected excitation ``r`` of a closed-loop experiment; then
+        ``G = S_YR / S_UR`` (method ``closed-loop``).
+    detrend : bool
+        Remove a linear drift (fitted to the period means) before the DFT.
+    include_distortion : bool, optional
+        Add the nonlinear-distortion variance to ``cov`` (several realizations
+        only). Default: when it is significant (``meta["distortion"]``).
+    sources, meta
+        Recorded in the result.
+
+    Returns
+    -------
+    FRFData
+        Method ``periodic`` (one realization), ``bla`` (several) or
+        ``closed-loop``; ``cov`` is the covariance of the averaged ``G``.
+    """
+    y, outputs = _as_outputs(y, outputs)
+    parts = _periodic_parts(
+        u, y, samples_per_period=samples_per_period, lines=lines, periods=periods, start_samples=start_samples,
+        transient_periods=transient_periods, reference=reference, detrend=detrend,
+    )
+    return _periodic_result(parts, fs=fs, outputs=outputs, include_distortion=include_distortion,
+                            closed_loop=reference is not None, sources=sources, meta=meta)
+
+
+@dataclass(frozen=True)
+class _PeriodicParts:
+    reals: list
+    lines: np.ndarray
+    det_bins: dict
+    n_per: int
+    starts: list
+    lines_source: str
+    transient_source: str
+
+
+def _periodic_parts(
+    u, y, *, samples_per_period, lines, periods, start_samples, transient_periods, reference, detrend
+) -> _PeriodicParts:
+    u = np.asarray(u, dtype=float)
+    N = len(u)
+    try:
+        n_per = int(samples_per_period)
+    except (TypeError, ValueError):
+        raise InputError(f"samples_per_period: {samples_per_period!r}, expected an integer >= 4") from None
+    if n_per < 4 or n_per != samples_per_period:
+        raise InputError(f"samples_per_period: {samples_per_period!r}, expected an integer >= 4")
+    if y.shape[0] != N or (reference is not None and len(reference) != N):
+        raise ValueError("u, y and reference must have the same length")
+    cols = [u[:, None]]
+    if reference is not None:
+        cols.append(np.asarray(reference, dtype=float)[:, None])
+    cols.append(y)
+    x = np.concatenate(cols, axis=1)
+    n_in = 2 if reference is not None else 1
+
+    starts = [0] if start_samples is None else [int(s) for s in start_samples]
+    if not starts or any(s < 0 or s >= N for s in starts) or sorted(starts) != starts:
+        raise InputError(f"start_samples: {starts!r}, expected increasing sample indices below {N}")
+    counts = []
+    for i, s in enumerate(starts):
+        end = starts[i + 1] if i + 1 < len(starts) else N
+        avail = (end - s) // n_per
+        P = avail if periods is None else min(int(periods), avail)
+        if P < 2:
+            raise InputError(
+                f"realization {i + 1} (from sample {s}): {avail} whole period(s) of {n_per} samples in the log, "
+                "expected at least 2"
+            )
+        counts.append(P)
+    if transient_periods is None or np.ndim(transient_periods) == 0:
+        trans = [transient_periods] * len(starts)
+    else:
+        trans = list(transient_periods)
+        if len(trans) != len(starts):
+            raise InputError(f"transient_periods: {len(trans)} values for {len(starts)} realizations")
+    for t, P in zip(trans, counts):
+        if t is not None and not 0 <= int(t) <= P - 2:
+            raise InputError(f"transient_periods: {t!r}, expected 0..{P - 2} (of {P} periods, 2 must remain)")
+
+    if lines is None:
+        ref_col = 1 if reference is not None else 0
+        seg = x[starts[0] : starts[0] + counts[0] * n_per, ref_col].reshape(counts[0], n_per)
+        lines = _excited_lines(np.fft.rfft(seg, axis=1)[counts[0] // 2 :])
+        lines_source = "detected"
+    else:
+        lines_source = "given"
+    lines = np.asarray(lines, dtype=int)
+    if lines.size == 0:
+        raise InputError("no excited lines found in the excitation")
+    if lines.min() < 1 or lines.max() >= n_per / 2 or np.any(np.diff(lines) <= 0):
+        raise InputError(
+            f"lines: expected increasing bins between 1 and {(n_per - 1) // 2} (DC and Nyquist excluded), "
+            f"got {lines.min()}..{lines.max()}"
+        )
+    det_bins = _detection_bins(lines, n_per)
+    reals = [
+        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins)
+        for s, P, t in zip(starts, counts, trans)
+    ]
+    tsrc = "detected" if all(t is None for t in trans) else "given"
+    return _PeriodicParts(reals, lines, det_bins, n_per, starts, lines_source, tsrc)
+
+
+def _periodic_result(
+    parts: _PeriodicParts, *, fs, outputs, include_distortion, closed_loop, sources=(), meta=None
+) -> FRFData:
+    reals, lines, det_bins, n_per = parts.reals, parts.lines, parts.det_bins, parts.n_per
+    ny = len(outputs)
+    G, cov, dof, noise_var, dist_var, coherence, dinfo = _combine(reals, include_distortion, ny)
+    f = lines * (fs / n_per)
+    M = len(reals)
+    method = "closed-loop" if closed_loop else ("bla" if M > 1 else "periodic")
+    levels = {}
+    for j, out in enumerate(outputs):
+        entry = {}
+        exc = float(np.mean([r.exc_level[j] for r in reals]))
+        for name in ("odd", "even"):
+            got = [r.det_level[name] for r in reals if name in r.det_level]
+            if not got:
+                continue
+            sig = float(np.mean([g[0][j] for g in got]))
+            noise = float(np.mean([g[1][j] for g in got]))
+            if noise > 0:
+                entry[f"{name}_to_noise_db"] = float(10 * np.log10(sig / noise))
+            if exc > 0 and sig > 0:
+                entry[f"{name}_to_excited_db"] = float(10 * np.log10(sig / exc))
+        if entry:
+            levels[out] = entry
+    info = dict(meta or {})
+    info.update(
+        {
+            "estimator": "periodic",
+            "fs": float(fs),
+            "samples_per_period": n_per,
+            "lines": [int(k) for k in lines],
+            "lines_source": parts.lines_source,
+            "realizations": M,
+            "start_samples": parts.starts,
+            "periods_used": [r.periods for r in reals],
+            "periods_dropped": [r.dropped for r in reals],
+            "transient_source": parts.transient_source,
+            "transient_scores": [r.scores for r in reals],
+            "snr_db": _snr_db(G, noise_var, outputs),
+            "excitation_signal": "r" if closed_loop else "tau_m",
+        }
+    )
+    if dinfo:
+        info["distortion"] = dinfo
+    if levels:
+        info["distortion_levels"] = levels
+        info["detection_lines"] = {k: int(len(v)) for k, v in det_bins.items()}
+    return FRFData(
+        f=f, outputs=tuple(outputs), G=G, cov=cov, dof=dof, noise_var=noise_var, dist_var=dist_var,
+        coherence=coherence, input="tau_m", method=method, sources=tuple(sources), meta=info,
+    )
+
+
+# ---------------------------------------------------------------------------- non-periodic
+
+
+def _band(f: np.ndarray, f_range) -> np.ndarray:
+    ok = f > 0
+    if f_range is not None:
+        lo, hi = f_range
+        ok &= (f >= lo) & (f <= hi)
+    return ok
+
+
+def _welch_dof_factor(w: np.ndarray, step: int, nseg: int) -> float:
+    """Variance inflation of a Welch average from segment overlap (Welch 1967)."""
+    n = len(w)
+    total = 1.0
+    e = float(np.sum(w**2))
+    for j in range(1, nseg):
+        shift = j * step
+        if shift >= n:
+            break
+        rho = float(np.sum(w[: n - shift] * w[shift:])) / e
+        total += 2.0 * (1.0 - j / nseg) * rho**2
+    return total
+
+
+def frf_h1(
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    fs: float,
+    nperseg: int | None = None,
+    noverlap: int | None = None,
+    window: str = "hann",
+    reference: np.ndarray | None = None,
+    f_range: tuple[float, float] | None = None,
+    outputs: Sequence[str] | None = None,
+    sources: Sequence[str] = (),
+    meta: dict | None = None,
+) -> FRFData:
+    """H1 estimate from Welch-averaged cross spectra, with coherence.
+
+    ``G = S_XY / S_XU`` with ``X = u`` (H1) or ``X = r`` (closed loop,
+    ``reference`` given). Each segment is linearly detrended and windowed.
+
+    Parameters
+    ----------
+    u : ndarray, shape (N,)
+        Input, the motor torque [N m].
+    y : ndarray, shape (N,) or (N, ny)
+        Outputs.
+    fs : float
+        Sample rate [Hz].
+    nperseg : int, optional
+        Segment length; default the largest power of two <= N / 8.
+    noverlap : int, optional
+        Overlap in samples; default ``nperseg // 2``.
+    window : str
+        Window name for :func:`scipy.signal.get_window`.
+    reference : ndarray, optional
+        Injected excitation ``r`` (closed-loop logs).
+    f_range : (float, float), optional
+        Keep lines in this band [Hz]; DC and Nyquist are always excluded.
+
+    Returns
+    -------
+    FRFData
+        ``cov[k] = S_VV S_XX / (n_eff |S_XU|^2)`` with ``S_VV`` the residual
+        (``Y - G U``) cross-spectral matrix and ``n_eff`` the number of
+        segments corrected for overlap; ``dof = round(n_eff) - 1``.
+    """
+    from scipy.signal import detrend, get_window
+
+    u = np.asarray(u, dtype=float)
+    y, outputs = _as_outputs(y, outputs)
+    N = len(u)
+    if nperseg is None:
+        nperseg = 2 ** int(math.floor(math.log2(max(N // 8, 16))))
+    nperseg = int(nperseg)
+    if nperseg < 16 or nperseg > N:
+        raise InputError(f"nperseg: {nperseg}, expected 16 <= nperseg <= {N} (the log length)")
+    noverlap = nperseg // 2 if noverlap is None else int(noverlap)
+    if not 0 <= noverlap < nperseg:
+        raise InputError(f"noverlap: {noverlap}, expected 0 <= noverlap < nperseg ({nperseg})")
+    step = nperseg - noverlap
+    cols = [u[:, None]] + ([np.asarray(reference, dtype=float)[:, None]] if reference is not None else []) + [y]
+    x = np.concatenate(cols, axis=1)
+    n_in = len(cols) - 1
+    segs = np.lib.stride_tricks.sliding_window_view(x, nperseg, axis=0)[::step]  # (nseg, ns, nperseg)
+    nseg = segs.shape[0]
+    if nseg < 2:
+        raise InputError(f"nperseg: {nperseg} leaves {nseg} segment in {N} samples, expected at least 2")
+    w = get_window(window, nperseg)
+    X = np.fft.rfft(detrend(segs, axis=-1, type="linear") * w, axis=-1)  # (nseg, ns, nf)
+    X = np.moveaxis(X, -1, 1)  # (nseg, nf, ns)
+    f = np.fft.rfftfreq(nperseg, 1.0 / fs)
+    keep = _band(f, f_range)
+    keep[-1] = keep[-1] and (nperseg % 2 == 1)
+    X = X[:, keep]
+    f = f[keep]
+    if f.size == 0:
+        raise InputError(f"f_range: {f_range!r} holds no frequency line")
+    U = X[:, :, 0]
+    Xr = X[:, :, 1] if reference is not None else U
+    Y = X[:, :, n_in:]
+    Sxu = (U * Xr.conj()).mean(axis=0)
+    Sxy = (Y * Xr.conj()[:, :, None]).mean(axis=0)
+    Sxx = (np.abs(Xr) ** 2).mean(axis=0)
+    Syy = (np.abs(Y) ** 2).mean(axis=0)
+    G = Sxy / Sxu[:, None]
+    V = Y - G[None] * U[:, :, None]
+    SigV = _herm_outer(V) / (nseg - 1)
+    n_eff = nseg / _welch_dof_factor(w, step, nseg)
+    cov = SigV * (Sxx / (n_eff * np.abs(Sxu) ** 2))[:, None, None]
+    noise_var = _diag_real(cov)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coh = np.clip((np.abs(Sxy) ** 2 / (Sxx[:, None] * Syy)).real, 0.0, 1.0)
+    info = dict(meta or {})
+    info.update(
+        {
+            "estimator": "h1",
+            "fs": float(fs),
+            "nperseg": nperseg,
+            "noverlap": noverlap,
+            "window": window,
+            "segments": nseg,
+            "n_eff": float(n_eff),
+            "snr_db": _snr_db(G, noise_var, outputs),
+            "excitation_signal": "r" if reference is not None else "tau_m",
+        }
+    )
+    return FRFData(
+        f=f, outputs=outputs, G=G, cov=cov, dof=max(int(round(n_eff)) - 1, 1), noise_var=noise_var,
+        coherence=coh, input="tau_m", method="closed-loop" if reference is not None else "h1",
+        sources=tuple(sources), meta=info,
+    )
+
+
+def frf_lpm(
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    fs: float,
+    degree: int = 2,
+    half_width: int | None = None,
+    step: int | None = None,
+    reference: np.ndarray | None = None,
+    f_range: tuple[float, float] | None = None,
+    outputs: Sequence[str] | None = None,
+    sources: Sequence[str] = (),
+    meta: dict | None = None,
+) -> FRFData:
+    """Local polynomial method: transient- and leakage-robust FRF of arbitrary excitation.
+
+    The DFT of the whole record is taken. Around each estimation bin ``k``,
+    over ``r = -n..n``, ``Y(k+r) = G_k(r) U(k+r) + T_k(r) + V(k+r)`` with
+    ``G_k`` and ``T_k`` polynomials of ``degree`` in ``r``; least squares
+    gives ``G = G_k(0)``, the residuals the noise covariance (dof
+    ``q = 2n + 1 - 2 (degree + 1)``), and ``cov(G) = C_V [(K^H K)^-1]_00``.
+    With ``reference`` (closed loop), ``[Y, U]`` are regressed on ``r`` and
+    ``G = G_yr / G_ur`` with its linearized (errors-in-variables) covariance.
+
+    Parameters
+    ----------
+    u, y, fs
+        Input [N m], outputs, sample rate [Hz].
+    degree : int
+        Polynomial degree (2 as in Pintelon and Schoukens).
+    half_width : int, optional
+        ``n``; default ``degree + 4`` (``q = 7`` for degree 2).
+    step : int, optional
+        Distance between estimation bins; default ``2 n + 1`` (windows do not
+        overlap, so the estimates at different lines are independent).
+    reference : ndarray, optional
+        Injected excitation ``r`` of a closed-loop log.
+    f_range : (float, float), optional
+        Band of the estimation lines [Hz].
+    """
+    u = np.asarray(u, dtype=float)
+    y, outputs = _as_outputs(y, outputs)
+    N = len(u)
+    degree = int(degree)
+    if degree < 0:
+        raise InputError(f"degree: {degree}, expected >= 0")
+    n = degree + 4 if half_width is None else int(half_width)
+    npar = 2 * (degree + 1)
+    nw = 2 * n + 1
+    q = nw - npar
+    if q < 1:
+        raise InputError(f"half_width: {n} leaves no degree of freedom for degree {degree}; expected >= {degree + 1}")
+    step = nw if step is None else int(step)
+    if step < 1:
+        raise InputError(f"step: {step}, expected >= 1")
+    ny = y.shape[1]
+    if reference is not None:
+        xin = np.asarray(reference, dtype=float)
+        zout = np.concatenate([y, u[:, None]], axis=1)
+    else:
+        xin = u
+        zout = y
+    # remove mean and linear trend from the whole record: not needed for correctness (T absorbs
+    # it) but keeps the polynomial terms small at the lowest lines
+    t = np.arange(N) - (N - 1) / 2.0
+    def _detr(a):
+        a = a - a.mean(axis=0)
+        return a - np.outer(t, (t @ a) / (t @ t)) if a.ndim == 2 else a - t * (t @ a) / (t @ t)
+    Xf = np.fft.rfft(_detr(xin)) / math.sqrt(N)
+    Zf = np.fft.rfft(_detr(zout), axis=0) / math.sqrt(N)
+    nb = len(Xf)
+    f_all = np.arange(nb) * fs / N
+    centers = np.arange(max(n, 1), nb - 1 - n, step)
+    centers = centers[_band(f_all[centers], f_range)]
+    if centers.size == 0:
+        raise InputError(f"f_range: {f_range!r} holds no frequency line (or the log is too short for the LPM window)")
+    r = np.arange(-n, n + 1)
+    idx = centers[:, None] + r[None, :]  # (nc, nw)
+    rn = (r / n)[:, None] ** np.arange(degree + 1)[None, :]  # (nw, degree+1)
+    Xw = Xf[idx]  # (nc, nw)
+    scale = np.sqrt((np.abs(Xw) ** 2).mean(axis=1))  # conditioning
+    scale = np.where(scale > 0, scale, 1.0)
+    Kmat = np.concatenate(
+        [(Xw / scale[:, None])[:, :, None] * rn[None], np.broadcast_to(rn, (len(centers),) + rn.shape)], axis=2
+    )  # (nc, nw, npar)
+    Zw = Zf[idx]  # (nc, nw, nz)
+    Kp = np.linalg.pinv(Kmat)  # (nc, npar, nw)
+    theta = Kp @ Zw  # (nc, npar, nz)
+    E = Zw - Kmat @ theta
+    C = np.einsum("cwi,cwj->cij", E, E.conj()) / q  # (nc, nz, nz)
+    g00 = np.real(np.einsum("cw,cw->c", Kp[:, 0, :], Kp[:, 0, :].conj())) / scale**2
+    Gz = theta[:, 0, :] / scale[:, None]  # (nc, nz)
+    covz = C * g00[:, None, None]
+    Sxx = (np.abs(Xw) ** 2).mean(axis=1)
+    if reference is None:
+        G = Gz
+        cov = covz
+        sig = np.abs(G) ** 2 * Sxx[:, None]
+        noise = _diag_real(C)
+    else:
+        Gu = Gz[:, ny]
+        G = Gz[:, :ny] / Gu[:, None]
+        J = np.concatenate([np.broadcast_to(np.eye(ny), (len(centers), ny, ny)), -G[:, :, None]], axis=2)
+        cov = J @ covz @ np.conj(np.swapaxes(J, 1, 2)) / (np.abs(Gu) ** 2)[:, None, None]
+        sig = np.abs(Gz[:, :ny]) ** 2 * Sxx[:, None]
+        noise = _diag_real(C)[:, :ny]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coh = sig / (sig + noise)
+    noise_var = _diag_real(cov)
+    info = dict(meta or {})
+    info.update(
+        {
+            "estimator": "lpm",
+            "fs": float(fs),
+            "degree": degree,
+            "half_width": n,
+            "step": step,
+            "lpm_dof": q,
+            "record_samples": N,
+            "snr_db": _snr_db(G, noise_var, outputs),
+            "excitation_signal": "r" if reference is not None else "tau_m",
+        }
+    )
+    return FRFData(
+        f=f_all[centers], outputs=outputs, G=G, cov=cov, dof=q, noise_var=noise_var, coherence=coh,
+        input="tau_m", method="closed-loop" if reference is not None else "lpm", sources=tuple(sources), meta=info,
+    )
+
+
+# ---------------------------------------------------------------------------- logs
+
+
+def default_outputs(log) -> tuple:
+    """theta_m, theta_l and tau_s, those the log has (in that order)."""
+    outs = tuple(o for o in _KNOWN_OUTPUTS if log.has(o))
+    if not outs:
+        raise InputError(
+            f"{log.path.name}: none of the outputs {', '.join(_KNOWN_OUTPUTS)} is in the log; "
+            "map a column with --map theta_m=COLUMN[:UNIT]"
+        )
+    return outs
+
+
+def _int_list(value, where: str) -> list[int]:
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return [int(value)]
+    if not isinstance(value, (list, tuple)) or not all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in value
+    ):
+        raise InputError(f"{where}: {value!r}, expected an integer or a list of integers")
+    return [int(v) for v in value]
+
+
+@dataclass(frozen=True)
+class _Plan:
+    method: str  # periodic | closed-loop | h1 | lpm
+    n_per: int | None
+    lines: list | None
+    periods: int | None
+    starts: list | None
+    transient: object
+    reference: bool
+    period_source: str
+    fs: float
+    grid: str | None
+
+
+def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
+    if method not in ESTIMATION_METHODS:
+        raise InputError(f"method: {method!r}, expected one of {', '.join(ESTIMATION_METHODS)}")
+    name = log.path.name
+    where = f"{log.meta_path.name if log.meta_path else name} [excitation]"
+    exc = log.table("excitation")
+    signal = exc.get("signal", "tau_m")
+    if signal not in ("tau_m", "r"):
+        raise InputError(f"{where} signal: {signal!r}, expected 'tau_m' (open loop) or 'r' (closed loop)")
+    closed = method == "closed-loop" or (method == "auto" and signal == "r")
+    if closed and not log.has("r"):
+        raise InputError(
+            f"{name}: closed-loop estimation needs the injected excitation 'r', which is not in the log; "
+            "map it with --map r=COLUMN[:UNIT]"
+        )
+    fs = float(log.fs)
+    n_per = options.pop("samples_per_period", None)
+    lines = options.pop("lines", None)
+    periods = options.pop("periods", None)
+    starts = options.pop("start_samples", None)
+    period_source = "given" if n_per is not None else None
+    if n_per is None and "samples_per_period" in exc:
+        n_per = exc["samples_per_period"]
+        if isinstance(n_per, bool) or not isinstance(n_per, int) or n_per < 4:
+            raise InputError(f"{where} samples_per_period: {n_per!r}, expected an integer >= 4")
+        period_source = "sidecar"
+        if "fs" in exc:
+            fx = exc["fs"]
+            if isinstance(fx, bool) or not isinstance(fx, (int, float)) or not fx > 0:
+                raise InputError(f"{where} fs: {fx!r}, expected a positive number [Hz]")
+            if abs(fx / fs - 1.0) > 0.01:
+                raise InputError(
+                    f"{where} fs: {fx!r} Hz, but the log's time column gives {fs:.6g} Hz; expected the same"
+                )
+            fs = float(fx)
+        if lines is None and "lines" in exc:
+            lines = _int_list(exc["lines"], f"{where} lines")
+        if periods is None and "periods" in exc:
+            periods = _int_list(exc["periods"], f"{where} periods")[0]
+        if starts is None and "start_samples" in exc:
+            starts = _int_list(exc["start_samples"], f"{where} start_samples")
+        if transient_periods is None and "transient_periods" in exc:
+            transient_periods = _int_list(exc["transient_periods"], f"{where} transient_periods")
+            if len(transient_periods) == 1:
+                transient_periods = transient_periods[0]
+    if n_per is None and method in ("auto", "periodic", "closed-loop"):
+        from .excitation import detect_period
+
+        x = log.signal("r" if closed else "tau_m")
+        n_det, lines_det = detect_period(x, log.dt)
+        if n_det is not None:
+            n_per, period_source = int(n_det), "detected"
+            if lines is None and len(lines_det):
+                lines = [int(k) for k in lines_det]
+    if method == "periodic" and n_per is None:
+        raise InputError(
+            f"{name}: no excitation period: the sidecar has no [excitation] samples_per_period and none was "
+            "detected in tau_m; use --method h1 or lpm for non-periodic logs"
+        )
+    if method == "auto":
+        method = "closed-loop" if closed else ("periodic" if n_per is not None else "lpm")
+    return _Plan(
+        method=method, n_per=n_per, lines=lines, periods=periods, starts=starts, transient=transient_periods,
+        reference=closed, period_source=period_source or "none", fs=fs, grid=exc.get("grid"),
+    )
+
+
+def _log_meta(log, plan: _Plan, options: dict) -> dict:
+    R = options.pop("gear_ratio", None)
+    if R is None:
+        R = log.gear_ratio
+    meta = {"period_source": plan.period_source}
+    if R is not None:
+        meta["R"] = float(R)
+    if plan.grid is not None:
+        meta["grid"] = str(plan.grid)
+    return meta
+
+
+def _arrays(log, outputs):
+    outputs = default_outputs(log) if outputs is None else tuple(outputs)
+    for o in outputs:
+        if o not in _KNOWN_OUTPUTS:
+            raise InputError(f"outputs: {o!r}, expected some of {', '.join(_KNOWN_OUTPUTS)}")
+    if len(set(outputs)) != len(outputs) or not outputs:
+        raise InputError(f"outputs: {outputs!r}, expected distinct names")
+    u = log.signal("tau_m")
+    y = np.column_stack([log.signal(o) for o in outputs])
+    return u, y, outputs
+
+
+def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto", **options) -> FRFData:
+    """FRFs from the motor torque ``tau_m`` to the outputs of one log.
+
+    Parameters
+    ----------
+    log : sysid.logs.Log
+        A log read with :func:`sysid.logs.read_log`.
+    outputs : sequence of str, optional
+        Default: ``theta_m``, ``theta_l`` and ``tau_s``, those logged.
+    transient_periods : int or list of int, optional
+        Leading periods to drop per realization; default the sidecar's
+        ``[excitation] transient_periods``, else detected.
+    method : str
+        ``auto`` (periodic/BLA when the log is periodic, by the sidecar's
+        ``[excitation]`` or detected; closed-loop when its excitation signal is
+        ``r``; else LPM), ``periodic``, ``h1``, ``lpm`` or ``closed-loop``.
+    **options
+        ``samples_per_period``, ``lines``, ``periods``, ``start_samples``,
+        ``detrend``, ``include_distortion`` (periodic); ``nperseg``,
+        ``noverlap``, ``window`` (h1); ``degree``, ``half_width``, ``step``
+        (lpm); ``f_range`` (h1, lpm); ``gear_ratio`` (recorded as ``meta["R"]``,
+        default the sidecar's).
+
+    Returns
+    -------
+    FRFData
+        ``meta`` holds ``R`` (when known), ``fs``, periods used and dropped,
+        realizations, SNR and distortion levels.
+    """
+    parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, dict(options))
+    if isinstance(parts, FRFData):
+        return parts
+    opts = meta.pop("_options")
+    return _periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
+                            sources=(log.path.name,), meta=meta, **opts)
+
+
+def _log_parts(log, outputs, transient_periods, method, options):
+    plan = _plan(log, method, transient_periods, options)
+    meta = _log_meta(log, plan, options)
+    u, y, outputs = _arrays(log, outputs)
+    r = log.signal("r") if plan.reference else None
+    src = (log.path.name,)
+    periodic_keys = ("detrend", "include_distortion")
+    try:
+        if plan.method in ("periodic", "closed-loop") and plan.n_per is not None:
+            include = options.pop("include_distortion", None)
+            detrend = options.pop("detrend", True)
+            _no_more(options, log)
+            parts = _periodic_parts(
+                u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
+                start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
+            )
+            meta["_options"] = {"include_distortion": include}
+            return parts, plan, outputs, meta
+        for k in periodic_keys:
+            options.pop(k, None)
+        if plan.method == "h1":
+            keys = ("nperseg", "noverlap", "window", "f_range")
+            kw = {k: options.pop(k) for k in keys if k in options}
+            _no_more(options, log)
+            return frf_h1(u, y, fs=plan.fs, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta
+        keys = ("degree", "half_width", "step", "f_range")
+        kw = {k: options.pop(k) for k in keys if k in options}
+        _no_more(options, log)
+        return frf_lpm(u, y, fs=plan.fs, reference=r, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta
+    except InputError as exc:
+        raise InputError(f"{log.path.name}: {exc}") from None
+
+
+def _no_more(options: dict, log) -> None:
+    if options:
+        raise InputError(f"option {next(iter(options))!r} does not apply to this estimator")
+
+
+def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "auto", **options) -> FRFData:
+    """One FRF from several logs of the same experiment design.
+
+    Periodic logs: every realization of every log enters one best linear
+    approximation (noise variance from the periods, total variance from the
+    realizations). They must share the period and the excited lines.
+    Non-periodic logs: the estimates on a common frequency grid are averaged
+    (``cov`` summed and divided by ``M**2``, ``dof`` summed).
+
+    Parameters are those of :func:`frf_from_log`.
+    """
+    logs = list(logs)
+    if not logs:
+        raise InputError("no log given")
+    if len(logs) == 1:
+        return frf_from_log(logs[0], outputs, transient_periods, method, **options)
+    results = [_log_parts(lg, outputs, transient_periods, method, dict(options)) for lg in logs]
+    first_parts, first_plan, outs, meta0 = results[0]
+    sources = tuple(lg.path.name for lg in logs)
+    for (parts, plan, o, _m), lg in zip(results[1:], logs[1:]):
+        if o != outs:
+            raise InputError(f"{lg.path.name}: outputs {o} differ from {outs} of {logs[0].path.name}")
+        if isinstance(parts, FRFData) != isinstance(first_parts, FRFData) or plan.method != first_plan.method:
+            raise InputError(f"{lg.path.name}: estimator {plan.method} differs from {first_plan.method} of "
+                             f"{logs[0].path.name}; pass --method to choose one")
+    if not isinstance(first_parts, FRFData):
+        f0 = first_parts.lines * (first_plan.fs / first_parts.n_per)
+        reals = []
+        per_log = []
+        for (parts, plan, _o, _m), lg in zip(results, logs):
+            f = parts.lines * (plan.fs / parts.n_per)
+            if f.shape != f0.shape or not np.allclose(f, f0, rtol=1e-9, atol=0):
+                raise InputError(
+                    f"{lg.path.name}: excited lines differ from those of {logs[0].path.name}; "
+                    "only logs with the same multisine grid can be combined"
+                )
+            reals.extend(parts.reals)
+            per_log.append({"file": lg.path.name, "realizations": len(parts.reals),
+                            "periods_used": [r.periods for r in parts.reals],
+                            "periods_dropped": [r.dropped for r in parts.reals]})
+        merged = _PeriodicParts(
+            reals, first_parts.lines, first_parts.det_bins, first_parts.n_per,
+            [s for (p, *_r) in results for s in p.starts], first_parts.lines_source, first_parts.transient_source,
+        )
+        opts = meta0.pop("_options")
+        meta0["logs"] = per_log
+        return _periodic_result(merged, fs=first_plan.fs, outputs=outs, closed_loop=first_plan.method == "closed-loop",
+                                sources=sources, meta=meta0, **opts)
+    frfs = [r[0] for r in results]
+    f0 = frfs[0].f
+    for fr, lg in zip(frfs[1:], logs[1:]):
+        if fr.f.shape != f0.shape or not np.allclose(fr.f, f0, rtol=1e-9, atol=0):
+            raise InputError(f"{lg.path.name}: frequency grid differs from that of {logs[0].path.name} "
+                             "(same length and sample rate needed to combine non-periodic logs)")
+    M = len(frfs)
+    G = np.mean([fr.G for fr in frfs], axis=0)
+    cov = np.sum([fr.cov for fr in frfs], axis=0) / M**2
+    coh = np.mean([fr.coherence for fr in frfs], axis=0) if all(fr.coherence is not None for fr in frfs) else None
+    meta = dict(frfs[0].meta)
+    meta["records"] = M
+    noise_var = _diag_real(cov)
+    meta["snr_db"] = _snr_db(G, noise_var, outs)
+    return FRFData(
+        f=f0, outputs=outs, G=G, cov=cov, dof=int(sum(fr.dof for fr in frfs)), noise_var=noise_var,
+        coherence=coh, input="tau_m", method=frfs[0].method, sources=sources, meta=meta,
+    )
+
+
+def frf_summary(frf: FRFData) -> dict:
+    """A short summary for messages and ``--json``: lines, band, periods, SNR, distortion."""
+    m = frf.meta
+    out = {
+        "method": frf.method,
+        "estimator": m.get("estimator"),
+        "outputs": list(frf.outputs),
+        "lines": int(len(frf.f)),
+        "f_min_hz": float(frf.f[0]) if len(frf.f) else None,
+        "f_max_hz": float(frf.f[-1]) if len(frf.f) else None,
+        "dof": frf.dof,
+        "sources": list(frf.sources),
+    }
+    for key in ("R", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
+                "periods_dropped", "transient_source", "segments", "records", "snr_db", "distortion_levels"):
+        if key in m:
+            out[key] = m[key]
+    if frf.dist_var is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = frf.dist_var / frf.noise_var
+        out["distortion_to_noise_db"] = {
+            o: (float(10 * np.log10(np.nanmean(ratio[:, j]))) if np.nanmean(ratio[:, j]) > 0 else None)
+            for j, o in enumerate(frf.outputs)
+        }
+        out["distortion_in_cov"] = bool(m.get("distortion", {}).get("distortion_in_cov", False))
+    return out

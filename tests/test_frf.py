@@ -1,0 +1,410 @@
+"""Nonparametric FRF estimators against known systems.
+
+Truth: the zero-order-hold discretization of the two-mass state space
+(:func:`sysid.model.state_space`), evaluated on the unit circle with
+:func:`sysid.model.ss_frf`. Periodic steady state is synthesized exactly in the
+frequency domain; transients by time-domain filtering from rest. Tolerances
+come from the noise: a complex Gaussian error over an estimated variance with
+``d`` degrees of freedom gives ``|e|^2 / var ~ F(2, 2d)``, and the whitened
+error over the estimated covariance across ``p`` outputs has mean
+``p d / (d - p)`` (complex Hotelling).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+from scipy.signal import cont2discrete, lfilter, ss2tf
+
+from sysid.errors import InputError
+from sysid.frf import detect_transient_periods, frf_h1, frf_lpm, frf_periodic
+from sysid.model import PAPER_TABLE1, state_space, ss_frf
+
+FS = 1000.0
+SD = np.array([2e-6, 2e-6, 2e-4])  # white sensor noise per output (theta_m, theta_l, tau_s)
+SD_COMMON = np.array([3e-6, -2e-6, 4e-4])  # gains of a noise common to all outputs
+
+
+def plant(fs=FS, p=PAPER_TABLE1):
+    A, B, C, D = state_space(p)
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B[:, :1], C, D[:, :1]), 1.0 / fs, "zoh")
+    return Ad, Bd, Cd, Dd
+
+
+def truth(f, fs=FS, p=PAPER_TABLE1):
+    Ad, Bd, Cd, Dd = plant(fs, p)
+    return ss_frf(Ad, Bd, Cd, Dd, np.exp(2j * np.pi * np.asarray(f) / fs))[:, :, 0]
+
+
+def multisine(n, lines, rng, amp=0.05):
+    U = np.zeros(n // 2 + 1, complex)
+    U[lines] = amp * n / 2 * np.exp(2j * np.pi * rng.random(len(lines)))
+    return np.fft.irfft(U, n)
+
+
+def steady_state(u_period, fs=FS):
+    """Exact periodic response of the discrete plant to one period of u (zero mean)."""
+    n = len(u_period)
+    U = np.fft.rfft(u_period)
+    G = np.zeros((len(U), 3), complex)
+    G[1:] = truth(np.arange(1, len(U)) * fs / n, fs)
+    return np.fft.irfft(G * U[:, None], n, axis=0)
+
+
+def from_rest(u, fs=FS):
+    Ad, Bd, Cd, Dd = plant(fs)
+    cols = []
+    for i in range(3):
+        b, a = ss2tf(Ad, Bd, Cd[i : i + 1], Dd[i : i + 1])
+        cols.append(lfilter(b[0], a, u))
+    return np.column_stack(cols)
+
+
+def noise(rng, n, scale=1.0):
+    """White sensor noise plus a coloured noise common to all outputs (correlated errors)."""
+    common = lfilter([1.0], [1.0, -0.6], rng.standard_normal(n))
+    return scale * (SD * rng.standard_normal((n, 3)) + np.outer(common, SD_COMMON))
+
+
+def random_odd_lines(n, kmax, rng, group=4):
+    odd = np.arange(1, kmax, 2)
+    keep = np.ones(len(odd), bool)
+    for g in range(0, len(odd), group):
+        keep[g + rng.integers(min(group, len(odd) - g))] = False
+    return odd[keep]
+
+
+def f_fraction_ok(z, d, q=0.95):
+    """Fraction of lines with z below the F(2, 2d) quantile, and its tolerance."""
+    thr = stats.f.ppf(q, 2, 2 * d)
+    frac = np.mean(z < thr, axis=0)
+    tol = 4 * np.sqrt(q * (1 - q) / z.shape[0])
+    return frac, tol
+
+
+# ---------------------------------------------------------------- periodic
+
+
+def test_periodic_estimate_matches_truth_within_reported_noise():
+    rng = np.random.default_rng(1)
+    n, P = 512, 8
+    lines = random_odd_lines(n, 200, rng)
+    u1 = multisine(n, lines, rng)
+    u = np.tile(u1, P)
+    y = np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P)
+    fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+    assert fr.method == "periodic" and fr.dof == P - 1
+    assert fr.outputs == ("theta_m", "theta_l", "tau_s")
+    np.testing.assert_allclose(fr.f, lines * FS / n)
+    E = fr.G - truth(fr.f)
+    z = np.abs(E) ** 2 / fr.noise_var
+    frac, tol = f_fraction_ok(z, fr.dof)
+    assert np.all(np.abs(frac - 0.95) < tol), frac
+    # full covariance: whitened errors (Hotelling) have mean p d / (d - p)
+    t2 = np.real(np.einsum("ki,kij,kj->k", E.conj(), np.linalg.inv(fr.cov), E))
+    d, p = fr.dof, 3
+    mean_t2 = p * d / (d - p)
+    var_t2 = stats.f.var(2 * p, 2 * (d - p + 1)) * (p * d / (d - p + 1)) ** 2
+    assert abs(t2.mean() - mean_t2) < 4 * np.sqrt(var_t2 / len(t2)), (t2.mean(), mean_t2)
+    # the common noise makes the errors of theta_m and theta_l strongly correlated
+    rho = fr.cov[:, 0, 1] / np.sqrt(fr.cov[:, 0, 0] * fr.cov[:, 1, 1]).real
+    assert np.median(np.abs(rho)) > 0.5
+
+
+def test_ignoring_cross_covariance_would_fail_the_whitening_check():
+    """The same data whitened with only the diagonal: the test above is not vacuous."""
+    rng = np.random.default_rng(11)
+    n, P = 512, 8
+    lines = random_odd_lines(n, 200, rng)
+    u1 = multisine(n, lines, rng)
+    y = np.tile(steady_state(u1), (P, 1)) + 3 * noise(rng, n * P)
+    fr = frf_periodic(np.tile(u1, P), y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+    E = fr.G - truth(fr.f)
+    diag = np.einsum("ki,ki->k", np.abs(E) ** 2, 1 / fr.noise_var)
+    full = np.real(np.einsum("ki,kij,kj->k", E.conj(), np.linalg.inv(fr.cov), E))
+    assert np.mean(full) > 1.3 * np.mean(diag)
+
+
+def test_periodic_covariance_matches_monte_carlo():
+    """Reported cov of the averaged G (divided by P) against the spread over 300 runs, noisy input too."""
+    rng = np.random.default_rng(2)
+    n, P, runs = 128, 6, 300
+    lines = np.arange(3, 50, 2)
+    u1 = multisine(n, lines, rng)
+    y1 = steady_state(u1)
+    Gs, covs = [], []
+    for _ in range(runs):
+        u = np.tile(u1, P) + 2e-3 * rng.standard_normal(n * P)  # errors-in-variables
+        y = np.tile(y1, (P, 1)) + noise(rng, n * P)
+        fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+        Gs.append(fr.G)
+        covs.append(fr.cov)
+    Gs = np.array(Gs)
+    D = Gs - Gs.mean(axis=0)
+    mc = np.einsum("rki,rkj->kij", D, D.conj()) / (runs - 1)
+    rep = np.mean(covs, axis=0)
+    ratio = np.real(np.einsum("kii->ki", rep)) / np.real(np.einsum("kii->ki", mc))
+    # per line the MC variance has 2(runs-1) real dof: relative std ~ 0.058, the mean over 24 lines ~ 0.012
+    assert np.all(np.abs(ratio.mean(axis=0) - 1) < 0.06), ratio.mean(axis=0)
+    assert np.all(np.abs(np.log(ratio)) < 0.3)
+    rc = rep[:, 0, 1] / np.sqrt(rep[:, 0, 0] * rep[:, 1, 1])
+    mcc = mc[:, 0, 1] / np.sqrt(mc[:, 0, 0] * mc[:, 1, 1])
+    assert np.max(np.abs(rc - mcc)) < 0.15
+    # the estimate is unbiased despite the input noise (EIV): mean error well inside the MC std/sqrt(runs)
+    bias = np.abs(Gs.mean(axis=0) - truth(lines * FS / n)) / np.sqrt(np.real(np.einsum("kii->ki", mc)) / runs)
+    assert np.mean(bias**2) < 1.5
+
+
+def test_transient_periods_detected_and_dropped():
+    rng = np.random.default_rng(3)
+    n, P = 1000, 8
+    lines = np.arange(3, 300, 2)
+    u1 = multisine(n, lines, rng)
+    u = np.tile(u1, P)
+    y = from_rest(u) + noise(rng, n * P)
+    fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines)
+    dropped = fr.meta["periods_dropped"][0]
+    # the slowest mode decays by exp(-3.1) per 1 s period: from ~1e-3 rad to below the 2e-6 noise in 2-3 periods
+    assert 2 <= dropped <= 3
+    assert fr.meta["periods_used"] == [P - dropped]
+    z = np.abs(fr.G - truth(fr.f)) ** 2 / fr.noise_var
+    frac, tol = f_fraction_ok(z, fr.dof)
+    assert np.all(frac > 0.95 - tol), frac
+    # keeping the transient periods inflates the spread over periods many times
+    kept = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+    assert np.all(np.median(kept.noise_var / fr.noise_var, axis=0) > 10)
+
+
+def test_steady_state_data_drops_no_period():
+    drops = []
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        n, P = 256, 6
+        lines = np.arange(3, 100, 2)
+        u1 = multisine(n, lines, rng)
+        y = np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P)
+        Z = np.fft.rfft(np.column_stack([np.tile(u1, P)[:, None], y]).reshape(P, n, 4), axis=1)[:, lines]
+        drops.append(detect_transient_periods(Z)[0])
+    assert drops == [0] * 6
+
+
+def test_non_integer_number_of_periods_uses_whole_periods_only():
+    rng = np.random.default_rng(4)
+    n, P = 256, 5
+    lines = np.arange(5, 100, 4)
+    u1 = multisine(n, lines, rng)
+    y1 = steady_state(u1)
+    u = np.tile(u1, P + 1)[: int((P + 0.37) * n)]
+    y = np.tile(y1, (P + 1, 1))[: len(u)] + noise(rng, len(u))
+    fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+    assert fr.meta["periods_used"] == [P]
+    ref = frf_periodic(u[: P * n], y[: P * n], fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+    np.testing.assert_array_equal(fr.G, ref.G)
+
+
+def test_excited_lines_found_without_being_told():
+    rng = np.random.default_rng(5)
+    n, P = 256, 4
+    lines = random_odd_lines(n, 100, rng)
+    u1 = multisine(n, lines, rng)
+    y = np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P)
+    fr = frf_periodic(np.tile(u1, P), y, fs=FS, samples_per_period=n, transient_periods=0)
+    assert fr.meta["lines"] == [int(k) for k in lines]
+
+
+def test_linear_drift_of_the_angles_is_removed():
+    """A constant velocity (ramp in both angles) would bias every line without the detrend."""
+    rng = np.random.default_rng(6)
+    n, P = 256, 6
+    lines = np.arange(3, 100, 2)
+    u1 = multisine(n, lines, rng)
+    y = np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P)
+    ramp = 0.2 * np.arange(n * P) / FS  # 0.2 rad/s
+    y[:, 0] += ramp
+    y[:, 1] += ramp
+    fr = frf_periodic(np.tile(u1, P), y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
+    z = np.abs(fr.G - truth(fr.f)) ** 2 / fr.noise_var
+    frac, tol = f_fraction_ok(z, fr.dof)
+    assert np.all(np.abs(frac - 0.95) < tol)
+    raw = frf_periodic(np.tile(u1, P), y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0, detrend=False)
+    zr = np.abs(raw.G - truth(raw.f)) ** 2 / raw.noise_var
+    assert np.median(zr[:, 0]) > 100
+
+
+@settings(max_examples=25, deadline=None)
+@given(c=st.floats(1e-3, 1e3), seed=st.integers(0, 2**16))
+def test_frf_invariant_to_input_scaling(c, seed):
+    rng = np.random.default_rng(seed)
+    n, P = 128, 4
+    lines = np.arange(3, 40, 2)
+    u1 = multisine(n, lines, rng)
+    u = np.tile(u1, P) + 1e-3 * rng.standard_normal(n * P)
+    y = np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P)
+    a = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines)
+    # a larger excitation of a linear system scales input, output and noise: same G, same cov
+    b = frf_periodic(c * u, c * y, fs=FS, samples_per_period=n, lines=lines)
+    np.testing.assert_allclose(b.G, a.G, rtol=1e-9)
+    np.testing.assert_allclose(b.cov, a.cov, rtol=1e-9, atol=1e-12 * np.abs(a.cov).max())
+    assert b.meta["periods_dropped"] == a.meta["periods_dropped"]
+    # the input in other units: G / c, cov / c^2
+    s = frf_periodic(c * u, y, fs=FS, samples_per_period=n, lines=lines)
+    np.testing.assert_allclose(s.G, a.G / c, rtol=1e-9)
+    np.testing.assert_allclose(s.cov, a.cov / c**2, rtol=1e-9, atol=1e-12 * np.abs(a.cov).max() / c**2)
+    for fn in (frf_h1, frf_lpm):
+        h = fn(u, y, fs=FS)
+        hs = fn(c * u, c * y, fs=FS)
+        np.testing.assert_allclose(hs.G, h.G, rtol=1e-8)
+        np.testing.assert_allclose(hs.noise_var, h.noise_var, rtol=1e-7)
+
+
+# ---------------------------------------------------------------- realizations, BLA
+
+
+
+
+def test_bla_separates_odd_distortion_from_noise():
+    """Random-phase realizations of a cubic (odd) Wiener system: distortion at odd lines only."""
+    rng = np.random.default_rng(7)
+    n, P, M = 512, 6, 6
+    lines = random_odd_lines(n, 120, rng)
+    u_all, y_all, starts = [], [], []
+    for m in range(M):
+        u1 = multisine(n, lines, rng)
+        y1 = steady_state(u1)
+        scale = np.abs(y1).max(axis=0)
+        y1 = y1 + 0.3 * y1**3 / scale**2  # odd static nonlinearity (periodic: no noise)
+        starts.append(m * n * P)
+        u_all.append(np.tile(u1, P))
+        y_all.append(np.tile(y1, (P, 1)) + noise(rng, n * P))
+    u, y = np.concatenate(u_all), np.concatenate(y_all)
+    fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, start_samples=starts)
+    assert fr.method == "bla" and fr.meta["realizations"] == M
+    assert fr.dof == M * (P - 1)
+    info = fr.meta["distortion"]
+    assert info["distortion_significant"] and info["distortion_in_cov"]
+    # distortion dominates the noise here, and the total variance is what the realizations scatter by
+    assert np.median(fr.dist_var / fr.noise_var) > 3
+    np.testing.assert_allclose(np.real(np.einsum("kii->ki", fr.cov)), fr.noise_var + fr.dist_var, rtol=1e-12)
+    levels = fr.meta["distortion_levels"]
+    for out in fr.outputs:
+        assert levels[out]["odd_to_noise_db"] > 10  # odd nonlinearity: odd detection lines well above noise
+        assert abs(levels[out]["even_to_noise_db"]) < 1.5  # nothing at the even lines
+
+
+def test_bla_of_linear_system_reports_no_distortion():
+    rng = np.random.default_rng(8)
+    n, P, M = 256, 5, 4
+    lines = random_odd_lines(n, 100, rng)
+    u_all, y_all = [], []
+    for _ in range(M):
+        u1 = multisine(n, lines, rng)
+        u_all.append(np.tile(u1, P))
+        y_all.append(np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P))
+    fr = frf_periodic(
+        np.concatenate(u_all), np.concatenate(y_all), fs=FS, samples_per_period=n, lines=lines,
+        start_samples=[m * n * P for m in range(M)],
+    )
+    assert not fr.meta["distortion"]["distortion_significant"]
+    assert np.allclose(np.real(np.einsum("kii->ki", fr.cov)), fr.noise_var)
+    for out in fr.outputs:
+        assert abs(fr.meta["distortion_levels"][out]["odd_to_noise_db"]) < 1.5
+    z = np.abs(fr.G - truth(fr.f)) ** 2 / fr.noise_var
+    frac, tol = f_fraction_ok(z, fr.dof)
+    assert np.all(np.abs(frac - 0.95) < tol)
+
+
+# ---------------------------------------------------------------- non-periodic
+
+
+def test_h1_and_lpm_on_noise_excitation_match_truth_and_monte_carlo():
+    rng = np.random.default_rng(9)
+    N, runs = 2**13, 40
+    u = 0.05 * rng.standard_normal(N)
+    y0 = from_rest(u)
+    res = {"h1": [], "lpm": []}
+    for _ in range(runs):
+        y = y0 + noise(rng, N)
+        res["h1"].append(frf_h1(u, y, fs=FS, nperseg=512))
+        res["lpm"].append(frf_lpm(u, y, fs=FS))
+    for name, frs in res.items():
+        f = frs[0].f
+        band = (f > 5) & (f < 400)  # H1 window leakage matters only near DC
+        Gs = np.array([fr.G for fr in frs])[:, band]
+        rep = np.mean([fr.noise_var for fr in frs], axis=0)[band]
+        mc = np.var(Gs, axis=0, ddof=1)
+        ratio = np.median(rep / mc, axis=0)
+        assert np.all(np.abs(ratio - 1) < 0.25), (name, ratio)
+        z = np.abs(Gs[0] - truth(f[band])) ** 2 / frs[0].noise_var[band]
+        frac, tol = f_fraction_ok(z, frs[0].dof)
+        assert np.all(np.abs(frac - 0.95) < tol + 0.03), (name, frac)
+        coh = frs[0].coherence[band]
+        assert np.all((coh >= 0) & (coh <= 1))
+        assert np.median(coh[frs[0].f[band] < 50]) > 0.9  # the angles fall as 1/f^2 under white sensor noise
+        if name == "h1":  # var(H1) = |G|^2 (1 - coh) / (coh n_eff)
+            pred = np.abs(frs[0].G[band]) ** 2 * (1 - coh) / (coh * frs[0].meta["n_eff"])
+            assert np.all(np.abs(np.median(pred / frs[0].noise_var[band], axis=0) - 1) < 0.1)
+
+
+def test_lpm_removes_the_transient_of_a_short_record():
+    """From rest, short record: H1 leaks, the LPM's local transient term absorbs it."""
+    rng = np.random.default_rng(10)
+    N = 3000
+    u = 0.05 * rng.standard_normal(N)
+    y = from_rest(u) + 0.2 * noise(rng, N)
+    fl = frf_lpm(u, y, fs=FS, f_range=(5, 300))
+    z = np.abs(fl.G - truth(fl.f)) ** 2 / fl.noise_var
+    frac, tol = f_fraction_ok(z, fl.dof)
+    assert np.all(frac > 0.95 - tol - 0.03), frac
+    # without the transient term (degree 2 polynomial in G only) the errors are larger than the noise
+    fh = frf_h1(u, y, fs=FS, nperseg=N // 4, f_range=(5, 300))
+    zh = np.abs(fh.G - truth(fh.f)) ** 2 / fh.noise_var
+    assert np.median(zh) > np.median(z)
+
+
+# ---------------------------------------------------------------- closed loop
+
+
+def closed_loop(r, rng, fs=FS, kp=30.0, kd=0.5, enc_noise=5e-5, torque_noise=0.3):
+    """Position loop on theta_m (PD, u = r - C theta_m_meas), exact circular steady state.
+
+    The torque noise enters at the plant input (current-loop noise), the encoder
+    noise on the fed-back angle: both make u correlated with the output noise.
+    """
+    N = len(r)
+    k = np.arange(N // 2 + 1)
+    z = np.exp(2j * np.pi * k / N)
+    G = np.zeros((len(k), 3), complex)
+    G[1:] = truth(k[1:] * fs / N, fs)
+    C = kp + kd * fs * (1 - 1 / z)
+    W = np.fft.rfft(torque_noise * rng.standard_normal(N))
+    Nm = np.fft.rfft(enc_noise * rng.standard_normal(N))
+    R = np.fft.rfft(r)
+    U = (R - C * (G[:, 0] * W + Nm)) / (1 + C * G[:, 0])  # commanded torque
+    Y = G * (U + W)[:, None]
+    Y[:, 0] += Nm
+    U[0] = Y[0] = 0
+    u = np.fft.irfft(U, N)
+    y = np.fft.irfft(Y, N, axis=0) + SD * rng.standard_normal((N, 3))
+    return u, y
+
+
+def test_closed_loop_reference_estimate_unbiased_h1_biased():
+    rng = np.random.default_rng(12)
+    n, P = 500, 10
+    lines = np.arange(1, 100, 2)
+    r = np.tile(multisine(n, lines, rng, amp=0.02), P)
+    u, y = closed_loop(r, rng)
+    fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, reference=r, transient_periods=0)
+    assert fr.method == "closed-loop"
+    G0 = truth(fr.f)
+    z = np.abs(fr.G - G0) ** 2 / fr.noise_var
+    frac, tol = f_fraction_ok(z, fr.dof)
+    assert np.all(np.abs(frac - 0.95) < tol), frac
+    # the naive H1 with the command as input is pulled toward -1/C where the loop noise dominates
+    h1 = frf_h1(u, y, fs=FS, nperseg=n, noverlap=0)
+    kk = np.searchsorted(h1.f, fr.f)
+    zh = np.abs(h1.G[kk] - G0) ** 2 / h1.noise_var[kk]
+    assert np.median(zh[:15, 0]) > 20  # lines below 30 Hz, inside the position loop's bandwidth
