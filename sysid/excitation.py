@@ -376,18 +376,24 @@ def select_lines(
 
 
 # ---------------------------------------------------------------- phases
-def schroeder_phases(lines, amplitudes) -> np.ndarray:
+def schroeder_phases(lines, amplitudes, by: str = "bins") -> np.ndarray:
     """Schroeder phases [rad] for lines ``k`` with amplitudes ``A`` (any spacing, any spectrum).
 
-    ``phi_k = -2 pi sum_{l<k} p_l (k - l)`` with power fractions
-    ``p_l = A_l^2 / sum A^2``: the instantaneous frequency sweeps the band once
-    per period and dwells at each line in proportion to its power. For a flat
-    spectrum on consecutive bins this is the classic ``-pi k (k - 1) / F``.
+    ``phi_i = -2 pi sum_{l<i} p_l (x_i - x_l)`` with power fractions
+    ``p_l = A_l^2 / sum A^2``, where ``x`` is the bin ``k`` (``by="bins"``: the
+    instantaneous frequency sweeps the band once per period, dwelling at each
+    line in proportion to its power) or the line's index (``by="index"``:
+    Schroeder's original formula for harmonic lines, which sweeps within the
+    envelope period ``N / d`` of lines spaced ``d`` bins apart). For a flat
+    spectrum on consecutive bins both are the classic ``-pi k (k - 1) / F``.
+    :func:`design_multisine` uses whichever gives the lower crest factor.
     """
-    k = np.asarray(lines, dtype=float)
+    if by not in ("bins", "index"):
+        raise InputError(f"schroeder_phases by={by!r}: expected 'bins' or 'index'")
     a2 = np.asarray(amplitudes, dtype=float) ** 2
+    k = np.asarray(lines, dtype=float) if by == "bins" else np.arange(1.0, a2.size + 1.0)
     p = a2 / a2.sum()
-    # sum_{l<i} p_l (k_i - k_l) = k_i * P_i - S_i with P, S exclusive cumulative sums
+    # sum_{l<i} p_l (x_i - x_l) = x_i * P_i - S_i with P, S exclusive cumulative sums
     cp = np.concatenate(([0.0], np.cumsum(p)[:-1]))
     cs = np.concatenate(([0.0], np.cumsum(p * k)[:-1]))
     return np.mod(-_TWO_PI * (k * cp - cs), _TWO_PI)
@@ -536,7 +542,8 @@ def design_multisine(
         for odd nonlinear distortion; even bins detect even distortion).
     spacing : {"linear", "log"}
     phases : {"random", "schroeder"}
-        Uniform random phases in [0, 2 pi) or Schroeder phases.
+        Uniform random phases in [0, 2 pi) or Schroeder phases (of the two
+        forms of :func:`schroeder_phases`, the one with the lower crest factor).
     crest : {"none", "clip", "lp"}
         Crest-factor minimization over the phases (see :func:`minimize_crest`),
         started from the ``phases`` choice; amplitudes are untouched.
@@ -596,9 +603,12 @@ def design_multisine(
     amps = shape * (rms / math.sqrt(0.5 * float(np.sum(shape**2))))
     if phases == "random":
         ph = rng.uniform(0.0, _TWO_PI, lines.size)
+        ms = Multisine(fs, n, lines, amps, ph, grid)
     else:
-        ph = schroeder_phases(lines, amps)
-    ms = Multisine(fs, n, lines, amps, ph, grid)
+        ms = min(
+            (Multisine(fs, n, lines, amps, schroeder_phases(lines, amps, by), grid) for by in ("bins", "index")),
+            key=lambda m: m.crest_factor,
+        )
     if crest != "none":
         ms = minimize_crest(ms, crest)
     return ms
@@ -655,7 +665,10 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
     The period is the smallest lag past the autocorrelation's main lobe whose
     normalized autocorrelation is within 10 % of the largest one; the
     normalization over the overlapping part makes a transient at the start and
-    a non-integer number of periods cost only a little correlation. The lines
+    a non-integer number of periods cost only a little correlation. The
+    integer period is then refined by maximum likelihood among the lags next
+    to it (the fold with the least residual, the first period left out when
+    the log is long enough). The lines
     come from the average over the whole periods at the end of the signal; the
     noise floor from the spread between periods (or, with a single period, the
     median bin energy).
@@ -702,7 +715,40 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
     while end + 1 < seg.size and seg[end + 1] >= 0.9 * top:
         end += 1
     period = start + first + int(np.argmax(seg[first : end + 1]))
+    period = _refine_period(x, period, lmax)
     return period, excited_lines(x, period)
+
+
+def _refine_period(x: np.ndarray, period: int, lmax: int, span: int = 3) -> int:
+    """Maximum-likelihood integer period near ``period`` (periodic signal in white noise).
+
+    For each candidate ``P`` the signal is folded (``x[n]`` averaged over equal
+    ``n mod P``) and the residual energy is the profile likelihood. This uses
+    every pair of periods (lags P, 2P, ...), which pins slow signals down far
+    better than the autocorrelation at one lag.
+    """
+    # leave out up to one period at the start (a transient), keeping two or more periods
+    x = x[min(period, max(0, x.size - 2 * period)) :]
+    n = x.size
+    energy = float(np.dot(x, x))
+    cache: dict[int, float] = {}
+
+    def residual(p: int) -> float:
+        if p not in cache:
+            phase = np.arange(n) % p
+            counts = np.bincount(phase, minlength=p)
+            sums = np.bincount(phase, weights=x, minlength=p)
+            cache[p] = energy - float(np.sum(sums * sums / counts))
+        return cache[p]
+
+    lo_lim, hi_lim = 2, max(2, min(lmax, n // 2))
+    best = period
+    while True:  # hill-climb over windows of +-span until the best lies inside one
+        window = range(max(lo_lim, best - span), min(hi_lim, best + span) + 1)
+        new = min(window, key=residual)
+        if new == best or abs(new - period) > 50 * span:
+            return new
+        best = new
 
 
 def excited_lines(x, period: int, ratio: float = 100.0) -> np.ndarray:
