@@ -744,6 +744,51 @@ def stiffness_cmd(
 
 # ---------------------------------------------------------------- evaluate
 # ---------------------------------------------------------------- report, export
+@app.command("report")
+def report_cmd(
+    logs: Annotated[Optional[list[Path]], typer.Argument(help="Logs analysed (listed with their SHA-256).")] = None,
+    frf: Annotated[Optional[Path], typer.Option("--frf", help="FRF CSV from `sysid frf` (Bode and residual pages).")] = None,
+    params: Annotated[
+        Optional[Path], typer.Option("--params", help="Parameter file from `sysid fit` ([parameters], [fit], ...).")
+    ] = None,
+    stiffness: Annotated[
+        Optional[Path], typer.Option("--stiffness", help="Parameter file with a [stiffness] table (`sysid stiffness`).")
+    ] = None,
+    title: Annotated[str, typer.Option("--title", help="Report title (PDF metadata and first page).")] = (
+        "Elastic joint identification report"
+    ),
+    out: Annotated[Path, typer.Option("--out", "-o", help="The PDF to write.")] = Path("report.pdf"),
+    map_: MapOpt = None,
+    meta: MetaOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """PDF report from files already produced: FRF CSV, parameter files, logs."""
+    from sysid.logs import read_log
+    from sysid.params import read_params
+    from sysid.report import write_report
+
+    if frf is None and params is None and stiffness is None and not logs:
+        raise InputError("report: nothing to report; give --frf, --params, --stiffness or logs")
+    inputs = [p for p in (frf, params, stiffness) if p is not None]
+    check_outputs_differ(inputs + list(logs or []), [out])
+    frf_data = None
+    if frf is not None:
+        from sysid.frfio import read_frf_csv
+
+        frf_data = read_frf_csv(frf)
+    pf = read_params(params, require_model=False) if params is not None else None
+    sf = read_params(stiffness, require_model=False) if stiffness is not None else None
+    if sf is not None and not isinstance(sf.tables.get("stiffness"), dict):
+        raise InputError(f"{stiffness}: no [stiffness] table; expected a parameter file written by `sysid stiffness`")
+    read = []
+    with progress("reading logs", total=len(logs or []), quiet=quiet) as advance:
+        for p in logs or []:
+            read.append(read_log(p, maps=map_, meta=meta))
+            advance()
+    path = write_report(out, logs=read, frf=frf_data, params=pf, stiffness_params=sf, inputs=inputs, title=title)
+    say(f"wrote {path}", quiet)
+
+
 # ---------------------------------------------------------------- demo
 
 
