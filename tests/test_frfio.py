@@ -1,0 +1,139 @@
+"""FRF CSV files: exact round trip, foreign files, bad files."""
+
+from __future__ import annotations
+
+import gzip
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sysid.errors import InputError
+from sysid.frf import FRFData, frf_periodic
+from sysid.frfio import FRF_SCHEMA, read_frf_csv, write_frf_csv
+
+
+def _bla_frf() -> FRFData:
+    """A real BLA estimate (3 outputs, 2 realizations) with every optional field filled."""
+    rng = np.random.default_rng(0)
+    n, P, M = 128, 4, 2
+    lines = np.arange(3, 40, 4)
+    u, y, starts = [], [], []
+    for m in range(M):
+        U = np.zeros(n // 2 + 1, complex)
+        U[lines] = np.exp(2j * np.pi * rng.random(len(lines))) * n
+        u1 = np.fft.irfft(U, n)
+        Y = np.stack([U / (1 + 1j * np.arange(n // 2 + 1)), 0.5 * U, -0.1j * U], axis=1)
+        y1 = np.fft.irfft(Y, n, axis=0)
+        u.append(np.tile(u1, P))
+        y.append(np.tile(y1, (P, 1)) + 0.01 * rng.standard_normal((n * P, 3)))
+        starts.append(m * n * P)
+    fr = frf_periodic(np.concatenate(u), np.concatenate(y), fs=1000.0, samples_per_period=n, lines=lines,
+                      start_samples=starts, include_distortion=True, sources=("a.csv", "b.csv"), meta={"R": 1.0})
+    assert fr.dist_var is not None and fr.coherence is not None
+    return fr
+
+
+@pytest.mark.parametrize("name", ["frf.csv", "frf.csv.gz"])
+def test_round_trip_is_exact(tmp_path, name):
+    fr = _bla_frf()
+    path = write_frf_csv(tmp_path / name, fr)
+    back = read_frf_csv(path)
+    for field in ("f", "G", "cov", "noise_var", "dist_var", "coherence"):
+        np.testing.assert_array_equal(getattr(back, field), getattr(fr, field), err_msg=field)
+    assert back.outputs == fr.outputs and back.dof == fr.dof and back.method == fr.method
+    assert back.sources == fr.sources and back.input == "tau_m"
+    assert back.meta["R"] == 1.0
+    assert back.meta["periods_used"] == fr.meta["periods_used"]
+    assert back.meta["distortion"]["distortion_in_cov"] is True
+    if name.endswith(".gz"):
+        assert gzip.decompress(path.read_bytes()).startswith(f'# schema = "{FRF_SCHEMA}"'.encode())
+    else:
+        text = path.read_text()
+        assert text.startswith(f'# schema = "{FRF_SCHEMA}"')
+        header = [ln for ln in text.splitlines() if not ln.startswith("#")][0].split(",")
+        assert header[:8] == ["f_hz", "theta_m_re", "theta_m_im", "theta_m_mag_db", "theta_m_phase_deg",
+                              "theta_m_noise_std", "theta_m_dist_std", "theta_m_coherence"]
+        assert "cov_theta_m_theta_l_re" in header and "cov_theta_m_theta_l_im" in header
+
+
+def test_round_trip_without_optional_fields(tmp_path):
+    f = np.array([1.0, 2.0, 4.0])
+    G = np.array([[1 + 1j], [0.5 - 2j], [1e-7 + 0j]])
+    cov = np.array([[[0.01]], [[0.02]], [[1e-16]]], dtype=complex)
+    fr = FRFData(f=f, outputs=("theta_l",), G=G, cov=cov, dof=None, noise_var=np.real(cov[:, :, 0]), method="h1")
+    back = read_frf_csv(write_frf_csv(tmp_path / "x.csv", fr))
+    np.testing.assert_array_equal(back.G, G)
+    np.testing.assert_array_equal(back.cov, cov)
+    assert back.dof is None and back.dist_var is None and back.coherence is None
+
+
+def test_mag_and_phase_columns_are_consistent(tmp_path):
+    fr = _bla_frf()
+    frame = pd.read_csv(write_frf_csv(tmp_path / "x.csv", fr), comment="#")
+    g = 10 ** (frame["theta_l_mag_db"] / 20) * np.exp(1j * np.radians(frame["theta_l_phase_deg"]))
+    np.testing.assert_allclose(g, fr.G[:, 1], rtol=1e-12)
+    np.testing.assert_allclose(frame["tau_s_noise_std"] ** 2, fr.noise_var[:, 2], rtol=1e-12)
+
+
+def test_foreign_csv_with_only_f_re_im_std(tmp_path):
+    path = tmp_path / "vendor_frf.csv"
+    path.write_text(
+        "f_hz,theta_m_re,theta_m_im,theta_m_noise_std,theta_l_re,theta_l_im,theta_l_noise_std\n"
+        "1.5,0.1,-0.2,0.01,0.05,-0.1,0.02\n"
+        "3.0,0.02,-0.05,0.002,0.01,-0.02,0.004\n"
+    )
+    fr = read_frf_csv(path)
+    assert fr.outputs == ("theta_m", "theta_l")
+    np.testing.assert_array_equal(fr.f, [1.5, 3.0])
+    np.testing.assert_allclose(fr.G[:, 0], [0.1 - 0.2j, 0.02 - 0.05j])
+    np.testing.assert_allclose(fr.cov[:, 1, 1].real, [0.02**2, 0.004**2])
+    assert np.all(fr.cov[:, 0, 1] == 0)
+    assert fr.dof is None and fr.method == "external" and fr.sources == ("vendor_frf.csv",)
+
+
+def test_foreign_csv_with_magnitude_phase_and_distortion(tmp_path):
+    path = tmp_path / "mp.csv"
+    path.write_text("f_hz,tau_s_mag_db,tau_s_phase_deg,tau_s_noise_std,tau_s_dist_std\n10,0,90,0.1,0.2\n20,-20,-45,0.1,0\n")
+    fr = read_frf_csv(path)
+    assert fr.outputs == ("tau_s",)
+    np.testing.assert_allclose(fr.G[:, 0], [1j, 0.1 * np.exp(-1j * np.pi / 4)], atol=1e-15)
+    np.testing.assert_allclose(fr.cov[:, 0, 0].real, [0.05, 0.01])
+    np.testing.assert_allclose(fr.noise_var[:, 0], [0.01, 0.01])
+
+
+@pytest.mark.parametrize(
+    "text, column",
+    [
+        ("f_hz,theta_m_re,theta_m_im\n1,0.1,0.2\n", "theta_m_noise_std"),
+        ("freq,theta_m_re,theta_m_im,theta_m_noise_std\n1,0.1,0.2,0.1\n", "f_hz"),
+        ("f_hz,theta_m_re,theta_m_noise_std\n1,0.1,0.1\n", "theta_m_im"),
+        ("f_hz,theta_m_re,theta_m_im,theta_m_noise_std\n1,0.1,abc,0.1\n", "theta_m_im"),
+        ("f_hz,theta_m_re,theta_m_im,theta_m_noise_std\n1,0.1,0.2,-0.1\n", "theta_m_noise_std"),
+        ("f_hz,theta_m_re,theta_m_im,theta_m_noise_std\n2,0.1,0.2,0.1\n1,0.1,0.2,0.1\n", "f_hz"),
+        ("f_hz,theta_m_re,theta_m_im,theta_m_noise_std\n0,0.1,0.2,0.1\n", "f_hz"),
+        ("f_hz,theta_m_re,theta_m_im,theta_m_noise_std\n1,inf,0.2,0.1\n", "theta_m_re"),
+        ("f_hz,x,y\n1,2,3\n", "theta_m_re"),
+    ],
+)
+def test_bad_csv_names_file_and_column(tmp_path, text, column):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    before = path.read_bytes()
+    with pytest.raises(InputError) as err:
+        read_frf_csv(path)
+    msg = str(err.value)
+    assert "bad.csv" in msg and column in msg and "\n" not in msg
+    assert path.read_bytes() == before
+
+
+def test_bad_header_and_missing_file(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        read_frf_csv(tmp_path / "none.csv")
+    path = tmp_path / "h.csv"
+    path.write_text('# schema = "other/1"\nf_hz,theta_m_re,theta_m_im,theta_m_noise_std\n1,0.1,0.2,0.1\n')
+    with pytest.raises(InputError, match="schema"):
+        read_frf_csv(path)
+    path.write_text("# dof = = 3\nf_hz,theta_m_re,theta_m_im,theta_m_noise_std\n1,0.1,0.2,0.1\n")
+    with pytest.raises(InputError, match="TOML"):
+        read_frf_csv(path)
