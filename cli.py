@@ -264,6 +264,8 @@ FminOpt = Annotated[str, typer.Option("--fmin", metavar="HZ", help="Built-in mul
 FmaxOpt = Annotated[str, typer.Option("--fmax", metavar="HZ", help="Built-in multisine: highest line [Hz].")]
 GridOpt = Annotated[str, typer.Option("--grid", help="Built-in multisine: full | odd | random-odd.")]
 RmsOpt = Annotated[str, typer.Option("--rms", metavar="NM", help="Built-in multisine: rms [N m].")]
+TorqueDecOpt = Annotated[str, typer.Option("--torque-decimals", metavar="N", help="Logger resolution of torques: decimals in N m.")]
+AngleDecOpt = Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")]
 
 
 def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_):
@@ -305,16 +307,20 @@ def _check_sim_out(out: Path) -> None:
 
 
 def _write_simlog(simlog, out: Path, columns: str = "canonical", angle_unit: str = "counts",
-                  signals_table: bool = True, inputs=(), json_: bool = False, quiet: bool = False) -> None:
+                  signals_table: bool = True, inputs=(), json_: bool = False, quiet: bool = False,
+                  torque_decimals: str = "6", angle_decimals: str = "9") -> None:
     """Write a simulated log and its sidecar atomically, then report (shared by all scenarios)."""
     from sysid.fileio import atomic_path, provenance, write_csv, write_toml
     from sysid.logs import sidecar_path
-    from sysid.simulator import vendor_frame
+    from sysid.simulator import round_log, vendor_frame
 
     if columns not in ("canonical", "vendor"):
         raise InputError(f"--columns {columns!r}: expected canonical or vendor")
     meta = dict(simlog.meta)
-    frame = simlog.frame
+    tdec = _flag_number("--torque-decimals", torque_decimals, int)
+    adec = _flag_number("--angle-decimals", angle_decimals, int)
+    frame = round_log(simlog.frame, angle_decimals=adec, torque_decimals=tdec)
+    meta["experiment"] = {**meta["experiment"], "log_resolution": {"t": 1e-9, "angle": 10.0**-adec, "torque": 10.0**-tdec}}
     if columns == "vendor":
         frame, signals = vendor_frame(frame, angle_unit=angle_unit, seed=int(meta["experiment"]["seed"]))
         meta["experiment"] = {**meta["experiment"], "columns": "vendor"}
@@ -379,6 +385,8 @@ def simulate_multisine_cmd(
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
     no_signals_table: NoSignalsOpt = False,
+    torque_decimals: TorqueDecOpt = "6",
+    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -394,7 +402,8 @@ def simulate_multisine_cmd(
         transient_periods=_flag_number("--transient-periods", transient_periods, int),
         realizations=_flag_number("--realizations", realizations, int),
     )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet)
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet,
+                  torque_decimals, angle_decimals)
 
 
 @simulate_app.command("position-hold")
@@ -427,6 +436,8 @@ def simulate_position_hold_cmd(
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
     no_signals_table: NoSignalsOpt = False,
+    torque_decimals: TorqueDecOpt = "6",
+    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -448,7 +459,8 @@ def simulate_position_hold_cmd(
         transient_periods=_flag_number("--transient-periods", transient_periods, int),
         realizations=_flag_number("--realizations", realizations, int), controller=ctrl, controller_table=table,
     )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet)
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet,
+                  torque_decimals, angle_decimals)
 
 
 @simulate_app.command("stiffness")
@@ -471,6 +483,8 @@ def simulate_stiffness_cmd(
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
     no_signals_table: NoSignalsOpt = False,
+    torque_decimals: TorqueDecOpt = "6",
+    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -484,7 +498,8 @@ def simulate_stiffness_cmd(
         cfg, amp if amp is not None else default_sweep_amplitude(cfg), cycles=_flag_number("--cycles", cycles, int),
         period=_flag_number("--period", period, float, " [s]"), ramp=_flag_number("--ramp", ramp, float, " [s]"),
     )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet)
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
+                  torque_decimals, angle_decimals)
 
 
 # ---------------------------------------------------------------- frf (identification)

@@ -1,0 +1,542 @@
+"""Multi-page PDF reports from result objects (the report I/O edge of the library).
+
+One entry point, :func:`write_report`: give it what a command has in hand (logs, FRFs, a fit
+result, a stiffness result, parameter files, evaluation pages) and it writes, atomically,
+
+1. a summary page: the files analysed and their SHA-256, the parameter table with standard
+   deviations and 95 % intervals, model adequacy (normalized cost against its expected value,
+   fit % per FRF, the residual test) and every warning of every stage;
+2. Bode plots of the measured FRFs with noise and distortion levels and the model (Figs. 3-4);
+3. the normalized fit residuals with their 95 % band;
+4. the stiffness curve K(dtheta) with branches, mid-line, bands and fitted models;
+5. pages supplied by the caller (:class:`Page`), e.g. the evaluation pages of
+   :func:`experiments.plots.evaluation_pages` (``sysid`` never imports ``experiments``);
+6. a provenance page: tool version, command line, inputs with hashes, date, and the
+   provenance recorded in the parameter files read.
+
+Where a page needs data the inputs do not carry, the page says so instead of inventing it.
+The PDF carries Title, Author, Creator, Subject, Keywords and CreationDate metadata; under
+``SOURCE_DATE_EPOCH`` the same inputs give the same bytes (fixed dates, TrueType fonts whose
+subset names hash integer glyph ids only, no timestamps in the pages).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import textwrap
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import matplotlib as mpl
+import numpy as np
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.figure import Figure
+
+from .fileio import atomic_path, now_iso, provenance as _provenance, tool_version
+from .frf import FRFData
+from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
+from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, model_params, new_figure, stiffness_curve
+
+__all__ = ["Page", "TextBlock", "write_report", "report_pages", "text_pages", "parameter_rows", "PARAMETER_UNITS"]
+
+#: Units of the parameters as printed in the tables.
+PARAMETER_UNITS = {
+    "J_M": "kg m^2",
+    "J_L": "kg m^2",
+    "D_M": "N m s/rad",
+    "D_L": "N m s/rad",
+    "K": "N m/rad",
+    "delay": "s",
+    "R": "-",
+}
+
+_Z95 = 1.959963984540054
+_BODY_PT = 8.5
+_LINE_PT = 12.5
+_MONO = "DejaVu Sans Mono"
+_WRAP = 140
+
+
+@dataclass(frozen=True)
+class Page:
+    """One page of a report.
+
+    Attributes
+    ----------
+    title : str
+        Page title (also listed in the report's contents on the summary page).
+    build : callable
+        ``build() -> Figure``; called once when the page is written, the figure is closed after.
+    warnings : tuple of str
+        Warnings to list on the summary page (e.g. a replay mismatch).
+    """
+
+    title: str
+    build: Callable[[], Figure]
+    warnings: tuple = ()
+
+
+@dataclass(frozen=True)
+class TextBlock:
+    """A heading and its lines on a text page.
+
+    ``lines`` are printed in a monospace font (tables) unless ``wrap`` is True, then each
+    line is a paragraph wrapped to the page width.
+    """
+
+    heading: str
+    lines: tuple = ()
+    wrap: bool = False
+
+
+# --------------------------------------------------------------------------- text pages
+def _layout_lines(blocks: Sequence[TextBlock]) -> list[tuple[str, str]]:
+    """Flatten blocks into (kind, text) lines: kind 'h' heading, 'm' monospace, 'p' paragraph."""
+    out: list[tuple[str, str]] = []
+    for b in blocks:
+        if out:
+            out.append(("m", ""))
+        out.append(("h", b.heading))
+        for line in b.lines:
+            line = str(line)
+            if b.wrap:
+                wrapped = textwrap.wrap(line, _WRAP, subsequent_indent="    ") or [""]
+                out.extend(("p", w) for w in wrapped)
+            else:
+                chunks = [line[i : i + _WRAP + 20] for i in range(0, max(len(line), 1), _WRAP + 20)]
+                out.extend(("m", c) for c in chunks)
+    return out
+
+
+def text_pages(title: str, blocks: Sequence[TextBlock], figsize=PAGE_SIZE) -> list[Page]:
+    """Text content laid out on as many pages as it needs (titles get "(continued)")."""
+    lines = _layout_lines(blocks)
+    height_pt = figsize[1] * 72.0
+    per_page = max(int((height_pt - 120.0) / _LINE_PT), 10)
+    chunks = [lines[i : i + per_page] for i in range(0, max(len(lines), 1), per_page)] or [[]]
+    pages = []
+    for i, chunk in enumerate(chunks):
+        t = title if i == 0 else f"{title} (continued)"
+        pages.append(Page(t, lambda t=t, chunk=chunk: _text_figure(t, chunk, figsize)))
+    return pages
+
+
+def _text_figure(title: str, lines: list[tuple[str, str]], figsize) -> Figure:
+    with mpl.rc_context(RC):
+        fig = Figure(figsize=figsize)
+        fig.suptitle(title, fontweight="bold", y=0.97)
+        height_pt = figsize[1] * 72.0
+        y = 1.0 - 70.0 / height_pt
+        step = _LINE_PT / height_pt
+        for kind, text in lines:
+            if kind == "h":
+                fig.text(0.04, y, text, fontsize=10.5, fontweight="bold", va="top")
+            elif kind == "p":
+                fig.text(0.05, y, text, fontsize=_BODY_PT, va="top")
+            elif text:
+                fig.text(0.05, y, text, fontsize=_BODY_PT, family=_MONO, va="top")
+            y -= step
+    return fig
+
+
+# --------------------------------------------------------------------------- tables
+def _fmt(x, digits: int = 5) -> str:
+    if x is None:
+        return "-"
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    if not math.isfinite(v):
+        return str(v)
+    return f"{v:.{digits}g}"
+
+
+def parameter_rows(values: dict, stddev: dict, R: float | None = None) -> list[str]:
+    """The parameter table as fixed-width lines: name, value, stddev, relative stddev, 95 % interval, unit.
+
+    The interval is ``value +- 1.96 stddev`` (normal approximation); a parameter without a
+    standard deviation says so.
+    """
+    head = f"{'parameter':<10}{'value':>14}{'stddev':>14}{'rel. sd':>10}   {'95 % interval':<31}{'unit':<12}"
+    rows = [head, "-" * len(head)]
+    names = [n for n in PARAMETER_NAMES + ("delay",) if n in values] + sorted(
+        n for n in values if n not in PARAMETER_NAMES + ("delay",)
+    )
+    for n in names:
+        v = float(values[n])
+        unit = PARAMETER_UNITS.get(n, "")
+        if n in stddev and stddev[n] is not None:
+            sd = float(stddev[n])
+            rel = f"{100 * sd / abs(v):.2f} %" if v != 0 else "-"
+            if sd == 0:
+                interval, rel = "(fixed)", "-"
+            else:
+                interval = f"[{_fmt(v - _Z95 * sd)}, {_fmt(v + _Z95 * sd)}]"
+            rows.append(f"{n:<10}{_fmt(v, 6):>14}{_fmt(sd, 3):>14}{rel:>10}   {interval:<31}{unit:<12}")
+        else:
+            rows.append(f"{n:<10}{_fmt(v, 6):>14}{'n/a':>14}{'-':>10}   {'(no stddev in the input)':<31}{unit:<12}")
+    if R is not None:
+        rows.append(f"{'R':<10}{_fmt(R, 6):>14}{'(given)':>14}{'':>10}   {'':<31}{'-':<12}")
+    return rows
+
+
+def _fit_table(fit, params) -> dict | None:
+    """The ``[fit]`` information, from a fit result or from a parameter file's table."""
+    if fit is not None and hasattr(fit, "fit_table"):
+        return fit.fit_table()
+    if params is not None:
+        t = params.tables.get("fit")
+        return t if isinstance(t, dict) else None
+    return None
+
+
+def _adequacy_lines(fit, params) -> list[str]:
+    table = _fit_table(fit, params)
+    if table is None:
+        return ["No fit information in the input: model adequacy cannot be judged here."]
+    lines = []
+    nc, ec = table.get("normalized_cost"), table.get("expected_cost")
+    cost = table.get("cost")
+    spread = getattr(fit, "cost_std", None) if fit is not None else table.get("cost_std")
+    if nc is not None:
+        s = f"normalized cost {_fmt(nc, 4)} (expected 1 for an adequate model"
+        if ec is not None and cost is not None:
+            s += f"; cost {_fmt(cost, 6)} against expected {_fmt(ec, 6)}"
+            if spread is not None:
+                s += f" +- {_fmt(spread, 3)}"
+        lines.append(s + ")")
+    fp = table.get("fit_percent") or {}
+    if fp:
+        lines.append("fit per FRF: " + ", ".join(f"{k} {float(v):.2f} %" for k, v in fp.items()))
+    rc = table.get("residual_check") or {}
+    if rc:
+        verdict = "adequate" if rc.get("adequate") else "NOT adequate"
+        flagged = rc.get("flagged_hz") or []
+        lines.append(
+            f"residual test: {verdict}; {len(flagged)} flagged lines; neighbour-correlation z = {_fmt(rc.get('lag1_z'), 3)}"
+        )
+    for key, label in (("method", "estimator"), ("lines", "lines"), ("band_hz", "band [Hz]"), ("dof", "covariance dof"),
+                       ("starts", "starting points"), ("converged", "converged")):
+        if key in table:
+            val = table[key]
+            if key == "band_hz" and isinstance(val, (list, tuple)) and len(val) == 2:
+                val = f"{_fmt(val[0], 4)} - {_fmt(val[1], 4)}"
+            if key == "dof" and val == -1:
+                val = "exact covariance"
+            lines.append(f"{label}: {val}")
+    return lines
+
+
+def _log_lines(logs) -> list[str]:
+    rows = []
+    for log in logs:
+        rows.append(
+            f"{Path(log.path).name}  sha256 {log.sha256}  {len(log.data)} rows  fs {_fmt(log.fs, 6)} Hz  "
+            f"duration {_fmt(log.duration, 5)} s  jitter max {100 * log.jitter:.1f} %"
+        )
+        rows.append(f"    signals: {', '.join(c for c in log.data.columns if c != 't')}")
+    return rows
+
+
+def _input_lines(prov: dict, params_list, frf) -> list[str]:
+    rows = []
+    for item in prov.get("inputs", []):
+        rows.append(f"{item.get('file', '?')}  sha256 {item.get('sha256', '?')}")
+    seen = {r.split()[0] for r in rows}
+    if frf is not None:
+        for s in frf.sources:
+            if Path(str(s)).name not in seen:
+                rows.append(f"{Path(str(s)).name}  (FRF source; hash not carried by the FRF data)")
+    for label, pf in params_list:
+        for item in (pf.provenance or {}).get("inputs", []) if pf is not None else []:
+            rows.append(f"  {label} was computed from {item.get('file', '?')}  sha256 {item.get('sha256', '?')}")
+    return rows
+
+
+def _warnings(fit, params, stiffness, stiffness_params, frf, pages, notes) -> list[str]:
+    out: list[str] = []
+
+    def add(source, items):
+        for w in items or ():
+            text = f"[{source}] {w}"
+            if text not in out:
+                out.append(text)
+
+    if fit is not None:
+        add("fit", getattr(fit, "warnings", ()))
+    else:
+        t = _fit_table(None, params)
+        if t:
+            add("fit", t.get("warnings", ()))
+    if frf is not None and isinstance(frf.meta, dict):
+        add("frf", frf.meta.get("warnings", ()))
+    if stiffness is not None:
+        add("stiffness", getattr(stiffness, "warnings", ()))
+    else:
+        for pf in (stiffness_params, params):
+            t = pf.tables.get("stiffness") if pf is not None else None
+            if isinstance(t, dict):
+                add("stiffness", t.get("warnings", ()))
+    for p in pages:
+        add(p.title, p.warnings)
+    add("report", notes)
+    return out
+
+
+# --------------------------------------------------------------------------- pages
+def _stiffness_table(stiffness_params, params):
+    for pf in (stiffness_params, params):
+        if pf is not None and isinstance(pf.tables.get("stiffness"), dict):
+            return pf.tables["stiffness"]
+    return None
+
+
+def _model_lines(p: TwoMassParams | None) -> list[str]:
+    if p is None:
+        return []
+    return [
+        f"anti-resonance sqrt(K/J_L)/2pi = {antiresonance_hz(p):.4g} Hz, "
+        f"resonance sqrt(K/J_L + K/(R^2 J_M))/2pi = {resonance_hz(p):.4g} Hz, R = {_fmt(p.R, 6)}"
+    ]
+
+
+def _stiffness_lines(stiffness, table) -> list[str]:
+    src = stiffness.to_table() if stiffness is not None else table
+    if src is None:
+        return []
+    get = src.get
+
+    lines = []
+    model = get("model")
+    if model is not None and not isinstance(model, str):
+        model = getattr(model, "name", str(model))
+    if model is not None:
+        lines.append(f"chosen stiffness model: {model}")
+    coeffs, sds = get("coefficients") or {}, get("stddev") or {}
+    if isinstance(coeffs, dict) and coeffs:
+        for k, v in coeffs.items():
+            sd = sds.get(k) if isinstance(sds, dict) else None
+            lines.append(f"  {k:<6} = {_fmt(v, 6):>12}" + (f"  +- {_fmt(sd, 3)} (1 sd)" if sd is not None else ""))
+    for key, label, unit in (("hysteresis_torque", "hysteresis (torque width at dtheta = 0)", "N m"),
+                             ("lost_motion", "lost motion (dtheta width at zero torque)", "rad")):
+        v = get(key)
+        if v is not None and not isinstance(v, (dict, list)):
+            lines.append(f"{label}: {_fmt(v, 4)} {unit}")
+    return lines
+
+
+def report_pages(
+    *,
+    logs: Sequence = (),
+    frf: FRFData | None = None,
+    fit=None,
+    stiffness=None,
+    params=None,
+    stiffness_params=None,
+    pages: Sequence[Page] = (),
+    inputs: Sequence[str | Path] = (),
+    title: str = "Elastic joint identification report",
+    command: Sequence[str] | None = None,
+    notes: Sequence[str] = (),
+    figsize=PAGE_SIZE,
+) -> list[Page]:
+    """The pages of a report, in order, without writing anything (see :func:`write_report`)."""
+    if fit is not None and frf is None:
+        frf = getattr(fit, "frf", None)
+    notes = list(notes)
+    model = model_params(fit) if fit is not None else model_params(params)
+    prov = _provenance([Path(p) for p in inputs], list(command) if command is not None else None)
+
+    body: list[Page] = []
+    if frf is not None:
+        if model is None:
+            notes.append("no complete two-mass model in the input: the Bode page shows measured FRFs only")
+        body.append(Page("Measured FRFs and model", lambda: bode_frf(frf, model, figsize=figsize)[0]))
+        if frf.noise_var is None and frf.dist_var is None:
+            notes.append("the FRF data carry no separate noise or distortion levels")
+        if model is not None:
+            check = getattr(fit, "residual_check", None) if fit is not None else None
+            body.append(
+                Page("Fit residuals", lambda: fit_residuals(frf, model, residual_check=check, figsize=figsize)[0])
+            )
+        else:
+            notes.append("no model: the fit-residual page is omitted")
+    elif model is not None:
+        notes.append("no FRF data in the input: Bode and residual pages are omitted (give --frf FRF.csv)")
+    stable = _stiffness_table(stiffness_params, params)
+    if stiffness is not None or stable is not None:
+        src = stiffness if stiffness is not None else stable
+        if stiffness is None:
+            notes.append("stiffness from a parameter file: branches, mid-line and bands are not in the file; "
+                         "the page shows its lookup table and model")
+        k_fit = None
+        if model is not None:
+            sd = fit.stddev if fit is not None else (params.stddev if params is not None else {})
+            k_fit = (model.K, float(sd.get("K", 0.0)))
+        body.append(Page("Stiffness curve", lambda: stiffness_curve(src, K_fit=k_fit, figsize=figsize)[0]))
+    body.extend(pages)
+
+    params_list = [(label, pf) for label, pf in (("parameter file", params), ("stiffness file", stiffness_params))
+                   if pf is not None]
+    warn = _warnings(fit, params, stiffness, stiffness_params, frf, pages, notes)
+
+    blocks = [TextBlock("Report", (f"{title}", f"generated {prov['date']} by twomass-sysid {prov['version']}"))]
+    files = _log_lines(logs) + _input_lines(prov, params_list, frf)
+    blocks.append(TextBlock("What was analysed (files and SHA-256)", tuple(files) or ("no input files were named",)))
+    if fit is not None:
+        values, sd, R = fit.params.as_dict(), dict(fit.stddev), fit.params.R
+        values.pop("R", None)
+    elif params is not None and params.parameters:
+        values, sd, R = dict(params.parameters), dict(params.stddev), params.R
+    else:
+        values = None
+    if values is not None:
+        rows = parameter_rows(values, sd, R)
+        rows += _model_lines(model)
+        corr = getattr(fit, "correlation", None) if fit is not None else None
+        names = getattr(fit, "names", None) if fit is not None else None
+        if corr is None and params is not None and isinstance(params.tables.get("correlation"), dict):
+            corr, names = params.tables["correlation"].get("matrix"), params.tables["correlation"].get("names")
+        if corr is not None and names:
+            corr = np.asarray(corr, dtype=float)
+            rows.append("")
+            rows.append("correlation " + "".join(f"{n:>9}" for n in names))
+            for n, row in zip(names, corr):
+                rows.append(f"{n:<12}" + "".join(f"{x:>9.3f}" for x in row))
+        blocks.append(TextBlock("Two-mass parameters (1 sd; 95 % interval = value +- 1.96 sd)", tuple(rows)))
+    else:
+        blocks.append(TextBlock("Two-mass parameters", ("no parameters in the input",)))
+    blocks.append(TextBlock("Model adequacy", tuple(_adequacy_lines(fit, params)), wrap=True))
+    slines = _stiffness_lines(stiffness, stable)
+    if slines:
+        blocks.append(TextBlock("Stiffness", tuple(slines)))
+    blocks.append(TextBlock(f"Warnings ({len(warn)})", tuple(warn) or ("none",), wrap=True))
+
+    prov_lines = [
+        f"tool: twomass-sysid {prov['version']} (matplotlib {mpl.__version__}, numpy {np.__version__})",
+        f"date: {prov['date']}",
+        f"command: {prov['command']}",
+    ]
+    prov_lines += [f"input: {i['file']}  sha256 {i['sha256']}" for i in prov["inputs"]]
+    prov_lines += [f"log: {Path(log.path).name}  sha256 {log.sha256}" for log in logs]
+    for label, pf in params_list:
+        pv = pf.provenance or {}
+        if pv:
+            prov_lines.append(f"{label} provenance: {pv.get('tool', '?')} {pv.get('version', '?')}, "
+                              f"date {pv.get('date', '?')}, command: {pv.get('command', '?')}")
+        else:
+            prov_lines.append(f"{label}: carries no [provenance] table")
+    provenance_pages = text_pages("Provenance", [TextBlock("Provenance", tuple(prov_lines), wrap=True)], figsize)
+
+    # contents: titles of the pages that follow the summary (page numbers known after pagination)
+    draft = tuple(p.title for p in body + provenance_pages)
+    summary_draft = text_pages("Summary", blocks + [TextBlock("Contents", draft)], figsize)
+    first = len(summary_draft) + 1
+    contents = []
+    for i, p in enumerate(body + provenance_pages):
+        contents.append(f"page {first + i:>3}  {p.title}")
+    summary = text_pages("Summary", blocks + [TextBlock("Contents", tuple(contents))], figsize)
+    return summary + body + provenance_pages
+
+
+def _metadata(title: str, subject: str, keywords: str) -> dict:
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    when = (
+        _dt.datetime.fromtimestamp(int(epoch), tz=_dt.timezone.utc)
+        if epoch
+        else _dt.datetime.now(tz=_dt.timezone.utc).replace(microsecond=0)
+    )
+    who = f"twomass-sysid {tool_version()}"
+    return {
+        "Title": title,
+        "Author": who,
+        "Creator": who,
+        "Subject": subject,
+        "Keywords": keywords,
+        "CreationDate": when,
+        "ModDate": when,
+    }
+
+
+def write_report(
+    path: str | Path,
+    *,
+    logs: Sequence = (),
+    frf: FRFData | None = None,
+    fit=None,
+    stiffness=None,
+    params=None,
+    stiffness_params=None,
+    pages: Sequence[Page] = (),
+    inputs: Sequence[str | Path] = (),
+    title: str = "Elastic joint identification report",
+    subject: str = "Two-mass model identification, stiffness curve and joint-torque controller evaluation",
+    command: Sequence[str] | None = None,
+    notes: Sequence[str] = (),
+    figsize=PAGE_SIZE,
+) -> Path:
+    """Write a multi-page PDF report atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The PDF to write (temporary file, then rename).
+    logs : sequence of :class:`~sysid.logs.Log`
+        Logs analysed (listed with their SHA-256, rows, sample rate, duration).
+    frf : FRFData, optional
+        Measured FRFs (Bode and residual pages). Taken from ``fit.frf`` when omitted.
+    fit : fit result, optional
+        A :class:`sysid.fit.FitResult`: parameters, stddev, correlation, adequacy, warnings.
+    stiffness : stiffness result, optional
+        Result of :func:`sysid.stiffness.stiffness_from_log` (curve page).
+    params : ParamFile, optional
+        A parameter file read from disk: used for the parameter table, model, ``[fit]`` and
+        ``[stiffness]`` tables when no result object is given.
+    stiffness_params : ParamFile, optional
+        A parameter file with a ``[stiffness]`` table (``sysid report --stiffness``).
+    pages : sequence of Page
+        Further pages (e.g. :func:`experiments.plots.evaluation_pages`), after the stiffness page.
+    inputs : sequence of path-like
+        Input files to list with their SHA-256 (FRF CSV, parameter files, ...).
+    title, subject : str
+        PDF title (also on the summary page) and subject.
+    command : sequence of str, optional
+        Command line to record (default: ``sysid`` and the process arguments).
+    notes : sequence of str
+        Extra remarks listed with the warnings.
+    figsize : (float, float)
+        Page size [in] (A4 landscape by default).
+
+    Returns
+    -------
+    Path of the written report.
+    """
+    all_pages = report_pages(
+        logs=logs, frf=frf, fit=fit, stiffness=stiffness, params=params, stiffness_params=stiffness_params,
+        pages=pages, inputs=inputs, title=title, command=command, notes=notes, figsize=figsize,
+    )
+    meta = _metadata(title, subject, "system identification; two-mass model; elastic joint; FRF; stiffness; "
+                                     "disturbance observer; joint torque control")
+    footer = f"{title} | twomass-sysid {tool_version()} | {now_iso()}"
+    path = Path(path)
+    with atomic_path(path, suffix=".pdf") as tmp:
+        with mpl.rc_context(RC), PdfPages(tmp, metadata=meta) as pdf:
+            n = len(all_pages)
+            for i, page in enumerate(all_pages, start=1):
+                fig = page.build()
+                if not isinstance(fig, Figure):
+                    raise TypeError(f"page {page.title!r}: build() returned {type(fig).__name__}, expected a Figure")
+                engine = fig.get_layout_engine()
+                if engine is not None and hasattr(engine, "set"):
+                    try:
+                        engine.set(rect=(0.0, 0.03, 1.0, 0.97))
+                    except TypeError:
+                        pass
+                fig.text(0.01, 0.008, footer, fontsize=8, color="0.35", ha="left", va="bottom")
+                fig.text(0.99, 0.008, f"page {i} of {n}", fontsize=8, color="0.35", ha="right", va="bottom")
+                pdf.savefig(fig)
+    return path

@@ -1,0 +1,188 @@
+"""Figures of sysid.plots checked by structure (labels, lines, bands), not by pixels.
+
+The inputs are real results: FRFs of the two-mass model with complex Gaussian noise of known
+variance, fitted with sysid.fit; a stiffness sweep analysed with sysid.stiffness.
+"""
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from matplotlib.text import Text
+
+from sysid.fit import fit_two_mass
+from sysid.frf import FRFData
+from sysid.model import PAPER_TABLE1, frf as model_frf
+from sysid.params import ParamFile
+from sysid.plots import (
+    bode_frf,
+    fit_residuals,
+    normalized_residuals,
+    residual_band,
+    stiffness_curve,
+)
+from sysid.stiffness import stiffness_from_arrays, three_segment_torque
+
+OUTS = ("theta_m", "theta_l", "tau_s")
+SMALL = (7.0, 5.0)
+
+
+def noisy_frf(seed=0, nf=60, rel=0.02, periods=None, plant=PAPER_TABLE1.replace(delay=1e-4)):
+    """Model FRF plus circular complex noise of std ``rel |G|``; with ``periods`` the covariance
+    is the sample covariance of the mean over that many periods (dof = periods - 1)."""
+    rng = np.random.default_rng(seed)
+    f = np.geomspace(2.0, 400.0, nf)
+    G0 = model_frf(plant, f, OUTS)
+    sd = rel * np.abs(G0)
+    if periods is None:
+        G = G0 + sd * (rng.standard_normal(G0.shape) + 1j * rng.standard_normal(G0.shape)) / np.sqrt(2)
+        cov = np.zeros((nf, 3, 3), complex)
+        cov[:, np.arange(3), np.arange(3)] = sd**2
+        dof = None
+    else:
+        per = sd * np.sqrt(periods) * (rng.standard_normal((periods, *G0.shape))
+                                      + 1j * rng.standard_normal((periods, *G0.shape))) / np.sqrt(2)
+        G = G0 + per.mean(axis=0)
+        d = per - per.mean(axis=0)
+        cov = np.einsum("pki,pkj->kij", d, d.conj()) / (periods - 1) / periods
+        dof = periods - 1
+    var = np.real(np.diagonal(cov, axis1=1, axis2=2)).copy()
+    return FRFData(f=f, outputs=OUTS, G=G, cov=cov, dof=dof, noise_var=var, dist_var=0.1 * var,
+                   sources=("synthetic.csv",), meta={"fs": 10000.0})
+
+
+def sweep_result(seed=0):
+    """A three-segment torsion sweep with hysteresis and sensor noise through the real analysis."""
+    rng = np.random.default_rng(seed)
+    dt, n = 1e-3, 12000
+    t = np.arange(n) * dt
+    dth = (4 * np.abs((t / 4.0) % 1 - 0.5) - 1) * 2.5e-3
+    tau = three_segment_torque(dth, 1.3e4, 1.8e4, 2.5e4, 7.0, 25.0) + 0.5 * np.sign(np.gradient(dth)) \
+        + 0.05 * rng.standard_normal(n)
+    return stiffness_from_arrays([(dth + 1e-4, tau + 0.3, dt)], R=100.0)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    frf = noisy_frf()
+    return frf, fit_two_mass(frf, 1.0)
+
+
+@pytest.fixture(scope="module")
+def swept():
+    return sweep_result()
+
+
+def assert_labelled(fig):
+    assert isinstance(fig, Figure)
+    axes = fig.get_axes()
+    assert axes
+    assert fig.get_suptitle().strip()
+    for ax in axes:
+        assert ax.get_xlabel().strip(), f"axes {ax.get_title()!r} has no x label"
+        assert ax.get_ylabel().strip(), f"axes {ax.get_title()!r} has no y label"
+        assert ax.get_legend() is not None, f"axes {ax.get_title()!r} has no legend"
+        for label in (ax.get_xlabel(), ax.get_ylabel()):
+            assert "[" in label and "]" in label, f"label {label!r} names no unit"
+    sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_text().strip()]
+    assert min(sizes) >= 8.0
+
+
+def test_bode_structure_and_model_curve(fitted):
+    frf, fit = fitted
+    fig, axes = bode_frf(frf, fit, figsize=SMALL)
+    assert axes.shape == (2, 3)
+    assert_labelled(fig)
+    for j, out in enumerate(OUTS):
+        mag = {ln.get_label(): ln for ln in axes[0, j].get_lines()}
+        assert {"measured", "two-mass model", "noise level (std)", "distortion level (std)"} <= set(mag)
+        assert mag["measured"].get_color() == "black" and mag["measured"].get_linestyle() == "-"
+        assert mag["two-mass model"].get_linestyle() == "--"
+        # the dashed curve is the fitted model itself, delay included, in dB
+        fm, ym = mag["two-mass model"].get_data()
+        np.testing.assert_allclose(ym, 20 * np.log10(np.abs(model_frf(fit.params, fm, (out,))[:, 0])), rtol=1e-12)
+        # the noise level is the measured noise std in dB
+        _, yn = mag["noise level (std)"].get_data()
+        np.testing.assert_allclose(yn, 10 * np.log10(frf.noise_var[:, j]), rtol=1e-12)
+        # model phase on the branch of the measured phase: they agree within a few degrees
+        ph = {ln.get_label(): ln for ln in axes[1, j].get_lines()}
+        fmp, ymp = ph["two-mass model"].get_data()
+        fme, yme = ph["measured"].get_data()
+        assert np.max(np.abs(np.interp(fme, fmp, ymp) - yme)) < 10.0
+    labels = [ln.get_label() for ln in axes[0, 0].get_lines()]
+    assert any(lab.startswith("model resonance 40") for lab in labels)
+    assert any(lab.startswith("model anti-resonance 20.4") for lab in labels)
+
+
+def test_bode_without_model_draws_measured_only(fitted):
+    frf, _ = fitted
+    fig, axes = bode_frf(frf, None, outputs=("theta_l",), figsize=SMALL)
+    assert axes.shape == (2, 1)
+    assert_labelled(fig)
+    assert "two-mass model" not in [ln.get_label() for ln in axes[0, 0].get_lines()]
+
+
+@pytest.mark.parametrize("dof, ny", [(None, 1), (None, 3), (5, 1), (7, 3)])
+def test_residual_band_matches_simulation(dof, ny):
+    """The 95 % band of e^H C^-1 e against Monte Carlo of sample means and sample covariances."""
+    rng = np.random.default_rng(3)
+    n_mc = 40000
+    if dof is None:
+        e = (rng.standard_normal((n_mc, ny)) + 1j * rng.standard_normal((n_mc, ny))) / np.sqrt(2)
+        q = np.sum(np.abs(e) ** 2, axis=1)
+    else:
+        P = dof + 1
+        x = (rng.standard_normal((n_mc, P, ny)) + 1j * rng.standard_normal((n_mc, P, ny))) / np.sqrt(2)
+        m = x.mean(axis=1)
+        d = x - m[:, None, :]
+        C = np.einsum("npi,npj->nij", d, d.conj()) / (P - 1) / P  # covariance of the mean
+        q = np.real(np.einsum("ni,nij,nj->n", m.conj(), np.linalg.inv(C), m))
+    lo, hi = residual_band(dof, ny)
+    # binomial sd of a 2.5 % tail with 40000 draws is 0.08 %
+    assert abs(np.mean(q < lo) - 0.025) < 0.004
+    assert abs(np.mean(q > hi) - 0.025) < 0.004
+
+
+def test_fit_residuals_panels_and_band(fitted):
+    frf, fit = fitted
+    fig, axes = fit_residuals(frf, fit, residual_check=fit.residual_check, figsize=SMALL)
+    assert len(axes) == 4
+    assert_labelled(fig)
+    r = normalized_residuals(frf, fit)
+    assert r.shape == (len(frf.f), 3)
+    lo, hi = residual_band(None, 1)
+    outside = np.mean((r < lo) | (r > hi))
+    # 180 residuals of an adequate model: 5 % expected outside, binomial sd 1.6 %
+    assert 0.005 < outside < 0.11
+    # a wrong model (K 20 % off) leaves most residuals far above the band
+    wrong = fit.params.replace(K=fit.params.K * 1.2)
+    assert np.mean(normalized_residuals(frf, wrong) > hi) > 0.5
+
+
+def test_stiffness_curve_from_result(swept):
+    fig, axes = stiffness_curve(swept, K_fit=(1.3e4, 100.0), figsize=SMALL)
+    assert len(axes) == 2
+    assert_labelled(fig)
+    left = [ln.get_label() for ln in axes[0].get_lines()]
+    assert {"loading branch", "unloading branch", "mid-line curve"} <= set(left)
+    assert sum("model" in lab for lab in left) == len(swept.alternatives)
+    assert any("(chosen" in lab and swept.model.name in lab for lab in left)
+    right = {ln.get_label(): ln for ln in axes[1].get_lines()}
+    # the tangent curve is the result's, in mrad on x
+    x, y = right[f"tangent stiffness ({swept.model.name})"].get_data()
+    np.testing.assert_allclose(x, swept.curve["dtheta"].to_numpy() * 1e3)
+    np.testing.assert_allclose(y, swept.curve["k_tangent"].to_numpy())
+    assert len(axes[1].collections) == 2  # tangent and secant bands
+    legend = [t.get_text() for t in axes[1].get_legend().get_texts()]
+    assert "FRF fit 95 % interval" in legend and any(t.startswith("small-signal K") for t in legend)
+
+
+def test_stiffness_curve_from_file_table(swept):
+    table = ParamFile(R=100.0, tables={"stiffness": swept.to_table()}).tables["stiffness"]
+    fig, axes = stiffness_curve(table, figsize=SMALL)
+    assert_labelled(fig)
+    assert "not stored" in fig.get_suptitle()
+    names = [ln.get_label() for ln in axes[0].get_lines()]
+    # models rebuilt from their coefficients (the spline has none to rebuild from)
+    assert any(n.startswith("three-segment model") for n in names)
+    x, y = axes[1].get_lines()[0].get_data()
+    np.testing.assert_allclose(y, table["table"]["k"])

@@ -1,0 +1,192 @@
+"""PDF reports checked by structure: page count, extracted text, metadata, reproducible bytes.
+
+Inputs are real results (FRFs of the model with known noise fitted by sysid.fit, a torsion
+sweep analysed by sysid.stiffness, a log read by sysid.logs) and the files the commands write.
+"""
+
+import hashlib
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pypdf
+import pytest
+
+from sysid.fileio import tool_version
+from sysid.fit import fit_two_mass
+from sysid.logs import read_log
+from sysid.params import ParamFile, read_params, write_params
+from sysid.plots import new_figure
+from sysid.report import Page, parameter_rows, report_pages, write_report
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_plots import noisy_frf, sweep_result  # noqa: E402
+
+SMALL = (8.27, 5.8)  # A5 landscape keeps rendering fast; fonts stay >= 8 pt
+EPOCH = "1700000000"
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    frf = noisy_frf(seed=1, nf=40, periods=8)
+    return fit_two_mass(frf, 1.0)
+
+
+@pytest.fixture(scope="module")
+def swept():
+    return sweep_result(seed=1)
+
+
+@pytest.fixture
+def small_log(tmp_path):
+    t = np.arange(200) * 1e-3
+    frame = pd.DataFrame({"t": t, "tau_m": np.sin(t), "tau_s": np.cos(t), "theta_m": t, "theta_l": 0.9 * t})
+    path = tmp_path / "run1.csv"
+    frame.to_csv(path, index=False)
+    return read_log(path)
+
+
+def pdf_text(path):
+    reader = pypdf.PdfReader(str(path))
+    return reader, [p.extract_text() for p in reader.pages]
+
+
+def test_full_report_pages_text_and_metadata(tmp_path, monkeypatch, fitted, swept, small_log):
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", EPOCH)
+    out = tmp_path / "full.pdf"
+    kw = dict(logs=[small_log], fit=fitted, stiffness=swept, command=["sysid", "test"], figsize=SMALL)
+    pages = report_pages(**kw)
+    titles = [p.title for p in pages]
+    assert titles[0] == "Summary"
+    body = [t for t in titles if not t.startswith(("Summary", "Provenance"))]
+    assert body == ["Measured FRFs and model", "Fit residuals", "Stiffness curve"]
+    assert titles[-1].startswith("Provenance")
+    write_report(out, **kw)
+    reader, text = pdf_text(out)
+    assert len(reader.pages) == len(pages)
+    summary = "\n".join(t for t, title in zip(text, titles) if title.startswith("Summary"))
+    # the parameter table, as printed, with value, stddev and 95 % interval of each parameter
+    for row in parameter_rows({**fitted.params.as_dict()}, fitted.stddev)[2:]:
+        name = row.split()[0]
+        if name == "R":
+            continue
+        v, sd = getattr(fitted.params, name), fitted.stddev[name]
+        assert f"{v:.6g}" in summary and f"{sd:.3g}" in summary
+        z = 1.959963984540054  # 97.5 % normal quantile
+        assert f"[{v - z * sd:.5g}, {v + z * sd:.5g}]" in summary
+    assert "normalized cost" in summary and f"{fitted.normalized_cost:.4g}" in summary
+    assert small_log.sha256 in summary
+    assert "three-segment" in summary and "hysteresis" in summary
+    assert "Warnings" in summary
+    assert f"page {len(pages)} of {len(pages)}" in text[-1]
+    prov = text[-1]
+    assert "sysid test" in prov and tool_version() in prov and "2023-11-14T22:13:20Z" in prov
+    meta = reader.metadata
+    assert meta.title == "Elastic joint identification report"
+    assert meta.author == f"twomass-sysid {tool_version()}" and meta.creator == meta.author
+    assert meta.subject and "two-mass model" in meta["/Keywords"]
+    assert meta["/CreationDate"].startswith("D:20231114221320")
+
+
+def test_same_bytes_twice_and_across_hash_seeds(tmp_path, fitted):
+    """Two renderings in-process and one in a fresh interpreter with another hash seed agree."""
+    pf = fitted.to_paramfile({"tool": "twomass-sysid"})
+    params = tmp_path / "fit.params.toml"
+    write_params(params, pf)
+    script = textwrap.dedent(f"""
+        import sys
+        from sysid.params import read_params
+        from sysid.report import write_report
+        write_report(sys.argv[1], params=read_params(sys.argv[2]), inputs=[sys.argv[2]],
+                     command=["sysid", "report"], figsize={SMALL!r})
+    """)
+    env = {**os.environ, "SOURCE_DATE_EPOCH": EPOCH}
+    digests = []
+    for i, seed in enumerate(("1", "2")):
+        out = tmp_path / f"r{i}.pdf"
+        subprocess.run([sys.executable, "-c", script, str(out), str(params)], check=True,
+                       env={**env, "PYTHONHASHSEED": seed}, cwd=tmp_path)
+        digests.append(hashlib.sha256(out.read_bytes()).hexdigest())
+    assert digests[0] == digests[1]
+    # and in this process
+    os.environ["SOURCE_DATE_EPOCH"] = EPOCH
+    try:
+        out = tmp_path / "r2.pdf"
+        write_report(out, params=read_params(params), inputs=[params], command=["sysid", "report"], figsize=SMALL)
+    finally:
+        del os.environ["SOURCE_DATE_EPOCH"]
+    # cwd-independent: same bytes as the subprocess runs (paths are printed by file name only)
+    assert hashlib.sha256(out.read_bytes()).hexdigest() == digests[0]
+
+
+def test_report_from_parameter_file_says_what_is_missing(tmp_path, fitted, swept):
+    pf = fitted.to_paramfile({"tool": "twomass-sysid", "inputs": [{"file": "bench.csv", "sha256": "ab" * 32}]})
+    pf = ParamFile(R=pf.R, parameters=pf.parameters, stddev=pf.stddev, provenance=pf.provenance,
+                   tables={**pf.tables, "stiffness": swept.to_table()})
+    path = tmp_path / "all.params.toml"
+    write_params(path, pf)
+    out = tmp_path / "file.pdf"
+    write_report(out, params=read_params(path), inputs=[path], figsize=SMALL)
+    reader, text = pdf_text(out)
+    titles = [p.title for p in report_pages(params=read_params(path), inputs=[path], figsize=SMALL)]
+    assert "Stiffness curve" in titles and "Measured FRFs and model" not in titles
+    assert len(reader.pages) == len(titles)
+    joined = "\n".join(text)
+    assert "no FRF data in the input" in joined
+    assert "not stored there" in joined  # the stiffness page says its bands are not in the file
+    assert "bench.csv" in joined and "ab" * 32 in joined  # what the parameter file was computed from
+    assert f"{fitted.params.K:.6g}" in joined
+
+
+def test_extra_pages_and_their_warnings(tmp_path):
+    def build():
+        fig = new_figure(SMALL, "An extra page")
+        ax = fig.subplots()
+        ax.plot([0, 1], [0, 1], label="line")
+        ax.set_xlabel("x [s]")
+        ax.set_ylabel("y [N m]")
+        ax.legend()
+        return fig
+
+    out = tmp_path / "extra.pdf"
+    write_report(out, pages=[Page("Extra", build, warnings=("replay of run7.csv does not match",))], figsize=SMALL)
+    reader, text = pdf_text(out)
+    assert "An extra page" in "\n".join(text)
+    assert "[Extra] replay of run7.csv does not match" in text[0].replace("\n", " ")
+
+
+def test_failed_page_leaves_nothing(tmp_path):
+    def broken():
+        raise RuntimeError("page failed")
+
+    out = tmp_path / "broken.pdf"
+    with pytest.raises(RuntimeError, match="page failed"):
+        write_report(out, pages=[Page("Broken", broken)], figsize=SMALL)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_report(tmp_path, cli_run, fitted):
+    params = tmp_path / "fit.params.toml"
+    write_params(params, fitted.to_paramfile({"tool": "twomass-sysid"}))
+    before = params.read_bytes()
+    out = tmp_path / "rep.pdf"
+    code, _, err = cli_run(["report", "--params", params, "--out", out, "--quiet"])
+    assert code == 0, err
+    assert params.read_bytes() == before
+    reader, text = pdf_text(out)
+    assert f"{fitted.params.J_M:.6g}" in text[0]
+    # bad input: one line, exit 2, nothing written
+    missing = tmp_path / "nope.toml"
+    out2 = tmp_path / "rep2.pdf"
+    code, _, err = cli_run(["report", "--params", missing, "--out", out2])
+    assert code == 2 and err.count("\n") == 1 and "nope.toml" in err and not out2.exists()
+    code, _, err = cli_run(["report", "--stiffness", params, "--out", out2])
+    assert code == 2 and "[stiffness]" in err and not out2.exists()
+    code, _, err = cli_run(["report", "--params", params, "--out", params])
+    assert code == 2 and "overwrite" in err and params.read_bytes() == before
+    code, _, err = cli_run(["report", "--out", out2])
+    assert code == 2 and "nothing to report" in err
