@@ -140,9 +140,11 @@ def guess_spacing(lines) -> str:
     # random-odd grids leave out lines: steps of 1x, 2x or 3x the base are still linear
     if np.all(d <= 3 * base + 1e-9) and np.allclose(d / base, np.round(d / base)):
         return "linear"
-    upper = slice(k.size // 2, None)
-    ratio = d[upper] / k[1:][upper]
-    if ratio.size >= 2 and np.std(ratio) < 0.5 * np.mean(ratio) and d[-1] > 2 * np.median(d[: k.size // 4 + 1]):
+    # log spacing: in the upper half the steps grow in proportion to frequency
+    q = max(1, d.size // 4)
+    d_hi, d_mid = float(np.mean(d[-q:])), float(np.mean(d[-2 * q : -q])) if d.size >= 2 * q else float(d[0])
+    k_hi, k_mid = float(np.mean(k[-q:])), float(np.mean(k[-2 * q - 1 : -q - 1]))
+    if d_hi > 2 * base and math.log(d_hi / d_mid) > 0.5 * math.log(k_hi / k_mid):
         return "log"
     return "irregular"
 
