@@ -169,8 +169,8 @@ def _flag_number(flag: str, text, kind=float, unit: str = ""):
 @app.command("excite")
 def excite_cmd(
     fs: Annotated[str, typer.Option("--fs", metavar="HZ", help="Sample rate [Hz].")] = "10000",
-    period: Annotated[Optional[str], typer.Option("--period", metavar="S", help="Period [s] (default 1 s).")] = None,
-    samples: Annotated[Optional[str], typer.Option("--samples", metavar="N", help="Period [samples] (instead of --period).")] = None,
+    period: Annotated[Optional[str], typer.Option("--period", metavar="S", help="Period \\[s] (default 1 s).")] = None,
+    samples: Annotated[Optional[str], typer.Option("--samples", metavar="N", help="Period \\[samples] (instead of --period).")] = None,
     fmin: Annotated[str, typer.Option("--fmin", metavar="HZ", help="Lowest line [Hz].")] = "1",
     fmax: Annotated[str, typer.Option("--fmax", metavar="HZ", help="Highest line [Hz].")] = "1000",
     lines: Annotated[Optional[str], typer.Option("--lines", metavar="N", help="Number of lines (default: every bin of the grid; needed for log spacing).")] = None,
@@ -182,11 +182,11 @@ def excite_cmd(
     rms: Annotated[str, typer.Option("--rms", metavar="NM", help="Signal rms [N m].")] = "1",
     periods: Annotated[str, typer.Option("--periods", metavar="N", help="Periods written to the CSV.")] = "1",
     seed: Annotated[Optional[str], typer.Option("--seed", metavar="INT", help="Seed of random phases and line omission.")] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="CSV file (columns t [s], r [N m]); sidecar TOML next to it.")] = Path("multisine.csv"),
+    out: Annotated[Path, typer.Option("--out", "-o", help="CSV file (columns t \\[s], r \\[N m]); sidecar TOML next to it.")] = Path("multisine.csv"),
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
-    """Design a multisine and write it as CSV for the bench, with its [excitation] definition in the sidecar."""
+    """Design a multisine and write it as CSV for the bench, with its definition (excitation table) in the sidecar."""
     from sysid.excitation import design_multisine, write_excitation
     from sysid.fileio import provenance
     from sysid.logs import sidecar_path
@@ -503,6 +503,91 @@ def simulate_stiffness_cmd(
 
 
 # ---------------------------------------------------------------- frf (identification)
+def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
+                 map_=None, meta=None, quiet: bool = False):
+    """Read logs and estimate one FRF; returns ``(FRFData, files used)`` (also for --report hooks)."""
+    from sysid.frf import frf_from_logs
+    from sysid.logs import read_log
+
+    outs = None
+    if outputs:
+        outs = [o.strip() for entry in outputs for o in str(entry).split(",") if o.strip()]
+    read = []
+    with progress("reading logs", total=len(logs), quiet=quiet) as advance:
+        for p in logs:
+            read.append(read_log(p, maps=map_, meta=meta))
+            advance()
+    options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
+    frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
+    used = list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]
+    return frf, list(dict.fromkeys(used))
+
+
+def _frf_text(summary: dict) -> str:
+    """A few lines for stderr from :func:`sysid.frf.frf_summary`."""
+    est = summary.get("estimator") or summary["method"]
+    lines = [f"FRF {summary['method']} ({est}) from {', '.join(summary['sources'])}: {summary['lines']} lines "
+             f"{summary['f_min_hz']:.4g}-{summary['f_max_hz']:.4g} Hz, outputs {', '.join(summary['outputs'])}, "
+             f"dof {summary['dof'] if summary['dof'] is not None else 'exact'}"]
+    if "periods_used" in summary:
+        lines.append(f"  period {summary['samples_per_period']} samples ({summary.get('period_source', '?')}); "
+                     f"{summary['realizations']} realization(s); periods used {summary['periods_used']}, "
+                     f"transient periods dropped {summary['periods_dropped']} ({summary.get('transient_source')})")
+    if "segments" in summary:
+        lines.append(f"  {summary['segments']} Welch segments")
+    snr = summary.get("snr_db", {})
+    if snr:
+        lines.append("  line SNR [dB]: " + ", ".join(
+            f"{o} {v['min']:.1f}..{v['max']:.1f} (median {v['median']:.1f})" for o, v in snr.items() if v))
+    levels = summary.get("distortion_levels", {})
+    if levels:
+        parts = []
+        for o, v in levels.items():
+            bits = [f"{k} {v[k + '_to_noise_db']:+.1f} dB" for k in ("odd", "even") if k + "_to_noise_db" in v]
+            parts.append(f"{o} " + " / ".join(bits))
+        lines.append("  detection lines over noise: " + "; ".join(parts))
+    d2n = summary.get("distortion_to_noise_db")
+    if d2n:
+        txt = ", ".join(f"{o} {v:+.1f} dB" if v is not None else f"{o} none" for o, v in d2n.items())
+        lines.append(f"  nonlinear distortion / noise variance: {txt}; "
+                     f"{'included in' if summary.get('distortion_in_cov') else 'not significant, not in'} the covariance")
+    return "\n".join(lines)
+
+
+@app.command("frf")
+def frf_cmd(
+    logs: Annotated[list[Path], typer.Argument(help="Logs; several are realizations combined into one BLA.")],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="FRF CSV (default: FIRST_LOG.frf.csv here).")] = None,
+    outputs: Annotated[Optional[list[str]], typer.Option(
+        "--outputs", help="Outputs among theta_m, theta_l, tau_s (comma-separated or repeated; default: those logged).")] = None,
+    method: Annotated[str, typer.Option("--method", help="auto | periodic | h1 | lpm | closed-loop.")] = "auto",
+    transient_periods: Annotated[Optional[int], typer.Option(
+        "--transient-periods", help="Leading periods to drop per realization (default: sidecar, else detected).")] = None,
+    gear_ratio: GearOpt = None,
+    map_: MapOpt = None,
+    meta: MetaOpt = None,
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Nonparametric FRFs tau_m -> theta_m, theta_l, tau_s with noise and distortion levels -> CSV."""
+    from sysid.frf import frf_summary
+    from sysid.frfio import write_frf_csv
+
+    out = out if out is not None else Path(logs[0].name.split(".")[0] + ".frf.csv")
+    if out.is_dir():
+        raise InputError(f"--out {out}: is a folder, expected a file name ending in .csv or .csv.gz")
+    if not out.name.endswith((".csv", ".csv.gz")):
+        raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
+    check_outputs_differ(logs + ([meta] if meta else []), [out])
+    frf, _used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet)
+    write_frf_csv(out, frf)
+    summary = frf_summary(frf)
+    if json_:
+        emit_json({**summary, "out": str(out)})
+    say(_frf_text(summary), quiet)
+    say(f"wrote {out}", quiet)
+
+
 # ---------------------------------------------------------------- fit (identification)
 _FRF_CSV_FIRST = ("f", "f_hz", "freq", "freq_hz", "frequency", "frequency_hz")
 
@@ -554,6 +639,11 @@ def _fit_text(res, interval) -> str:
                  f"normalized cost {res.normalized_cost:.4g} (about 1 when the model is adequate)")
     lines.append("  fit " + ", ".join(f"{k} {v:.2f} %" for k, v in res.fit_percent.items())
                  + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
+    fr = res.friction
+    if fr is not None:
+        lines.append(f"  motor Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m (velocity rms {fr.sigma_omega:.3g} rad/s, "
+                     f"worth {fr.d_equivalent:.3g} N m s/rad of damping): "
+                     + ("compensated before the FRF" if fr.compensated else "not significant, not compensated"))
     lines.extend(f"warning: {w}" for w in res.warnings)
     return "\n".join(lines)
 
@@ -563,6 +653,8 @@ def fit_cmd(
     inputs: Annotated[list[Path], typer.Argument(help="Multisine logs (several combine into one FRF) or one FRF CSV.")],
     gear_ratio: GearOpt = None,
     no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
+    no_friction: Annotated[bool, typer.Option("--no-friction",
+                                              help="Logs: do not estimate and compensate motor Coulomb friction.")] = False,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
@@ -574,7 +666,7 @@ def fit_cmd(
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (DESIGN 4.2)."""
     from sysid.fileio import provenance
-    from sysid.fit import fit_two_mass, parse_fix
+    from sysid.fit import fit_logs, fit_two_mass, parse_fix
     from sysid.params import write_params
 
     fixed = parse_fix(fix)
@@ -612,12 +704,14 @@ def fit_cmd(
             for lg in logs[1:]:
                 if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
                     raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {inputs[0]}")
-        frf = frf_from_logs(logs)
     if R is None:
         raise InputError(f"{where}; give --gear-ratio R")
     if not R > 0:
         raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
-    res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay)
+    if all(kinds):
+        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay)
+    else:
+        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction)
     pf = res.to_paramfile(provenance(dict.fromkeys(used)))
     write_params(out, pf)
     if json_:
