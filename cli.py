@@ -689,7 +689,6 @@ def fit_cmd(
         R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
     else:
-        from sysid.frf import frf_from_logs
         from sysid.logs import read_log
 
         logs = []

@@ -46,7 +46,7 @@ A fit doing sample maximum likelihood corrects its cost with ``dof``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -307,7 +307,7 @@ def _one_realization(
         Yd = Yall[:, bins, :]
         Ydbar = Yd.mean(axis=0)
         noise = (np.abs(Yd - Ydbar) ** 2).sum(axis=0) / (Pu - 1) / Pu
-        det[name] = ((np.abs(Ydbar) ** 2).mean(axis=0), noise.mean(axis=0))
+        det[name] = (np.abs(Ydbar) ** 2, noise)  # per line (nbins, ny)
     return _Realization(
         G=G, cov=cov, coherence=np.clip(coh.real, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Ybar) ** 2).mean(axis=0),
@@ -513,6 +513,43 @@ def _periodic_parts(
     return _PeriodicParts(reals, lines, det_bins, n_per, starts, lines_source, tsrc)
 
 
+def _distortion_levels(reals: list, outputs) -> dict:
+    """Output levels at the odd and even detection lines relative to the noise there.
+
+    Per line the mean over realizations of ``|mean_p Y|^2`` over the pooled
+    noise variance of that mean is ``F(2M, 2d)``-distributed without
+    distortion (``d`` pooled noise dof); the level is the median of that ratio
+    over the lines divided by the median of ``F(2M, 2d)``, in dB: about 0 dB
+    without distortion, robust to the 1/f^2 spread of the angle spectra.
+    ``*_to_excited_db`` is the mean power at the detection lines relative to
+    the mean power at the excited lines.
+    """
+    from scipy.stats import f as f_dist
+
+    M = len(reals)
+    d = sum(r.periods - 1 for r in reals)
+    levels = {}
+    for j, out in enumerate(outputs):
+        entry = {}
+        exc = float(np.mean([r.exc_level[j] for r in reals]))
+        for name in ("odd", "even"):
+            got = [r.det_level[name] for r in reals if name in r.det_level]
+            if not got:
+                continue
+            sig = np.mean([g[0][:, j] for g in got], axis=0)
+            noise = np.mean([g[1][:, j] for g in got], axis=0)
+            ok = noise > 0
+            if ok.any():
+                med = float(np.median(sig[ok] / noise[ok])) / float(f_dist.median(2 * M, 2 * d))
+                entry[f"{name}_to_noise_db"] = float(10 * np.log10(med)) if med > 0 else -math.inf
+            if exc > 0 and sig.mean() > 0:
+                entry[f"{name}_to_excited_db"] = float(10 * np.log10(sig.mean() / exc))
+            entry[f"{name}_lines"] = int(len(sig))
+        if entry:
+            levels[out] = entry
+    return levels
+
+
 def _periodic_result(
     parts: _PeriodicParts, *, fs, outputs, include_distortion, closed_loop, sources=(), meta=None
 ) -> FRFData:
@@ -522,22 +559,7 @@ def _periodic_result(
     f = lines * (fs / n_per)
     M = len(reals)
     method = "closed-loop" if closed_loop else ("bla" if M > 1 else "periodic")
-    levels = {}
-    for j, out in enumerate(outputs):
-        entry = {}
-        exc = float(np.mean([r.exc_level[j] for r in reals]))
-        for name in ("odd", "even"):
-            got = [r.det_level[name] for r in reals if name in r.det_level]
-            if not got:
-                continue
-            sig = float(np.mean([g[0][j] for g in got]))
-            noise = float(np.mean([g[1][j] for g in got]))
-            if noise > 0:
-                entry[f"{name}_to_noise_db"] = float(10 * np.log10(sig / noise))
-            if exc > 0 and sig > 0:
-                entry[f"{name}_to_excited_db"] = float(10 * np.log10(sig / exc))
-        if entry:
-            levels[out] = entry
+    levels = _distortion_levels(reals, outputs)
     info = dict(meta or {})
     info.update(
         {
@@ -869,6 +891,7 @@ class _Plan:
     period_source: str
     fs: float
     grid: str | None
+    transient_source: str
 
 
 def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
@@ -892,6 +915,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
     periods = options.pop("periods", None)
     starts = options.pop("start_samples", None)
     period_source = "given" if n_per is not None else None
+    transient_source = "given" if transient_periods is not None else "detected"
     if n_per is None and "samples_per_period" in exc:
         n_per = exc["samples_per_period"]
         if isinstance(n_per, bool) or not isinstance(n_per, int) or n_per < 4:
@@ -913,6 +937,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
         if starts is None and "start_samples" in exc:
             starts = _int_list(exc["start_samples"], f"{where} start_samples")
         if transient_periods is None and "transient_periods" in exc:
+            transient_source = "sidecar"
             transient_periods = _int_list(exc["transient_periods"], f"{where} transient_periods")
             if len(transient_periods) == 1:
                 transient_periods = transient_periods[0]
@@ -935,6 +960,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
     return _Plan(
         method=method, n_per=n_per, lines=lines, periods=periods, starts=starts, transient=transient_periods,
         reference=closed, period_source=period_source or "none", fs=fs, grid=exc.get("grid"),
+        transient_source=transient_source,
     )
 
 
@@ -1015,6 +1041,7 @@ def _log_parts(log, outputs, transient_periods, method, options):
                 u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
                 start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
             )
+            parts = replace(parts, transient_source=plan.transient_source)
             meta["_options"] = {"include_distortion": include}
             return parts, plan, outputs, meta
         for k in periodic_keys:

@@ -37,18 +37,19 @@ from __future__ import annotations
 
 import gzip
 import io
+import json
+import math
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import tomli_w
 
 from .errors import InputError
 from .fileio import write_bytes
 from .frf import FRFData
 
-__all__ = ["FRF_SCHEMA", "write_frf_csv", "read_frf_csv", "frf_frame"]
+__all__ = ["FRF_SCHEMA", "write_frf_csv", "read_frf_csv", "frf_frame", "is_frf_csv"]
 
 FRF_SCHEMA = "sysid.frf/1"
 _KNOWN = ("theta_m", "theta_l", "tau_s")
@@ -71,6 +72,43 @@ def _toml_safe(obj):
     if isinstance(obj, str):
         return obj
     return str(obj)
+
+
+def _toml_value(v) -> str:
+    """One TOML value on one line (arrays and tables inline)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"not a TOML value: {v!r}")
+
+
+def _toml_key(k: str) -> str:
+    return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+
+def _header_lines(head: dict) -> list[str]:
+    """Top-level keys, then each table as ``[name]`` with one ``key = value`` line per entry."""
+    lines, tables = [], []
+    for k, v in head.items():
+        (tables if isinstance(v, dict) else lines).append((k, v))
+    out = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in lines]
+    for name, table in tables:
+        out.append(f"[{_toml_key(name)}]")
+        out.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items())
+    return out
 
 
 def frf_frame(frf: FRFData) -> pd.DataFrame:
@@ -115,7 +153,7 @@ def write_frf_csv(path: str | Path, frf: FRFData) -> Path:
         "sources": list(frf.sources),
         "meta": frf.meta or {},
     }
-    header = "".join(f"# {line}\n" if line else "#\n" for line in tomli_w.dumps(_toml_safe(head)).splitlines())
+    header = "".join(f"# {line}\n" for line in _header_lines(_toml_safe(head)))
     body = frf_frame(frf).to_csv(index=False, float_format="%.17g", lineterminator="\n")
     data = (header + body).encode("utf-8")
     if path.name.endswith(".gz"):
@@ -311,4 +349,29 @@ def read_frf_csv(path: str | Path) -> FRFData:
         method=str(head.get("method", "external")),
         sources=tuple(str(s) for s in sources),
         meta=dict(meta),
+    )
+
+
+def is_frf_csv(path: str | Path) -> bool:
+    """Whether a file looks like an FRF CSV (this format or a foreign one) rather than a log.
+
+    Decided by its first lines only: a ``sysid.frf/1`` header, or a first
+    column ``f_hz`` together with some ``<output>_re`` or ``<output>_mag_db`` column.
+    """
+    path = Path(path)
+    if not path.is_file() or not path.name.lower().endswith((".csv", ".csv.gz")):
+        return False
+    opener = gzip.open if path.name.lower().endswith(".gz") else open
+    try:
+        with opener(path, "rt", encoding="utf-8", errors="replace") as fh:
+            line = fh.readline()
+            while line.startswith("#"):
+                if line.replace(" ", "").startswith(f'#schema="{FRF_SCHEMA}"'):
+                    return True
+                line = fh.readline()
+    except (OSError, EOFError):
+        return False
+    cols = [c.strip().strip('"') for c in line.strip().split(",")]
+    return bool(cols) and cols[0] == "f_hz" and any(
+        c == f"{o}_{s}" for c in cols for o in _KNOWN for s in ("re", "mag_db")
     )
