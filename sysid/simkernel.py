@@ -135,7 +135,7 @@ def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
     ts = _joint_torque(p, x0, x1, x2, x3, x5)
     rip = 0.0
     if p[P_RIPA] != 0.0:
-        rip = p[P_RIPA] * math.sin(p[P_RIPN] * x0 + p[P_RIPP])
+        rip = -p[P_RIPA] * math.sin(p[P_RIPN] * x0 + p[P_RIPP])
     fm = _friction(x1, p[P_FCM], p[P_FSM], p[P_VSM], p[P_VCM])
     dw_m = (x4 + rip - ts / R - p[P_DM] * x1 - fm) / p[P_JM]
     if lock:

@@ -44,6 +44,9 @@ __all__ = [
     "COBOT_PLANT",
     "PLANTS",
     "ideal_bench",
+    "ideal",
+    "with_overrides",
+    "OVERRIDE_KEYS",
     "paper_bench",
     "cobot_bench",
     "catalog_curve",
@@ -52,10 +55,13 @@ __all__ = [
     "simulate",
     "position_hold_gains",
     "position_hold_controller",
+    "position_hold_table",
+    "default_sweep_amplitude",
     "multisine_run",
     "stiffness_sweep",
     "sidecar",
     "vendor_frame",
+    "round_log",
     "VENDOR_COUNTS",
 ]
 
@@ -236,7 +242,8 @@ class BenchConfig:
     current_noise : float
         Standard deviation of the white torque noise the current loop adds, held over each sample [N m].
     ripple_amplitude, ripple_order, ripple_phase : float
-        Torque ripple ``amplitude * sin(order * theta_M + phase)`` [N m] acting on the motor.
+        Torque ripple (cogging) ``-amplitude * sin(order * theta_M + phase)`` [N m] acting on the
+        motor; phase 0 puts a stable detent at theta_M = 0, where the bench starts.
     counts_m, counts_l : int
         Encoder counts per revolution, motor and load side; 0 means not quantized.
         The reading is ``floor((theta + offset) / q) * q`` with ``q = 2 pi / counts``.
@@ -364,19 +371,23 @@ def paper_bench(fs: float = 10000.0, seed: int | None = 0, **changes) -> BenchCo
     """The paper's motor bench (Table 1, R = 1) with realistic hardware effects.
 
     One sample of actuation delay, a 1.5 kHz current loop with 2 mN m noise,
-    6th-order cogging ripple of 5 mN m, motor Coulomb friction 10 mN m, load
-    Coulomb 5 mN m, 2^18 / 2^20 counts per revolution, torque sensor noise
+    6th-order cogging ripple of 1 mN m, motor Coulomb friction 2 mN m, load
+    Coulomb 1 mN m, 2^18 / 2^20 counts per revolution, torque sensor noise
     5 mN m with a 20 mN m offset.
+
+    The rigid-body mode of the open-loop bench is free: under excitation its
+    angles drift by a few mrad per period (cogging and friction rectify part of
+    the vibration), as on a real free-running bench.
     """
     base = dict(
         plant=PAPER_TABLE1,
         delay_samples=1,
         current_bandwidth=1500.0,
         current_noise=0.002,
-        ripple_amplitude=0.005,
+        ripple_amplitude=0.001,
         ripple_order=6.0,
-        motor_friction=Friction(coulomb=0.01, smoothing_velocity=0.01),
-        load_friction=Friction(coulomb=0.005, smoothing_velocity=0.01),
+        motor_friction=Friction(coulomb=0.002, smoothing_velocity=0.01),
+        load_friction=Friction(coulomb=0.001, smoothing_velocity=0.01),
         counts_m=2**18,
         counts_l=2**20,
         tau_s_noise=0.005,
@@ -417,6 +428,97 @@ def cobot_bench(fs: float = 4000.0, seed: int | None = 0, **changes) -> BenchCon
     )
     base.update(changes)
     return BenchConfig(**base)
+
+
+_PLANT_KEYS = ("J_M", "J_L", "D_M", "D_L", "K", "R")
+_INT_KEYS = ("delay_samples", "counts_m", "counts_l", "substeps", "seed")
+_CONFIG_KEYS = (
+    "gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
+    "encoder_offset_m", "encoder_offset_l", "tau_s_noise", "tau_s_offset", "fs", "jitter",
+) + _INT_KEYS
+_FRICTION_KEYS = ("coulomb", "static", "stribeck_velocity", "smoothing_velocity")
+_CURVE_KEYS = ("K1", "K2", "K3", "T1", "T2", "k1", "k3", "hysteresis", "hysteresis_width", "lost_motion")
+
+#: Names :func:`with_overrides` accepts.
+OVERRIDE_KEYS = (
+    _PLANT_KEYS
+    + _CONFIG_KEYS
+    + tuple(f"motor_{k}" for k in _FRICTION_KEYS)
+    + tuple(f"load_{k}" for k in _FRICTION_KEYS)
+    + _CURVE_KEYS
+    + ("load_lock",)
+)
+
+
+def ideal(config: BenchConfig) -> BenchConfig:
+    """The same plant and stiffness curve with every non-ideal effect off.
+
+    No friction besides D_M / D_L, no delay, ideal current loop without noise,
+    no ripple, no quantization, offsets, sensor noise or jitter; the curve loses
+    hysteresis and lost motion.
+    """
+    curve = config.curve
+    if curve is not None:
+        curve = replace(curve, hysteresis=0.0, lost_motion=0.0)
+    return BenchConfig(
+        plant=config.plant, curve=curve, fs=config.fs, substeps=config.substeps, seed=config.seed,
+        load_lock=config.load_lock,
+    )
+
+
+def with_overrides(config: BenchConfig, values: Mapping[str, float], curve_kind: str | None = None) -> BenchConfig:
+    """A copy of ``config`` with named settings changed (``sysid simulate --set NAME=VALUE``).
+
+    Names: plant parameters ``J_M J_L D_M D_L K R``; bench settings
+    (``delay_samples``, ``current_bandwidth`` [Hz], ``tau_s_noise`` [N m], ...);
+    friction as ``motor_coulomb``, ``load_static``, ...; stiffness-curve
+    coefficients ``K1 K2 K3 T1 T2 k1 k3 hysteresis hysteresis_width lost_motion``.
+    ``K`` sets the plant's stiffness and, for a linear curve, the curve's.
+    ``curve_kind`` switches the curve (``linear`` uses the plant's K; ``cubic``
+    starts from ``k1 = K``, ``k3 = 0``; ``three-segment`` from :func:`catalog_curve`).
+    """
+    values = dict(values)
+    unknown = [k for k in values if k not in OVERRIDE_KEYS]
+    if unknown:
+        raise InputError(f"--set {unknown[0]}: unknown setting; expected one of {', '.join(OVERRIDE_KEYS)}")
+    plant = config.plant.replace(**{k: values[k] for k in _PLANT_KEYS if k in values})
+    curve = config.curve
+    extras = {}
+    if curve is not None:
+        extras = {k: getattr(curve, k) for k in ("hysteresis", "hysteresis_width", "lost_motion")}
+    kind = curve_kind or (curve.kind if curve is not None else "linear")
+    if kind not in _KINDS:
+        raise InputError(f"--curve {kind!r}: expected one of {', '.join(_KINDS)}")
+    if curve is None or curve.kind != kind:
+        if kind == "linear":
+            curve = StiffnessCurve.linear(plant.K, **extras)
+        elif kind == "cubic":
+            curve = StiffnessCurve.cubic(plant.K, 0.0, **extras)
+        else:
+            curve = replace(catalog_curve(), **extras) if extras else catalog_curve()
+    if kind == "linear":
+        curve = replace(curve, K=plant.K)
+    curve_changes = {k: values[k] for k in _CURVE_KEYS if k in values}
+    if curve_changes:
+        curve = replace(curve, **curve_changes)
+    if kind == "linear" and curve.hysteresis == 0 and curve.lost_motion == 0:
+        curve = None  # plain linear: the plant's K
+    friction = {}
+    for side, fr in (("motor", config.motor_friction), ("load", config.load_friction)):
+        ch = {k: values[f"{side}_{k}"] for k in _FRICTION_KEYS if f"{side}_{k}" in values}
+        friction[f"{side}_friction"] = replace(fr, **ch) if ch else fr
+    changes = {}
+    for k in _CONFIG_KEYS:
+        if k in values:
+            v = values[k]
+            if k in _INT_KEYS:
+                if float(v) != int(float(v)):
+                    raise InputError(f"--set {k}={v!r}: expected an integer")
+                v = int(float(v))
+            changes[k] = v
+    if "load_lock" in values:
+        changes["load_lock"] = bool(values["load_lock"])
+    return replace(config, plant=plant, curve=curve, **friction, **changes)
 
 
 def _param_vector(cfg: BenchConfig) -> np.ndarray:
@@ -693,6 +795,23 @@ def position_hold_controller(
     )
 
 
+def position_hold_table(
+    config: BenchConfig, kp: float, kd: float, ki: float = 0.0, tau_d: float = 1e-3, discretization: str = "tustin"
+) -> tuple[DiscreteLTI, dict]:
+    """The position-hold controller for ``config`` and its sidecar ``[controller]`` table."""
+    ctrl = position_hold_controller(kp, kd, config.fs, ki=ki, tau_d=tau_d, discretization=discretization)
+    table = {
+        "method": "position-hold",
+        "feedback": "theta_m",
+        "theta_ref": 0.0,
+        "sample_time": 1.0 / config.fs,
+        "delay_samples": config.delay_samples,
+        "discretization": discretization,
+        "pid": {"kp": float(kp), "ki": float(ki), "kd": float(kd), "tau_d": float(tau_d)},
+    }
+    return ctrl, table
+
+
 def _discretize(A, B, C, D, T, method):
     n = A.shape[0]
     eye = np.eye(n)
@@ -840,6 +959,13 @@ def multisine_run(
     return SimLog(frame=res.frame, meta=meta, result=res)
 
 
+def default_sweep_amplitude(config: BenchConfig) -> float:
+    """Motor torque [N m] a stiffness sweep needs: 1.5 T2 on a three-segment curve, else 0.05 rad of torsion."""
+    c = config.stiffness
+    joint = 1.5 * c.T2 if c.kind == "three-segment" else float(curve_torque(c, 0.05 + c.lost_motion / 2))
+    return joint / config.plant.R
+
+
 def stiffness_sweep(
     config: BenchConfig, amplitude: float, cycles: int = 3, period: float = 10.0, ramp: float = 0.0
 ) -> SimLog:
@@ -867,6 +993,28 @@ def stiffness_sweep(
     meta = sidecar(res, "stiffness")
     meta["experiment"].update({"sweep": "triangular", "amplitude": amplitude, "cycles": int(cycles), "period": period})
     return SimLog(frame=res.frame, meta=meta, result=res)
+
+
+# ---------------------------------------------------------------- writing resolution
+
+_KIND_OF = {"t": "time", "theta_m": "angle", "theta_l": "angle"}
+
+
+def round_log(frame: pd.DataFrame, time_decimals: int = 9, angle_decimals: int = 9, torque_decimals: int = 6) -> pd.DataFrame:
+    """Round a canonical log to the resolution its logger writes (decimals in SI units).
+
+    Defaults: time 1 ns, angles 1 nrad, torques 1 uN m, far below the simulated
+    sensor effects; coarser values shrink files (the rounding is a logger
+    resolution, uniform error of half a unit at most).
+    """
+    out = {}
+    for name in frame.columns:
+        kind = _KIND_OF.get(name, "torque")
+        dec = {"time": time_decimals, "angle": angle_decimals, "torque": torque_decimals}[kind]
+        if isinstance(dec, bool) or not isinstance(dec, (int, np.integer)) or not 0 <= dec <= 15:
+            raise InputError(f"parameter {kind}_decimals: {dec!r} must be an integer from 0 to 15")
+        out[name] = np.round(frame[name].to_numpy(dtype=float), int(dec))
+    return pd.DataFrame(out)
 
 
 # ---------------------------------------------------------------- vendor-style logs
