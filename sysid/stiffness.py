@@ -17,7 +17,8 @@ sensor's ``tau_s`` [N m]. The analysis (pure computation, no I/O):
 3. Sufficient statistics per (torsion bin, branch) cell. The rate-dependent
    part ``T_S = f(dtheta) + c d(dtheta)/dt`` is fitted from the variation of the
    rate within cells (the local slope in ``dtheta`` partialled out) and removed
-   when it is significant.
+   from the branches before they form the mid-line when it is significant and
+   the rate varies within cells beyond its own estimation noise.
 4. Mid-line ``f`` = mean of the two branch curves at common torsion, the
    hysteresis (torque width at dtheta = 0) and the lost motion (torsion width
    at zero torque) from local linear fits of each branch.
@@ -365,7 +366,8 @@ def fit_three_segment(u, y) -> StiffnessModel:
     J = np.column_stack([_ts_basis(a, b1, b2), (K1 - K2) * (a > b1), (K2 - K3) * (a > b2)])
     s2 = _sigma2(rss, len(u), 5) * _corr_inflation(r[np.argsort(a)])
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            cov = s2 * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         cov = np.full((5, 5), np.inf)
     # catalog parameters T1 = K1 b1, T2 = T1 + K2 (b2 - b1)
@@ -379,10 +381,14 @@ def fit_three_segment(u, y) -> StiffnessModel:
         ],
         float,
     )
-    cc = G @ cov @ G.T
     names = ("K1", "K2", "K3", "T1", "T2")
     vals = (K1, K2, K3, K1 * b1, K1 * b1 + K2 * (b2 - b1))
-    sd = np.sqrt(np.clip(np.diag(cc), 0.0, None))
+    if np.all(np.isfinite(cov)):
+        with np.errstate(over="ignore", invalid="ignore"):
+            cc = G @ cov @ G.T
+        sd = np.sqrt(np.clip(np.nan_to_num(np.diag(cc), nan=np.inf), 0.0, None))
+    else:  # breakpoints not identifiable (e.g. equal slopes): no finite uncertainty
+        sd = np.full(5, np.inf)
     return StiffnessModel(
         name="three-segment",
         coefficients={n: float(v) for n, v in zip(names, vals)},
@@ -513,6 +519,16 @@ def fit_models(u, y, names: Sequence[str] = MODEL_NAMES) -> tuple[StiffnessModel
     return tuple(out)
 
 
+def _select(alts: Sequence[StiffnessModel], margin: float = 2.0) -> StiffnessModel:
+    """Smallest BIC; the spline only when it beats every parametric model by ``margin``."""
+    param = [a for a in alts if a.name != "spline"]
+    best = min(param, key=lambda a: a.bic) if param else None
+    spl = [a for a in alts if a.name == "spline"]
+    if best is None or (spl and spl[0].bic < best.bic - margin):
+        return spl[0]
+    return best
+
+
 # ---------------------------------------------------------------- branches and offsets
 def torsion(theta_m, theta_l, R: float) -> np.ndarray:
     """``dtheta = theta_M / R - theta_L`` [rad] (R > 0)."""
@@ -552,6 +568,19 @@ def _robust_sigma(x: np.ndarray) -> float:
     if len(d2) == 0:
         return 0.0
     return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+
+
+def _quantum(x: np.ndarray) -> float:
+    """Quantization step of a slowly moving quantized signal (0 when most samples change).
+
+    The 90th percentile of the non-zero steps when at least half of the steps are zero:
+    then nearly every non-zero step is one count of the coarser encoder or less.
+    """
+    d = np.abs(np.diff(x))
+    nz = d[d > 0]
+    if len(nz) == 0 or len(nz) > 0.5 * len(d):
+        return 0.0
+    return float(np.percentile(nz, 90))
 
 
 def _zigzag(x: list, delta: float) -> list:
@@ -630,7 +659,7 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     m = max(1, n // 20000)
     nd = n // m
     xd = x[: nd * m].reshape(nd, m).mean(axis=1)
-    delta = max(6.0 * _robust_sigma(xd), 0.01 * span)
+    delta = max(6.0 * _robust_sigma(xd), 0.01 * span, 2.5 * _quantum(x))
     turns_d = _zigzag(xd.tolist(), delta)
     turns = np.minimum(np.asarray(turns_d) * m + m // 2, n - 1)
     turns[0] = 0
@@ -760,12 +789,33 @@ def _centre(g: np.ndarray, m: np.ndarray) -> tuple[float, float, bool]:
     b = cands[min(i + 1, len(cands) - 1)]
     res = minimize_scalar(lambda t: mismatch(t)[0], bounds=(a, b), method="bounded", options={"xatol": span * 1e-6})
     t_best = float(res.x) if res.fun <= vals[i] else float(cands[i])
-    j_best, _, n_ok = mismatch(t_best)
-    j_mid, tau_mid, n_mid = mismatch(mid)
+    _, tau_best, _ = mismatch(t_best)
     # a straight line is symmetric about every point of it: no centre to find
-    if not np.isfinite(j_mid) or j_mid > j_best * (1.0 + 4.0 * math.sqrt(2.0 / max(n_ok, 1))):
-        return t_best, mismatch(t_best)[1], True
-    return mid, tau_mid, False
+    if _is_curved(g, m):
+        return t_best, tau_best, True
+    return mid, float(np.interp(mid, g, m)), False
+
+
+def _is_curved(g: np.ndarray, m: np.ndarray) -> bool:
+    """Whether the mid-line departs from a straight line (BIC, degree 1 against 5).
+
+    The noise level is that of the degree-5 residuals, the point count reduced
+    for their lag-1 correlation.
+    """
+    z = (g - g.mean()) / (0.5 * (g.max() - g.min()))
+    n = len(z)
+    rss = []
+    for deg in (1, 5):
+        V = np.vander(z, deg + 1)
+        coef, *_ = np.linalg.lstsq(V, m, rcond=None)
+        r = m - V @ coef
+        rss.append(float(r @ r))
+    s2 = max(rss[1] / max(n - 6, 1), 1e-300)
+    rho = _lag1(r)
+    n_eff = max(n * (1.0 - rho) / (1.0 + rho), 8.0)
+    bic1 = (n_eff / n) * rss[0] / s2 + 2 * math.log(n_eff)
+    bic5 = (n_eff / n) * rss[1] / s2 + 6 * math.log(n_eff)
+    return bic5 + 10.0 < bic1
 
 
 def _local_value(x, y, at: float, half: float):
@@ -808,7 +858,10 @@ class StiffnessResult:
     rate_coefficient, rate_coefficient_stddev : float
         ``c`` of ``T_S = f(dtheta) + c d(dtheta)/dt`` [N m s/rad].
     rate_removed : bool
-        Whether ``c`` was significant (|c| > 3 sd) and removed from the branches.
+        Whether ``c`` was identifiable and significant (|c| > 3 sd) and removed from the
+        branches before they are averaged into the mid-line. The hysteresis and
+        lost motion are measured on the branches as logged (a quasi-static sweep
+        cannot tell a rate-proportional torque from a hysteresis band).
     dtheta_range : tuple
         Centred torsion range [rad] covered by both branches.
     midline : DataFrame
@@ -972,14 +1025,16 @@ def stiffness_from_arrays(
 
     alts = fit_models(g, mline)
     if model == "auto":
-        chosen = min(alts, key=lambda a: a.bic)
+        chosen = _select(alts)
         selection = "auto (BIC)"
     else:
         chosen = next(a for a in alts if a.name == model)
         selection = "requested"
 
-    # hysteresis (torque width at dtheta = 0), lost motion (torsion width at zero torque)
-    (xd, yd, nd), (xu, yu, nu) = curves
+    # hysteresis (torque width at dtheta = 0), lost motion (torsion width at zero torque), from the
+    # branches as measured: path-dependent hysteresis (a Dahl-type branch state switched partly by
+    # small reversals) correlates with the rate within cells, so c is not removed from the width
+    (xd, yd, nd), (xu, yu, nu) = _branch_curves(S, 0.0)
     halfwin = max(3.0 * (edges[1] - edges[0]), 0.04 * (g.max() - g.min()))
     tu, tu_sd, ku, _ = _local_value(xu, yu, 0.0, halfwin)
     td, td_sd, kd, _ = _local_value(xd, yd, 0.0, halfwin)
