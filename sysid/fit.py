@@ -69,6 +69,10 @@ __all__ = [
     "expected_cost",
     "parse_fix",
     "synthetic_frf",
+    "CoulombEstimate",
+    "coulomb_friction",
+    "compensate_coulomb",
+    "fit_logs",
 ]
 
 #: Names a fit can estimate or fix, in order: the physical parameters and the delay [s].
@@ -341,6 +345,7 @@ class FitResult:
     method: str = "ml"
     starts: int = 1
     initial: TwoMassParams | None = None
+    friction: "CoulombEstimate | None" = None
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -371,6 +376,8 @@ class FitResult:
             "residual_check": self.residual_check.summary(),
             "warnings": list(self.warnings),
         }
+        if self.friction is not None:
+            table["friction"] = self.friction.as_table()
         return table
 
     def correlation_table(self) -> dict:
@@ -885,3 +892,233 @@ def synthetic_frf(
     d = Gp - G[None]
     S = np.einsum("mki,mkj->kij", d, np.conj(d)) / (M - 1) / M
     return FRFData(f=f_hz, outputs=tuple(outputs), G=G, cov=S, dof=M - 1, meta={"R": params.R}), C
+
+
+# --------------------------------------------------------------------------- Coulomb friction
+@dataclass(frozen=True)
+class CoulombEstimate:
+    """Motor-side Coulomb friction estimated from a periodic log, and its use.
+
+    Attributes
+    ----------
+    coulomb : float
+        Coulomb friction torque F_c at the motor [N m] (``F_c sign(omega_M)``).
+    stddev : float
+        Its standard deviation [N m] (least squares, residual-based).
+    sigma_omega : float
+        Standard deviation of the motor velocity during the excitation [rad/s].
+    d_equivalent : float
+        Damping a linear fit attributes to this friction, ``F_c sqrt(2 / pi) / sigma_omega``
+        [N m s/rad] (Bussgang: the best linear approximation of ``F_c sign(v)`` for Gaussian ``v``).
+    compensated : bool
+        Whether ``F_c sign(omega_M)`` was added back to the motor torque before the FRF.
+    """
+
+    coulomb: float
+    stddev: float
+    sigma_omega: float
+    d_equivalent: float
+    compensated: bool
+
+    def as_table(self) -> dict:
+        return {
+            "model": "coulomb-motor",
+            "coulomb_m": float(self.coulomb),
+            "coulomb_m_stddev": float(self.stddev),
+            "sigma_omega_m": float(self.sigma_omega),
+            "d_equivalent": float(self.d_equivalent),
+            "compensated": bool(self.compensated),
+        }
+
+
+def _periodic_average(x: np.ndarray, start: int, n_per: int, first: int, last: int) -> np.ndarray:
+    seg = x[start + first * n_per : start + last * n_per]
+    return seg.reshape(last - first, n_per).mean(axis=0)
+
+
+def _fft_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
+    n = len(x)
+    X = np.fft.rfft(x)
+    w = 2 * np.pi * np.fft.rfftfreq(n, dt)
+    D = (1j * w) ** order
+    if n % 2 == 0:
+        D[-1] = 0.0
+    return np.fft.irfft(X * D, n)
+
+
+def _shift(x: np.ndarray, delay: float, dt: float) -> np.ndarray:
+    """Periodic signal delayed by ``delay`` [s] (fractional, exact for periodic signals)."""
+    n = len(x)
+    w = 2 * np.pi * np.fft.rfftfreq(n, dt)
+    X = np.fft.rfft(x) * np.exp(-1j * w * delay)
+    if n % 2 == 0:
+        X[-1] = X[-1].real
+    return np.fft.irfft(X, n)
+
+
+def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = None) -> CoulombEstimate | None:
+    """Estimate motor-side Coulomb friction from a periodic multisine log with a torque sensor.
+
+    On the period average of each realization (transient periods dropped), the motor equation
+    ``T_M(t - delay) - T_S(t) / R = J_M alpha + D_M omega + F_c sign(omega) + c`` is solved by
+    linear least squares for ``J_M, D_M, F_c, c`` (``c`` absorbs sensor offsets) in the frequency
+    domain, on the DFT bins up to ``f_max`` [Hz] (default: a tenth of the sample rate), where the
+    pure-delay picture of actuation and current loop is accurate. ``omega`` and ``alpha`` are exact
+    derivatives of the periodic motor angle (a constant drift velocity kept). ``sign(omega)`` is not
+    proportional to ``omega``; its harmonics separate F_c from D_M.
+
+    Returns None when the log lacks ``tau_m``, ``tau_s``, ``theta_m`` or a periodic ``[excitation]``
+    with ``samples_per_period``.
+    """
+    if not log.has("tau_m", "tau_s", "theta_m"):
+        return None
+    exc = log.table("excitation")
+    n_per = exc.get("samples_per_period")
+    if not isinstance(n_per, int) or exc.get("signal", "tau_m") != "tau_m":
+        return None
+    periods = int(exc.get("periods", len(log.data) // n_per))
+    trans = exc.get("transient_periods", 1)
+    trans = int(trans[0] if isinstance(trans, list) else trans)
+    starts = exc.get("start_samples", [0])
+    dt = float(log.dt)
+    f_max = 0.1 / dt if f_max is None else float(f_max)
+    kmax = max(2, min(n_per // 2 - 1, int(f_max * n_per * dt)))
+    tm, ts, th = log.signal("tau_m"), log.signal("tau_s"), log.signal("theta_m")
+    rows, rhs, omegas = [], [], []
+    for s0 in starts:
+        s0 = int(s0)
+        if s0 + periods * n_per > len(th) or periods - trans < 3:
+            continue
+        a = _periodic_average(th, s0, n_per, trans, periods - 1)
+        b = _periodic_average(th, s0, n_per, trans + 1, periods)  # one period later
+        v0 = float(np.mean(b - a)) / (n_per * dt)  # drift velocity
+        per = _periodic_average(th, s0, n_per, trans, periods) - v0 * np.arange(n_per) * dt
+        omega = _fft_derivative(per, dt, 1) + v0
+        alpha = _fft_derivative(per, dt, 2)
+        um = _shift(_periodic_average(tm, s0, n_per, trans, periods), delay, dt)
+        us = _periodic_average(ts, s0, n_per, trans, periods)
+        cols = np.column_stack([alpha, omega, np.sign(omega), np.ones_like(omega), um - us / R])
+        X = np.fft.rfft(cols, axis=0)[1 : kmax + 1] / n_per  # DC left out with the offset c
+        rows.append(X[:, :3])
+        rhs.append(X[:, 4])
+        omegas.append(omega)
+    if not rows:
+        return None
+    # weighted least squares over the complex bins: the equation error grows with frequency
+    # (encoder noise in alpha, current-loop lag), so weights come from the smoothed residual
+    # power of an unweighted first pass (two passes, then the covariance of the weighted fit)
+    A, y = np.vstack(rows), np.concatenate(rhs)
+    w = np.ones(len(y))
+    for _ in range(2):
+        Aw, yw = A * w[:, None], y * w
+        Ar, yr = np.vstack([Aw.real, Aw.imag]), np.concatenate([yw.real, yw.imag])
+        coef, *_ = np.linalg.lstsq(Ar, yr, rcond=None)
+        res = y - A @ coef
+        power = np.abs(res) ** 2
+        k = min(31, len(power))
+        smooth = np.convolve(np.pad(power, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
+        w = 1.0 / np.sqrt(np.maximum(smooth, 1e-300))
+    Aw, yw = A * w[:, None], y * w
+    Ar, yr = np.vstack([Aw.real, Aw.imag]), np.concatenate([yw.real, yw.imag])
+    coef, *_ = np.linalg.lstsq(Ar, yr, rcond=None)
+    res = yr - Ar @ coef
+    dof = max(len(yr) - Ar.shape[1], 1)
+    s2 = float(res @ res) / dof
+    cov = s2 * np.linalg.inv(Ar.T @ Ar)
+    Fc = float(coef[2])
+    sw = float(np.std(np.concatenate(omegas)))
+    return CoulombEstimate(
+        coulomb=Fc,
+        stddev=float(math.sqrt(cov[2, 2])),
+        sigma_omega=sw,
+        d_equivalent=Fc * math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf,
+        compensated=False,
+    )
+
+
+def compensate_coulomb(log, coulomb: float, delay: float = 0.0):
+    """The log with ``F_c sign(omega_M)`` taken out of the motor torque.
+
+    ``tau_m[k] - F_c sign(omega_M[k + d])``, ``d = round(delay * fs)``: the command of row k acts
+    ``delay`` later, when the friction it has to overcome is that of the later velocity. The FRF
+    of the result is that of the linear plant (viscous damping only). Returns a new Log; the
+    input is not changed.
+    """
+    from dataclasses import replace as _replace
+
+    th = log.signal("theta_m")
+    omega = np.gradient(th) / log.dt
+    d = int(round(delay / log.dt))
+    if d > 0:
+        omega = np.concatenate([omega[d:], np.repeat(omega[-1:], d)])
+    data = log.data.copy()
+    data["tau_m"] = data["tau_m"].to_numpy() - coulomb * np.sign(omega)
+    return _replace(log, data=data)
+
+
+def fit_logs(
+    logs,
+    R: float,
+    fix: dict | None = None,
+    estimate_delay: bool = True,
+    friction: bool = True,
+    **frf_options,
+) -> FitResult:
+    """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
+
+    With ``friction`` (default) and periodic logs with a torque sensor, motor-side Coulomb
+    friction is estimated after a first fit (:func:`coulomb_friction`, with that fit's delay)
+    and, when significant (above 3 stddev), compensated in the motor torque before the FRF is
+    estimated again and refitted: the best linear approximation of a plant with Coulomb
+    friction otherwise shows the friction as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``.
+
+    Parameters
+    ----------
+    logs : sequence of sysid.logs.Log
+    R, fix, estimate_delay : see :func:`fit_two_mass`
+    friction : bool
+    **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
+    """
+    from .frf import frf_from_logs
+
+    logs = list(logs)
+    frf = frf_from_logs(logs, **frf_options)
+    first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay)
+    if not friction:
+        return first
+    estimates = [coulomb_friction(lg, R, first.params.delay, f_max=min(float(frf.f[-1]), 0.2 / lg.dt)) for lg in logs]
+    if any(e is None for e in estimates):
+        return first
+    # pool the per-log estimates (inverse-variance)
+    w = np.array([1.0 / e.stddev**2 for e in estimates])
+    Fc = float(np.sum(w * [e.coulomb for e in estimates]) / np.sum(w))
+    sd = float(1.0 / math.sqrt(np.sum(w)))
+    sw = float(np.mean([e.sigma_omega for e in estimates]))
+    est = CoulombEstimate(Fc, sd, sw, Fc * math.sqrt(2 / math.pi) / sw, compensated=False)
+    if not (Fc > 3 * sd and Fc > 0):
+        return _with_friction(first, est)
+    comp = [compensate_coulomb(lg, Fc, first.params.delay) for lg in logs]
+    frf2 = frf_from_logs(comp, **frf_options)
+    second = fit_two_mass(frf2, R, fix=fix, estimate_delay=estimate_delay)
+    return _with_friction(second, CoulombEstimate(Fc, sd, sw, est.d_equivalent, compensated=True))
+
+
+def _with_friction(res: FitResult, est: CoulombEstimate) -> FitResult:
+    """Attach the friction estimate; a compensated fit's D_M variance gains the friction's share.
+
+    An error dF in the compensated F_c leaves ``dF sqrt(2/pi) / sigma_omega`` of damping in the
+    FRF, so ``var(D_M) += (stddev(F_c) sqrt(2/pi) / sigma_omega)^2``.
+    """
+    from dataclasses import replace as _replace
+
+    if not est.compensated or "D_M" not in res.names:
+        return _replace(res, friction=est)
+    extra = (est.stddev * math.sqrt(2 / math.pi) / est.sigma_omega) ** 2
+    k = res.names.index("D_M")
+    cov = res.cov.copy()
+    cov[k, k] += extra
+    sd = np.sqrt(np.diag(cov))
+    stddev = dict(res.stddev)
+    stddev["D_M"] = float(sd[k])
+    return _replace(res, friction=est, cov=cov, correlation=cov / np.outer(sd, sd), stddev=stddev,
+                    method=res.method + "+coulomb")
