@@ -186,3 +186,74 @@ def test_stiffness_curve_from_file_table(swept):
     assert any(n.startswith("three-segment model") for n in names)
     x, y = axes[1].get_lines()[0].get_data()
     np.testing.assert_allclose(y, table["table"]["k"])
+
+
+# --------------------------------------------------------------------------- evaluation figures
+@pytest.fixture(scope="module")
+def paper_eval():
+    """The paper setting analysed by experiments.analysis, time responses by experiments.closedloop."""
+    from experiments.analysis import default_grid
+    from experiments.closedloop import disturbance_signal, linear_response
+    from experiments.paper import PAPER_PLANT, paper_sweep
+    from experiments.plots import variant_key
+
+    variants = paper_sweep(f_hz=default_grid(1e-4, n=200))
+    dl = disturbance_signal(6000, 1e4, 0.5, 1.0)
+    responses = {variant_key(v): linear_response(PAPER_PLANT, v.spec, d_l=dl) for v in variants}
+    return variants, responses
+
+
+def test_kn_figure_structure(paper_eval):
+    from experiments.plots import kn_figure
+
+    variants, responses = paper_eval
+    fig, ax = kn_figure(variants, 5.0, responses, figsize=SMALL)
+    assert_labelled(fig)
+    assert set(ax) == {"a_mag", "a_phase", "b_mag", "b_phase", "c"}
+    labels = [ln.get_label() for ln in ax["a_mag"].get_lines()]
+    assert labels[:3] == ["w/o DOB (Conv1)", "w/ ConvFlt DOB (Conv2), K_n = 5 K", "w/ PropFlt DOB (Prop)"]
+    conv2 = next(v for v in variants if v.method == "conv2" and v.kn_ratio == 5.0)
+    f, y = ax["b_mag"].get_lines()[1].get_data()
+    np.testing.assert_allclose(y, 20 * np.log10(np.abs(conv2.ts_dl)))
+    # panel (c) holds one time response per method, the response's own samples
+    assert len(ax["c"].get_lines()) == 3
+    t, ts = ax["c"].get_lines()[1].get_data()
+    truth = responses[("conv2", False, 5.0)]
+    # drawn as its min/max envelope: samples of the response, its extremes kept
+    idx = np.round(t / 1e-4).astype(int)
+    np.testing.assert_array_equal(ts, truth.tau_s[idx])
+    assert ts.max() == truth.tau_s.max() and ts.min() == truth.tau_s.min()
+
+
+def test_kn_figure_without_time_responses_says_so(paper_eval):
+    from experiments.plots import kn_figure
+
+    variants, _ = paper_eval
+    fig, ax = kn_figure(variants, 1.0, None, figsize=SMALL)
+    assert_labelled(fig)
+    assert any("holds no time responses" in t.get_text() for t in ax["c"].texts)
+
+
+def test_time_figure_marks_divergence_and_envelope_keeps_peaks():
+    from experiments.closedloop import Response
+    from experiments.plots import _envelope, time_figure
+
+    t = np.arange(50000) * 1e-4
+    y = np.sin(2 * np.pi * t) * np.exp(t)
+    y[40000:] = np.nan
+    resp = Response(t, y, y, True, np.inf, np.inf, slice(None))
+    fig, axes = time_figure([("w/ ConvFlt DOB (Conv2), K_n = 5 K", resp)], figsize=SMALL)
+    assert_labelled(fig)
+    assert "UNSTABLE (diverged at 4 s)" in axes[0].get_lines()[0].get_label()
+    te, ye = _envelope(t, y)
+    assert len(te) <= 4100 and np.nanmax(ye) == np.nanmax(y) and np.nanmin(ye) == np.nanmin(y)
+    assert np.all(np.diff(te) >= 0)
+
+
+def test_twin_figure():
+    from experiments.plots import twin_figure
+
+    t = np.linspace(0, 1, 500)
+    fig, axes = twin_figure(t, np.sin(t), np.sin(t) + 0.01, name="prop_5K.csv", figsize=SMALL)
+    assert_labelled(fig)
+    assert "RMS 0.01 N m" in axes[1].get_lines()[0].get_label()

@@ -24,7 +24,7 @@ from sysid.plots import new_figure
 from sysid.report import Page, parameter_rows, report_pages, write_report
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_plots import noisy_frf, sweep_result  # noqa: E402
+from test_plots import noisy_frf, paper_eval, sweep_result  # noqa: E402,F401 (paper_eval is a fixture)
 
 SMALL = (8.27, 5.8)  # A5 landscape keeps rendering fast; fonts stay >= 8 pt
 EPOCH = "1700000000"
@@ -190,3 +190,28 @@ def test_cli_report(tmp_path, cli_run, fitted):
     assert code == 2 and "overwrite" in err and params.read_bytes() == before
     code, _, err = cli_run(["report", "--out", out2])
     assert code == 2 and "nothing to report" in err
+
+
+def test_evaluation_report(tmp_path, paper_eval):
+    from experiments.paper import qualitative_checks
+    from experiments.plots import evaluation_pages
+
+    variants, responses = paper_eval
+    replay = [{"log": "prop_K.csv", "method": "prop", "rms_residual": 1e-15, "max_residual": 4e-15, "match": True},
+              {"log": "conv2_5K.csv", "method": "conv2", "rms_residual": 0.02, "max_residual": 0.1, "match": False,
+               "diagnosis": "kp differs by a factor 1.5"}]
+    pages = evaluation_pages(variants, responses, replay=replay, checks=qualitative_checks(variants), figsize=SMALL)
+    titles = [p.title for p in pages]
+    assert [t for t in titles if "Fig" in t] == [
+        "Evaluation, K_n = 0.2 K (Figs. 10-12)", "Evaluation, K_n = 1 K (Figs. 10-12)",
+        "Evaluation, K_n = 5 K (Figs. 10-12)", "Time response with K_n = 5 K (Fig. 14)"]
+    out = tmp_path / "eval.pdf"
+    write_report(out, pages=pages, title="Evaluation report", figsize=SMALL)
+    reader, text = pdf_text(out)
+    assert len(reader.pages) == len(report_pages(pages=pages, figsize=SMALL))
+    joined = "\n".join(text)
+    for v in variants:
+        assert f"{v.dl_to_ts_gain:.3e}" in joined and f"{v.bandwidth_hz:.1f}" in joined
+    assert "kp differs by a factor 1.5" in joined
+    assert "conv2_5K.csv: the logged motor torque does not match" in text[0].replace("\n", " ")
+    assert "(paper Figs. 10-12)" in joined and "paper Fig. 14" in joined
