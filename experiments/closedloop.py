@@ -1,0 +1,349 @@
+"""Closed-loop bench experiments with the joint-torque controllers (paper Sec. 4-5).
+
+Two kinds of closed-loop runs:
+
+* **Bench experiments** (:func:`disturbance_experiment`, :func:`reference_experiment`):
+  the bench simulator (:mod:`sysid.simulator`: stiffness curve, friction, delay, current
+  loop, quantization, sensor noise) with a controller's state-space realization
+  (:meth:`experiments.controllers.Controller.lti`) stepped inside the simulator kernel.
+  They return a :class:`sysid.simulator.SimLog` whose sidecar carries the ``[controller]``
+  table of DESIGN 6, a ``[disturbance]`` (and ``[reference]``) table and ``[truth]``.
+  The paper's experiment is joint torque 0 N m control under a 1 Hz sinusoidal load
+  disturbance d_L.
+* **Counterfactual runs** (:func:`linear_response`, :func:`bench_response`): a controller
+  variant with an identified plant under a given disturbance: the linear discrete loop of
+  :func:`experiments.analysis.closed_loop` (the same loop whose poles, margins and
+  frequency responses the analysis reports) stepped by a compiled loop, or the bench
+  simulator with an ideal bench and a given stiffness curve K(dtheta).
+
+Units: torques [N m], angles [rad], time [s], frequencies [Hz].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from experiments.analysis import closed_loop
+from experiments.controllers import ControllerSpec, build_controller
+from sysid import simulator as sim
+from sysid.errors import InputError
+from sysid.model import TwoMassParams
+
+__all__ = [
+    "DIVERGED",
+    "disturbance_signal",
+    "disturbance_table",
+    "reference_signal",
+    "reference_table",
+    "spec_for_bench",
+    "disturbance_experiment",
+    "reference_experiment",
+    "Response",
+    "linear_response",
+    "bench_response",
+]
+
+#: A counterfactual run stops when the joint torque exceeds this many times the
+#: disturbance amplitude (plus 1 N m): the loop has diverged.
+DIVERGED = 1e6
+
+_REFERENCE_KINDS = ("step", "sine", "square")
+
+
+def _positive(name: str, value, strict: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} = {value!r}: expected a number") from None
+    if not math.isfinite(v) or v < 0 or (strict and v == 0):
+        raise InputError(f"{name} = {value!r}: expected a finite number {'>' if strict else '>='} 0")
+    return v
+
+
+def disturbance_signal(n: int, fs: float, amplitude: float, freq_hz: float, phase: float = 0.0) -> np.ndarray:
+    """Sinusoidal load disturbance ``amplitude sin(2 pi freq_hz t + phase)`` per row, ``t = k / fs`` [N m]."""
+    t = np.arange(int(n)) / float(fs)
+    return float(amplitude) * np.sin(2.0 * np.pi * float(freq_hz) * t + float(phase))
+
+
+def disturbance_table(amplitude: float, freq_hz: float, phase: float = 0.0) -> dict:
+    """The sidecar ``[disturbance]`` table: a sine on the logged ``d_l`` [N m, Hz, rad]."""
+    return {
+        "kind": "sine",
+        "signal": "d_l",
+        "amplitude": float(amplitude),
+        "freq_hz": float(freq_hz),
+        "phase": float(phase),
+    }
+
+
+def reference_signal(
+    n: int, fs: float, kind: str = "step", amplitude: float = 0.1, freq_hz: float = 1.0, start: float = 0.1
+) -> np.ndarray:
+    """Joint torque reference per row [N m].
+
+    ``step``: 0 before ``start`` [s], ``amplitude`` after; ``sine``:
+    ``amplitude sin(2 pi freq_hz (t - start))`` after ``start``; ``square``: a
+    square wave of ``freq_hz`` between 0 and ``amplitude`` after ``start``.
+    """
+    if kind not in _REFERENCE_KINDS:
+        raise InputError(f"reference kind {kind!r}: expected one of {', '.join(_REFERENCE_KINDS)}")
+    t = np.arange(int(n)) / float(fs)
+    on = t >= start
+    if kind == "step":
+        return np.where(on, float(amplitude), 0.0)
+    tt = t - start
+    if kind == "sine":
+        return np.where(on, float(amplitude) * np.sin(2.0 * np.pi * freq_hz * tt), 0.0)
+    return np.where(on & (np.floor(2.0 * freq_hz * tt) % 2 == 0), float(amplitude), 0.0)
+
+
+def reference_table(kind: str, amplitude: float, freq_hz: float, start: float) -> dict:
+    """The sidecar ``[reference]`` table of a reference-following run [N m, Hz, s]."""
+    return {"kind": kind, "signal": "tau_ref", "amplitude": float(amplitude), "freq_hz": float(freq_hz), "start": float(start)}
+
+
+def spec_for_bench(spec: ControllerSpec, config: sim.BenchConfig) -> ControllerSpec:
+    """The controller as it runs on ``config``: its sample time ``1 / fs`` and the bench's delay."""
+    return spec.replace(sample_time=1.0 / config.fs, delay_samples=config.delay_samples)
+
+
+def _closed_loop_log(config, spec, n, tau_ref, d_l, scenario, extra):
+    spec = spec_for_bench(spec, config)
+    ctrl = build_controller(spec).lti()
+    res = sim.simulate(config, n, controller=ctrl, tau_ref=tau_ref, d_l=d_l)
+    meta = sim.sidecar(res, scenario, controller=spec.to_table())
+    meta.update(extra)
+    meta["truth"] = meta.pop("truth")  # keep [truth] last
+    return sim.SimLog(frame=res.frame, meta=meta, result=res)
+
+
+def disturbance_experiment(
+    config: sim.BenchConfig,
+    spec: ControllerSpec,
+    duration: float = 3.0,
+    amplitude: float = 0.5,
+    freq_hz: float = 1.0,
+    phase: float = 0.0,
+) -> sim.SimLog:
+    """The paper's experiment: joint torque 0 N m control under a sinusoidal load disturbance.
+
+    Parameters
+    ----------
+    config : sysid.simulator.BenchConfig
+        The bench (plant, stiffness curve, friction, delay, sensors).
+    spec : ControllerSpec
+        The controller; its sample time and delay are set to the bench's.
+    duration : float
+        Length of the log [s].
+    amplitude, freq_hz, phase : float
+        The disturbance d_L [N m, Hz, rad].
+
+    Returns
+    -------
+    sysid.simulator.SimLog
+        Log frame with ``t, tau_m, tau_s, theta_m, theta_l, tau_ref, d_l`` and the sidecar
+        tables ``experiment, signals, controller, disturbance, truth``.
+    """
+    duration = _positive("duration", duration)
+    amplitude = _positive("amplitude", amplitude, strict=False)
+    freq_hz = _positive("freq", freq_hz)
+    if freq_hz >= 0.5 * config.fs:
+        raise InputError(f"freq = {freq_hz!r} Hz: expected below the Nyquist frequency {0.5 * config.fs:g} Hz")
+    n = int(round(duration * config.fs))
+    if n < 16:
+        raise InputError(f"duration = {duration!r} s: expected at least 16 samples at {config.fs:g} Hz")
+    d = disturbance_signal(n, config.fs, amplitude, freq_hz, phase)
+    extra = {"disturbance": disturbance_table(amplitude, freq_hz, phase)}
+    return _closed_loop_log(config, spec, n, np.zeros(n), d, "disturbance", extra)
+
+
+def reference_experiment(
+    config: sim.BenchConfig,
+    spec: ControllerSpec,
+    duration: float = 1.0,
+    kind: str = "step",
+    amplitude: float = 0.1,
+    freq_hz: float = 1.0,
+    start: float = 0.1,
+    disturbance_amplitude: float = 0.0,
+    disturbance_hz: float = 1.0,
+) -> sim.SimLog:
+    """Reference following: the joint torque reference ``tau_ref`` a step, sine or square wave.
+
+    Optionally with a sinusoidal load disturbance as well. Sidecar tables
+    ``experiment, signals, controller, reference, [disturbance], truth``.
+    """
+    duration = _positive("duration", duration)
+    amplitude = _positive("amplitude", amplitude, strict=False)
+    freq_hz = _positive("freq", freq_hz)
+    start = _positive("start", start, strict=False)
+    n = int(round(duration * config.fs))
+    if n < 16:
+        raise InputError(f"duration = {duration!r} s: expected at least 16 samples at {config.fs:g} Hz")
+    ref = reference_signal(n, config.fs, kind, amplitude, freq_hz, start)
+    extra = {"reference": reference_table(kind, amplitude, freq_hz, start)}
+    d = None
+    if disturbance_amplitude:
+        d = disturbance_signal(n, config.fs, disturbance_amplitude, disturbance_hz)
+        extra["disturbance"] = disturbance_table(disturbance_amplitude, disturbance_hz)
+    return _closed_loop_log(config, spec, n, ref, d, "reference", extra)
+
+
+# ------------------------------------------------------------------ counterfactual runs
+@dataclass(frozen=True)
+class Response:
+    """Time response of a closed loop.
+
+    Attributes
+    ----------
+    t : ndarray
+        Time [s], ``k * sample_time``.
+    tau_s : ndarray
+        Joint torque [N m] (NaN after divergence).
+    tau_m : ndarray
+        Motor torque command [N m] (NaN after divergence).
+    diverged : bool
+        The joint torque exceeded :data:`DIVERGED` times the input scale.
+    rms_tau_s, peak_tau_s : float
+        RMS and peak |T_S| [N m] over ``window`` (inf when diverged).
+    window : slice
+        Samples the figures are taken over (after the start transient, see the callers).
+    """
+
+    t: np.ndarray
+    tau_s: np.ndarray
+    tau_m: np.ndarray
+    diverged: bool
+    rms_tau_s: float
+    peak_tau_s: float
+    window: slice
+
+
+@njit(cache=True)
+def _lsim(A, B, C, D, U, limit, Y):  # pragma: no cover - compiled
+    n = A.shape[0]
+    x = np.zeros(n)
+    xn = np.zeros(n)
+    N = U.shape[0]
+    nu = U.shape[1]
+    ny = C.shape[0]
+    for k in range(N):
+        for i in range(ny):
+            acc = 0.0
+            for j in range(n):
+                acc += C[i, j] * x[j]
+            for j in range(nu):
+                acc += D[i, j] * U[k, j]
+            Y[k, i] = acc
+        if not abs(Y[k, 0]) < limit:
+            return k
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += A[i, j] * x[j]
+            for j in range(nu):
+                acc += B[i, j] * U[k, j]
+            xn[i] = acc
+        for i in range(n):
+            x[i] = xn[i]
+    return N
+
+
+def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, float]:
+    if diverged:
+        return math.inf, math.inf
+    w = tau_s[window]
+    if w.size == 0:
+        w = tau_s
+    return float(np.sqrt(np.mean(w * w))), float(np.max(np.abs(w)))
+
+
+def _limit(tau_ref, d_l) -> float:
+    scale = max(float(np.max(np.abs(tau_ref))) if len(tau_ref) else 0.0, float(np.max(np.abs(d_l))) if len(d_l) else 0.0)
+    return DIVERGED * (scale + 1.0)
+
+
+def linear_response(
+    plant: TwoMassParams,
+    spec: ControllerSpec,
+    tau_ref: np.ndarray | None = None,
+    d_l: np.ndarray | None = None,
+    n: int | None = None,
+    window: slice = slice(None),
+) -> Response:
+    """Time response of the linear discrete loop of :func:`experiments.analysis.closed_loop`.
+
+    The plant is ``plant`` with its linear stiffness K, discretized by zero-order hold at
+    ``spec.sample_time`` (d_L held over each sample too), ``spec.delay_samples`` of delay;
+    zero initial state. Exactly the loop whose poles and frequency responses the analysis
+    reports.
+
+    Parameters
+    ----------
+    plant : TwoMassParams
+    spec : ControllerSpec
+    tau_ref, d_l : ndarray, optional
+        Joint torque reference and load disturbance per sample [N m] (zeros when absent).
+    n : int, optional
+        Samples (default the length of the given signals).
+    window : slice
+        Samples over which RMS and peak are taken.
+    """
+    if n is None:
+        n = len(tau_ref) if tau_ref is not None else (len(d_l) if d_l is not None else 0)
+    n = int(n)
+    if n < 1:
+        raise InputError("linear_response: give tau_ref, d_l or n (at least one sample)")
+    ref = np.zeros(n) if tau_ref is None else np.asarray(tau_ref, dtype=float)
+    dl = np.zeros(n) if d_l is None else np.asarray(d_l, dtype=float)
+    if ref.shape != (n,) or dl.shape != (n,):
+        raise InputError(f"linear_response: tau_ref and d_l must have {n} samples")
+    cl = closed_loop(plant, spec)
+    U = np.ascontiguousarray(np.column_stack([ref, dl]))
+    Y = np.full((n, 2), np.nan)
+    k = _lsim(
+        np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
+        np.ascontiguousarray(cl.D), U, _limit(ref, dl), Y,
+    )
+    diverged = k < n
+    if diverged:
+        Y[k:] = np.nan
+    t = np.arange(n) * spec.sample_time
+    rms, peak = _stats(Y[:, 0], window, diverged)
+    return Response(t, Y[:, 0], Y[:, 1], bool(diverged), rms, peak, window)
+
+
+def bench_response(
+    config: sim.BenchConfig,
+    spec: ControllerSpec,
+    tau_ref: np.ndarray | None = None,
+    d_l: np.ndarray | None = None,
+    n: int | None = None,
+    window: slice = slice(None),
+) -> Response:
+    """Time response on the bench simulator (nonlinear stiffness curve, friction, ...).
+
+    The joint torque is the true transmitted torque (no sensor noise or offset);
+    ``spec`` runs at the bench's sample time with the bench's delay.
+    """
+    if n is None:
+        n = len(tau_ref) if tau_ref is not None else (len(d_l) if d_l is not None else 0)
+    n = int(n)
+    spec = spec_for_bench(spec, config)
+    ref = np.zeros(n) if tau_ref is None else np.asarray(tau_ref, dtype=float)
+    res = sim.simulate(config, n, controller=build_controller(spec).lti(), tau_ref=ref, d_l=d_l)
+    ts = res.states["tau_s"].to_numpy().copy()
+    tm = res.frame["tau_m"].to_numpy().copy()
+    bad = ~(np.abs(ts) < _limit(ref, np.zeros(1) if d_l is None else np.asarray(d_l)))
+    diverged = bool(bad.any())
+    if diverged:
+        k = int(np.argmax(bad))
+        ts[k:] = np.nan
+        tm[k:] = np.nan
+    rms, peak = _stats(ts, window, diverged)
+    return Response(np.arange(n) / config.fs, ts, tm, diverged, rms, peak, window)

@@ -1,0 +1,921 @@
+"""Replay of logged closed-loop experiments through the controller reconstructions.
+
+A closed-loop log holds, row by row, the sensors sampled at k (``tau_s``,
+``theta_m``, ``theta_l``, optionally ``tau_ref``) and the motor torque command
+``tau_m`` computed from them (DESIGN 6). Replaying the sensors through the
+controller the sidecar's ``[controller]`` table names must give back the logged
+command: on logs of our own simulator the residual is at the level of the
+log's number format (10 significant digits in CSV), far below any real
+difference between the firmware and its description.
+
+When the residual is not at that level, :func:`diagnose` refits candidate
+changes of the controller -- each gain and nominal parameter scaled by a fitted
+factor, signs of inputs or of the command flipped, the command shifted by whole
+samples, another method, the motor-side DOB switched, the other discretization
+or filter order -- and names the change that explains the log.
+
+Everything here is pure computation on arrays, DataFrames and
+:class:`experiments.controllers.ControllerSpec` (no file reading, no printing).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import minimize_scalar
+
+from experiments.controllers import ControllerSpec, build_controller
+from sysid.errors import InputError
+
+__all__ = [
+    "MATCH_RTOL",
+    "FLOOR_FACTOR",
+    "EXPLAIN_RTOL",
+    "significant_digits",
+    "fixed_decimals",
+    "rounding_floor",
+    "ReplayInputs",
+    "Candidate",
+    "CandidateFit",
+    "Diagnosis",
+    "ReplayResult",
+    "replay_inputs",
+    "reconstruct",
+    "residual_stats",
+    "candidates",
+    "diagnose",
+    "replay",
+    "DisturbanceEstimate",
+    "fit_sine",
+    "estimate_disturbance",
+]
+
+#: Floor of the match tolerance, relative to the RMS command: two exact
+#: implementations of one controller (the simulator's state space, the replay's
+#: second-order sections) differ by up to ~1e-9 of the command on a 10 kHz log.
+MATCH_RTOL = 1e-7
+#: The match tolerance is at least this many times the residual that the log's
+#: number format alone causes (see :func:`rounding_floor`).
+FLOOR_FACTOR = 5.0
+#: A candidate change explains a log when its refitted residual is below the match
+#: tolerance or this fraction of the RMS command, whichever is larger.
+EXPLAIN_RTOL = 1e-6
+
+#: Range of the fitted factors for scaled gains and parameters.
+_FACTOR_RANGE = (0.02, 50.0)
+#: Largest command shift, in samples, that the diagnosis tries.
+_MAX_SHIFT = 5
+#: Samples of the log used to screen the candidates (all of them re-checked on the full log).
+_SCREEN_SAMPLES = 6000
+
+
+@dataclass(frozen=True)
+class ReplayInputs:
+    """The signals a replay reads from a log, in SI.
+
+    Attributes
+    ----------
+    tau_ref, tau_s : ndarray
+        Joint torque reference (zeros when the log has none) and sensor [N m].
+    theta_m, theta_l : ndarray
+        Motor- and load-side angles [rad].
+    tau_m : ndarray
+        Logged motor torque command [N m].
+    dt : float
+        Sample period of the log [s].
+    """
+
+    tau_ref: np.ndarray
+    tau_s: np.ndarray
+    theta_m: np.ndarray
+    theta_l: np.ndarray
+    tau_m: np.ndarray
+    dt: float
+
+    def __len__(self) -> int:
+        return len(self.tau_m)
+
+    def head(self, n: int) -> "ReplayInputs":
+        """The first ``n`` samples."""
+        return ReplayInputs(
+            self.tau_ref[:n], self.tau_s[:n], self.theta_m[:n], self.theta_l[:n], self.tau_m[:n], self.dt
+        )
+
+
+def replay_inputs(frame: pd.DataFrame, dt: float, name: str = "log") -> ReplayInputs:
+    """Collect the replay signals from a log's canonical DataFrame.
+
+    ``tau_ref`` is taken as 0 when absent. Raises :class:`InputError` naming the
+    log and the missing signal.
+    """
+    need = ("tau_m", "tau_s", "theta_m", "theta_l")
+    missing = [s for s in need if s not in frame.columns]
+    if missing:
+        raise InputError(
+            f"{name}: signal {missing[0]!r} is needed for the replay but not in the log "
+            f"(have {', '.join(frame.columns)}); map a column with --map {missing[0]}=COLUMN[:UNIT]"
+        )
+    n = len(frame)
+    tau_ref = frame["tau_ref"].to_numpy(dtype=float) if "tau_ref" in frame.columns else np.zeros(n)
+    return ReplayInputs(
+        tau_ref=tau_ref,
+        tau_s=frame["tau_s"].to_numpy(dtype=float),
+        theta_m=frame["theta_m"].to_numpy(dtype=float),
+        theta_l=frame["theta_l"].to_numpy(dtype=float),
+        tau_m=frame["tau_m"].to_numpy(dtype=float),
+        dt=float(dt),
+    )
+
+
+def reconstruct(spec: ControllerSpec, x: ReplayInputs) -> np.ndarray:
+    """The command [N m] the controller ``spec`` computes from the logged sensors."""
+    return build_controller(spec).run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
+
+
+def residual_stats(logged: np.ndarray, command: np.ndarray) -> tuple[float, float]:
+    """RMS and maximum absolute residual ``logged - command`` [N m]; inf when non-finite."""
+    r = np.asarray(logged, dtype=float) - np.asarray(command, dtype=float)
+    if r.size == 0 or not np.all(np.isfinite(r)):
+        return math.inf, math.inf
+    return float(np.sqrt(np.mean(r * r))), float(np.max(np.abs(r)))
+
+
+def _scale(tau_m: np.ndarray) -> float:
+    s = float(np.sqrt(np.mean(np.square(tau_m)))) if len(tau_m) else 0.0
+    return s if s > 0 else 1.0
+
+
+def significant_digits(values: np.ndarray, sample: int = 400) -> int:
+    """Significant decimal digits a column was written with (17: full float64).
+
+    The fewest digits ``d`` (3 to 17) such that printing each of a sample of the
+    nonzero values with ``%.{d}g`` gives the value back exactly.
+    """
+    v = _sample(values, sample)
+    if v.size == 0:
+        return 17
+    for d in range(3, 17):
+        fmt = f"%.{d}g"
+        if all(float(fmt % x) == x for x in v):
+            return d
+    return 17
+
+
+def fixed_decimals(values: np.ndarray, sample: int = 400) -> int | None:
+    """Decimals a column was rounded to (values on a ``10^-k`` grid), None when none up to 15."""
+    v = _sample(values, sample)
+    if v.size == 0:
+        return None
+    top = float(np.max(np.abs(v)))
+    for k in range(0, 16):
+        y = v * 10.0**k
+        if top * 10.0**k > 1e14:
+            return None
+        if np.all(np.abs(y - np.round(y)) <= 1e-3):
+            return k
+    return None
+
+
+def _sample(values, sample: int) -> np.ndarray:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v != 0.0)]
+    if v.size > sample:
+        v = v[np.linspace(0, v.size - 1, sample).astype(int)]
+    return v
+
+
+def _spacing(values: np.ndarray, digits: int, decimals: int | None) -> np.ndarray:
+    """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid."""
+    a = np.abs(np.asarray(values, dtype=float))
+    with np.errstate(divide="ignore"):
+        e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
+    sp = np.where(a > 0, 10.0 ** (e - digits + 1), 0.0) if digits < 17 else np.spacing(a)
+    if decimals is not None:
+        sp = np.maximum(sp, 10.0**-decimals)
+    return sp
+
+
+_KIND = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
+
+
+def rounding_floor(
+    spec: ControllerSpec, x: ReplayInputs, resolution: dict | None = None, seed: int = 0
+) -> tuple[float, dict]:
+    """RMS residual [N m] that the log's number format alone causes in a replay.
+
+    Each column's resolution is the coarser of its significant digits
+    (:func:`significant_digits`) and its fixed decimals (:func:`fixed_decimals`, or
+    the sidecar's ``[experiment] log_resolution`` table ``{angle, torque}`` [rad, N m]
+    when given). The sensor columns are perturbed by uniform errors of one half of
+    their resolution (one draw per distinct value of a kind, as rounding is a function
+    of the value), the controller run again, and the RMS change of the command combined
+    with the logged command's own rounding.
+
+    Returns
+    -------
+    floor : float
+        [N m].
+    digits : dict
+        Per column: ``(significant digits, fixed decimals or None)``.
+    """
+    cols = {"tau_ref": x.tau_ref, "tau_s": x.tau_s, "theta_m": x.theta_m, "theta_l": x.theta_l, "tau_m": x.tau_m}
+    res = resolution if isinstance(resolution, dict) else {}
+    spacing, digits = {}, {}
+    for k, v in cols.items():
+        d, dec = significant_digits(v), fixed_decimals(v)
+        digits[k] = (d, dec)
+        sp = _spacing(v, d, dec)
+        r = res.get(_KIND[k])
+        if isinstance(r, (int, float)) and math.isfinite(r) and r > 0:
+            sp = np.maximum(sp, float(r))
+        spacing[k] = np.where(v == 0.0, 0.0, sp)  # a zero is written exactly
+    rng = np.random.default_rng(seed)
+    ctl = build_controller(spec)
+    base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
+    # The rounding error is a function of the value: the same draw for equal values, also
+    # across columns of one kind (two encoders on one grid read equal angles, and their
+    # rounding cancels in the torsion), piecewise constant on quantized columns, white on
+    # noisy ones.
+    names = [k for k in cols if k != "tau_m"]
+    pert = {}
+    for kind in ("torque", "angle"):
+        group = [k for k in names if _KIND[k] == kind]
+        allv = np.concatenate([cols[k] for k in group])
+        uniq, inv = np.unique(allv, return_inverse=True)
+        draw = rng.uniform(-0.5, 0.5, len(uniq))[inv]
+        at = 0
+        for k in group:
+            n_k = len(cols[k])
+            pert[k] = cols[k] + draw[at : at + n_k] * spacing[k]
+            at += n_k
+    pert = [pert[k] for k in names]
+    out = ctl.run(*pert)
+    r_in = float(np.sqrt(np.mean((out - base) ** 2))) if len(base) else 0.0
+    r_tm = float(np.sqrt(np.mean(spacing["tau_m"] ** 2) / 12.0)) if len(x) else 0.0
+    return math.hypot(r_in, r_tm), digits
+
+
+# ------------------------------------------------------------------ candidate changes
+@dataclass(frozen=True)
+class Candidate:
+    """A change of the controller that might explain a log.
+
+    Attributes
+    ----------
+    name : str
+        Short identifier, e.g. ``"pid.kp"``, ``"sign.tau_s"``, ``"shift"``, ``"method"``.
+    kind : str
+        ``"factor"`` (a parameter scaled by a fitted factor), ``"sign"`` (an input or
+        the command negated), ``"shift"`` (the command shifted by whole samples) or
+        ``"swap"`` (another discrete setting).
+    apply : callable
+        ``apply(value) -> (spec, sign_in, sign_out, shift)``: the changed controller,
+        the input signs (tau_ref, tau_s, theta_m, theta_l), the command sign and the
+        command shift in samples.
+    describe : callable
+        ``describe(value) -> str``, one line saying what the change is.
+    values : tuple
+        Values to try (discrete kinds); for ``"factor"`` the fit decides.
+    """
+
+    name: str
+    kind: str
+    apply: Callable
+    describe: Callable
+    values: tuple = ()
+
+
+@dataclass(frozen=True)
+class CandidateFit:
+    """One candidate refitted against the log."""
+
+    name: str
+    kind: str
+    value: object
+    rms_residual: float
+    max_residual: float
+    description: str
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """What explains a log whose replay does not match.
+
+    Attributes
+    ----------
+    explained : bool
+        True when one candidate brings the residual to the explain level.
+    best : CandidateFit or None
+        The best-fitting candidate.
+    ties : tuple of CandidateFit
+        Other candidates that explain the log as well (within 2x of the best
+        residual, e.g. a flipped torque-sensor sign and a flipped command sign are
+        the same change when the reference is 0).
+    ranked : tuple of CandidateFit
+        All candidates tried, best first.
+    message : str
+        One line for the report.
+    """
+
+    explained: bool
+    best: CandidateFit | None
+    ties: tuple
+    ranked: tuple
+    message: str
+
+
+def _replace(obj, **changes):
+    if hasattr(obj, "replace") and callable(obj.replace):
+        try:
+            return obj.replace(**changes)
+        except TypeError:
+            pass
+    return dataclasses.replace(obj, **changes)
+
+
+_IDENTITY_SIGNS = (1.0, 1.0, 1.0, 1.0)
+
+
+def _factor_candidate(spec: ControllerSpec, path: str) -> Candidate | None:
+    """Scale ``spec.<path>`` (``"pid.kp"``, ``"nominal.J_M"``, ``"tau_q"``, ``"K_n"``)."""
+    head, _, leaf = path.partition(".")
+    if leaf:
+        owner = getattr(spec, head)
+        base = getattr(owner, leaf)
+    else:
+        base = getattr(spec, head)
+    if base is None or not math.isfinite(float(base)) or float(base) == 0.0:
+        return None
+    base = float(base)
+
+    def apply(factor, base=base):
+        if leaf:
+            new = spec.replace(**{head: _replace(getattr(spec, head), **{leaf: base * factor})})
+        else:
+            new = spec.replace(**{head: base * factor})
+        return new, _IDENTITY_SIGNS, 1.0, 0
+
+    def describe(factor, base=base):
+        return f"{path} = {base * factor:.6g} instead of the sidecar's {base:.6g} (x{factor:.4g})"
+
+    return Candidate(path, "factor", apply, describe)
+
+
+_SIGN_INPUTS = ("tau_ref", "tau_s", "theta_m", "theta_l")
+
+
+def candidates(spec: ControllerSpec, has_reference: bool = True) -> list[Candidate]:
+    """The candidate changes that apply to ``spec``.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        The controller the sidecar names.
+    has_reference : bool
+        Whether the log's ``tau_ref`` is not identically 0 (its sign is only
+        observable then).
+    """
+    out: list[Candidate] = []
+    paths = ["pid.kp", "pid.ki", "pid.kd", "pid.tau_d"]
+    has_dob = spec.method in ("conv2", "prop") or bool(spec.motor_dob)
+    if has_dob:
+        paths.append("tau_q")
+    if spec.method == "conv2":
+        paths += ["K_n", "nominal.J_M", "nominal.D_M"]
+    elif spec.method == "prop":
+        paths += ["nominal.J_M", "nominal.D_M", "nominal.J_L", "nominal.D_L"]
+    if spec.motor_dob and spec.method != "conv2":
+        for p in ("nominal.J_M", "nominal.D_M"):
+            if p not in paths:
+                paths.append(p)
+    for p in paths:
+        c = _factor_candidate(spec, p)
+        if c is not None:
+            out.append(c)
+
+    # signs of the inputs and of the command
+    for i, name in enumerate(_SIGN_INPUTS):
+        if name == "tau_ref" and not has_reference:
+            continue
+        if name == "tau_s" and spec.method == "conv2":
+            continue  # conv2 does not read the torque sensor
+        signs = tuple(-1.0 if j == i else 1.0 for j in range(4))
+        out.append(
+            Candidate(
+                f"sign.{name}",
+                "sign",
+                lambda _v, signs=signs: (spec, signs, 1.0, 0),
+                lambda _v, name=name: f"the sign of the {name} input is flipped",
+                (True,),
+            )
+        )
+    out.append(
+        Candidate(
+            "sign.command",
+            "sign",
+            lambda _v: (spec, _IDENTITY_SIGNS, -1.0, 0),
+            lambda _v: "the sign of the motor torque command is flipped",
+            (True,),
+        )
+    )
+
+    # the command shifted by whole samples (an extra or missing delay)
+    shifts = tuple(n for n in range(-_MAX_SHIFT, _MAX_SHIFT + 1) if n != 0)
+    out.append(
+        Candidate(
+            "shift",
+            "shift",
+            lambda n: (spec, _IDENTITY_SIGNS, 1.0, int(n)),
+            lambda n: (
+                f"the logged command lags the reconstruction by {n} sample{'s' if abs(n) != 1 else ''} (a delay)"
+                if n > 0
+                else f"the logged command leads the reconstruction by {-n} sample{'s' if abs(n) != 1 else ''}"
+            ),
+            shifts,
+        )
+    )
+
+    # other discrete settings
+    methods = [m for m in ("conv1", "conv2", "prop") if m != spec.method]
+    for m in methods:
+        if m == "conv2" and spec.K_n is None:
+            continue
+        out.append(
+            Candidate(
+                "method",
+                "swap",
+                lambda m, spec=spec: (
+                    spec.replace(method=m, motor_dob=bool(spec.motor_dob) and m != "conv2"),
+                    _IDENTITY_SIGNS,
+                    1.0,
+                    0,
+                ),
+                lambda m: f"method = {m!r} instead of the sidecar's {spec.method!r}",
+                (m,),
+            )
+        )
+    if spec.method != "conv2":
+        out.append(
+            Candidate(
+                "motor_dob",
+                "swap",
+                lambda v: (spec.replace(motor_dob=bool(v)), _IDENTITY_SIGNS, 1.0, 0),
+                lambda v: f"motor_dob = {str(bool(v)).lower()} instead of the sidecar's {str(bool(spec.motor_dob)).lower()}",
+                (not spec.motor_dob,),
+            )
+        )
+    other = "backward-euler" if spec.discretization == "tustin" else "tustin"
+    out.append(
+        Candidate(
+            "discretization",
+            "swap",
+            lambda v: (spec.replace(discretization=v), _IDENTITY_SIGNS, 1.0, 0),
+            lambda v: f"discretization = {v!r} instead of the sidecar's {spec.discretization!r}",
+            (other,),
+        )
+    )
+    if has_dob:
+        orders = tuple(o for o in (1, 2, 3) if o != spec.order)
+        out.append(
+            Candidate(
+                "order",
+                "swap",
+                lambda v: (spec.replace(order=int(v)), _IDENTITY_SIGNS, 1.0, 0),
+                lambda v: f"Q-filter order = {v} instead of the sidecar's {spec.order}",
+                orders,
+            )
+        )
+    return out
+
+
+def _evaluate(cand: Candidate, value, x: ReplayInputs) -> tuple[float, float]:
+    """Residual of the log against the candidate's command."""
+    try:
+        spec, sin, sout, shift = cand.apply(value)
+        cmd = build_controller(spec).run(sin[0] * x.tau_ref, sin[1] * x.tau_s, sin[2] * x.theta_m, sin[3] * x.theta_l)
+    except (InputError, ValueError, ZeroDivisionError, np.linalg.LinAlgError, FloatingPointError):
+        return math.inf, math.inf
+    cmd = sout * np.asarray(cmd, dtype=float)
+    logged = x.tau_m
+    if shift > 0:  # logged[k] = cmd[k - shift]
+        return residual_stats(logged[shift:], cmd[:-shift])
+    if shift < 0:
+        return residual_stats(logged[:shift], cmd[-shift:])
+    return residual_stats(logged, cmd)
+
+
+def _fit_factor(cand: Candidate, x: ReplayInputs) -> tuple[float, float, float]:
+    """Fitted factor, RMS and max residual: a log-spaced grid, then Brent around the best point."""
+    lo, hi = math.log(_FACTOR_RANGE[0]), math.log(_FACTOR_RANGE[1])
+    grid = np.linspace(lo, hi, 29)
+    rms = np.array([_evaluate(cand, math.exp(g), x)[0] for g in grid])
+    i = int(np.argmin(rms))
+    if not math.isfinite(rms[i]):
+        return 1.0, math.inf, math.inf
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = minimize_scalar(
+        lambda g: _evaluate(cand, math.exp(g), x)[0],
+        bounds=(a, b),
+        method="bounded",
+        options={"xatol": 1e-10, "maxiter": 200},
+    )
+    g = float(res.x) if res.fun <= rms[i] else float(grid[i])
+    r, m = _evaluate(cand, math.exp(g), x)
+    return math.exp(g), r, m
+
+
+def _fit(cand: Candidate, x: ReplayInputs) -> CandidateFit:
+    if cand.kind == "factor":
+        value, r, m = _fit_factor(cand, x)
+    else:
+        best = (math.inf, math.inf, None)
+        for v in cand.values:
+            r, m = _evaluate(cand, v, x)
+            if r < best[0] or best[2] is None:
+                best = (r, m, v)
+        r, m, value = best
+    return CandidateFit(cand.name, cand.kind, value, r, m, cand.describe(value))
+
+
+def diagnose(
+    spec: ControllerSpec, x: ReplayInputs, rms_residual: float | None = None, tolerance: float = 0.0
+) -> Diagnosis:
+    """Name the change of the controller that explains a log that does not replay.
+
+    Each candidate of :func:`candidates` is refitted on the first samples of the
+    log (a screen), the five best again on the whole log.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        The controller the sidecar names.
+    x : ReplayInputs
+        The logged signals.
+    rms_residual : float, optional
+        The replay's RMS residual [N m] with ``spec`` as given (for the message).
+    tolerance : float
+        The replay's match tolerance [N m]; a candidate explains the log when its
+        residual is below ``max(tolerance, EXPLAIN_RTOL * RMS command)``.
+    """
+    scale = _scale(x.tau_m)
+    level = max(float(tolerance), EXPLAIN_RTOL * scale)
+    has_ref = bool(np.any(x.tau_ref != 0.0))
+    cands = candidates(spec, has_reference=has_ref)
+    screen = x.head(_SCREEN_SAMPLES) if len(x) > 2 * _SCREEN_SAMPLES else x
+    fits = [(_fit(c, screen), c) for c in cands]
+    fits.sort(key=lambda fc: fc[0].rms_residual)
+    if screen is not x:
+        top = [_fit(c, x) for _, c in fits[:5]]
+        rest = [f for f, _ in fits[5:]]
+        top.sort(key=lambda f: f.rms_residual)
+        ranked = top + rest
+    else:
+        ranked = [f for f, _ in fits]
+    best = ranked[0] if ranked else None
+    explained = best is not None and best.rms_residual <= level
+    ties: tuple = ()
+    if explained:
+        ties = tuple(
+            f
+            for f in ranked[1:]
+            if f.rms_residual <= max(2.0 * best.rms_residual, 1e-3 * level)
+        )
+    before = "" if rms_residual is None else f"residual {rms_residual:.3g} N m with the sidecar's controller; "
+    if explained:
+        also = "".join(f"; equally: {t.description}" for t in ties)
+        message = (
+            f"{before}explained by: {best.description} (residual then {best.rms_residual:.3g} N m){also}"
+        )
+    elif best is not None:
+        message = (
+            f"{before}not explained by a single change; closest: {best.description} "
+            f"(residual {best.rms_residual:.3g} N m, {best.rms_residual / scale:.2g} of the command RMS)"
+        )
+    else:
+        message = f"{before}no candidate changes to try"
+    return Diagnosis(explained, best, ties, tuple(ranked), message)
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """A log replayed through its controller's reconstruction.
+
+    Attributes
+    ----------
+    log : str
+        Name of the log.
+    method : str
+        The sidecar's controller method.
+    motor_dob : bool
+        The sidecar's motor-side DOB flag.
+    rms_residual, max_residual : float
+        RMS and largest absolute ``tau_m(logged) - tau_m(reconstructed)`` [N m].
+    scale : float
+        RMS of the logged command [N m].
+    match : bool
+        ``rms_residual <= tolerance``.
+    tolerance : float
+        ``max(MATCH_RTOL * scale, FLOOR_FACTOR * floor)`` [N m].
+    floor : float
+        RMS residual the log's number format alone causes [N m] (:func:`rounding_floor`).
+    digits : dict
+        Per column, the significant digits and fixed decimals it was written with.
+    command : ndarray
+        The reconstructed command [N m].
+    diagnosis : Diagnosis or None
+        When the replay does not match (and a diagnosis was asked for).
+    notes : tuple of str
+        Remarks (e.g. the sidecar's sample time differs from the log's).
+    """
+
+    log: str
+    method: str
+    motor_dob: bool
+    rms_residual: float
+    max_residual: float
+    scale: float
+    match: bool
+    command: np.ndarray = field(repr=False)
+    tolerance: float = 0.0
+    floor: float = 0.0
+    digits: dict = field(default_factory=dict)
+    diagnosis: Diagnosis | None = None
+    notes: tuple = ()
+
+    @property
+    def relative_residual(self) -> float:
+        """RMS residual relative to the RMS command [-]."""
+        return self.rms_residual / self.scale
+
+    def to_json(self) -> dict:
+        out = {
+            "log": self.log,
+            "method": self.method,
+            "motor_dob": self.motor_dob,
+            "rms_residual": self.rms_residual,
+            "max_residual": self.max_residual,
+            "relative_residual": self.relative_residual,
+            "match": self.match,
+            "tolerance": self.tolerance,
+            "format_floor": self.floor,
+        }
+        if self.diagnosis is not None:
+            d = self.diagnosis
+            out["diagnosis"] = {
+                "explained": d.explained,
+                "change": None if d.best is None else d.best.name,
+                "value": None if d.best is None else _plain(d.best.value),
+                "message": d.message,
+                "ties": [t.name for t in d.ties],
+            }
+        if self.notes:
+            out["notes"] = list(self.notes)
+        return out
+
+
+def _plain(v):
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    return v if v is None or isinstance(v, str) else str(v)
+
+
+def replay(
+    spec: ControllerSpec,
+    x: ReplayInputs,
+    name: str = "log",
+    diagnose_mismatch: bool = True,
+    resolution: dict | None = None,
+) -> ReplayResult:
+    """Replay a log's sensors through ``spec`` and compare with its logged command.
+
+    The replay matches when the RMS residual is below the tolerance
+    ``max(MATCH_RTOL * RMS command, FLOOR_FACTOR * floor)``, where ``floor`` is the
+    residual that the log's number format alone causes (:func:`rounding_floor`):
+    floating-point level for binary logs, the 10th digit's rounding propagated
+    through the controller for 10-digit CSV.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        The controller the log's sidecar names.
+    x : ReplayInputs
+        Logged signals (see :func:`replay_inputs`).
+    name : str
+        Name of the log for the result.
+    diagnose_mismatch : bool
+        Run :func:`diagnose` when the replay does not match.
+    resolution : dict, optional
+        The log's resolution ``{"angle": rad, "torque": N m}`` (the sidecar's
+        ``[experiment] log_resolution``), see :func:`rounding_floor`.
+    """
+    notes = []
+    if x.dt > 0 and abs(spec.sample_time - x.dt) > 1e-3 * x.dt:
+        notes.append(
+            f"the sidecar's sample_time {spec.sample_time:.6g} s differs from the log's period {x.dt:.6g} s; "
+            "the controller is discretized at the sidecar's"
+        )
+    command = np.asarray(reconstruct(spec, x), dtype=float)
+    rms, mx = residual_stats(x.tau_m, command)
+    scale = _scale(x.tau_m)
+    floor, digits = rounding_floor(spec, x, resolution)
+    tolerance = max(MATCH_RTOL * scale, FLOOR_FACTOR * floor)
+    match = bool(rms <= tolerance)
+    diag = None
+    if not match and diagnose_mismatch:
+        diag = diagnose(spec, x, rms, tolerance)
+    return ReplayResult(
+        log=name,
+        method=spec.method,
+        motor_dob=bool(spec.motor_dob),
+        rms_residual=rms,
+        max_residual=mx,
+        scale=scale,
+        match=match,
+        command=command,
+        tolerance=tolerance,
+        floor=floor,
+        digits=digits,
+        diagnosis=diag,
+        notes=tuple(notes),
+    )
+
+
+# ------------------------------------------------------------------ load disturbance from a log
+@dataclass(frozen=True)
+class DisturbanceEstimate:
+    """The load disturbance recovered from a log with the load-side model.
+
+    ``d_L = T_S - (J_L s^2 + D_L s) theta_L`` (DESIGN 3, eq. 2), every signal
+    low-passed by the same zero-phase Butterworth filter (offline, so no phase lag),
+    the derivatives by central differences.
+
+    Attributes
+    ----------
+    t : ndarray
+        Time from the first sample [s].
+    d_hat : ndarray
+        Recovered disturbance [N m] (includes load-side friction and the torque
+        sensor's offset, which the model leaves out).
+    freq_hz, amplitude, phase, offset : float
+        Sine fitted to ``d_hat``: ``offset + amplitude sin(2 pi freq_hz t + phase)``
+        [Hz, N m, rad, N m].
+    cutoff_hz : float
+        Cut-off of the low-pass [Hz].
+    d_logged : ndarray or None
+        The log's ``d_l`` [N m] when present.
+    rms_error : float or None
+        RMS of ``d_hat`` minus the equally filtered logged ``d_l`` [N m], away from
+        the edges (``valid``); None without ``d_l``.
+    rms_logged : float or None
+        RMS of the filtered logged ``d_l`` over the same samples [N m].
+    valid : slice
+        Samples away from the filter's edge transients.
+    """
+
+    t: np.ndarray
+    d_hat: np.ndarray
+    freq_hz: float
+    amplitude: float
+    phase: float
+    offset: float
+    cutoff_hz: float
+    d_logged: np.ndarray | None = None
+    rms_error: float | None = None
+    rms_logged: float | None = None
+    valid: slice = field(default_factory=lambda: slice(None))
+
+    @property
+    def relative_error(self) -> float | None:
+        """``rms_error / rms_logged`` [-], None without a logged ``d_l``."""
+        if self.rms_error is None or not self.rms_logged:
+            return None
+        return self.rms_error / self.rms_logged
+
+    def to_json(self) -> dict:
+        return {
+            "freq_hz": self.freq_hz,
+            "amplitude": self.amplitude,
+            "phase": self.phase,
+            "offset": self.offset,
+            "cutoff_hz": self.cutoff_hz,
+            "rms_error": self.rms_error,
+            "relative_error": self.relative_error,
+        }
+
+
+def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tuple[float, float, float, float]:
+    """Least-squares sine ``offset + amplitude sin(2 pi f t + phase)``.
+
+    Without ``freq_hz`` the frequency is the largest periodogram peak (Hann
+    window, DC excluded), refined by least squares nearby.
+
+    Returns
+    -------
+    freq_hz, amplitude, phase, offset : float
+        [Hz], [units of y], [rad], [units of y].
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+
+    def design(f):
+        w = 2.0 * np.pi * f
+        return np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+
+    def ls(f):
+        coef, *_ = np.linalg.lstsq(design(f), y, rcond=None)
+        return coef
+
+    def sse(f):
+        r = y - design(f) @ ls(f)
+        return float(r @ r)
+
+    if freq_hz is None:
+        n = len(y)
+        dt = float(np.median(np.diff(t)))
+        spec = np.abs(np.fft.rfft((y - y.mean()) * np.hanning(n)))
+        spec[0] = 0.0
+        k = int(np.argmax(spec))
+        df = 1.0 / (n * dt)
+        if k == 0:
+            return 0.0, 0.0, 0.0, float(y.mean())
+        res = minimize_scalar(
+            sse,
+            bounds=(max((k - 1) * df, 0.25 * df), (k + 1) * df),
+            method="bounded",
+            options={"xatol": 1e-6 * df},
+        )
+        freq_hz = float(res.x)
+    a, b, c = ls(freq_hz)
+    return float(freq_hz), float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
+
+
+def estimate_disturbance(
+    t: np.ndarray,
+    tau_s: np.ndarray,
+    theta_l: np.ndarray,
+    J_L: float,
+    D_L: float,
+    d_l: np.ndarray | None = None,
+    cutoff_hz: float = 30.0,
+    freq_hz: float | None = None,
+) -> DisturbanceEstimate:
+    """Recover the load disturbance d_L [N m] from a log's torque sensor and load encoder.
+
+    Parameters
+    ----------
+    t : ndarray
+        Time [s] (regular sampling assumed; the median step is used).
+    tau_s, theta_l : ndarray
+        Joint torque [N m] and load-side angle [rad].
+    J_L, D_L : float
+        Identified load inertia [kg m^2] and load viscous friction [N m s/rad].
+    d_l : ndarray, optional
+        The applied disturbance [N m], when the log has it, for comparison.
+    cutoff_hz : float
+        Cut-off of the 4th-order zero-phase Butterworth low-pass [Hz]; keep it
+        well above the disturbance and below the encoder-noise region.
+    freq_hz : float, optional
+        Disturbance frequency [Hz] for the sine fit (estimated when None).
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    t = np.asarray(t, dtype=float)
+    n = len(t)
+    dt = float(np.median(np.diff(t)))
+    fs = 1.0 / dt
+    if not 0.0 < cutoff_hz < 0.5 * fs:
+        raise InputError(f"disturbance cut-off {cutoff_hz!r} Hz: expected between 0 and the Nyquist frequency {0.5 * fs:g} Hz")
+    if n < 64:
+        raise InputError(f"disturbance estimate: {n} samples, expected at least 64")
+    sos = butter(4, cutoff_hz, fs=fs, output="sos")
+    padlen = min(n - 1, int(3 * fs / cutoff_hz))
+    lp = lambda y: sosfiltfilt(sos, np.asarray(y, dtype=float), padlen=padlen)  # noqa: E731
+    th = lp(theta_l - theta_l[0])
+    ts = lp(tau_s)
+    vel = np.gradient(th, dt)
+    acc = np.empty_like(th)
+    acc[1:-1] = (th[2:] - 2.0 * th[1:-1] + th[:-2]) / (dt * dt)
+    acc[0], acc[-1] = acc[1], acc[-2]
+    d_hat = ts - J_L * acc - D_L * vel
+    tt = t - t[0]
+    edge = min(int(2 * fs / cutoff_hz), n // 4)
+    valid = slice(edge, n - edge)
+    f, amp, ph, off = fit_sine(tt[valid], d_hat[valid], freq_hz)
+    rms_error = rms_logged = None
+    d_logged = None
+    if d_l is not None:
+        d_logged = np.asarray(d_l, dtype=float)
+        ref = lp(d_logged)
+        err = d_hat[valid] - ref[valid]
+        rms_error = float(np.sqrt(np.mean(err * err)))
+        rms_logged = float(np.sqrt(np.mean(ref[valid] ** 2)))
+    return DisturbanceEstimate(tt, d_hat, f, amp, ph, off, float(cutoff_hz), d_logged, rms_error, rms_logged, valid)
