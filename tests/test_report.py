@@ -215,3 +215,40 @@ def test_evaluation_report(tmp_path, paper_eval):
     assert "kp differs by a factor 1.5" in joined
     assert "conv2_5K.csv: the logged motor torque does not match" in text[0].replace("\n", " ")
     assert "(paper Figs. 10-12)" in joined and "paper Fig. 14" in joined
+
+
+def test_parameter_file_with_fit_and_stiffness_tables_round_trips(tmp_path, fitted, swept):
+    """DESIGN 4.2 round trip with the real [fit], [correlation] and [stiffness] tables: same bytes."""
+    pf = fitted.to_paramfile({"tool": "twomass-sysid", "inputs": [{"file": "a.csv", "sha256": "00" * 32}]})
+    pf = ParamFile(R=pf.R, parameters=pf.parameters, stddev=pf.stddev, provenance=pf.provenance,
+                   tables={**pf.tables, "stiffness": swept.to_table()})
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    write_params(a, pf)
+    back = read_params(a)
+    write_params(b, back)
+    assert a.read_bytes() == b.read_bytes()
+    assert back.tables["stiffness"]["table"]["k"] == swept.to_table()["table"]["k"]
+    assert back.parameters["K"] == fitted.params.K and back.stddev["K"] == fitted.stddev["K"]
+
+
+def test_cli_report_from_frf_csv_and_stiffness_file(tmp_path, cli_run, fitted, swept):
+    from sysid.frfio import write_frf_csv
+
+    frf_csv = tmp_path / "bench.frf.csv"
+    write_frf_csv(frf_csv, fitted.frf)
+    params = tmp_path / "fit.params.toml"
+    write_params(params, fitted.to_paramfile({"tool": "twomass-sysid"}))
+    stiff = tmp_path / "sweep.params.toml"
+    write_params(stiff, ParamFile(R=100.0, tables={"stiffness": swept.to_table()}))
+    out = tmp_path / "rep.pdf"
+    code, _, err = cli_run(["report", "--frf", frf_csv, "--params", params, "--stiffness", stiff, "--out", out, "-q"])
+    assert code == 0, err
+    reader, text = pdf_text(out)
+    assert len(text) == 6  # summary (2 pages at A4), Bode, residuals, stiffness, provenance
+    assert "Measured frequency responses and fitted two-mass model" in text[2]
+    assert "Fit residuals normalized by the measured noise" in text[3]
+    assert "Torsion-angle-dependent stiffness" in text[4] and "not stored there" in text[4]
+    summary = text[0]
+    for p in (frf_csv, params, stiff):
+        assert hashlib.sha256(p.read_bytes()).hexdigest() in "\n".join(text)
+    assert f"{fitted.params.K:.6g}" in summary
