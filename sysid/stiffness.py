@@ -19,9 +19,14 @@ sensor's ``tau_s`` [N m]. The analysis (pure computation, no I/O):
    rate within cells (the local slope in ``dtheta`` partialled out) and removed
    from the branches before they form the mid-line when it is significant and
    the rate varies within cells beyond its own estimation noise.
-4. Mid-line ``f`` = mean of the two branch curves at common torsion, the
-   hysteresis (torque width at dtheta = 0) and the lost motion (torsion width
-   at zero torque) from local linear fits of each branch.
+4. Mid-line ``f`` = mean of the two branch curves at common torsion. A
+   lost-motion dead band (no torque for ``|dtheta| < dead_band / 2``) is found
+   by extrapolating the folded mid-line to zero torque and, when significant,
+   becomes the coefficient ``dead_band`` of every model. The hysteresis is the
+   torque width of the loop at dtheta = 0 (at the edges of a dead band, where
+   there is one) and the lost motion the torsion width of the loop at zero
+   torque (each branch extrapolated from its own side; a dead band of width L
+   with a band H gives about ``L + H / K1``), from local linear fits.
 5. Models fitted to the mid-line: ``linear``, ``cubic`` (k1 u + k3 u^3),
    ``three-segment`` (catalog K1, K2, K3, T1, T2, odd symmetric) and an odd,
    monotone penalised B-spline (``spline``). All are constrained monotone
@@ -519,6 +524,54 @@ def fit_models(u, y, names: Sequence[str] = MODEL_NAMES) -> tuple[StiffnessModel
     return tuple(out)
 
 
+def _dead_band(g: np.ndarray, m: np.ndarray) -> tuple[float, float]:
+    """Half-width [rad] of a lost-motion dead band of the odd mid-line, and its stddev.
+
+    A quadratic fitted to the folded mid-line between 3 % and 25 % of its largest
+    torque is extrapolated to zero torque; a curve through the origin gives 0.
+    """
+    a = np.abs(g)
+    yf = np.where(g < 0, -m, m)
+    ymax = float(np.max(yf))
+    sel = (yf > 0.03 * ymax) & (yf < 0.25 * ymax)
+    if sel.sum() < 8 or not ymax > 0:
+        return 0.0, float("inf")
+    X = np.column_stack([np.ones(sel.sum()), a[sel], a[sel] ** 2])
+    coef, *_ = np.linalg.lstsq(X, yf[sel], rcond=None)
+    r = yf[sel] - X @ coef
+    cov = float(r @ r) / max(sel.sum() - 3, 1) * np.linalg.pinv(X.T @ X) * _corr_inflation(r[np.argsort(a[sel])])
+    c0, c1, c2 = coef
+    if not c1 > 0:
+        return 0.0, float("inf")
+    b = -c0 / c1
+    for _ in range(20):  # Newton on c0 + c1 b + c2 b^2 = 0 from the linear root
+        d = c1 + 2.0 * c2 * b
+        if d <= 0:
+            return 0.0, float("inf")
+        b -= (c0 + c1 * b + c2 * b * b) / d
+    grad = -np.array([1.0, b, b * b]) / (c1 + 2.0 * c2 * b)
+    return float(b), float(math.sqrt(max(grad @ cov @ grad, 0.0)))
+
+
+def _with_dead_band(m: StiffnessModel, b: float, b_sd: float) -> StiffnessModel:
+    """The model with a dead band of half-width ``b`` [rad] at the origin (coefficient ``dead_band`` = 2 b)."""
+    from dataclasses import replace
+
+    def shift(x):
+        x = np.asarray(x, float)
+        return np.sign(x) * np.maximum(np.abs(x) - b, 0.0)
+
+    tau_fn, k_fn = m.torque_fn, m.tangent_fn
+    return replace(
+        m,
+        coefficients={**m.coefficients, "dead_band": 2.0 * b},
+        stddev={**m.stddev, "dead_band": 2.0 * b_sd} if m.stddev or m.name != "spline" else {"dead_band": 2.0 * b_sd},
+        torque_fn=lambda x, th: tau_fn(shift(x), th),
+        tangent_fn=lambda x, th: k_fn(shift(x), th) * (np.abs(np.asarray(x, float)) > b),
+        extra={**m.extra, "dead_band": 2.0 * b},
+    )
+
+
 def _select(alts: Sequence[StiffnessModel], margin: float = 2.0) -> StiffnessModel:
     """Smallest BIC; the spline only when it beats every parametric model by ``margin``."""
     param = [a for a in alts if a.name != "spline"]
@@ -818,9 +871,11 @@ def _is_curved(g: np.ndarray, m: np.ndarray) -> bool:
     return bic5 + 10.0 < bic1
 
 
-def _local_value(x, y, at: float, half: float):
-    """Local linear fit y = a + b (x - at) on points within ``half`` of ``at``: (a, sd a, b)."""
-    sel = np.abs(x - at) <= half
+def _local_value(x, y, at: float, half: float, lo: float | None = None, hi: float | None = None):
+    """Local linear fit y = a + b (x - at) on points within ``half`` of ``at`` (or in [lo, hi]): (a, sd a, b)."""
+    lo = at - half if lo is None else lo
+    hi = at + half if hi is None else hi
+    sel = (x >= lo) & (x <= hi)
     if sel.sum() < 3:
         idx = np.argsort(np.abs(x - at))[:3]
         sel = np.zeros(len(x), bool)
@@ -1023,7 +1078,15 @@ def stiffness_from_arrays(
     if len(g) < 12:
         raise InputError(f"only {len(g)} torsion bins are covered by both branches; expected a wider sweep")
 
-    alts = fit_models(g, mline)
+    bdb, bdb_sd = _dead_band(g, mline)
+    if not (bdb > 3.0 * bdb_sd and bdb > 0.5 * (edges[1] - edges[0])):
+        bdb, bdb_sd = 0.0, 0.0
+    if bdb > 0:
+        keep = np.abs(g) > bdb
+        ug = np.sign(g[keep]) * (np.abs(g[keep]) - bdb)
+        alts = tuple(_with_dead_band(m, bdb, bdb_sd) for m in fit_models(ug, mline[keep]))
+    else:
+        alts = fit_models(g, mline)
     if model == "auto":
         chosen = _select(alts)
         selection = "auto (BIC)"
@@ -1036,17 +1099,31 @@ def stiffness_from_arrays(
     # small reversals) correlates with the rate within cells, so c is not removed from the width
     (xd, yd, nd), (xu, yu, nu) = _branch_curves(S, 0.0)
     halfwin = max(3.0 * (edges[1] - edges[0]), 0.04 * (g.max() - g.min()))
-    tu, tu_sd, ku, _ = _local_value(xu, yu, 0.0, halfwin)
-    td, td_sd, kd, _ = _local_value(xd, yd, 0.0, halfwin)
-    H = tu - td
-    H_sd = math.hypot(tu_sd, td_sd)
+    if bdb > 0:  # inside a dead band both branches carry no torque: measure at its edges
+        widths = []
+        for side in (1.0, -1.0):
+            # skip the bin that straddles the edge, extrapolate to the edge
+            bw = edges[1] - edges[0]
+            lo_, hi_ = sorted((side * (bdb + bw), side * (bdb + bw + 2.0 * halfwin)))
+            tu, tu_sd, _, _ = _local_value(xu, yu, side * bdb, 0.0, lo_, hi_)
+            td, td_sd, _, _ = _local_value(xd, yd, side * bdb, 0.0, lo_, hi_)
+            widths.append((tu - td, math.hypot(tu_sd, td_sd)))
+        H = 0.5 * (widths[0][0] + widths[1][0])
+        H_sd = 0.5 * math.hypot(widths[0][1], widths[1][1])
+    else:
+        tu, tu_sd, _, _ = _local_value(xu, yu, 0.0, halfwin)
+        td, td_sd, _, _ = _local_value(xd, yd, 0.0, halfwin)
+        H = tu - td
+        H_sd = math.hypot(tu_sd, td_sd)
+    # the loading branch reaches zero torque from below, the unloading one from above:
+    # extrapolate each from its own side (a dead band in between carries no torque)
+    tmax = float(np.max(np.abs(mline)))
     lm = []
-    for xb, yb in ((xu, yu), (xd, yd)):
-        a, a_sd, b, _ = _local_value(xb, yb, 0.0, halfwin)
-        x0 = -a / b if b > 0 else 0.0
-        a2, a2_sd, b2, cov = _local_value(xb, yb, x0, halfwin)
-        x0 = x0 - a2 / b2 if b2 > 0 else x0
-        lm.append((x0, a2_sd / abs(b2) if b2 else float("inf")))
+    for xb, yb, side in ((xu, yu, -1.0), (xd, yd, 1.0)):
+        lo_, hi_ = sorted((0.0, side * 0.08 * tmax))
+        sel = (yb >= lo_) & (yb <= hi_) & (side * xb > bdb) & (yb != 0.0)
+        a, a_sd, _, _ = _local_value(yb[sel], xb[sel], 0.0, 0.0, lo_, hi_) if sel.sum() >= 3 else (0.0, np.inf, 0, 0)
+        lm.append((a, a_sd))
     L = lm[1][0] - lm[0][0]
     L_sd = math.hypot(lm[0][1], lm[1][1])
 

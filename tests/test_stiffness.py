@@ -375,3 +375,26 @@ def test_cli_refuses_to_overwrite_an_input(sweep_files, cli_run):
     tmp, log = sweep_files
     code, _, stderr = cli_run(["stiffness", log, "--out", log])
     assert code == 2 and "overwrite" in stderr
+
+
+@pytest.mark.parametrize("R", [1.0, 100.0])
+def test_lost_motion_dead_band_in_the_simulator(R):
+    """The simulator's lost motion is a dead band of width L (no torque inside). The models carry it as
+    ``dead_band``; the loop's torsion width at zero torque is L plus the hysteresis part H / K1."""
+    L, H = 2e-4, 0.5
+    curve = sim.StiffnessCurve.three_segment(**SIZE20, hysteresis=H, hysteresis_width=2e-5, lost_motion=L)
+    slog = sim_sweep(curve, R, 35.0)
+    f = slog.frame
+    res = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, R), f.tau_s.to_numpy(), 1e-3)], R=R)
+    c = res.model.coefficients
+    assert res.model.name == "three-segment"
+    assert c["dead_band"] == pytest.approx(L, rel=0.10)
+    for k in ("K1", "K2", "K3"):
+        assert c[k] == pytest.approx(SIZE20[k], rel=0.05), k
+    for k in ("T1", "T2"):
+        assert c[k] == pytest.approx(SIZE20[k], rel=0.10), k
+    assert res.lost_motion == pytest.approx(L + H / SIZE20["K1"], rel=0.10)
+    # no torque inside the band, the catalog curve outside it
+    assert res.model.torque(np.array([0.5 * L * 0.9]))[0] == 0.0
+    u = 0.5 * L + 3e-4
+    assert res.model.torque(np.array([u]))[0] == pytest.approx(st.three_segment_torque(3e-4, **SIZE20), rel=0.05)
