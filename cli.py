@@ -502,6 +502,122 @@ def simulate_stiffness_cmd(
                   torque_decimals, angle_decimals)
 
 
+# simulate disturbance / reference (evaluation): closed loop with the joint-torque controllers
+CtrlOpt = Annotated[str, typer.Option("--controller", help="conv1 | conv2 | prop (DESIGN 6).")]
+MotorDobOpt = Annotated[bool, typer.Option("--motor-dob", help="Add the motor-side DOB (conv1, prop).")]
+KnRatioOpt = Annotated[str, typer.Option("--kn-ratio", metavar="X", help="Conv2's nominal stiffness K_n = X * K.")]
+DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the log [s].")]
+PidOpt = Annotated[Optional[str], typer.Option("--pid", metavar="KP,KI,KD,TAU_D", help="PID gains (default: the paper setting's, experiments/paper.py).")]
+TauQOpt = Annotated[str, typer.Option("--tau-q", metavar="S", help="DOB time constant of Q(s) [s].")]
+
+
+def _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q):
+    from experiments.closedloop import bench_spec
+    from experiments.controllers import PIDGains
+
+    gains = None
+    if pid is not None:
+        parts = [p.strip() for p in str(pid).split(",")]
+        if len(parts) != 4:
+            raise InputError(f"--pid {pid!r}: expected four numbers KP,KI,KD,TAU_D")
+        gains = PIDGains(*(_flag_number("--pid", p, float) for p in parts))
+    if controller not in ("conv1", "conv2", "prop"):
+        raise InputError(f"--controller {controller!r}: expected conv1, conv2 or prop")
+    return bench_spec(cfg, controller, motor_dob, _flag_number("--kn-ratio", kn_ratio, float),
+                      pid=gains, tau_q=_flag_number("--tau-q", tau_q, float, " [s]"))
+
+
+@simulate_app.command("disturbance")
+def simulate_disturbance_cmd(
+    out: SimOut,
+    controller: CtrlOpt = "prop",
+    motor_dob: MotorDobOpt = False,
+    kn_ratio: KnRatioOpt = "1",
+    duration: DurationOpt = "3",
+    amplitude: Annotated[str, typer.Option("--amplitude", metavar="NM", help="Load disturbance amplitude [N m].")] = "0.5",
+    freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="Load disturbance frequency [Hz].")] = "1",
+    pid: PidOpt = None,
+    tau_q: TauQOpt = "0.02",
+    plant: PlantOpt = "paper",
+    set_: SetOpt = None,
+    curve: CurveOpt = None,
+    fs: FsOpt = None,
+    seed: SeedOpt = "0",
+    delay_samples: DelayOpt = None,
+    tau_s_noise: TsNoiseOpt = None,
+    current_noise: CurNoiseOpt = None,
+    jitter: JitterOpt = "0",
+    ideal_: IdealOpt = False,
+    columns: ColumnsOpt = "canonical",
+    angle_unit: AngleUnitOpt = "counts",
+    no_signals_table: NoSignalsOpt = False,
+    torque_decimals: TorqueDecOpt = "6",
+    angle_decimals: AngleDecOpt = "9",
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """The paper's experiment: joint torque 0 N m control under a sinusoidal load disturbance d_L."""
+    from experiments.closedloop import disturbance_experiment
+
+    _check_sim_out(out)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
+    simlog = disturbance_experiment(
+        cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"),
+        amplitude=_flag_number("--amplitude", amplitude, float, " [N m]"), freq_hz=_flag_number("--freq", freq, float, " [Hz]"),
+    )
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
+                  torque_decimals, angle_decimals)
+
+
+@simulate_app.command("reference")
+def simulate_reference_cmd(
+    out: SimOut,
+    controller: CtrlOpt = "prop",
+    motor_dob: MotorDobOpt = False,
+    kn_ratio: KnRatioOpt = "1",
+    duration: DurationOpt = "1",
+    kind: Annotated[str, typer.Option("--kind", help="Reference: step | sine | square.")] = "step",
+    amplitude: Annotated[str, typer.Option("--amplitude", metavar="NM", help="Joint torque reference amplitude [N m].")] = "0.1",
+    freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="Frequency of a sine or square reference [Hz].")] = "1",
+    start: Annotated[str, typer.Option("--start", metavar="S", help="Time the reference starts [s].")] = "0.1",
+    disturbance: Annotated[str, typer.Option("--disturbance", metavar="NM", help="Also a 1 Hz load disturbance of this amplitude [N m].")] = "0",
+    pid: PidOpt = None,
+    tau_q: TauQOpt = "0.02",
+    plant: PlantOpt = "paper",
+    set_: SetOpt = None,
+    curve: CurveOpt = None,
+    fs: FsOpt = None,
+    seed: SeedOpt = "0",
+    delay_samples: DelayOpt = None,
+    tau_s_noise: TsNoiseOpt = None,
+    current_noise: CurNoiseOpt = None,
+    jitter: JitterOpt = "0",
+    ideal_: IdealOpt = False,
+    columns: ColumnsOpt = "canonical",
+    angle_unit: AngleUnitOpt = "counts",
+    no_signals_table: NoSignalsOpt = False,
+    torque_decimals: TorqueDecOpt = "6",
+    angle_decimals: AngleDecOpt = "9",
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Reference following: joint torque reference step, sine or square wave in closed loop."""
+    from experiments.closedloop import reference_experiment
+
+    _check_sim_out(out)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
+    simlog = reference_experiment(
+        cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"), kind=kind,
+        amplitude=_flag_number("--amplitude", amplitude, float, " [N m]"), freq_hz=_flag_number("--freq", freq, float, " [Hz]"),
+        start=_flag_number("--start", start, float, " [s]"),
+        disturbance_amplitude=_flag_number("--disturbance", disturbance, float, " [N m]"),
+    )
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
+                  torque_decimals, angle_decimals)
+
+
 # ---------------------------------------------------------------- frf (identification)
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
                  map_=None, meta=None, quiet: bool = False):
@@ -589,33 +705,11 @@ def frf_cmd(
 
 
 # ---------------------------------------------------------------- fit (identification)
-_FRF_CSV_FIRST = ("f", "f_hz", "freq", "freq_hz", "frequency", "frequency_hz")
-
-
 def _is_frf_csv(path: Path) -> bool:
-    """An FRF CSV (``sysid frf`` output) rather than a log: decided by its header."""
-    name = path.name.lower()
-    if not name.endswith((".csv", ".csv.gz")) or not path.is_file():
-        return False
-    try:
-        from sysid import frfio
+    """An FRF CSV (``sysid frf`` output or a foreign FRF) rather than a log: decided by its header."""
+    from sysid.frfio import is_frf_csv
 
-        if hasattr(frfio, "is_frf_csv"):
-            return bool(frfio.is_frf_csv(path))
-    except ImportError:
-        pass
-    import gzip
-
-    opener = gzip.open if name.endswith(".gz") else open
-    try:
-        with opener(path, "rt", encoding="utf-8", errors="replace") as fh:
-            header = fh.readline()
-            while header.startswith("#"):
-                header = fh.readline()
-    except OSError:
-        return False
-    cols = [c.strip().strip('"').lower() for c in header.split(",")]
-    return bool(cols) and cols[0] in _FRF_CSV_FIRST and any(c.endswith(("_re", "_real", ".re")) for c in cols)
+    return is_frf_csv(path)
 
 
 def _fit_text(res, interval) -> str:
@@ -851,6 +945,82 @@ def stiffness_cmd(
 
 
 # ---------------------------------------------------------------- evaluate
+def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5", scenario=None,
+                      dl_cutoff="30", diagnose=True, duration="3", amplitude="0.5", freq="1",
+                      map_=None, meta=None, quiet=False):
+    """Read inputs and run the evaluation; returns ``(Evaluation, files read)`` (also for --report hooks)."""
+    from experiments.evaluate import curve_from_stiffness_table, evaluate_logs, evaluate_paper, parse_kn_ratios
+    from sysid.logs import read_log
+    from sysid.params import read_params
+
+    ratios = parse_kn_ratios(kn_ratios)
+    if scenario is not None:
+        if scenario != "paper":
+            raise InputError(f"--scenario {scenario!r}: expected 'paper'")
+        if logs:
+            raise InputError("--scenario paper runs without logs; give either LOG... or --scenario paper")
+        with progress("paper scenario", quiet=quiet):
+            ev = evaluate_paper(ratios, duration=_flag_number("--duration", duration, float, " [s]"),
+                                amplitude=_flag_number("--amplitude", amplitude, float, " [N m]"),
+                                freq_hz=_flag_number("--freq", freq, float, " [Hz]"))
+        return ev, []
+    if not logs:
+        raise InputError("evaluate: give one or more LOG files (with a [controller] sidecar), or --scenario paper")
+    if params is None:
+        raise InputError("evaluate: --params PARAMS (the identified plant, a sysid.params/1 file) is required with logs")
+    if meta is not None and len(logs) > 1:
+        raise InputError("--meta applies to one log; give each log its LOG.toml sidecar instead")
+    pf = read_params(params)
+    plant = pf.two_mass()
+    files = [params]
+    curve, curve_name = None, None
+    if stiffness is not None:
+        sf = read_params(stiffness, require_model=False)
+        table = sf.tables.get("stiffness")
+        if not isinstance(table, dict):
+            raise InputError(f"{stiffness}: no [stiffness] table (expected the output of `sysid stiffness`)")
+        curve = curve_from_stiffness_table(table, where=f"{stiffness} [stiffness]")
+        curve_name = f"{table.get('model', '?')} from {Path(stiffness).name}"
+        files.append(stiffness)
+    read = []
+    with progress("reading logs", total=len(logs), quiet=quiet) as advance:
+        for p in logs:
+            read.append(read_log(p, maps=map_, meta=meta))
+            advance()
+    files = list(logs) + files
+    n_work = len(read) + 2 * 2 + len(ratios)
+    with progress("evaluating", total=n_work, quiet=quiet) as advance:
+        ev = evaluate_logs(read, plant, ratios, curve=curve, curve_name=curve_name,
+                           dl_cutoff_hz=_flag_number("--dl-cutoff", dl_cutoff, float, " [Hz]"),
+                           diagnose=diagnose, progress=advance)
+    return ev, files
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    logs: Annotated[Optional[list[Path]], typer.Argument(help="Closed-loop logs whose sidecars carry a [controller] table.")] = None,
+    params: Annotated[Optional[Path], typer.Option("--params", help="Identified plant (parameter file from `sysid fit`).")] = None,
+    stiffness: Annotated[Optional[Path], typer.Option("--stiffness", help="Parameter file with a [stiffness] table: time responses on the bench simulator with that K(dtheta).")] = None,
+    kn_ratios: Annotated[str, typer.Option("--kn-ratios", metavar="R1,R2,...", help="Conv2 variants: K_n / K ratios.")] = "0.2,1,5",
+    scenario: Annotated[Optional[str], typer.Option("--scenario", help="paper: the paper's setting without a log (Table 1, documented gains).")] = None,
+    dl_cutoff: Annotated[str, typer.Option("--dl-cutoff", metavar="HZ", help="Low-pass of the d_L recovery [Hz].")] = "30",
+    no_diagnose: Annotated[bool, typer.Option("--no-diagnose", help="Do not search for the change that explains a mismatching replay.")] = False,
+    duration: Annotated[str, typer.Option("--duration", metavar="S", help="--scenario paper: length of the time responses [s].")] = "3",
+    amplitude: Annotated[str, typer.Option("--amplitude", metavar="NM", help="--scenario paper: load disturbance amplitude [N m].")] = "0.5",
+    freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="--scenario paper: load disturbance frequency [Hz].")] = "1",
+    map_: MapOpt = None,
+    meta: MetaOpt = None,
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Replay logged experiments through each controller's reconstruction and compare the controllers."""
+    ev, _files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
+                                   duration, amplitude, freq, map_, meta, quiet)
+    if json_:
+        emit_json(ev.to_json())
+    say(ev.table(), quiet)
+
+
 # ---------------------------------------------------------------- report, export
 @app.command("report")
 def report_cmd(
@@ -862,6 +1032,14 @@ def report_cmd(
     stiffness: Annotated[
         Optional[Path], typer.Option("--stiffness", help="Parameter file with a [stiffness] table (`sysid stiffness`).")
     ] = None,
+    evaluation: Annotated[
+        Optional[list[Path]],
+        typer.Option("--evaluation", help="Closed-loop log to evaluate with the --params plant (repeatable): "
+                                          "Figs. 10-12 and 14 pages, replay and variant tables."),
+    ] = None,
+    scenario: Annotated[
+        Optional[str], typer.Option("--scenario", help="paper: add the evaluation of the paper's setting (Table 1).")
+    ] = None,
     title: Annotated[str, typer.Option("--title", help="Report title (PDF metadata and first page).")] = (
         "Elastic joint identification report"
     ),
@@ -870,15 +1048,24 @@ def report_cmd(
     meta: MetaOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """PDF report from files already produced: FRF CSV, parameter files, logs."""
+    """PDF report from files already produced: FRF CSV, parameter files, logs (and evaluations run now)."""
     from sysid.logs import read_log
     from sysid.params import read_params
     from sysid.report import write_report
 
-    if frf is None and params is None and stiffness is None and not logs:
-        raise InputError("report: nothing to report; give --frf, --params, --stiffness or logs")
+    if frf is None and params is None and stiffness is None and not logs and not evaluation and scenario is None:
+        raise InputError("report: nothing to report; give --frf, --params, --stiffness, --evaluation, --scenario or logs")
+    if evaluation and scenario is not None:
+        raise InputError("report: give --evaluation LOG... or --scenario paper, not both")
     inputs = [p for p in (frf, params, stiffness) if p is not None]
-    check_outputs_differ(inputs + list(logs or []), [out])
+    check_outputs_differ(inputs + list(logs or []) + list(evaluation or []), [out])
+    pages = []
+    if evaluation or scenario is not None:
+        from experiments.plots import pages_from_evaluation
+
+        ev, files = _evaluate_compute(evaluation, params, stiffness, scenario=scenario, quiet=quiet)
+        pages = pages_from_evaluation(ev)
+        inputs += [p for p in files if p not in inputs]
     frf_data = None
     if frf is not None:
         from sysid.frfio import read_frf_csv
@@ -893,8 +1080,63 @@ def report_cmd(
         for p in logs or []:
             read.append(read_log(p, maps=map_, meta=meta))
             advance()
-    path = write_report(out, logs=read, frf=frf_data, params=pf, stiffness_params=sf, inputs=inputs, title=title)
+    path = write_report(out, logs=read, frf=frf_data, params=pf, stiffness_params=sf, pages=pages, inputs=inputs,
+                        title=title)
     say(f"wrote {path}", quiet)
+
+
+@app.command("export")
+def export_cmd(
+    params: Annotated[Path, typer.Argument(help="Parameter file (sysid.params/1): the nominal J_M, J_L, D_M, D_L, K, R.")],
+    sample_time: Annotated[float, typer.Option("--sample-time", help="Controller sample time [s].")],
+    fmt: Annotated[str, typer.Option("--format", help="json | c-header.")] = "json",
+    controller: Annotated[
+        str, typer.Option("--controller", help="conv1 | conv2 | prop | motor-dob (= conv1 with the motor-side DOB).")
+    ] = "prop",
+    motor_dob: Annotated[bool, typer.Option("--motor-dob", help="Add the motor-side DOB (conv1, prop).")] = False,
+    kn: Annotated[
+        Optional[float], typer.Option("--kn", help="Conv2's nominal stiffness K_n [N m/rad] (default: K of PARAMS).")
+    ] = None,
+    pid: Annotated[Optional[str], typer.Option("--pid", help="PID gains kp,ki,kd,tau_d [-, 1/s, s, s].")] = None,
+    kp: Annotated[Optional[float], typer.Option("--kp", help="Proportional gain [-] (instead of --pid).")] = None,
+    ki: Annotated[float, typer.Option("--ki", help="Integral gain [1/s] (with --kp).")] = 0.0,
+    kd: Annotated[float, typer.Option("--kd", help="Derivative gain [s] (with --kp).")] = 0.0,
+    tau_d: Annotated[float, typer.Option("--tau-d", help="Derivative filter time constant [s] (with --kp).")] = 0.0,
+    tau_q: Annotated[float, typer.Option("--tau-q", help="Q filter time constant [s].")] = 0.02,
+    order: Annotated[int, typer.Option("--order", help="Q filter order n (2 to 6).")] = 2,
+    discretization: Annotated[str, typer.Option("--discretization", help="tustin | backward-euler.")] = "tustin",
+    delay_samples: Annotated[int, typer.Option("--delay-samples", help="Command delay [samples] (recorded).")] = 1,
+    out: OutOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Controller-ready filter coefficients (second-order sections per block) as JSON or a C header."""
+    from experiments.controllers import PIDGains
+    from experiments.export import FORMATS, export_document, export_spec, parse_pid, to_c_header, to_json
+    from sysid.fileio import provenance, write_text
+    from sysid.params import read_params
+
+    if fmt not in FORMATS:
+        raise InputError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    if pid is not None and kp is not None:
+        raise InputError("--pid and --kp: give the PID gains one way, not both")
+    gains = parse_pid(pid) if pid is not None else None
+    if kp is not None:
+        try:
+            gains = PIDGains(kp, ki, kd, tau_d)
+        except InputError as exc:
+            raise InputError(f"--kp/--ki/--kd/--tau-d: {exc}") from None
+    check_outputs_differ([params], [out])
+    pf = read_params(params)
+    spec = export_spec(
+        pf.two_mass(), sample_time, controller, gains, kn, motor_dob, tau_q, order, discretization, delay_samples
+    )
+    doc = export_document(spec, {"R": pf.R, **pf.parameters}, provenance([params]))
+    text = to_json(doc) if fmt == "json" else to_c_header(doc)
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        write_text(out, text)
+        say(f"wrote {out} ({spec.label}, {sum(len(b['sections']) for b in doc['blocks'])} sections)", quiet)
 
 
 # ---------------------------------------------------------------- demo

@@ -269,3 +269,148 @@ def test_paramfile_round_trip():
     np.testing.assert_allclose(m, m.T)
     lo, hi = r.interval95()["K"]
     assert lo < r.params.K < hi
+
+
+# ------------------------------------------------------------------ end to end on bench-simulator logs
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from sysid.fileio import write_csv, write_toml  # noqa: E402
+
+SYSID = [sys.executable, "-c", "import cli; cli.main()"]
+COBOT_SIM = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
+
+
+def _run(args, cwd):
+    """The installed entry point in a subprocess: exit code and stderr as a user sees them."""
+    return subprocess.run(SYSID + [str(a) for a in args], cwd=cwd, capture_output=True, text=True, timeout=120)
+
+
+def _invoke(args, cwd, monkeypatch):
+    """The typer app in-process (faster); InputError surfaces as ``result.exception``."""
+    from typer.testing import CliRunner
+
+    import cli
+
+    monkeypatch.chdir(cwd)
+    return CliRunner().invoke(cli.app, [str(a) for a in args])
+
+
+def _paper_log(folder: Path, rms: float = 0.5, seed: int = 1) -> Path:
+    from sysid.excitation import design_multisine
+    from sysid.simulator import multisine_run, paper_bench
+
+    ms = design_multisine(10000.0, 10000, 1.0, 300.0, spacing="log", n_lines=150, rms=rms, seed=seed)
+    sl = multisine_run(paper_bench(seed=seed), ms, periods=8, transient_periods=1, realizations=2)
+    write_csv(folder / "paper.csv", sl.frame)
+    write_toml(folder / "paper.toml", sl.meta)
+    return folder / "paper.csv"
+
+
+def _cobot_vendor_log(folder: Path, rms: float = 0.3, seed: int = 2) -> tuple[Path, list[str]]:
+    from sysid.excitation import design_multisine
+    from sysid.simulator import cobot_bench, multisine_run, vendor_frame
+
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=rms, seed=seed)
+    cfg = cobot_bench(fs=2000.0, seed=seed, plant=COBOT_SIM, curve=None)
+    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    frame, signals = vendor_frame(sl.frame, angle_unit="deg")
+    meta = {k: v for k, v in sl.meta.items() if k != "signals"}  # the mapping comes from --map
+    write_csv(folder / "joint3.csv", frame)
+    write_toml(folder / "joint3.toml", meta)
+    maps = []
+    for sig, col in signals.items():
+        maps += ["--map", f"{sig}={col}"]
+    return folder / "joint3.csv", maps
+
+
+def _check_bounds(values: dict, truth: TwoMassParams):
+    for n, tol in (("J_M", 0.01), ("J_L", 0.01), ("K", 0.01), ("D_M", 0.10), ("D_L", 0.10)):
+        assert abs(values[n] / getattr(truth, n) - 1) < tol, (n, values[n], getattr(truth, n))
+
+
+def test_cli_paper_bench_acceptance(tmp_path):
+    from sysid.params import read_params
+
+    log = _paper_log(tmp_path)
+    before = log.read_bytes()
+    r = _run(["fit", log.name, "--out", "p.toml", "--json"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert {"parameters", "stddev", "R", "fit"} <= set(doc)
+    assert doc["R"] == 1.0
+    _check_bounds(doc["parameters"], PAPER_TABLE1)
+    # ZOH (half a sample) + 1 sample actuation + ~1 sample of current-loop lag (1.5 kHz)
+    assert 2.0e-4 < doc["parameters"]["delay"] < 3.0e-4
+    assert doc["fit"]["friction"]["compensated"]
+    pf = read_params(tmp_path / "p.toml")
+    assert pf.provenance["inputs"][0]["file"] == "paper.csv" and len(pf.provenance["inputs"][0]["sha256"]) == 64
+    assert pf.stddev.keys() == pf.parameters.keys()
+    assert "normalized cost" in r.stderr and "95 % interval" in r.stderr
+    assert log.read_bytes() == before
+
+
+def test_cli_cobot_vendor_log_acceptance(tmp_path, monkeypatch):
+    log, maps = _cobot_vendor_log(tmp_path)
+    r = _invoke(["fit", log.name, *maps, "--out", "j3.toml", "--json", "--quiet"], tmp_path, monkeypatch)
+    assert r.exit_code == 0, r.exception
+    assert r.stderr == ""
+    doc = json.loads(r.stdout)
+    assert doc["R"] == 100.0  # from the sidecar's [experiment]
+    _check_bounds(doc["parameters"], COBOT_SIM)
+
+
+def test_coulomb_friction_is_the_damping_bias_and_is_compensated(tmp_path):
+    from sysid.fit import fit_logs
+    from sysid.logs import read_log
+
+    log, maps = _cobot_vendor_log(tmp_path, rms=0.2, seed=3)
+    lg = read_log(log, maps=[m for m in maps if m != "--map"])
+    raw = fit_logs([lg], 100.0, friction=False)
+    comp = fit_logs([lg], 100.0)
+    fr = comp.friction
+    assert fr.compensated and fr.coulomb > 10 * fr.stddev
+    assert abs(fr.coulomb / 0.02 - 1) < 0.1  # the bench's Coulomb level (plus a little Stribeck)
+    # uncompensated, the D_M excess is the Bussgang-linearized friction F_c sqrt(2/pi)/sigma_omega
+    excess = raw.params.D_M - COBOT_SIM.D_M
+    assert excess == pytest.approx(fr.d_equivalent, rel=0.25)
+    assert abs(comp.params.D_M / COBOT_SIM.D_M - 1) < 0.1
+    assert comp.method.endswith("+coulomb") and comp.stddev["D_M"] > 0
+
+
+def test_cli_fit_frf_csv_and_bad_input(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from sysid.frfio import write_frf_csv
+
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=40, periods=10, rng=np.random.default_rng(12))
+    write_frf_csv(tmp_path / "withR.csv", data)
+    r = _invoke(["fit", "withR.csv", "--out", "w.toml", "--json", "--quiet"], tmp_path, monkeypatch)
+    assert r.exit_code == 0 and json.loads(r.stdout)["R"] == 1.0  # R from the FRF file
+    data = replace(data, meta={})
+    write_frf_csv(tmp_path / "frf.csv", data)
+    # as the user sees it: one line, exit code 2, nothing written
+    r = _run(["fit", "frf.csv", "--out", "f.toml", "--json", "--quiet"], tmp_path)
+    assert r.returncode == 2 and "--gear-ratio" in r.stderr and r.stderr.count("\n") == 1
+    assert r.stderr.startswith("sysid: error: ") and r.stdout == ""
+    assert not (tmp_path / "f.toml").exists()
+    r = _invoke(["fit", "frf.csv", "--gear-ratio", "1", "--fix", "K=93.6137", "--out", "f.toml", "--json", "--quiet"],
+                tmp_path, monkeypatch)
+    assert r.exit_code == 0, r.exception
+    doc = json.loads(r.stdout)
+    direct = fit_two_mass(data, 1.0, fix={"K": 93.6137})
+    for n in FIT_NAMES:
+        assert doc["parameters"][n] == pytest.approx(getattr(direct.params, n), rel=1e-6)
+    assert doc["stddev"]["K"] == 0.0 and doc["fit"]["fixed"] == {"K": 93.6137}
+    for args, msg in [
+        (["fit", "frf.csv", "--gear-ratio", "1", "--fix", "Q=2"], "unknown parameter 'Q'"),
+        (["fit", "frf.csv", "--gear-ratio", "1", "--out", "frf.csv"], "overwrite an input"),
+        (["fit", "nope.csv", "--gear-ratio", "1"], "nope.csv"),
+        (["fit", "frf.csv", "--gear-ratio", "1", "--no-delay", "--fix", "delay=1e-4"], "--no-delay"),
+        (["fit", "frf.csv", "withR.csv", "--gear-ratio", "1"], "one FRF CSV"),
+    ]:
+        r = _invoke(args, tmp_path, monkeypatch)
+        assert isinstance(r.exception, InputError), (args, r.exception)
+        assert msg in str(r.exception) and "\n" not in str(r.exception)
