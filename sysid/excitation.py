@@ -666,9 +666,10 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
     normalized autocorrelation is within 10 % of the largest one; the
     normalization over the overlapping part makes a transient at the start and
     a non-integer number of periods cost only a little correlation. The
-    integer period is then refined by maximum likelihood among the lags next
-    to it (the fold with the least residual, the first period left out when
-    the log is long enough). The lines
+    integer period is then refined by least squares among the lags next to it
+    (differences of samples one or more periods apart, over the multiples that
+    still correlate, the first period left out when the log is long enough).
+    The lines
     come from the average over the whole periods at the end of the signal; the
     noise floor from the spread between periods (or, with a single period, the
     median bin energy).
@@ -706,7 +707,9 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
     seg = r[start:]
     top = float(seg.max())
     overlap = n - (start + int(np.argmax(seg)))
-    if top < max(threshold, 6.0 / math.sqrt(max(overlap, 1))):
+    # significance: about overlap / start independent samples (start = width of the main lobe), so a
+    # smooth aperiodic signal (a random walk) does not pass for two periods of a slow sine
+    if top < max(threshold, 6.0 / math.sqrt(max(overlap, 1)), 2.5 / math.sqrt(max(overlap / start, 1e-9))):
         return None, empty
     cand = np.nonzero(seg >= 0.9 * top)[0]
     # the first cluster of high lags: take its maximum
@@ -715,37 +718,56 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
     while end + 1 < seg.size and seg[end + 1] >= 0.9 * top:
         end += 1
     period = start + first + int(np.argmax(seg[first : end + 1]))
-    period = _refine_period(x, period, lmax)
+    period = _refine_period(x, period, r)
     return period, excited_lines(x, period)
 
 
-def _refine_period(x: np.ndarray, period: int, lmax: int, span: int = 3) -> int:
-    """Maximum-likelihood integer period near ``period`` (periodic signal in white noise).
+def _refine_period(x: np.ndarray, period: int, r: np.ndarray, span: int = 3, max_lags: int = 8) -> int:
+    """Least-squares integer period near ``period``.
 
-    For each candidate ``P`` the signal is folded (``x[n]`` averaged over equal
-    ``n mod P``) and the residual energy is the profile likelihood. This uses
-    every pair of periods (lags P, 2P, ...), which pins slow signals down far
-    better than the autocorrelation at one lag.
+    Minimizes the mean squared difference between samples one, two, ...
+    periods apart, summed over the multiples ``m P`` that still correlate
+    (normalized autocorrelation, ``r`` up to lag ``r.size - 1`` and computed
+    beyond, at least 0.8 times the one at ``P``; at most ``max_lags``; a log of
+    several realizations with new phases does not repeat across them). For a
+    single periodic signal in white noise this is the fold residual, the
+    maximum-likelihood period; the multiples pin slow signals down far better
+    than the autocorrelation at one lag.
     """
     # leave out up to one period at the start (a transient), keeping two or more periods
     x = x[min(period, max(0, x.size - 2 * period)) :]
     n = x.size
-    energy = float(np.dot(x, x))
+
+    def corr(lag: int) -> float:
+        if lag < r.size:
+            return float(r[lag])
+        u, v = x[:-lag], x[lag:]
+        den = math.sqrt(float(np.dot(u, u)) * float(np.dot(v, v)))
+        return float(np.dot(u, v)) / den if den > 0 else 0.0
+
+    lmax = r.size - 1
+    r1 = float(r[period])
+    multiples = [m for m in range(1, min(n // period, max_lags + 1)) if m == 1 or corr(m * period) >= 0.8 * r1]
+    weights = {m: n - m * period for m in multiples}
     cache: dict[int, float] = {}
 
-    def residual(p: int) -> float:
+    def cost(p: int) -> float:
         if p not in cache:
-            phase = np.arange(n) % p
-            counts = np.bincount(phase, minlength=p)
-            sums = np.bincount(phase, weights=x, minlength=p)
-            cache[p] = energy - float(np.sum(sums * sums / counts))
+            total = 0.0
+            for m in multiples:
+                lag = m * p
+                if lag >= n:
+                    return math.inf
+                d = x[lag:] - x[:-lag]
+                total += weights[m] * float(np.dot(d, d)) / d.size
+            cache[p] = total
         return cache[p]
 
     lo_lim, hi_lim = 2, max(2, min(lmax, n // 2))
     best = period
     while True:  # hill-climb over windows of +-span until the best lies inside one
         window = range(max(lo_lim, best - span), min(hi_lim, best + span) + 1)
-        new = min(window, key=residual)
+        new = min(window, key=cost)
         if new == best or abs(new - period) > 50 * span:
             return new
         best = new

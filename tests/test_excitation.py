@@ -418,3 +418,19 @@ def test_cli_excite_bad_flags_exit_2_one_line(tmp_path, cli_run, args, flag):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("sysid: error:") and flag in lines[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_detect_period_across_realizations_with_new_phases():
+    """Simulator-style logs: two realizations of 4 periods, the second with fresh random phases.
+
+    The signal repeats within a realization but not across: the period must still come out exact
+    (folding everything together, as a single-realization ML estimator does, picks N - 1 for seed 5).
+    """
+    ms = design_multisine(10000.0, 5000, 2.0, 1000.0, n_lines=150, spacing="log", grid="random-odd",
+                          phases="schroeder", rms=0.2, seed=4)
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        x = np.concatenate([ms.signal(4), ms.with_phases(rng.uniform(0, 2 * np.pi, ms.lines.size)).signal(4)])
+        period, lines = detect_period(x, 1e-4)
+        assert period == 5000, seed
+        np.testing.assert_array_equal(lines, ms.lines)
