@@ -27,6 +27,7 @@ the delayed command at the plant input back to the command, so the closed loop i
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -73,10 +74,14 @@ class ClosedLoop:
     state_names: tuple
 
 
+@functools.lru_cache(maxsize=128)
 def _zoh_plant(plant: TwoMassParams, T: float):
+    """ZOH discretization (cached: a pure function of two frozen values; sweeps reuse it)."""
     A, B, C, D = state_space(plant)
-    Ad, Bd, Cd, Dd, _ = _signal.cont2discrete((A, B, C, D), T, method="zoh")
-    return Ad, Bd, Cd, Dd
+    out = _signal.cont2discrete((A, B, C, D), T, method="zoh")[:4]
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 def closed_loop(plant: TwoMassParams, spec: ControllerSpec) -> ClosedLoop:
@@ -170,7 +175,7 @@ def closed_loop_frf(plant: TwoMassParams, spec: ControllerSpec, f_hz) -> tuple[n
     return H[:, 0, 0], H[:, 0, 1]
 
 
-def default_grid(sample_time: float, n: int = 1500, f_min: float = 0.01) -> np.ndarray:
+def default_grid(sample_time: float, n: int = 1000, f_min: float = 0.01) -> np.ndarray:
     """Log-spaced frequencies [Hz] from ``f_min`` to 0.98 of the Nyquist frequency."""
     return np.geomspace(f_min, 0.98 * 0.5 / sample_time, n)
 
