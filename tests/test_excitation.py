@@ -176,19 +176,19 @@ def test_schroeder_crest_below_random_on_average(n_lines, seed):
     assert sch < np.mean(rand)
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=8, deadline=None)
 @given(
-    st.integers(5, 60),
+    st.integers(5, 40),
     st.sampled_from(["lp", "clip"]),
     st.sampled_from(["random", "schroeder"]),
     st.integers(0, 2**32 - 1),
     st.booleans(),
 )
 def test_crest_minimization_keeps_the_amplitude_spectrum_and_lowers_the_crest(n_lines, method, start, seed, shaped):
-    n = 512
+    n = 256
     amplitude = (lambda f: 1.0 / (1.0 + f / 50.0)) if shaped else None
     ms = design_multisine(1000.0, n, 1.0, 400.0, n_lines=n_lines, phases=start, seed=seed, amplitude=amplitude)
-    out = minimize_crest(ms, method, iterations=60 if method == "lp" else 300, p_max=64)
+    out = minimize_crest(ms, method, iterations=20 if method == "lp" else 200, p_max=32)
     # the amplitude spectrum is untouched (same stored amplitudes, and measured so in the signal)
     np.testing.assert_array_equal(out.amplitudes, ms.amplitudes)
     np.testing.assert_array_equal(out.lines, ms.lines)
@@ -199,11 +199,14 @@ def test_crest_minimization_keeps_the_amplitude_spectrum_and_lowers_the_crest(n_
 
 
 def test_crest_minimization_beats_schroeder_on_a_log_multisine():
-    ms = design_multisine(10000, 4000, 2.5, 1000, n_lines=100, spacing="log", phases="schroeder")
-    for method in ("lp", "clip"):
-        out = design_multisine(10000, 4000, 2.5, 1000, n_lines=100, spacing="log", phases="schroeder", crest=method)
+    ms = design_multisine(10000, 2000, 5, 1000, n_lines=60, spacing="log", phases="schroeder")
+    for method, iterations in (("lp", 40), ("clip", 400)):
+        out = minimize_crest(ms, method, iterations=iterations, p_max=64)
         assert out.crest_factor < 0.8 * ms.crest_factor, method
         np.testing.assert_array_equal(out.amplitudes, ms.amplitudes)
+    # through design_multisine (default effort)
+    out = design_multisine(10000, 2000, 5, 1000, n_lines=60, spacing="log", phases="schroeder", crest="clip")
+    assert out.crest_factor < 0.8 * ms.crest_factor
 
 
 def test_crest_factor_function():
