@@ -718,8 +718,13 @@ class Controller:
     # -- whole log (vectorized) ----------------------------------------------------
     def run(self, tau_ref, tau_s, theta_m, theta_l) -> np.ndarray:
         """Whole log from zero state: arrays of sensors -> command T_M [N m] (same as ``step``)."""
-        arrays = [np.asarray(a, dtype=float) for a in (tau_ref, tau_s, theta_m, theta_l)]
-        n = max(a.size for a in arrays)
+        arrays = [np.atleast_1d(np.asarray(a, dtype=float)) for a in (tau_ref, tau_s, theta_m, theta_l)]
+        sizes = {a.size for a in arrays if a.size != 1}
+        if len(sizes) > 1 or any(a.ndim != 1 for a in arrays):
+            raise ValueError(f"run: inputs must be 1-D of one length (or scalars), got sizes {[a.size for a in arrays]}")
+        n = sizes.pop() if sizes else 1
+        if n == 0:
+            return np.zeros(0)
         values = {k: np.broadcast_to(a, (n,)) for k, a in zip(INPUTS, arrays)}
         net = self.network
         acc = np.zeros(n)

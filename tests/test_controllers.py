@@ -275,3 +275,13 @@ def test_conv2_needs_kn_and_conv1_needs_no_nominal():
     spec = ControllerSpec.from_table(plain)
     assert spec.nominal is None and spec.delay_samples == 1 and spec.discretization == "tustin"
     assert build_controller(spec).run([1.0, 1.0], [0.0, 0.0], [0, 0], [0, 0]).tolist() == [1.0, 1.0]
+
+
+def test_run_shapes():
+    ctl = build_controller(spec_for("prop", True))
+    assert ctl.run([], [], [], []).shape == (0,)
+    one = ctl.run(1.0, 0.0, 0.0, 0.0)
+    ctl.reset()
+    assert one.shape == (1,) and one[0] == pytest.approx(ctl.step(1.0, 0.0, 0.0, 0.0), rel=1e-13)
+    with pytest.raises(ValueError, match="one length"):
+        ctl.run([1.0, 2.0], [0.0, 0.0, 0.0], 0.0, 0.0)
