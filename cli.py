@@ -882,6 +882,8 @@ def stiffness_cmd(
         result = st.stiffness_from_logs(read, R=R, model=model)
         advance()
     check = None
+    if fitfile is not None and abs(fitfile.R - result.R) > 1e-9 * result.R:
+        say(f"stiffness: warning: {params.name} has R = {fitfile.R:g}, the sweep R = {result.R:g}", quiet or json_)
     if fitfile is not None:
         K_fit = fitfile.parameters.get("K")
         if K_fit is None:

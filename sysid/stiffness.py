@@ -950,10 +950,18 @@ class StiffnessResult:
     n_samples: int
 
     def lookup(self, points: int = 61) -> pd.DataFrame:
-        """``dtheta`` [rad], ``tau`` [N m], ``k`` [N m/rad] on ``points`` points over the range."""
+        """Lookup table on ``points`` points over the supported range.
+
+        Columns ``dtheta`` [rad], ``tau`` [N m], ``k`` (tangent) [N m/rad], ``k_lo``, ``k_hi``
+        (95 % band of the tangent), ``k_secant``, ``k_secant_lo``, ``k_secant_hi`` [N m/rad].
+        """
         lo, hi = self.dtheta_range
         u = np.linspace(lo, hi, int(points))
-        return pd.DataFrame({"dtheta": u, "tau": self.model.torque(u), "k": self.model.tangent(u)})
+        klo, khi, slo, shi = _bands(self.model, u)
+        return pd.DataFrame({
+            "dtheta": u, "tau": self.model.torque(u), "k": self.model.tangent(u), "k_lo": klo, "k_hi": khi,
+            "k_secant": self.model.secant(u), "k_secant_lo": slo, "k_secant_hi": shi,
+        })
 
     def model_summary(self, m: StiffnessModel) -> dict:
         return {"model": m.name, "coefficients": dict(m.coefficients), "stddev": dict(m.stddev),
@@ -977,7 +985,7 @@ class StiffnessResult:
             "dtheta_range": [float(v) for v in self.dtheta_range],
             "offsets": [{k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in o.items()}
                         for o in self.offsets],
-            "table": {c: [float(v) for v in t[c]] for c in ("dtheta", "tau", "k")},
+            "table": {c: [float(v) for v in t[c]] for c in ("dtheta", "tau", "k", "k_lo", "k_hi")},
             "alternatives": [
                 {"model": m.name, "n_params": float(m.n_params), "aic": _finite(m.aic), "bic": _finite(m.bic),
                  "coefficients": {k: float(v) for k, v in m.coefficients.items()}}
@@ -993,6 +1001,8 @@ class StiffnessResult:
         ``table`` and more (``alternatives``, ``offsets``, ``dtheta_range``, ``rate_coefficient``, ...)."""
         doc = self.to_table(points)
         doc["alternatives"] = [self.model_summary(m) for m in self.alternatives]
+        t = self.lookup(points)
+        doc["secant"] = {c: t[c].tolist() for c in ("k_secant", "k_secant_lo", "k_secant_hi")}
         doc["R"] = self.R
         doc["n_samples"] = self.n_samples
         return doc

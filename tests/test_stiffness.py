@@ -326,6 +326,11 @@ def test_cli_json_and_parameter_file(sweep_files, cli_run):
     assert set(doc["stddev"]) == {"K1", "K2", "K3", "T1", "T2"}
     assert len(doc["table"]["dtheta"]) == 41 and len(doc["table"]["k"]) == 41
     assert doc["R"] == 100.0
+    t = {k: np.array(v) for k, v in doc["table"].items()}
+    assert np.all(t["k_lo"] <= t["k"] + 1e-9) and np.all(t["k"] <= t["k_hi"] + 1e-9)
+    sec = np.array(doc["secant"]["k_secant"])
+    nz = np.abs(t["dtheta"]) > 1e-6
+    assert np.allclose(sec[nz], t["tau"][nz] / t["dtheta"][nz], rtol=1e-9)
     pf = read_params(out, require_model=False)
     table = pf.tables["stiffness"]
     assert table["model"] == "three-segment"
