@@ -55,7 +55,7 @@ Q loops on the same command give 1 / (1 - 2 Q), a controller with a right-half-p
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Mapping
 
 import numpy as np
