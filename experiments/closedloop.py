@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 
 from experiments.analysis import closed_loop
-from experiments.controllers import ControllerSpec, build_controller
+from experiments.controllers import ControllerSpec, Nominal, PIDGains, build_controller
 from sysid import simulator as sim
 from sysid.errors import InputError
 from sysid.model import TwoMassParams
@@ -39,6 +39,7 @@ __all__ = [
     "disturbance_table",
     "reference_signal",
     "reference_table",
+    "bench_spec",
     "spec_for_bench",
     "disturbance_experiment",
     "reference_experiment",
@@ -105,6 +106,38 @@ def reference_signal(
 def reference_table(kind: str, amplitude: float, freq_hz: float, start: float) -> dict:
     """The sidecar ``[reference]`` table of a reference-following run [N m, Hz, s]."""
     return {"kind": kind, "signal": "tau_ref", "amplitude": float(amplitude), "freq_hz": float(freq_hz), "start": float(start)}
+
+
+def bench_spec(
+    config: sim.BenchConfig,
+    method: str = "prop",
+    motor_dob: bool = False,
+    kn_ratio: float = 1.0,
+    pid: PIDGains | None = None,
+    tau_q: float = 0.02,
+    order: int = 2,
+    discretization: str = "tustin",
+) -> ControllerSpec:
+    """A controller for ``config``: nominal parameters = the bench's plant, K_n = kn_ratio * K.
+
+    K is the small-signal stiffness of the bench's curve; the PID defaults to the paper
+    setting's documented gains (:data:`experiments.paper.PAPER_PID`).
+    """
+    from experiments.paper import PAPER_PID
+
+    kn_ratio = _positive("kn-ratio", kn_ratio)
+    return ControllerSpec(
+        method=method,
+        motor_dob=bool(motor_dob),
+        sample_time=1.0 / config.fs,
+        delay_samples=config.delay_samples,
+        discretization=discretization,
+        pid=PAPER_PID if pid is None else pid,
+        tau_q=tau_q,
+        order=order,
+        K_n=kn_ratio * config.stiffness.k0,
+        nominal=Nominal.from_params(config.plant),
+    )
 
 
 def spec_for_bench(spec: ControllerSpec, config: sim.BenchConfig) -> ControllerSpec:

@@ -171,6 +171,11 @@ class TwinComparison:
         The same after removing each signal's mean (the torque sensor's offset) [N m].
     rms_logged : float
         RMS of the logged torque about its mean [N m].
+    rms_error_filtered, rms_logged_filtered : float
+        The centered error and the logged RMS after the same zero-phase low-pass on both
+        (``cutoff_hz``): the torque sensor's noise removed [N m].
+    cutoff_hz : float
+        Cut-off of that low-pass [Hz].
     model : str
         ``"linear"`` or ``"bench"``.
     disturbance : str
@@ -183,19 +188,25 @@ class TwinComparison:
     rms_error: float
     rms_error_centered: float
     rms_logged: float
+    rms_error_filtered: float
+    rms_logged_filtered: float
+    cutoff_hz: float
     model: str
     disturbance: str
 
     @property
     def relative_error(self) -> float:
-        """``rms_error_centered / rms_logged`` [-]."""
-        return self.rms_error_centered / self.rms_logged if self.rms_logged > 0 else math.inf
+        """``rms_error_filtered / rms_logged_filtered`` [-] (sensor noise and offset removed)."""
+        return self.rms_error_filtered / self.rms_logged_filtered if self.rms_logged_filtered > 0 else math.inf
 
     def to_json(self) -> dict:
         return {
             "rms_error": self.rms_error,
             "rms_error_centered": self.rms_error_centered,
             "rms_logged": self.rms_logged,
+            "rms_error_filtered": self.rms_error_filtered,
+            "rms_logged_filtered": self.rms_logged_filtered,
+            "cutoff_hz": self.cutoff_hz,
             "relative_error": self.relative_error,
             "model": self.model,
             "disturbance": self.disturbance,
@@ -341,15 +352,21 @@ class Evaluation:
                     lines.append(f"    -> {r.diagnosis.message}")
                 if le.disturbance is not None:
                     d = le.disturbance
-                    cmp = "" if d.relative_error is None else f", vs logged d_l {100 * d.relative_error:.2g} % rms"
+                    cmp = (
+                        ""
+                        if d.relative_error is None
+                        else f", vs logged d_l: rms error {100 * d.relative_error:.2g} %"
+                        f" ({100 * d.rms_error_centered / d.rms_logged:.2g} % without the mean: sensor offset)"
+                    )
                     lines.append(
                         f"    d_L recovered: {d.amplitude:.4g} N m at {d.freq_hz:.4g} Hz{cmp}"
                     )
                 if le.twin is not None:
                     tw = le.twin
                     lines.append(
-                        f"    twin ({tw.model}): predicted vs logged tau_s rms {tw.rms_error_centered:.3g} N m "
-                        f"({100 * tw.relative_error:.3g} % of {tw.rms_logged:.3g} N m, offset removed)"
+                        f"    twin ({tw.model}): predicted vs logged tau_s below {tw.cutoff_hz:g} Hz: rms error "
+                        f"{tw.rms_error_filtered:.3g} N m = {100 * tw.relative_error:.3g} % of {tw.rms_logged_filtered:.3g} N m "
+                        f"(raw, with sensor noise and offset: {tw.rms_error:.3g} N m)"
                     )
         lines.append(
             f"variants at d_L = {self.disturbance_amplitude:.4g} N m, {self.disturbance_hz:.4g} Hz "
@@ -396,6 +413,7 @@ def evaluate_variants(
     tau_ref: np.ndarray | None = None,
     bench: sim.BenchConfig | None = None,
     f_hz: np.ndarray | None = None,
+    window: slice = slice(None),
 ) -> tuple[VariantResult, ...]:
     """Every variant with ``plant``: linear analysis plus the time response to ``d_l``.
 
@@ -416,17 +434,20 @@ def evaluate_variants(
     bench : BenchConfig, optional
         When given, time responses come from this bench (e.g. with a K(dtheta) curve).
     f_hz : ndarray, optional
-        Frequency grid of the stored responses [Hz].
+        Frequency grid of the stored responses [Hz] (default that of the analysis; margins
+        and bandwidth are refined between grid points, so a coarser grid loses little).
+    window : slice
+        Samples over which RMS and peak joint torque are taken.
     """
     f = default_grid(base.sample_time, _GRID_POINTS) if f_hz is None else f_hz
     out = []
     for spec, ratio in variant_specs(base, plant, kn_ratios):
         a = analyze(plant, spec, f, disturbance_hz, kn_ratio=ratio)
         if bench is None:
-            resp = linear_response(plant, spec, tau_ref, d_l)
+            resp = linear_response(plant, spec, tau_ref, d_l, window=window)
             model = "linear"
         else:
-            resp = bench_response(bench, spec, tau_ref, d_l)
+            resp = bench_response(bench, spec, tau_ref, d_l, window=window)
             model = "bench"
         out.append(VariantResult(a, resp, model))
     return tuple(out)
@@ -444,7 +465,9 @@ def _time_claims(variants: Sequence[VariantResult], d_l: np.ndarray, bench: Sequ
     rms = {k: pick[k].response.rms_tau_s for k in need}
     prop = pick[("prop", None)]
     others = [
-        linear_response(prop.analysis.plant, prop.spec.replace(K_n=r * prop.analysis.plant.K), None, d_l).rms_tau_s
+        linear_response(
+            prop.analysis.plant, prop.spec.replace(K_n=r * prop.analysis.plant.K), None, d_l, window=prop.response.window
+        ).rms_tau_s
         for r in (0.2, 5.0)
     ]
     c1, pr = rms[("conv1", None)], rms[("prop", None)]
@@ -507,6 +530,7 @@ def evaluate_paper(
     freq_hz: float = _paper.PAPER_DISTURBANCE_HZ,
     with_bench: bool = True,
     seed: int = 0,
+    settle: float = 1.0,
 ) -> Evaluation:
     """The paper's setting without a log (``sysid evaluate --scenario paper``).
 
@@ -515,13 +539,16 @@ def evaluate_paper(
     ``amplitude sin(2 pi freq_hz t)`` for ``duration`` s in the linear discrete loop
     (Figs. 10-12 c) and, with ``with_bench``, the Fig. 14 experiment (motor-side DOB on
     Conv1 and Prop, Conv2 at the largest ratio) on the paper bench simulator.
+    RMS and peak joint torque are taken after ``settle`` s (the start transient of the
+    integrators and Q filters left out).
     """
     plant = _paper.PAPER_PLANT
     base = _paper.paper_spec("conv1", False, 1.0)
     fs = 1.0 / base.sample_time
     n = int(round(duration * fs))
     d = disturbance_signal(n, fs, amplitude, freq_hz)
-    variants = evaluate_variants(plant, base, kn_ratios, d, freq_hz)
+    window = slice(min(int(round(settle * fs)), n - 1), None)
+    variants = evaluate_variants(plant, base, kn_ratios, d, freq_hz, window=window)
     bench_runs: list[VariantResult] = []
     if with_bench:
         # the sensor offset is left out: the torque loops would hold the true torque at minus the
@@ -535,7 +562,7 @@ def evaluate_paper(
             (base.replace(method="prop", motor_dob=True), None),
         ):
             a = analyze(plant, spec, f, freq_hz, kn_ratio=ratio)
-            bench_runs.append(VariantResult(a, bench_response(cfg, spec, None, d), "bench"))
+            bench_runs.append(VariantResult(a, bench_response(cfg, spec, None, d, window=window), "bench"))
     claims = [Claim(c.claim, c.holds, c.detail, "frequency") for c in _paper_claims(variants, kn_ratios)]
     claims += _time_claims(variants, d, bench_runs)
     return Evaluation(
@@ -548,9 +575,11 @@ def evaluate_paper(
         variants=variants,
         bench=tuple(bench_runs),
         claims=tuple(claims),
-        notes=("paper setting: Table 1 plant, gains of experiments/paper.py; Fig. 14 rows ran on the paper bench simulator",)
-        if with_bench
-        else (),
+        notes=(
+            "paper setting: Table 1 plant, gains of experiments/paper.py"
+            + ("; the [bench] rows (Fig. 14) ran on the paper bench simulator without the sensor offset" if with_bench else ""),
+            f"rms_tau_s and peak_tau_s over t >= {settle:g} s of {duration:g} s",
+        ),
     )
 
 
@@ -567,7 +596,7 @@ def _paper_claims(variants: Sequence[VariantResult], kn_ratios) -> tuple:
 def curve_from_stiffness_table(table: dict, where: str = "[stiffness]") -> sim.StiffnessCurve:
     """A simulator curve from a parameter file's ``[stiffness]`` table.
 
-    Uses the fitted model's coefficients (``linear`` K, ``cubic`` k1 k3,
+    Uses the fitted model's coefficients (``linear`` k, ``cubic`` k1 k3,
     ``three-segment`` K1 K2 K3 T1 T2); for any other model (e.g. ``spline``) a cubic is
     fitted by least squares to the table's ``dtheta``/``tau`` points.
     """
@@ -580,8 +609,8 @@ def curve_from_stiffness_table(table: dict, where: str = "[stiffness]") -> sim.S
         model = model.get("name")
     coef = coef if isinstance(coef, dict) else {}
     try:
-        if model == "linear" and "K" in coef:
-            return sim.StiffnessCurve.linear(float(coef["K"]))
+        if model == "linear" and ("k" in coef or "K" in coef):
+            return sim.StiffnessCurve.linear(float(coef.get("k", coef.get("K"))))
         if model == "cubic" and {"k1", "k3"} <= set(coef):
             return sim.StiffnessCurve.cubic(float(coef["k1"]), float(coef["k3"]))
         if model == "three-segment" and {"K1", "K2", "K3", "T1", "T2"} <= set(coef):
@@ -704,7 +733,8 @@ def evaluate_logs(
         if not ok.all():
             rms_err = rms_c = math.inf
         rms_logged = float(np.std(logged))
-        twin = TwinComparison(resp.t, pred, logged, rms_err, rms_c, rms_logged, model, d_src)
+        rms_f, rms_lf = _filtered_error(pred, logged, 1.0 / log.dt, dl_cutoff_hz)
+        twin = TwinComparison(resp.t, pred, logged, rms_err, rms_c, rms_logged, rms_f, rms_lf, dl_cutoff_hz, model, d_src)
         evals.append(LogEvaluation(name, spec, rep, est, twin, f_d, amp, source))
         tick(1)
     log0, spec0 = first
@@ -722,7 +752,7 @@ def evaluate_logs(
             f"the logs' disturbances differ ({', '.join(f'{h:g}' for h in sorted(hz))} Hz); "
             f"the variants use the first log's ({le0.disturbance_hz:g} Hz)"
         )
-    claims = _time_claims(variants, d0)
+    claims: list[Claim] = []  # the paper's claims belong to its setting: --scenario paper
     return Evaluation(
         scenario="logs",
         plant=plant,
@@ -736,6 +766,22 @@ def evaluate_logs(
         stiffness=curve_name if curve is not None else None,
         notes=tuple(notes),
     )
+
+
+def _filtered_error(pred: np.ndarray, logged: np.ndarray, fs: float, cutoff_hz: float) -> tuple[float, float]:
+    """RMS of the low-passed, centered ``pred - logged`` and of the low-passed logged signal."""
+    from scipy.signal import butter, sosfiltfilt
+
+    if not np.all(np.isfinite(pred)):
+        return math.inf, float(np.std(logged))
+    n = len(logged)
+    sos = butter(4, min(cutoff_hz, 0.45 * fs), fs=fs, output="sos")
+    pad = min(n - 1, int(3 * fs / cutoff_hz))
+    lp = lambda y: sosfiltfilt(sos, y - np.mean(y), padlen=pad)  # noqa: E731
+    a, b = lp(np.asarray(pred, dtype=float)), lp(np.asarray(logged, dtype=float))
+    edge = min(int(2 * fs / cutoff_hz), n // 4)
+    sl = slice(edge, n - edge)
+    return float(np.sqrt(np.mean((a[sl] - b[sl]) ** 2))), float(np.sqrt(np.mean(b[sl] ** 2)))
 
 
 def _twin_bench(plant: TwoMassParams, curve: sim.StiffnessCurve | None, spec: ControllerSpec) -> sim.BenchConfig:

@@ -71,7 +71,7 @@ _FACTOR_RANGE = (0.02, 50.0)
 #: Largest command shift, in samples, that the diagnosis tries.
 _MAX_SHIFT = 5
 #: Samples of the log used to screen the candidates (all of them re-checked on the full log).
-_SCREEN_SAMPLES = 6000
+_SCREEN_SAMPLES = 4000
 
 
 @dataclass(frozen=True)
@@ -512,7 +512,7 @@ def _evaluate(cand: Candidate, value, x: ReplayInputs) -> tuple[float, float]:
 def _fit_factor(cand: Candidate, x: ReplayInputs) -> tuple[float, float, float]:
     """Fitted factor, RMS and max residual: a log-spaced grid, then Brent around the best point."""
     lo, hi = math.log(_FACTOR_RANGE[0]), math.log(_FACTOR_RANGE[1])
-    grid = np.linspace(lo, hi, 29)
+    grid = np.linspace(lo, hi, 17)
     rms = np.array([_evaluate(cand, math.exp(g), x)[0] for g in grid])
     i = int(np.argmin(rms))
     if not math.isfinite(rms[i]):
@@ -779,6 +779,8 @@ class DisturbanceEstimate:
         RMS of the filtered logged ``d_l`` over the same samples [N m].
     valid : slice
         Samples away from the filter's edge transients.
+    rms_error_centered : float or None
+        ``rms_error`` after removing the mean error (the torque sensor's offset) [N m].
     """
 
     t: np.ndarray
@@ -792,6 +794,7 @@ class DisturbanceEstimate:
     rms_error: float | None = None
     rms_logged: float | None = None
     valid: slice = field(default_factory=lambda: slice(None))
+    rms_error_centered: float | None = None
 
     @property
     def relative_error(self) -> float | None:
@@ -808,6 +811,7 @@ class DisturbanceEstimate:
             "offset": self.offset,
             "cutoff_hz": self.cutoff_hz,
             "rms_error": self.rms_error,
+            "rms_error_centered": self.rms_error_centered,
             "relative_error": self.relative_error,
         }
 
@@ -851,7 +855,7 @@ def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tupl
             sse,
             bounds=(max((k - 1) * df, 0.25 * df), (k + 1) * df),
             method="bounded",
-            options={"xatol": 1e-6 * df},
+            options={"xatol": 1e-10 * df},
         )
         freq_hz = float(res.x)
     a, b, c = ls(freq_hz)
@@ -910,12 +914,16 @@ def estimate_disturbance(
     edge = min(int(2 * fs / cutoff_hz), n // 4)
     valid = slice(edge, n - edge)
     f, amp, ph, off = fit_sine(tt[valid], d_hat[valid], freq_hz)
-    rms_error = rms_logged = None
+    rms_error = rms_logged = rms_centered = None
     d_logged = None
     if d_l is not None:
         d_logged = np.asarray(d_l, dtype=float)
         ref = lp(d_logged)
         err = d_hat[valid] - ref[valid]
         rms_error = float(np.sqrt(np.mean(err * err)))
+        err = err - err.mean()
+        rms_centered = float(np.sqrt(np.mean(err * err)))
         rms_logged = float(np.sqrt(np.mean(ref[valid] ** 2)))
-    return DisturbanceEstimate(tt, d_hat, f, amp, ph, off, float(cutoff_hz), d_logged, rms_error, rms_logged, valid)
+    return DisturbanceEstimate(
+        tt, d_hat, f, amp, ph, off, float(cutoff_hz), d_logged, rms_error, rms_logged, valid, rms_centered
+    )

@@ -1,0 +1,206 @@
+"""Replay of closed-loop logs, mismatch diagnosis and d_L recovery (experiments/replay.py).
+
+Truth: logs of the bench simulator with known controllers; a "firmware" that differs from
+its sidecar in one known way, which the diagnosis must name.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments.closedloop import disturbance_experiment
+from experiments.controllers import build_controller
+from experiments.paper import paper_spec
+from experiments.replay import (
+    ReplayInputs,
+    estimate_disturbance,
+    fit_sine,
+    fixed_decimals,
+    replay,
+    replay_inputs,
+    significant_digits,
+)
+from sysid import simulator as sim
+from sysid.errors import InputError
+from sysid.fileio import write_csv
+from sysid.lti import DiscreteLTI
+from sysid.logs import read_log
+
+RES = {"angle": 1e-9, "torque": 1e-6}
+
+
+def _bench_log(spec, duration=0.6, ideal=False, **changes):
+    cfg = sim.paper_bench(**changes)
+    if ideal:
+        cfg = sim.ideal(cfg).replace(delay_samples=1)
+    return disturbance_experiment(cfg, spec, duration=duration, amplitude=0.5, freq_hz=1.0)
+
+
+def _inputs(frame, tau_m=None):
+    x = replay_inputs(frame, 1e-4)
+    if tau_m is not None:
+        x = ReplayInputs(x.tau_ref, x.tau_s, x.theta_m, x.theta_l, np.asarray(tau_m, dtype=float), x.dt)
+    return x
+
+
+def _closed_loop_with(firmware_lti: DiscreteLTI, duration=0.6):
+    """A closed-loop paper-bench run whose controller is the given state space."""
+    cfg = sim.paper_bench()
+    n = int(duration * cfg.fs)
+    d = 0.5 * np.sin(2 * np.pi * np.arange(n) / cfg.fs)
+    return sim.simulate(cfg, n, controller=firmware_lti, tau_ref=np.zeros(n), d_l=d).frame
+
+
+VARIANTS = [("conv1", False, 1.0), ("conv1", True, 1.0), ("conv2", False, 1.0), ("conv2", False, 5.0),
+            ("prop", False, 1.0), ("prop", True, 1.0)]
+
+
+@pytest.mark.parametrize("method,mdob,kn", VARIANTS)
+def test_replay_of_own_logs_is_exact(method, mdob, kn, tmp_path):
+    spec = paper_spec(method, mdob, kn)
+    log = _bench_log(spec)
+    # in memory (float64): floating-point level
+    r0 = replay(spec, _inputs(log.frame), "mem", diagnose_mismatch=False)
+    assert r0.match
+    assert r0.relative_residual < 1e-8
+    # through the file as the simulator writes it (1 urad... 1 nrad, 1 uN m resolution)
+    path = tmp_path / "log.csv.gz"
+    write_csv(path, sim.round_log(log.frame))
+    rl = read_log(path)
+    r = replay(spec, replay_inputs(rl.data, rl.dt, "log"), "log", diagnose_mismatch=False, resolution=RES)
+    assert r.match, (r.rms_residual, r.tolerance)
+    # the residual is what the format explains: within a factor 5 of the predicted floor
+    assert r.floor / 5 < r.rms_residual < r.floor * 5
+    assert r.tolerance < 2e-3 * r.scale
+
+
+def test_format_detection():
+    x = np.round(np.random.default_rng(1).normal(0, 0.1, 500), 6)
+    assert fixed_decimals(x) == 6
+    y = np.array([float("%.10g" % v) for v in np.random.default_rng(2).normal(0, 3, 500)])
+    assert significant_digits(y) == 10
+    assert significant_digits(np.random.default_rng(3).normal(size=100)) == 17
+
+
+def _diag(spec_sidecar, frame):
+    r = replay(spec_sidecar, _inputs(frame), "log")
+    assert not r.match
+    assert r.diagnosis is not None and r.diagnosis.explained, r.diagnosis.message
+    return r.diagnosis
+
+
+def test_gain_mismatch_named():
+    spec = paper_spec("prop")
+    fw = spec.replace(pid=spec.pid.__class__(kp=spec.pid.kp * 1.1, ki=spec.pid.ki, kd=spec.pid.kd, tau_d=spec.pid.tau_d))
+    frame = _closed_loop_with(build_controller(fw).lti())
+    d = _diag(spec, frame)
+    assert d.best.name == "pid.kp"
+    assert d.best.value == pytest.approx(1.1, rel=1e-5)
+    assert "kp" in d.message
+
+
+def test_nominal_mismatch_named():
+    spec = paper_spec("prop")
+    fw = spec.replace(nominal=spec.nominal.__class__(J_M=spec.nominal.J_M, J_L=spec.nominal.J_L * 1.5,
+                                                     D_M=spec.nominal.D_M, D_L=spec.nominal.D_L, R=1.0))
+    d = _diag(spec, _closed_loop_with(build_controller(fw).lti()))
+    assert d.best.name == "nominal.J_L"
+    assert d.best.value == pytest.approx(1.5, rel=1e-5)
+
+
+def test_kn_mismatch_named():
+    spec = paper_spec("conv2", kn_ratio=1.0)
+    fw = spec.replace(K_n=spec.K_n * 0.8)
+    d = _diag(spec, _closed_loop_with(build_controller(fw).lti()))
+    assert d.best.name == "K_n"
+    assert d.best.value == pytest.approx(0.8, rel=1e-5)
+
+
+def test_delay_mismatch_named():
+    """Firmware with one more sample between the sensors and the command it logs."""
+    spec = paper_spec("conv1")
+    c = build_controller(spec).lti()
+    n = c.n_states
+    A = np.block([[c.A, np.zeros((n, 1))], [c.C, np.zeros((1, 1))]])
+    B = np.vstack([c.B, c.D])
+    C = np.hstack([np.zeros((1, n)), np.ones((1, 1))])
+    fw = DiscreteLTI(A, B, C, np.zeros_like(c.D), c.inputs, c.sample_time)
+    d = _diag(spec, _closed_loop_with(fw))
+    assert d.best.name == "shift" and d.best.value == 1
+    assert "lags" in d.message
+
+
+def test_sign_mismatches_named():
+    spec = paper_spec("prop")
+    frame = _bench_log(spec).frame
+    # a logger that writes the command with the opposite sign convention
+    d = _diag(spec, frame.assign(tau_m=-frame["tau_m"]))
+    assert d.best.name == "sign.command"
+    # a firmware whose load encoder counts the other way (only the DOB's velocity path sees it)
+    fw = build_controller(spec).run(frame.tau_ref, frame.tau_s, frame.theta_m, -frame.theta_l)
+    d = _diag(spec, frame.assign(tau_m=fw))
+    assert d.best.name == "sign.theta_l"
+
+
+def test_method_and_motor_dob_mismatch_named():
+    spec = paper_spec("prop", motor_dob=True)
+    frame = _bench_log(spec).frame
+    d = _diag(spec.replace(motor_dob=False), frame)
+    assert d.best.name == "motor_dob" and d.best.value is True
+    d = _diag(paper_spec("conv1", motor_dob=True), frame)
+    assert d.best.name == "method" and d.best.value == "prop"
+
+
+def test_unexplained_mismatch_is_not_named():
+    spec = paper_spec("prop")
+    frame = _bench_log(spec).frame
+    noisy = frame["tau_m"] + np.random.default_rng(0).normal(0, 0.01, len(frame))
+    r = replay(spec, _inputs(frame, noisy), "log")
+    assert not r.match and not r.diagnosis.explained
+    assert "not explained" in r.diagnosis.message
+
+
+def test_fit_sine():
+    t = np.arange(20000) / 1e4
+    y = 0.3 + 0.7 * np.sin(2 * np.pi * 1.37 * t + 0.4)
+    f, a, ph, off = fit_sine(t, y)
+    assert (f, a, ph, off) == pytest.approx((1.37, 0.7, 0.4, 0.3), rel=1e-6, abs=1e-8)
+
+
+def test_disturbance_recovery_ideal_bench():
+    spec = paper_spec("prop")
+    log = _bench_log(spec, duration=2.0, ideal=True)
+    f = log.frame
+    p = sim.PAPER_TABLE1
+    est = estimate_disturbance(f.t, f.tau_s, f.theta_l, p.J_L, p.D_L, f.d_l)
+    # only the 30 Hz low-pass on both sides and the central differences stand between them
+    assert est.relative_error < 1e-3
+    assert est.freq_hz == pytest.approx(1.0, rel=1e-4)
+    assert est.amplitude == pytest.approx(0.5, rel=1e-3)
+
+
+def test_disturbance_recovery_noisy_bench():
+    """Paper bench (noise, quantization, offset, motor friction; load friction off): the error
+    is the sensor offset (a mean) plus filtered noise."""
+    spec = paper_spec("conv1")
+    log = _bench_log(spec, duration=2.0, load_friction=sim.Friction())
+    f = log.frame
+    p = sim.PAPER_TABLE1
+    est = estimate_disturbance(f.t, f.tau_s, f.theta_l, p.J_L, p.D_L, f.d_l)
+    assert est.offset == pytest.approx(0.02, abs=2e-3)  # the sensor's offset
+    # 5 mN m white sensor noise through a 30 Hz low-pass at 10 kHz: ~0.4 mN m rms
+    assert est.rms_error_centered < 3 * 0.005 * np.sqrt(30 / 5000)
+    # with load Coulomb friction the estimate includes it (the model leaves it out)
+    log2 = _bench_log(spec, duration=2.0)
+    est2 = estimate_disturbance(log2.frame.t, log2.frame.tau_s, log2.frame.theta_l, p.J_L, p.D_L, log2.frame.d_l)
+    assert est2.rms_error_centered > 2 * est.rms_error_centered
+
+
+def test_bad_input():
+    import pandas as pd
+
+    with pytest.raises(InputError, match="theta_l"):
+        replay_inputs(pd.DataFrame({"t": [0.0], "tau_m": [0.0], "tau_s": [0.0], "theta_m": [0.0]}), 1e-4, "x.csv")
+    with pytest.raises(InputError, match="cut-off"):
+        estimate_disturbance(np.arange(100) / 1e4, np.zeros(100), np.zeros(100), 1.0, 0.0, cutoff_hz=6000.0)
