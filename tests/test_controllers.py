@@ -55,7 +55,7 @@ def signals(n=4000, T=1e-4, R=1.0, seed=0):
 
 
 @pytest.mark.parametrize("disc", DISCRETIZATIONS)
-@pytest.mark.parametrize("order", [2, 3])
+@pytest.mark.parametrize("order", [2, 5])  # 5: 1/(1 - Q) has complex-pair sections
 @pytest.mark.parametrize("method,dob", VARIANTS)
 def test_step_run_lti_agree(method, dob, disc, order):
     spec = spec_for(method, dob, disc, order)
