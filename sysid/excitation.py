@@ -474,12 +474,12 @@ def minimize_crest(ms: Multisine, method: str = "lp", iterations: int | None = N
         value. ``"clip"``: iterative clipping of the peaks and restoration of
         the amplitude spectrum (Van der Ouderaa et al., 1988).
     iterations : int, optional
-        L-BFGS iterations per p (default 200), or clipping iterations (default 1000).
+        L-BFGS iterations per p (default 100), or clipping iterations (default 1000).
     p_max : int
         Largest p of the Lp method.
     """
     if method == "lp":
-        phases = _minimize_lp(ms, p_max, 200 if iterations is None else iterations)
+        phases = _minimize_lp(ms, p_max, 100 if iterations is None else iterations)
     elif method == "clip":
         phases = _minimize_clip(ms, 1000 if iterations is None else iterations)
     else:
