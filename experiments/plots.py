@@ -21,7 +21,7 @@ of :mod:`experiments.closedloop` (:class:`Response`: ``t``, ``tau_s``, ``diverge
 from __future__ import annotations
 
 import math
-import warnings
+import warnings as _warnings
 from typing import Mapping, Sequence
 
 import matplotlib as mpl
@@ -40,6 +40,7 @@ __all__ = [
     "variant_rows",
     "replay_rows",
     "evaluation_pages",
+    "pages_from_evaluation",
 ]
 
 #: Legend names of the paper (Figs. 10-12) with the project's method names.
@@ -116,8 +117,8 @@ def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
     m = n // block
     tb = t[: m * block].reshape(m, block)
     yb = y[: m * block].reshape(m, block)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN blocks after a divergence
+    with np.errstate(invalid="ignore"), _warnings.catch_warnings():
+        _warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN blocks after a divergence
         lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
     i_lo, i_hi = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1), np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
     rows = np.arange(m)
@@ -318,7 +319,7 @@ def _fmt(x, spec: str = ".4g") -> str:
     return format(v, spec)
 
 
-def variant_rows(variants: Sequence, responses: Mapping | None = None) -> list[str]:
+def variant_rows(variants: Sequence, responses: Mapping | None = None, suffix: str = "") -> list[str]:
     """Fixed-width table of every variant: stability, bandwidth, |T_S/d_L|, margins, RMS/peak torque."""
     head = (f"{'variant':<52}{'stable':>7}{'bandwidth':>11}{'|T_S/d_L|':>11}{'GM':>9}{'PM':>9}"
             f"{'RMS T_S':>10}{'peak T_S':>10}")
@@ -329,7 +330,7 @@ def variant_rows(variants: Sequence, responses: Mapping | None = None) -> list[s
         rms = getattr(r, "rms_tau_s", None) if r is not None else None
         peak = getattr(r, "peak_tau_s", None) if r is not None else None
         rows.append(
-            f"{variant_label(v):<52}{_fmt(v.stable):>7}{_fmt(v.bandwidth_hz, '.1f'):>11}{_fmt(v.dl_to_ts_gain, '.3e'):>11}"
+            f"{(variant_label(v) + suffix):<52}{_fmt(v.stable):>7}{_fmt(v.bandwidth_hz, '.1f'):>11}{_fmt(v.dl_to_ts_gain, '.3e'):>11}"
             f"{_fmt(v.gain_margin_db, '.1f'):>9}{_fmt(v.phase_margin_deg, '.1f'):>9}{_fmt(rms, '.3g'):>10}{_fmt(peak, '.3g'):>10}"
         )
     return rows
@@ -368,6 +369,9 @@ def evaluation_pages(
     twins: Sequence[tuple[str, object, object, object]] = (),
     disturbance_hz: float | None = 1.0,
     checks: Sequence = (),
+    settings: Sequence[str] = (),
+    notes: Sequence[str] = (),
+    bench: Sequence[tuple[object, object]] = (),
     figsize=PAGE_SIZE,
 ) -> list[Page]:
     """Report pages of an evaluation, for :func:`sysid.report.write_report` (``pages=``).
@@ -389,6 +393,12 @@ def evaluation_pages(
         One page per log comparing the bench with the prediction.
     checks : sequence
         The paper's qualitative claims (objects with ``claim``, ``holds``, ``detail``).
+    settings : sequence of str
+        Lines describing the plant and the controller settings (printed with the tables).
+    notes : sequence of str
+        Remarks of the evaluation, printed with the tables.
+    bench : sequence of (LoopAnalysis, response)
+        Runs on the bench simulator (the Fig. 14 experiment), tabulated apart.
     """
     pages: list[Page] = []
     present = {variant_key(v)[2] for v in variants if v.method == "conv2"}
@@ -411,23 +421,79 @@ def evaluation_pages(
     for name, t, logged, predicted in twins:
         pages.append(Page(f"Digital twin: {name}",
                           lambda n=name, t=t, a=logged, b=predicted: twin_figure(t, a, b, name=n, figsize=figsize)[0]))
-    warnings = []
+    warnings: list[str] = []
     for e in replay:
         match = e.get("match") if isinstance(e, Mapping) else getattr(e, "match", True)
         if not match:
             log = e.get("log") if isinstance(e, Mapping) else getattr(e, "log", "?")
-            warnings.append(f"replay of {log}: the logged motor torque does not match the controller its sidecar names")
+            diag = e.get("diagnosis") if isinstance(e, Mapping) else getattr(e, "diagnosis", None)
+            warnings.append(f"replay of {log}: the logged motor torque does not match the controller its sidecar names"
+                            + (f" ({diag})" if diag else ""))
     for v in variants:
         if not v.stable:
             warnings.append(f"{variant_label(v)} is unstable with the identified plant")
-    blocks = [TextBlock("Variants (linear discrete loop with the identified plant)", tuple(variant_rows(variants, responses)))]
+    blocks = []
+    if settings:
+        blocks.append(TextBlock("Plant and controller settings", tuple(settings)))
+    blocks.append(TextBlock("Variants (linear discrete loop with the plant)", tuple(variant_rows(variants, responses))))
+    if bench:
+        rows = variant_rows([a for a, _ in bench], {variant_key(a): r for a, r in bench}, suffix=" [bench]")
+        blocks.append(TextBlock("Bench simulator runs (stability and margins of the linear loop; RMS/peak as run)",
+                                tuple(rows)))
     if replay:
         blocks.append(TextBlock("Replay of the logged experiments", tuple(replay_rows(replay))))
     else:
         blocks.append(TextBlock("Replay of the logged experiments", ("no logged experiments were replayed",)))
     if checks:
         blocks.append(TextBlock("The paper's qualitative claims", tuple(
-            f"[{'holds' if c.holds else 'does NOT hold'}] {c.claim}: {c.detail}" for c in checks), wrap=True))
+            f"[{'holds' if c.holds else 'does NOT hold'}] {c.claim}"
+            + (f" ({c.domain})" if getattr(c, "domain", None) else "") + f": {c.detail}" for c in checks), wrap=True))
+    if notes:
+        blocks.append(TextBlock("Notes", tuple(notes), wrap=True))
     tables = text_pages("Evaluation tables", blocks, figsize)
     tables = [Page(p.title, p.build, tuple(warnings) if i == 0 else ()) for i, p in enumerate(tables)]
     return tables + pages
+
+
+def pages_from_evaluation(evaluation, *, figsize=PAGE_SIZE) -> list[Page]:
+    """Report pages of an :class:`experiments.evaluate.Evaluation` (``sysid evaluate --report``).
+
+    Figs. 10-12 pages for each K_n ratio (linear discrete loop with the evaluation's plant), the
+    Fig. 14 page from the bench runs (paper scenario) or else from the linear responses at
+    K_n = 5 K, one digital-twin page per log, and the tables (settings, variants, replay with
+    diagnoses, the paper's claims, notes). Use as ``write_report(path, pages=...)``.
+    """
+    ev = evaluation
+    variants = [v.analysis for v in ev.variants]
+    responses = {variant_key(v.analysis): v.response for v in ev.variants}
+    experiment = None
+    if ev.bench:
+        experiment = [(f"{variant_label(v.analysis)} (bench simulator)", v.response) for v in ev.bench]
+    replay = []
+    twins = []
+    for le in ev.logs:
+        r = le.replay
+        replay.append({
+            "log": le.name, "method": le.spec.label, "rms_residual": r.rms_residual,
+            "max_residual": r.max_residual, "match": r.match,
+            "diagnosis": r.diagnosis.message if getattr(r, "diagnosis", None) is not None else None,
+        })
+        if le.twin is not None:
+            twins.append((le.name, le.twin.t, le.twin.logged, le.twin.predicted))
+    p = ev.plant
+    b = ev.base
+    settings = [
+        f"scenario {ev.scenario}; plant J_M {p.J_M:.5g} kg m^2, J_L {p.J_L:.5g} kg m^2, D_M {p.D_M:.5g} N m s/rad, "
+        f"D_L {p.D_L:.5g} N m s/rad, K {p.K:.5g} N m/rad, R {p.R:g}"
+        + (f"; stiffness curve {ev.stiffness}" if ev.stiffness else ""),
+        f"sample time {b.sample_time:g} s, delay {b.delay_samples} samples, {b.discretization}; "
+        f"PID kp {b.pid.kp:g}, ki {b.pid.ki:g} 1/s, kd {b.pid.kd:g} s, tau_d {b.pid.tau_d:g} s; "
+        f"Q: order {b.order}, tau_Q {b.tau_q:g} s",
+        f"load disturbance {ev.disturbance_amplitude:g} N m at {ev.disturbance_hz:g} Hz; K_n / K ratios "
+        + ", ".join(f"{r:g}" for r in ev.kn_ratios),
+    ]
+    return evaluation_pages(
+        variants, responses, kn_ratios=ev.kn_ratios, experiment=experiment, replay=replay, twins=twins,
+        disturbance_hz=ev.disturbance_hz, checks=ev.claims, settings=settings, notes=tuple(ev.notes),
+        bench=[(v.analysis, v.response) for v in ev.bench], figsize=figsize,
+    )

@@ -252,3 +252,30 @@ def test_cli_report_from_frf_csv_and_stiffness_file(tmp_path, cli_run, fitted, s
     for p in (frf_csv, params, stiff):
         assert hashlib.sha256(p.read_bytes()).hexdigest() in "\n".join(text)
     assert f"{fitted.params.K:.6g}" in summary
+
+
+def test_cli_report_with_evaluation_of_a_simulated_log(tmp_path, cli_run):
+    """A closed-loop bench log (Conv2 at K_n = 5 K) evaluated with the Table 1 plant."""
+    from sysid.model import PAPER_TABLE1
+
+    log = tmp_path / "conv2_5K.csv"
+    code, _, err = cli_run(["simulate", "disturbance", "--controller", "conv2", "--kn-ratio", "5",
+                            "--duration", "0.5", "--out", log, "-q"])
+    assert code == 0, err
+    params = tmp_path / "plant.params.toml"
+    write_params(params, ParamFile(R=1.0, parameters={k: getattr(PAPER_TABLE1, k) for k in ("J_M", "J_L", "D_M", "D_L", "K")}))
+    out = tmp_path / "eval.pdf"
+    code, _, err = cli_run(["report", "--params", params, "--evaluation", log, "--out", out, "-q"])
+    assert code == 0, err
+    reader, text = pdf_text(out)
+    joined = "\n".join(text)
+    for k in ("0.2", "1", "5"):
+        assert f"Joint-torque control with K_n = {k} K (paper Figs. 10-12)" in joined
+    assert "paper Fig. 14" in joined
+    assert "conv2_5K.csv: joint torque" in joined  # the digital-twin page
+    tables = next(t for t in text if t.startswith("Evaluation tables"))
+    row = next(line for line in tables.splitlines() if line.startswith("conv2_5K.csv"))
+    assert row.split()[-1] == "yes"  # our own simulator's log replays exactly
+    assert hashlib.sha256(log.read_bytes()).hexdigest() in joined
+    code, _, err = cli_run(["report", "--evaluation", log, "--out", tmp_path / "x.pdf"])
+    assert code == 2 and "--params" in err and not (tmp_path / "x.pdf").exists()
