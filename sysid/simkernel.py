@@ -65,7 +65,7 @@ N_PARAMS = 33
 TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _curve(p, d):
     """Spring torque of the backbone curve at torsion ``d`` [rad] (lost motion excluded)."""
     kind = p[P_KIND]
@@ -91,7 +91,7 @@ def _curve(p, d):
     return t if d >= 0.0 else -t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _dead(p, d):
     """Torsion after the lost-motion dead band; flag 1.0 when in contact."""
     half = 0.5 * p[P_LOST]
@@ -104,7 +104,7 @@ def _dead(p, d):
     return 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _joint_torque(p, thm, wm, thl, wl, h):
     """Torque transmitted by the gear (what the torque sensor sees) [N m]."""
     R = p[P_R]
@@ -114,17 +114,23 @@ def _joint_torque(p, thm, wm, thl, wl, h):
     return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + p[P_CGEAR] * dd)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _friction(w, fc, fs, vs, vc):
     if fc == 0.0 and fs == 0.0:
         return 0.0
     level = fc
     if vs > 0.0 and fs != fc:
         level = fc + (fs - fc) * math.exp(-(w / vs) * (w / vs))
-    return level * math.tanh(w / vc)
+    x = w / vc
+    # tanh(x) rounds to exactly +-1.0 in float64 beyond |x| = 19.1: skip the call there
+    if x > 20.0:
+        return level
+    if x < -20.0:
+        return -level
+    return level * math.tanh(x)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
     """Time derivative of the six states for command ``u`` and load torque ``dl``."""
     R = p[P_R]
@@ -156,7 +162,7 @@ def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
     return x1, dw_m, dth_l, dw_l, di, dh
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _quantize(theta, offset, cpr):
     v = theta + offset
     if cpr <= 0.0:
@@ -165,7 +171,7 @@ def _quantize(theta, offset, cpr):
     return math.floor(v / step) * step
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc, Cc, Dc, out, states):
     """Simulate ``n`` controller samples.
 
@@ -196,6 +202,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     states : (n, 7) float64
         Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
     """
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32])  # parameters as a tuple: constants in registers for the inner loop
     dt = 1.0 / fs / nsub
     nc = Ac.shape[0]
     xc = np.zeros(nc)
@@ -280,7 +287,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
                 x3 = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def curve_torque_array(p, d):
     """Static spring torque (backbone with lost motion, no hysteresis) at torsions ``d`` [rad]."""
     out = np.empty(d.shape[0])
