@@ -66,7 +66,9 @@ def test_step_run_lti_agree(method, dob, disc, order):
     y_lti = ctl.lti().run(np.column_stack(u))
     scale = np.max(np.abs(y_step))
     assert scale > 1e-3
-    np.testing.assert_allclose(y_run, y_step, rtol=0, atol=1e-12 * scale)
+    # The forms round differently (run: sosfilt of 1/(1 - Q); step: the loop solved per sample) and
+    # the DOB loop integrates the rounding: ~1e-13 relative for n = 2, up to ~3e-12 for n = 5.
+    np.testing.assert_allclose(y_run, y_step, rtol=0, atol=5e-12 * scale)
     np.testing.assert_allclose(y_lti, y_step, rtol=0, atol=1e-11 * scale)
     # reset returns to the zero state
     ctl.reset()
