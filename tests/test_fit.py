@@ -326,15 +326,26 @@ def _cobot_vendor_log(folder: Path, rms: float = 0.3, seed: int = 2) -> tuple[Pa
     return folder / "joint3.csv", maps
 
 
+@pytest.fixture(scope="module")
+def paper_log(tmp_path_factory):
+    return _paper_log(tmp_path_factory.mktemp("paper"))
+
+
+@pytest.fixture(scope="module")
+def cobot_log(tmp_path_factory):
+    return _cobot_vendor_log(tmp_path_factory.mktemp("cobot"))
+
+
 def _check_bounds(values: dict, truth: TwoMassParams):
     for n, tol in (("J_M", 0.01), ("J_L", 0.01), ("K", 0.01), ("D_M", 0.10), ("D_L", 0.10)):
         assert abs(values[n] / getattr(truth, n) - 1) < tol, (n, values[n], getattr(truth, n))
 
 
-def test_cli_paper_bench_acceptance(tmp_path):
+def test_cli_paper_bench_acceptance(paper_log):
     from sysid.params import read_params
 
-    log = _paper_log(tmp_path)
+    log = paper_log
+    tmp_path = log.parent
     before = log.read_bytes()
     r = _run(["fit", log.name, "--out", "p.toml", "--json"], tmp_path)
     assert r.returncode == 0, r.stderr
@@ -352,8 +363,9 @@ def test_cli_paper_bench_acceptance(tmp_path):
     assert log.read_bytes() == before
 
 
-def test_cli_cobot_vendor_log_acceptance(tmp_path, monkeypatch):
-    log, maps = _cobot_vendor_log(tmp_path)
+def test_cli_cobot_vendor_log_acceptance(cobot_log, monkeypatch):
+    log, maps = cobot_log
+    tmp_path = log.parent
     r = _invoke(["fit", log.name, *maps, "--out", "j3.toml", "--json", "--quiet"], tmp_path, monkeypatch)
     assert r.exit_code == 0, r.exception
     assert r.stderr == ""
@@ -363,20 +375,31 @@ def test_cli_cobot_vendor_log_acceptance(tmp_path, monkeypatch):
 
 
 def test_coulomb_friction_is_the_damping_bias_and_is_compensated(tmp_path):
+    """Coulomb friction F_c sign(v) seen through a linear fit is viscous damping: for a Gaussian
+    velocity its best linear approximation (Bussgang) is F_c sqrt(2/pi) / sigma_v. A linearly spaced
+    multisine of many lines gives a nearly Gaussian velocity (a log-spaced one does not: its few large
+    low lines make the excess about 25 % larger)."""
+    from sysid.excitation import design_multisine
     from sysid.fit import fit_logs
     from sysid.logs import read_log
+    from sysid.simulator import Friction, cobot_bench, multisine_run
 
-    log, maps = _cobot_vendor_log(tmp_path, rms=0.2, seed=3)
-    lg = read_log(log, maps=[m for m in maps if m != "--map"])
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="linear", n_lines=120, rms=0.3, seed=2)
+    fric = Friction(coulomb=0.02, smoothing_velocity=0.02)
+    cfg = cobot_bench(fs=2000.0, seed=2, plant=COBOT_SIM, curve=None, motor_friction=fric)
+    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    write_csv(tmp_path / "lin.csv", sl.frame)
+    write_toml(tmp_path / "lin.toml", sl.meta)
+    lg = read_log(tmp_path / "lin.csv")
     raw = fit_logs([lg], 100.0, friction=False)
     comp = fit_logs([lg], 100.0)
     fr = comp.friction
     assert fr.compensated and fr.coulomb > 10 * fr.stddev
-    assert abs(fr.coulomb / 0.02 - 1) < 0.1  # the bench's Coulomb level (plus a little Stribeck)
-    # uncompensated, the D_M excess is the Bussgang-linearized friction F_c sqrt(2/pi)/sigma_omega
+    assert abs(fr.coulomb - 0.02) < 4 * fr.stddev + 0.02 * 0.02  # the bench's Coulomb level
     excess = raw.params.D_M - COBOT_SIM.D_M
-    assert excess == pytest.approx(fr.d_equivalent, rel=0.25)
-    assert abs(comp.params.D_M / COBOT_SIM.D_M - 1) < 0.1
+    assert excess == pytest.approx(fr.d_equivalent, rel=0.1)
+    assert abs(comp.params.D_M / COBOT_SIM.D_M - 1) < 0.05
+    assert abs(raw.params.D_M / COBOT_SIM.D_M - 1) > 1.0  # without compensation D_M more than doubles
     assert comp.method.endswith("+coulomb") and comp.stddev["D_M"] > 0
 
 
