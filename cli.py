@@ -27,7 +27,7 @@ app = typer.Typer(
 # ---------------------------------------------------------------- common options
 MapOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--map", help="SIGNAL=COLUMN[:UNIT], repeatable; overrides the sidecar's [signals]."),
+    typer.Option("--map", help="SIGNAL=COLUMN\\[:UNIT], repeatable; overrides the sidecar's \\[signals] table."),
 ]
 MetaOpt = Annotated[Optional[Path], typer.Option("--meta", help="Sidecar TOML (default: LOG.toml next to LOG).")]
 GearOpt = Annotated[Optional[float], typer.Option("--gear-ratio", help="Gear ratio R (overrides the sidecar).")]
@@ -1090,24 +1090,24 @@ def report_cmd(
 @app.command("export")
 def export_cmd(
     params: Annotated[Path, typer.Argument(help="Parameter file (sysid.params/1): the nominal J_M, J_L, D_M, D_L, K, R.")],
-    sample_time: Annotated[float, typer.Option("--sample-time", help="Controller sample time [s].")],
+    sample_time: Annotated[float, typer.Option("--sample-time", help="Controller sample time, s.")],
     fmt: Annotated[str, typer.Option("--format", help="json | c-header.")] = "json",
     controller: Annotated[
         str, typer.Option("--controller", help="conv1 | conv2 | prop | motor-dob (= conv1 with the motor-side DOB).")
     ] = "prop",
     motor_dob: Annotated[bool, typer.Option("--motor-dob", help="Add the motor-side DOB (conv1, prop).")] = False,
     kn: Annotated[
-        Optional[float], typer.Option("--kn", help="Conv2's nominal stiffness K_n [N m/rad] (default: K of PARAMS).")
+        Optional[float], typer.Option("--kn", help="Conv2's nominal stiffness K_n, N m/rad (default: K of PARAMS).")
     ] = None,
-    pid: Annotated[Optional[str], typer.Option("--pid", help="PID gains kp,ki,kd,tau_d [-, 1/s, s, s].")] = None,
-    kp: Annotated[Optional[float], typer.Option("--kp", help="Proportional gain [-] (instead of --pid).")] = None,
-    ki: Annotated[float, typer.Option("--ki", help="Integral gain [1/s] (with --kp).")] = 0.0,
-    kd: Annotated[float, typer.Option("--kd", help="Derivative gain [s] (with --kp).")] = 0.0,
-    tau_d: Annotated[float, typer.Option("--tau-d", help="Derivative filter time constant [s] (with --kp).")] = 0.0,
-    tau_q: Annotated[float, typer.Option("--tau-q", help="Q filter time constant [s].")] = 0.02,
+    pid: Annotated[Optional[str], typer.Option("--pid", help="PID gains kp,ki,kd,tau_d (units -, 1/s, s, s).")] = None,
+    kp: Annotated[Optional[float], typer.Option("--kp", help="Proportional gain, - (instead of --pid).")] = None,
+    ki: Annotated[float, typer.Option("--ki", help="Integral gain, 1/s (with --kp).")] = 0.0,
+    kd: Annotated[float, typer.Option("--kd", help="Derivative gain, s (with --kp).")] = 0.0,
+    tau_d: Annotated[float, typer.Option("--tau-d", help="Derivative filter time constant, s (with --kp).")] = 0.0,
+    tau_q: Annotated[float, typer.Option("--tau-q", help="Q filter time constant, s.")] = 0.02,
     order: Annotated[int, typer.Option("--order", help="Q filter order n (2 to 6).")] = 2,
     discretization: Annotated[str, typer.Option("--discretization", help="tustin | backward-euler.")] = "tustin",
-    delay_samples: Annotated[int, typer.Option("--delay-samples", help="Command delay [samples] (recorded).")] = 1,
+    delay_samples: Annotated[int, typer.Option("--delay-samples", help="Command delay in samples (recorded in the export).")] = 1,
     out: OutOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -1145,12 +1145,24 @@ def export_cmd(
 
 
 def main() -> None:
-    """Console entry point: bad input becomes one line and exit code 2."""
+    """Console entry point: bad input (InputError or a usage error) becomes one line and exit code 2."""
+    import click
+
     try:
-        app()
+        app(standalone_mode=False)
     except InputError as exc:
         typer.echo(f"sysid: error: {exc}", err=True)
         sys.exit(2)
+    except click.UsageError as exc:
+        where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
+        typer.echo(f"sysid: error: {where}{exc.format_message()}".replace("\n", " "), err=True)
+        sys.exit(2)
+    except click.ClickException as exc:  # e.g. a file option click checks itself
+        typer.echo(f"sysid: error: {exc.format_message()}".replace("\n", " "), err=True)
+        sys.exit(exc.exit_code)
+    except click.exceptions.Abort:
+        typer.echo("sysid: aborted", err=True)
+        sys.exit(1)
     except ConvergenceError as exc:
         typer.echo(f"sysid: failed: {exc}", err=True)
         sys.exit(1)
