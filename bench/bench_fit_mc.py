@@ -1,0 +1,204 @@
+"""Monte Carlo calibration, efficiency and robustness of the grey-box fit (issue 3).
+
+Three studies, each printing its figures and PASS/FAIL against the issue's targets:
+
+1. ``synthetic``: 50 noise realizations of FRF data of the model with a known, correlated
+   (common torque-like + independent sensor) noise covariance, estimated from M periods
+   (sample covariance, SML). Per parameter: reported stddev / spread of the estimates
+   (target 0.7-1.4), coverage of the 95 % intervals (88-99 %), spread / Cramer-Rao bound from the
+   true noise covariance (<= 1.3; SML itself loses sqrt(b)/a, printed).
+2. ``bench``: the same on 50 bench-simulator logs (paper bench: noise, quantization, delay,
+   current loop, friction, ripple; new seed each) through the full pipeline (FRF, friction
+   compensation, fit). The Cramer-Rao bound uses the noise covariance averaged over the 50 runs.
+3. ``grid``: robustness; delay 0-3 samples x fs 1-20 kHz x line SNR 20-60 dB (synthetic, both
+   plants, random seeds) plus the bench simulator at every fs and delay: the fit must converge from
+   its automatic start; failures are counted and listed, never hidden.
+
+    .venv/bin/python bench/bench_fit_mc.py [synthetic|bench|grid|all] [--runs 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from sysid.errors import ConvergenceError
+from sysid.fit import FIT_NAMES, cramer_rao, fit_logs, fit_two_mass, sml_factors, synthetic_frf
+from sysid.model import PAPER_TABLE1, TwoMassParams
+
+COBOT = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
+
+
+def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, crb: np.ndarray, names, eff=None) -> bool:
+    runs = len(est)
+    spread = est.std(axis=0, ddof=1)
+    ratio = np.median(sds, axis=0) / spread
+    z = (est - truth) / sds
+    cover = np.mean(np.abs(z) < stats.norm.ppf(0.975), axis=0)
+    eff_crb = spread / crb
+    bias = (est.mean(axis=0) - truth) / truth
+    print(f"\n{label}: {runs} runs")
+    print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {'spread/CRB':>11}")
+    ok = True
+    for i, n in enumerate(names):
+        se = spread[i] / math.sqrt(runs)
+        # coverage counts are binomial: with 50 runs 50/50 is likely even at a 96 % rate; the check is
+        # whether the Clopper-Pearson interval of the rate meets the target range 0.88-0.99
+        k = int(round(cover[i] * runs))
+        lo = stats.beta.ppf(0.025, k, runs - k + 1) if k > 0 else 0.0
+        hi = stats.beta.ppf(0.975, k + 1, runs - k) if k < runs else 1.0
+        good = 0.7 <= ratio[i] <= 1.4 and hi >= 0.88 and lo <= 0.99 and eff_crb[i] <= 1.3
+        ok &= good
+        print(f"  {n:<6} {100 * bias[i]:>9.4f} {(est.mean(axis=0)[i] - truth[i]) / se:>8.2f} {ratio[i]:>10.3f} "
+              f"{cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13} {eff_crb[i]:>11.3f}  {'ok' if good else 'FAIL'}")
+    if eff is not None:
+        print(f"  (SML with this dof loses sqrt(b)/a = {eff:.3f} in stddev against the known-noise CRB)")
+    print(f"  {label}: {'PASS' if ok else 'FAIL'} (sd/spread 0.7-1.4, coverage rate consistent with 0.88-0.99, "
+          "spread/CRB <= 1.3)")
+    return ok
+
+
+def synthetic(runs: int, seed: int = 1) -> bool:
+    ok = True
+    for name, p, f, outs, M in (
+        ("paper, theta_m+theta_l, M=10", PAPER_TABLE1.replace(delay=1.5e-4), np.arange(1.0, 300.0, 1.0), ("theta_m", "theta_l"), 10),
+        ("cobot, 3 outputs, M=16", COBOT.replace(delay=9e-4), np.arange(1.0, 150.0, 1.0), ("theta_m", "theta_l", "tau_s"), 16),
+    ):
+        rng = np.random.default_rng(seed)
+        est, sds = [], []
+        t = time.perf_counter()
+        for _ in range(runs):
+            data, C = synthetic_frf(p, f, outs, snr_db=30, periods=M, rng=rng)
+            r = fit_two_mass(data, p.R)
+            est.append([getattr(r.params, n) for n in FIT_NAMES])
+            sds.append([r.stddev[n] for n in FIT_NAMES])
+        dt = (time.perf_counter() - t) / runs
+        crb = np.sqrt(np.diag(cramer_rao(p, f, C, outs)))
+        a, b = sml_factors(M - 1, len(outs))
+        truth = np.array([getattr(p, n) for n in FIT_NAMES])
+        ok &= _summary(f"synthetic {name} ({dt * 1e3:.0f} ms/fit)", np.array(est), np.array(sds), truth, crb, FIT_NAMES,
+                       eff=math.sqrt(b) / a)
+    return ok
+
+
+def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, delay_samples: int = 1, period_s: float = 1.0):
+    from sysid.excitation import design_multisine
+    from sysid.fileio import write_csv, write_toml
+    from sysid.logs import read_log
+    from sysid.simulator import multisine_run, paper_bench
+
+    n = int(round(period_s * fs))
+    ms = design_multisine(fs, n, 1.0 / period_s, min(300.0, fs / 8), spacing="log", n_lines=150, rms=rms, seed=seed)
+    cfg = paper_bench(fs=fs, seed=seed, delay_samples=delay_samples,
+                      current_bandwidth=min(1500.0, fs / 4))
+    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    path = folder / f"paper_{seed}.csv"
+    write_csv(path, sl.frame)
+    write_toml(folder / f"paper_{seed}.toml", sl.meta)
+    return read_log(path)
+
+
+def bench(runs: int) -> bool:
+    from sysid.fit import model_jacobian, _whitener  # noqa: F401  (CRB from the averaged covariance)
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
+    est, sds, covs = [], [], []
+    t = time.perf_counter()
+    for seed in range(runs):
+        lg = _paper_log(folder, seed + 100)
+        r = fit_logs([lg], 1.0)
+        est.append([getattr(r.params, n) for n in FIT_NAMES])
+        sds.append([r.stddev[n] for n in FIT_NAMES])
+        covs.append(r.frf.cov)
+        f, outs = r.frf.f, r.frf.outputs
+        (folder / f"paper_{seed + 100}.csv").unlink()
+    print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
+    est, sds = np.array(est), np.array(sds)
+    # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
+    truth = np.array([getattr(PAPER_TABLE1, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
+    p_true = PAPER_TABLE1.replace(delay=float(truth[5]))
+    C = np.mean(covs, axis=0)
+    crb = np.sqrt(np.diag(cramer_rao(p_true, f, C, outs)))
+    print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value)")
+    return _summary("bench simulator, paper bench, full pipeline", est, sds, truth, crb, FIT_NAMES)
+
+
+def grid(seed: int = 3) -> bool:
+    rng = np.random.default_rng(seed)
+    n = fails = 0
+    failures = []
+    t = time.perf_counter()
+    for pname, p0 in (("paper", PAPER_TABLE1), ("cobot", COBOT)):
+        fr = math.sqrt(p0.K / p0.J_L + p0.K / (p0.R**2 * p0.J_M)) / (2 * math.pi)
+        for fs in (1000.0, 2000.0, 5000.0, 10000.0, 20000.0):
+            for d in (0, 1, 2, 3):
+                for snr in (20, 30, 40, 50, 60):
+                    for outs in (("theta_m", "theta_l"), ("theta_m", "theta_l", "tau_s"), ("theta_m",)):
+                        p = p0.replace(delay=(d + 0.5) / fs)
+                        f = np.arange(1.0, min(fs / 4, 10 * fr), 1.0)
+                        data, _ = synthetic_frf(p, f, outs, snr_db=snr, periods=8, rng=rng)
+                        n += 1
+                        try:
+                            r = fit_two_mass(data, p.R)
+                            est = np.array([getattr(r.params, k) for k in FIT_NAMES])
+                            sd = np.array([r.stddev[k] for k in FIT_NAMES])
+                            tr = np.array([getattr(p, k) for k in FIT_NAMES])
+                            z = np.abs(est - tr) / np.where(sd > 0, sd, np.inf)
+                            if np.max(z) > 6:  # converged to a wrong minimum: a failure too
+                                fails += 1
+                                failures.append(f"{pname} fs={fs:g} d={d} snr={snr} {outs}: max |z| = {np.max(z):.1f}")
+                        except ConvergenceError as exc:
+                            fails += 1
+                            failures.append(f"{pname} fs={fs:g} d={d} snr={snr} {outs}: {exc}")
+    print(f"\nrobustness grid, synthetic: {n} cases, {fails} failures ({time.perf_counter() - t:.1f} s)")
+    for line in failures:
+        print("  FAILED", line)
+    # the bench simulator at every sample rate and delay (line SNR set by the excitation level)
+    folder = Path(tempfile.mkdtemp(prefix="bench_fit_grid_"))
+    sim_fail = []
+    m = 0
+    for fs in (1000.0, 2000.0, 5000.0, 10000.0, 20000.0):
+        for d in (0, 1, 2, 3):
+            for rms in (0.05, 0.5):
+                m += 1
+                try:
+                    lg = _paper_log(folder, 7 + d, rms=rms, fs=fs, delay_samples=d)
+                    r = fit_logs([lg], 1.0)
+                    errs = {k: getattr(r.params, k) / getattr(PAPER_TABLE1, k) - 1 for k in FIT_NAMES[:5]}
+                    worst = max(errs, key=lambda k: abs(errs[k]))
+                    print(f"  bench fs={fs:>6g} d={d} rms={rms:<4}: converged, delay {r.params.delay * fs:.2f} samples, "
+                          f"worst {worst} {100 * errs[worst]:+.2f} %, normalized cost {r.normalized_cost:.3g}")
+                except ConvergenceError as exc:
+                    sim_fail.append(f"fs={fs:g} d={d} rms={rms}: {exc}")
+    print(f"robustness grid, bench simulator: {m} cases, {len(sim_fail)} failures")
+    for line in sim_fail:
+        print("  FAILED", line)
+    ok = fails == 0 and not sim_fail
+    print(f"robustness: {'PASS' if ok else 'FAIL'}")
+    return ok
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("study", nargs="?", default="all", choices=("synthetic", "bench", "grid", "all"))
+    ap.add_argument("--runs", type=int, default=50)
+    args = ap.parse_args()
+    results = []
+    if args.study in ("synthetic", "all"):
+        results.append(synthetic(args.runs))
+    if args.study in ("bench", "all"):
+        results.append(bench(args.runs))
+    if args.study in ("grid", "all"):
+        results.append(grid())
+    sys.exit(0 if all(results) else 1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""Speed of `sysid fit` end to end on a 60 s, 10 kHz log (600 000 rows).
+
+Prints: the time pandas.read_csv needs for the CSV, the wall time of `sysid fit LOG` in a fresh
+process (import, reading, FRF, friction estimate, fits, writing), its peak memory, and an in-process
+breakdown (read_log, FRF, fit) to show which part is slow. Targets (issue 3): under 3 s wall, within
+3x read_csv, peak memory under 1 GB.
+
+    .venv/bin/python bench/bench_fit_speed.py [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+
+def make_log(folder: Path) -> Path:
+    from sysid.excitation import design_multisine
+    from sysid.fileio import write_csv, write_toml
+    from sysid.simulator import multisine_run, paper_bench
+
+    fs = 10000.0
+    ms = design_multisine(fs, 10000, 1.0, 300.0, spacing="log", n_lines=150, rms=0.5, seed=1)
+    # 2 realizations x 30 periods of 1 s = 60 s = 600 000 rows
+    sl = multisine_run(paper_bench(fs=fs, seed=1), ms, periods=30, transient_periods=1, realizations=2)
+    path = folder / "long.csv"
+    write_csv(path, sl.frame)
+    write_toml(folder / "long.toml", sl.meta)
+    return path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--keep", type=Path, help="Folder to write (and keep) the log in.")
+    args = ap.parse_args()
+    folder = args.keep or Path(tempfile.mkdtemp(prefix="bench_fit_"))
+    folder.mkdir(parents=True, exist_ok=True)
+    log = folder / "long.csv"
+    if not log.exists():
+        t = time.perf_counter()
+        make_log(folder)
+        print(f"simulated and wrote {log} in {time.perf_counter() - t:.1f} s")
+    size = log.stat().st_size / 1e6
+
+    t = time.perf_counter()
+    frame = pd.read_csv(log)
+    t_read = time.perf_counter() - t
+    print(f"pandas.read_csv: {t_read:.3f} s for {len(frame)} rows, {size:.1f} MB")
+    del frame
+
+    cmd = [sys.executable, "-c", "import cli; cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
+    walls = []
+    for _ in range(3):
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True)
+        walls.append(time.perf_counter() - t)
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    wall = min(walls)
+    print(f"sysid fit end to end: {wall:.3f} s wall (best of 3: {', '.join(f'{w:.2f}' for w in walls)}), "
+          f"{wall / t_read:.2f}x read_csv, peak memory {peak_mb:.0f} MB")
+
+    # in-process breakdown
+    from sysid.fit import fit_logs, fit_two_mass
+    from sysid.frf import frf_from_logs
+    from sysid.logs import read_log
+
+    t = time.perf_counter()
+    lg = read_log(log)
+    t1 = time.perf_counter()
+    frf = frf_from_logs([lg])
+    t2 = time.perf_counter()
+    fit_two_mass(frf, 1.0)
+    t3 = time.perf_counter()
+    fit_logs([lg], 1.0)
+    t4 = time.perf_counter()
+    print(f"breakdown: read_log {t1 - t:.3f} s, FRF {t2 - t1:.3f} s, one fit {t3 - t2:.3f} s, "
+          f"fit_logs with friction compensation (2 FRFs, 2 fits, friction LS) {t4 - t3:.3f} s")
+    ok = wall < 3.0 and wall < 3 * t_read and peak_mb < 1024
+    print("targets (< 3 s, < 3x read_csv, < 1 GB):", "met" if ok else "NOT met")
+
+
+if __name__ == "__main__":
+    main()
