@@ -727,11 +727,26 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     near &= seg > 0  # the log's first sample is not a reversal
     label[near] = 0
     seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
-    h = int(max(2, seglen // 50))
-    rate = _smoothed_rate(x, h, dt)
-    dr = (rate - _smoothed_rate(x, 4 * h, dt))[label != 0]
-    noise = (1.4826 * float(np.median(np.abs(dr - np.median(dr))))) ** 2 if len(dr) else 0.0
+    rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
     return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
+
+
+def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarray) -> tuple[np.ndarray, float]:
+    """Smoothed rate with the shortest window (from ``h0``, doubling up to ``hmax``) whose
+    noise variance (robust variance of the rate minus the rate over twice the window)
+    is below 5 % of the rate's variance; returns the rate and that noise variance."""
+    h = max(1, h0)
+    rate = _smoothed_rate(x, h, dt)
+    while True:
+        r2 = _smoothed_rate(x, 2 * h, dt)
+        dr = (rate - r2)[use]
+        if len(dr) == 0:
+            return rate, 0.0
+        noise = (1.4826 * float(np.median(np.abs(dr - np.median(dr))))) ** 2
+        spread = float(np.var(rate[use]))
+        if noise <= 0.05 * spread or 2 * h > hmax:
+            return rate, noise
+        h, rate = 2 * h, r2
 
 
 def _cell_stats(x, y, r, label, edges):
@@ -789,6 +804,8 @@ def _rate_coefficient(S, rate_noise_var: float = 0.0) -> tuple[float, float, boo
     n_used = float(np.sum(np.where(ok, n, 0.0)))
     if not Srr > 0 or Srr < 10.0 * rate_noise_var * n_used:
         return 0.0, float("inf"), False
+    # errors in the rate regressor attenuate c: remove the rate-noise part of its spread
+    Srr = Srr - rate_noise_var * n_used
     c = Syr / Srr
     dof = float(np.sum(np.where(ok, n - 2 - hasx, 0.0))) - 1.0
     s2 = max(float(yy.sum()) - c * Syr, 0.0) / max(dof, 1.0)

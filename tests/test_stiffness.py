@@ -403,3 +403,27 @@ def test_lost_motion_dead_band_in_the_simulator(R):
     assert res.model.torque(np.array([0.5 * L * 0.9]))[0] == 0.0
     u = 0.5 * L + 3e-4
     assert res.model.torque(np.array([u]))[0] == pytest.approx(st.three_segment_torque(3e-4, **SIZE20), rel=0.05)
+
+
+@pytest.mark.parametrize("c_true", [0.0, 30.0])
+def test_rate_dependent_part_from_a_dithered_sweep(c_true):
+    """Gear damping c d(dtheta)/dt in the simulator's joint torque: a 3 Hz dither on the slow sweep
+    makes the rate vary within torsion cells, which identifies c; without damping c is not significant."""
+    curve = sim.StiffnessCurve.three_segment(**SIZE20)
+    cfg = sim.cobot_bench(fs=1000.0, plant=_plant(1.0), curve=curve, gear_damping=c_true, tau_s_offset=0.4,
+                          seed=2, load_lock=True, counts_m=2**22, counts_l=2**22)
+    n = 60000
+    t = np.arange(n) / 1000.0
+    ph = (t / 20.0) % 1.0
+    tri = np.where(ph < 0.25, 4 * ph, np.where(ph < 0.75, 2 - 4 * ph, 4 * ph - 4))
+    f = sim.simulate(cfg, n, tau_ff=30.0 * tri + 4.0 * np.sin(2 * np.pi * 3.0 * t)).frame
+    res = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
+    if c_true:
+        assert res.rate_removed
+        assert res.rate_coefficient == pytest.approx(c_true, rel=0.10)
+    else:
+        assert not res.rate_removed
+        assert abs(res.rate_coefficient) < 3 * res.rate_coefficient_stddev
+    assert res.model.name == "three-segment"
+    for k in ("K1", "K2", "K3"):
+        assert res.model.coefficients[k] == pytest.approx(SIZE20[k], rel=0.05)
