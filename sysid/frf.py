@@ -248,6 +248,8 @@ class _Realization:
     dropped: int
     scores: list
     det_level: dict  # output -> {"odd": (Ybar2, noise2), "even": ...}
+    drift: np.ndarray  # (ns,) bool: drift ramps removed per signal [u, (r), y...]
+    dof: int  # noise bins behind cov
     exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
 
 
@@ -270,47 +272,56 @@ def _one_realization(
             f"only {Pu} steady-state period(s) after dropping {dropped} transient period(s); "
             "need at least 2 to estimate the noise"
         )
-    spec = spec[dropped:]
+    used = seg[dropped:].reshape(Pu * n_per, ns)
     if detrend:
-        # a ramp a*n (drift) is the same in every period: remove the slope fitted to the
-        # period means (exact for ramp + periodic signal), its DFT is a * rfft(arange(n_per))
-        means = spec[:, 0, :].real / n_per  # (Pu, ns)
-        pc = np.arange(Pu) - (Pu - 1) / 2.0
-        slope = (pc[:, None] * means).sum(axis=0) / (pc**2).sum() / n_per  # per sample
-        ramp = np.fft.rfft(np.arange(n_per, dtype=float))
-        spec = spec - slope[None, None, :] * ramp[None, :, None]
-    Z = spec[:, lines, :]
-    U = Z[:, :, 0]
-    Rf = Z[:, :, 1] if n_in == 2 else None
-    Y = Z[:, :, n_in:]
-    Ubar = U.mean(axis=0)
-    Ybar = Y.mean(axis=0)
-    if Rf is None:
-        Rp = np.broadcast_to(Ubar, U.shape)  # the periodic part of u is the reference
+        # drift (e.g. the angles' random walk under friction and torque noise) is not periodic; its
+        # increment over the record leaks into every bin of the record's DFT as ~1/m. The increment
+        # over Pu - 1 periods is exactly x[n + (Pu-1) N] - x[n] (the periodic part cancels); removed
+        # as a ramp for the signals where it stands far above its noise (not for white-noise signals)
+        w = max(1, min(n_per // 8, 256))
+        d = used[(Pu - 1) * n_per : (Pu - 1) * n_per + w] - used[:w]
+        J = d.mean(axis=0) * Pu / (Pu - 1)
+        s2 = d.var(axis=0, ddof=1) / w if w > 1 else np.zeros(ns)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t2 = np.where(s2 > 0, J**2 / s2, np.where(J != 0, np.inf, 0.0))
+        drift = t2 > 25.0
+        if drift.any():
+            ramp = np.arange(Pu * n_per, dtype=float) / (Pu * n_per)
+            used = used - np.where(drift, J, 0.0)[None, :] * ramp[:, None]
     else:
-        Rp = Rf
-    Sur = (U * Rp.conj()).mean(axis=0)
-    Syr = (Y * Rp.conj()[:, :, None]).mean(axis=0)
-    Srr = (np.abs(Rp) ** 2).mean(axis=0)
-    G = Syr / Sur[:, None]
-    V = Y - G[None] * U[:, :, None]
-    SigV = _herm_outer(V) / (Pu - 1)
-    cov = SigV * (Srr / (Pu * np.abs(Sur) ** 2))[:, None, None]
-    Syy = (np.abs(Y) ** 2).mean(axis=0)
+        drift = np.zeros(ns, bool)
+    # DFT of the whole steady-state record: the excited lines sit at bins Pu*k, free of leakage;
+    # the bins between them hold only noise (and feedback of noise), the noise estimate at line k
+    Xf = np.fft.rfft(used, axis=0)
+    c = Pu * lines
+    # the Pu - 1 bins nearest to the line on both sides (one more above when Pu is even): as many
+    # noise samples as periods - 1, none shared with a neighbouring line
+    h = (Pu - 1) // 2
+    offsets = np.concatenate([np.arange(-h, 0), np.arange(1, Pu - h)])
+    nb = c[:, None] + offsets[None, :]
+    Zc = Xf[c]
+    U = Zc[:, 0]
+    Y = Zc[:, n_in:]
+    G = Y / U[:, None]  # = S_YR / S_UR for a periodic reference r (zero at the bins between lines)
+    Yn = Xf[nb][:, :, n_in:]
+    V = Yn - G[:, None, :] * Xf[nb][:, :, 0][:, :, None]  # errors-in-variables residual
+    SigV = np.einsum("kji,kjl->kil", V, V.conj()) / len(offsets)
+    cov = SigV / (np.abs(U) ** 2)[:, None, None]
+    sig = np.abs(Y) ** 2
+    noise_y = np.real(np.einsum("kii->ki", SigV))
     with np.errstate(invalid="ignore", divide="ignore"):
-        coh = np.abs(Syr) ** 2 / (Srr[:, None] * Syy)
+        coh = np.where(sig + noise_y > 0, np.maximum(sig - noise_y, 0.0) / sig, 0.0)
     det = {}
-    Yall = spec[:, :, n_in:]
     for name, bins in det_bins.items():
         if len(bins) == 0:
             continue
-        Yd = Yall[:, bins, :]
-        Ydbar = Yd.mean(axis=0)
-        noise = (np.abs(Yd - Ydbar) ** 2).sum(axis=0) / (Pu - 1) / Pu
-        det[name] = (np.abs(Ydbar) ** 2, noise)  # per line (nbins, ny)
+        cd = Pu * bins
+        Yd = np.abs(Xf[cd][:, n_in:]) ** 2
+        noise = (np.abs(Xf[cd[:, None] + offsets[None, :]][:, :, n_in:]) ** 2).mean(axis=1)
+        det[name] = (Yd, noise)  # per line (nbins, ny)
     return _Realization(
-        G=G, cov=cov, coherence=np.clip(coh.real, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
-        det_level=det, exc_level=(np.abs(Ybar) ** 2).mean(axis=0),
+        G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
+        det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=len(offsets),
     )
 
 
@@ -332,7 +343,7 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
     G = Gm.mean(axis=0)
     cov_n = covm.sum(axis=0) / M**2
     noise_var = _diag_real(cov_n)
-    dof = int(sum(r.periods - 1 for r in reals))
+    dof = int(sum(r.dof for r in reals))
     coherence = np.mean([r.coherence for r in reals], axis=0)
     info: dict = {}
     dist_var = None
@@ -412,7 +423,10 @@ def frf_periodic(
         The injected excitation ``r`` of a closed-loop experiment; then
         ``G = S_YR / S_UR`` (method ``closed-loop``).
     detrend : bool
-        Remove a linear drift (fitted to the period means) before the DFT.
+        Remove each period's drift ramp (its increment over the period,
+        ``x[n + N] - x[n]``, which the periodic part does not change) before
+        the DFT: a non-periodic drift of the angles otherwise leaks into every
+        line.
     include_distortion : bool, optional
         Add the nonlinear-distortion variance to ``cov`` (several realizations
         only). Default: when it is significant (``meta["distortion"]``).
@@ -527,7 +541,7 @@ def _distortion_levels(reals: list, outputs) -> dict:
     from scipy.stats import f as f_dist
 
     M = len(reals)
-    d = sum(r.periods - 1 for r in reals)
+    d = sum(r.dof for r in reals)
     levels = {}
     for j, out in enumerate(outputs):
         entry = {}
@@ -574,6 +588,7 @@ def _periodic_result(
             "periods_dropped": [r.dropped for r in reals],
             "transient_source": parts.transient_source,
             "transient_scores": [r.scores for r in reals],
+            "drift_removed": [[o for o, d in zip(outputs, r.drift[-len(outputs):]) if d] for r in reals],
             "snr_db": _snr_db(G, noise_var, outputs),
             "excitation_signal": "r" if closed_loop else "tau_m",
         }

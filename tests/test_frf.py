@@ -96,7 +96,7 @@ def test_periodic_estimate_matches_truth_within_reported_noise():
     u = np.tile(u1, P)
     y = np.tile(steady_state(u1), (P, 1)) + noise(rng, n * P)
     fr = frf_periodic(u, y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0)
-    assert fr.method == "periodic" and fr.dof == P - 1
+    assert fr.method == "periodic" and fr.dof == P - 1  # P - 1 noise bins between the lines
     assert fr.outputs == ("theta_m", "theta_l", "tau_s")
     np.testing.assert_allclose(fr.f, lines * FS / n)
     E = fr.G - truth(fr.f)
@@ -216,7 +216,7 @@ def test_excited_lines_found_without_being_told():
 
 
 def test_linear_drift_of_the_angles_is_removed():
-    """A constant velocity (ramp in both angles) would bias every line without the detrend."""
+    """A constant velocity (ramp in both angles) leaks into every line without the detrend."""
     rng = np.random.default_rng(6)
     n, P = 256, 6
     lines = np.arange(3, 100, 2)
@@ -230,8 +230,9 @@ def test_linear_drift_of_the_angles_is_removed():
     frac, tol = f_fraction_ok(z, fr.dof)
     assert np.all(np.abs(frac - 0.95) < tol)
     raw = frf_periodic(np.tile(u1, P), y, fs=FS, samples_per_period=n, lines=lines, transient_periods=0, detrend=False)
-    zr = np.abs(raw.G - truth(raw.f)) ** 2 / raw.noise_var
-    assert np.median(zr[:, 0]) > 100
+    # without it the ramp's leakage (~1/f at every line) swamps the noise estimate of the angles
+    assert np.median(raw.noise_var[:, 0] / fr.noise_var[:, 0]) > 100
+    assert np.median(raw.noise_var[:, 2] / fr.noise_var[:, 2]) < 1.5
 
 
 @settings(max_examples=25, deadline=None)
