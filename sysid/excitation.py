@@ -734,8 +734,9 @@ def _refine_period(x: np.ndarray, period: int, r: np.ndarray, span: int = 3, max
     maximum-likelihood period; the multiples pin slow signals down far better
     than the autocorrelation at one lag.
     """
-    # leave out up to one period at the start (a transient), keeping two or more periods
-    x = x[min(period, max(0, x.size - 2 * period)) :]
+    # leave out up to one period at the start (a transient), keeping two or more periods of the
+    # longest candidate in the first window (else hi_lim below would cut the true period off)
+    x = x[min(period, max(0, x.size - 2 * (period + span))) :]
     n = x.size
 
     def corr(lag: int) -> float:
