@@ -333,6 +333,16 @@ def _write_simlog(simlog, out: Path, columns: str = "canonical", angle_unit: str
     if out.name.endswith(".parquet"):
         with atomic_path(out) as tmp:
             frame.to_parquet(tmp, index=False)
+    elif out.name.endswith(".gz"):
+        # own gzip stream: no file name or time in the header, so reruns are byte-identical
+        # (fileio.write_csv stores the random temporary name in the gzip header)
+        import gzip
+        import io
+
+        with atomic_path(out) as tmp, open(tmp, "wb") as raw:
+            with gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+                with io.TextIOWrapper(gz, encoding="utf-8", newline="") as text:
+                    frame.to_csv(text, index=False, float_format="%.10g")
     else:
         write_csv(out, frame)
     side = sidecar_path(out)
@@ -1144,28 +1154,43 @@ def export_cmd(
 # ---------------------------------------------------------------- demo
 
 
+def _click_errors():
+    """Usage-error types of the click that typer runs on (vendored in newer typer)."""
+    try:
+        from typer._click.exceptions import ClickException, UsageError
+    except ImportError:  # typer releases that depend on click itself
+        from click.exceptions import ClickException, UsageError
+    return UsageError, ClickException
+
+
 def main() -> None:
     """Console entry point: bad input (InputError or a usage error) becomes one line and exit code 2."""
-    import click
-
+    UsageError, ClickException = _click_errors()
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
     except InputError as exc:
         typer.echo(f"sysid: error: {exc}", err=True)
         sys.exit(2)
-    except click.UsageError as exc:
-        where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
+    except UsageError as exc:
+        ctx = getattr(exc, "ctx", None)
+        if ctx is not None and not exc.format_message().strip():  # no arguments: show the help
+            typer.echo(ctx.get_help())
+            sys.exit(0)
+        where = f"{ctx.command_path}: " if ctx is not None else ""
         typer.echo(f"sysid: error: {where}{exc.format_message()}".replace("\n", " "), err=True)
         sys.exit(2)
-    except click.ClickException as exc:  # e.g. a file option click checks itself
+    except ClickException as exc:
         typer.echo(f"sysid: error: {exc.format_message()}".replace("\n", " "), err=True)
-        sys.exit(exc.exit_code)
-    except click.exceptions.Abort:
+        sys.exit(getattr(exc, "exit_code", 1))
+    except typer.Abort:
         typer.echo("sysid: aborted", err=True)
         sys.exit(1)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
     except ConvergenceError as exc:
         typer.echo(f"sysid: failed: {exc}", err=True)
         sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
