@@ -777,6 +777,24 @@ def _add_stats(a, b):
     return {k: a[k] + b[k] for k in a}
 
 
+def _settled(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
+    """Branch labels kept only where the torsion has travelled ``fraction`` of its span since the
+    smoothed rate last changed sign.
+
+    Path-dependent (Dahl-type) hysteresis responds to every small reversal (ringing, stick-slip)
+    by sliding toward the other branch, which within a cell correlates with the rate and would
+    pass for a rate-proportional torque; a viscous term acts everywhere, also far from reversals.
+    """
+    lo, hi = np.percentile(x, [0.1, 99.9])
+    sgn = np.sign(br.rate)
+    change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
+    last = np.zeros(len(x), dtype=np.int64)
+    last[change] = change
+    last = np.maximum.accumulate(last)
+    far = np.abs(x - x[last]) >= fraction * (hi - lo)
+    return np.where(far, br.label, 0).astype(np.int8)
+
+
 def _rate_coefficient(S, rate_noise_var: float = 0.0) -> tuple[float, float, bool]:
     """Pooled within-cell fit of ``y = a_cell + k_cell x + c r``: (c, stddev c, identifiable).
 
@@ -1093,12 +1111,15 @@ def stiffness_from_arrays(
     edges = np.linspace(lo, hi, bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
     S = None
+    Sc = None
     nvar = 0.0
     for x, y, br in prepared:
         s = _cell_stats(x, y, br.rate, br.label, edges)
         S = s if S is None else _add_stats(S, s)
+        sc = _cell_stats(x, y, br.rate, _settled(x, br), edges)
+        Sc = sc if Sc is None else _add_stats(Sc, sc)
         nvar = max(nvar, br.rate_noise_var)
-    c, c_sd, c_ident = _rate_coefficient(S, nvar)
+    c, c_sd, c_ident = _rate_coefficient(Sc, nvar)
     removed = bool(c_ident and abs(c) > 3.0 * c_sd)
     curves = _branch_curves(S, c if removed else 0.0)
     g, mline, half = _midline(curves, centres)
