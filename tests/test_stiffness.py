@@ -205,6 +205,9 @@ def test_simulated_three_segment_sweep(tmp_path, R, truth, amp, H):
     inside = (res.curve["k_tangent_lo"] <= k_true * 1.01) & (k_true * 0.99 <= res.curve["k_tangent_hi"])
     assert inside.mean() > 0.9
     assert res.offsets[0]["tau0"] == pytest.approx(0.4, abs=0.05)
+    # no gear damping in the simulator: the partly switched Dahl state near small reversals
+    # (stick-slip ringing) must not pass for a rate-proportional torque
+    assert not res.rate_removed
 
 
 def test_hysteresis_put_into_the_simulator_is_measured():
