@@ -7,7 +7,6 @@ loop's frequency response; the closed-loop poles against divergence in time.
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import tomllib
 
@@ -116,17 +115,28 @@ def test_bad_arguments():
         bench_spec(cfg, "conv2", kn_ratio=0.0)
 
 
-def _sysid(*args, cwd=None):
-    return subprocess.run([sys.executable, "-c", "import cli; cli.main()", *args], capture_output=True, text=True, cwd=cwd)
+def _run_cli(capsys, monkeypatch, *args):
+    """Run ``sysid ARGS`` in-process through cli.main(); returns (exit code, stdout, stderr)."""
+    import cli
+
+    monkeypatch.setattr(sys, "argv", ["sysid", *map(str, args)])
+    capsys.readouterr()
+    try:
+        cli.main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out = capsys.readouterr()
+    return code, out.out, out.err
 
 
-def test_cli_simulate_disturbance(tmp_path):
+def test_cli_simulate_disturbance(tmp_path, capsys, monkeypatch):
     out = tmp_path / "d.csv.gz"
-    r = _sysid("simulate", "disturbance", "--out", str(out), "--controller", "conv2", "--kn-ratio", "5",
-               "--duration", "0.2", "--quiet")
-    assert r.returncode == 0, r.stderr
+    code, _, err = _run_cli(capsys, monkeypatch, "simulate", "disturbance", "--out", out, "--controller", "conv2",
+                            "--kn-ratio", "5", "--duration", "0.2", "--quiet")
+    assert code == 0, err
     meta = tomllib.loads((tmp_path / "d.toml").read_text())
     assert meta["controller"]["method"] == "conv2" and meta["disturbance"]["freq_hz"] == 1.0
-    bad = _sysid("simulate", "disturbance", "--out", str(tmp_path / "e.csv"), "--controller", "pid")
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--controller" in bad.stderr
+    code, _, err = _run_cli(capsys, monkeypatch, "simulate", "disturbance", "--out", tmp_path / "e.csv", "--controller", "pid")
+    assert code == 2 and err.count("\n") == 1 and "--controller" in err
     assert not (tmp_path / "e.csv").exists()

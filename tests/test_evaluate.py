@@ -1,0 +1,180 @@
+"""sysid evaluate: the paper scenario's qualitative results, evaluation of logs, JSON shape, CLI.
+
+Truth: the paper's claims (DESIGN 6 end) where they hold with the documented gains, and the
+documented departures (experiments/paper.py) where they do not; on an ideal bench log the
+digital twin and the d_L recovery must reproduce the log.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from experiments.closedloop import bench_spec, disturbance_experiment
+from experiments.evaluate import (
+    curve_from_stiffness_table,
+    evaluate_logs,
+    evaluate_paper,
+    parse_kn_ratios,
+)
+from sysid import simulator as sim
+from sysid.errors import InputError
+from sysid.fileio import write_csv, write_toml
+from sysid.logs import read_log
+
+VARIANT_KEYS = {"method", "motor_dob", "kn_ratio", "stable", "bandwidth_hz", "dl_to_ts_gain", "rms_tau_s",
+                "peak_tau_s", "gain_margin_db", "phase_margin_deg"}
+REPLAY_KEYS = {"log", "method", "rms_residual", "max_residual", "match"}
+
+
+def _run_cli(capsys, monkeypatch, *args):
+    """Run ``sysid ARGS`` in-process through cli.main(); returns (exit code, stdout, stderr)."""
+    import cli
+
+    monkeypatch.setattr(sys, "argv", ["sysid", *map(str, args)])
+    capsys.readouterr()
+    try:
+        cli.main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def paper_eval():
+    return evaluate_paper(duration=3.0)
+
+
+def test_paper_scenario_qualitative_results(paper_eval):
+    ev = paper_eval
+    c1, pr = ev.variant("conv1"), ev.variant("prop")
+    c2 = {r: ev.variant("conv2", kn_ratio=r) for r in (0.2, 1.0, 5.0)}
+    rms = lambda v: v.response.rms_tau_s  # noqa: E731
+    # K_n = K: Conv2 and Prop alike, far better than Conv1 (time responses, Fig. 10c)
+    assert rms(c2[1.0]) == pytest.approx(rms(pr), rel=0.05)
+    assert rms(c1) > 3.0 * rms(c2[1.0]) and rms(c1) > 3.0 * rms(pr)
+    # 0.2 K: suppression degrades; 5 K: improves, bandwidth falls (Figs. 11, 12)
+    assert rms(c2[0.2]) > rms(c2[1.0]) and c2[0.2].analysis.dl_to_ts_gain > c2[1.0].analysis.dl_to_ts_gain
+    assert rms(c2[5.0]) < rms(c2[1.0]) and c2[5.0].analysis.dl_to_ts_gain < c2[1.0].analysis.dl_to_ts_gain
+    assert c2[5.0].analysis.bandwidth_hz < c2[1.0].analysis.bandwidth_hz
+    # every variant of the nominal setting is stable in the linear loop
+    assert all(v.analysis.stable and not v.response.diverged for v in ev.variants)
+    claims = {(c.claim, c.domain): c.holds for c in ev.claims}
+    assert claims[("Prop does not change with K_n", "time")]
+    assert claims[("K_n = K: both far better than Conv1", "time")]
+
+
+def test_paper_scenario_documented_departures(paper_eval):
+    """Where the paper's results do not hold with the documented gains (experiments/paper.py):
+    Conv2's absolute bandwidth does not rise at 0.2 K, and Conv2 at 5 K stays stable, in the
+    linear loop and on the nonlinear bench, because 5 is below the gain-margin factor (x12.5)."""
+    ev = paper_eval
+    c2 = {r: ev.variant("conv2", kn_ratio=r) for r in (0.2, 1.0)}
+    assert c2[0.2].analysis.bandwidth_hz < c2[1.0].analysis.bandwidth_hz
+    bench = {v.method: v for v in ev.bench}
+    assert set(bench) == {"conv1", "conv2", "prop"} and bench["conv1"].motor_dob and bench["prop"].motor_dob
+    assert not bench["conv2"].response.diverged
+    claims = {(c.claim, c.domain): c.holds for c in ev.claims}
+    assert not claims[("K_n = 5 K: Conv2 goes unstable in the experiment (Fig. 14)", "bench")]
+
+
+def test_paper_json_shape(paper_eval):
+    doc = paper_eval.to_json()
+    assert doc["disturbance_hz"] == 1.0 and doc["replay"] == []
+    assert len(doc["variants"]) == 7  # conv1 x2, conv2 x3, prop x2
+    for v in doc["variants"]:
+        assert VARIANT_KEYS <= set(v)
+    json.dumps(doc)  # plain types only (non-finite handled by the CLI)
+    # the arrays for Figs. 10-12 a, b, c are in the result
+    fig = paper_eval.figure(5.0)
+    assert [v.method for v in fig] == ["conv1", "conv2", "prop"]
+    a = fig[1].analysis
+    assert a.f_hz.shape == a.ts_ref.shape == a.ts_dl.shape
+    assert fig[1].response.t.shape == fig[1].response.tau_s.shape == (30000,)
+
+
+@pytest.fixture(scope="module")
+def ideal_log(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ev")
+    cfg = sim.ideal(sim.paper_bench()).replace(delay_samples=1)
+    log = disturbance_experiment(cfg, bench_spec(cfg, "prop", motor_dob=True), duration=1.5)
+    path = d / "prop.csv.gz"
+    write_csv(path, sim.round_log(log.frame))
+    meta = dict(log.meta)
+    meta["experiment"] = {**meta["experiment"], "log_resolution": {"angle": 1e-9, "torque": 1e-6}}
+    write_toml(d / "prop.toml", meta)
+    params = d / "params.toml"
+    p = sim.PAPER_TABLE1
+    params.write_text(
+        'schema = "sysid.params/1"\n[model]\nstructure = "two-mass"\nR = 1.0\n[parameters]\n'
+        f"J_M = {p.J_M}\nJ_L = {p.J_L}\nD_M = {p.D_M}\nD_L = {p.D_L}\nK = {p.K}\ndelay = 0.0001\n"
+    )
+    return path, params
+
+
+def test_evaluate_logs_ideal_bench(ideal_log):
+    path, _ = ideal_log
+    ev = evaluate_logs([read_log(path)], sim.PAPER_TABLE1, (0.2, 1.0, 5.0))
+    le = ev.logs[0]
+    assert le.replay.match
+    assert le.disturbance_source == "sidecar" and le.disturbance_hz == 1.0
+    assert le.disturbance.relative_error < 1e-3
+    # the twin is the same loop: only the log's rounding separates them
+    assert le.twin.relative_error < 1e-3
+    assert len(ev.variants) == 7 and ev.base.method == "prop"
+    doc = ev.to_json()
+    assert REPLAY_KEYS <= set(doc["replay"][0])
+
+
+def test_cli_evaluate_json(ideal_log, capsys, monkeypatch):
+    path, params = ideal_log
+    code, out, err = _run_cli(capsys, monkeypatch, "evaluate", path, "--params", params, "--kn-ratios", "1,5", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["replay"][0]["match"] is True and doc["replay"][0]["method"] == "prop"
+    assert [v["kn_ratio"] for v in doc["variants"] if v["method"] == "conv2"] == [1.0, 5.0]
+    assert "variant" in err  # the human table goes to stderr
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["evaluate"], "LOG"),
+        (["evaluate", "LOG"], "--params"),
+        (["evaluate", "--scenario", "other"], "--scenario"),
+        (["evaluate", "--scenario", "paper", "--kn-ratios", "1,x"], "--kn-ratios"),
+    ],
+)
+def test_cli_evaluate_bad_input(args, needle, ideal_log, capsys, monkeypatch):
+    path, _ = ideal_log
+    args = [str(path) if a == "LOG" else a for a in args]
+    code, out, err = _run_cli(capsys, monkeypatch, *args)
+    assert code == 2
+    assert err.strip().count("\n") == 0 and needle in err and "Traceback" not in err
+
+
+def test_log_without_controller_table(tmp_path, ideal_log):
+    path, params = ideal_log
+    import shutil
+
+    p2 = tmp_path / "bare.csv.gz"
+    shutil.copy(path, p2)
+    with pytest.raises(InputError, match=r"\[controller\]"):
+        evaluate_logs([read_log(p2)], sim.PAPER_TABLE1)
+
+
+def test_parse_kn_ratios_and_curve_table():
+    assert parse_kn_ratios("0.2, 1,5") == (0.2, 1.0, 5.0)
+    with pytest.raises(InputError):
+        parse_kn_ratios("0,1")
+    c = curve_from_stiffness_table({"model": "three-segment",
+                                    "coefficients": {"K1": 3e4, "K2": 5e4, "K3": 6e4, "T1": 10.0, "T2": 40.0}})
+    assert c.kind == "three-segment"
+    c = curve_from_stiffness_table({"model": "spline", "table": {"dtheta": [-1e-3, 0.0, 1e-3], "tau": [-30.0, 0.0, 30.0]}})
+    assert c.kind == "cubic" and c.coefficients["k1"] == pytest.approx(3e4)
+    with pytest.raises(InputError, match="stiffness"):
+        curve_from_stiffness_table({"model": "spline"})
