@@ -7,13 +7,23 @@ Estimators (Pintelon and Schoukens, *System Identification: A Frequency
 Domain Approach*, 2nd ed., chapters 2, 3 and 7):
 
 ``periodic``
-    Multisine logs with an integer number of periods per realization. Each
-    period is transformed (one reshape and one ``rfft``), transient periods
-    are dropped, and ``G = mean(Y_p) / mean(U_p)`` at the excited lines. The
-    noise covariance of ``G`` comes from the spread of the per-period
-    residuals ``V_p = Y_p - G U_p`` (errors-in-variables: noise on the input
-    enters through ``-G U_p``, and noise common to the outputs shows as
-    off-diagonal covariance).
+    Multisine logs with an integer number of periods per realization.
+    Transient periods are dropped (detected from the per-period spectra when
+    the sidecar does not say), a significant drift of the angles is removed as
+    a ramp, and the DFT of the remaining ``P`` whole periods puts the excited
+    lines at bins ``P k`` free of leakage: ``G = Y(Pk) / U(Pk)`` (the mean of
+    the per-period spectra). The bins between the lines carry only noise and
+    leakage (drift, a transient remainder), which is smooth in frequency: a
+    local polynomial (degree 2) over the ``4 (P - 1)`` nearest free bins gives
+    the leakage at the line (subtracted) and, from its residuals, the noise
+    covariance of all signals at the line (robust periodic LPM, Pintelon and
+    Schoukens ch. 7). The covariance of ``G`` is the linearized
+    errors-in-variables one, ``J C J^H / |U|^2`` with ``J = [-G, I]`` and ``C``
+    the joint noise covariance of ``[u, y]``, so noise on the input enters
+    and noise common to the outputs shows as off-diagonal covariance. This
+    replaced the spread of the per-period spectra, which leakage of drifting
+    angles and of closed-loop noise inflated (1.5-7x against Monte Carlo on
+    the bench simulator).
 ``bla``
     Several realizations (random phases): the best linear approximation is
     the mean of the per-realization FRFs; the noise variance comes from the
@@ -33,14 +43,16 @@ Domain Approach*, 2nd ed., chapters 2, 3 and 7):
     bins; the residuals give the noise covariance.
 
 Covariance convention (what the fit needs): ``FRFData.cov[k]`` is the
-covariance matrix of the *estimate* ``G[k]`` across outputs, i.e. the sample
-covariance of one period's FRF divided by the number of periods averaged
-(and, for a BLA, the per-realization covariances summed and divided by
-``M**2``). ``dof`` is the number of independent complex degrees of freedom
-behind that sample covariance (``P - 1`` for one realization of ``P`` used
-periods, ``M (P - 1)`` pooled over ``M`` realizations, ``n_w - 2 (degree + 1)``
-for the LPM, the equivalent number of Welch segments minus one for H1).
-A fit doing sample maximum likelihood corrects its cost with ``dof``.
+covariance matrix of the *estimate* ``G[k]`` across outputs (already that of
+the average over the periods; for a BLA the per-realization covariances summed
+and divided by ``M**2``). ``dof`` is the number of independent complex noise
+samples behind that sample covariance: ``4 (P - 1) - 3`` per realization of
+``P`` used periods (free bins less the local polynomial's parameters), summed
+over realizations; ``2 n + 1 - 2 (degree + 1)`` for the LPM; the equivalent
+number of Welch segments minus one for H1. A fit doing sample maximum
+likelihood corrects its cost with ``dof``. Where the input SNR at a line is
+low (closed loop inside the loop bandwidth, ``meta["input_snr_db"]``) the
+linearization no longer holds and ``cov`` is conservative there.
 """
 
 from __future__ import annotations
@@ -250,12 +262,13 @@ class _Realization:
     det_level: dict  # output -> {"odd": (Ybar2, noise2), "even": ...}
     drift: np.ndarray  # (ns,) bool: drift ramps removed per signal [u, (r), y...]
     dof: int  # noise bins behind cov
+    input_snr: np.ndarray  # (nk,) dB, |U|^2 over the input noise at each line
     exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
 
 
 def _one_realization(
     x: np.ndarray, n_per: int, P: int, lines: np.ndarray, n_in: int, transient: int | None, detrend: bool,
-    det_bins: dict,
+    det_bins: dict, degree: int = 2,
 ) -> _Realization:
     """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r)."""
     ns = x.shape[1]
@@ -290,39 +303,81 @@ def _one_realization(
             used = used - np.where(drift, J, 0.0)[None, :] * ramp[:, None]
     else:
         drift = np.zeros(ns, bool)
-    # DFT of the whole steady-state record: the excited lines sit at bins Pu*k, free of leakage;
-    # the bins between them hold only noise (and feedback of noise), the noise estimate at line k
+    # DFT of the whole steady-state record: the excited lines sit at bins Pu*k; the bins between
+    # them hold only noise and leakage (drift, transient remainder), which is smooth in frequency:
+    # a local polynomial over the neighbouring free bins estimates the leakage at the line (removed)
+    # and the noise (co)variance of every signal there (Pintelon and Schoukens, robust periodic LPM)
     Xf = np.fft.rfft(used, axis=0)
-    c = Pu * lines
-    # the Pu - 1 bins nearest to the line on both sides (one more above when Pu is even): as many
-    # noise samples as periods - 1, none shared with a neighbouring line
-    h = (Pu - 1) // 2
-    offsets = np.concatenate([np.arange(-h, 0), np.arange(1, Pu - h)])
-    nb = c[:, None] + offsets[None, :]
-    Zc = Xf[c]
-    U = Zc[:, 0]
-    Y = Zc[:, n_in:]
+    det_list = [(name, np.asarray(bins, dtype=int)) for name, bins in det_bins.items() if len(bins)]
+    centers = np.concatenate([lines] + [bins for _, bins in det_list]) * Pu
+    Zc, Sig, q0, dof = _local_leakage(Xf, centers, Pu, degree)
+    nl = len(lines)
+    U = Zc[:nl, 0]
+    Y = Zc[:nl, n_in:]
     G = Y / U[:, None]  # = S_YR / S_UR for a periodic reference r (zero at the bins between lines)
-    Yn = Xf[nb][:, :, n_in:]
-    V = Yn - G[:, None, :] * Xf[nb][:, :, 0][:, :, None]  # errors-in-variables residual
-    SigV = np.einsum("kji,kjl->kil", V, V.conj()) / len(offsets)
-    cov = SigV / (np.abs(U) ** 2)[:, None, None]
+    # errors-in-variables: dG = (dY - G dU) / U, with the joint noise covariance of [u, (r), y]
+    Jm = np.zeros((nl, Y.shape[1], ns), complex)
+    Jm[:, :, 0] = -G
+    Jm[:, :, n_in:] = np.eye(Y.shape[1])
+    cov = (Jm @ Sig[:nl] @ np.conj(np.swapaxes(Jm, 1, 2))) * ((1.0 + q0[:nl]) / np.abs(U) ** 2)[:, None, None]
     sig = np.abs(Y) ** 2
-    noise_y = np.real(np.einsum("kii->ki", SigV))
+    noise_y = np.real(np.einsum("kii->ki", Sig[:nl]))[:, n_in:] * (1.0 + q0[:nl, None])
     with np.errstate(invalid="ignore", divide="ignore"):
-        coh = np.where(sig + noise_y > 0, np.maximum(sig - noise_y, 0.0) / sig, 0.0)
+        coh = np.where(sig > 0, np.maximum(sig - noise_y, 0.0) / sig, 0.0)
+    u_noise = np.real(Sig[:nl, 0, 0]) * (1.0 + q0[:nl])
+    with np.errstate(divide="ignore"):
+        input_snr = 10 * np.log10(np.abs(U) ** 2 / u_noise)  # inf for a noise-free command
     det = {}
-    for name, bins in det_bins.items():
-        if len(bins) == 0:
-            continue
-        cd = Pu * bins
-        Yd = np.abs(Xf[cd][:, n_in:]) ** 2
-        noise = (np.abs(Xf[cd[:, None] + offsets[None, :]][:, :, n_in:]) ** 2).mean(axis=1)
-        det[name] = (Yd, noise)  # per line (nbins, ny)
+    start = nl
+    for name, bins in det_list:
+        sl = slice(start, start + len(bins))
+        start += len(bins)
+        noise = np.real(np.einsum("kii->ki", Sig[sl]))[:, n_in:] * (1.0 + q0[sl, None])
+        det[name] = (np.abs(Zc[sl, n_in:]) ** 2, noise)  # per line (nbins, ny)
     return _Realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
-        det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=len(offsets),
+        det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
     )
+
+
+def _local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int):
+    """Leakage-corrected values and noise covariance at bins ``centers`` of a record DFT.
+
+    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods; ``centers`` are
+    multiples of ``P``. For each centre the nearest ``n_o = max(4 (P - 1),
+    degree + 5)`` bins that are not multiples of ``P`` (no excitation, no
+    distortion) are fitted by a polynomial of ``degree`` in the bin offset;
+    its value at the centre is the leakage, removed. Returns ``(Z, Sig, q0,
+    dof)``: corrected values (nc, ns), the noise covariance of one bin across
+    signals (nc, ns, ns) from the residuals with ``dof = n_o - degree - 1``,
+    and ``q0`` (nc,), the variance factor of the subtracted leakage estimate
+    (the corrected value has noise covariance ``(1 + q0) Sig``).
+    """
+    nbin, ns = Xf.shape
+    n_o = max(4 * (P - 1), degree + 5)
+    dof = n_o - degree - 1
+    W = 2 * P
+    half = np.arange(1, 4 * P + n_o)
+    cand = np.concatenate([-half, half])
+    cand = cand[cand % P != 0]
+    cand = cand[np.argsort(np.abs(cand) + 0.1 * (cand < 0), kind="stable")]
+    base = np.sort(cand[:n_o])
+    offs = np.broadcast_to(base, (len(centers), n_o)).copy()
+    bad = (centers + base.min() < 1) | (centers + base.max() > nbin - 2)
+    for i in np.flatnonzero(bad):  # near DC or Nyquist: the nearest free bins inside the band
+        bins = np.arange(1, nbin - 1)
+        bins = bins[(bins % P) != 0]
+        near = bins[np.argsort(np.abs(bins - centers[i]), kind="stable")[:n_o]]
+        offs[i] = np.sort(near - centers[i])
+    K = (offs[:, :, None] / W) ** np.arange(degree + 1)[None, None, :]  # (nc, n_o, degree+1)
+    Kp = np.linalg.pinv(K)  # (nc, degree+1, n_o)
+    Xn = Xf[centers[:, None] + offs]  # (nc, n_o, ns)
+    theta = Kp @ Xn
+    E = Xn - K @ theta
+    Sig = np.einsum("kji,kjl->kil", E, E.conj()) / dof
+    q0 = np.real(np.einsum("kj,kj->k", Kp[:, 0, :], Kp[:, 0, :].conj()))
+    Z = Xf[centers] - theta[:, 0, :]
+    return Z, Sig, q0, dof
 
 
 def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
@@ -589,6 +644,7 @@ def _periodic_result(
             "transient_source": parts.transient_source,
             "transient_scores": [r.scores for r in reals],
             "drift_removed": [[o for o, d in zip(outputs, r.drift[-len(outputs):]) if d] for r in reals],
+            "input_snr_db": _stats(np.mean([r.input_snr for r in reals], axis=0)),
             "snr_db": _snr_db(G, noise_var, outputs),
             "excitation_signal": "r" if closed_loop else "tau_m",
         }
