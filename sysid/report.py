@@ -53,6 +53,10 @@ PARAMETER_UNITS = {
     "R": "-",
 }
 
+#: Units of the stiffness models' coefficients (sysid.stiffness).
+_STIFFNESS_UNITS = {"k": "N m/rad", "k1": "N m/rad", "k3": "N m/rad^3", "K1": "N m/rad", "K2": "N m/rad",
+                    "K3": "N m/rad", "T1": "N m", "T2": "N m", "edf": "-", "lam": "-"}
+
 _Z95 = 1.959963984540054
 _BODY_PT = 8.5
 _LINE_PT = 12.5
@@ -171,7 +175,7 @@ def parameter_rows(values: dict, stddev: dict, R: float | None = None) -> list[s
         unit = PARAMETER_UNITS.get(n, "")
         if n in stddev and stddev[n] is not None:
             sd = float(stddev[n])
-            rel = f"{100 * sd / abs(v):.2f} %" if v != 0 else "-"
+            rel = f"{100 * sd / abs(v):.2g} %" if v != 0 else "-"
             if sd == 0:
                 interval, rel = "(fixed)", "-"
             else:
@@ -242,11 +246,11 @@ def _log_lines(logs) -> list[str]:
     return rows
 
 
-def _input_lines(prov: dict, params_list, frf) -> list[str]:
+def _input_lines(prov: dict, params_list, frf, logs=()) -> list[str]:
     rows = []
     for item in prov.get("inputs", []):
         rows.append(f"{item.get('file', '?')}  sha256 {item.get('sha256', '?')}")
-    seen = {r.split()[0] for r in rows}
+    seen = {r.split()[0] for r in rows} | {Path(log.path).name for log in logs}
     if frf is not None:
         for s in frf.sources:
             if Path(str(s)).name not in seen:
@@ -274,13 +278,19 @@ def _warnings(fit, params, stiffness, stiffness_params, frf, pages, notes) -> li
             add("fit", t.get("warnings", ()))
     if frf is not None and isinstance(frf.meta, dict):
         add("frf", frf.meta.get("warnings", ()))
-    if stiffness is not None:
-        add("stiffness", getattr(stiffness, "warnings", ()))
-    else:
-        for pf in (stiffness_params, params):
-            t = pf.tables.get("stiffness") if pf is not None else None
-            if isinstance(t, dict):
-                add("stiffness", t.get("warnings", ()))
+    tables = [stiffness.to_table()] if stiffness is not None else [
+        pf.tables["stiffness"] for pf in (stiffness_params, params)
+        if pf is not None and isinstance(pf.tables.get("stiffness"), dict)]
+    for t in tables[:1]:
+        add("stiffness", t.get("warnings", ()))
+        cc = t.get("cross_check")
+        if isinstance(cc, dict) and not cc.get("agree", True):
+            add("stiffness", [f"the FRF fit's K {_fmt(cc.get('K_fit'))} and the K(dtheta) curve's mean "
+                              f"{_fmt(cc.get('K_curve'))} N m/rad disagree (z = {_fmt(cc.get('z'), 3)})"])
+        offsets = t.get("offsets") or []
+        if any(isinstance(o, dict) and not o.get("identified", True) for o in offsets):
+            add("stiffness", ["the curve has no point of symmetry: the torsion and torque offsets were taken at the "
+                              "middle of the span, not identified"])
     for p in pages:
         add(p.title, p.warnings)
     add("report", notes)
@@ -320,12 +330,28 @@ def _stiffness_lines(stiffness, table) -> list[str]:
     if isinstance(coeffs, dict) and coeffs:
         for k, v in coeffs.items():
             sd = sds.get(k) if isinstance(sds, dict) else None
-            lines.append(f"  {k:<6} = {_fmt(v, 6):>12}" + (f"  +- {_fmt(sd, 3)} (1 sd)" if sd is not None else ""))
+            unit = _STIFFNESS_UNITS.get(k, "")
+            lines.append(f"  {k:<6} = {_fmt(v, 6):>12} {unit:<12}" + (f"  +- {_fmt(sd, 3)} (1 sd)" if sd is not None else ""))
     for key, label, unit in (("hysteresis_torque", "hysteresis (torque width at dtheta = 0)", "N m"),
-                             ("lost_motion", "lost motion (dtheta width at zero torque)", "rad")):
+                             ("lost_motion", "lost motion (dtheta width at zero torque)", "rad"),
+                             ("rate_coefficient", "rate term c of T_S = f(dtheta) + c d(dtheta)/dt", "N m s/rad")):
         v = get(key)
         if v is not None and not isinstance(v, (dict, list)):
-            lines.append(f"{label}: {_fmt(v, 4)} {unit}")
+            sd = get(f"{key}_stddev")
+            lines.append(f"{label}: {_fmt(v, 4)}" + (f" +- {_fmt(sd, 2)}" if sd is not None else "") + f" {unit}")
+    rng = get("dtheta_range")
+    if isinstance(rng, (list, tuple)) and len(rng) == 2:
+        lines.append(f"torsion range supported by both branches: {_fmt(rng[0], 4)} .. {_fmt(rng[1], 4)} rad")
+    alts = get("alternatives") or []
+    if alts:
+        lines.append("alternatives: " + ", ".join(
+            f"{a.get('model')} (BIC {_fmt(a.get('bic'), 5)})" for a in alts if isinstance(a, dict)))
+    cc = get("cross_check")
+    if isinstance(cc, dict):
+        lines.append(
+            f"cross-check with the FRF fit: K_fit {_fmt(cc.get('K_fit'))} +- {_fmt(cc.get('K_fit_stddev'), 2)}, "
+            f"curve {_fmt(cc.get('K_curve'))} +- {_fmt(cc.get('K_curve_stddev'), 2)} N m/rad, z = {_fmt(cc.get('z'), 3)}: "
+            + ("agree" if cc.get("agree") else "DISAGREE"))
     return lines
 
 
@@ -377,6 +403,14 @@ def report_pages(
         if model is not None:
             sd = fit.stddev if fit is not None else (params.stddev if params is not None else {})
             k_fit = (model.K, float(sd.get("K", 0.0)))
+            ks = (stiffness.curve["k_tangent"].to_numpy() if stiffness is not None
+                  else np.asarray((stable.get("table") or {}).get("k", []), dtype=float))
+            ks = ks[np.isfinite(ks)]
+            if ks.size and not (ks.min() / 3.0 <= model.K <= ks.max() * 3.0):
+                notes.append(f"the fitted K = {model.K:.4g} N m/rad lies far outside the K(dtheta) curve's "
+                             f"{ks.min():.4g} .. {ks.max():.4g} N m/rad: different joints or units? "
+                             "(not drawn on the stiffness page)")
+                k_fit = None
         body.append(Page("Stiffness curve", lambda: stiffness_curve(src, K_fit=k_fit, figsize=figsize)[0]))
     body.extend(pages)
 
@@ -385,7 +419,7 @@ def report_pages(
     warn = _warnings(fit, params, stiffness, stiffness_params, frf, pages, notes)
 
     blocks = [TextBlock("Report", (f"{title}", f"generated {prov['date']} by twomass-sysid {prov['version']}"))]
-    files = _log_lines(logs) + _input_lines(prov, params_list, frf)
+    files = _log_lines(logs) + _input_lines(prov, params_list, frf, logs)
     blocks.append(TextBlock("What was analysed (files and SHA-256)", tuple(files) or ("no input files were named",)))
     if fit is not None:
         values, sd, R = fit.params.as_dict(), dict(fit.stddev), fit.params.R
