@@ -409,3 +409,162 @@ def test_bad_curves_and_signals():
         simulate(ideal_bench(), 100, tau_ff=np.zeros(99))
     with pytest.raises(InputError, match="d_l"):
         simulate(ideal_bench(), 3, d_l=[0.0, np.nan, 0.0])
+
+
+# ---------------------------------------------------------------- overrides, vendor logs, CLI
+
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tomllib  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from sysid.simulator import ideal, multisine_run, vendor_frame, with_overrides  # noqa: E402
+
+SYSID = Path(sys.executable).with_name("sysid")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_overrides_and_ideal():
+    cfg = with_overrides(paper_bench(), {"K": 80.0, "delay_samples": 2, "motor_coulomb": 0.03, "hysteresis": 0.1})
+    assert cfg.plant.K == 80.0 and cfg.stiffness.K == 80.0 and cfg.stiffness.hysteresis == 0.1
+    assert cfg.delay_samples == 2 and cfg.motor_friction.coulomb == 0.03
+    three = with_overrides(paper_bench(), {"T1": 1.0, "T2": 3.0, "K1": 50.0, "K2": 80.0, "K3": 100.0}, "three-segment")
+    assert three.stiffness.coefficients == {"T1": 1.0, "T2": 3.0, "K1": 50.0, "K2": 80.0, "K3": 100.0}
+    assert three.truth()["K"] == 50.0  # small-signal stiffness of the curve in use
+    with pytest.raises(InputError, match="--set FOO"):
+        with_overrides(paper_bench(), {"FOO": 1.0})
+    with pytest.raises(InputError, match="integer"):
+        with_overrides(paper_bench(), {"delay_samples": 1.5})
+    clean = ideal(cobot_like := with_overrides(paper_bench(), {"hysteresis": 0.2}))
+    assert cobot_like.stiffness.hysteresis == 0.2 and clean.stiffness.hysteresis == 0.0
+    assert clean.delay_samples == 0 and clean.counts_m == 0 and clean.tau_s_noise == 0 and clean.motor_friction.coulomb == 0
+
+
+def test_vendor_frame_reads_back_through_the_map(tmp_path):
+    from sysid.fileio import write_csv
+    from sysid.logs import read_log
+
+    cfg = paper_bench(seed=3, jitter=0.15, counts_m=2**14, counts_l=2**14)
+    n = 3000
+    res = simulate(cfg, n, tau_ff=np.tile(_multisine(n_per=1000), 3), d_l=np.zeros(n))
+    frame, signals = vendor_frame(res.frame, angle_unit="counts", n_extra=20)
+    assert frame.columns[0] == "" and len(frame.columns) == 1 + 1 + 2 + 3 + 20
+    assert frame["q[0]"].dtype.kind == "i"
+    path = tmp_path / "vendor.csv"
+    write_csv(path, frame)
+    log = read_log(path, maps=[f"{k}={v}" for k, v in signals.items()])
+    for name in ("tau_m", "tau_s", "d_l"):
+        np.testing.assert_allclose(log.data[name], res.frame[name], rtol=1e-9, atol=1e-12)
+    # 2^14 counts divide the 2^24 raw counts: the angles come back exactly (to float rounding)
+    for name in ("theta_m", "theta_l"):
+        np.testing.assert_allclose(log.data[name], res.frame[name], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(log.data["t"], res.frame["t"], rtol=0, atol=1e-9)  # ms with 10 digits
+    assert 0.12 < log.jitter <= 0.15 + 1e-9
+
+
+def _cli(args, cwd):
+    return subprocess.run([str(SYSID), *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=120)
+
+
+def test_cli_multisine_log_sidecar_and_excitation_contract(tmp_path):
+    from sysid.excitation import Multisine
+    from sysid.logs import read_log
+
+    r = _cli(["simulate", "multisine", "--samples", "2000", "--fmin", "5", "--fmax", "400", "--periods", "3",
+              "--realizations", "2", "--seed", "7", "--out", "ms.csv.gz", "--quiet"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    log = read_log(tmp_path / "ms.csv.gz")
+    meta = log.meta
+    assert list(meta)[:5] == ["experiment", "signals", "excitation", "truth", "provenance"]
+    ex = meta["excitation"]
+    for key in ("kind", "signal", "fs", "samples_per_period", "grid", "lines", "amplitudes", "periods",
+                "transient_periods", "realizations", "phases", "start_samples"):
+        assert key in ex, key
+    assert ex["signal"] == "tau_m" and ex["periods"] == 3 and ex["realizations"] == 2
+    assert ex["start_samples"] == [0, 6000] and len(ex["phases"]) == 2
+    assert len(log.data) == 12000 and log.fs == pytest.approx(1e4)
+    tau = log.signal("tau_m")
+    for i, start in enumerate(ex["start_samples"]):
+        ms = Multisine.from_table(ex, realization=i)
+        np.testing.assert_allclose(tau[start : start + 2000], ms.signal(1), atol=5e-7)  # logged to 1e-6 N m
+    assert not np.allclose(ex["phases"][0], ex["phases"][1])
+    truth = meta["truth"]
+    assert truth["R"] == 1.0 and truth["delay_samples"] == 1 and truth["seed"] == 7
+    assert truth["stiffness"] == {"kind": "linear", "K": PAPER_TABLE1.K, "hysteresis": 0.0, "lost_motion": 0.0}
+    assert meta["experiment"]["scenario"] == "multisine" and meta["experiment"]["seed"] == 7
+
+
+def test_cli_position_hold_vendor_columns_and_excitation_file(tmp_path):
+    from sysid.logs import read_log
+
+    r = _cli(["excite", "--samples", "1000", "--fmin", "10", "--fmax", "300", "--grid", "odd", "--rms", "0.1",
+              "--seed", "2", "--out", "exc.csv"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = _cli(["simulate", "position-hold", "--excitation", "exc.csv", "--periods", "2", "--realizations", "1",
+              "--columns", "vendor", "--angle-unit", "deg", "--no-signals-table", "--jitter", "0.15",
+              "--out", "ph.csv", "--quiet"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    meta = tomllib.loads((tmp_path / "ph.toml").read_text())
+    assert "signals" not in meta
+    assert meta["controller"]["method"] == "position-hold" and meta["controller"]["pid"]["kp"] > 0
+    assert meta["excitation"]["signal"] == "r"
+    with pytest.raises(InputError, match="time column"):
+        read_log(tmp_path / "ph.csv")
+    maps = ["t=timestamp:ms", "tau_m=tau_cmd[0]:mNm", "tau_s=tau_J[0]:mNm", "theta_m=q[0]:deg",
+            "theta_l=q[1]:deg", "r=tau_exc[0]:mNm"]
+    log = read_log(tmp_path / "ph.csv", maps=maps)
+    assert log.n_columns > 90 and 0.1 < log.jitter <= 0.150001
+    # closed loop: the total command differs from the injected multisine, the joint stays held
+    r_, tau = log.signal("r"), log.signal("tau_m")
+    assert np.std(tau - r_) > 0.01 * np.std(r_)
+    assert np.max(np.abs(log.signal("theta_m"))) < 0.02
+
+
+def test_cli_stiffness_and_bad_input_is_one_line(tmp_path):
+    r = _cli(["simulate", "stiffness", "--fs", "1000", "--cycles", "1", "--period", "1", "--out", "s.csv",
+              "--set", "hysteresis=1", "--json"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    summary = json.loads(r.stdout)
+    assert summary["scenario"] == "stiffness" and summary["samples"] == 1000
+    meta = tomllib.loads((tmp_path / "s.toml").read_text())
+    assert meta["truth"]["load_lock"] is True and meta["truth"]["stiffness"]["hysteresis"] == 1.0
+    for args, needle in (
+        (["simulate", "multisine", "--out", "x.csv", "--set", "FOO=1"], "--set FOO"),
+        (["simulate", "multisine", "--out", "x.csv", "--plant", "robot"], "--plant"),
+        (["simulate", "multisine", "--out", "x.txt"], "--out"),
+        (["simulate", "multisine", "--out", "x.csv", "--periods", "two"], "--periods"),
+        (["simulate", "stiffness", "--out", "x.csv", "--set", "T2=1", "--curve", "three-segment"], "T2"),
+    ):
+        r = _cli(args, tmp_path)
+        assert r.returncode == 2, (args, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("sysid: error:") and needle in lines[0], r.stderr
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.toml").exists()
+
+
+def test_sample_logs_regenerate_bit_for_bit(tmp_path):
+    """The stiffness sweep from sample_logs/regenerate.sh equals the shipped files byte for byte."""
+    env = {**__import__("os").environ, "SYSID": str(SYSID)}
+    r = subprocess.run(["bash", str(ROOT / "sample_logs" / "regenerate.sh"), str(tmp_path), "stiffness_sweep"],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for name in ("stiffness_sweep.csv.gz", "stiffness_sweep.toml"):
+        assert (tmp_path / name).read_bytes() == (ROOT / "sample_logs" / name).read_bytes(), name
+
+
+def test_sample_multisine_log_is_the_paper_bench():
+    from sysid.logs import read_log
+
+    log = read_log(ROOT / "sample_logs" / "paper_multisine.csv.gz")
+    truth, ex = log.meta["truth"], log.meta["excitation"]
+    for k in ("J_M", "J_L", "D_M", "D_L", "K", "R"):
+        assert truth[k] == getattr(PAPER_TABLE1, k)
+    assert log.fs == pytest.approx(1e4) and truth["delay_samples"] == 1
+    assert ex["grid"] == "random-odd" and ex["realizations"] >= 2
+    f = np.array(ex["lines"]) * ex["fs"] / ex["samples_per_period"]
+    assert f.min() <= 2.0 and f.max() >= 450.0
+    assert np.sum(np.abs(f - 40.0) < 1.5) >= 2 and np.sum(np.abs(f - 20.4) < 1.5) >= 2
+    sizes = sum(p.stat().st_size for p in (ROOT / "sample_logs").glob("*") if p.name.startswith(("paper_multisine", "stiffness_sweep")))
+    assert sizes < 2.5e6
