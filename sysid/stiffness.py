@@ -682,12 +682,14 @@ def _smoothed_rate(x: np.ndarray, h: int, dt: float) -> np.ndarray:
     """Difference of the means of the next and the previous ``h`` samples over ``h dt``."""
     n = len(x)
     h = int(max(1, min(h, n // 4)))
-    xp = np.concatenate([np.full(h, x[0]), x, np.full(h, x[-1])])
-    cs = np.concatenate([[0.0], np.cumsum(xp - x[0])])
-    i = np.arange(n) + h  # index in xp
-    fwd = (cs[i + h + 1] - cs[i + 1]) / h
-    bwd = (cs[i + 1] - cs[i + 1 - h]) / h
-    return (fwd - bwd) / (h * dt)
+    xp = np.empty(n + 2 * h + 1)
+    xp[0] = 0.0
+    xp[1 : h + 1] = 0.0
+    xp[h + 1 : n + h + 1] = x - x[0]
+    xp[n + h + 1 :] = x[-1] - x[0]
+    cs = np.cumsum(xp)  # cs[j] = sum of the first j padded samples
+    # (mean of the next h samples - mean of the previous h samples, this one included) / (h dt)
+    return (cs[2 * h + 1 : n + 2 * h + 1] - 2.0 * cs[h + 1 : n + h + 1] + cs[1 : n + 1]) / (h * h * dt)
 
 
 def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) -> Branches:
@@ -749,28 +751,27 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
         h, rate = 2 * h, r2
 
 
-def _cell_stats(x, y, r, label, edges):
-    """Per (bin, branch) sums; branch index 0 = unloading, 1 = loading."""
+def _cell_stats(x, y, r, label, edges, full: bool = True):
+    """Per (bin, branch) sums over uniform ``edges``; branch index 0 = unloading, 1 = loading.
+
+    ``full=False`` gives only the counts and the sums of x and y.
+    """
     nb = len(edges) - 1
-    use = label != 0
-    b = np.searchsorted(edges, x[use], side="right") - 1
-    ok = (b >= 0) & (b < nb)
-    xs, ys, rs = x[use][ok], y[use][ok], r[use][ok]
-    cell = b[ok] * 2 + (label[use][ok] > 0)
+    width = (edges[-1] - edges[0]) / nb
+    b = np.floor((x - edges[0]) * (1.0 / width)).astype(np.int64)
+    idx = np.flatnonzero((label != 0) & (b >= 0) & (b < nb))
+    cell = b[idx] * 2 + (label[idx] > 0)
+    xs, ys = x[idx], y[idx]
     L = 2 * nb
     bc = lambda w=None: np.bincount(cell, weights=w, minlength=L).reshape(nb, 2)  # noqa: E731
-    return {
-        "n": bc(),
-        "x": bc(xs),
-        "y": bc(ys),
-        "r": bc(rs),
-        "xx": bc(xs * xs),
-        "xy": bc(xs * ys),
-        "xr": bc(xs * rs),
-        "yr": bc(ys * rs),
-        "rr": bc(rs * rs),
-        "yy": bc(ys * ys),
-    }
+    out = {"n": bc(), "x": bc(xs), "y": bc(ys)}
+    if full:
+        rs = r[idx]
+        out.update(r=bc(rs), xx=bc(xs * xs), xy=bc(xs * ys), xr=bc(xs * rs), yr=bc(ys * rs), rr=bc(rs * rs),
+                   yy=bc(ys * ys))
+    else:
+        out["r"] = np.zeros_like(out["n"])
+    return out
 
 
 def _add_stats(a, b):
@@ -1096,7 +1097,7 @@ def stiffness_from_arrays(
         br = detect_branches(x, dt)
         lo, hi = np.percentile(x, [0.1, 99.9])
         edges = np.linspace(lo, hi, bins + 1)
-        S = _cell_stats(x, y, br.rate, br.label, edges)
+        S = _cell_stats(x, y, br.rate, br.label, edges, full=False)
         g, m, _ = _midline(_branch_curves(S, 0.0), 0.5 * (edges[1:] + edges[:-1]))
         if len(g) < 12:
             raise InputError(
