@@ -82,6 +82,8 @@ def test_full_report_pages_text_and_metadata(tmp_path, monkeypatch, fitted, swep
     assert small_log.sha256 in summary
     assert "three-segment" in summary and "hysteresis" in summary
     assert "Warnings" in summary
+    # the fit (paper bench, K = 94) and the sweep (a cobot gear, K > 1e4) are different joints: said, not drawn
+    assert "lies far outside the K(dtheta) curve" in summary.replace("\n", " ")
     assert f"page {len(pages)} of {len(pages)}" in text[-1]
     prov = text[-1]
     assert "sysid test" in prov and tool_version() in prov and "2023-11-14T22:13:20Z" in prov
@@ -279,3 +281,26 @@ def test_cli_report_with_evaluation_of_a_simulated_log(tmp_path, cli_run):
     assert hashlib.sha256(log.read_bytes()).hexdigest() in joined
     code, _, err = cli_run(["report", "--evaluation", log, "--out", tmp_path / "x.pdf"])
     assert code == 2 and "--params" in err and not (tmp_path / "x.pdf").exists()
+
+
+def test_every_figure_of_a_full_report_is_labelled(fitted, swept, paper_eval):
+    """All pages with axes: x and y labels with units, a legend, fonts >= 8 pt (Figure objects, no drawing)."""
+    from matplotlib.text import Text
+
+    from experiments.plots import evaluation_pages
+
+    variants, responses = paper_eval
+    pages = report_pages(fit=fitted, stiffness=swept, pages=evaluation_pages(variants, responses, figsize=SMALL),
+                         figsize=SMALL)
+    n_axes = 0
+    for page in pages:
+        fig = page.build()
+        assert fig.get_suptitle().strip() or page.title.startswith(("Summary", "Provenance", "Evaluation tables"))
+        for ax in fig.get_axes():
+            n_axes += 1
+            for label in (ax.get_xlabel(), ax.get_ylabel()):
+                assert "[" in label and "]" in label, f"{page.title}: axis label {label!r} without unit"
+            assert ax.get_legend() is not None, f"{page.title}: axes without legend"
+        sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_text().strip()]
+        assert min(sizes) >= 8.0, page.title
+    assert n_axes >= 6 + 4 + 2 + 3 * 5 + 1
