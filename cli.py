@@ -885,10 +885,10 @@ def stiffness_cmd(
             read.append(read_log(path, maps=map_, meta=meta))
             advance()
         R = gear_ratio
+        r_note = ""
         if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
             R = fitfile.R if fitfile is not None else 1.0
-            say(f"stiffness: no --gear-ratio and no R in the sidecar: R = {R:g}"
-                + (f" from {params.name}" if fitfile is not None else " assumed"), quiet or json_)
+            r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
         result = st.stiffness_from_logs(read, R=R, model=model)
         advance()
     check = None
@@ -932,7 +932,7 @@ def stiffness_cmd(
     coef = ", ".join(f"{k} = {v:.5g}" + (f" +- {m.stddev[k]:.2g}" if k in m.stddev else "") for k, v in m.coefficients.items())
     lo, hi = result.dtheta_range
     lines = [
-        f"stiffness: {len(logs)} log(s), R = {result.R:g}, {result.n_samples} samples on the branches, "
+        f"stiffness: {len(logs)} log(s), R = {result.R:g}{r_note}, {result.n_samples} samples on the branches, "
         f"torsion range {lo:.4g} .. {hi:.4g} rad",
         f"  model {m.name} ({result.selection}): {coef}",
         "  alternatives: " + ", ".join(f"{a.name} BIC {a.bic:.1f}" for a in result.alternatives),

@@ -430,3 +430,15 @@ def test_rate_dependent_part_from_a_dithered_sweep(c_true):
     assert res.model.name == "three-segment"
     for k in ("K1", "K2", "K3"):
         assert res.model.coefficients[k] == pytest.approx(SIZE20[k], rel=0.05)
+
+
+def test_cli_log_without_torque_sensor_is_refused(tmp_path, cli_run):
+    import pandas as pd
+
+    t = np.arange(200) * 1e-3
+    path = tmp_path / "no_tau.csv"
+    write_csv(path, pd.DataFrame({"t": t, "theta_m": np.sin(t), "theta_l": 0 * t}))
+    code, stdout, stderr = cli_run(["stiffness", path, "--out", tmp_path / "x.toml"])
+    assert code == 2 and "tau_s" in stderr and "no_tau.csv" in stderr
+    assert len(stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.toml").exists()
