@@ -400,3 +400,138 @@ def test_closed_loop_reference_estimate_unbiased_h1_biased():
     kk = np.searchsorted(h1.f, fr.f)
     zh = np.abs(h1.G[kk] - G0) ** 2 / h1.noise_var[kk]
     assert np.median(zh[:15, 0]) > 20  # lines below 30 Hz, inside the position loop's bandwidth
+
+
+# ---------------------------------------------------------------- bench simulator logs
+
+from pathlib import Path  # noqa: E402
+
+from sysid import simulator as sim  # noqa: E402
+from sysid.excitation import design_multisine  # noqa: E402
+from sysid.frf import frf_from_log, frf_from_logs  # noqa: E402
+from sysid.logs import Log, read_log  # noqa: E402
+
+SIM_FS = 2000.0
+
+
+def as_log(simlog, name: str) -> Log:
+    """The simulated frame and sidecar as a :class:`Log` (what read_log returns, without the file round trip)."""
+    frame = simlog.frame
+    dt = float(np.median(np.diff(frame["t"].to_numpy())))
+    return Log(path=Path(name), data=frame, sources={}, meta=simlog.meta, meta_path=None, dt=dt, jitter=0.0,
+               jitter_std=0.0, sha256="")
+
+
+def linear_bench(seed, **changes):
+    """The paper bench (delay, current loop, noise, quantization, ripple) without Coulomb friction."""
+    return sim.paper_bench(fs=SIM_FS, seed=seed, motor_friction=sim.Friction(), load_friction=sim.Friction(), **changes)
+
+
+def test_simulator_open_loop_covariance_matches_monte_carlo():
+    ms = design_multisine(SIM_FS, 2000, 2, 200, grid="random-odd", rms=0.05, seed=3)
+    frs = []
+    for seed in range(12):
+        cfg = sim.ideal(linear_bench(seed + 10)).replace(current_noise=0.2, tau_s_noise=0.005)
+        frs.append(frf_from_log(as_log(sim.multisine_run(cfg, ms, periods=5, transient_periods=1, realizations=1), "x.csv")))
+    assert frs[0].method == "periodic" and frs[0].meta["periods_dropped"] == [1]
+    assert frs[0].meta["transient_source"] == "sidecar" and frs[0].meta["period_source"] == "sidecar"
+    G = np.array([f.G for f in frs])
+    mc = G.var(axis=0, ddof=1)  # 11 dof per line
+    rep = np.mean([f.noise_var for f in frs], axis=0)
+    ratio = np.median(rep / mc, axis=0)
+    # median over ~65 lines of a ratio whose MC part has relative std 0.3: +-15 % at 4 sigma
+    assert np.all(np.abs(ratio - 1) < 0.2), ratio
+
+
+def test_closed_loop_position_hold_agrees_with_open_loop_and_h1_is_biased():
+    """Same joint, open loop and held by a 20 Hz position loop with r added to its command."""
+    ms = design_multisine(SIM_FS, 2000, 2, 200, grid="random-odd", rms=0.05, seed=3)
+    cfg_o = linear_bench(1, current_noise=0.1)
+    cfg_c = cfg_o.replace(seed=101)
+    ctrl, table = sim.position_hold_table(cfg_c, **sim.position_hold_gains(cfg_c.plant, 20.0))
+    ol = as_log(sim.multisine_run(cfg_o, ms, periods=13, transient_periods=1, realizations=1), "ol.csv")
+    cl = as_log(sim.multisine_run(cfg_c, ms, periods=13, transient_periods=1, realizations=1, controller=ctrl,
+                                  controller_table=table), "cl.csv")
+    fo = frf_from_log(ol)
+    fc = frf_from_log(cl)
+    assert fo.method == "periodic" and fc.method == "closed-loop" and fc.meta["excitation_signal"] == "r"
+    np.testing.assert_array_equal(fc.f, fo.f)
+    z = np.abs(fo.G - fc.G) ** 2 / (fo.noise_var + fc.noise_var)
+    q = stats.f.ppf(0.99, 2, 2 * min(fo.dof, fc.dof))
+    assert np.all(np.mean(z < q, axis=0) > 0.88), np.mean(z < q, axis=0)
+    low = fc.f < 20.0  # inside the position loop's bandwidth the loop feeds the noise back into tau_m
+    assert low.sum() >= 5
+    ratio_cl = np.median(np.abs(fc.G[low]) / np.abs(fo.G[low]), axis=0)
+    assert np.all(np.abs(ratio_cl - 1) < 0.25), ratio_cl  # input SNR down to -15 dB at the lowest lines
+    # naive H1 with tau_m as the input on the closed-loop log: pulled towards -1/C, about half the size
+    fh = frf_from_log(cl, method="h1", nperseg=2000, noverlap=0)
+    kk = np.searchsorted(fh.f, fc.f[low])
+    ratio_h1 = np.median(np.abs(fh.G[kk]) / np.abs(fo.G[low]), axis=0)
+    assert np.all(ratio_h1 < 0.7), ratio_h1
+    zh = np.abs(fh.G[kk] - fo.G[low]) ** 2 / (fo.noise_var[low] + fh.noise_var[kk])
+    assert np.mean(zh) > 4 * np.mean(z[low])
+
+
+def test_bla_separates_distortion_of_cubic_stiffness_from_noise():
+    ms = design_multisine(SIM_FS, 2000, 2, 200, grid="random-odd", rms=0.2, seed=3)
+    base = sim.ideal(linear_bench(5)).replace(current_noise=0.01, tau_s_noise=0.005)
+    lin = frf_from_log(as_log(sim.multisine_run(base, ms, periods=4, transient_periods=1, realizations=4), "lin.csv"))
+    cub_cfg = base.replace(curve=sim.StiffnessCurve.cubic(93.6137, 2e5))  # k3 dtheta^2 / k1 ~ 0.35 at the peak
+    cub = frf_from_log(as_log(sim.multisine_run(cub_cfg, ms, periods=4, transient_periods=1, realizations=4), "cub.csv"))
+    assert lin.method == cub.method == "bla" and cub.meta["realizations"] == 4
+    assert not lin.meta["distortion"]["distortion_significant"]
+    assert cub.meta["distortion"]["distortion_significant"] and cub.meta["distortion"]["distortion_in_cov"]
+    assert np.all(np.median(cub.dist_var / cub.noise_var, axis=0) > 10)
+    assert np.all(np.median(lin.dist_var / lin.noise_var, axis=0) < 0.5)
+    for out in cub.outputs:
+        lv, cv = lin.meta["distortion_levels"][out], cub.meta["distortion_levels"][out]
+        assert abs(lv["odd_to_noise_db"]) < 1.5 and abs(lv["even_to_noise_db"]) < 1.5
+        assert cv["odd_to_noise_db"] > 10 and cv["odd_to_noise_db"] > cv["even_to_noise_db"] + 5
+
+
+def test_log_files_auto_method_and_several_logs(tmp_path):
+    from sysid.fileio import write_csv, write_toml
+
+    ms = design_multisine(SIM_FS, 1000, 2, 200, grid="random-odd", rms=0.1, seed=4)
+    paths = []
+    for seed in (1, 2):
+        run = sim.multisine_run(linear_bench(seed), ms, periods=4, transient_periods=1, realizations=1)
+        p = tmp_path / f"run{seed}.csv"
+        write_csv(p, run.frame)
+        write_toml(tmp_path / f"run{seed}.toml", run.meta)
+        paths.append(p)
+    logs = [read_log(p) for p in paths]
+    one = frf_from_log(logs[0])
+    assert one.method == "periodic" and one.meta["R"] == 1.0 and one.sources == ("run1.csv",)
+    both = frf_from_logs(logs)
+    assert both.method == "bla" and both.meta["realizations"] == 2 and both.sources == ("run1.csv", "run2.csv")
+    np.testing.assert_allclose(both.G, (one.G + frf_from_log(logs[1]).G) / 2, rtol=1e-12)
+    # without the sidecar the period, the lines and the transient are detected
+    bare = tmp_path / "bare.csv"
+    write_csv(bare, sim.multisine_run(linear_bench(1), ms, periods=4, transient_periods=1, realizations=1).frame)
+    det = frf_from_log(read_log(bare))
+    assert det.meta["period_source"] == "detected" and det.meta["samples_per_period"] == 1000
+    assert det.meta["lines"] == [int(k) for k in ms.lines]
+    assert det.meta["transient_source"] == "detected" and det.meta["periods_dropped"][0] >= 1
+    z = np.abs(det.G - one.G) ** 2 / (det.noise_var + one.noise_var)
+    assert np.median(z) < 2
+    # noise excitation, no sidecar: the LPM
+    rng = np.random.default_rng(0)
+    noise_run = sim.simulate(linear_bench(3), 8000, tau_ff=0.1 * rng.standard_normal(8000))
+    nb = tmp_path / "noise.csv"
+    write_csv(nb, noise_run.frame)
+    lp = frf_from_log(read_log(nb))
+    assert lp.method == "lpm" and lp.dof == 7
+    with pytest.raises(InputError, match="no excitation period"):
+        frf_from_log(read_log(nb), method="periodic")
+    with pytest.raises(InputError, match="'r'"):
+        frf_from_log(read_log(nb), method="closed-loop")
+    with pytest.raises(InputError, match="method"):
+        frf_from_log(read_log(nb), method="magic")
+    other = tmp_path / "other.csv"
+    ms2 = design_multisine(SIM_FS, 500, 4, 200, grid="odd", rms=0.1, seed=4)
+    run = sim.multisine_run(linear_bench(1), ms2, periods=3, transient_periods=1, realizations=1)
+    write_csv(other, run.frame)
+    write_toml(tmp_path / "other.toml", run.meta)
+    with pytest.raises(InputError, match="other.csv: excited lines differ"):
+        frf_from_logs([logs[0], read_log(other)])
