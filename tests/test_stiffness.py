@@ -117,8 +117,9 @@ def test_reported_stddev_matches_monte_carlo_spread():
         thm, thl, tau, _ = play_loop(finv, 35.0, H=0.6, period=10.0, cycles=2, noise=0.3,
                                      counts_l=2**24, counts_m=2**22, seed=seed)
         res = st.stiffness_from_arrays([(st.torsion(thm, thl, 1.0), tau, 1e-3)], model="three-segment", bins=120)
-        est.append([res.model.coefficients[k] for k in ("K1", "K2", "T1")])
-        sds.append([res.model.stddev[k] for k in ("K1", "K2", "T1")])
+        est.append([res.model.coefficients[k] for k in ("K1", "K2", "T1")] + [res.hysteresis_torque, res.lost_motion])
+        sds.append([res.model.stddev[k] for k in ("K1", "K2", "T1")]
+                   + [res.hysteresis_torque_stddev, res.lost_motion_stddev])
     spread = np.std(est, axis=0, ddof=1)
     reported = np.mean(sds, axis=0)
     # 16 runs: the sample std is within a factor 0.6..1.5 of the truth at ~95 %
@@ -126,7 +127,7 @@ def test_reported_stddev_matches_monte_carlo_spread():
     print("reported/spread", ratio)
     assert np.all(ratio > 0.5) and np.all(ratio < 2.0), ratio
     # and the estimates are unbiased at that level
-    truth = np.array([SIZE20["K1"], SIZE20["K2"], SIZE20["T1"]])
+    truth = np.array([SIZE20["K1"], SIZE20["K2"], SIZE20["T1"], 0.6, 2 * finv(0.3)])
     assert np.all(np.abs(np.mean(est, axis=0) - truth) < 3 * spread / math.sqrt(len(est)) + 1e-3 * truth)
 
 
