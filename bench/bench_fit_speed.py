@@ -56,15 +56,19 @@ def main() -> None:
     del frame
 
     cmd = [sys.executable, "-c", "import cli; cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
-    walls = []
+    walls, cpus = [], []
     for _ in range(3):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run(cmd, check=True)
         walls.append(time.perf_counter() - t)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     wall = min(walls)
     print(f"sysid fit end to end: {wall:.3f} s wall (best of 3: {', '.join(f'{w:.2f}' for w in walls)}), "
-          f"{wall / t_read:.2f}x read_csv, peak memory {peak_mb:.0f} MB")
+          f"{wall / t_read:.2f}x read_csv, CPU {min(cpus):.2f} s (user+sys; less sensitive to other load), "
+          f"peak memory {peak_mb:.0f} MB")
 
     # in-process breakdown
     from sysid.fit import fit_logs, fit_two_mass

@@ -49,7 +49,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize, special  # scipy.special, not scipy.stats: a much lighter import
 
 from .errors import ConvergenceError, InputError
 from .frf import FRFData
@@ -79,6 +79,7 @@ __all__ = [
 FIT_NAMES = PARAMETER_NAMES + ("delay",)
 
 _MAX_NFEV = 400
+_SCREEN_NFEV = 25
 _CORR_WARN = 0.995
 _REL_SD_WARN = 0.3
 
@@ -349,7 +350,7 @@ class FitResult:
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
-        z = stats.norm.ppf(0.975)
+        z = float(special.ndtri(0.975))
         values = self.params.as_dict()
         return {n: (values[n] - z * self.stddev[n], values[n] + z * self.stddev[n]) for n in FIT_NAMES}
 
@@ -597,10 +598,10 @@ def _residual_check(prob: _Problem, values: dict, dof: int | None) -> ResidualCh
     w = prob.WG - np.einsum("kij,kj->ki", prob.Linv, G)
     q = np.sum(np.abs(w) ** 2, axis=1)
     if dof is None:
-        pv = stats.chi2.sf(2 * q, 2 * ny)
+        pv = special.chdtrc(2 * ny, 2 * q)
     else:
         n, p = float(dof), float(ny)
-        pv = stats.f.sf(q * (n - p + 1) / (n * p), 2 * p, 2 * (n - p + 1))
+        pv = special.fdtrc(2 * p, 2 * (n - p + 1), q * (n - p + 1) / (n * p))
     nf = len(q)
     low = pv < 0.01
     cluster = np.zeros(nf, dtype=bool)
@@ -717,27 +718,36 @@ def fit_two_mass(
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
     threshold = e_mean + 5 * e_std + 0.05 * e_mean
 
-    best, tried = None, 0
-    for i, start in enumerate(starts):
-        if i > 0 and (not multistart or (best is not None and best.cost <= threshold)):
-            break
-        tried += 1
-        sol = _run_lm(prob, start, max_nfev)
-        if sol is not None and sol.status > 0 and (best is None or sol.cost < best.cost):
-            best = sol
+    # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
+    # other starts and a grid over K and the inertia split, each screened with a short run; the best
+    # screened point is then polished. Starts that reach the same cost (to 1e-6) confirm the minimum.
+    tried = 1
+    best = _run_lm(prob, starts[0], max_nfev)
+    best = best if best is not None and best.status > 0 else None
     if multistart and (best is None or best.cost > threshold):
-        # global fallback: grid over stiffness and inertia split around the best start
-        base = prob.values(best.x) if best is not None else starts[0]
-        for kf in (0.5, 2.0):
-            for sf in (0.3, 3.0):
-                start = dict(base)
-                start["K"] = base["K"] * kf
-                start["J_M"] = base["J_M"] / sf
-                start = {**start, **fixed}
-                tried += 1
-                sol = _run_lm(prob, start, max_nfev)
-                if sol is not None and sol.status > 0 and (best is None or sol.cost < best.cost):
-                    best = sol
+        screened = [best] if best is not None else []
+        for start in starts[1:]:
+            tried += 1
+            sol = _run_lm(prob, start, _SCREEN_NFEV)
+            if sol is not None:
+                screened.append(sol)
+        costs = sorted(sol.cost for sol in screened if sol.status > 0)
+        confirmed = len(costs) >= 2 and costs[1] - costs[0] <= 1e-6 * costs[0]
+        if not confirmed:
+            base = prob.values(min(screened, key=lambda sol: sol.cost).x) if screened else starts[0]
+            for kf in (0.5, 2.0):
+                for sf in (0.3, 3.0):
+                    start = {**base, "K": base["K"] * kf, "J_M": base["J_M"] / sf, **fixed}
+                    tried += 1
+                    sol = _run_lm(prob, start, _SCREEN_NFEV)
+                    if sol is not None:
+                        screened.append(sol)
+        if screened:
+            top = min(screened, key=lambda sol: sol.cost)
+            if top is not best:
+                polished = _run_lm(prob, prob.values(top.x), max_nfev)
+                if polished is not None and polished.status > 0 and (best is None or polished.cost < best.cost):
+                    best = polished
     if best is None:
         raise ConvergenceError(
             f"the fit did not converge from {tried} automatic starting points "

@@ -204,14 +204,23 @@ def test_unmodelled_resonance_is_flagged():
 
 
 def test_no_lines_near_resonance_warns():
+    # band below the anti-resonance (20 Hz) and resonance (40 Hz): still determined at 40 dB, with a warning
     data, _ = synthetic_frf(PAPER, np.arange(1.0, 16.0, 0.5), OUT2, snr_db=40, periods=None, rng=np.random.default_rng(2))
-    try:
-        r = fit_two_mass(data, 1.0)
-    except ConvergenceError as exc:  # also acceptable: an error rather than a number
-        assert "identifiable" in str(exc) or "converge" in str(exc)
-        return
-    assert any("resonance" in w for w in r.warnings)
-    assert any("poorly identifiable" in w or "correlated" in w for w in r.warnings)
+    r = fit_two_mass(data, 1.0)
+    assert any("resonance at" in w for w in r.warnings) and any("anti-resonance" in w for w in r.warnings)
+    sd = np.array([r.stddev[n] for n in FIT_NAMES])
+    assert np.all(np.abs(_vec(r.params) - _vec(PAPER)) < 6 * sd)
+    # a band far below at 20 dB: not identifiable, said so by warnings or by an error, never silently
+    for seed in range(3):
+        data, _ = synthetic_frf(PAPER, np.arange(1.0, 6.0, 0.5), OUT2, snr_db=20, periods=None,
+                                rng=np.random.default_rng(seed))
+        try:
+            r = fit_two_mass(data, 1.0)
+        except ConvergenceError as exc:
+            assert "not identifiable" in str(exc) and "--fix" in str(exc)
+            continue
+        assert any("poorly identifiable" in w for w in r.warnings)
+        assert any("almost fully correlated" in w for w in r.warnings)
 
 
 def test_not_converged_is_an_error():
