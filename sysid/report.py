@@ -223,6 +223,7 @@ def _adequacy_lines(fit, params) -> list[str]:
         lines.append(
             f"residual test: {verdict}; {len(flagged)} flagged lines; neighbour-correlation z = {_fmt(rc.get('lag1_z'), 3)}"
         )
+    facts = []
     for key, label in (("method", "estimator"), ("lines", "lines"), ("band_hz", "band [Hz]"), ("dof", "covariance dof"),
                        ("starts", "starting points"), ("converged", "converged")):
         if key in table:
@@ -231,8 +232,33 @@ def _adequacy_lines(fit, params) -> list[str]:
                 val = f"{_fmt(val[0], 4)} - {_fmt(val[1], 4)}"
             if key == "dof" and val == -1:
                 val = "exact covariance"
-            lines.append(f"{label}: {val}")
+            facts.append(f"{label}: {val}")
+    if facts:
+        lines.append("; ".join(facts))
     return lines
+
+
+def _frf_lines(frf: FRFData) -> list[str]:
+    """Key facts of the FRF estimate (:func:`sysid.frf.frf_summary`), one line each."""
+    from .frf import frf_summary
+
+    out = []
+    for key, value in frf_summary(frf).items():
+        if value is None or key == "sources":
+            continue
+        if isinstance(value, dict):
+            value = ", ".join(f"{k} {_fmt(v, 4) if not isinstance(v, dict) else _dict_text(v)}" for k, v in value.items())
+        elif isinstance(value, (list, tuple)):
+            value = ", ".join(_fmt(v, 5) for v in value)
+        elif isinstance(value, float):
+            value = _fmt(value, 6)
+        out.append(f"{key.replace('_', ' ')}: {value}")
+    short = [x for x in out if len(x) <= 40]
+    return (["; ".join(short)] if short else []) + [x for x in out if len(x) > 40]
+
+
+def _dict_text(d: dict) -> str:
+    return "(" + ", ".join(f"{k} {_fmt(v, 4)}" for k, v in d.items()) + ")"
 
 
 def _log_lines(logs) -> list[str]:
@@ -444,6 +470,9 @@ def report_pages(
         blocks.append(TextBlock("Two-mass parameters (1 sd; 95 % interval = value +- 1.96 sd)", tuple(rows)))
     else:
         blocks.append(TextBlock("Two-mass parameters", ("no parameters in the input",)))
+    if frf is not None:
+        blocks.append(TextBlock("FRF data (estimator, periods, noise and distortion levels)", tuple(_frf_lines(frf)),
+                                wrap=True))
     blocks.append(TextBlock("Model adequacy", tuple(_adequacy_lines(fit, params)), wrap=True))
     slines = _stiffness_lines(stiffness, stable)
     if slines:
