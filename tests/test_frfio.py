@@ -137,3 +137,89 @@ def test_bad_header_and_missing_file(tmp_path):
     path.write_text("# dof = = 3\nf_hz,theta_m_re,theta_m_im,theta_m_noise_std\n1,0.1,0.2,0.1\n")
     with pytest.raises(InputError, match="TOML"):
         read_frf_csv(path)
+
+
+# ---------------------------------------------------------------- sysid frf (command line)
+
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+
+def _sysid(*args, cwd):
+    """The installed entry point in a fresh process (exit codes, one-line errors)."""
+    return subprocess.run([sys.executable, "-m", "cli", *map(str, args)], cwd=cwd, capture_output=True, text=True)
+
+
+def _main(monkeypatch, capsys, *args):
+    """``cli.main()`` in this process (faster than a subprocess): (exit code, stdout, stderr)."""
+    import cli
+
+    monkeypatch.setattr(sys, "argv", ["sysid", *map(str, args)])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    out = capsys.readouterr()
+    return exc.value.code or 0, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    from sysid import simulator as sim
+    from sysid.excitation import design_multisine
+    from sysid.fileio import write_csv, write_toml
+
+    folder = tmp_path_factory.mktemp("frfcli")
+    ms = design_multisine(2000.0, 1000, 2, 200, grid="random-odd", rms=0.1, seed=4)
+    run = sim.multisine_run(sim.paper_bench(fs=2000.0, seed=1), ms, periods=4, transient_periods=1, realizations=2)
+    write_csv(folder / "run.csv", run.frame)
+    write_toml(folder / "run.toml", run.meta)
+    return folder / "run.csv"
+
+
+def test_cli_frf_writes_csv_and_json(sim_log, tmp_path):
+    out = tmp_path / "run.frf.csv"
+    before = sim_log.read_bytes()
+    res = _sysid("frf", sim_log, "--out", out, "--json", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["method"] == "bla" and doc["realizations"] == 2 and doc["periods_dropped"] == [1, 1]
+    assert doc["outputs"] == ["theta_m", "theta_l", "tau_s"] and doc["out"] == str(out)
+    assert "distortion_levels" in doc and doc["R"] == 1.0
+    assert "lines" in res.stderr and "wrote" in res.stderr
+    fr = read_frf_csv(out)
+    assert len(fr.f) == doc["lines"] and fr.dof == doc["dof"] and fr.meta["R"] == 1.0
+    assert sim_log.read_bytes() == before
+def test_cli_frf_outputs_and_method(sim_log, tmp_path, monkeypatch, capsys):
+    code, out, err = _main(monkeypatch, capsys, "frf", sim_log, "--out", tmp_path / "m.csv", "--outputs", "theta_l,tau_s",
+                           "--method", "lpm", "-q")
+    assert code == 0 and err == "" and out == ""
+    lp = read_frf_csv(tmp_path / "m.csv")
+    assert lp.outputs == ("theta_l", "tau_s") and lp.method == "lpm"
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--outputs", "theta_x"], ["outputs", "theta_x"]),
+        (["--method", "magic"], ["method", "magic"]),
+        (["--out", "x.txt"], ["--out", ".csv"]),
+        (["--map", "theta_m=nope"], ["nope", "not found"]),
+    ],
+)
+def test_cli_frf_bad_input_one_line_exit_2(sim_log, tmp_path, monkeypatch, capsys, args, words):
+    monkeypatch.chdir(tmp_path)
+    code, _out, err = _main(monkeypatch, capsys, "frf", sim_log, *args)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sysid: error: ")
+    assert all(w in lines[0] for w in words), lines[0]
+    assert not list(tmp_path.glob("*.csv"))
+
+
+def test_cli_frf_refuses_to_overwrite_the_log(sim_log, tmp_path, monkeypatch, capsys):
+    before = sim_log.read_bytes()
+    code, _out, err = _main(monkeypatch, capsys, "frf", sim_log, "--out", sim_log)
+    assert code == 2 and "overwrite" in err
+    assert sim_log.read_bytes() == before
+    code, _out, err = _main(monkeypatch, capsys, "frf", tmp_path / "missing.csv")
+    assert code == 2 and "missing.csv" in err and "not found" in err
