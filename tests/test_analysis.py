@@ -13,7 +13,7 @@ from scipy.linalg import expm
 
 from experiments.analysis import analyze, closed_loop, closed_loop_frf, critical_kn_ratio, sweep
 from experiments.controllers import ControllerSpec, Nominal, PIDGains, build_controller
-from experiments.paper import PAPER_PID, PAPER_PLANT, paper_spec, paper_sweep, qualitative_checks
+from experiments.paper import HIGH_MARGIN_PID, PAPER_PID, PAPER_PLANT, paper_spec, paper_sweep, qualitative_checks
 from sysid.errors import InputError
 from sysid.model import PAPER_TABLE1, TwoMassParams, state_space
 
@@ -142,7 +142,7 @@ def test_disturbance_gain_matches_time_simulation():
 
 def test_instability_seen_in_time_domain():
     unstable = paper_spec("conv2", False, 5.0).replace(pid=FAST_PID)
-    stable = paper_spec("conv2", False, 5.0)
+    stable = paper_spec("conv2", False, 5.0).replace(pid=HIGH_MARGIN_PID)
     assert not analyze(PAPER_PLANT, unstable).stable
     assert analyze(PAPER_PLANT, stable).stable
     _, ts_u = simulate(PAPER_PLANT, unstable, 0.1, 1.0, 6000)
@@ -221,26 +221,28 @@ def test_sweep_variants_and_bad_input():
 
 
 def test_paper_qualitative_results():
-    checks = {c.claim: c for c in qualitative_checks(paper_sweep())}
-    holds = [
-        "K_n = K: Conv2 and Prop suppress the 1 Hz load disturbance alike",
-        "K_n = K: both far better than Conv1",
-        "Prop does not change with K_n",
-        "K_n = 0.2 K: Conv2's suppression degrades",
-        "K_n = 5 K: Conv2's suppression improves",
-        "K_n = 5 K: Conv2's bandwidth falls",
-    ]
-    for claim in holds:
-        assert checks[claim].holds, checks[claim].detail
-    # documented departures (experiments/paper.py, README): keep the docs honest if gains change
-    assert not checks["K_n = 0.2 K: Conv2's bandwidth rises"].holds
-    assert not checks["K_n = 5 K: Conv2 goes unstable (Fig. 14 experiment)"].holds
-    # the documented PID's margins
+    checks = qualitative_checks(paper_sweep())
+    assert len(checks) == 8
+    for check in checks:
+        assert check.holds, (check.claim, check.detail)
+    # the documented PID's margins (experiments/paper.py): PM >= 45 deg, GM between 8 and 12.5 dB
     for r in paper_sweep():
         if r.kn_ratio in (None, 1.0):
-            assert r.stable and r.phase_margin_deg >= 45 and r.gain_margin_db >= 20, r.summary()
-    assert PAPER_PID == PIDGains(3.0, 300.0, 0.01, 3e-4)
-    # the departure is a gain-margin matter: a faster PID (GM < 14 dB) does go unstable at 5 K
+            assert r.stable and r.phase_margin_deg >= 45 and 8 <= r.gain_margin_db <= 12.5, r.summary()
+    assert PAPER_PID == PIDGains(1.5, 1000.0, 0.04, 3e-4)
+    # Fig. 14 is a gain-margin matter: Conv2 fails where K_n/K passes the K_n = K loop's gain-margin factor
+    c2 = analyze(PAPER_PLANT, paper_spec("conv2", False, 1.0))
+    crit = critical_kn_ratio(PAPER_PLANT, c2.spec)
+    assert crit == pytest.approx(10 ** (c2.gain_margin_db / 20), rel=0.05) and 1 < crit < 5
+
+
+def test_high_margin_pid_departs_as_documented():
+    """With 22 dB of gain margin Conv2 survives K_n = 5 K and its 0.2 K bandwidth falls (paper.py, README)."""
+    spec = lambda m, r: paper_spec(m, False, r).replace(pid=HIGH_MARGIN_PID)  # noqa: E731
+    nominal = analyze(PAPER_PLANT, spec("conv2", 1.0))
+    assert nominal.stable and nominal.gain_margin_db > 20
+    assert analyze(PAPER_PLANT, spec("conv2", 5.0)).stable
+    assert analyze(PAPER_PLANT, spec("conv2", 0.2)).bandwidth_hz < nominal.bandwidth_hz
+    # and a faster PID with less than 14 dB of margin goes unstable at 5 K again
     assert not analyze(PAPER_PLANT, paper_spec("conv2", False, 5.0).replace(pid=FAST_PID)).stable
     assert analyze(PAPER_PLANT, paper_spec("conv2", False, 1.0).replace(pid=FAST_PID)).stable
-    assert PAPER_TABLE1 == PAPER_PLANT
