@@ -530,17 +530,25 @@ def test_cli_stiffness_and_bad_input_is_one_line(tmp_path):
     assert summary["scenario"] == "stiffness" and summary["samples"] == 1000
     meta = tomllib.loads((tmp_path / "s.toml").read_text())
     assert meta["truth"]["load_lock"] is True and meta["truth"]["stiffness"]["hysteresis"] == 1.0
+    # as a user sees it: one line, exit 2, nothing written
+    r = _cli(["simulate", "multisine", "--out", "x.csv", "--set", "FOO=1"], tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("sysid: error: --set FOO"), r.stderr
+    # the other cases in-process (faster): the InputError that main() turns into that line
+    from typer.testing import CliRunner
+
+    import cli
+
     for args, needle in (
-        (["simulate", "multisine", "--out", "x.csv", "--set", "FOO=1"], "--set FOO"),
         (["simulate", "multisine", "--out", "x.csv", "--plant", "robot"], "--plant"),
         (["simulate", "multisine", "--out", "x.txt"], "--out"),
         (["simulate", "multisine", "--out", "x.csv", "--periods", "two"], "--periods"),
+        (["simulate", "multisine", "--out", "x.csv", "--fs", "4000", "--samples", "100", "--transient-periods", "4"], "transient_periods"),
         (["simulate", "stiffness", "--out", "x.csv", "--set", "T2=1", "--curve", "three-segment"], "T2"),
     ):
-        r = _cli(args, tmp_path)
-        assert r.returncode == 2, (args, r.stderr)
-        lines = r.stderr.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("sysid: error:") and needle in lines[0], r.stderr
+        res = CliRunner().invoke(cli.app, [a if a not in ("x.csv", "x.txt") else str(tmp_path / a) for a in args])
+        assert isinstance(res.exception, InputError) and needle in str(res.exception), (args, res.exception)
+        assert "\n" not in str(res.exception)
     assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.toml").exists()
 
 
