@@ -468,15 +468,14 @@ def fit_spline(u, y, nseg: int = 24) -> StiffnessModel:
             return th @ Bx.T
         return (Bx @ th).reshape(np.shape(x))
 
+    dbasis = BSpline(knots, np.eye(M.shape[0]), 3).derivative()
+
     def k_fn(x, th):
         th = np.asarray(th, float)
-        xx = np.clip(np.ravel(x), -U, U)
-        out = []
-        for row in np.atleast_2d(th):
-            spl = BSpline(knots, M @ row, 3)
-            out.append(spl.derivative()(xx))
-        out = np.array(out)
-        return out if th.ndim > 1 else out[0].reshape(np.shape(x))
+        Dx = dbasis(np.clip(np.ravel(x), -U, U)) @ M  # (nx, free increments)
+        if th.ndim > 1:
+            return th @ Dx.T
+        return (Dx @ th).reshape(np.shape(x))
 
     return StiffnessModel(
         name="spline",

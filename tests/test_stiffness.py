@@ -443,3 +443,51 @@ def test_cli_log_without_torque_sensor_is_refused(tmp_path, cli_run):
     assert code == 2 and "tau_s" in stderr and "no_tau.csv" in stderr
     assert len(stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.toml").exists()
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    slopes=hs.lists(hs.floats(2e3, 5e4), min_size=2, max_size=4),
+    seed=hs.integers(0, 2**16),
+    model=hs.sampled_from(["auto", *st.MODEL_NAMES]),
+)
+def test_whole_analysis_of_a_monotone_loop_gives_a_monotone_table(slopes, seed, model):
+    """Any odd piecewise-linear monotone spring swept through a hysteresis loop: every model's
+    table is non-decreasing in torque with non-negative tangent stiffness."""
+    kinks = np.cumsum(np.full(len(slopes), 8.0))  # torque thresholds [N m]
+
+    def finv(T):
+        a = np.abs(T)
+        d = np.zeros_like(a)
+        lo = 0.0
+        for k, hi in zip(slopes, list(kinks[:-1]) + [np.inf]):
+            d += np.clip(a - lo, 0.0, hi - lo) / k
+            lo = hi
+        return np.sign(T) * d
+
+    thm, thl, tau, _ = play_loop(finv, float(kinks[-1]) + 5.0, H=0.4, period=10.0, cycles=1, seed=seed)
+    res = st.stiffness_from_arrays([(st.torsion(thm, thl, 1.0), tau, 1e-3)], model=model)
+    t = res.lookup(101)
+    assert np.all(np.diff(t["tau"]) >= -1e-9 * np.max(np.abs(t["tau"])))
+    assert np.all(t["k"] >= 0.0)
+
+
+def test_every_model_tangent_is_the_derivative_of_its_torque():
+    rng = np.random.default_rng(3)
+    u = np.linspace(-1.5e-3, 1.5e-3, 120)
+    y = st.three_segment_torque(u, **SIZE20) + rng.normal(0, 0.02, len(u))
+    x = np.linspace(-1.2e-3, 1.2e-3, 37)
+    h = 1e-9
+    for m in st.fit_models(u, y):
+        num = (m.torque(x + h) - m.torque(x - h)) / (2 * h)
+        if m.name == "three-segment":  # skip points next to its kinks
+            b = m.theta[3:5]
+            keep = np.min(np.abs(np.abs(x)[:, None] - b[None, :]), axis=1) > 2 * h
+            x_ok, num = x[keep], num[keep]
+        else:
+            x_ok = x
+        assert np.allclose(m.tangent(x_ok), num, rtol=1e-5), m.name
+        # the vectorised form over parameter draws agrees with the single-vector form
+        th = m.draws(4)
+        assert np.allclose(m.tangent_fn(x, th)[0], m.tangent_fn(x, th[0]))
+        assert np.allclose(m.torque_fn(x, th)[1], m.torque_fn(x, th[1]))
