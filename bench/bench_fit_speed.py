@@ -49,10 +49,10 @@ def main() -> None:
         print(f"simulated and wrote {log} in {time.perf_counter() - t:.1f} s")
     size = log.stat().st_size / 1e6
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     frame = pd.read_csv(log)
-    t_read = time.perf_counter() - t
-    print(f"pandas.read_csv: {t_read:.3f} s for {len(frame)} rows, {size:.1f} MB")
+    t_read, c_read = time.perf_counter() - t, time.process_time() - c
+    print(f"pandas.read_csv: {t_read:.3f} s wall, {c_read:.3f} s CPU for {len(frame)} rows, {size:.1f} MB")
     del frame
 
     cmd = [sys.executable, "-c", "import cli; cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
@@ -65,10 +65,16 @@ def main() -> None:
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-c", "import cli, sysid.fit, sysid.frf, sysid.logs, sysid.frfio"], check=True)
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    c_import = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     wall = min(walls)
     print(f"sysid fit end to end: {wall:.3f} s wall (best of 3: {', '.join(f'{w:.2f}' for w in walls)}), "
           f"{wall / t_read:.2f}x read_csv, CPU {min(cpus):.2f} s (user+sys; less sensitive to other load), "
           f"peak memory {peak_mb:.0f} MB")
+    print(f"  of which Python start-up and imports (numpy, pandas, scipy.optimize, typer): {c_import:.2f} s CPU; "
+          f"CPU ratio to read_csv {min(cpus) / c_read:.2f}x")
 
     # in-process breakdown
     from sysid.fit import fit_logs, fit_two_mass
