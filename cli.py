@@ -250,7 +250,7 @@ SeedOpt = Annotated[str, typer.Option("--seed", metavar="INT", help="Seed of eve
 DelayOpt = Annotated[Optional[str], typer.Option("--delay-samples", metavar="N", help="Actuation delay [samples] (default 1).")]
 TsNoiseOpt = Annotated[Optional[str], typer.Option("--tau-s-noise", metavar="NM", help="Torque-sensor noise std [N m].")]
 CurNoiseOpt = Annotated[Optional[str], typer.Option("--current-noise", metavar="NM", help="Current-loop torque noise std [N m].")]
-JitterOpt = Annotated[str, typer.Option("--jitter", metavar="REL", help="Timestamp jitter: max relative deviation of a time step (e.g. 0.15).")]
+JitterOpt = Annotated[Optional[str], typer.Option("--jitter", metavar="REL", help="Timestamp jitter: max relative deviation of a time step (default 0.15 with --columns vendor, else 0).")]
 IdealOpt = Annotated[bool, typer.Option("--ideal", help="Every non-ideal effect off: the model's equations only.")]
 ColumnsOpt = Annotated[str, typer.Option("--columns", help="canonical (SI, canonical names) | vendor (q[0] counts, ms, mNm, 100 columns).")]
 AngleUnitOpt = Annotated[str, typer.Option("--angle-unit", help="vendor columns: counts (24-bit multi-turn) | deg.")]
@@ -358,6 +358,7 @@ def _write_simlog(simlog, out: Path, columns: str = "canonical", angle_unit: str
 
 
 def _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms):
+    """The multisine of a run: from ``--excitation`` (its fs must be the bench's) or designed here."""
     from sysid.excitation import design_multisine, read_excitation_csv
 
     if excitation is not None:
@@ -390,7 +391,7 @@ def simulate_multisine_cmd(
     delay_samples: DelayOpt = None,
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = "0",
+    jitter: JitterOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -404,8 +405,12 @@ def simulate_multisine_cmd(
     from sysid.simulator import multisine_run
 
     _check_sim_out(out)
+    if jitter is None and columns == "vendor":
+        jitter = "0.15"  # a vendor logger's timestamps jitter
     cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
     ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
+    if excitation is not None and fs is None and ms.fs != cfg.fs:
+        cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
     check_outputs_differ(inputs, [out])
     simlog = multisine_run(
         cfg, ms, periods=_flag_number("--periods", periods, int),
@@ -441,7 +446,7 @@ def simulate_position_hold_cmd(
     delay_samples: DelayOpt = None,
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = "0",
+    jitter: JitterOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -455,8 +460,12 @@ def simulate_position_hold_cmd(
     from sysid.simulator import multisine_run, position_hold_gains, position_hold_table
 
     _check_sim_out(out)
+    if jitter is None and columns == "vendor":
+        jitter = "0.15"  # a vendor logger's timestamps jitter
     cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
     ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
+    if excitation is not None and fs is None and ms.fs != cfg.fs:
+        cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
     check_outputs_differ(inputs, [out])
     gains = position_hold_gains(cfg.plant, _flag_number("--bandwidth", bandwidth, float, " [Hz]"))
     for flag, key, text in (("--kp", "kp", kp), ("--kd", "kd", kd), ("--ki", "ki", ki), ("--tau-d", "tau_d", tau_d)):
@@ -488,7 +497,7 @@ def simulate_stiffness_cmd(
     delay_samples: DelayOpt = None,
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = "0",
+    jitter: JitterOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -502,6 +511,8 @@ def simulate_stiffness_cmd(
     from sysid.simulator import default_sweep_amplitude, stiffness_sweep
 
     _check_sim_out(out)
+    if jitter is None and columns == "vendor":
+        jitter = "0.15"  # a vendor logger's timestamps jitter
     cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
     amp = _flag_number("--amplitude", amplitude, float, " [N m]")
     simlog = stiffness_sweep(
