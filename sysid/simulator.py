@@ -52,6 +52,7 @@ __all__ = [
     "catalog_curve",
     "curve_torque",
     "three_segment_dtheta",
+    "friction_torque",
     "simulate",
     "position_hold_gains",
     "position_hold_controller",
@@ -565,6 +566,15 @@ def curve_torque(curve: StiffnessCurve, dtheta) -> np.ndarray:
     return _k.curve_torque_array(p, np.ascontiguousarray(d.ravel())).reshape(d.shape)
 
 
+def friction_torque(friction: Friction, omega) -> np.ndarray:
+    """Coulomb / Stribeck friction torque [N m] at velocities ``omega`` [rad/s] (viscous part excluded)."""
+    w = np.asarray(omega, dtype=float)
+    level = np.full_like(w, friction.coulomb)
+    if friction.static_level != friction.coulomb:
+        level = friction.coulomb + (friction.static_level - friction.coulomb) * np.exp(-((w / friction.stribeck_velocity) ** 2))
+    return level * np.tanh(w / friction.smoothing_velocity)
+
+
 def three_segment_dtheta(curve: StiffnessCurve, torque) -> np.ndarray:
     """The catalog form: torsion [rad] as a function of torque [N m] (lost motion excluded)."""
     if curve.kind != "three-segment":
@@ -599,7 +609,8 @@ class SimResult:
     states : pandas.DataFrame
         True plant states at the sample instants: ``theta_m``, ``omega_m``,
         ``theta_l``, ``omega_l``, ``tau_s`` (transmitted torque, no sensor
-        effects), ``tau_act`` (current-loop output torque), ``h`` (hysteresis branch).
+        effects), ``tau_act`` (current-loop output torque; with an ideal current loop
+        the torque held over the previous sample), ``h`` (hysteresis branch, -1 ... 1).
     """
 
     frame: pd.DataFrame

@@ -576,3 +576,52 @@ def test_sample_multisine_log_is_the_paper_bench():
     assert np.sum(np.abs(f - 40.0) < 1.5) >= 2 and np.sum(np.abs(f - 20.4) < 1.5) >= 2
     sizes = sum(p.stat().st_size for p in (ROOT / "sample_logs").glob("*") if p.name.startswith(("paper_multisine", "stiffness_sweep")))
     assert sizes < 2.5e6
+
+
+def test_steady_velocity_balances_viscous_and_stribeck_friction():
+    """Constant torque above breakaway: T = (D_M + D_L) w + F_M(w) + F_L(w) at the final velocity."""
+    from scipy.optimize import brentq
+
+    from sysid.simulator import friction_torque
+
+    fm = Friction(coulomb=0.02, static=0.04, stribeck_velocity=0.3, smoothing_velocity=0.01)
+    fl = Friction(coulomb=0.01, smoothing_velocity=0.02)
+    p = PAPER_TABLE1
+    cfg = ideal_bench(p, fs=2000.0, motor_friction=fm, load_friction=fl)
+    T = 0.1
+    n = 8000  # 4 s: rigid-body time constant (J_M + J_L) / (D_M + D_L) = 0.08 s
+    res = simulate(cfg, n, tau_ff=np.full(n, T))
+    w_end = res.states["omega_m"].iloc[-1]
+    w_expect = brentq(lambda w: (p.D_M + p.D_L) * w + friction_torque(fm, w) + friction_torque(fl, w) - T, 1e-6, 10.0)
+    assert w_end == pytest.approx(w_expect, rel=1e-6)
+    assert res.states["omega_l"].iloc[-1] == pytest.approx(w_expect, rel=1e-6)
+
+
+def test_gear_damping_matches_zoh_state_space():
+    """Gear damping c d(dtheta)/dt: the sampled FRF equals scipy's ZOH discretization of the extended model."""
+    from scipy.signal import cont2discrete
+
+    p = PAPER_TABLE1
+    c = 0.05
+    R = p.R
+    # eqs. (1)-(3) with T_S = K dtheta + c d(dtheta)/dt, derived here independently of the model module
+    A = np.array([
+        [0, 1, 0, 0],
+        [-p.K / (R * R * p.J_M), -(p.D_M + c / R**2) / p.J_M, p.K / (R * p.J_M), c / (R * p.J_M)],
+        [0, 0, 0, 1],
+        [p.K / (R * p.J_L), c / (R * p.J_L), -p.K / p.J_L, -(p.D_L + c) / p.J_L],
+    ])
+    B = np.array([[0.0], [1 / p.J_M], [0.0], [0.0]])
+    C = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [p.K / R, c / R, -p.K, -c]])
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, C, np.zeros((3, 1))), 1 / FS, method="zoh")
+    cfg = ideal_bench(p, fs=FS, gear_damping=c)
+    u1 = _multisine()
+    n = 30  # damping c shortens the settling: the resonance decays at ~ 15 /s
+    assert max(abs(np.linalg.eigvals(Ad))[np.abs(np.linalg.eigvals(Ad) - 1) > 1e-9]) ** ((n - 1) * N_PER) < 1e-9
+    res = simulate(cfg, n * N_PER, tau_ff=np.tile(u1, n))
+    U = _spectrum(res.frame["tau_m"], N_PER, LINES)
+    z = np.exp(2j * np.pi * LINES / N_PER)
+    for j, name in enumerate(("theta_m", "theta_l", "tau_s")):
+        expect = np.array([(Cd[j] @ np.linalg.solve(zk * np.eye(4) - Ad, Bd))[0] + Dd[j, 0] for zk in z])
+        H = _spectrum(res.frame[name], N_PER, LINES) / U
+        assert np.max(np.abs(H / expect - 1)) < 1e-6, name
