@@ -95,7 +95,9 @@ def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, d
     from sysid.simulator import multisine_run, paper_bench
 
     n = int(round(period_s * fs))
-    ms = design_multisine(fs, n, 1.0 / period_s, min(300.0, fs / 8), spacing="log", n_lines=150, rms=rms, seed=seed)
+    fmax = min(300.0, fs / 8)
+    n_lines = min(150, int(fmax * period_s) - 1)
+    ms = design_multisine(fs, n, 1.0 / period_s, fmax, spacing="log", n_lines=n_lines, rms=rms, seed=seed)
     cfg = paper_bench(fs=fs, seed=seed, delay_samples=delay_samples,
                       current_bandwidth=min(1500.0, fs / 4))
     sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)

@@ -655,6 +655,7 @@ def fit_two_mass(
     *,
     max_nfev: int = _MAX_NFEV,
     multistart: bool = True,
+    start: TwoMassParams | None = None,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -674,6 +675,9 @@ def fit_two_mass(
         Function evaluations allowed to each local Levenberg-Marquardt run.
     multistart : bool
         Try further automatic starting points when the first local fit is poor.
+    start : TwoMassParams, optional
+        A starting point from an earlier fit of related data (e.g. the same log before friction
+        compensation). It is tried first; the data-driven starts follow when it fits poorly.
 
     Returns
     -------
@@ -714,15 +718,24 @@ def fit_two_mass(
     a, b = sml_factors(dof, ny)
 
     prob = _Problem(frf, R, free, fixed)
-    starts = [{**v, **fixed} for v in initial_guess(frf, R)]
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
     threshold = e_mean + 5 * e_std + 0.05 * e_mean
+    starts, first_sol = [], None
+    if start is not None:
+        warm = {n: getattr(start, n) for n in FIT_NAMES}
+        warm["delay"] = max(warm["delay"], 0.0)
+        starts.append({**warm, **fixed})
+        first_sol = _run_lm(prob, starts[0], max_nfev)
+        if first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold:
+            starts += [{**v, **fixed} for v in initial_guess(frf, R)]
+    else:
+        starts = [{**v, **fixed} for v in initial_guess(frf, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
     # other starts and a grid over K and the inertia split, each screened with a short run; the best
     # screened point is then polished. Starts that reach the same cost (to 1e-6) confirm the minimum.
     tried = 1
-    best = _run_lm(prob, starts[0], max_nfev)
+    best = first_sol if first_sol is not None else _run_lm(prob, starts[0], max_nfev)
     best = best if best is not None and best.status > 0 else None
     if multistart and (best is None or best.cost > threshold):
         screened = [best] if best is not None else []
@@ -1109,7 +1122,7 @@ def fit_logs(
         return _with_friction(first, est)
     comp = [compensate_coulomb(lg, Fc, first.params.delay) for lg in logs]
     frf2 = frf_from_logs(comp, **frf_options)
-    second = fit_two_mass(frf2, R, fix=fix, estimate_delay=estimate_delay)
+    second = fit_two_mass(frf2, R, fix=fix, estimate_delay=estimate_delay, start=first.params)
     return _with_friction(second, CoulombEstimate(Fc, sd, sw, est.d_equivalent, compensated=True))
 
 
