@@ -222,7 +222,8 @@ def test_kn_figure_structure(paper_eval):
     # drawn as its min/max envelope: samples of the response, its extremes kept
     idx = np.round(t / 1e-4).astype(int)
     np.testing.assert_array_equal(ts, truth.tau_s[idx])
-    assert ts.max() == truth.tau_s.max() and ts.min() == truth.tau_s.min()
+    assert np.nanmax(ts) == np.nanmax(truth.tau_s) and np.nanmin(ts) == np.nanmin(truth.tau_s)
+    assert ("UNSTABLE" in ax["c"].get_lines()[1].get_label()) == truth.diverged
 
 
 def test_kn_figure_without_time_responses_says_so(paper_eval):

@@ -95,7 +95,7 @@ def test_full_report_pages_text_and_metadata(tmp_path, monkeypatch, fitted, swep
 
 
 def test_same_bytes_twice_and_across_hash_seeds(tmp_path, fitted):
-    """Two renderings in-process and one in a fresh interpreter with another hash seed agree."""
+    """Two renderings in this process and one in a fresh interpreter with another hash seed agree."""
     pf = fitted.to_paramfile({"tool": "twomass-sysid"})
     params = tmp_path / "fit.params.toml"
     write_params(params, pf)
@@ -106,23 +106,20 @@ def test_same_bytes_twice_and_across_hash_seeds(tmp_path, fitted):
         write_report(sys.argv[1], params=read_params(sys.argv[2]), inputs=[sys.argv[2]],
                      command=["sysid", "report"], figsize={SMALL!r})
     """)
-    env = {**os.environ, "SOURCE_DATE_EPOCH": EPOCH}
-    digests = []
-    for i, seed in enumerate(("1", "2")):
-        out = tmp_path / f"r{i}.pdf"
-        subprocess.run([sys.executable, "-c", script, str(out), str(params)], check=True,
-                       env={**env, "PYTHONHASHSEED": seed}, cwd=tmp_path)
-        digests.append(hashlib.sha256(out.read_bytes()).hexdigest())
-    assert digests[0] == digests[1]
-    # and in this process
+    fresh = tmp_path / "fresh.pdf"
+    seed = "1" if os.environ.get("PYTHONHASHSEED") != "1" else "2"
+    subprocess.run([sys.executable, "-c", script, str(fresh), str(params)], check=True,
+                   env={**os.environ, "SOURCE_DATE_EPOCH": EPOCH, "PYTHONHASHSEED": seed}, cwd=tmp_path)
     os.environ["SOURCE_DATE_EPOCH"] = EPOCH
     try:
-        out = tmp_path / "r2.pdf"
-        write_report(out, params=read_params(params), inputs=[params], command=["sysid", "report"], figsize=SMALL)
+        digests = []
+        for name in ("a.pdf", "b.pdf"):
+            write_report(tmp_path / name, params=read_params(params), inputs=[params], command=["sysid", "report"],
+                         figsize=SMALL)
+            digests.append(hashlib.sha256((tmp_path / name).read_bytes()).hexdigest())
     finally:
         del os.environ["SOURCE_DATE_EPOCH"]
-    # cwd-independent: same bytes as the subprocess runs (paths are printed by file name only)
-    assert hashlib.sha256(out.read_bytes()).hexdigest() == digests[0]
+    assert digests[0] == digests[1] == hashlib.sha256(fresh.read_bytes()).hexdigest()
 
 
 def test_report_from_parameter_file_says_what_is_missing(tmp_path, fitted, swept):
@@ -202,11 +199,13 @@ def test_evaluation_report(tmp_path, paper_eval):
     replay = [{"log": "prop_K.csv", "method": "prop", "rms_residual": 1e-15, "max_residual": 4e-15, "match": True},
               {"log": "conv2_5K.csv", "method": "conv2", "rms_residual": 0.02, "max_residual": 0.1, "match": False,
                "diagnosis": "kp differs by a factor 1.5"}]
-    pages = evaluation_pages(variants, responses, replay=replay, checks=qualitative_checks(variants), figsize=SMALL)
-    titles = [p.title for p in pages]
+    titles = [p.title for p in evaluation_pages(variants, responses, figsize=SMALL)]
     assert [t for t in titles if "Fig" in t] == [
         "Evaluation, K_n = 0.2 K (Figs. 10-12)", "Evaluation, K_n = 1 K (Figs. 10-12)",
         "Evaluation, K_n = 5 K (Figs. 10-12)", "Time response with K_n = 5 K (Fig. 14)"]
+    # rendered here: the tables and one Figs. 10-12 page (the CLI test below renders them all)
+    pages = evaluation_pages(variants, responses, kn_ratios=(5.0,), experiment=(), replay=replay,
+                             checks=qualitative_checks(variants), figsize=SMALL)
     out = tmp_path / "eval.pdf"
     write_report(out, pages=pages, title="Evaluation report", figsize=SMALL)
     reader, text = pdf_text(out)
@@ -216,7 +215,7 @@ def test_evaluation_report(tmp_path, paper_eval):
         assert f"{v.dl_to_ts_gain:.3e}" in joined and f"{v.bandwidth_hz:.1f}" in joined
     assert "kp differs by a factor 1.5" in joined
     assert "conv2_5K.csv: the logged motor torque does not match" in text[0].replace("\n", " ")
-    assert "(paper Figs. 10-12)" in joined and "paper Fig. 14" in joined
+    assert "K_n = 5 K (paper Figs. 10-12)" in joined
 
 
 def test_parameter_file_with_fit_and_stiffness_tables_round_trips(tmp_path, fitted, swept):
