@@ -24,8 +24,8 @@ Units are SI: torques [N m], angles [rad], time [s], frequencies [Hz].
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Mapping
 
 import numpy as np
 import pandas as pd

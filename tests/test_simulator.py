@@ -16,7 +16,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sysid.errors import InputError
-from sysid.lti import DiscreteLTI
 from sysid.model import PAPER_TABLE1, frf, g_thl_dl, g_ts_dl, state_space
 from sysid.simulator import (
     COBOT_PLANT,
@@ -418,7 +417,7 @@ import sys  # noqa: E402
 import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from sysid.simulator import ideal, multisine_run, vendor_frame, with_overrides  # noqa: E402
+from sysid.simulator import ideal, vendor_frame, with_overrides  # noqa: E402
 
 SYSID = Path(sys.executable).with_name("sysid")
 ROOT = Path(__file__).resolve().parents[1]
@@ -435,8 +434,9 @@ def test_overrides_and_ideal():
         with_overrides(paper_bench(), {"FOO": 1.0})
     with pytest.raises(InputError, match="integer"):
         with_overrides(paper_bench(), {"delay_samples": 1.5})
-    clean = ideal(cobot_like := with_overrides(paper_bench(), {"hysteresis": 0.2}))
-    assert cobot_like.stiffness.hysteresis == 0.2 and clean.stiffness.hysteresis == 0.0
+    hyst = with_overrides(paper_bench(), {"hysteresis": 0.2})
+    clean = ideal(hyst)
+    assert hyst.stiffness.hysteresis == 0.2 and clean.stiffness.hysteresis == 0.0
     assert clean.delay_samples == 0 and clean.counts_m == 0 and clean.tau_s_noise == 0 and clean.motor_friction.coulomb == 0
 
 
