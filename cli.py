@@ -1050,10 +1050,10 @@ def report_cmd(
     logs: Annotated[Optional[list[Path]], typer.Argument(help="Logs analysed (listed with their SHA-256).")] = None,
     frf: Annotated[Optional[Path], typer.Option("--frf", help="FRF CSV from `sysid frf` (Bode and residual pages).")] = None,
     params: Annotated[
-        Optional[Path], typer.Option("--params", help="Parameter file from `sysid fit` ([parameters], [fit], ...).")
+        Optional[Path], typer.Option("--params", help="Parameter file from `sysid fit` (\\[parameters], \\[fit], ...).")
     ] = None,
     stiffness: Annotated[
-        Optional[Path], typer.Option("--stiffness", help="Parameter file with a [stiffness] table (`sysid stiffness`).")
+        Optional[Path], typer.Option("--stiffness", help="Parameter file with a \\[stiffness] table (`sysid stiffness`).")
     ] = None,
     evaluation: Annotated[
         Optional[list[Path]],
