@@ -100,8 +100,9 @@ class FRFData:
         Hermitian covariance of ``G`` at each line to weight a fit with: noise
         plus, when several realizations allow it, nonlinear distortion.
     dof : int or None
-        Degrees of freedom behind ``cov`` (e.g. periods - 1 or realizations - 1),
-        None when ``cov`` is taken as exact.
+        Degrees of freedom behind ``cov``: independent complex noise samples of
+        the sample covariance (see the module docstring), None when ``cov`` is
+        taken as exact.
     noise_var : ndarray, shape (nf, ny) or None
         Noise-only variance of ``G``.
     dist_var : ndarray, shape (nf, ny) or None
@@ -273,9 +274,8 @@ def _one_realization(
     """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r)."""
     ns = x.shape[1]
     seg = x[: P * n_per].reshape(P, n_per, ns)
-    spec = np.fft.rfft(seg, axis=1)  # (P, nbin, ns)
-    Z = spec[:, lines, :]
     if transient is None:
+        Z = np.fft.rfft(seg, axis=1)[:, lines, :]  # per-period spectra at the lines
         dropped, scores = detect_transient_periods(Z)
     else:
         dropped, scores = int(transient), []

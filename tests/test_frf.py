@@ -535,3 +535,25 @@ def test_log_files_auto_method_and_several_logs(tmp_path):
     write_toml(tmp_path / "other.toml", run.meta)
     with pytest.raises(InputError, match="other.csv: excited lines differ"):
         frf_from_logs([logs[0], read_log(other)])
+
+
+def test_closed_loop_noise_reference_lpm_and_h1_unbiased_naive_biased():
+    """Non-periodic r (noise) injected into the position loop: estimators with r as reference."""
+    rng = np.random.default_rng(13)
+    N = 2**14
+    r = 0.3 * rng.standard_normal(N)
+    u, y = closed_loop(r, rng, torque_noise=0.15)
+    lo = (5.0, 30.0)  # inside the loop bandwidth, where the feedback of the noise matters
+    for fn, kw in ((frf_lpm, {}), (frf_h1, {"nperseg": 1024})):
+        ref = fn(u, y, fs=FS, reference=r, f_range=lo, **kw)
+        naive = fn(u, y, fs=FS, f_range=lo, **kw)
+        assert ref.method == "closed-loop" and naive.method in ("lpm", "h1")
+        G0 = truth(ref.f)
+        z = np.abs(ref.G - G0) ** 2 / ref.noise_var
+        frac, tol = f_fraction_ok(z, ref.dof)
+        assert np.all(frac > 0.95 - tol - 0.05), (fn.__name__, frac)
+        ratio = np.median(np.abs(naive.G) / np.abs(truth(naive.f)), axis=0)
+        # |G_yr / G_ur| carries a second-order bias of a few % from the noise on G_ur (inside the
+        # stated uncertainty, checked above); the naive estimate is pulled towards -1/C beyond it
+        ratio_ref = np.median(np.abs(ref.G) / np.abs(G0), axis=0)
+        assert np.all(ratio < ratio_ref - 0.03), (fn.__name__, ratio_ref, ratio)
