@@ -571,6 +571,27 @@ def _with_dead_band(m: StiffnessModel, b: float, b_sd: float) -> StiffnessModel:
     )
 
 
+def _check_spring(g: np.ndarray, m: np.ndarray) -> None:
+    """The mid-line must rise with the torsion: a clear error for a sign slip or no spring at all."""
+    gc = g - g.mean()
+    mc = m - m.mean()
+    sxx, sxy, syy = float(gc @ gc), float(gc @ mc), float(mc @ mc)
+    if not syy > 0 or not sxx > 0:
+        raise InputError("the joint torque tau_s does not change over the torsion sweep; expected a spring torque")
+    k = sxy / sxx
+    r2 = sxy * sxy / (sxx * syy)
+    if k < 0 and r2 > 0.5:
+        raise InputError(
+            f"the joint torque tau_s falls as the torsion dtheta = theta_m/R - theta_l rises (slope {k:.4g} N m/rad); "
+            "expected a rising spring torque: check the sign of the torque sensor or of an encoder (--map ... or the sidecar)"
+        )
+    if r2 < 0.5:
+        raise InputError(
+            f"the joint torque tau_s does not follow the torsion dtheta = theta_m/R - theta_l (R^2 = {r2:.2f} of a "
+            "straight line); expected a torsion sweep with the torque sensor on the same joint"
+        )
+
+
 def _select(alts: Sequence[StiffnessModel], margin: float = 2.0) -> StiffnessModel:
     """Smallest BIC; the spline only when it beats every parametric model by ``margin``."""
     param = [a for a in alts if a.name != "spline"]
@@ -872,10 +893,15 @@ def _centre(g: np.ndarray, m: np.ndarray) -> tuple[float, float, bool]:
 
     cands = mid + np.linspace(-0.25, 0.25, 101) * span
     vals = np.array([mismatch(t)[0] for t in cands])
-    i = int(np.argmin(vals))
+    finite = np.isfinite(vals)
+    if not finite.any():
+        return mid, float(np.interp(mid, g, m)), False
+    cap = 10.0 * float(np.max(vals[finite])) + 1e-300
+    i = int(np.argmin(np.where(finite, vals, np.inf)))
     a = cands[max(i - 1, 0)]
     b = cands[min(i + 1, len(cands) - 1)]
-    res = minimize_scalar(lambda t: mismatch(t)[0], bounds=(a, b), method="bounded", options={"xatol": span * 1e-6})
+    res = minimize_scalar(lambda t: min(mismatch(t)[0], cap), bounds=(a, b), method="bounded",
+                          options={"xatol": span * 1e-6})
     t_best = float(res.x) if res.fun <= vals[i] else float(cands[i])
     _, tau_best, _ = mismatch(t_best)
     # a straight line is symmetric about every point of it: no centre to find
@@ -1090,6 +1116,8 @@ def stiffness_from_arrays(
         raise InputError(f"--model {model!r}: expected auto or one of {', '.join(MODEL_NAMES)}")
     prepared = []
     offsets = []
+    n_total = sum(len(seg[0]) for seg in segments)
+    bins = int(np.clip(n_total // 40, 16, bins))  # a few samples per cell and branch at least
     for i, (x, y, dt) in enumerate(segments):
         x = np.asarray(x, float)
         y = np.asarray(y, float)
@@ -1125,6 +1153,7 @@ def stiffness_from_arrays(
     g, mline, half = _midline(curves, centres)
     if len(g) < 12:
         raise InputError(f"only {len(g)} torsion bins are covered by both branches; expected a wider sweep")
+    _check_spring(g, mline)
 
     bdb, bdb_sd = _dead_band(g, mline)
     if not (bdb > 3.0 * bdb_sd and bdb > 0.5 * (edges[1] - edges[0])):

@@ -305,6 +305,15 @@ def test_not_a_sweep_is_refused():
         st.stiffness_from_arrays([(np.zeros(100), np.zeros(100), 1e-3)])
     with pytest.raises(st.InputError, match="--model"):
         st.stiffness_from_arrays([(x, x, 1e-3)], model="quintic")
+    # a sign slip (torque sensor or encoder the other way round) and a torque that is not the spring's
+    s = 1e-3 * np.sin(np.linspace(0, 20 * np.pi, 5000))
+    with pytest.raises(st.InputError, match="falls as the torsion"):
+        st.stiffness_from_arrays([(s, -1e4 * s, 1e-3)])
+    with pytest.raises(st.InputError, match="does not follow"):
+        st.stiffness_from_arrays([(s, rng.normal(0, 1, 5000), 1e-3)])
+    # a short but real sweep still works (fewer bins)
+    s = 1e-3 * np.sin(np.linspace(0, 4 * np.pi, 200))
+    assert st.stiffness_from_arrays([(s, 1.3e4 * s, 1e-3)]).model.coefficients["k"] == pytest.approx(1.3e4)
 
 
 # ---------------------------------------------------------------- command line
@@ -469,7 +478,7 @@ def test_whole_analysis_of_a_monotone_loop_gives_a_monotone_table(slopes, seed, 
     res = st.stiffness_from_arrays([(st.torsion(thm, thl, 1.0), tau, 1e-3)], model=model)
     t = res.lookup(101)
     assert np.all(np.diff(t["tau"]) >= -1e-9 * np.max(np.abs(t["tau"])))
-    assert np.all(t["k"] >= 0.0)
+    assert np.all(t["k"] >= -1e-9 * np.max(np.abs(t["k"])))  # zero at a constraint, up to rounding
 
 
 def test_every_model_tangent_is_the_derivative_of_its_torque():
