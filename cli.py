@@ -330,21 +330,22 @@ def _write_simlog(simlog, out: Path, columns: str = "canonical", angle_unit: str
     ordered = {k: meta[k] for k in ("experiment", "signals", "excitation", "controller", "truth") if k in meta}
     ordered.update({k: v for k, v in meta.items() if k not in ordered})
     ordered["provenance"] = provenance(inputs)
-    if out.name.endswith(".parquet"):
-        with atomic_path(out) as tmp:
-            frame.to_parquet(tmp, index=False)
-    elif out.name.endswith(".gz"):
-        # own gzip stream: no file name or time in the header, so reruns are byte-identical
-        # (fileio.write_csv stores the random temporary name in the gzip header)
-        import gzip
-        import io
+    with progress(f"writing {out.name}", quiet=quiet):
+        if out.name.endswith(".parquet"):
+            with atomic_path(out) as tmp:
+                frame.to_parquet(tmp, index=False)
+        elif out.name.endswith(".gz"):
+            # own gzip stream: no file name or time in the header, so reruns are byte-identical
+            # (fileio.write_csv stores the random temporary name in the gzip header)
+            import gzip
+            import io
 
-        with atomic_path(out) as tmp, open(tmp, "wb") as raw:
-            with gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
-                with io.TextIOWrapper(gz, encoding="utf-8", newline="") as text:
-                    frame.to_csv(text, index=False, float_format="%.10g")
-    else:
-        write_csv(out, frame)
+            with atomic_path(out) as tmp, open(tmp, "wb") as raw:
+                with gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+                    with io.TextIOWrapper(gz, encoding="utf-8", newline="") as text:
+                        frame.to_csv(text, index=False, float_format="%.10g")
+        else:
+            write_csv(out, frame)
     side = sidecar_path(out)
     write_toml(side, ordered)
     exp = ordered["experiment"]
@@ -412,11 +413,12 @@ def simulate_multisine_cmd(
     if excitation is not None and fs is None and ms.fs != cfg.fs:
         cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
     check_outputs_differ(inputs, [out])
-    simlog = multisine_run(
-        cfg, ms, periods=_flag_number("--periods", periods, int),
-        transient_periods=_flag_number("--transient-periods", transient_periods, int),
-        realizations=_flag_number("--realizations", realizations, int),
-    )
+    with progress("simulating", quiet=quiet):
+        simlog = multisine_run(
+            cfg, ms, periods=_flag_number("--periods", periods, int),
+            transient_periods=_flag_number("--transient-periods", transient_periods, int),
+            realizations=_flag_number("--realizations", realizations, int),
+        )
     _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet,
                   torque_decimals, angle_decimals)
 
@@ -473,11 +475,12 @@ def simulate_position_hold_cmd(
         if v is not None:
             gains[key] = v
     ctrl, table = position_hold_table(cfg, **gains)
-    simlog = multisine_run(
-        cfg, ms, periods=_flag_number("--periods", periods, int),
-        transient_periods=_flag_number("--transient-periods", transient_periods, int),
-        realizations=_flag_number("--realizations", realizations, int), controller=ctrl, controller_table=table,
-    )
+    with progress("simulating", quiet=quiet):
+        simlog = multisine_run(
+            cfg, ms, periods=_flag_number("--periods", periods, int),
+            transient_periods=_flag_number("--transient-periods", transient_periods, int),
+            realizations=_flag_number("--realizations", realizations, int), controller=ctrl, controller_table=table,
+        )
     _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet,
                   torque_decimals, angle_decimals)
 
@@ -515,10 +518,11 @@ def simulate_stiffness_cmd(
         jitter = "0.15"  # a vendor logger's timestamps jitter
     cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
     amp = _flag_number("--amplitude", amplitude, float, " [N m]")
-    simlog = stiffness_sweep(
-        cfg, amp if amp is not None else default_sweep_amplitude(cfg), cycles=_flag_number("--cycles", cycles, int),
-        period=_flag_number("--period", period, float, " [s]"), ramp=_flag_number("--ramp", ramp, float, " [s]"),
-    )
+    with progress("simulating", quiet=quiet):
+        simlog = stiffness_sweep(
+            cfg, amp if amp is not None else default_sweep_amplitude(cfg), cycles=_flag_number("--cycles", cycles, int),
+            period=_flag_number("--period", period, float, " [s]"), ramp=_flag_number("--ramp", ramp, float, " [s]"),
+        )
     _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
                   torque_decimals, angle_decimals)
 
@@ -859,13 +863,13 @@ def stiffness_cmd(
         str, typer.Option("--model", help="linear | cubic | three-segment | spline | auto (BIC, default).")
     ] = "auto",
     params: Annotated[
-        Optional[Path], typer.Option("--params", help="Parameter file from `sysid fit`: keep it, add [stiffness], cross-check K.")
+        Optional[Path], typer.Option("--params", help="Parameter file from `sysid fit`: keep it, add \\[stiffness], cross-check K.")
     ] = None,
     range_: Annotated[
-        Optional[str], typer.Option("--range", help="Torsion range LO:HI [rad] the multisine excited (cross-check).")
+        Optional[str], typer.Option("--range", help="Centred torsion range LO:HI \\[rad] the multisine excited (cross-check).")
     ] = None,
     range_log: Annotated[
-        Optional[Path], typer.Option("--range-log", help="Multisine log whose torque gives the excited torsion range.")
+        Optional[Path], typer.Option("--range-log", help="Multisine log whose sensor torque gives the excited torsion range (its own sidecar).")
     ] = None,
     points: Annotated[int, typer.Option("--points", help="Points of the dtheta/tau/k lookup table (11-1001).")] = 61,
     out: OutOpt = None,
@@ -874,7 +878,7 @@ def stiffness_cmd(
     meta: MetaOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """K(dtheta) curve, hysteresis, lost motion and stiffness models -> [stiffness] table of a parameter file."""
+    """K(dtheta) curve, hysteresis, lost motion and stiffness models -> \\[stiffness] table of a parameter file."""
     from sysid.fileio import provenance
     from sysid.logs import read_log
     from sysid.params import ParamFile, read_params, write_params
@@ -1045,6 +1049,32 @@ def evaluate_cmd(
 
 
 # ---------------------------------------------------------------- report, export
+def _report_hook(report: Optional[Path], inputs=(), quiet: bool = False, evaluation=None, **objects) -> None:
+    """``--report FILE.pdf`` of frf / fit / stiffness / evaluate: the PDF of what the command has in hand.
+
+    ``objects`` go to :func:`sysid.report.write_report` (``logs``, ``frf``, ``fit``, ``stiffness``,
+    ``params``, ``stiffness_params``, ``pages``, ``title``); ``evaluation`` (an
+    :class:`experiments.evaluate.Evaluation`) adds its pages. ``inputs`` are the files read (listed
+    with their SHA-256). Does nothing when ``report`` is None.
+    """
+    if report is None:
+        return
+    from sysid.report import write_report
+
+    inputs = [Path(p) for p in inputs if p is not None]
+    check_outputs_differ(inputs, [report])
+    pages = list(objects.pop("pages", ()))
+    if evaluation is not None:
+        from experiments.plots import pages_from_evaluation
+
+        pages += pages_from_evaluation(evaluation)
+    logs = objects.pop("logs", ())
+    log_paths = {Path(lg.path).resolve() for lg in logs}
+    files = [p for p in dict.fromkeys(inputs) if p.resolve() not in log_paths]
+    write_report(report, logs=logs, pages=pages, inputs=files, **objects)
+    say(f"wrote {report}", quiet)
+
+
 @app.command("report")
 def report_cmd(
     logs: Annotated[Optional[list[Path]], typer.Argument(help="Logs analysed (listed with their SHA-256).")] = None,

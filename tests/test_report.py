@@ -303,3 +303,19 @@ def test_every_figure_of_a_full_report_is_labelled(fitted, swept, paper_eval):
         sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_text().strip()]
         assert min(sizes) >= 8.0, page.title
     assert n_axes >= 6 + 4 + 2 + 3 * 5 + 1
+
+
+def test_report_hook_of_the_analysis_commands(tmp_path, fitted, small_log):
+    """cli._report_hook: the --report FILE.pdf path of frf/fit/stiffness/evaluate."""
+    import cli
+    from sysid.errors import InputError
+
+    out = tmp_path / "hook.pdf"
+    cli._report_hook(None, [small_log.path], fit=fitted)  # no --report: nothing written
+    assert not out.exists()
+    cli._report_hook(out, [small_log.path], quiet=True, logs=[small_log], fit=fitted)
+    reader, text = pdf_text(out)
+    summary = "\n".join(text[:2])
+    assert summary.count(small_log.sha256) == 1 and f"{fitted.params.K:.6g}" in summary
+    with pytest.raises(InputError, match="overwrite"):
+        cli._report_hook(small_log.path, [small_log.path], fit=fitted)
