@@ -45,6 +45,7 @@ __all__ = [
     "reference_experiment",
     "Response",
     "linear_response",
+    "lti_output",
     "bench_response",
 ]
 
@@ -273,7 +274,7 @@ def _lsim(A, B, C, D, U, limit, Y):  # pragma: no cover - compiled
             for j in range(nu):
                 acc += D[i, j] * U[k, j]
             Y[k, i] = acc
-        if not abs(Y[k, 0]) < limit:
+        if not abs(Y[k, 0]) < limit:  # also stops on NaN
             return k
         for i in range(n):
             acc = 0.0
@@ -285,6 +286,21 @@ def _lsim(A, B, C, D, U, limit, Y):  # pragma: no cover - compiled
         for i in range(n):
             x[i] = xn[i]
     return N
+
+
+def lti_output(lti, U: np.ndarray) -> np.ndarray:
+    """Output of a :class:`sysid.lti.DiscreteLTI` (single output) over input rows ``U`` (N, n_inputs).
+
+    The same recursion as :meth:`sysid.lti.DiscreteLTI.run` and the simulator's kernel
+    (``y = C x + D u``, then ``x = A x + B u``, zero initial state), compiled.
+    """
+    U = np.ascontiguousarray(np.asarray(U, dtype=float).reshape(len(U), -1))
+    Y = np.full((len(U), 1), np.nan)
+    _lsim(
+        np.ascontiguousarray(lti.A), np.ascontiguousarray(lti.B), np.ascontiguousarray(lti.C),
+        np.ascontiguousarray(lti.D), U, np.inf, Y,
+    )
+    return Y[:, 0]
 
 
 def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, float]:

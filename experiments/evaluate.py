@@ -37,6 +37,7 @@ from experiments.replay import (
     DisturbanceEstimate,
     ReplayResult,
     estimate_disturbance,
+    fit_sine,
     replay,
     replay_inputs,
 )
@@ -60,8 +61,6 @@ __all__ = [
 ]
 
 DEFAULT_KN_RATIOS = (0.2, 1.0, 5.0)
-#: Frequency grid of the stored frequency responses [points] (that of experiments.analysis).
-_GRID_POINTS = 1500
 
 
 def parse_kn_ratios(text: str) -> tuple[float, ...]:
@@ -96,11 +95,16 @@ class VariantResult:
         Time response to the disturbance (and reference) of the evaluation.
     model : str
         ``"linear"`` (discrete linear loop) or ``"bench"`` (simulator with K(dtheta)).
+    time_gain : float
+        Amplitude of the joint torque's component at the disturbance frequency in the time
+        response (sine fit over the response's window) over the disturbance amplitude [-]:
+        the attenuation as the time response shows it (inf when diverged).
     """
 
     analysis: LoopAnalysis
     response: Response
     model: str = "linear"
+    time_gain: float = math.nan
 
     @property
     def spec(self) -> ControllerSpec:
@@ -144,6 +148,7 @@ class VariantResult:
             "bandwidth_hz": a.bandwidth_hz,
             "dl_to_ts_gain": a.dl_to_ts_gain,
             "attenuation_db": self.attenuation_db,
+            "dl_to_ts_gain_time": self.time_gain,
             "rms_tau_s": self.response.rms_tau_s,
             "peak_tau_s": self.response.peak_tau_s,
             "gain_margin_db": a.gain_margin_db,
@@ -372,13 +377,15 @@ class Evaluation:
             f"variants at d_L = {self.disturbance_amplitude:.4g} N m, {self.disturbance_hz:.4g} Hz "
             f"(plant K = {self.plant.K:.5g} N m/rad{', curve ' + self.stiffness if self.stiffness else ''})"
         )
-        lines.append("  variant                        stable  BW [Hz]  |TS/dL|    rms TS     peak TS    GM [dB]  PM [deg]")
+        lines.append(
+            "  variant                        stable  BW [Hz]  |TS/dL|   (time)     rms TS     peak TS    GM [dB]  PM [deg]"
+        )
         for v in self.variants + self.bench:
             j = v.to_json()
             tag = " [bench]" if v in self.bench else ""
             lines.append(
                 f"  {(v.label + tag)[:30]:<30s} {'yes' if j['stable'] else 'NO ':<6s} {j['bandwidth_hz']:8.3g} "
-                f"{j['dl_to_ts_gain']:9.3g} {j['rms_tau_s']:10.3g} {j['peak_tau_s']:10.3g} "
+                f"{j['dl_to_ts_gain']:9.3g} {j['dl_to_ts_gain_time']:9.3g} {j['rms_tau_s']:10.3g} {j['peak_tau_s']:10.3g} "
                 f"{j['gain_margin_db']:8.3g} {j['phase_margin_deg']:8.3g}"
             )
         if self.claims:
@@ -391,6 +398,18 @@ class Evaluation:
 
 
 # ------------------------------------------------------------------ variants
+def _time_gain(resp: Response, freq_hz: float, amplitude: float) -> float:
+    """|T_S| at ``freq_hz`` in a time response over the disturbance amplitude [-]."""
+    if resp.diverged:
+        return math.inf
+    if not amplitude:
+        return math.nan
+    t, y = resp.t[resp.window], resp.tau_s[resp.window]
+    if len(t) < 16:
+        return math.nan
+    return fit_sine(t, y, freq_hz)[1] / abs(amplitude)
+
+
 def variant_specs(base: ControllerSpec, plant: TwoMassParams, kn_ratios: Sequence[float]) -> list[tuple[ControllerSpec, float | None]]:
     """Conv1, Conv1 + motor DOB, Conv2 at each ratio (K_n = ratio * plant.K), Prop, Prop + motor DOB."""
     out: list[tuple[ControllerSpec, float | None]] = []
@@ -414,6 +433,7 @@ def evaluate_variants(
     bench: sim.BenchConfig | None = None,
     f_hz: np.ndarray | None = None,
     window: slice = slice(None),
+    amplitude: float | None = None,
 ) -> tuple[VariantResult, ...]:
     """Every variant with ``plant``: linear analysis plus the time response to ``d_l``.
 
@@ -438,8 +458,11 @@ def evaluate_variants(
         and bandwidth are refined between grid points, so a coarser grid loses little).
     window : slice
         Samples over which RMS and peak joint torque are taken.
+    amplitude : float, optional
+        Amplitude of the sinusoidal disturbance [N m] for ``time_gain`` (default: max |d_l|).
     """
-    f = default_grid(base.sample_time, _GRID_POINTS) if f_hz is None else f_hz
+    amp = float(np.max(np.abs(d_l))) if amplitude is None and len(d_l) else (amplitude or 0.0)
+    f = default_grid(base.sample_time) if f_hz is None else f_hz
     out = []
     for spec, ratio in variant_specs(base, plant, kn_ratios):
         a = analyze(plant, spec, f, disturbance_hz, kn_ratio=ratio)
@@ -449,7 +472,7 @@ def evaluate_variants(
         else:
             resp = bench_response(bench, spec, tau_ref, d_l, window=window)
             model = "bench"
-        out.append(VariantResult(a, resp, model))
+        out.append(VariantResult(a, resp, model, _time_gain(resp, disturbance_hz, amp)))
     return tuple(out)
 
 
@@ -498,9 +521,14 @@ def _time_claims(variants: Sequence[VariantResult], d_l: np.ndarray, bench: Sequ
             "time",
         ),
         Claim(
-            "K_n = 5 K: Conv2's suppression improves",
-            c2[5.0] < c2[1.0],
-            f"rms T_S {c2[5.0]:.4g} N m vs {c2[1.0]:.4g} N m at K_n = K",
+            "K_n = 5 K: Conv2's time response is unstable (Fig. 12c)",
+            pick[("conv2", 5.0)].response.diverged,
+            (
+                "diverged in the linear discrete loop"
+                if pick[("conv2", 5.0)].response.diverged
+                else f"bounded: rms T_S {c2[5.0]:.4g} N m vs {c2[1.0]:.4g} N m at K_n = K"
+            )
+            + f" (closed-loop spectral radius {pick[('conv2', 5.0)].analysis.spectral_radius:.4f})",
             "time",
         ),
     ]
@@ -511,7 +539,7 @@ def _time_claims(variants: Sequence[VariantResult], d_l: np.ndarray, bench: Sequ
                     f"K_n = {v.kn_ratio:g} K: Conv2 goes unstable in the experiment (Fig. 14)",
                     v.response.diverged,
                     (
-                        "diverged on the paper bench"
+                        "diverged on the paper bench (friction, delay, current loop, quantization, noise)"
                         if v.response.diverged
                         else f"stays bounded on the paper bench (friction, delay, current loop, quantization, noise): "
                         f"peak T_S {v.response.peak_tau_s:.3g} N m"
@@ -531,6 +559,7 @@ def evaluate_paper(
     with_bench: bool = True,
     seed: int = 0,
     settle: float = 1.0,
+    pid=None,
 ) -> Evaluation:
     """The paper's setting without a log (``sysid evaluate --scenario paper``).
 
@@ -540,21 +569,24 @@ def evaluate_paper(
     (Figs. 10-12 c) and, with ``with_bench``, the Fig. 14 experiment (motor-side DOB on
     Conv1 and Prop, Conv2 at the largest ratio) on the paper bench simulator.
     RMS and peak joint torque are taken after ``settle`` s (the start transient of the
-    integrators and Q filters left out).
+    integrators and Q filters left out). ``pid`` (a :class:`PIDGains`) replaces the
+    documented gains, e.g. :data:`experiments.paper.HIGH_MARGIN_PID`.
     """
     plant = _paper.PAPER_PLANT
     base = _paper.paper_spec("conv1", False, 1.0)
+    if pid is not None:
+        base = base.replace(pid=pid)
     fs = 1.0 / base.sample_time
     n = int(round(duration * fs))
     d = disturbance_signal(n, fs, amplitude, freq_hz)
     window = slice(min(int(round(settle * fs)), n - 1), None)
-    variants = evaluate_variants(plant, base, kn_ratios, d, freq_hz, window=window)
+    variants = evaluate_variants(plant, base, kn_ratios, d, freq_hz, window=window, amplitude=amplitude)
     bench_runs: list[VariantResult] = []
     if with_bench:
         # the sensor offset is left out: the torque loops would hold the true torque at minus the
         # offset, which hides the disturbance response the figure compares
         cfg = sim.paper_bench(fs=fs, seed=seed).replace(delay_samples=base.delay_samples, tau_s_offset=0.0)
-        f = default_grid(base.sample_time, _GRID_POINTS)
+        f = default_grid(base.sample_time)
         top = max(kn_ratios)
         for spec, ratio in (
             (base.replace(method="conv1", motor_dob=True), None),
@@ -562,7 +594,8 @@ def evaluate_paper(
             (base.replace(method="prop", motor_dob=True), None),
         ):
             a = analyze(plant, spec, f, freq_hz, kn_ratio=ratio)
-            bench_runs.append(VariantResult(a, bench_response(cfg, spec, None, d, window=window), "bench"))
+            resp = bench_response(cfg, spec, None, d, window=window)
+            bench_runs.append(VariantResult(a, resp, "bench", _time_gain(resp, freq_hz, amplitude)))
     claims = [Claim(c.claim, c.holds, c.detail, "frequency") for c in _paper_claims(variants, kn_ratios)]
     claims += _time_claims(variants, d, bench_runs)
     return Evaluation(
@@ -743,7 +776,9 @@ def evaluate_logs(
     fs0 = 1.0 / spec0.sample_time
     d0 = disturbance_signal(n0, fs0, le0.disturbance_amplitude, le0.disturbance_hz)
     bench = _twin_bench(plant, curve, spec0) if curve is not None else None
-    variants = evaluate_variants(plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench)
+    variants = evaluate_variants(
+        plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench, amplitude=le0.disturbance_amplitude
+    )
     tick(len(variants))
     notes = []
     hz = {round(le.disturbance_hz, 6) for le in evals}

@@ -39,6 +39,7 @@ __all__ = [
     "significant_digits",
     "fixed_decimals",
     "rounding_floor",
+    "implementation_floor",
     "ReplayInputs",
     "Candidate",
     "CandidateFit",
@@ -55,10 +56,12 @@ __all__ = [
     "estimate_disturbance",
 ]
 
-#: Floor of the match tolerance, relative to the RMS command: two exact
-#: implementations of one controller (the simulator's state space, the replay's
-#: second-order sections) differ by up to ~1e-9 of the command on a 10 kHz log.
-MATCH_RTOL = 1e-7
+#: Floor of the match tolerance, relative to the RMS command (float64 rounding).
+#: Controllers with poles at z = 1 (the PID's integrator, Conv2's 1 / (1 - Q)) let two
+#: exact implementations drift apart with the log's length (1e-9 of the command after
+#: 2 s, 3e-7 after 10 s for Conv2 at 10 kHz); that part of the floor is measured on each
+#: log (:func:`implementation_floor`).
+MATCH_RTOL = 1e-10
 #: The match tolerance is at least this many times the residual that the log's
 #: number format alone causes (see :func:`rounding_floor`).
 FLOOR_FACTOR = 5.0
@@ -201,6 +204,24 @@ def _spacing(values: np.ndarray, digits: int, decimals: int | None) -> np.ndarra
 
 
 _KIND = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
+
+
+def implementation_floor(spec: ControllerSpec, x: ReplayInputs, command: np.ndarray | None = None) -> float:
+    """RMS difference [N m] between two exact implementations of ``spec`` on this log.
+
+    The replay's second-order sections (:meth:`Controller.run`) against the block
+    state space (:meth:`Controller.lti`, the form the simulator and many firmwares step):
+    the floating-point level of this controller on this log.
+    """
+    from experiments.closedloop import lti_output
+
+    ctl = build_controller(spec)
+    sos = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l) if command is None else command
+    ss = lti_output(ctl.lti(), np.column_stack([x.tau_ref, x.tau_s, x.theta_m, x.theta_l]))
+    d = ss - sos
+    if not np.all(np.isfinite(d)):
+        return math.inf
+    return float(np.sqrt(np.mean(d * d))) if len(d) else 0.0
 
 
 def rounding_floor(
@@ -622,7 +643,8 @@ class ReplayResult:
     tolerance : float
         ``max(MATCH_RTOL * scale, FLOOR_FACTOR * floor)`` [N m].
     floor : float
-        RMS residual the log's number format alone causes [N m] (:func:`rounding_floor`).
+        RMS residual expected from the log's number format and floating point [N m]
+        (:func:`rounding_floor`, :func:`implementation_floor`).
     digits : dict
         Per column, the significant digits and fixed decimals it was written with.
     command : ndarray
@@ -698,10 +720,11 @@ def replay(
     """Replay a log's sensors through ``spec`` and compare with its logged command.
 
     The replay matches when the RMS residual is below the tolerance
-    ``max(MATCH_RTOL * RMS command, FLOOR_FACTOR * floor)``, where ``floor`` is the
-    residual that the log's number format alone causes (:func:`rounding_floor`):
-    floating-point level for binary logs, the 10th digit's rounding propagated
-    through the controller for 10-digit CSV.
+    ``max(MATCH_RTOL * RMS command, FLOOR_FACTOR * floor)``, where ``floor`` combines the
+    residual that the log's number format alone causes (:func:`rounding_floor`: the
+    logger's decimals propagated through the controller) and the floating-point
+    disagreement of two exact implementations of the controller on this log
+    (:func:`implementation_floor`).
 
     Parameters
     ----------
@@ -726,7 +749,8 @@ def replay(
     command = np.asarray(reconstruct(spec, x), dtype=float)
     rms, mx = residual_stats(x.tau_m, command)
     scale = _scale(x.tau_m)
-    floor, digits = rounding_floor(spec, x, resolution)
+    floor_format, digits = rounding_floor(spec, x, resolution)
+    floor = math.hypot(floor_format, implementation_floor(spec, x, command))
     tolerance = max(MATCH_RTOL * scale, FLOOR_FACTOR * floor)
     match = bool(rms <= tolerance)
     diag = None

@@ -13,6 +13,7 @@ import sys
 import pytest
 
 from experiments.closedloop import bench_spec, disturbance_experiment
+from experiments.paper import HIGH_MARGIN_PID
 from experiments.evaluate import (
     curve_from_stiffness_table,
     evaluate_logs,
@@ -50,33 +51,48 @@ def paper_eval():
 
 
 def test_paper_scenario_qualitative_results(paper_eval):
+    """DESIGN 6's claims on the paper setting (experiments/paper.py gains), in the time domain."""
     ev = paper_eval
     c1, pr = ev.variant("conv1"), ev.variant("prop")
     c2 = {r: ev.variant("conv2", kn_ratio=r) for r in (0.2, 1.0, 5.0)}
     rms = lambda v: v.response.rms_tau_s  # noqa: E731
-    # K_n = K: Conv2 and Prop alike, far better than Conv1 (time responses, Fig. 10c)
+    # K_n = K: Conv2 and Prop alike, far better than Conv1 (Fig. 10c); the DOB leaves
+    # |1 - Q(j 2 pi 1 Hz)| = 0.25 of the disturbance, so "far better" is about 4x here
     assert rms(c2[1.0]) == pytest.approx(rms(pr), rel=0.05)
     assert rms(c1) > 3.0 * rms(c2[1.0]) and rms(c1) > 3.0 * rms(pr)
-    # 0.2 K: suppression degrades; 5 K: improves, bandwidth falls (Figs. 11, 12)
-    assert rms(c2[0.2]) > rms(c2[1.0]) and c2[0.2].analysis.dl_to_ts_gain > c2[1.0].analysis.dl_to_ts_gain
-    assert rms(c2[5.0]) < rms(c2[1.0]) and c2[5.0].analysis.dl_to_ts_gain < c2[1.0].analysis.dl_to_ts_gain
+    # 0.2 K: suppression degrades (Fig. 11c), bandwidth rises (Fig. 11a)
+    assert rms(c2[0.2]) > rms(c2[1.0])
+    assert c2[0.2].analysis.bandwidth_hz > c2[1.0].analysis.bandwidth_hz
+    # 5 K: suppression improves and bandwidth falls (Fig. 12a, b), the time response is unstable
+    assert c2[5.0].analysis.dl_to_ts_gain < c2[1.0].analysis.dl_to_ts_gain
     assert c2[5.0].analysis.bandwidth_hz < c2[1.0].analysis.bandwidth_hz
-    # every variant of the nominal setting is stable in the linear loop
-    assert all(v.analysis.stable and not v.response.diverged for v in ev.variants)
-    claims = {(c.claim, c.domain): c.holds for c in ev.claims}
-    assert claims[("Prop does not change with K_n", "time")]
-    assert claims[("K_n = K: both far better than Conv1", "time")]
-
-
-def test_paper_scenario_documented_departures(paper_eval):
-    """Where the paper's results do not hold with the documented gains (experiments/paper.py):
-    Conv2's absolute bandwidth does not rise at 0.2 K, and Conv2 at 5 K stays stable, in the
-    linear loop and on the nonlinear bench, because 5 is below the gain-margin factor (x12.5)."""
-    ev = paper_eval
-    c2 = {r: ev.variant("conv2", kn_ratio=r) for r in (0.2, 1.0)}
-    assert c2[0.2].analysis.bandwidth_hz < c2[1.0].analysis.bandwidth_hz
+    assert not c2[5.0].analysis.stable and c2[5.0].response.diverged
+    # ... and on the nonlinear bench (Fig. 14), while Conv1 and Prop with the motor DOB stay bounded
     bench = {v.method: v for v in ev.bench}
-    assert set(bench) == {"conv1", "conv2", "prop"} and bench["conv1"].motor_dob and bench["prop"].motor_dob
+    assert bench["conv2"].response.diverged
+    assert not bench["conv1"].response.diverged and not bench["prop"].response.diverged
+    # the bench's 1 Hz component: Prop + motor DOB suppresses the disturbance ~4x better than Conv1
+    assert bench["prop"].time_gain * 3.0 < bench["conv1"].time_gain
+    assert all(c.holds for c in ev.claims), [c for c in ev.claims if not c.holds]
+    assert {c.domain for c in ev.claims} == {"frequency", "time", "bench"}
+
+
+def test_time_response_agrees_with_frequency_response(paper_eval):
+    """The 1 Hz component of each stable linear time response is |T_S/d_L| of the analysis."""
+    for v in paper_eval.variants:
+        if v.analysis.stable:
+            assert v.time_gain == pytest.approx(v.analysis.dl_to_ts_gain, rel=2e-3), v.label
+
+
+def test_paper_scenario_high_margin_departure():
+    """With more gain margin (experiments.paper.HIGH_MARGIN_PID, x12.5) Conv2 at 5 K stays stable,
+    in the linear loop and on the bench: the Fig. 14 instability needs a loop whose gain margin
+    is below K_n / K."""
+    ev = evaluate_paper(duration=2.0, pid=HIGH_MARGIN_PID)
+    c2 = ev.variant("conv2", kn_ratio=5.0)
+    assert c2.analysis.stable and not c2.response.diverged
+    assert 10 ** (ev.variant("conv2", kn_ratio=1.0).analysis.gain_margin_db / 20) > 5.0
+    bench = {v.method: v for v in ev.bench}
     assert not bench["conv2"].response.diverged
     claims = {(c.claim, c.domain): c.holds for c in ev.claims}
     assert not claims[("K_n = 5 K: Conv2 goes unstable in the experiment (Fig. 14)", "bench")]

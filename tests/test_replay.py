@@ -52,7 +52,7 @@ def _closed_loop_with(firmware_lti: DiscreteLTI, duration=0.6):
     return sim.simulate(cfg, n, controller=firmware_lti, tau_ref=np.zeros(n), d_l=d).frame
 
 
-VARIANTS = [("conv1", False, 1.0), ("conv1", True, 1.0), ("conv2", False, 1.0), ("conv2", False, 5.0),
+VARIANTS = [("conv1", False, 1.0), ("conv1", True, 1.0), ("conv2", False, 1.0), ("conv2", False, 0.2),
             ("prop", False, 1.0), ("prop", True, 1.0)]
 
 
