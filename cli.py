@@ -237,7 +237,7 @@ def excite_cmd(
 # `sysid.simulator.SimLog` through the library and hands it to `_write_simlog`.
 simulate_app = typer.Typer(
     no_args_is_help=True,
-    help="Bench simulator: write a log and its sidecar (with a [truth] table) like a real bench would.",
+    help="Bench simulator: write a log and its sidecar (with a truth table of every setting used) like a real bench would.",
 )
 app.add_typer(simulate_app, name="simulate")
 
@@ -247,19 +247,19 @@ SetOpt = Annotated[Optional[list[str]], typer.Option("--set", metavar="NAME=VALU
 CurveOpt = Annotated[Optional[str], typer.Option("--curve", help="Stiffness curve: linear | cubic | three-segment (default: the plant's).")]
 FsOpt = Annotated[Optional[str], typer.Option("--fs", metavar="HZ", help="Sample rate [Hz] (default: paper 10000, cobot 4000).")]
 SeedOpt = Annotated[str, typer.Option("--seed", metavar="INT", help="Seed of every random stream (bit-reproducible output).")]
-DelayOpt = Annotated[Optional[str], typer.Option("--delay-samples", metavar="N", help="Actuation delay [samples] (default 1).")]
+DelayOpt = Annotated[Optional[str], typer.Option("--delay-samples", metavar="N", help="Actuation delay in samples (default 1).")]
 TsNoiseOpt = Annotated[Optional[str], typer.Option("--tau-s-noise", metavar="NM", help="Torque-sensor noise std [N m].")]
 CurNoiseOpt = Annotated[Optional[str], typer.Option("--current-noise", metavar="NM", help="Current-loop torque noise std [N m].")]
 JitterOpt = Annotated[Optional[str], typer.Option("--jitter", metavar="REL", help="Timestamp jitter: max relative deviation of a time step (default 0.15 with --columns vendor, else 0).")]
 IdealOpt = Annotated[bool, typer.Option("--ideal", help="Every non-ideal effect off: the model's equations only.")]
 ColumnsOpt = Annotated[str, typer.Option("--columns", help="canonical (SI, canonical names) | vendor (q[0] counts, ms, mNm, 100 columns).")]
 AngleUnitOpt = Annotated[str, typer.Option("--angle-unit", help="vendor columns: counts (24-bit multi-turn) | deg.")]
-NoSignalsOpt = Annotated[bool, typer.Option("--no-signals-table", help="vendor columns: leave [signals] out of the sidecar (read with --map).")]
+NoSignalsOpt = Annotated[bool, typer.Option("--no-signals-table", help="vendor columns: leave the signals table out of the sidecar (read with --map).")]
 ExcFileOpt = Annotated[Optional[Path], typer.Option("--excitation", help="Multisine from `sysid excite` (CSV with sidecar) instead of the built-in design.")]
 PeriodsOpt = Annotated[str, typer.Option("--periods", metavar="N", help="Periods per realization, transient ones included.")]
 TransientOpt = Annotated[str, typer.Option("--transient-periods", metavar="N", help="Transient periods at the start of each realization.")]
 RealOpt = Annotated[str, typer.Option("--realizations", metavar="N", help="Realizations (new random phases each).")]
-MsSamplesOpt = Annotated[str, typer.Option("--samples", metavar="N", help="Built-in multisine: period [samples].")]
+MsSamplesOpt = Annotated[str, typer.Option("--samples", metavar="N", help="Built-in multisine: period in samples.")]
 FminOpt = Annotated[str, typer.Option("--fmin", metavar="HZ", help="Built-in multisine: lowest line [Hz].")]
 FmaxOpt = Annotated[str, typer.Option("--fmax", metavar="HZ", help="Built-in multisine: highest line [Hz].")]
 GridOpt = Annotated[str, typer.Option("--grid", help="Built-in multisine: full | odd | random-odd.")]
@@ -430,7 +430,7 @@ def simulate_position_hold_cmd(
     kp: Annotated[Optional[str], typer.Option("--kp", metavar="NM/RAD", help="Proportional gain (overrides --bandwidth).")] = None,
     kd: Annotated[Optional[str], typer.Option("--kd", metavar="NMS/RAD", help="Derivative gain (overrides --bandwidth).")] = None,
     ki: Annotated[str, typer.Option("--ki", metavar="NM/RAD/S", help="Integral gain (0: PD).")] = "0",
-    tau_d: Annotated[Optional[str], typer.Option("--tau-d", metavar="S", help="Derivative filter time constant [s].")] = None,
+    tau_d: Annotated[Optional[str], typer.Option("--tau-d", metavar="S", help="Derivative filter time constant in s.")] = None,
     excitation: ExcFileOpt = None,
     periods: PeriodsOpt = "4",
     transient_periods: TransientOpt = "1",
@@ -490,8 +490,8 @@ def simulate_stiffness_cmd(
     out: SimOut,
     amplitude: Annotated[Optional[str], typer.Option("--amplitude", metavar="NM", help="Peak motor torque [N m] (default: reaches about 1.5 T2 or 0.05 rad).")] = None,
     cycles: Annotated[str, typer.Option("--cycles", metavar="N", help="Triangular sweep cycles.")] = "3",
-    period: Annotated[str, typer.Option("--period", metavar="S", help="Duration of one cycle [s].")] = "10",
-    ramp: Annotated[str, typer.Option("--ramp", metavar="S", help="Corner rounding of the sweep [s].")] = "0.2",
+    period: Annotated[str, typer.Option("--period", metavar="S", help="Duration of one cycle in s.")] = "10",
+    ramp: Annotated[str, typer.Option("--ramp", metavar="S", help="Corner rounding of the sweep in s.")] = "0.2",
     plant: PlantOpt = "cobot",
     set_: SetOpt = None,
     curve: CurveOpt = None,
@@ -873,6 +873,7 @@ def stiffness_cmd(
     ] = None,
     points: Annotated[int, typer.Option("--points", help="Points of the dtheta/tau/k lookup table (11-1001).")] = 61,
     out: OutOpt = None,
+    report: ReportOpt = None,
     json_: JsonOpt = False,
     map_: MapOpt = None,
     meta: MetaOpt = None,
@@ -892,7 +893,7 @@ def stiffness_cmd(
         raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
     rng = _parse_range(range_) if range_ is not None else None
     inputs = list(logs) + [p for p in (params, range_log) if p is not None]
-    check_outputs_differ(inputs, [out])
+    check_outputs_differ(inputs, [out, report])
     fitfile = read_params(params) if params is not None else None
     with progress("stiffness", total=len(logs) + 1, quiet=quiet or json_) as advance:
         read = []
@@ -937,6 +938,7 @@ def stiffness_cmd(
         else:
             pf = ParamFile(R=result.R, provenance=prov, tables={"stiffness": table})
         write_params(out, pf)
+    _report_hook(report, inputs=inputs, quiet=quiet or json_, logs=read, stiffness=result, params=fitfile)
     if json_:
         doc = result.to_json(points)
         if check is not None:
