@@ -4,7 +4,8 @@
    curve with hysteresis, friction, current loop, quantization, noise) and 8 RK4 substeps,
    the controller (Prop + motor-side DOB) stepped inside the simulator kernel. Target < 2 s.
 2. ``evaluate_logs`` on a 10 s closed-loop log with 50 K_n ratios (replay, d_L recovery,
-   twin, 54 variants: linear analysis and time response each). Target < 10 s.
+   twin, 54 variants: linear analysis and time response each). Target < 10 s. Also with a
+   K(dtheta) curve (``--stiffness``), where every time response runs on the bench simulator.
 
 Run: ``.venv/bin/python bench/bench_closedloop.py`` (the machine's load inflates the figures).
 """
@@ -61,6 +62,10 @@ def main() -> None:
           f"{_timed.cpu:.3f} s CPU  [target < 10 s]")
     unstable = [v.kn_ratio for v in ev.variants if v.method == "conv2" and not v.analysis.stable]
     print(f"  conv2 unstable from K_n/K = {min(unstable):.3g}" if unstable else "  conv2 stable at every ratio")
+    curve = sim.StiffnessCurve.cubic(base.plant.K, 2.0e5)
+    ev, t_curve = _timed(lambda: evaluate_logs([lg], base.plant, ratios, curve=curve, curve_name="cubic"))
+    print(f"  the same with --stiffness (time responses on the bench simulator, cubic K(dtheta), 4 substeps): "
+          f"{t_curve:.3f} s wall, {_timed.cpu:.3f} s CPU")
 
 
 if __name__ == "__main__":

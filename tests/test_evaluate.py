@@ -194,3 +194,26 @@ def test_parse_kn_ratios_and_curve_table():
     assert c.kind == "cubic" and c.coefficients["k1"] == pytest.approx(3e4)
     with pytest.raises(InputError, match="stiffness"):
         curve_from_stiffness_table({"model": "spline"})
+
+
+def test_evaluate_logs_with_stiffness_curve(ideal_log, tmp_path, capsys, monkeypatch):
+    """--stiffness: time responses and twin on the bench simulator with the given curve; a linear
+    curve at K reproduces the linear loop (RK4 bench vs ZOH loop)."""
+    path, params = ideal_log
+    p = sim.PAPER_TABLE1
+    curve = curve_from_stiffness_table({"model": "linear", "coefficients": {"k": p.K}})
+    ev = evaluate_logs([read_log(path)], p, (1.0,), curve=curve, curve_name="linear")
+    assert ev.logs[0].twin.model == "bench" and ev.logs[0].twin.relative_error < 1e-3
+    assert all(v.model == "bench" for v in ev.variants)
+    lin = evaluate_logs([read_log(path)], p, (1.0,))
+    for a, b in zip(ev.variants, lin.variants):
+        assert a.response.rms_tau_s == pytest.approx(b.response.rms_tau_s, rel=1e-6)
+    # through the CLI, from a parameter file's [stiffness] table (a stiffening cubic)
+    sfile = tmp_path / "stiff.toml"
+    sfile.write_text('schema = "sysid.params/1"\n[model]\nR = 1.0\n[stiffness]\nmodel = "cubic"\n'
+                     f'[stiffness.coefficients]\nk1 = {p.K}\nk3 = 1.0e5\n')
+    code, out, err = _run_cli(capsys, monkeypatch, "evaluate", path, "--params", params, "--stiffness", sfile,
+                              "--kn-ratios", "1", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["stiffness"].startswith("cubic") and doc["variants"][0]["time_model"] == "bench"
