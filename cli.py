@@ -758,6 +758,8 @@ def _fit_text(res, interval) -> str:
                  f"normalized cost {res.normalized_cost:.4g} (about 1 when the model is adequate)")
     lines.append("  fit " + ", ".join(f"{k} {v:.2f} %" for k, v in res.fit_percent.items())
                  + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
+    if "lag" in res.stddev:
+        lines.append(f"  actuator lag {res.lag:.4g} s" + (" (fixed)" if "lag" in res.fixed else f" +- {res.stddev['lag']:.2g} s"))
     fr = res.friction
     if fr is not None:
         lines.append(f"  motor Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m (velocity rms {fr.sigma_omega:.3g} rad/s, "
@@ -774,6 +776,8 @@ def fit_cmd(
     no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
     no_friction: Annotated[bool, typer.Option("--no-friction",
                                               help="Logs: do not estimate and compensate motor Coulomb friction.")] = False,
+    lag: Annotated[bool, typer.Option("--lag", help="Also estimate a first-order actuator (current-loop) lag "
+                                                    "1/(1 + s lag); or give it with --fix lag=SECONDS.")] = False,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
@@ -791,6 +795,8 @@ def fit_cmd(
     fixed = parse_fix(fix)
     if no_delay and "delay" in fixed and fixed["delay"] != 0:
         raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
+    if lag and "lag" in fixed:
+        raise InputError(f"--lag with --fix lag={fixed['lag']:g}: estimate the lag or fix it, not both")
     kinds = [_is_frf_csv(p) for p in inputs]
     if any(kinds) and not all(kinds):
         raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
@@ -827,9 +833,10 @@ def fit_cmd(
     if not R > 0:
         raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
     if all(kinds):
-        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay)
+        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag)
     else:
-        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction)
+        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
+                       estimate_lag=lag)
     pf = res.to_paramfile(provenance(dict.fromkeys(used)))
     write_params(out, pf)
     if json_:

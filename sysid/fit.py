@@ -58,6 +58,7 @@ from .params import ParamFile
 
 __all__ = [
     "FIT_NAMES",
+    "FIXABLE_NAMES",
     "FitResult",
     "ResidualCheck",
     "fit_two_mass",
@@ -77,6 +78,10 @@ __all__ = [
 
 #: Names a fit can estimate or fix, in order: the physical parameters and the delay [s].
 FIT_NAMES = PARAMETER_NAMES + ("delay",)
+#: Also fixable or (``estimate_lag``) estimable: the time constant ``lag`` [s] of a first-order
+#: actuator (current-loop) lag ``1 / (1 + s lag)``, reported in the ``[fit]`` table.
+FIXABLE_NAMES = FIT_NAMES + ("lag",)
+_LINEAR = ("delay",)  # linear (scaled); all others, lag included, log-parametrized (positive)
 
 _MAX_NFEV = 400
 _SCREEN_NFEV = 25
@@ -120,7 +125,8 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
     Parameters
     ----------
     values : dict
-        ``J_M, J_L`` [kg m^2], ``D_M, D_L`` [N m s/rad], ``K`` [N m/rad], ``delay`` [s].
+        ``J_M, J_L`` [kg m^2], ``D_M, D_L`` [N m s/rad], ``K`` [N m/rad], ``delay`` [s], optional
+        ``lag`` [s] (first-order actuator lag ``1 / (1 + s lag)``).
     R : float
         Gear ratio.
     f_hz : array_like
@@ -128,7 +134,7 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
     outputs : sequence of str
         Outputs, subset of ``("theta_m", "theta_l", "tau_s")``.
     jacobian : bool
-        Also return ``dG / dvalue`` for every name of :data:`FIT_NAMES`.
+        Also return ``dG / dvalue`` for every name of :data:`FIXABLE_NAMES`.
 
     Returns
     -------
@@ -138,8 +144,11 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
     f_hz = np.asarray(f_hz, dtype=float)
     s = 2j * np.pi * f_hz
     D, dD = _poly(values, R, s)
+    lag = float(values.get("lag", 0.0))
     delay = np.exp(-s * float(values.get("delay", 0.0)))
-    cols, dcols = [], {n: [] for n in FIT_NAMES}
+    if lag:
+        delay = delay / (1.0 + s * lag)
+    cols, dcols = [], {n: [] for n in FIXABLE_NAMES}
     for out in outputs:
         N, dN = _numerators(values, R, s, out)
         g = N / D
@@ -149,6 +158,7 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
                 dg = (dN.get(name, 0.0) - g * dD[name]) / D
                 dcols[name].append(dg * delay)
             dcols["delay"].append(-s * g * delay)
+            dcols["lag"].append(-s * g * delay / (1.0 + s * lag))
     G = np.stack(cols, axis=-1)
     if not jacobian:
         return G
@@ -324,6 +334,12 @@ class FitResult:
         Estimator description.
     starts : int
         Number of starting points tried.
+    initial : TwoMassParams
+        The data-driven starting point (best of the candidates).
+    friction : CoulombEstimate or None
+        Motor Coulomb friction, when estimated from logs (:func:`fit_logs`).
+    lag : float
+        Actuator lag time constant [s] (0 unless estimated or fixed); its stddev is ``stddev["lag"]``.
     """
 
     params: TwoMassParams
@@ -347,6 +363,7 @@ class FitResult:
     starts: int = 1
     initial: TwoMassParams | None = None
     friction: "CoulombEstimate | None" = None
+    lag: float = 0.0
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -377,6 +394,9 @@ class FitResult:
             "residual_check": self.residual_check.summary(),
             "warnings": list(self.warnings),
         }
+        if "lag" in self.stddev:
+            table["actuator_lag"] = float(self.lag)
+            table["actuator_lag_stddev"] = float(self.stddev["lag"])
         if self.friction is not None:
             table["friction"] = self.friction.as_table()
         return table
@@ -402,10 +422,10 @@ def parse_fix(entries) -> dict:
     out: dict = {}
     for entry in entries or ():
         if "=" not in entry:
-            raise InputError(f"--fix {entry!r}: expected NAME=VALUE with NAME one of {', '.join(FIT_NAMES)}")
+            raise InputError(f"--fix {entry!r}: expected NAME=VALUE with NAME one of {', '.join(FIXABLE_NAMES)}")
         name, text = (x.strip() for x in entry.split("=", 1))
-        if name not in FIT_NAMES:
-            raise InputError(f"--fix {entry!r}: unknown parameter {name!r}, expected one of {', '.join(FIT_NAMES)}")
+        if name not in FIXABLE_NAMES:
+            raise InputError(f"--fix {entry!r}: unknown parameter {name!r}, expected one of {', '.join(FIXABLE_NAMES)}")
         try:
             value = float(text)
         except ValueError:
@@ -417,8 +437,8 @@ def parse_fix(entries) -> dict:
 def _check_fix(fix: dict) -> dict:
     fixed = {}
     for name, value in (fix or {}).items():
-        if name not in FIT_NAMES:
-            raise InputError(f"fix: unknown parameter {name!r}, expected one of {', '.join(FIT_NAMES)}")
+        if name not in FIXABLE_NAMES:
+            raise InputError(f"fix: unknown parameter {name!r}, expected one of {', '.join(FIXABLE_NAMES)}")
         v = float(value)
         if not math.isfinite(v) or v < 0 or (v == 0 and name in ("J_M", "J_L", "K")):
             rule = "> 0" if name in ("J_M", "J_L", "K") else ">= 0"
@@ -446,12 +466,13 @@ class _Problem:
     def values(self, x: np.ndarray) -> dict:
         v = dict(self.fixed)
         for name, xi in zip(self.free, x):
-            v[name] = xi * self.tau_scale if name == "delay" else math.exp(xi)
+            v[name] = xi * self.tau_scale if name in _LINEAR else math.exp(xi)
         return v
 
     def to_x(self, values: dict) -> np.ndarray:
         return np.array(
-            [values[n] / self.tau_scale if n == "delay" else math.log(values[n]) for n in self.free], dtype=float
+            [values.get(n, 0.0) / self.tau_scale if n in _LINEAR else math.log(values[n]) for n in self.free],
+            dtype=float,
         )
 
     def _stack(self, w: np.ndarray) -> np.ndarray:
@@ -473,7 +494,7 @@ class _Problem:
         _, dG = model_frf(v, self.R, self.f, self.outputs, jacobian=True)
         cols = []
         for name in self.free:
-            scale = self.tau_scale if name == "delay" else v[name]
+            scale = self.tau_scale if name in _LINEAR else v[name]
             cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, dG[name] * scale)))
         return np.stack(cols, axis=1)
 
@@ -656,6 +677,7 @@ def fit_two_mass(
     max_nfev: int = _MAX_NFEV,
     multistart: bool = True,
     start: TwoMassParams | None = None,
+    estimate_lag: bool = False,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -675,6 +697,11 @@ def fit_two_mass(
         Function evaluations allowed to each local Levenberg-Marquardt run.
     multistart : bool
         Try further automatic starting points when the first local fit is poor.
+    estimate_lag : bool
+        Also estimate the time constant ``lag`` [s] of a first-order actuator lag ``1 / (1 + s lag)``
+        (a current loop); otherwise it is fixed (at ``fix["lag"]`` or 0). The pure delay absorbs the
+        lag's phase but not its magnitude droop, ``1 / sqrt(1 + (w lag)^2)``, which at high SNR
+        biases J_M and the damping.
     start : TwoMassParams, optional
         A starting point from an earlier fit of related data (e.g. the same log before friction
         compensation). It is tried first; the data-driven starts follow when it fits poorly.
@@ -699,7 +726,10 @@ def fit_two_mass(
     fixed = _check_fix(fix)
     if not estimate_delay:
         fixed.setdefault("delay", 0.0)
-    free = tuple(n for n in FIT_NAMES if n not in fixed)
+    reported_fixed = dict(fixed)
+    if not estimate_lag:
+        fixed.setdefault("lag", 0.0)
+    free = tuple(n for n in FIXABLE_NAMES if n not in fixed)
     if not free:
         raise InputError("fix: every parameter is fixed; nothing to fit")
     unknown = [o for o in frf.outputs if o not in OUTPUTS]
@@ -720,16 +750,23 @@ def fit_two_mass(
     prob = _Problem(frf, R, free, fixed)
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
     threshold = e_mean + 5 * e_std + 0.05 * e_mean
+    lag0 = 0.5 / (2 * math.pi * f[-1])  # lag start; the sign of a lag is barely identifiable: lag > 0 by construction
+
+    def _with_lag(v: dict) -> dict:
+        if "lag" not in free:
+            return v
+        return {**v, "lag": lag0, "delay": max(v.get("delay", 0.0) - lag0, 0.0) if "delay" in free else v["delay"]}
+
     starts, first_sol = [], None
     if start is not None:
         warm = {n: getattr(start, n) for n in FIT_NAMES}
         warm["delay"] = max(warm["delay"], 0.0)
-        starts.append({**warm, **fixed})
+        starts.append(_with_lag({**warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold:
-            starts += [{**v, **fixed} for v in initial_guess(frf, R)]
+            starts += [_with_lag({**v, **fixed}) for v in initial_guess(frf, R)]
     else:
-        starts = [{**v, **fixed} for v in initial_guess(frf, R)]
+        starts = [_with_lag({**v, **fixed}) for v in initial_guess(frf, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
     # other starts and a grid over K and the inertia split, each screened with a short run; the best
@@ -750,7 +787,7 @@ def fit_two_mass(
             base = prob.values(min(screened, key=lambda sol: sol.cost).x) if screened else starts[0]
             for kf in (0.5, 2.0):
                 for sf in (0.3, 3.0):
-                    start = {**base, "K": base["K"] * kf, "J_M": base["J_M"] / sf, **fixed}
+                    start = {**base, "K": base["K"] * kf, "J_M": base["J_M"] / sf, **fixed}  # base has lag
                     tried += 1
                     sol = _run_lm(prob, start, _SCREEN_NFEV)
                     if sol is not None:
@@ -769,24 +806,28 @@ def fit_two_mass(
 
     warnings: list[str] = []
     values = prob.values(best.x)
-    if "delay" in free and values["delay"] < 0:
+    for name, what in (("delay", "non-causal: check that input and outputs are aligned"),
+                       ("lag", "a lead, not a lag")):
+        if name not in free or values[name] >= 0:
+            continue
         Jd = prob.jac(best.x)
-        k = free.index("delay")
+        k = free.index(name)
         try:
-            sd_delay = math.sqrt(np.linalg.inv(Jd.T @ Jd)[k, k] * b / a) * prob.tau_scale
+            sd_neg = math.sqrt(np.linalg.inv(Jd.T @ Jd)[k, k] * b / a) * prob.tau_scale
         except np.linalg.LinAlgError:
-            sd_delay = math.inf
-        if values["delay"] < -3 * sd_delay:
+            sd_neg = math.inf
+        if values[name] < -3 * sd_neg:
             warnings.append(
-                f"delay estimate {values['delay']:.3g} s (stddev {sd_delay:.2g} s) is significantly negative "
-                "(non-causal: check that input and outputs are aligned); refitted with the delay fixed at 0"
+                f"{name} estimate {values[name]:.3g} s (stddev {sd_neg:.2g} s) is significantly negative "
+                f"({what}); refitted with {name} fixed at 0"
             )
-        fixed["delay"] = 0.0
-        free = tuple(n for n in free if n != "delay")
+        fixed[name] = 0.0
+        reported_fixed[name] = 0.0
+        free = tuple(n for n in free if n != name)
         prob = _Problem(frf, R, free, fixed)
-        sol = _run_lm(prob, {**values, "delay": 0.0}, max_nfev)
+        sol = _run_lm(prob, {**values, name: 0.0}, max_nfev)
         if sol is None or sol.status <= 0:
-            raise ConvergenceError("the fit with the delay fixed at 0 did not converge")
+            raise ConvergenceError(f"the fit with {name} fixed at 0 did not converge")
         best = sol
         values = prob.values(best.x)
         e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
@@ -804,11 +845,13 @@ def fit_two_mass(
             f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix NAME=VALUE"
         ) from None
     # from log / scaled parameters to SI units
-    scale = np.array([prob.tau_scale if n == "delay" else values[n] for n in free])
+    scale = np.array([prob.tau_scale if n in _LINEAR else values[n] for n in free])
     cov = cov_x * np.outer(scale, scale)
     sd = np.sqrt(np.diag(cov))
     corr = cov / np.outer(sd, sd)
     stddev = {n: 0.0 for n in FIT_NAMES}
+    if estimate_lag or "lag" in reported_fixed:
+        stddev["lag"] = 0.0
     stddev.update({n: float(v) for n, v in zip(free, sd)})
 
     params = TwoMassParams(**{n: values[n] for n in FIT_NAMES}, R=R)
@@ -830,7 +873,7 @@ def fit_two_mass(
             )
     for n, v in zip(free, sd):
         ref = abs(values[n])
-        if n == "delay":
+        if n in _LINEAR:
             ref = max(ref, 1.0 / (2 * math.pi * f[-1]))
         if v > _REL_SD_WARN * ref:
             warnings.append(f"{n} is poorly identifiable from these data: stddev {v:.3g} vs estimate {values[n]:.3g}")
@@ -857,7 +900,7 @@ def fit_two_mass(
         cov=cov,
         names=free,
         correlation=corr,
-        fixed=dict(fixed),
+        fixed=dict(reported_fixed),
         cost=cost,
         expected_cost=e_mean,
         cost_std=e_std,
@@ -872,6 +915,7 @@ def fit_two_mass(
         method="sml" if dof is not None else "ml",
         starts=tried,
         initial=TwoMassParams(**{n: starts[0][n] for n in FIT_NAMES}, R=R),
+        lag=float(values.get("lag", 0.0)),
     )
 
 
@@ -1085,6 +1129,7 @@ def fit_logs(
     fix: dict | None = None,
     estimate_delay: bool = True,
     friction: bool = True,
+    estimate_lag: bool = False,
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
@@ -1098,7 +1143,7 @@ def fit_logs(
     Parameters
     ----------
     logs : sequence of sysid.logs.Log
-    R, fix, estimate_delay : see :func:`fit_two_mass`
+    R, fix, estimate_delay, estimate_lag : see :func:`fit_two_mass`
     friction : bool
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
@@ -1106,10 +1151,11 @@ def fit_logs(
 
     logs = list(logs)
     frf = frf_from_logs(logs, **frf_options)
-    first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay)
+    first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag)
     if not friction:
         return first
-    estimates = [coulomb_friction(lg, R, first.params.delay, f_max=min(float(frf.f[-1]), 0.2 / lg.dt)) for lg in logs]
+    eff_delay = first.params.delay + first.lag  # the lag's phase is a delay at low frequency
+    estimates = [coulomb_friction(lg, R, eff_delay, f_max=min(float(frf.f[-1]), 0.2 / lg.dt)) for lg in logs]
     if any(e is None for e in estimates):
         return first
     # pool the per-log estimates (inverse-variance)
@@ -1120,9 +1166,10 @@ def fit_logs(
     est = CoulombEstimate(Fc, sd, sw, Fc * math.sqrt(2 / math.pi) / sw, compensated=False)
     if not (Fc > 3 * sd and Fc > 0):
         return _with_friction(first, est)
-    comp = [compensate_coulomb(lg, Fc, first.params.delay) for lg in logs]
+    comp = [compensate_coulomb(lg, Fc, eff_delay) for lg in logs]
     frf2 = frf_from_logs(comp, **frf_options)
-    second = fit_two_mass(frf2, R, fix=fix, estimate_delay=estimate_delay, start=first.params)
+    second = fit_two_mass(frf2, R, fix=fix, estimate_delay=estimate_delay, start=first.params,
+                          estimate_lag=estimate_lag)
     return _with_friction(second, CoulombEstimate(Fc, sd, sw, est.d_equivalent, compensated=True))
 
 

@@ -446,3 +446,25 @@ def test_cli_fit_frf_csv_and_bad_input(tmp_path, monkeypatch):
         r = _invoke(args, tmp_path, monkeypatch)
         assert isinstance(r.exception, InputError), (args, r.exception)
         assert msg in str(r.exception) and "\n" not in str(r.exception)
+
+
+def test_actuator_lag_estimated_when_asked():
+    """A current loop 1 / (1 + s lag) is a delay in phase but droops in magnitude: unmodelled it biases
+    the fit at high SNR (and the cost says so); estimated, it is recovered with its stddev."""
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT3, snr_db=50, periods=None, rng=np.random.default_rng(13))
+    lag = 1.06e-4
+    s = 2j * np.pi * data.f
+    lagged = FRFData(f=data.f, outputs=data.outputs, G=data.G / (1 + s * lag)[:, None], cov=data.cov, dof=None)
+    plain = fit_two_mass(lagged, 1.0)
+    assert plain.cost > plain.expected_cost + 6 * plain.cost_std and any("normalized cost" in w for w in plain.warnings)
+    r = fit_two_mass(lagged, 1.0, estimate_lag=True)
+    assert "lag" in r.names and abs(r.lag - lag) < 5 * r.stddev["lag"]
+    assert abs(r.params.delay - PAPER.delay) < 5 * r.stddev["delay"]
+    sd = np.array([r.stddev[n] for n in FIT_NAMES])
+    assert np.all(np.abs(_vec(r.params) - _vec(PAPER)) < 5 * sd)
+    assert 0.85 < r.normalized_cost < 1.15
+    table = r.fit_table()
+    assert table["actuator_lag"] == pytest.approx(r.lag) and table["actuator_lag_stddev"] > 0
+    # a known lag can be fixed instead
+    rf = fit_two_mass(lagged, 1.0, fix={"lag": lag})
+    assert rf.fixed == {"lag": lag} and rf.lag == lag and 0.85 < rf.normalized_cost < 1.15
