@@ -407,16 +407,18 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
         D = Gm - G
         cov_t = _herm_outer(D) / (M * (M - 1))
         total_var = _diag_real(cov_t)
+        # the variance of the stochastic distortions of the BLA estimate, total - noise, per line
+        # (M - 1 dof: noisy, but unbiased up to the clipping; smoothing it over neighbouring lines
+        # relative to |G|^2 was tried and overestimated the Monte Carlo spread by 35-50 %)
         dist_var = np.maximum(total_var - noise_var, 0.0)
         # is there distortion at all?  mean of total/noise over the lines is about
-        # d/(d-1) (d = noise dof) without distortion, with std 1/sqrt((M-1) n_lines)
+        # d/(d-1) (d = pooled noise dof) without distortion, with std 1/sqrt((M-1) n_lines)
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = total_var / noise_var
         ratio = np.where(np.isfinite(ratio), ratio, np.nan)
         mean_ratio = np.nanmean(ratio, axis=0)
         nl = np.sum(np.isfinite(ratio), axis=0)
-        d_noise = max(dof / M, 1)
-        expected = d_noise / max(d_noise - 1, 0.5)
+        expected = dof / max(dof - 1, 0.5)
         z = (mean_ratio - expected) * np.sqrt((M - 1) * np.maximum(nl, 1))
         significant = bool(np.any(z > 4.0))
         include = significant if include_distortion is None else bool(include_distortion)
@@ -1007,6 +1009,10 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
             periods = _int_list(exc["periods"], f"{where} periods")[0]
         if starts is None and "start_samples" in exc:
             starts = _int_list(exc["start_samples"], f"{where} start_samples")
+        elif starts is None and "realizations" in exc and periods is not None:
+            # realizations back to back without a start list
+            m = _int_list(exc["realizations"], f"{where} realizations")[0]
+            starts = [i * periods * n_per for i in range(max(m, 1))]
         if transient_periods is None and "transient_periods" in exc:
             transient_source = "sidecar"
             transient_periods = _int_list(exc["transient_periods"], f"{where} transient_periods")

@@ -286,6 +286,31 @@ def test_bla_separates_odd_distortion_from_noise():
         assert abs(levels[out]["even_to_noise_db"]) < 1.5  # nothing at the even lines
 
 
+def test_bla_covariance_with_distortion_matches_monte_carlo():
+    """cov = noise + distortion variance of the BLA against the spread over 40 independent experiments."""
+    rng = np.random.default_rng(17)
+    n, P, M = 256, 4, 4
+    lines = random_odd_lines(n, 60, rng)
+    scale = np.array([0.02, 0.01, 1.5])  # fixed: the nonlinearity must not depend on the data
+    Gs, covs = [], []
+    for _ in range(40):
+        u_all, y_all = [], []
+        for _m in range(M):
+            u1 = multisine(n, lines, rng)
+            y1 = steady_state(u1)
+            y1 = y1 + 0.3 * y1**3 / scale**2
+            u_all.append(np.tile(u1, P))
+            y_all.append(np.tile(y1, (P, 1)) + noise(rng, n * P))
+        fr = frf_periodic(np.concatenate(u_all), np.concatenate(y_all), fs=FS, samples_per_period=n, lines=lines,
+                          start_samples=[m * n * P for m in range(M)])
+        assert fr.meta["distortion"]["distortion_in_cov"]
+        Gs.append(fr.G)
+        covs.append(np.real(np.einsum("kii->ki", fr.cov)))
+    mc = np.array(Gs).var(axis=0, ddof=1)
+    ratio = np.median(np.mean(covs, axis=0) / mc, axis=0)
+    assert np.all(np.abs(ratio - 1) < 0.25), ratio
+
+
 def test_bla_of_linear_system_reports_no_distortion():
     rng = np.random.default_rng(8)
     n, P, M = 256, 5, 4
