@@ -88,7 +88,8 @@ def synthetic(runs: int, seed: int = 1) -> bool:
     return ok
 
 
-def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, delay_samples: int = 1, period_s: float = 1.0):
+def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, delay_samples: int = 1, period_s: float = 1.0,
+               **bench_changes):
     from sysid.excitation import design_multisine
     from sysid.fileio import write_csv, write_toml
     from sysid.logs import read_log
@@ -98,8 +99,8 @@ def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, d
     fmax = min(300.0, fs / 8)
     n_lines = min(150, int(fmax * period_s) - 1)
     ms = design_multisine(fs, n, 1.0 / period_s, fmax, spacing="log", n_lines=n_lines, rms=rms, seed=seed)
-    cfg = paper_bench(fs=fs, seed=seed, delay_samples=delay_samples,
-                      current_bandwidth=min(1500.0, fs / 4))
+    kw = {"current_bandwidth": min(1500.0, fs / 4), **bench_changes}
+    cfg = paper_bench(fs=fs, seed=seed, delay_samples=delay_samples, **kw)
     sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
     path = folder / f"paper_{seed}.csv"
     write_csv(path, sl.frame)
@@ -107,15 +108,18 @@ def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, d
     return read_log(path)
 
 
-def bench(runs: int) -> bool:
-    from sysid.fit import model_jacobian, _whitener  # noqa: F401  (CRB from the averaged covariance)
+def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
+    """Full pipeline on bench-simulator logs; ``variant`` "nofric" switches the bench's friction off
+    (a diagnostic: what is left is noise, quantization, ripple, ZOH and current loop)."""
+    from sysid.simulator import Friction
 
+    changes = {"motor_friction": Friction(), "load_friction": Friction()} if variant == "nofric" else {}
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
     est, sds, covs = [], [], []
     t = time.perf_counter()
     for seed in range(runs):
-        lg = _paper_log(folder, seed + 100)
-        r = fit_logs([lg], 1.0)
+        lg = _paper_log(folder, seed + 100, **changes)
+        r = fit_logs([lg], 1.0, estimate_lag=lag, friction=variant != "nofric")
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
         covs.append(r.frf.cov)
@@ -129,7 +133,8 @@ def bench(runs: int) -> bool:
     C = np.mean(covs, axis=0)
     crb = np.sqrt(np.diag(cramer_rao(p_true, f, C, outs)))
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value)")
-    return _summary("bench simulator, paper bench, full pipeline", est, sds, truth, crb, FIT_NAMES)
+    label = f"bench simulator, paper bench ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
+    return _summary(label, est, sds, truth, crb, FIT_NAMES)
 
 
 def grid(seed: int = 3) -> bool:
@@ -191,12 +196,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("study", nargs="?", default="all", choices=("synthetic", "bench", "grid", "all"))
     ap.add_argument("--runs", type=int, default=50)
+    ap.add_argument("--no-lag", action="store_true", help="bench: do not estimate the current-loop lag")
+    ap.add_argument("--variant", default="default", choices=("default", "nofric"), help="bench: friction on/off")
     args = ap.parse_args()
     results = []
     if args.study in ("synthetic", "all"):
         results.append(synthetic(args.runs))
     if args.study in ("bench", "all"):
-        results.append(bench(args.runs))
+        results.append(bench(args.runs, lag=not args.no_lag, variant=args.variant))
     if args.study in ("grid", "all"):
         results.append(grid())
     sys.exit(0 if all(results) else 1)
