@@ -500,3 +500,13 @@ def test_every_model_tangent_is_the_derivative_of_its_torque():
         th = m.draws(4)
         assert np.allclose(m.tangent_fn(x, th)[0], m.tangent_fn(x, th[0]))
         assert np.allclose(m.torque_fn(x, th)[1], m.torque_fn(x, th[1]))
+
+
+def test_cli_report(sweep_files, cli_run):
+    tmp, log = sweep_files
+    pdf = tmp / "stiff.pdf"
+    code, _, stderr = cli_run(["stiffness", log, "--report", pdf, "--quiet"])
+    assert code == 0, stderr
+    assert pdf.read_bytes()[:5] == b"%PDF-"
+    code, _, stderr = cli_run(["stiffness", log, "--report", log])
+    assert code == 2 and "overwrite" in stderr
