@@ -129,7 +129,9 @@ def bode_frf(
     phase [deg]; measured black solid, model blue dashed (evaluated on a dense grid, input
     delay included), noise standard deviation grey dotted and distortion standard deviation
     grey dash-dot (as magnitudes in dB of the same unit). Resonance and anti-resonance of the
-    model are marked.
+    model are marked. With a model, the measured phase is drawn on the model's 360-degree branch
+    (model phase plus the principal angle of G / G_model), so noisy lines do not throw the
+    unwrapped phase off by turns; without one it is unwrapped along the lines.
 
     Parameters
     ----------
@@ -170,14 +172,18 @@ def bode_frf(
                 am.semilogx(
                     f, _db(np.sqrt(np.asarray(frf.dist_var)[:, col])), label="distortion level (std)", **_DIST
                 )
-            ph = _phase_deg(G)
-            ap.semilogx(f, ph, label="measured", **_MEASURED)
-            if Gm is not None:
+            if Gm is None:
+                ap.semilogx(f, _phase_deg(G), label="measured", **_MEASURED)
+            else:
                 gm = Gm[:, j]
-                am.semilogx(fd, _db(gm), label="two-mass model", **_MODEL)
                 phm = _phase_deg(gm)
-                # same 360-degree branch as the measured phase at the first line
-                phm = phm + 360.0 * np.round((ph[0] - np.interp(f[0], fd, phm)) / 360.0)
+                # measured phase on the model's branch: model phase at the line plus the principal
+                # angle of G / G_model (no unwrapping through noise-dominated lines)
+                gl = model_frf(p, f, (out,))[:, 0]
+                base = np.degrees(np.angle(gl))
+                base = base + 360.0 * np.round((np.interp(f, fd, phm) - base) / 360.0)
+                ap.semilogx(f, base + np.degrees(np.angle(G / gl)), label="measured", **_MEASURED)
+                am.semilogx(fd, _db(gm), label="two-mass model", **_MODEL)
                 ap.semilogx(fd, phm, label="two-mass model", **_MODEL)
                 for fx, name, ls in ((antiresonance_hz(p), "model anti-resonance", ":"), (resonance_hz(p), "model resonance", "-")):
                     if f[0] <= fx <= f[-1]:

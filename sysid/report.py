@@ -59,7 +59,7 @@ _STIFFNESS_UNITS = {"k": "N m/rad", "k1": "N m/rad", "k3": "N m/rad^3", "K1": "N
 
 _Z95 = 1.959963984540054
 _BODY_PT = 8.5
-_LINE_PT = 12.5
+_LINE_PT = 11.5
 _MONO = "DejaVu Sans Mono"
 _WRAP = 140
 

@@ -108,6 +108,9 @@ def test_bode_structure_and_model_curve(fitted):
         fmp, ymp = ph["two-mass model"].get_data()
         fme, yme = ph["measured"].get_data()
         assert np.max(np.abs(np.interp(fme, fmp, ymp) - yme)) < 10.0
+        # and the drawn measured phase is the phase of G (up to whole turns)
+        turns = (yme - np.degrees(np.angle(frf.G[:, j]))) / 360.0
+        np.testing.assert_allclose(turns, np.round(turns), atol=1e-9)
     labels = [ln.get_label() for ln in axes[0, 0].get_lines()]
     assert any(lab.startswith("model resonance 40") for lab in labels)
     assert any(lab.startswith("model anti-resonance 20.4") for lab in labels)
