@@ -480,6 +480,11 @@ def test_closed_loop_position_hold_agrees_with_open_loop_and_h1_is_biased():
     fo = frf_from_log(ol)
     fc = frf_from_log(cl)
     assert fo.method == "periodic" and fc.method == "closed-loop" and fc.meta["excitation_signal"] == "r"
+    bare = Log(**{**cl.__dict__, "meta": {}})  # no sidecar: r is logged, so it is the reference
+    fb = frf_from_log(bare)
+    assert fb.method == "closed-loop" and fb.meta["period_source"] == "detected" and fb.meta["lines"] == fc.meta["lines"]
+    zb = np.abs(fb.G - fc.G) ** 2 / (fb.noise_var + fc.noise_var)  # mostly the same data: well inside the noise
+    assert np.median(zb) < 0.5
     np.testing.assert_array_equal(fc.f, fo.f)
     z = np.abs(fo.G - fc.G) ** 2 / (fo.noise_var + fc.noise_var)
     q = stats.f.ppf(0.99, 2, 2 * min(fo.dof, fc.dof))
