@@ -181,6 +181,9 @@ class TwinComparison:
         (``cutoff_hz``): the torque sensor's noise removed [N m].
     cutoff_hz : float
         Cut-off of that low-pass [Hz].
+    phasor_predicted, phasor_logged : complex
+        The joint torque's component at the disturbance frequency (sine fit,
+        ``a sin + b cos`` as ``a + j b``) [N m]: robust to sensor noise.
     model : str
         ``"linear"`` or ``"bench"``.
     disturbance : str
@@ -198,6 +201,13 @@ class TwinComparison:
     cutoff_hz: float
     model: str
     disturbance: str
+    phasor_predicted: complex = complex("nan")
+    phasor_logged: complex = complex("nan")
+
+    @property
+    def phasor_error(self) -> float:
+        """|predicted - logged| / |logged| of the components at the disturbance frequency [-]."""
+        return abs(self.phasor_predicted - self.phasor_logged) / abs(self.phasor_logged) if self.phasor_logged else math.inf
 
     @property
     def relative_error(self) -> float:
@@ -213,6 +223,9 @@ class TwinComparison:
             "rms_logged_filtered": self.rms_logged_filtered,
             "cutoff_hz": self.cutoff_hz,
             "relative_error": self.relative_error,
+            "amplitude_predicted": abs(self.phasor_predicted),
+            "amplitude_logged": abs(self.phasor_logged),
+            "phasor_error": self.phasor_error,
             "model": self.model,
             "disturbance": self.disturbance,
         }
@@ -371,7 +384,9 @@ class Evaluation:
                     lines.append(
                         f"    twin ({tw.model}): predicted vs logged tau_s below {tw.cutoff_hz:g} Hz: rms error "
                         f"{tw.rms_error_filtered:.3g} N m = {100 * tw.relative_error:.3g} % of {tw.rms_logged_filtered:.3g} N m "
-                        f"(raw, with sensor noise and offset: {tw.rms_error:.3g} N m)"
+                        f"(raw, with sensor noise and offset: {tw.rms_error:.3g} N m); at {le.disturbance_hz:g} Hz: "
+                        f"{abs(tw.phasor_predicted):.3g} vs {abs(tw.phasor_logged):.3g} N m, "
+                        f"error {100 * tw.phasor_error:.3g} %"
                     )
         lines.append(
             f"variants at d_L = {self.disturbance_amplitude:.4g} N m, {self.disturbance_hz:.4g} Hz "
@@ -767,7 +782,10 @@ def evaluate_logs(
             rms_err = rms_c = math.inf
         rms_logged = float(np.std(logged))
         rms_f, rms_lf = _filtered_error(pred, logged, 1.0 / log.dt, dl_cutoff_hz)
-        twin = TwinComparison(resp.t, pred, logged, rms_err, rms_c, rms_logged, rms_f, rms_lf, dl_cutoff_hz, model, d_src)
+        twin = TwinComparison(
+            resp.t, pred, logged, rms_err, rms_c, rms_logged, rms_f, rms_lf, dl_cutoff_hz, model, d_src,
+            _phasor(resp.t, pred, f_d), _phasor(resp.t, logged, f_d),
+        )
         evals.append(LogEvaluation(name, spec, rep, est, twin, f_d, amp, source))
         tick(1)
     log0, spec0 = first
@@ -801,6 +819,14 @@ def evaluate_logs(
         stiffness=curve_name if curve is not None else None,
         notes=tuple(notes),
     )
+
+
+def _phasor(t: np.ndarray, y: np.ndarray, freq_hz: float) -> complex:
+    """Component of ``y`` at ``freq_hz`` as ``a + j b`` of ``a sin + b cos`` (least squares)."""
+    if not np.all(np.isfinite(y)) or freq_hz <= 0:
+        return complex("nan")
+    _, amp, ph, _ = fit_sine(t, y, freq_hz)
+    return complex(amp * math.cos(ph), amp * math.sin(ph))
 
 
 def _filtered_error(pred: np.ndarray, logged: np.ndarray, fs: float, cutoff_hz: float) -> tuple[float, float]:
