@@ -933,9 +933,9 @@ def stiffness_cmd(
             check = st.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
         else:
             say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
-    table = result.to_table(points)
     if check is not None:
-        table["cross_check"] = check.to_dict()
+        result = result.with_cross_check(check)
+    table = result.to_table(points)
     if out is not None:
         prov = provenance(inputs)
         if fitfile is not None:
@@ -947,10 +947,7 @@ def stiffness_cmd(
         write_params(out, pf)
     _report_hook(report, inputs=inputs, quiet=quiet or json_, logs=read, stiffness=result, params=fitfile)
     if json_:
-        doc = result.to_json(points)
-        if check is not None:
-            doc["cross_check"] = check.to_dict()
-        emit_json(doc)
+        emit_json(result.to_json(points))
         return
     m = result.model
     coef = ", ".join(f"{k} = {v:.5g}" + (f" +- {m.stddev[k]:.2g}" if k in m.stddev else "") for k, v in m.coefficients.items())
@@ -967,6 +964,7 @@ def stiffness_cmd(
             for o in result.offsets),
         f"  rate term c = {result.rate_coefficient:.4g} N m s/rad"
         + (" (removed)" if result.rate_removed else " (not significant or not identifiable: kept at 0)"),
+        *(f"  warning: {w}" for w in result.warnings),
     ]
     if check is not None:
         lines.append(

@@ -990,6 +990,10 @@ class StiffnessResult:
         ``k_secant_hi`` (95 % bands) [N m/rad].
     n_samples : int
         Samples on either branch.
+    warnings : tuple of str
+        What limits the result (e.g. a segment the sweep hardly reaches).
+    cross_check : CrossCheck or None
+        Set by :meth:`with_cross_check`.
     """
 
     model: StiffnessModel
@@ -1009,6 +1013,14 @@ class StiffnessResult:
     branches: pd.DataFrame
     curve: pd.DataFrame
     n_samples: int
+    warnings: tuple = ()
+    cross_check: "CrossCheck | None" = None
+
+    def with_cross_check(self, check: "CrossCheck") -> "StiffnessResult":
+        """The same result carrying a cross-check with the FRF fit (written into :meth:`to_table`)."""
+        from dataclasses import replace
+
+        return replace(self, cross_check=check)
 
     def lookup(self, points: int = 61) -> pd.DataFrame:
         """Lookup table on ``points`` points over the supported range.
@@ -1055,6 +1067,9 @@ class StiffnessResult:
         }
         if self.model.name == "spline":
             table["spline"] = {"degree": 3, **self.model.extra}
+        table["warnings"] = list(self.warnings)
+        if self.cross_check is not None:
+            table["cross_check"] = self.cross_check.to_dict()
         return table
 
     def to_json(self, points: int = 61) -> dict:
@@ -1243,7 +1258,25 @@ def stiffness_from_arrays(
         branches=branches,
         curve=curve,
         n_samples=int(S["n"].sum()),
+        warnings=tuple(_warnings(chosen, g, c_ident, offsets)),
     )
+
+
+def _warnings(m: StiffnessModel, g: np.ndarray, c_ident: bool, offsets: list) -> list[str]:
+    out = []
+    U = float(np.max(np.abs(g)))
+    if m.name == "three-segment":
+        b1, b2 = m.theta[3], m.theta[4]
+        if b2 > 0.9 * U:
+            out.append(f"the sweep barely passes T2 (torsion {b2:.3g} of {U:.3g} rad): K3 and T2 rest on few points")
+        if b1 < 0.1 * U:
+            out.append(f"T1 lies within 10 % of the centre (torsion {b1:.3g} rad): K1 rests on few points")
+    if len(g) < 40:
+        out.append(f"only {len(g)} mid-line points: a longer or wider sweep would give a finer curve")
+    if not c_ident:
+        out.append("the rate-dependent part c d(dtheta)/dt is not identifiable from this sweep (too little rate "
+                   "variation away from reversals); kept at 0")
+    return out
 
 
 def log_gear_ratio(log) -> float | None:
