@@ -46,7 +46,7 @@ inertia split, stiffness and delay follows when the local fit is poor.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize, special  # scipy.special, not scipy.stats: a much lighter import
@@ -497,15 +497,6 @@ class _Problem:
             scale = self.tau_scale if name in _LINEAR else v[name]
             cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, dG[name] * scale)))
         return np.stack(cols, axis=1)
-
-    def cost_of(self, values: dict) -> float:
-        G = model_frf(values, self.R, self.f, self.outputs)
-        w = self.WG - np.einsum("kij,kj->ki", self.Linv, G)
-        return float(np.sum(np.abs(w) ** 2))
-
-
-def _local_minima(y: np.ndarray) -> np.ndarray:
-    return np.flatnonzero((y[1:-1] < y[:-2]) & (y[1:-1] <= y[2:])) + 1
 
 
 def _smooth3(y: np.ndarray) -> np.ndarray:
