@@ -37,6 +37,22 @@ give, after linearising the estimator around the truth and averaging over many l
 Per-line residual test: ``q_k = e_k^H C_hat_k^-1 e_k`` is a complex Hotelling T^2 with
 ``q (n - p + 1) / (n p) ~ F(2 p, 2 (n - p + 1))`` (``2 q ~ chi2(2 p)`` for known ``C``).
 
+Model errors that bias the fit, and what is done about them
+-----------------------------------------------------------
+* Delay: actuation, computation and the zero-order hold (half a sample) are one pure delay,
+  estimated by default; leaving it out biases the damping (the cost shows it).
+* Current loop: a first-order lag ``1 / (1 + s lag)`` is a delay in phase but droops in magnitude;
+  at high SNR it biases J_M and the damping. ``estimate_lag=True`` (or ``fix={"lag": ...}``)
+  models it; it is reported in the ``[fit]`` table.
+* Coulomb friction: the best linear approximation of ``F_c sign(omega)`` is viscous damping,
+  ``F_c sqrt(2/pi) / sigma_omega`` for a Gaussian velocity (Bussgang), so D_M comes out too large
+  (on the paper bench at 0.2 N m rms +20 % to +160 % depending on F_c, on a cobot joint +230 %).
+  :func:`fit_logs` estimates F_c from the motor equation of the period-averaged log
+  (:func:`coulomb_friction`), removes ``F_c sign(omega_M)`` from the motor torque
+  (:func:`compensate_coulomb`) and fits the FRF of the result; D_M's variance gains the share of
+  F_c's uncertainty. Load-side friction is not compensated (its bias on D_L is small when D_L is
+  not: about +0.7 % on the paper bench).
+
 Initial values come from the data only: resonance and anti-resonance from the extrema of
 ``|theta_M / T_M| w^2`` (or the resonance of the other outputs), the total inertia from the
 magnitude level, damping and delay from a coarse grid of the cost; a multi-start over the
