@@ -5,7 +5,8 @@ Prints:
   * a fresh process with the cache filled by the first (import, cache load, simulation),
   * in-process repeated runs: open loop (multisine torque) and closed loop
     (position-hold PD controller stepped inside the kernel),
-  * the whole command `sysid simulate multisine` writing the 60 s log (.csv.gz) and its sidecar.
+  * the whole command `sysid simulate multisine` writing the 60 s log (.csv.gz, .csv, .parquet)
+    and its sidecar.
 
 Usage: python bench/bench_simulate.py [--repeat N]
 """
@@ -86,14 +87,16 @@ def main() -> None:
         print(f"in process, {label:30s}: {w:6.2f} s wall, {c:6.2f} s CPU (best of {args.repeat}; limit {limit} s)")
 
     sysid = Path(sys.executable).with_name("sysid")
+    periods = int(round(SECONDS * FS / 20000 / 2))
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "ms60.csv.gz"
-        periods = int(round(SECONDS * FS / 20000 / 2))
-        cmd = [str(sysid), "simulate", "multisine", "--out", str(out), "--periods", str(periods), "--quiet"]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True)
-        t1 = time.perf_counter()
-        print(f"sysid simulate multisine (60 s log, csv.gz + sidecar): {t1 - t0:6.2f} s, {out.stat().st_size / 1e6:.1f} MB")
+        for name in ("ms60.csv.gz", "ms60.csv", "ms60.parquet"):
+            out = Path(tmp) / name
+            cmd = [str(sysid), "simulate", "multisine", "--out", str(out), "--periods", str(periods), "--quiet"]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True)
+            t1 = time.perf_counter()
+            print(f"sysid simulate multisine --out {name:13s}: {t1 - t0:6.2f} s wall, {out.stat().st_size / 1e6:5.1f} MB")
+    print("(the command's time beyond the simulation is pandas CSV formatting and gzip level 9)")
 
 
 if __name__ == "__main__":
