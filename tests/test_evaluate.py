@@ -217,3 +217,25 @@ def test_evaluate_logs_with_stiffness_curve(ideal_log, tmp_path, capsys, monkeyp
     assert code == 0, err
     doc = json.loads(out)
     assert doc["stiffness"].startswith("cubic") and doc["variants"][0]["time_model"] == "bench"
+
+
+def test_disturbance_estimated_when_the_sidecar_has_none(ideal_log, tmp_path):
+    """No [disturbance] table and no d_l column: frequency, amplitude and phase come from the
+    recovered d_L, and the twin runs under that fitted sine."""
+    import tomllib
+
+    path, _ = ideal_log
+    log = read_log(path)
+    frame = log.data.drop(columns=["d_l"])
+    meta = tomllib.loads(path.with_name("prop.toml").read_text())
+    meta.pop("disturbance")
+    meta["signals"].pop("d_l")
+    p2 = tmp_path / "nod.csv.gz"
+    write_csv(p2, frame)
+    write_toml(tmp_path / "nod.toml", meta)
+    ev = evaluate_logs([read_log(p2)], sim.PAPER_TABLE1, (1.0,))
+    le = ev.logs[0]
+    assert le.disturbance_source == "estimated" and le.twin.disturbance == "fitted sine"
+    assert le.disturbance_hz == pytest.approx(1.0, rel=1e-3)
+    assert le.disturbance_amplitude == pytest.approx(0.5, rel=1e-3)
+    assert le.twin.relative_error < 0.01
