@@ -26,14 +26,21 @@ Domain Approach*, 2nd ed., chapters 2, 3 and 7):
     the bench simulator).
 ``bla``
     Several realizations (random phases): the best linear approximation is
-    the mean of the per-realization FRFs; the noise variance comes from the
-    periods, the total variance from the realizations, and the difference is
-    the variance of the stochastic nonlinear distortions.
+    the mean of the per-realization FRFs; the noise variance comes from each
+    realization's free bins (above), the total variance from the spread over
+    the realizations, and the difference is the variance of the stochastic
+    nonlinear distortions (``dist_var``, per line). It enters ``cov`` when
+    it is significant over the band (``meta["distortion"]``). On an odd grid
+    the output at the non-excited odd and even bins of the band, relative to
+    the noise there, gives the odd and even distortion levels
+    (``meta["distortion_levels"]``, about 0 dB without distortion).
 ``closed-loop``
     The excitation is the injected signal ``r``: ``G = S_YR / S_UR`` (ratio of
     cross spectra with the reference), which feedback of the noise does not
-    bias. Periodic ``r`` uses the periodic estimator with ``r`` as reference,
-    non-periodic ``r`` the Welch form of :func:`frf_h1`.
+    bias. Periodic ``r`` uses the periodic estimator (the ratio at the lines
+    of the record DFT, where ``r`` alone is excited), non-periodic ``r`` the
+    LPM with ``r`` as regressor (``G = G_yr / G_ur``) or the Welch form of
+    :func:`frf_h1`.
 ``h1``
     Welch cross spectra ``G = S_YU / S_UU`` with coherence, for non-periodic
     excitation (chirp, noise, normal operation).
@@ -587,8 +594,8 @@ def _periodic_parts(
 def _distortion_levels(reals: list, outputs) -> dict:
     """Output levels at the odd and even detection lines relative to the noise there.
 
-    Per line the mean over realizations of ``|mean_p Y|^2`` over the pooled
-    noise variance of that mean is ``F(2M, 2d)``-distributed without
+    Per line the mean over realizations of ``|Y|^2`` (record DFT, leakage
+    removed) over the pooled noise variance there is ``F(2M, 2d)``-distributed without
     distortion (``d`` pooled noise dof); the level is the median of that ratio
     over the lines divided by the median of ``F(2M, 2d)``, in dB: about 0 dB
     without distortion, robust to the 1/f^2 spread of the angle spectra.
