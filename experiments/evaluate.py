@@ -24,7 +24,7 @@ Pure computation; the result keeps every array a report needs (no plotting here)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
