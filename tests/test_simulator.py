@@ -161,6 +161,21 @@ def test_three_segment_is_inverse_of_catalog_form(T):
     assert curve_torque(c, d) == pytest.approx(T, rel=1e-12, abs=1e-10)
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(0.5, 50.0), st.floats(1.1, 5.0), st.floats(1e3, 1e5), st.floats(1e3, 1e5), st.floats(1e3, 1e5),
+    st.floats(0.0, 1e-3),
+)
+def test_three_segment_curve_is_odd_continuous_and_monotone(T1, ratio, K1, K2, K3, lost):
+    c = StiffnessCurve.three_segment(T1=T1, T2=ratio * T1, K1=K1, K2=K2, K3=K3, lost_motion=lost)
+    d = np.linspace(0.0, 3 * float(three_segment_dtheta(c, c.T2)) + lost, 2001)
+    t = curve_torque(c, d)
+    np.testing.assert_array_equal(curve_torque(c, -d), -t)
+    assert np.all(np.diff(t) >= 0)
+    # continuity at the segment ends: the slope never exceeds the stiffest segment
+    assert np.max(np.diff(t) / np.diff(d)) <= max(K1, K2, K3) * (1 + 1e-9)
+
+
 def test_three_segment_catalog_values():
     c = StiffnessCurve.three_segment(T1=10.0, T2=30.0, K1=1e4, K2=2e4, K3=4e4)
     # hand-derived: dtheta(T1) = 1e-3, dtheta(T2) = 1e-3 + 1e-3 = 2e-3, dtheta(50) = 2e-3 + 5e-4
