@@ -1044,12 +1044,14 @@ def evaluate_cmd(
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="--scenario paper: load disturbance frequency [Hz].")] = "1",
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    report: ReportOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
-    ev, _files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
-                                   duration, amplitude, freq, map_, meta, quiet)
+    ev, files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
+                                  duration, amplitude, freq, map_, meta, quiet)
+    _report_hook(report, inputs=files, quiet=quiet or json_, evaluation=ev)
     if json_:
         emit_json(ev.to_json())
     say(ev.table(), quiet)
