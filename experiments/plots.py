@@ -21,13 +21,12 @@ of :mod:`experiments.closedloop` (:class:`Response`: ``t``, ``tau_s``, ``diverge
 from __future__ import annotations
 
 import math
-import warnings as _warnings
 from typing import Mapping, Sequence
 
 import matplotlib as mpl
 import numpy as np
 
-from sysid.plots import PAGE_SIZE, RC, new_figure
+from sysid.plots import PAGE_SIZE, RC, envelope as _envelope, new_figure
 from sysid.report import Page, TextBlock, text_pages
 
 __all__ = [
@@ -102,34 +101,6 @@ def _response_for(responses: Mapping | None, v):
     if not responses:
         return None
     return responses.get(variant_key(v))
-
-
-#: Longest line drawn for a time response; longer ones are reduced to their min/max envelope.
-MAX_POINTS = 4000
-
-
-def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
-    """Min/max envelope of ``y`` over blocks (keeps peaks and divergence visible, small PDFs)."""
-    n = len(t)
-    if n <= max_points:
-        return t, y
-    block = int(math.ceil(2 * n / max_points))
-    m = n // block
-    tb = t[: m * block].reshape(m, block)
-    yb = y[: m * block].reshape(m, block)
-    with np.errstate(invalid="ignore"), _warnings.catch_warnings():
-        _warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN blocks after a divergence
-        lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
-    i_lo, i_hi = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1), np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
-    rows = np.arange(m)
-    first = i_lo <= i_hi
-    tt = np.empty(2 * m)
-    yy = np.empty(2 * m)
-    tt[0::2] = np.where(first, tb[rows, i_lo], tb[rows, i_hi])
-    tt[1::2] = np.where(first, tb[rows, i_hi], tb[rows, i_lo])
-    yy[0::2] = np.where(first, lo, hi)
-    yy[1::2] = np.where(first, hi, lo)
-    return np.concatenate([tt, t[m * block :]]), np.concatenate([yy, y[m * block :]])
 
 
 def _time_panel(ax, items, disturbance_hz: float | None) -> None:

@@ -14,6 +14,8 @@ black solid, models blue dashed, noise levels grey dotted, distortion levels gre
 from __future__ import annotations
 
 import math
+import warnings
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import matplotlib as mpl
@@ -36,6 +38,8 @@ __all__ = [
     "normalized_residuals",
     "fit_residuals",
     "stiffness_curve",
+    "envelope",
+    "log_overview",
 ]
 
 #: Page size of report figures [in]: A4 landscape.
@@ -404,3 +408,88 @@ def stiffness_curve(
             else:
                 ax.text(0.5, 0.5, "no curve data in the input", transform=ax.transAxes, ha="center", va="center")
     return fig, np.array([at, ak])
+
+
+# --------------------------------------------------------------------------- logs
+#: Longest line drawn for a time response; longer ones are reduced to their min/max envelope.
+MAX_POINTS = 4000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
+    """Min/max envelope of ``y`` over blocks of samples, in time order, at most about ``max_points``.
+
+    Keeps peaks and divergence visible while keeping PDFs small and fast; arrays shorter than
+    ``max_points`` are returned as they are. NaN samples (after a divergence) are skipped.
+    """
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    block = int(math.ceil(2 * n / max_points))
+    m = n // block
+    tb = t[: m * block].reshape(m, block)
+    yb = y[: m * block].reshape(m, block)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN blocks after a divergence
+        lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
+    i_lo, i_hi = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1), np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
+    rows = np.arange(m)
+    first = i_lo <= i_hi
+    tt = np.empty(2 * m)
+    yy = np.empty(2 * m)
+    tt[0::2] = np.where(first, tb[rows, i_lo], tb[rows, i_hi])
+    tt[1::2] = np.where(first, tb[rows, i_hi], tb[rows, i_lo])
+    yy[0::2] = np.where(first, lo, hi)
+    yy[1::2] = np.where(first, hi, lo)
+    return np.concatenate([tt, t[m * block :]]), np.concatenate([yy, y[m * block :]])
+
+
+
+def log_overview(
+    logs: Sequence,
+    *,
+    figsize=PAGE_SIZE,
+    title: str | None = "Logs analysed: signals against time",
+):
+    """Signals of up to a few logs against time: torques [N m] left, angles [rad] right, one row per log.
+
+    Torques: ``tau_m``, ``tau_s``, ``tau_ref``, ``d_l``, ``r`` where present; angles: ``theta_m / R``
+    (load side, with the log's gear ratio) and ``theta_l``. Long logs are drawn as their min/max
+    envelope (:func:`envelope`).
+
+    Parameters
+    ----------
+    logs : sequence of :class:`sysid.logs.Log`
+
+    Returns
+    -------
+    fig : Figure
+    axes : ndarray of Axes, shape (n_logs, 2)
+    """
+    fig = new_figure(figsize, title)
+    torque_sig = ("tau_m", "tau_s", "tau_ref", "d_l", "r")
+    with mpl.rc_context(RC):
+        axes = fig.subplots(max(len(logs), 1), 2, squeeze=False)
+        for i, log in enumerate(logs):
+            data = log.data
+            t = data["t"].to_numpy()
+            at, aa = axes[i]
+            for name in torque_sig:
+                if name in data.columns:
+                    at.plot(*envelope(t, data[name].to_numpy()), linewidth=0.7, label=name)
+            R = log.gear_ratio or 1.0
+            if "theta_m" in data.columns:
+                aa.plot(*envelope(t, data["theta_m"].to_numpy() / R), linewidth=0.7,
+                        label="theta_m / R" if R != 1 else "theta_m")
+            if "theta_l" in data.columns:
+                aa.plot(*envelope(t, data["theta_l"].to_numpy()), linewidth=0.7, label="theta_l")
+            name = Path(log.path).name
+            at.set_title(f"{name}: torques")
+            aa.set_title(f"{name}: angles" + (f" (R = {R:g})" if R != 1 else ""))
+            at.set_ylabel("torque [N m]")
+            aa.set_ylabel("angle [rad]")
+            for ax in (at, aa):
+                ax.set_xlabel("time [s]")
+                if not ax.get_legend_handles_labels()[0]:
+                    ax.plot([], [], label="no such signals in the log")
+                ax.legend(loc="upper right")
+    return fig, axes

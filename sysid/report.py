@@ -6,12 +6,13 @@ result, a stiffness result, parameter files, evaluation pages) and it writes, at
 1. a summary page: the files analysed and their SHA-256, the parameter table with standard
    deviations and 95 % intervals, model adequacy (normalized cost against its expected value,
    fit % per FRF, the residual test) and every warning of every stage;
-2. Bode plots of the measured FRFs with noise and distortion levels and the model (Figs. 3-4);
-3. the normalized fit residuals with their 95 % band;
-4. the stiffness curve K(dtheta) with branches, mid-line, bands and fitted models;
-5. pages supplied by the caller (:class:`Page`), e.g. the evaluation pages of
+2. the logs' signals against time (:func:`sysid.plots.log_overview`, three logs a page);
+3. Bode plots of the measured FRFs with noise and distortion levels and the model (Figs. 3-4);
+4. the normalized fit residuals with their 95 % band;
+5. the stiffness curve K(dtheta) with branches, mid-line, bands and fitted models;
+6. pages supplied by the caller (:class:`Page`), e.g. the evaluation pages of
    :func:`experiments.plots.evaluation_pages` (``sysid`` never imports ``experiments``);
-6. a provenance page: tool version, command line, inputs with hashes, date, and the
+7. a provenance page: tool version, command line, inputs with hashes, date, and the
    provenance recorded in the parameter files read.
 
 Where a page needs data the inputs do not carry, the page says so instead of inventing it.
@@ -38,7 +39,7 @@ from matplotlib.figure import Figure
 from .fileio import atomic_path, now_iso, provenance as _provenance, tool_version
 from .frf import FRFData
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
-from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, model_params, new_figure, stiffness_curve
+from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
 
 __all__ = ["Page", "TextBlock", "write_report", "report_pages", "text_pages", "parameter_rows", "PARAMETER_UNITS"]
 
@@ -61,6 +62,7 @@ _Z95 = 1.959963984540054
 _BODY_PT = 8.5
 _LINE_PT = 11.5
 _MONO = "DejaVu Sans Mono"
+_LOGS_PER_PAGE = 3
 _WRAP = 140
 
 
@@ -404,6 +406,10 @@ def report_pages(
     prov = _provenance([Path(p) for p in inputs], list(command) if command is not None else None)
 
     body: list[Page] = []
+    for i in range(0, len(logs), _LOGS_PER_PAGE):
+        chunk = list(logs[i : i + _LOGS_PER_PAGE])
+        suffix = f" ({i // _LOGS_PER_PAGE + 1})" if len(logs) > _LOGS_PER_PAGE else ""
+        body.append(Page(f"Logs analysed{suffix}", lambda chunk=chunk: log_overview(chunk, figsize=figsize)[0]))
     if frf is not None:
         if model is None:
             notes.append("no complete two-mass model in the input: the Bode page shows measured FRFs only")

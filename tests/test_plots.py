@@ -240,7 +240,8 @@ def test_kn_figure_without_time_responses_says_so(paper_eval):
 
 def test_time_figure_marks_divergence_and_envelope_keeps_peaks():
     from experiments.closedloop import Response
-    from experiments.plots import _envelope, time_figure
+    from experiments.plots import time_figure
+    from sysid.plots import envelope as _envelope
 
     t = np.arange(50000) * 1e-4
     y = np.sin(2 * np.pi * t) * np.exp(t)
@@ -261,3 +262,25 @@ def test_twin_figure():
     fig, axes = twin_figure(t, np.sin(t), np.sin(t) + 0.01, name="prop_5K.csv", figsize=SMALL)
     assert_labelled(fig)
     assert "RMS 0.01 N m" in axes[1].get_lines()[0].get_label()
+
+
+def test_log_overview(tmp_path):
+    import pandas as pd
+
+    from sysid.logs import read_log
+    from sysid.plots import log_overview
+
+    n = 30000
+    t = np.arange(n) * 1e-3
+    frame = pd.DataFrame({"t": t, "tau_m": np.sin(t), "tau_s": np.cos(t), "theta_m": 100 * t, "theta_l": 0.9 * t})
+    frame.to_csv(tmp_path / "a.csv", index=False)
+    (tmp_path / "a.toml").write_text("[experiment]\nR = 100.0\n")
+    frame[["t", "tau_m"]].to_csv(tmp_path / "b.csv", index=False)
+    logs = [read_log(tmp_path / "a.csv"), read_log(tmp_path / "b.csv")]
+    fig, axes = log_overview(logs, figsize=SMALL)
+    assert axes.shape == (2, 2)
+    assert_labelled(fig)
+    angles = {ln.get_label(): ln for ln in axes[0, 1].get_lines()}
+    x, y = angles["theta_m / R"].get_data()
+    assert len(x) <= 4100 and y.max() == pytest.approx(t.max())  # load side, envelope keeps the end
+    assert [ln.get_label() for ln in axes[1, 1].get_lines()] == ["no such signals in the log"]

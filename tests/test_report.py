@@ -63,7 +63,7 @@ def test_full_report_pages_text_and_metadata(tmp_path, monkeypatch, fitted, swep
     titles = [p.title for p in pages]
     assert titles[0] == "Summary"
     body = [t for t in titles if not t.startswith(("Summary", "Provenance"))]
-    assert body == ["Measured FRFs and model", "Fit residuals", "Stiffness curve"]
+    assert body == ["Logs analysed", "Measured FRFs and model", "Fit residuals", "Stiffness curve"]
     assert titles[-1].startswith("Provenance")
     write_report(out, **kw)
     reader, text = pdf_text(out)
@@ -282,15 +282,15 @@ def test_cli_report_with_evaluation_of_a_simulated_log(tmp_path, cli_run):
     assert code == 2 and "--params" in err and not (tmp_path / "x.pdf").exists()
 
 
-def test_every_figure_of_a_full_report_is_labelled(fitted, swept, paper_eval):
+def test_every_figure_of_a_full_report_is_labelled(fitted, swept, paper_eval, small_log):
     """All pages with axes: x and y labels with units, a legend, fonts >= 8 pt (Figure objects, no drawing)."""
     from matplotlib.text import Text
 
     from experiments.plots import evaluation_pages
 
     variants, responses = paper_eval
-    pages = report_pages(fit=fitted, stiffness=swept, pages=evaluation_pages(variants, responses, figsize=SMALL),
-                         figsize=SMALL)
+    pages = report_pages(logs=[small_log], fit=fitted, stiffness=swept,
+                         pages=evaluation_pages(variants, responses, figsize=SMALL), figsize=SMALL)
     n_axes = 0
     for page in pages:
         fig = page.build()
@@ -302,7 +302,7 @@ def test_every_figure_of_a_full_report_is_labelled(fitted, swept, paper_eval):
             assert ax.get_legend() is not None, f"{page.title}: axes without legend"
         sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_text().strip()]
         assert min(sizes) >= 8.0, page.title
-    assert n_axes >= 6 + 4 + 2 + 3 * 5 + 1
+    assert n_axes >= 2 + 6 + 4 + 2 + 3 * 5 + 1
 
 
 def test_report_hook_of_the_analysis_commands(tmp_path, fitted, small_log):
