@@ -115,11 +115,12 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
 
     changes = {"motor_friction": Friction(), "load_friction": Friction()} if variant == "nofric" else {}
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
-    est, sds, covs = [], [], []
+    est, sds, covs, lags = [], [], [], []
     t = time.perf_counter()
     for seed in range(runs):
         lg = _paper_log(folder, seed + 100, **changes)
         r = fit_logs([lg], 1.0, estimate_lag=lag, friction=variant != "nofric")
+        lags.append(r.lag)
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
         covs.append(r.frf.cov)
@@ -131,8 +132,10 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
     truth = np.array([getattr(PAPER_TABLE1, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
     p_true = PAPER_TABLE1.replace(delay=float(truth[5]))
     C = np.mean(covs, axis=0)
-    crb = np.sqrt(np.diag(cramer_rao(p_true, f, C, outs)))
-    print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value)")
+    free = FIT_NAMES + (("lag",) if lag else ())
+    crb = np.sqrt(np.diag(cramer_rao(p_true, f, C, outs, free=free, lag=float(np.mean(lags)))))[: len(FIT_NAMES)]
+    print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
+          f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi 1500 Hz) = {1 / (2 * math.pi * 1500):.4g} s)")
     label = f"bench simulator, paper bench ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
     return _summary(label, est, sds, truth, crb, FIT_NAMES)
 

@@ -248,7 +248,7 @@ def _whitener(cov: np.ndarray, f: np.ndarray) -> np.ndarray:
     return np.linalg.solve(L, eye)
 
 
-def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES) -> np.ndarray:
+def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES, lag: float = 0.0) -> np.ndarray:
     """Cramer-Rao bound of the ``free`` parameters (their units, not logs) for known noise.
 
     Parameters
@@ -260,7 +260,9 @@ def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES
     cov : ndarray, complex, shape (nf, ny, ny)
         True covariance of the measured FRF at each line.
     outputs, free : sequence of str
-        FRF outputs and the estimated parameters (names of :data:`FIT_NAMES`).
+        FRF outputs and the estimated parameters (names of :data:`FIXABLE_NAMES`).
+    lag : float
+        Actuator lag [s] of the true model.
 
     Returns
     -------
@@ -268,7 +270,7 @@ def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES
     """
     f_hz = np.asarray(f_hz, dtype=float)
     Linv = _whitener(cov, f_hz)
-    dG = model_jacobian(params.as_dict(), params.R, f_hz, outputs)
+    dG = model_jacobian({**params.as_dict(), "lag": lag}, params.R, f_hz, outputs)
     cols = []
     for name in free:
         w = np.einsum("kij,kj->ki", Linv, dG[name]).ravel()
