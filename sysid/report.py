@@ -27,9 +27,9 @@ import datetime as _dt
 import math
 import os
 import textwrap
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Sequence
 
 import matplotlib as mpl
 import numpy as np
@@ -401,7 +401,7 @@ def report_pages(
     """The pages of a report, in order, without writing anything (see :func:`write_report`)."""
     if fit is not None and frf is None:
         frf = getattr(fit, "frf", None)
-    notes = list(notes)
+    logs, pages, notes = list(logs), list(pages), list(notes)
     model = model_params(fit) if fit is not None else model_params(params)
     prov = _provenance([Path(p) for p in inputs], list(command) if command is not None else None)
 
