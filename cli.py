@@ -765,6 +765,11 @@ def _fit_text(res, interval) -> str:
         lines.append(f"  motor Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m (velocity rms {fr.sigma_omega:.3g} rad/s, "
                      f"worth {fr.d_equivalent:.3g} N m s/rad of damping): "
                      + ("compensated before the FRF" if fr.compensated else "not significant, not compensated"))
+    fl = getattr(res, "friction_load", None)
+    if fl is not None:
+        lines.append(f"  load Coulomb friction {fl.coulomb:.4g} +- {fl.stddev:.2g} N m (velocity rms {fl.sigma_omega:.3g} rad/s, "
+                     f"worth {fl.d_equivalent:.3g} N m s/rad of damping): "
+                     + ("taken out of the FRF" if fl.compensated else "not significant, not compensated"))
     lines.extend(f"warning: {w}" for w in res.warnings)
     return "\n".join(lines)
 

@@ -50,8 +50,10 @@ Model errors that bias the fit, and what is done about them
   :func:`fit_logs` estimates F_c from the motor equation of the period-averaged log
   (:func:`coulomb_friction`), removes ``F_c sign(omega_M)`` from the motor torque
   (:func:`compensate_coulomb`) and fits the FRF of the result; D_M's variance gains the share of
-  F_c's uncertainty. Load-side friction is not compensated (its bias on D_L is small when D_L is
-  not: about +0.7 % on the paper bench).
+  F_c's uncertainty. Load-side friction acts as a load torque ``d_L = F_cL sign(omega_L)``: it is
+  estimated from the load equation (``side="load"``) and ``F_cL G_dL(theta) H`` is subtracted
+  from the FRF, ``H`` being the FRF of ``sign(omega_L)`` (its noise enters the covariance); on the
+  paper bench it moved D_L from +0.9 % to -0.1 %.
 
 Initial values come from the data only: resonance and anti-resonance from the extrema of
 ``|theta_M / T_M| w^2`` (or the resonance of the other outputs), the total inertia from the
@@ -382,6 +384,7 @@ class FitResult:
     initial: TwoMassParams | None = None
     friction: "CoulombEstimate | None" = None
     lag: float = 0.0
+    friction_load: "CoulombEstimate | None" = None
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -417,6 +420,8 @@ class FitResult:
             table["actuator_lag_stddev"] = float(self.stddev["lag"])
         if self.friction is not None:
             table["friction"] = self.friction.as_table()
+        if self.friction_load is not None:
+            table["friction_load"] = self.friction_load.as_table()
         return table
 
     def correlation_table(self) -> dict:
@@ -987,7 +992,10 @@ class CoulombEstimate:
         Damping a linear fit attributes to this friction, ``F_c sqrt(2 / pi) / sigma_omega``
         [N m s/rad] (Bussgang: the best linear approximation of ``F_c sign(v)`` for Gaussian ``v``).
     compensated : bool
-        Whether ``F_c sign(omega_M)`` was added back to the motor torque before the FRF.
+        Whether the friction was compensated: motor side in the motor torque before the FRF, load
+        side by subtracting ``F_c G_dL(theta) H`` from the FRF (``H`` the FRF of ``sign(omega_L)``).
+    side : str
+        ``"motor"`` or ``"load"``.
     """
 
     coulomb: float
@@ -995,13 +1003,15 @@ class CoulombEstimate:
     sigma_omega: float
     d_equivalent: float
     compensated: bool
+    side: str = "motor"
 
     def as_table(self) -> dict:
+        k = "m" if self.side == "motor" else "l"
         return {
-            "model": "coulomb-motor",
-            "coulomb_m": float(self.coulomb),
-            "coulomb_m_stddev": float(self.stddev),
-            "sigma_omega_m": float(self.sigma_omega),
+            "model": f"coulomb-{self.side}",
+            f"coulomb_{k}": float(self.coulomb),
+            f"coulomb_{k}_stddev": float(self.stddev),
+            f"sigma_omega_{k}": float(self.sigma_omega),
             "d_equivalent": float(self.d_equivalent),
             "compensated": bool(self.compensated),
         }
@@ -1032,8 +1042,13 @@ def _shift(x: np.ndarray, delay: float, dt: float) -> np.ndarray:
     return np.fft.irfft(X, n)
 
 
-def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = None) -> CoulombEstimate | None:
-    """Estimate motor-side Coulomb friction from a periodic multisine log with a torque sensor.
+def coulomb_friction(
+    log, R: float, delay: float = 0.0, f_max: float | None = None, side: str = "motor"
+) -> CoulombEstimate | None:
+    """Estimate Coulomb friction from a periodic multisine log with a torque sensor.
+
+    ``side="load"`` uses the load equation ``T_S = J_L alpha_L + D_L omega_L + F_c sign(omega_L) + c``
+    (open loop, no applied load torque) instead of the motor equation below.
 
     On the period average of each realization (transient periods dropped), the motor equation
     ``T_M(t - delay) - T_S(t) / R = J_M alpha + D_M omega + F_c sign(omega) + c`` is solved by
@@ -1046,7 +1061,8 @@ def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = No
     Returns None when the log lacks ``tau_m``, ``tau_s``, ``theta_m`` or a periodic ``[excitation]``
     with ``samples_per_period``.
     """
-    if not log.has("tau_m", "tau_s", "theta_m"):
+    angle = "theta_m" if side == "motor" else "theta_l"
+    if not log.has("tau_m", "tau_s", angle):
         return None
     exc = log.table("excitation")
     n_per = exc.get("samples_per_period")
@@ -1059,7 +1075,7 @@ def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = No
     dt = float(log.dt)
     f_max = 0.1 / dt if f_max is None else float(f_max)
     kmax = max(2, min(n_per // 2 - 1, int(f_max * n_per * dt)))
-    tm, ts, th = log.signal("tau_m"), log.signal("tau_s"), log.signal("theta_m")
+    tm, ts, th = log.signal("tau_m"), log.signal("tau_s"), log.signal(angle)
     rows, rhs, omegas = [], [], []
     for s0 in starts:
         s0 = int(s0)
@@ -1073,7 +1089,8 @@ def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = No
         alpha = _fft_derivative(per, dt, 2)
         um = _shift(_periodic_average(tm, s0, n_per, trans, periods), delay, dt)
         us = _periodic_average(ts, s0, n_per, trans, periods)
-        cols = np.column_stack([alpha, omega, np.sign(omega), np.ones_like(omega), um - us / R])
+        y = um - us / R if side == "motor" else us
+        cols = np.column_stack([alpha, omega, np.sign(omega), np.ones_like(omega), y])
         X = np.fft.rfft(cols, axis=0)[1 : kmax + 1] / n_per  # DC left out with the offset c
         rows.append(X[:, :3])
         rhs.append(X[:, 4])
@@ -1148,6 +1165,8 @@ def fit_logs(
     and, when significant (above 3 stddev), compensated in the motor torque before the FRF is
     estimated again and refitted: the best linear approximation of a plant with Coulomb
     friction otherwise shows the friction as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``.
+    Then load-side friction likewise (when the log has ``theta_l``), taken out of the FRF as
+    ``F_cL G_dL H`` with ``H`` the FRF of ``sign(omega_L)``, and a last refit.
 
     Parameters
     ----------
@@ -1164,40 +1183,87 @@ def fit_logs(
     if not friction:
         return first
     eff_delay = first.params.delay + first.lag  # the lag's phase is a delay at low frequency
-    estimates = [coulomb_friction(lg, R, eff_delay, f_max=min(float(frf.f[-1]), 0.2 / lg.dt)) for lg in logs]
-    if any(e is None for e in estimates):
+    f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
+    motor = _pooled([coulomb_friction(lg, R, eff_delay, f_max=fm) for lg, fm in zip(logs, f_max)], "motor")
+    if motor is None:
         return first
-    # pool the per-log estimates (inverse-variance)
+    result, used = first, logs
+    if motor.coulomb > 3 * motor.stddev:
+        used = [compensate_coulomb(lg, motor.coulomb, eff_delay) for lg in logs]
+        frf = frf_from_logs(used, **frf_options)
+        result = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, start=first.params,
+                              estimate_lag=estimate_lag)
+        motor = _replace_dc(motor, compensated=True)
+    result = _with_friction(result, motor)
+    load = _pooled([coulomb_friction(lg, R, 0.0, f_max=fm, side="load") for lg, fm in zip(used, f_max)], "load")
+    if load is None:
+        return result
+    if not load.coulomb > 3 * load.stddev:
+        return _with_friction(result, load)
+    # load friction d_L = F_c sign(omega_L) adds F_c G_dL H to the FRF (H = FRF of sign(omega_L)):
+    # take it out with the parameters of the fit so far, and refit
+    from dataclasses import replace as _replace
+
+    from .model import g_ts_dl, g_thl_dl, g_thm_dl
+
+    marked = []
+    for lg in used:
+        data = lg.data.copy()
+        data["tau_s"] = np.sign(np.gradient(lg.signal("theta_l")))
+        marked.append(_replace(lg, data=data))
+    H = frf_from_logs(marked, outputs=("tau_s",), **frf_options)
+    if H.f.shape != frf.f.shape or not np.allclose(H.f, frf.f):
+        return _with_friction(result, load)
+    s_ = 2j * np.pi * frf.f
+    by_output = {"theta_m": g_thm_dl, "theta_l": g_thl_dl, "tau_s": g_ts_dl}
+    Gdl = np.column_stack([by_output[o](result.params, s_) for o in frf.outputs])
+    # the noise of H enters the corrected FRF: cov += F_c^2 var(H) G_dL G_dL^H
+    var_h = np.real(H.cov[:, 0, 0])
+    extra = load.coulomb**2 * var_h[:, None, None] * Gdl[:, :, None] * np.conj(Gdl[:, None, :])
+    corrected = _replace(frf, G=frf.G - load.coulomb * Gdl * H.G[:, :1], cov=frf.cov + extra)
+    refit = fit_two_mass(corrected, R, fix=fix, estimate_delay=estimate_delay, start=result.params,
+                         estimate_lag=estimate_lag)
+    refit = _with_friction(refit, motor)
+    return _with_friction(refit, _replace_dc(load, compensated=True))
+
+
+def _replace_dc(est: CoulombEstimate, **changes) -> CoulombEstimate:
+    from dataclasses import replace as _replace
+
+    return _replace(est, **changes)
+
+
+def _pooled(estimates, side: str) -> CoulombEstimate | None:
+    """Inverse-variance pooling of per-log friction estimates (None if any log gives none)."""
+    if not estimates or any(e is None or not e.stddev > 0 for e in estimates):
+        return None
     w = np.array([1.0 / e.stddev**2 for e in estimates])
     Fc = float(np.sum(w * [e.coulomb for e in estimates]) / np.sum(w))
     sd = float(1.0 / math.sqrt(np.sum(w)))
     sw = float(np.mean([e.sigma_omega for e in estimates]))
-    est = CoulombEstimate(Fc, sd, sw, Fc * math.sqrt(2 / math.pi) / sw, compensated=False)
-    if not (Fc > 3 * sd and Fc > 0):
-        return _with_friction(first, est)
-    comp = [compensate_coulomb(lg, Fc, eff_delay) for lg in logs]
-    frf2 = frf_from_logs(comp, **frf_options)
-    second = fit_two_mass(frf2, R, fix=fix, estimate_delay=estimate_delay, start=first.params,
-                          estimate_lag=estimate_lag)
-    return _with_friction(second, CoulombEstimate(Fc, sd, sw, est.d_equivalent, compensated=True))
+    return CoulombEstimate(Fc, sd, sw, Fc * math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf, False, side)
 
 
 def _with_friction(res: FitResult, est: CoulombEstimate) -> FitResult:
-    """Attach the friction estimate; a compensated fit's D_M variance gains the friction's share.
+    """Attach a friction estimate; when compensated, the damping of its side gains its share.
 
     An error dF in the compensated F_c leaves ``dF sqrt(2/pi) / sigma_omega`` of damping in the
-    FRF, so ``var(D_M) += (stddev(F_c) sqrt(2/pi) / sigma_omega)^2``.
+    FRF, so ``var(D) += (stddev(F_c) sqrt(2/pi) / sigma_omega)^2`` for D_M (motor) or D_L (load).
     """
     from dataclasses import replace as _replace
 
-    if not est.compensated or "D_M" not in res.names:
-        return _replace(res, friction=est)
+    field_name = "friction" if est.side == "motor" else "friction_load"
+    name = "D_M" if est.side == "motor" else "D_L"
+    if not est.compensated or name not in res.names:
+        return _replace(res, **{field_name: est})
     extra = (est.stddev * math.sqrt(2 / math.pi) / est.sigma_omega) ** 2
-    k = res.names.index("D_M")
+    k = res.names.index(name)
     cov = res.cov.copy()
     cov[k, k] += extra
     sd = np.sqrt(np.diag(cov))
     stddev = dict(res.stddev)
-    stddev["D_M"] = float(sd[k])
-    return _replace(res, friction=est, cov=cov, correlation=cov / np.outer(sd, sd), stddev=stddev,
-                    method=res.method + "+coulomb")
+    stddev[name] = float(sd[k])
+    tag = "+coulomb" if est.side == "motor" else "+coulomb-load"
+    method = res.method if tag in res.method else res.method + tag
+    return _replace(res, cov=cov, correlation=cov / np.outer(sd, sd), stddev=stddev, method=method,
+                    **{field_name: est})

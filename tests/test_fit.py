@@ -468,3 +468,23 @@ def test_actuator_lag_estimated_when_asked():
     # a known lag can be fixed instead
     rf = fit_two_mass(lagged, 1.0, fix={"lag": lag})
     assert rf.fixed == {"lag": lag} and rf.lag == lag and 0.85 < rf.normalized_cost < 1.15
+
+
+def test_load_friction_is_compensated_in_the_frf(paper_log):
+    """The paper bench has load-side Coulomb friction too (1 mN m): it shows as D_L excess of about
+    F_c sqrt(2/pi) / sigma_omega_L (log-spaced multisine: not Gaussian, up to ~25 % more); it is taken
+    out of the FRF as F_c G_dL H (H the FRF of sign(omega_L))."""
+    from sysid.fit import fit_logs
+    from sysid.logs import read_log
+
+    lg = read_log(paper_log)
+    raw = fit_logs([lg], 1.0, friction=False)
+    comp = fit_logs([lg], 1.0)
+    load = comp.friction_load
+    assert load is not None and load.compensated and load.coulomb > 5 * load.stddev
+    assert abs(load.coulomb - 0.001) < 4 * load.stddev + 0.1 * 0.001
+    excess = raw.params.D_L - PAPER_TABLE1.D_L
+    assert 0.8 < excess / load.d_equivalent < 1.5
+    assert abs(comp.params.D_L - PAPER_TABLE1.D_L) < abs(excess) / 3
+    assert comp.method.endswith("+coulomb+coulomb-load")
+    assert comp.fit_table()["friction_load"]["coulomb_l"] == pytest.approx(load.coulomb)
