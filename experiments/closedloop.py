@@ -53,6 +53,10 @@ __all__ = [
 #: disturbance amplitude (plus 1 N m): the loop has diverged.
 DIVERGED = 1e6
 
+#: A bench run whose command exceeds the drive torque limit in more than this share of its
+#: samples is in a limit cycle at the limit: an unstable loop on a torque-limited bench.
+SATURATED_SHARE = 0.25
+
 _REFERENCE_KINDS = ("step", "sine", "square")
 
 
@@ -247,6 +251,9 @@ class Response:
         RMS and peak |T_S| [N m] over ``window`` (inf when diverged).
     window : slice
         Samples the figures are taken over (after the start transient, see the callers).
+    saturation : float
+        Share of the ``window`` samples whose command exceeds the bench's drive torque
+        limit (0 without a limit, and for the linear loop).
     """
 
     t: np.ndarray
@@ -256,6 +263,14 @@ class Response:
     rms_tau_s: float
     peak_tau_s: float
     window: slice
+    saturation: float = 0.0
+
+    @property
+    def unstable(self) -> bool:
+        """Diverged, or held in a limit cycle at the drive torque limit (saturated in more than
+        :data:`SATURATED_SHARE` of the window): how an unstable loop shows on a bench whose
+        drive limits the torque."""
+        return self.diverged or self.saturation > SATURATED_SHARE
 
 
 @njit(cache=True)
@@ -395,4 +410,7 @@ def bench_response(
         ts[k:] = np.nan
         tm[k:] = np.nan
     rms, peak = _stats(ts, window, diverged)
-    return Response(np.arange(n) / config.fs, ts, tm, diverged, rms, peak, window)
+    saturation = 0.0
+    if config.torque_limit > 0 and not diverged:
+        saturation = float(np.mean(np.abs(tm[window]) > config.torque_limit))
+    return Response(np.arange(n) / config.fs, ts, tm, diverged, rms, peak, window, saturation)

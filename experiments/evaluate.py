@@ -155,6 +155,8 @@ class VariantResult:
             "phase_margin_deg": a.phase_margin_deg,
             "spectral_radius": a.spectral_radius,
             "diverged": self.response.diverged,
+            "saturation": self.response.saturation,
+            "time_unstable": self.response.unstable,
             "time_model": self.model,
         }
 
@@ -552,10 +554,13 @@ def _time_claims(variants: Sequence[VariantResult], d_l: np.ndarray, bench: Sequ
             out.append(
                 Claim(
                     f"K_n = {v.kn_ratio:g} K: Conv2 goes unstable in the experiment (Fig. 14)",
-                    v.response.diverged,
+                    v.response.unstable,
                     (
                         "diverged on the paper bench (friction, delay, current loop, quantization, noise)"
                         if v.response.diverged
+                        else f"limit cycle at the bench's drive torque limit: the command exceeds it in "
+                        f"{100 * v.response.saturation:.0f} % of the samples"
+                        if v.response.unstable
                         else f"stays bounded on the paper bench (friction, delay, current loop, quantization, noise): "
                         f"peak T_S {v.response.peak_tau_s:.3g} N m"
                     ),

@@ -7,6 +7,7 @@ into place, so a failed command leaves nothing half-written.
 from __future__ import annotations
 
 import datetime as _dt
+import gzip
 import os
 import sys
 import tempfile
@@ -29,6 +30,9 @@ def atomic_path(target: str | Path, suffix: str = ""):
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(tmp)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes owner-only files; outputs get the usual mode
     try:
         yield tmp
         os.replace(tmp, target)
@@ -54,13 +58,13 @@ def write_toml(target: str | Path, doc: dict) -> Path:
 def write_csv(target: str | Path, frame, float_format: str = "%.10g") -> Path:
     """Write a DataFrame as CSV (gzip-compressed when the name ends in .gz)."""
     target = Path(target)
-    compression = "gzip" if target.name.endswith(".gz") else None
+    if target.name.endswith(".gz"):
+        # gzip.compress writes no file name and mtime 0: byte-reproducible (pandas' gzip
+        # would record the temporary file's name in the header)
+        text = frame.to_csv(index=False, float_format=float_format)
+        return write_bytes(target, gzip.compress(text.encode("utf-8"), mtime=0))
     with atomic_path(target) as tmp:
-        if compression:
-            # mtime 0 keeps gzip output byte-reproducible
-            frame.to_csv(tmp, index=False, float_format=float_format, compression={"method": "gzip", "mtime": 0})
-        else:
-            frame.to_csv(tmp, index=False, float_format=float_format)
+        frame.to_csv(tmp, index=False, float_format=float_format)
     return target
 
 
@@ -84,14 +88,19 @@ def now_iso() -> str:
     return when.isoformat().replace("+00:00", "Z")
 
 
-def provenance(inputs: Iterable[str | Path] = (), command: list[str] | None = None) -> dict:
-    """The ``[provenance]`` table: tool version, inputs with SHA-256, date, command line."""
+def provenance(inputs: Iterable[str | Path] = (), command: list[str] | None = None, hashes: dict | None = None) -> dict:
+    """The ``[provenance]`` table: tool version, inputs with SHA-256, date, command line.
+
+    ``hashes`` maps input paths to SHA-256 digests already computed (e.g. ``Log.sha256``)
+    so that large logs are not read twice.
+    """
     files = [Path(p) for p in inputs]
+    known = {str(Path(k)): v for k, v in (hashes or {}).items()}
     argv = command if command is not None else ["sysid", *sys.argv[1:]]
     return {
         "tool": "twomass-sysid",
         "version": tool_version(),
         "date": now_iso(),
         "command": " ".join(argv),
-        "inputs": [{"file": p.name, "sha256": sha256_file(p)} for p in files],
+        "inputs": [{"file": p.name, "sha256": known.get(str(p)) or sha256_file(p)} for p in files],
     }

@@ -59,8 +59,9 @@ __all__ = ["N_PARAMS", "run_kernel", "curve_torque_array"]
     P_OFFM,  # encoder offsets [rad]
     P_OFFL,
     P_TSOFF,  # torque-sensor offset [N m]
-) = range(33)
-N_PARAMS = 33
+    P_TLIM,  # drive torque limit on the command [N m], 0 = none
+) = range(34)
+N_PARAMS = 34
 
 TWO_PI = 2.0 * math.pi
 
@@ -202,7 +203,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     states : (n, 7) float64
         Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
     """
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32])  # parameters as a tuple: constants in registers for the inner loop
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33])  # parameters as a tuple: constants in registers for the inner loop
     dt = 1.0 / fs / nsub
     nc = Ac.shape[0]
     xc = np.zeros(nc)
@@ -215,6 +216,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     x4 = 0.0
     x5 = 0.0
     lock = p[P_LOCK] != 0.0
+    tlim = p[P_TLIM]
     ideal_current = p[P_WCUR] <= 0.0
     for k in range(n):
         # sensors sampled at t_k
@@ -255,6 +257,11 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
         out[k, 3] = thl_meas
         # the command that acts over [t_k, t_k+1): computed at row k - delay, held (ZOH)
         u = out[k - delay, 0] if k >= delay else 0.0
+        if tlim > 0.0:  # the drive saturates the command it receives (the log keeps the command)
+            if u > tlim:
+                u = tlim
+            elif u < -tlim:
+                u = -tlim
         u += i_noise[k]
         if ideal_current:
             x4 = u

@@ -263,6 +263,9 @@ class BenchConfig:
     jitter : float
         Logging-thread timestamp jitter: each time step deviates by up to ``jitter``
         (relative, e.g. 0.15) from ``1/fs``; the physics stays on the regular grid.
+    torque_limit : float
+        Drive torque limit [N m]: the applied command is clipped to +-torque_limit
+        (the logged tau_m is the command before the limit); 0 means no limit.
     """
 
     plant: TwoMassParams = PAPER_TABLE1
@@ -287,11 +290,12 @@ class BenchConfig:
     seed: int | None = 0
     load_lock: bool = False
     jitter: float = 0.0
+    torque_limit: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TwoMassParams):
             raise InputError(f"parameter plant: expected TwoMassParams, got {type(self.plant).__name__}")
-        for name in ("gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise"):
+        for name in ("gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise", "torque_limit"):
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
         for name in ("ripple_order", "ripple_phase", "encoder_offset_m", "encoder_offset_l", "tau_s_offset"):
             object.__setattr__(self, name, _finite(name, getattr(self, name), minimum=None))
@@ -354,6 +358,7 @@ class BenchConfig:
             "tau_s_offset": self.tau_s_offset,
             "load_lock": self.load_lock,
             "jitter": self.jitter,
+            "torque_limit": self.torque_limit,
             "stiffness": self.stiffness.as_dict(),
             "motor_friction": self.motor_friction.as_dict(),
             "load_friction": self.load_friction.as_dict(),
@@ -374,7 +379,9 @@ def paper_bench(fs: float = 10000.0, seed: int | None = 0, **changes) -> BenchCo
     One sample of actuation delay, a 1.5 kHz current loop with 2 mN m noise,
     6th-order cogging ripple of 1 mN m, motor Coulomb friction 2 mN m, load
     Coulomb 1 mN m, 2^18 / 2^20 counts per revolution, torque sensor noise
-    5 mN m with a 20 mN m offset.
+    5 mN m with a 20 mN m offset, and a 3 N m drive torque limit (the peak torque
+    of a servo motor of this inertia; an unstable loop saturates there instead of
+    diverging, as on the bench of the paper's Fig. 14).
 
     The rigid-body mode of the open-loop bench is free: under excitation its
     angles drift by a few mrad per period (cogging and friction rectify part of
@@ -393,6 +400,7 @@ def paper_bench(fs: float = 10000.0, seed: int | None = 0, **changes) -> BenchCo
         counts_l=2**20,
         tau_s_noise=0.005,
         tau_s_offset=0.02,
+        torque_limit=3.0,
         fs=fs,
         seed=seed,
     )
@@ -435,7 +443,7 @@ _PLANT_KEYS = ("J_M", "J_L", "D_M", "D_L", "K", "R")
 _INT_KEYS = ("delay_samples", "counts_m", "counts_l", "substeps", "seed")
 _CONFIG_KEYS = (
     "gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
-    "encoder_offset_m", "encoder_offset_l", "tau_s_noise", "tau_s_offset", "fs", "jitter",
+    "encoder_offset_m", "encoder_offset_l", "tau_s_noise", "tau_s_offset", "fs", "jitter", "torque_limit",
 ) + _INT_KEYS
 _FRICTION_KEYS = ("coulomb", "static", "stribeck_velocity", "smoothing_velocity")
 _CURVE_KEYS = ("K1", "K2", "K3", "T1", "T2", "k1", "k3", "hysteresis", "hysteresis_width", "lost_motion")
@@ -540,6 +548,7 @@ def _param_vector(cfg: BenchConfig) -> np.ndarray:
     p[_k.P_CPRM], p[_k.P_CPRL] = cfg.counts_m, cfg.counts_l
     p[_k.P_OFFM], p[_k.P_OFFL] = cfg.encoder_offset_m, cfg.encoder_offset_l
     p[_k.P_TSOFF] = cfg.tau_s_offset
+    p[_k.P_TLIM] = cfg.torque_limit
     return p
 
 

@@ -69,8 +69,9 @@ def test_paper_scenario_qualitative_results(paper_eval):
     assert not c2[5.0].analysis.stable and c2[5.0].response.diverged
     # ... and on the nonlinear bench (Fig. 14), while Conv1 and Prop with the motor DOB stay bounded
     bench = {v.method: v for v in ev.bench}
-    assert bench["conv2"].response.diverged
-    assert not bench["conv1"].response.diverged and not bench["prop"].response.diverged
+    assert bench["conv2"].response.unstable  # a limit cycle at the 3 N m drive limit
+    assert not bench["conv1"].response.unstable and not bench["prop"].response.unstable
+    assert bench["conv1"].response.saturation == 0.0 and bench["prop"].response.saturation < 0.01
     # the bench's 1 Hz component: Prop + motor DOB suppresses the disturbance ~4x better than Conv1
     assert bench["prop"].time_gain * 3.0 < bench["conv1"].time_gain
     assert all(c.holds for c in ev.claims), [c for c in ev.claims if not c.holds]
