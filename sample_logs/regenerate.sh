@@ -44,18 +44,17 @@ if want stiffness_sweep; then
 fi
 
 # Closed-loop joint-torque control on the paper's bench (evaluation stage, DESIGN 6): joint torque
-# 0 N m under a 1 Hz, 0.5 N m sinusoidal load disturbance d_L, 1.5 s at 10 kHz, tau_Q = 0.02 s.
-# Fig. 10 setting: Conv1, Conv2 with K_n = K, Prop; Fig. 14 setting: Conv1 and Prop with the
-# motor-side DOB, Conv2 with K_n = 5 K. The PID is experiments.paper.HIGH_MARGIN_PID (22 dB gain
-# margin): with the paper setting's PAPER_PID Conv2 at 5 K is unstable (the paper's Fig. 14
-# result) and its log would overflow within a second.
+# 0 N m under a 1 Hz, 0.5 N m sinusoidal load disturbance d_L, 1.5 s at 10 kHz, tau_Q = 0.02 s, the
+# paper setting's PID (experiments.paper.PAPER_PID). Fig. 10 setting: Conv1, Conv2 with K_n = K, Prop;
+# Fig. 14 setting: Conv1 and Prop with the motor-side DOB, Conv2 with K_n = 5 K, which is unstable:
+# the bench's 3 N m drive torque limit turns the divergence into a saturated oscillation.
 for spec in "conv1:1:" "conv2_kn1:1:" "prop:1:" "conv1_mdob:5:--motor-dob" "conv2_kn5:5:" "prop_mdob:5:--motor-dob"; do
     name="${spec%%:*}"; rest="${spec#*:}"; kn="${rest%%:*}"; flag="${rest#*:}"
     method="${name%%_*}"
     if want "disturbance_$name"; then
         # shellcheck disable=SC2086
         "$SYSID" simulate disturbance --plant paper --controller "$method" --kn-ratio "$kn" $flag \
-            --duration 1.5 --amplitude 0.5 --freq 1 --pid 3,300,0.01,0.0003 --seed 5 \
+            --duration 1.5 --amplitude 0.5 --freq 1 --seed 5 \
             --torque-decimals 5 --angle-decimals 8 --quiet --out "disturbance_$name.csv.gz"
     fi
 done
