@@ -172,10 +172,14 @@ def bode_frf(
             am.semilogx(f, _db(G), label="measured", **_MEASURED)
             if frf.noise_var is not None:
                 am.semilogx(f, _db(np.sqrt(np.asarray(frf.noise_var)[:, col])), label="noise level (std)", **_NOISE)
+            else:
+                am.plot([], [], label="noise level: not in the input", **_NOISE)
             if frf.dist_var is not None:
                 am.semilogx(
                     f, _db(np.sqrt(np.asarray(frf.dist_var)[:, col])), label="distortion level (std)", **_DIST
                 )
+            else:
+                am.plot([], [], label="distortion level: not in the input (needs several realizations)", **_DIST)
             if Gm is None:
                 ap.semilogx(f, _phase_deg(G), label="measured", **_MEASURED)
             else:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import os
+import platform
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -486,7 +487,8 @@ def report_pages(
     blocks.append(TextBlock(f"Warnings ({len(warn)})", tuple(warn) or ("none",), wrap=True))
 
     prov_lines = [
-        f"tool: twomass-sysid {prov['version']} (matplotlib {mpl.__version__}, numpy {np.__version__})",
+        f"tool: twomass-sysid {prov['version']} (python {platform.python_version()}, matplotlib {mpl.__version__}, "
+        f"numpy {np.__version__})",
         f"date: {prov['date']}",
         f"command: {prov['command']}",
     ]

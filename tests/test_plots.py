@@ -122,6 +122,11 @@ def test_bode_without_model_draws_measured_only(fitted):
     assert axes.shape == (2, 1)
     assert_labelled(fig)
     assert "two-mass model" not in [ln.get_label() for ln in axes[0, 0].get_lines()]
+    # data the input does not carry is named in the legend, not drawn
+    bare = type(frf)(f=frf.f, outputs=frf.outputs, G=frf.G, cov=frf.cov)
+    fig, axes = bode_frf(bare, None, figsize=SMALL)
+    labels = [t.get_text() for t in axes[0, 0].get_legend().get_texts()]
+    assert "noise level: not in the input" in labels and any(lab.startswith("distortion level: not in") for lab in labels)
 
 
 @pytest.mark.parametrize("dof, ny", [(None, 1), (None, 3), (5, 1), (7, 3)])
