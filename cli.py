@@ -787,6 +787,7 @@ def fit_cmd(
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
                                                 help="Parameter file (default: FIRST_INPUT.params.toml here).")] = None,
+    report: ReportOpt = None,
     json_: JsonOpt = False,
     map_: MapOpt = None,
     meta: MetaOpt = None,
@@ -806,7 +807,7 @@ def fit_cmd(
     if any(kinds) and not all(kinds):
         raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
-    check_outputs_differ(inputs, [out])
+    check_outputs_differ(inputs, [out, report])
     used = list(inputs)
     if all(kinds):
         from sysid.frfio import read_frf_csv
@@ -844,6 +845,8 @@ def fit_cmd(
                        estimate_lag=lag)
     pf = res.to_paramfile(provenance(dict.fromkeys(used)))
     write_params(out, pf)
+    _report_hook(report, inputs=used, quiet=quiet or json_, logs=logs if not all(kinds) else (), fit=res, params=pf,
+                 title="Two-mass fit")
     if json_:
         doc = pf.to_doc()
         emit_json({
