@@ -8,6 +8,7 @@ ends in one line on stderr and exit code 2.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -1021,6 +1022,11 @@ def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5
         table = sf.tables.get("stiffness")
         if not isinstance(table, dict):
             raise InputError(f"{stiffness}: no [stiffness] table (expected the output of `sysid stiffness`)")
+        if not math.isclose(sf.R, plant.R, rel_tol=1e-9):
+            raise InputError(
+                f"{stiffness}: [model] R = {sf.R:g} but the plant of {params} has R = {plant.R:g}; "
+                "the K(dtheta) curve must come from the same joint"
+            )
         curve = curve_from_stiffness_table(table, where=f"{stiffness} [stiffness]")
         curve_name = f"{table.get('model', '?')} from {Path(stiffness).name}"
         files.append(stiffness)
