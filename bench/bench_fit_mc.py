@@ -9,7 +9,7 @@ Three studies, each printing its figures and PASS/FAIL against the issue's targe
    true noise covariance (<= 1.3; SML itself loses sqrt(b)/a, printed).
 2. ``bench``: the same on 50 bench-simulator logs (paper bench: noise, quantization, delay,
    current loop, friction, ripple; new seed each) through the full pipeline (FRF, friction
-   compensation, fit). The Cramer-Rao bound uses the noise covariance averaged over the 50 runs.
+   compensation, fit). The Cramer-Rao bound is that of each run's noise covariance, averaged.
 3. ``grid``: robustness; delay 0-3 samples x fs 1-20 kHz x line SNR 20-60 dB (synthetic, both
    plants, random seeds) plus the bench simulator at every fs and delay: the fit must converge from
    its automatic start; failures are counted and listed, never hidden.
@@ -131,9 +131,12 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
     # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
     truth = np.array([getattr(PAPER_TABLE1, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
     p_true = PAPER_TABLE1.replace(delay=float(truth[5]))
-    C = np.mean(covs, axis=0)
+    # the bound of each run from that run's noise covariance, averaged over the runs (variances);
+    # the mean covariance would be dominated by the noisiest runs
     free = FIT_NAMES + (("lag",) if lag else ())
-    crb = np.sqrt(np.diag(cramer_rao(p_true, f, C, outs, free=free, lag=float(np.mean(lags)))))[: len(FIT_NAMES)]
+    lag_true = float(np.mean(lags))
+    crb_var = np.mean([np.diag(cramer_rao(p_true, f, C, outs, free=free, lag=lag_true)) for C in covs], axis=0)
+    crb = np.sqrt(crb_var)[: len(FIT_NAMES)]
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
           f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi 1500 Hz) = {1 / (2 * math.pi * 1500):.4g} s)")
     label = f"bench simulator, paper bench ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
