@@ -1216,6 +1216,75 @@ def export_cmd(
 
 
 # ---------------------------------------------------------------- demo
+SAMPLE_LOGS = Path(__file__).resolve().parent / "sample_logs"
+
+
+@app.command("demo")
+def demo_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for everything the demo writes.")] = Path("demo_out"),
+    samples: Annotated[
+        Optional[Path], typer.Option("--samples", help="Folder of the sample logs (default: the shipped sample_logs/).")
+    ] = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """The whole pipeline on sample_logs/: info, frf, fit, stiffness, evaluate, report (prints where the PDF is)."""
+    import time
+
+    from experiments.plots import pages_from_evaluation
+    from sysid.fileio import write_text
+    from sysid.frfio import read_frf_csv
+    from sysid.logs import read_log
+    from sysid.params import read_params
+    from sysid.report import write_report
+
+    src = samples if samples is not None else SAMPLE_LOGS
+    multisine, sweep = src / "paper_multisine.csv.gz", src / "stiffness_sweep.csv.gz"
+    closed = sorted(src.glob("disturbance_*.csv.gz"))
+    for need in (multisine, sweep):
+        if not need.is_file():
+            raise InputError(f"{need}: sample log not found (regenerate with `bash sample_logs/regenerate.sh`)")
+    if not closed:
+        raise InputError(f"{src}: no disturbance_*.csv.gz closed-loop sample logs")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    check_outputs_differ([multisine, sweep, *closed], [out])
+    out.mkdir(parents=True, exist_ok=True)
+    frf_csv, params, stiff = out / "frf.csv", out / "params.toml", out / "stiffness.toml"
+    start = time.perf_counter()
+
+    def step(n: int, what: str) -> None:
+        say(f"\n== {n}/6 {what}  ({time.perf_counter() - start:.1f} s)", quiet)
+
+    step(1, f"sysid info {multisine.name}")
+    if not quiet:
+        from sysid.info import summarize_log
+
+        say(_info_text(summarize_log(read_log(multisine))))
+    step(2, f"sysid frf {multisine.name} --out {frf_csv}")
+    frf_cmd(logs=[multisine], out=frf_csv, quiet=quiet)
+    step(3, f"sysid fit {multisine.name} --out {params}")
+    fit_cmd(inputs=[multisine], out=params, quiet=quiet)
+    step(4, f"sysid stiffness {sweep.name} --out {stiff}")
+    stiffness_cmd(logs=[sweep], out=stiff, quiet=quiet)
+    step(5, f"sysid evaluate disturbance_*.csv.gz ({len(closed)} logs) --params {params}")
+    ev, _files = _evaluate_compute(closed, params, quiet=quiet)
+    write_text(out / "evaluation.json", json.dumps(_json_safe(ev.to_json()), indent=2) + "\n")
+    say(ev.table(), quiet)
+    step(6, "sysid report")
+    report = write_report(
+        out / "report.pdf",
+        logs=[read_log(p) for p in (multisine, sweep)],
+        frf=read_frf_csv(frf_csv),
+        params=read_params(params),
+        stiffness_params=read_params(stiff, require_model=False),
+        pages=pages_from_evaluation(ev),
+        inputs=[frf_csv, params, stiff, *closed],
+        title="sysid demo: the paper's bench and a cobot joint (synthetic sample logs)",
+    )
+    say(f"\ndemo done in {time.perf_counter() - start:.1f} s; outputs in {out}/", quiet)
+    typer.echo(f"report: {report}")
+
+
 
 
 def _click_errors():
