@@ -103,14 +103,36 @@ def _response_for(responses: Mapping | None, v):
     return responses.get(variant_key(v))
 
 
+def _bounded_ylim(ax, bounded: Sequence[np.ndarray], growing: bool, margin: float = 1.0) -> None:
+    """Keep the y range on the bounded signals when another one grows without bound.
+
+    ``margin`` pads the range by that fraction of its span on each side; a diverging curve
+    then leaves the axes instead of flattening the others to a line.
+    """
+    vals = [v[np.isfinite(v)] for v in bounded]
+    vals = [v for v in vals if v.size]
+    if not growing or not vals:
+        return
+    lo = min(float(v.min()) for v in vals)
+    hi = max(float(v.max()) for v in vals)
+    span = hi - lo if hi > lo else max(abs(hi), 1e-12)
+    ax.set_ylim(lo - margin * span, hi + margin * span)
+
+
 def _time_panel(ax, items, disturbance_hz: float | None) -> None:
+    bounded, growing = [], False
     for label, resp, style in items:
         t, y = _envelope(np.asarray(resp.t, float), np.asarray(resp.tau_s, float))
         if getattr(resp, "diverged", False):
             finite = np.flatnonzero(np.isfinite(y))
             t_end = t[finite[-1]] if finite.size else t[0]
             label = f"{label}: UNSTABLE (diverged at {t_end:.3g} s)"
+            ax.axvline(t_end, color=style.get("color", "0.3"), linestyle=":", linewidth=0.9)
+            growing = True
+        else:
+            bounded.append(y)
         ax.plot(t, y, label=label, **style)
+    _bounded_ylim(ax, bounded, growing)
     what = f"{disturbance_hz:g} Hz sinusoidal load disturbance" if disturbance_hz else "the load disturbance"
     ax.set_title(f"(c) Time response of the joint torque T_S to {what}")
     ax.set_xlabel("time [s]")
@@ -258,12 +280,25 @@ def twin_figure(
     fig = new_figure(figsize, title)
     with mpl.rc_context(RC):
         a0, a1 = fig.subplots(2, 1, sharex=True, height_ratios=(2.0, 1.0))
-        a0.plot(t, logged, color="black", linewidth=1.0, label=f"logged T_S ({name})")
-        a0.plot(t, predicted, color="tab:blue", linestyle="--", linewidth=1.2, label="predicted T_S")
+        a0.plot(*_envelope(t, logged), color="black", linewidth=1.0, label=f"logged T_S ({name})")
+        (pred_line,) = a0.plot(*_envelope(t, predicted), color="tab:blue", linestyle="--", linewidth=1.2,
+                               label="predicted T_S")
         diff = logged - predicted
         finite = np.isfinite(diff)
         rms = float(np.sqrt(np.mean(diff[finite] ** 2))) if finite.any() else math.nan
-        a1.plot(t, diff, color="0.3", linewidth=0.8, label=f"logged - predicted (RMS {rms:.3g} N m)")
+        # a prediction that runs away (the identified loop is unstable, the bench was not)
+        scale = float(np.nanmax(np.abs(logged))) if np.isfinite(logged).any() else 0.0
+        away = np.flatnonzero(~np.isfinite(predicted) | (np.abs(predicted) > 10.0 * scale + 1e-12))
+        label = "predicted T_S"
+        if away.size and scale > 0:
+            label += f" (runs away from {t[away[0]]:.3g} s: unstable with the identified plant)"
+            for ax in (a0, a1):
+                ax.axvline(t[away[0]], color="tab:red", linestyle=":", linewidth=0.9)
+        pred_line.set_label(label)
+        a1.plot(*_envelope(t, diff), color="0.3", linewidth=0.8, label=f"logged - predicted (RMS {rms:.3g} N m)")
+        if away.size and scale > 0:
+            _bounded_ylim(a0, [logged], True)
+            _bounded_ylim(a1, [logged - np.mean(logged[np.isfinite(logged)])], True)
         a0.set_title(f"{name}: joint torque")
         a1.set_title("Prediction error")
         a0.set_ylabel("joint torque T_S [N m]")

@@ -224,14 +224,15 @@ def test_kn_figure_structure(paper_eval):
     f, y = ax["b_mag"].get_lines()[1].get_data()
     np.testing.assert_allclose(y, 20 * np.log10(np.abs(conv2.ts_dl)))
     # panel (c) holds one time response per method, the response's own samples
-    assert len(ax["c"].get_lines()) == 3
-    t, ts = ax["c"].get_lines()[1].get_data()
+    curves = [ln for ln in ax["c"].get_lines() if not ln.get_label().startswith("_")]
+    assert len(curves) == 3
+    t, ts = curves[1].get_data()
     truth = responses[("conv2", False, 5.0)]
     # drawn as its min/max envelope: samples of the response, its extremes kept
     idx = np.round(t / 1e-4).astype(int)
     np.testing.assert_array_equal(ts, truth.tau_s[idx])
     assert np.nanmax(ts) == np.nanmax(truth.tau_s) and np.nanmin(ts) == np.nanmin(truth.tau_s)
-    assert ("UNSTABLE" in ax["c"].get_lines()[1].get_label()) == truth.diverged
+    assert ("UNSTABLE" in curves[1].get_label()) == truth.diverged
 
 
 def test_kn_figure_without_time_responses_says_so(paper_eval):
@@ -254,7 +255,8 @@ def test_time_figure_marks_divergence_and_envelope_keeps_peaks():
     resp = Response(t, y, y, True, np.inf, np.inf, slice(None))
     fig, axes = time_figure([("w/ ConvFlt DOB (Conv2), K_n = 5 K", resp)], figsize=SMALL)
     assert_labelled(fig)
-    assert "UNSTABLE (diverged at 4 s)" in axes[0].get_lines()[0].get_label()
+    curves = [ln for ln in axes[0].get_lines() if not ln.get_label().startswith("_")]
+    assert "UNSTABLE (diverged at 4 s)" in curves[0].get_label()
     te, ye = _envelope(t, y)
     assert len(te) <= 4100 and np.nanmax(ye) == np.nanmax(y) and np.nanmin(ye) == np.nanmin(y)
     assert np.all(np.diff(te) >= 0)
@@ -289,3 +291,23 @@ def test_log_overview(tmp_path):
     x, y = angles["theta_m / R"].get_data()
     assert len(x) <= 4100 and y.max() == pytest.approx(t.max())  # load side, envelope keeps the end
     assert [ln.get_label() for ln in axes[1, 1].get_lines()] == ["no such signals in the log"]
+
+
+def test_runaway_curves_keep_the_bounded_ones_readable():
+    from experiments.closedloop import Response
+    from experiments.plots import time_figure, twin_figure
+
+    t = np.arange(5000) * 1e-4
+    calm = 0.01 * np.sin(2 * np.pi * t)
+    wild = calm * np.exp(40 * t)
+    wild[3000:] = np.nan
+    items = [("w/ PropFlt DOB (Prop)", Response(t, calm, calm, False, 0.01, 0.01, slice(None))),
+             ("w/ ConvFlt DOB (Conv2)", Response(t, wild, wild, True, np.inf, np.inf, slice(None)))]
+    fig, axes = time_figure(items, figsize=SMALL)
+    lo, hi = axes[0].get_ylim()
+    assert -0.05 < lo <= 0.0 and 0.01 < hi < 0.05  # the stable response (0 .. 0.01 N m) fills the axes
+    fig, axes = twin_figure(t, calm, np.where(np.isnan(wild), 1e6, wild), figsize=SMALL)
+    assert_labelled(fig)
+    labels = [ln.get_label() for ln in axes[0].get_lines()]
+    assert any("predicted T_S (runs away from" in lab for lab in labels)
+    assert axes[0].get_ylim()[1] < 0.05
