@@ -706,6 +706,7 @@ def frf_cmd(
     transient_periods: Annotated[Optional[int], typer.Option(
         "--transient-periods", help="Leading periods to drop per realization (default: sidecar, else detected).")] = None,
     gear_ratio: GearOpt = None,
+    report: ReportOpt = None,
     map_: MapOpt = None,
     meta: MetaOpt = None,
     json_: JsonOpt = False,
@@ -720,9 +721,10 @@ def frf_cmd(
         raise InputError(f"--out {out}: is a folder, expected a file name ending in .csv or .csv.gz")
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
-    check_outputs_differ(logs + ([meta] if meta else []), [out])
-    frf, _used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet)
+    check_outputs_differ(logs + ([meta] if meta else []), [out, report])
+    frf, used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet)
     write_frf_csv(out, frf)
+    _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
     summary = frf_summary(frf)
     if json_:
         emit_json({**summary, "out": str(out)})
