@@ -83,6 +83,8 @@ __all__ = [
     "initial_guess",
     "model_frf",
     "model_jacobian",
+    "sampled_frf",
+    "ALIASES",
     "cramer_rao",
     "sml_factors",
     "expected_cost",
@@ -186,6 +188,32 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
 def model_jacobian(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS) -> dict:
     """``dG / dvalue`` of :func:`model_frf` for every name of :data:`FIT_NAMES` (nf, ny) each."""
     return model_frf(values, R, f_hz, outputs, jacobian=True)[1]
+
+
+#: Aliases summed each side by :func:`sampled_frf` (the terms fall off as 1/k^3).
+ALIASES = 6
+
+
+def sampled_frf(values: dict, R: float, f_hz: np.ndarray, fs: float, outputs=OUTPUTS, jacobian: bool = False):
+    """FRF of the sampled-data system: zero-order hold, continuous plant, sampled outputs.
+
+    ``G_d(f) = sum_k G(f + k fs) Z(f + k fs)`` with ``Z(nu) = (1 - exp(-j 2 pi f / fs)) / (j 2 pi nu / fs)``
+    (Poisson sum, ``|k| <= ALIASES``); ``values["delay"]`` is then the delay before the hold
+    (actuation, computation), without the half sample the hold adds. This is the exact response of
+    a digital controller's command to its sampled sensors; :func:`model_frf` with the delay plus
+    half a sample approximates it to O((f / fs)^2).
+    """
+    f_hz = np.asarray(f_hz, dtype=float)
+    k = np.arange(-ALIASES, ALIASES + 1, dtype=float)
+    F = f_hz[None, :] + k[:, None] * fs  # (nk, nf)
+    zoh = (1 - np.exp(-2j * np.pi * f_hz / fs))[None, :] / (2j * np.pi * F / fs)
+    out = model_frf(values, R, F.ravel(), outputs, jacobian=jacobian)
+    nk, nf = F.shape
+    if not jacobian:
+        return np.sum(out.reshape(nk, nf, -1) * zoh[:, :, None], axis=0)
+    G, dG = out
+    G = np.sum(G.reshape(nk, nf, -1) * zoh[:, :, None], axis=0)
+    return G, {n: np.sum(d.reshape(nk, nf, -1) * zoh[:, :, None], axis=0) for n, d in dG.items()}
 
 
 # --------------------------------------------------------------------------- noise statistics
@@ -360,6 +388,8 @@ class FitResult:
         Motor Coulomb friction, when estimated from logs (:func:`fit_logs`).
     lag : float
         Actuator lag time constant [s] (0 unless estimated or fixed); its stddev is ``stddev["lag"]``.
+    fs : float or None
+        Sample rate [Hz] of the sampled-data (zero-order hold) model, None for the continuous one.
     """
 
     params: TwoMassParams
@@ -385,6 +415,7 @@ class FitResult:
     friction: "CoulombEstimate | None" = None
     lag: float = 0.0
     friction_load: "CoulombEstimate | None" = None
+    fs: float | None = None
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -393,8 +424,12 @@ class FitResult:
         return {n: (values[n] - z * self.stddev[n], values[n] + z * self.stddev[n]) for n in FIT_NAMES}
 
     def model(self) -> np.ndarray:
-        """Model FRF at the data's lines (nf, ny)."""
-        return model_frf(self.params.as_dict(), self.params.R, self.frf.f, self.frf.outputs)
+        """Model FRF at the data's lines (nf, ny), as fitted (sampled-data model when ``fs``)."""
+        v = {**self.params.as_dict(), "lag": self.lag}
+        if self.fs:
+            v["delay"] = v["delay"] - 0.5 / self.fs
+            return sampled_frf(v, self.params.R, self.frf.f, self.fs, self.frf.outputs)
+        return model_frf(v, self.params.R, self.frf.f, self.frf.outputs)
 
     def fit_table(self) -> dict:
         """The ``[fit]`` table of the parameter file."""
@@ -410,11 +445,15 @@ class FitResult:
             "fit_percent": {k: float(v) for k, v in self.fit_percent.items()},
             "converged": bool(self.converged),
             "function_evaluations": int(self.n_iter),
+            "model": "sampled-zoh" if self.fs else "continuous",
             "starts": int(self.starts),
             "fixed": {k: float(v) for k, v in self.fixed.items()},
             "residual_check": self.residual_check.summary(),
             "warnings": list(self.warnings),
         }
+        if self.fs:
+            table["fs"] = float(self.fs)
+            table["delay_before_hold"] = float(self.params.delay - 0.5 / self.fs)
         if "lag" in self.stddev:
             table["actuator_lag"] = float(self.lag)
             table["actuator_lag_stddev"] = float(self.stddev["lag"])
@@ -475,7 +514,8 @@ def _check_fix(fix: dict) -> dict:
 class _Problem:
     """Whitened residuals of one FRF data set for a set of free parameters."""
 
-    def __init__(self, frf: FRFData, R: float, free: tuple, fixed: dict):
+    def __init__(self, frf: FRFData, R: float, free: tuple, fixed: dict, fs: float | None = None):
+        self.fs = fs
         self.f = np.asarray(frf.f, dtype=float)
         self.G = np.asarray(frf.G, dtype=complex)
         self.outputs = tuple(frf.outputs)
@@ -502,11 +542,16 @@ class _Problem:
         w = w.ravel()
         return np.sqrt(2.0) * np.concatenate([w.real, w.imag])
 
+    def model(self, values: dict, jacobian: bool = False):
+        if self.fs:
+            return sampled_frf(values, self.R, self.f, self.fs, self.outputs, jacobian=jacobian)
+        return model_frf(values, self.R, self.f, self.outputs, jacobian=jacobian)
+
     def residual(self, x: np.ndarray) -> np.ndarray:
         # a trial step far outside the physical range (overflow) gets a huge residual: LM rejects it
         try:
             with np.errstate(over="raise", invalid="raise", divide="raise"):
-                G = model_frf(self.values(x), self.R, self.f, self.outputs)
+                G = self.model(self.values(x))
                 r = self._stack(self.WG - np.einsum("kij,kj->ki", self.Linv, G))
         except (OverflowError, FloatingPointError, ZeroDivisionError):
             return np.full(2 * self.WG.size, 1e100)
@@ -514,7 +559,7 @@ class _Problem:
 
     def jac(self, x: np.ndarray) -> np.ndarray:
         v = self.values(x)
-        _, dG = model_frf(v, self.R, self.f, self.outputs, jacobian=True)
+        _, dG = self.model(v, jacobian=True)
         cols = []
         for name in self.free:
             scale = self.tau_scale if name in _LINEAR else v[name]
@@ -629,7 +674,7 @@ def _fit_percent(G: np.ndarray, Gm: np.ndarray, outputs) -> dict:
 
 def _residual_check(prob: _Problem, values: dict, dof: int | None) -> ResidualCheck:
     ny = len(prob.outputs)
-    G = model_frf(values, prob.R, prob.f, prob.outputs)
+    G = prob.model(values)
     w = prob.WG - np.einsum("kij,kj->ki", prob.Linv, G)
     q = np.sum(np.abs(w) ** 2, axis=1)
     if dof is None:
@@ -692,6 +737,7 @@ def fit_two_mass(
     multistart: bool = True,
     start: TwoMassParams | None = None,
     estimate_lag: bool = False,
+    sampled: bool | None = None,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -716,6 +762,11 @@ def fit_two_mass(
         (a current loop); otherwise it is fixed (at ``fix["lag"]`` or 0). The pure delay absorbs the
         lag's phase but not its magnitude droop, ``1 / sqrt(1 + (w lag)^2)``, which at high SNR
         biases J_M and the damping.
+    sampled : bool, optional
+        Fit the exact sampled-data response (zero-order hold, :func:`sampled_frf`) instead of the
+        continuous model with a delay; default: when ``frf.meta["fs"]`` (the log's sample rate) is
+        known. The reported ``delay`` stays the effective one (delay before the hold + half a sample),
+        the one :func:`sysid.model.frf` needs; ``[fit]`` also gives the delay before the hold.
     start : TwoMassParams, optional
         A starting point from an earlier fit of related data (e.g. the same log before friction
         compensation). It is tried first; the data-driven starts follow when it fits poorly.
@@ -738,9 +789,17 @@ def fit_two_mass(
     if not math.isfinite(R) or R <= 0:
         raise InputError(f"gear ratio R = {R!r} must be finite and > 0")
     fixed = _check_fix(fix)
+    fs_meta = frf.meta.get("fs") if isinstance(frf.meta, dict) else None
+    if sampled and not fs_meta:
+        raise InputError("sampled fit: the FRF has no sample rate (meta 'fs'); fit the continuous model")
+    fs_model = float(fs_meta) if (sampled is None or sampled) and fs_meta else None
+    half = 0.5 / fs_model if fs_model else 0.0  # the hold's half sample, inside the sampled model
+    reported_fixed = dict(fixed)
+    if "delay" in fixed:
+        fixed["delay"] = fixed["delay"] - half
     if not estimate_delay:
         fixed.setdefault("delay", 0.0)
-    reported_fixed = dict(fixed)
+        reported_fixed.setdefault("delay", half)
     if not estimate_lag:
         fixed.setdefault("lag", 0.0)
     free = tuple(n for n in FIXABLE_NAMES if n not in fixed)
@@ -761,7 +820,7 @@ def fit_two_mass(
     dof = frf.dof
     a, b = sml_factors(dof, ny)
 
-    prob = _Problem(frf, R, free, fixed)
+    prob = _Problem(frf, R, free, fixed, fs=fs_model)
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
     threshold = e_mean + 5 * e_std + 0.05 * e_mean
     lag0 = 0.5 / (2 * math.pi * f[-1])  # lag start; the sign of a lag is barely identifiable: lag > 0 by construction
@@ -774,13 +833,13 @@ def fit_two_mass(
     starts, first_sol = [], None
     if start is not None:
         warm = {n: getattr(start, n) for n in FIT_NAMES}
-        warm["delay"] = max(warm["delay"], 0.0)
+        warm["delay"] = max(warm["delay"] - half, 0.0)
         starts.append(_with_lag({**warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold:
-            starts += [_with_lag({**v, **fixed}) for v in initial_guess(frf, R)]
+            starts += [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(frf, R)]
     else:
-        starts = [_with_lag({**v, **fixed}) for v in initial_guess(frf, R)]
+        starts = [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(frf, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
     # other starts and a grid over K and the inertia split, each screened with a short run; the best
@@ -838,7 +897,7 @@ def fit_two_mass(
         fixed[name] = 0.0
         reported_fixed[name] = 0.0
         free = tuple(n for n in free if n != name)
-        prob = _Problem(frf, R, free, fixed)
+        prob = _Problem(frf, R, free, fixed, fs=fs_model)
         sol = _run_lm(prob, {**values, name: 0.0}, max_nfev)
         if sol is None or sol.status <= 0:
             raise ConvergenceError(f"the fit with {name} fixed at 0 did not converge")
@@ -868,10 +927,10 @@ def fit_two_mass(
         stddev["lag"] = 0.0
     stddev.update({n: float(v) for n, v in zip(free, sd)})
 
-    params = TwoMassParams(**{n: values[n] for n in FIT_NAMES}, R=R)
+    params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, 0.0))
     cost = float(best.cost)  # least_squares cost = 0.5 sum r^2 = sum |w|^2 = V
     norm_cost = cost / e_mean
-    Gm = model_frf(values, R, f, frf.outputs)
+    Gm = prob.model(values)
     fitp = _fit_percent(np.asarray(frf.G), Gm, frf.outputs)
     check = _residual_check(prob, values, dof)
 
@@ -928,8 +987,9 @@ def fit_two_mass(
         dof=dof,
         method="sml" if dof is not None else "ml",
         starts=tried,
-        initial=TwoMassParams(**{n: starts[0][n] for n in FIT_NAMES}, R=R),
+        initial=TwoMassParams(**{n: starts[0][n] for n in PARAMETER_NAMES}, R=R, delay=starts[0]["delay"] + half),
         lag=float(values.get("lag", 0.0)),
+        fs=fs_model,
     )
 
 

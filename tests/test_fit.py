@@ -488,3 +488,21 @@ def test_load_friction_is_compensated_in_the_frf(paper_log):
     assert abs(comp.params.D_L - PAPER_TABLE1.D_L) < abs(excess) / 3
     assert comp.method.endswith("+coulomb+coulomb-load")
     assert comp.fit_table()["friction_load"]["coulomb_l"] == pytest.approx(load.coulomb)
+
+
+@pytest.mark.parametrize("p,fs", [(PAPER_TABLE1, 1000.0), (COBOT, 2000.0)])
+def test_sampled_frf_is_the_zoh_discretization(p, fs):
+    """Poisson sum of the hold against the exact ZOH discretization of the state space (scipy)."""
+    from scipy.signal import cont2discrete
+
+    A, B, C, D = state_space(p)
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B[:, :1], C, D[:, :1]), 1 / fs, method="zoh")
+    f = np.array([0.5, 7.0, 33.0, 120.0, 0.3 * fs])
+    d = 2  # whole samples of delay before the hold
+    z = np.exp(2j * np.pi * f / fs)
+    H = ss_frf(Ad, Bd, Cd, Dd, z)[:, :, 0] * (z ** -d)[:, None]
+    from sysid.fit import sampled_frf
+
+    G = sampled_frf({**p.as_dict(), "delay": d / fs}, p.R, f, fs, OUT3)
+    # the neglected aliases (|k| > 6) fall off as 1/k^3
+    np.testing.assert_allclose(G, H, rtol=3e-4)
