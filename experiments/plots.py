@@ -348,15 +348,15 @@ def replay_rows(replay: Sequence) -> list[str]:
     Each entry is a mapping or object with ``log``, ``method``, ``rms_residual``,
     ``max_residual``, ``match`` and optionally ``diagnosis`` (what differs).
     """
-    head = f"{'log':<34}{'method':<18}{'RMS residual':>14}{'max residual':>14}{'match':>7}"
-    rows = [head, f"{'':<34}{'':<18}{'[N m]':>14}{'[N m]':>14}", "-" * len(head)]
+    head = f"{'log':<36}{'controller':<34}{'RMS residual':>14}{'max residual':>14}{'match':>7}"
+    rows = [head, f"{'':<36}{'':<34}{'[N m]':>14}{'[N m]':>14}", "-" * len(head)]
 
     def get(e, k):
         return e.get(k) if isinstance(e, Mapping) else getattr(e, k, None)
 
     for e in replay:
         rows.append(
-            f"{str(get(e, 'log')):<34}{str(get(e, 'method')):<18}{_fmt(get(e, 'rms_residual'), '.3e'):>14}"
+            f"{str(get(e, 'log')):<36}{str(get(e, 'method')):<34}{_fmt(get(e, 'rms_residual'), '.3e'):>14}"
             f"{_fmt(get(e, 'max_residual'), '.3e'):>14}{_fmt(bool(get(e, 'match'))):>7}"
         )
         diag = get(e, "diagnosis")
