@@ -532,9 +532,9 @@ def simulate_stiffness_cmd(
 CtrlOpt = Annotated[str, typer.Option("--controller", help="conv1 | conv2 | prop (DESIGN 6).")]
 MotorDobOpt = Annotated[bool, typer.Option("--motor-dob", help="Add the motor-side DOB (conv1, prop).")]
 KnRatioOpt = Annotated[str, typer.Option("--kn-ratio", metavar="X", help="Conv2's nominal stiffness K_n = X * K.")]
-DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the log [s].")]
+DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the log \\[s].")]
 PidOpt = Annotated[Optional[str], typer.Option("--pid", metavar="KP,KI,KD,TAU_D", help="PID gains (default: the paper setting's, experiments/paper.py).")]
-TauQOpt = Annotated[str, typer.Option("--tau-q", metavar="S", help="DOB time constant of Q(s) [s].")]
+TauQOpt = Annotated[str, typer.Option("--tau-q", metavar="S", help="DOB time constant of Q(s) \\[s].")]
 
 
 def _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q):
@@ -606,7 +606,7 @@ def simulate_reference_cmd(
     kind: Annotated[str, typer.Option("--kind", help="Reference: step | sine | square.")] = "step",
     amplitude: Annotated[str, typer.Option("--amplitude", metavar="NM", help="Joint torque reference amplitude [N m].")] = "0.1",
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="Frequency of a sine or square reference [Hz].")] = "1",
-    start: Annotated[str, typer.Option("--start", metavar="S", help="Time the reference starts [s].")] = "0.1",
+    start: Annotated[str, typer.Option("--start", metavar="S", help="Time the reference starts \\[s].")] = "0.1",
     disturbance: Annotated[str, typer.Option("--disturbance", metavar="NM", help="Also a 1 Hz load disturbance of this amplitude [N m].")] = "0",
     pid: PidOpt = None,
     tau_q: TauQOpt = "0.02",
@@ -1048,14 +1048,14 @@ def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5
 
 @app.command("evaluate")
 def evaluate_cmd(
-    logs: Annotated[Optional[list[Path]], typer.Argument(help="Closed-loop logs whose sidecars carry a [controller] table.")] = None,
+    logs: Annotated[Optional[list[Path]], typer.Argument(help="Closed-loop logs whose sidecars carry a \\[controller] table.")] = None,
     params: Annotated[Optional[Path], typer.Option("--params", help="Identified plant (parameter file from `sysid fit`).")] = None,
-    stiffness: Annotated[Optional[Path], typer.Option("--stiffness", help="Parameter file with a [stiffness] table: time responses on the bench simulator with that K(dtheta).")] = None,
+    stiffness: Annotated[Optional[Path], typer.Option("--stiffness", help="Parameter file with a \\[stiffness] table: time responses on the bench simulator with that K(dtheta).")] = None,
     kn_ratios: Annotated[str, typer.Option("--kn-ratios", metavar="R1,R2,...", help="Conv2 variants: K_n / K ratios.")] = "0.2,1,5",
     scenario: Annotated[Optional[str], typer.Option("--scenario", help="paper: the paper's setting without a log (Table 1, documented gains).")] = None,
     dl_cutoff: Annotated[str, typer.Option("--dl-cutoff", metavar="HZ", help="Low-pass of the d_L recovery [Hz].")] = "30",
     no_diagnose: Annotated[bool, typer.Option("--no-diagnose", help="Do not search for the change that explains a mismatching replay.")] = False,
-    duration: Annotated[str, typer.Option("--duration", metavar="S", help="--scenario paper: length of the time responses [s].")] = "3",
+    duration: Annotated[str, typer.Option("--duration", metavar="S", help="--scenario paper: length of the time responses \\[s].")] = "3",
     amplitude: Annotated[str, typer.Option("--amplitude", metavar="NM", help="--scenario paper: load disturbance amplitude [N m].")] = "0.5",
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="--scenario paper: load disturbance frequency [Hz].")] = "1",
     map_: MapOpt = None,

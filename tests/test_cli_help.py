@@ -1,0 +1,28 @@
+"""Every help text renders as written: rich markup must not swallow "[signals]", "[s]" and the like."""
+
+import typer.main
+from rich.text import Text
+
+import cli
+
+
+def _commands(command, path):
+    yield path, command
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from _commands(sub, path + [name])
+
+
+def test_help_texts_keep_their_brackets():
+    bad = []
+    for path, command in _commands(typer.main.get_command(cli.app), ["sysid"]):
+        texts = [("(doc)", command.help or "")] + [(p.name, getattr(p, "help", None) or "") for p in command.params]
+        for name, text in texts:
+            if Text.from_markup(text).plain != text.replace("\\[", "["):
+                bad.append(f"{' '.join(path)} {name}: {text!r}")
+    assert not bad, "escape '[' as '\\\\[' in:\n" + "\n".join(bad)
+
+
+def test_every_command_has_help(cli_run):
+    for args in (["--help"], ["info", "--help"], ["fit", "--help"], ["simulate", "multisine", "--help"], ["demo", "--help"]):
+        code, out, err = cli_run(args)
+        assert code == 0 and "Usage" in out, (args, err)
