@@ -91,7 +91,7 @@ def main() -> None:
     fit_logs([lg], 1.0)
     t4 = time.perf_counter()
     print(f"breakdown: read_log {t1 - t:.3f} s, FRF {t2 - t1:.3f} s, one fit {t3 - t2:.3f} s, "
-          f"fit_logs with friction compensation (2 FRFs, 2 fits, friction LS) {t4 - t3:.3f} s")
+          f"fit_logs with motor and load friction compensation (3 FRFs, 3 fits, 2 friction LS) {t4 - t3:.3f} s")
     ok = wall < 3.0 and wall < 3 * t_read and peak_mb < 1024
     print("targets (< 3 s, < 3x read_csv, < 1 GB):", "met" if ok else "NOT met")
 
