@@ -39,6 +39,7 @@ from matplotlib.figure import Figure
 
 from .fileio import atomic_path, now_iso, provenance as _provenance, tool_version
 from .frf import FRFData
+from .logs import sha256_file
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
 from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
 
@@ -272,6 +273,8 @@ def _log_lines(logs) -> list[str]:
             f"duration {_fmt(log.duration, 5)} s  jitter max {100 * log.jitter:.1f} %"
         )
         rows.append(f"    signals: {', '.join(c for c in log.data.columns if c != 't')}")
+        if getattr(log, "meta_path", None) is not None and Path(log.meta_path).is_file():
+            rows.append(f"    sidecar {Path(log.meta_path).name}  sha256 {sha256_file(Path(log.meta_path))}")
     return rows
 
 

@@ -319,3 +319,14 @@ def test_report_hook_of_the_analysis_commands(tmp_path, fitted, small_log):
     assert summary.count(small_log.sha256) == 1 and f"{fitted.params.K:.6g}" in summary
     with pytest.raises(InputError, match="overwrite"):
         cli._report_hook(small_log.path, [small_log.path], fit=fitted)
+
+
+def test_log_sidecar_is_listed_with_its_hash(tmp_path):
+    frame = pd.DataFrame({"t": np.arange(50) * 1e-3, "tau_m": np.zeros(50)})
+    frame.to_csv(tmp_path / "run.csv", index=False)
+    (tmp_path / "run.toml").write_text("[experiment]\nR = 2.0\n")
+    out = tmp_path / "r.pdf"
+    write_report(out, logs=[read_log(tmp_path / "run.csv")], figsize=SMALL)
+    _, text = pdf_text(out)
+    digest = hashlib.sha256((tmp_path / "run.toml").read_bytes()).hexdigest()
+    assert f"sidecar run.toml  sha256 {digest}" in text[0]
