@@ -784,8 +784,9 @@ def fit_cmd(
     no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
     no_friction: Annotated[bool, typer.Option("--no-friction",
                                               help="Logs: do not estimate and compensate motor Coulomb friction.")] = False,
-    lag: Annotated[bool, typer.Option("--lag", help="Also estimate a first-order actuator (current-loop) lag "
-                                                    "1/(1 + s lag); or give it with --fix lag=SECONDS.")] = False,
+    lag: Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
+                                                "lag 1/(1 + s lag) or not; default: kept when the data call for it "
+                                                "(likelihood ratio); or give it with --fix lag=SECONDS.")] = None,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
@@ -804,7 +805,7 @@ def fit_cmd(
     fixed = parse_fix(fix)
     if no_delay and "delay" in fixed and fixed["delay"] != 0:
         raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
-    if lag and "lag" in fixed:
+    if lag is not None and "lag" in fixed:
         raise InputError(f"--lag with --fix lag={fixed['lag']:g}: estimate the lag or fix it, not both")
     kinds = [_is_frf_csv(p) for p in inputs]
     if any(kinds) and not all(kinds):

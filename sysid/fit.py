@@ -736,7 +736,7 @@ def fit_two_mass(
     max_nfev: int = _MAX_NFEV,
     multistart: bool = True,
     start: TwoMassParams | None = None,
-    estimate_lag: bool = False,
+    estimate_lag: bool | None = False,
     sampled: bool | None = None,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
@@ -757,9 +757,11 @@ def fit_two_mass(
         Function evaluations allowed to each local Levenberg-Marquardt run.
     multistart : bool
         Try further automatic starting points when the first local fit is poor.
-    estimate_lag : bool
+    estimate_lag : bool or None
         Also estimate the time constant ``lag`` [s] of a first-order actuator lag ``1 / (1 + s lag)``
-        (a current loop); otherwise it is fixed (at ``fix["lag"]`` or 0). The pure delay absorbs the
+        (a current loop); otherwise it is fixed (at ``fix["lag"]`` or 0). None: decide from the data,
+        keeping the lag only when it lowers the cost by more than ``5 a`` (likelihood ratio, about
+        p < 0.002 for one parameter; ``a`` the SML factor) and is determined to 50 %. The pure delay absorbs the
         lag's phase but not its magnitude droop, ``1 / sqrt(1 + (w lag)^2)``, which at high SNR
         biases J_M and the damping.
     sampled : bool, optional
@@ -782,6 +784,19 @@ def fit_two_mass(
     ConvergenceError
         No local fit converged, or a free parameter is not identifiable (singular information).
     """
+    if estimate_lag is None:
+        kw = dict(fix=fix, estimate_delay=estimate_delay, max_nfev=max_nfev, multistart=multistart, sampled=sampled)
+        base = fit_two_mass(frf, R, start=start, estimate_lag=False, **kw)
+        if "lag" in (fix or {}):
+            return base
+        try:
+            lagged = fit_two_mass(frf, R, start=base.params, estimate_lag=True, **kw)
+        except ConvergenceError:
+            return base
+        a_lr = sml_factors(frf.dof, len(frf.outputs))[0]
+        if base.cost - lagged.cost > 5.0 * a_lr and 0 < lagged.stddev.get("lag", math.inf) < 0.5 * lagged.lag:
+            return lagged
+        return base
     try:
         R = float(R)
     except (TypeError, ValueError):
@@ -1215,7 +1230,7 @@ def fit_logs(
     fix: dict | None = None,
     estimate_delay: bool = True,
     friction: bool = True,
-    estimate_lag: bool = False,
+    estimate_lag: bool | None = None,
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.

@@ -362,8 +362,12 @@ def test_cli_paper_bench_acceptance(paper_log):
     assert {"parameters", "stddev", "R", "fit"} <= set(doc)
     assert doc["R"] == 1.0
     _check_bounds(doc["parameters"], PAPER_TABLE1)
-    # ZOH (half a sample) + 1 sample actuation + ~1 sample of current-loop lag (1.5 kHz)
-    assert 2.0e-4 < doc["parameters"]["delay"] < 3.0e-4
+    # ZOH (half a sample) + 1 sample actuation + ~1 sample of current-loop lag (1.5 kHz): the delay
+    # holds all of it unless the lag is estimated (kept when the data call for it)
+    lag = doc["fit"].get("actuator_lag", 0.0)
+    assert 2.0e-4 < doc["parameters"]["delay"] + lag < 3.0e-4
+    if lag:
+        assert abs(lag - 1 / (2 * math.pi * 1500)) < 0.1e-4 and abs(doc["parameters"]["delay"] - 1.5e-4) < 0.1e-4
     assert doc["fit"]["friction"]["compensated"]
     pf = read_params(tmp_path / "p.toml")
     assert pf.provenance["inputs"][0]["file"] == "paper.csv" and len(pf.provenance["inputs"][0]["sha256"]) == 64
