@@ -1068,7 +1068,15 @@ def evaluate_cmd(
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
     ev, files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
                                   duration, amplitude, freq, map_, meta, quiet)
-    _report_hook(report, inputs=files, quiet=quiet or json_, evaluation=ev)
+    if report is not None and params is not None:
+        from sysid.params import read_params
+
+        extra = {"params": read_params(params)}
+        if stiffness is not None:
+            extra["stiffness_params"] = read_params(stiffness, require_model=False)
+    else:
+        extra = {}
+    _report_hook(report, inputs=files, quiet=quiet or json_, evaluation=ev, **extra)
     if json_:
         emit_json(ev.to_json())
     say(ev.table(), quiet)

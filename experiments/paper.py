@@ -153,7 +153,11 @@ def qualitative_checks(results: tuple[LoopAnalysis, ...] | None = None, far_bett
             f"conv1 {g(c1):.4g}: conv1/conv2 = {g(c1) / g(c2[1.0]):.2f}, conv1/prop = {g(c1) / g(pr):.2f}",
         )
     )
-    others = [analyze(PAPER_PLANT, pr.spec.replace(K_n=k * PAPER_PLANT.K)) for k in (0.2, 5.0)]
+    # on Prop's own grid and disturbance frequency, so that the comparison below may be exact
+    others = [
+        analyze(PAPER_PLANT, pr.spec.replace(K_n=k * PAPER_PLANT.K), f_hz=pr.f_hz, disturbance_hz=pr.disturbance_hz)
+        for k in (0.2, 5.0)
+    ]
     same = all(
         o.dl_to_ts_gain == pr.dl_to_ts_gain and o.bandwidth_hz == pr.bandwidth_hz and o.stable == pr.stable
         for o in others

@@ -246,3 +246,9 @@ def test_high_margin_pid_departs_as_documented():
     # and a faster PID with less than 14 dB of margin goes unstable at 5 K again
     assert not analyze(PAPER_PLANT, paper_spec("conv2", False, 5.0).replace(pid=FAST_PID)).stable
     assert analyze(PAPER_PLANT, paper_spec("conv2", False, 1.0).replace(pid=FAST_PID)).stable
+
+
+def test_qualitative_checks_on_another_grid():
+    """The claims do not depend on the frequency grid the sweep was run on."""
+    checks = qualitative_checks(paper_sweep(f_hz=np.logspace(-1, 3.5, 300)))
+    assert all(c.holds for c in checks), [(c.claim, c.detail) for c in checks if not c.holds]
