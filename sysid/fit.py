@@ -1257,6 +1257,8 @@ def fit_logs(
     first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag)
     if not friction:
         return first
+    if estimate_lag is None:  # decided once, on the first fit
+        estimate_lag = "lag" in first.names
     eff_delay = first.params.delay + first.lag  # the lag's phase is a delay at low frequency
     f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
     motor = _pooled([coulomb_friction(lg, R, eff_delay, f_max=fm) for lg, fm in zip(logs, f_max)], "motor")
