@@ -27,11 +27,11 @@ cd "$out"
 
 # The paper's bench (Table 1, R = 1) at 10 kHz, open-loop multisine torque: 1 sample delay,
 # 1.5 kHz current loop with noise, cogging ripple, friction, 2^18 / 2^20 count encoders,
-# torque sensor noise and offset. 2 realizations x 3 periods of 2 s (first one transient),
+# torque sensor noise and offset. 2 realizations x 4 periods of 2 s (first one transient),
 # random-odd grid 1.5-499.5 Hz at 0.5 Hz resolution.
 if want paper_multisine; then
     "$SYSID" simulate multisine --plant paper --samples 20000 --fmin 1 --fmax 500 --grid random-odd \
-        --rms 0.2 --periods 3 --transient-periods 1 --realizations 2 --seed 1 \
+        --rms 0.2 --periods 4 --transient-periods 1 --realizations 2 --seed 1 \
         --torque-decimals 5 --angle-decimals 8 --quiet --out paper_multisine.csv.gz
 fi
 

@@ -589,8 +589,10 @@ def test_sample_multisine_log_is_the_paper_bench():
     f = np.array(ex["lines"]) * ex["fs"] / ex["samples_per_period"]
     assert f.min() <= 2.0 and f.max() >= 450.0
     assert np.sum(np.abs(f - 40.0) < 1.5) >= 2 and np.sum(np.abs(f - 20.4) < 1.5) >= 2
-    sizes = sum(p.stat().st_size for p in (ROOT / "sample_logs").glob("*") if p.name.startswith(("paper_multisine", "stiffness_sweep")))
-    assert sizes < 2.5e6
+    # three steady periods per realization: what the fit's Coulomb-friction estimate needs
+    assert ex["periods"] - ex["transient_periods"] >= 3
+    # the bound on everything the tool ships in sample_logs/
+    assert sum(p.stat().st_size for p in (ROOT / "sample_logs").glob("*")) < 5e6
 
 
 def test_steady_velocity_balances_viscous_and_stribeck_friction():
