@@ -847,7 +847,8 @@ def fit_cmd(
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
                        estimate_lag=lag)
-    pf = res.to_paramfile(provenance(dict.fromkeys(used)))
+    known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
+    pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
     write_params(out, pf)
     _report_hook(report, inputs=used, quiet=quiet or json_, logs=logs if not all(kinds) else (), fit=res, params=pf,
                  title="Two-mass fit")
@@ -949,7 +950,7 @@ def stiffness_cmd(
         result = result.with_cross_check(check)
     table = result.to_table(points)
     if out is not None:
-        prov = provenance(inputs)
+        prov = provenance(inputs, hashes={str(lg.path): lg.sha256 for lg in read})
         if fitfile is not None:
             pf = ParamFile(R=fitfile.R, parameters=dict(fitfile.parameters), stddev=dict(fitfile.stddev),
                            structure=fitfile.structure, provenance=prov,

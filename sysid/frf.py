@@ -602,7 +602,7 @@ def _distortion_levels(reals: list, outputs) -> dict:
     ``*_to_excited_db`` is the mean power at the detection lines relative to
     the mean power at the excited lines.
     """
-    from scipy.stats import f as f_dist
+    from scipy.special import fdtri  # the F quantile without importing scipy.stats (~0.5 s)
 
     M = len(reals)
     d = sum(r.dof for r in reals)
@@ -618,7 +618,7 @@ def _distortion_levels(reals: list, outputs) -> dict:
             noise = np.mean([g[1][:, j] for g in got], axis=0)
             ok = noise > 0
             if ok.any():
-                med = float(np.median(sig[ok] / noise[ok])) / float(f_dist.median(2 * M, 2 * d))
+                med = float(np.median(sig[ok] / noise[ok])) / float(fdtri(2 * M, 2 * d, 0.5))
                 entry[f"{name}_to_noise_db"] = float(10 * np.log10(med)) if med > 0 else -math.inf
             if exc > 0 and sig.mean() > 0:
                 entry[f"{name}_to_excited_db"] = float(10 * np.log10(sig.mean() / exc))
