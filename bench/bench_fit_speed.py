@@ -76,6 +76,15 @@ def main() -> None:
     print(f"  of which Python start-up and imports (numpy, pandas, scipy.optimize, typer): {c_import:.2f} s CPU; "
           f"CPU ratio to read_csv {min(cpus) / c_read:.2f}x")
 
+    # the same comparison process against process: a fresh Python that imports pandas and reads the CSV
+    read_walls = []
+    for _ in range(3):
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", f"import pandas; pandas.read_csv({str(log)!r})"], check=True)
+        read_walls.append(time.perf_counter() - t)
+    print(f"a fresh process doing only `import pandas; pandas.read_csv(LOG)`: {min(read_walls):.3f} s wall (best of 3); "
+          f"sysid fit end to end is {wall / min(read_walls):.2f}x that")
+
     # in-process breakdown
     from sysid.fit import fit_logs, fit_two_mass
     from sysid.frf import frf_from_logs
