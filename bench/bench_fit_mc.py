@@ -109,17 +109,23 @@ def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, d
 
 
 def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
-    """Full pipeline on bench-simulator logs; ``variant`` "nofric" switches the bench's friction off
-    (a diagnostic: what is left is noise, quantization, ripple, ZOH and current loop)."""
+    """Full pipeline on bench-simulator logs. Diagnostic variants switch bench effects off:
+    "nofric" the friction, "noripple" the cogging ripple (a position-dependent torque that acts
+    as a spring to ground on the motor, outside the two-mass model), "noripple-nofric" both
+    (what is left is noise, quantization, ZOH, delay and current loop)."""
     from sysid.simulator import Friction
 
-    changes = {"motor_friction": Friction(), "load_friction": Friction()} if variant == "nofric" else {}
+    changes = {}
+    if "nofric" in variant:
+        changes.update(motor_friction=Friction(), load_friction=Friction())
+    if "noripple" in variant:
+        changes.update(ripple_amplitude=0.0)
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
     est, sds, covs, lags = [], [], [], []
     t = time.perf_counter()
     for seed in range(runs):
         lg = _paper_log(folder, seed + 100, **changes)
-        r = fit_logs([lg], 1.0, estimate_lag=lag, friction=variant != "nofric")
+        r = fit_logs([lg], 1.0, estimate_lag=lag, friction="nofric" not in variant)
         lags.append(r.lag)
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
@@ -203,7 +209,8 @@ def main() -> None:
     ap.add_argument("study", nargs="?", default="all", choices=("synthetic", "bench", "grid", "all"))
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--no-lag", action="store_true", help="bench: do not estimate the current-loop lag")
-    ap.add_argument("--variant", default="default", choices=("default", "nofric"), help="bench: friction on/off")
+    ap.add_argument("--variant", default="default", choices=("default", "nofric", "noripple", "noripple-nofric"),
+                    help="bench: switch friction and/or cogging ripple off (diagnostics)")
     args = ap.parse_args()
     results = []
     if args.study in ("synthetic", "all"):
