@@ -84,6 +84,7 @@ __all__ = [
     "model_frf",
     "model_jacobian",
     "sampled_frf",
+    "fitted_frf",
     "ALIASES",
     "cramer_rao",
     "sml_factors",
@@ -192,6 +193,20 @@ def model_jacobian(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS) ->
 
 #: Aliases summed each side by :func:`sampled_frf` (the terms fall off as 1/k^3).
 ALIASES = 6
+
+
+def fitted_frf(params: TwoMassParams, f_hz, outputs=OUTPUTS, lag: float = 0.0, fs: float | None = None) -> np.ndarray:
+    """The fitted model's FRF at ``f_hz`` [Hz], shape (nf, ny), as :func:`fit_two_mass` fits it.
+
+    ``params.delay`` is the effective delay (the hold's half sample included), ``lag`` the
+    actuator lag [s] and ``fs`` [Hz], when given, selects the exact sampled-data (ZOH) model.
+    A parameter file carries ``lag`` and ``fs`` in its ``[fit]`` table (``actuator_lag``, ``fs``).
+    """
+    v = {**params.as_dict(), "lag": float(lag)}
+    if fs:
+        v["delay"] = v["delay"] - 0.5 / fs
+        return sampled_frf(v, params.R, np.asarray(f_hz, dtype=float), fs, tuple(outputs))
+    return model_frf(v, params.R, np.asarray(f_hz, dtype=float), tuple(outputs))
 
 
 def sampled_frf(values: dict, R: float, f_hz: np.ndarray, fs: float, outputs=OUTPUTS, jacobian: bool = False):
@@ -425,11 +440,7 @@ class FitResult:
 
     def model(self) -> np.ndarray:
         """Model FRF at the data's lines (nf, ny), as fitted (sampled-data model when ``fs``)."""
-        v = {**self.params.as_dict(), "lag": self.lag}
-        if self.fs:
-            v["delay"] = v["delay"] - 0.5 / self.fs
-            return sampled_frf(v, self.params.R, self.frf.f, self.fs, self.frf.outputs)
-        return model_frf(v, self.params.R, self.frf.f, self.frf.outputs)
+        return fitted_frf(self.params, self.frf.f, self.frf.outputs, lag=self.lag, fs=self.fs)
 
     def fit_table(self) -> dict:
         """The ``[fit]`` table of the parameter file."""
@@ -454,9 +465,9 @@ class FitResult:
         if self.fs:
             table["fs"] = float(self.fs)
             table["delay_before_hold"] = float(self.params.delay - 0.5 / self.fs)
-        if "lag" in self.stddev:
+        if self.lag or "lag" in self.stddev:  # estimated or fixed: the model needs it
             table["actuator_lag"] = float(self.lag)
-            table["actuator_lag_stddev"] = float(self.stddev["lag"])
+            table["actuator_lag_stddev"] = float(self.stddev.get("lag", 0.0))
         if self.friction is not None:
             table["friction"] = self.friction.as_table()
         if self.friction_load is not None:

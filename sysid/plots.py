@@ -33,6 +33,7 @@ __all__ = [
     "OUTPUT_LABELS",
     "new_figure",
     "model_params",
+    "model_response",
     "bode_frf",
     "residual_band",
     "normalized_residuals",
@@ -104,6 +105,29 @@ def model_params(source) -> TwoMassParams | None:
     raise TypeError(f"model_params: cannot take a model from {type(source).__name__}")
 
 
+def model_response(source):
+    """``(params, response)`` of the model carried by ``source``, or ``(None, None)``.
+
+    ``response(f_hz, outputs)`` is the model as fitted: with the actuator lag and the exact
+    sampled-data (ZOH) response when the fit used them, taken from a fit result (``lag``,
+    ``fs``) or from a parameter file's ``[fit]`` table (``actuator_lag``, ``fs``); a bare
+    :class:`TwoMassParams` gives the continuous model with its delay.
+    """
+    from .fit import fitted_frf
+
+    p = model_params(source)
+    if p is None:
+        return None, None
+    lag, fs = 0.0, None
+    if hasattr(source, "lag") and hasattr(source, "fs"):
+        lag, fs = float(source.lag or 0.0), source.fs
+    elif isinstance(getattr(source, "tables", None), dict) and isinstance(source.tables.get("fit"), dict):
+        table = source.tables["fit"]
+        lag = float(table.get("actuator_lag", 0.0))
+        fs = table.get("fs") if table.get("model") == "sampled-zoh" else None
+    return p, (lambda f, outputs: fitted_frf(p, f, outputs, lag=lag, fs=fs))
+
+
 def _db(x: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore"):
         return 20.0 * np.log10(np.abs(x))
@@ -157,10 +181,10 @@ def bode_frf(
         Row 0 magnitude, row 1 phase.
     """
     outputs = tuple(outputs or frf.outputs)
-    p = model_params(model)
+    p, response = model_response(model)
     f = np.asarray(frf.f, dtype=float)
     fd = _dense_grid(f)
-    Gm = model_frf(p, fd, outputs) if p is not None else None
+    Gm = response(fd, outputs) if p is not None else None
     fig = new_figure(figsize, title)
     with mpl.rc_context(RC):
         axes = np.atleast_2d(fig.subplots(2, len(outputs), sharex="col", squeeze=False))
@@ -187,7 +211,7 @@ def bode_frf(
                 phm = _phase_deg(gm)
                 # measured phase on the model's branch: model phase at the line plus the principal
                 # angle of G / G_model (no unwrapping through noise-dominated lines)
-                gl = model_frf(p, f, (out,))[:, 0]
+                gl = response(f, (out,))[:, 0]
                 base = np.degrees(np.angle(gl))
                 base = base + 360.0 * np.round((np.interp(f, fd, phm) - base) / 360.0)
                 ap.semilogx(f, base + np.degrees(np.angle(G / gl)), label="measured", **_MEASURED)
@@ -228,11 +252,11 @@ def normalized_residuals(frf: FRFData, model) -> np.ndarray:
     ``var(G)`` is the diagonal of ``frf.cov``; for an adequate model each value follows the
     distribution of :func:`residual_band` with ``ny = 1``.
     """
-    p = model_params(model)
+    p, response = model_response(model)
     if p is None:
         raise ValueError("normalized_residuals: a complete two-mass model is needed")
     G = np.asarray(frf.G)
-    Gm = model_frf(p, np.asarray(frf.f, dtype=float), frf.outputs)
+    Gm = response(np.asarray(frf.f, dtype=float), frf.outputs)
     var = np.real(np.diagonal(np.asarray(frf.cov), axis1=1, axis2=2))
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.abs(G - Gm) ** 2 / var

@@ -406,7 +406,8 @@ def report_pages(
     if fit is not None and frf is None:
         frf = getattr(fit, "frf", None)
     logs, pages, notes = list(logs), list(pages), list(notes)
-    model = model_params(fit) if fit is not None else model_params(params)
+    model_src = fit if fit is not None else params  # keeps the fitted lag and sampled-data model
+    model = model_params(model_src)
     prov = _provenance([Path(p) for p in inputs], list(command) if command is not None else None)
 
     body: list[Page] = []
@@ -417,13 +418,13 @@ def report_pages(
     if frf is not None:
         if model is None:
             notes.append("no complete two-mass model in the input: the Bode page shows measured FRFs only")
-        body.append(Page("Measured FRFs and model", lambda: bode_frf(frf, model, figsize=figsize)[0]))
+        body.append(Page("Measured FRFs and model", lambda: bode_frf(frf, model_src, figsize=figsize)[0]))
         if frf.noise_var is None and frf.dist_var is None:
             notes.append("the FRF data carry no separate noise or distortion levels")
         if model is not None:
             check = getattr(fit, "residual_check", None) if fit is not None else None
             body.append(
-                Page("Fit residuals", lambda: fit_residuals(frf, model, residual_check=check, figsize=figsize)[0])
+                Page("Fit residuals", lambda: fit_residuals(frf, model_src, residual_check=check, figsize=figsize)[0])
             )
         else:
             notes.append("no model: the fit-residual page is omitted")

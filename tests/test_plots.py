@@ -4,7 +4,12 @@ The inputs are real results: FRFs of the two-mass model with complex Gaussian no
 variance, fitted with sysid.fit; a stiffness sweep analysed with sysid.stiffness.
 """
 
+import dataclasses
+
 import numpy as np
+
+from sysid.fit import fitted_frf
+from sysid.params import dumps_params, loads_params
 import pytest
 from matplotlib.figure import Figure
 from matplotlib.text import Text
@@ -15,6 +20,7 @@ from sysid.model import PAPER_TABLE1, frf as model_frf
 from sysid.params import ParamFile
 from sysid.plots import (
     bode_frf,
+    model_response,
     fit_residuals,
     normalized_residuals,
     residual_band,
@@ -97,9 +103,10 @@ def test_bode_structure_and_model_curve(fitted):
         assert {"measured", "two-mass model", "noise level (std)", "distortion level (std)"} <= set(mag)
         assert mag["measured"].get_color() == "black" and mag["measured"].get_linestyle() == "-"
         assert mag["two-mass model"].get_linestyle() == "--"
-        # the dashed curve is the fitted model itself, delay included, in dB
+        # the dashed curve is the fitted model itself as fitted (delay, lag, sampled-data model), in dB
         fm, ym = mag["two-mass model"].get_data()
-        np.testing.assert_allclose(ym, 20 * np.log10(np.abs(model_frf(fit.params, fm, (out,))[:, 0])), rtol=1e-12)
+        as_fitted = fitted_frf(fit.params, fm, (out,), lag=fit.lag, fs=fit.fs)[:, 0]
+        np.testing.assert_allclose(ym, 20 * np.log10(np.abs(as_fitted)), rtol=1e-12)
         # the noise level is the measured noise std in dB
         _, yn = mag["noise level (std)"].get_data()
         np.testing.assert_allclose(yn, 10 * np.log10(frf.noise_var[:, j]), rtol=1e-12)
@@ -311,3 +318,14 @@ def test_runaway_curves_keep_the_bounded_ones_readable():
     labels = [ln.get_label() for ln in axes[0].get_lines()]
     assert any("predicted T_S (runs away from" in lab for lab in labels)
     assert axes[0].get_ylim()[1] < 0.05
+
+
+def test_model_from_a_parameter_file_is_the_model_as_fitted(fitted):
+    """A report built from files draws the same model as one built from the fit (lag, ZOH model kept)."""
+    frf, _ = fitted
+    frf = dataclasses.replace(frf, meta={**frf.meta, "fs": 10000.0})  # sampled-data model
+    fit = fit_two_mass(frf, 1.0, fix={"lag": 1e-4})  # and an actuator lag
+    assert fit.fs == 10000.0 and fit.lag == 1e-4
+    pf = loads_params(dumps_params(fit.to_paramfile({})))
+    np.testing.assert_allclose(normalized_residuals(frf, pf), normalized_residuals(frf, fit), rtol=1e-9)
+    np.testing.assert_allclose(model_response(pf)[1](frf.f, frf.outputs), fit.model(), rtol=1e-9)
