@@ -236,6 +236,22 @@ def _resolve_sources(path: Path, header: Sequence[str], mapping: dict[str, Signa
     return sources
 
 
+def _cell(value) -> str:
+    """A cell as the user wrote it: text quoted, numbers plain, an empty cell named."""
+    if isinstance(value, str):
+        return repr(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return repr(value)
+    return "an empty or NaN cell" if v != v else repr(v)
+
+
+def _where(column: str, i: int) -> str:
+    """Column and data row (1 = the first row under the header, i.e. file line 2)."""
+    return f"column {column!r} row {i + 1} (file line {i + 2})"
+
+
 def _numeric(path: Path, raw: pd.Series, column: str) -> np.ndarray:
     """A column as float64; names the first non-numeric, NaN or inf row."""
     if raw.dtype.kind in "iuf":
@@ -243,13 +259,13 @@ def _numeric(path: Path, raw: pd.Series, column: str) -> np.ndarray:
         bad = ~np.isfinite(values)
         if bad.any():
             i = int(np.argmax(bad))
-            raise InputError(f"{path}: column {column!r} row {i + 1}: {raw.iloc[i]!r} is not a finite number")
+            raise InputError(f"{path}: {_where(column, i)}: {_cell(raw.iloc[i])} is not a finite number")
         return values
     coerced = pd.to_numeric(raw, errors="coerce")
     values = coerced.to_numpy(dtype=float)
     bad = ~np.isfinite(values)
     i = int(np.argmax(bad))
-    raise InputError(f"{path}: column {column!r} row {i + 1}: {raw.iloc[i]!r} is not a finite number")
+    raise InputError(f"{path}: {_where(column, i)}: {_cell(raw.iloc[i])} is not a finite number")
 
 
 def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, float]:
@@ -258,7 +274,7 @@ def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, 
     if nonpos.any():
         i = int(np.argmax(nonpos)) + 1
         raise InputError(
-            f"{path}: column {column!r} row {i + 1}: time {t[i]!r} does not increase (previous {t[i - 1]!r}); "
+            f"{path}: {_where(column, i)}: time {float(t[i])!r} does not increase (previous {float(t[i - 1])!r}); "
             "expected strictly increasing time"
         )
     dt = float(np.median(steps))
@@ -266,7 +282,7 @@ def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, 
     if gap.any():
         i = int(np.argmax(gap)) + 1
         raise InputError(
-            f"{path}: column {column!r} row {i + 1}: a step of {steps[i - 1]:.6g} s after {dt:.6g} s nominal "
+            f"{path}: {_where(column, i)}: a step of {steps[i - 1]:.6g} s after {dt:.6g} s nominal "
             f"(more than {GAP_FACTOR} periods): samples were dropped"
         )
     rel = steps / dt - 1.0
@@ -327,7 +343,9 @@ def read_log(
         if _is_parquet(path):
             frame = pd.read_parquet(path, columns=columns)
         else:
-            frame = pd.read_csv(path, usecols=columns, engine="c", skipinitialspace=True)
+            # low_memory=False: a column with a bad cell is read in one piece (no DtypeWarning),
+            # and _numeric names the cell
+            frame = pd.read_csv(path, usecols=columns, engine="c", skipinitialspace=True, low_memory=False)
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError) as exc:
         raise InputError(f"{path}: cannot parse ({str(exc).splitlines()[0]})") from None
 

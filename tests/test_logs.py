@@ -136,25 +136,25 @@ def _case_duplicate_column(tmp_path):
 def _case_non_numeric(tmp_path):
     f = _canonical().astype(object)
     f.loc[17, "tau_s"] = "abc"
-    return _write(tmp_path, f), [], "column 'tau_s' row 18: 'abc'"
+    return _write(tmp_path, f), [], "column 'tau_s' row 18 \\(file line 19\\): 'abc'"
 
 
 def _case_nan(tmp_path):
     f = _canonical()
     f.loc[5, "theta_m"] = np.nan
-    return _write(tmp_path, f), [], "column 'theta_m' row 6"
+    return _write(tmp_path, f), [], "column 'theta_m' row 6 \\(file line 7\\): an empty or NaN cell"
 
 
 def _case_inf(tmp_path):
     f = _canonical()
     f.loc[9, "theta_l"] = np.inf
-    return _write(tmp_path, f), [], "column 'theta_l' row 10"
+    return _write(tmp_path, f), [], "column 'theta_l' row 10 \\(file line 11\\): inf is not"
 
 
 def _case_time_not_increasing(tmp_path):
     f = _canonical()
     f.loc[30, "t"] = f.loc[29, "t"]
-    return _write(tmp_path, f), [], "row 31.*does not increase"
+    return _write(tmp_path, f), [], "row 31 \\(file line 32\\): time 0.029 does not increase \\(previous 0.029\\)"
 
 
 def _case_gap(tmp_path):
@@ -217,3 +217,20 @@ def test_bad_input_cli_exit_2_one_line(tmp_path, case, cli_run):
     assert len(lines) == 1 and lines[0].startswith("sysid: error:"), err
     assert "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+def test_bad_cell_deep_in_a_large_log_is_still_one_line(tmp_path, cli_run):
+    """pandas reads large files in chunks and warns on mixed types; the user sees one line only."""
+    f = _canonical(300000).astype({"tau_s": object})
+    f.loc[299000, "tau_s"] = "abc"
+    path = _write(tmp_path, f)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code, out, err = cli_run(["info", path])
+    assert not caught, [str(w.message) for w in caught]  # a warning would print lines of its own
+    assert code == 2
+    assert err.strip().splitlines() == [
+        f"sysid: error: {path}: column 'tau_s' row 299001 (file line 299002): 'abc' is not a finite number"
+    ]
