@@ -529,7 +529,7 @@ def simulate_stiffness_cmd(
 
 
 # simulate disturbance / reference (evaluation): closed loop with the joint-torque controllers
-CtrlOpt = Annotated[str, typer.Option("--controller", help="conv1 | conv2 | prop (DESIGN 6).")]
+CtrlOpt = Annotated[str, typer.Option("--controller", help="conv1 (PID) | conv2 (torsion-angle DOB) | prop (filtered DOB).")]
 MotorDobOpt = Annotated[bool, typer.Option("--motor-dob", help="Add the motor-side DOB (conv1, prop).")]
 KnRatioOpt = Annotated[str, typer.Option("--kn-ratio", metavar="X", help="Conv2's nominal stiffness K_n = X * K.")]
 DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the log \\[s].")]
@@ -797,7 +797,7 @@ def fit_cmd(
     meta: MetaOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (DESIGN 4.2)."""
+    """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
     from sysid.fileio import provenance
     from sysid.fit import fit_logs, fit_two_mass, parse_fix
     from sysid.params import write_params
