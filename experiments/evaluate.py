@@ -361,12 +361,13 @@ class Evaluation:
         """A human-readable summary (for stderr)."""
         lines = []
         if self.logs:
-            lines.append("replay                                method          rms resid   max resid  verdict")
+            width = max(len(le.spec.label) for le in self.logs) + 2
+            lines.append(f"replay{'':32s}{'method':<{width}s}rms resid   max resid  verdict")
             for le in self.logs:
                 r = le.replay
                 verdict = "match" if r.match else "MISMATCH"
                 lines.append(
-                    f"  {le.name[:36]:<36s}{le.spec.label[:16]:<16s}{r.rms_residual:10.3g}  {r.max_residual:10.3g}  {verdict}"
+                    f"  {le.name[:36]:<36s}{le.spec.label:<{width}s}{r.rms_residual:9.3g}  {r.max_residual:10.3g}  {verdict}"
                 )
                 if r.diagnosis is not None:
                     lines.append(f"    -> {r.diagnosis.message}")
@@ -381,7 +382,12 @@ class Evaluation:
                     lines.append(
                         f"    d_L recovered: {d.amplitude:.4g} N m at {d.freq_hz:.4g} Hz{cmp}"
                     )
-                if le.twin is not None:
+                if le.twin is not None and not math.isfinite(le.twin.rms_error_filtered):
+                    lines.append(
+                        "    twin (linear): the prediction diverges: the identified plant with this controller is an "
+                        "unstable linear loop (the bench's torque limit and friction keep the log bounded)"
+                    )
+                elif le.twin is not None:
                     tw = le.twin
                     lines.append(
                         f"    twin ({tw.model}): predicted vs logged tau_s below {tw.cutoff_hz:g} Hz: rms error "
