@@ -861,6 +861,7 @@ def fit_cmd(
         })
     say(_fit_text(res, res.interval95()), quiet)
     say(f"wrote {out}", quiet)
+    return res  # for callers such as demo; the console ignores it
 
 
 # ---------------------------------------------------------------- stiffness
@@ -961,7 +962,7 @@ def stiffness_cmd(
     _report_hook(report, inputs=inputs, quiet=quiet or json_, logs=read, stiffness=result, params=fitfile)
     if json_:
         emit_json(result.to_json(points))
-        return
+        return result
     m = result.model
     coef = ", ".join(f"{k} = {v:.5g}" + (f" +- {m.stddev[k]:.2g}" if k in m.stddev else "") for k, v in m.coefficients.items())
     lo, hi = result.dtheta_range
@@ -989,6 +990,7 @@ def stiffness_cmd(
     if out is not None:
         lines.append(f"  wrote {out}")
     say("\n".join(lines), quiet)
+    return result  # for callers such as demo; the console ignores it
 
 
 # ---------------------------------------------------------------- evaluate
@@ -1275,9 +1277,9 @@ def demo_cmd(
     step(2, f"sysid frf {multisine.name} --out {frf_csv}")
     frf_cmd(logs=[multisine], out=frf_csv, quiet=quiet)
     step(3, f"sysid fit {multisine.name} --out {params}")
-    fit_cmd(inputs=[multisine], out=params, quiet=quiet)
+    fit = fit_cmd(inputs=[multisine], out=params, quiet=quiet)
     step(4, f"sysid stiffness {sweep.name} --out {stiff}")
-    stiffness_cmd(logs=[sweep], out=stiff, quiet=quiet)
+    stiffness = stiffness_cmd(logs=[sweep], out=stiff, quiet=quiet)
     step(5, f"sysid evaluate disturbance_*.csv.gz ({len(closed)} logs) --params {params}")
     ev, _files = _evaluate_compute(closed, params, quiet=quiet)
     write_text(out / "evaluation.json", json.dumps(_json_safe(ev.to_json()), indent=2) + "\n")
@@ -1287,8 +1289,9 @@ def demo_cmd(
         out / "report.pdf",
         logs=[read_log(p) for p in (multisine, sweep)],
         frf=read_frf_csv(frf_csv),
+        fit=fit,
         params=read_params(params),
-        stiffness_params=read_params(stiff, require_model=False),
+        stiffness=stiffness,
         pages=pages_from_evaluation(ev),
         inputs=[frf_csv, params, stiff, *closed],
         title="sysid demo: the paper's bench and a cobot joint (synthetic sample logs)",
