@@ -151,6 +151,8 @@ def parse_map(entries: Iterable[str] | Mapping[str, str] | None) -> dict[str, Si
             signal, eq, rest = str(entry).partition("=")
             if not eq or not signal.strip() or not rest.strip():
                 raise InputError(f"--map {entry!r}: expected SIGNAL=COLUMN[:UNIT]")
+            if any(sig == signal.strip() for sig, _ in parsed):
+                raise InputError(f"--map {entry!r}: signal {signal.strip()!r} is mapped twice; give it once")
             parsed.append((signal.strip(), rest.strip()))
         items = parsed
     for signal, spec in items:

@@ -64,6 +64,8 @@ def unit_factor(signal: str, unit: str | None, where: str = "") -> float:
         return _counts(unit[len("counts:"):], where)
     if kind == "velocity" and unit.startswith("counts:") and unit.endswith("/s"):
         return _counts(unit[len("counts:"):-2], where)
+    if unit == "counts":
+        raise InputError(f"{where}: unit 'counts' needs the counts per revolution, e.g. 'counts:16777216' for 24 bits")
     choices = ", ".join(list(table) + (["counts:N"] if kind == "angle" else []))
     raise InputError(f"{where}: unknown {kind} unit {unit!r}; expected one of {choices}")
 

@@ -103,6 +103,11 @@ def test_reading_never_changes_the_file(tmp_path):
     assert log.sha256 == before == hashlib.sha256(p.read_bytes()).hexdigest()
 
 
+def test_parse_map_refuses_a_signal_mapped_twice():
+    with pytest.raises(InputError, match="'tau_s' is mapped twice"):
+        parse_map(["tau_s=a:Nm", "tau_s=b:mNm"])
+
+
 def test_parse_map_unit_with_colon():
     m = parse_map(["theta_m=enc:counts:4096", "t=time"])
     assert m["theta_m"].column == "enc" and m["theta_m"].unit == "counts:4096"

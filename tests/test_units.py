@@ -36,7 +36,7 @@ def test_known_factors():
 @pytest.mark.parametrize(
     "signal,unit,msg",
     [("t", "min", "unknown time unit"), ("theta_m", "grad", "unknown angle unit"), ("tau_m", "Nmm", "unknown torque unit"),
-     ("theta_l", "counts:0", "positive number"), ("theta_l", "counts:abc", "positive number"), ("speed", "s", "unknown signal")],
+     ("theta_l", "counts:0", "positive number"), ("theta_m", "counts", "needs the counts per revolution"), ("theta_l", "counts:abc", "positive number"), ("speed", "s", "unknown signal")],
 )
 def test_unknown_units(signal, unit, msg):
     with pytest.raises(InputError, match=msg):
