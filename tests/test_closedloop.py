@@ -7,7 +7,6 @@ loop's frequency response; the closed-loop poles against divergence in time.
 
 from __future__ import annotations
 
-import sys
 import tomllib
 
 import numpy as np
@@ -115,28 +114,13 @@ def test_bad_arguments():
         bench_spec(cfg, "conv2", kn_ratio=0.0)
 
 
-def _run_cli(capsys, monkeypatch, *args):
-    """Run ``sysid ARGS`` in-process through cli.main(); returns (exit code, stdout, stderr)."""
-    import cli
-
-    monkeypatch.setattr(sys, "argv", ["sysid", *map(str, args)])
-    capsys.readouterr()
-    try:
-        cli.main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    out = capsys.readouterr()
-    return code, out.out, out.err
-
-
-def test_cli_simulate_disturbance(tmp_path, capsys, monkeypatch):
+def test_cli_simulate_disturbance(tmp_path, cli_run):
     out = tmp_path / "d.csv.gz"
-    code, _, err = _run_cli(capsys, monkeypatch, "simulate", "disturbance", "--out", out, "--controller", "conv2",
-                            "--kn-ratio", "5", "--duration", "0.2", "--quiet")
+    code, _, err = cli_run(["simulate", "disturbance", "--out", out, "--controller", "conv2",
+                            "--kn-ratio", "5", "--duration", "0.2", "--quiet"])
     assert code == 0, err
     meta = tomllib.loads((tmp_path / "d.toml").read_text())
     assert meta["controller"]["method"] == "conv2" and meta["disturbance"]["freq_hz"] == 1.0
-    code, _, err = _run_cli(capsys, monkeypatch, "simulate", "disturbance", "--out", tmp_path / "e.csv", "--controller", "pid")
+    code, _, err = cli_run(["simulate", "disturbance", "--out", tmp_path / "e.csv", "--controller", "pid"])
     assert code == 2 and err.count("\n") == 1 and "--controller" in err
     assert not (tmp_path / "e.csv").exists()

@@ -8,7 +8,6 @@ digital twin and the d_L recovery must reproduce the log.
 from __future__ import annotations
 
 import json
-import sys
 
 import pytest
 
@@ -28,21 +27,6 @@ from sysid.logs import read_log
 VARIANT_KEYS = {"method", "motor_dob", "kn_ratio", "stable", "bandwidth_hz", "dl_to_ts_gain", "rms_tau_s",
                 "peak_tau_s", "gain_margin_db", "phase_margin_deg"}
 REPLAY_KEYS = {"log", "method", "rms_residual", "max_residual", "match"}
-
-
-def _run_cli(capsys, monkeypatch, *args):
-    """Run ``sysid ARGS`` in-process through cli.main(); returns (exit code, stdout, stderr)."""
-    import cli
-
-    monkeypatch.setattr(sys, "argv", ["sysid", *map(str, args)])
-    capsys.readouterr()
-    try:
-        cli.main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
@@ -147,9 +131,9 @@ def test_evaluate_logs_ideal_bench(ideal_log):
     assert REPLAY_KEYS <= set(doc["replay"][0])
 
 
-def test_cli_evaluate_json(ideal_log, capsys, monkeypatch):
+def test_cli_evaluate_json(ideal_log, cli_run):
     path, params = ideal_log
-    code, out, err = _run_cli(capsys, monkeypatch, "evaluate", path, "--params", params, "--kn-ratios", "1,5", "--json")
+    code, out, err = cli_run(["evaluate", path, "--params", params, "--kn-ratios", "1,5", "--json"])
     assert code == 0, err
     doc = json.loads(out)
     assert doc["replay"][0]["match"] is True and doc["replay"][0]["method"] == "prop"
@@ -166,10 +150,10 @@ def test_cli_evaluate_json(ideal_log, capsys, monkeypatch):
         (["evaluate", "--scenario", "paper", "--kn-ratios", "1,x"], "--kn-ratios"),
     ],
 )
-def test_cli_evaluate_bad_input(args, needle, ideal_log, capsys, monkeypatch):
+def test_cli_evaluate_bad_input(args, needle, ideal_log, cli_run):
     path, _ = ideal_log
     args = [str(path) if a == "LOG" else a for a in args]
-    code, out, err = _run_cli(capsys, monkeypatch, *args)
+    code, out, err = cli_run(args)
     assert code == 2
     assert err.strip().count("\n") == 0 and needle in err and "Traceback" not in err
 
@@ -197,7 +181,7 @@ def test_parse_kn_ratios_and_curve_table():
         curve_from_stiffness_table({"model": "spline"})
 
 
-def test_evaluate_logs_with_stiffness_curve(ideal_log, tmp_path, capsys, monkeypatch):
+def test_evaluate_logs_with_stiffness_curve(ideal_log, tmp_path, cli_run):
     """--stiffness: time responses and twin on the bench simulator with the given curve; a linear
     curve at K reproduces the linear loop (RK4 bench vs ZOH loop)."""
     path, params = ideal_log
@@ -213,8 +197,8 @@ def test_evaluate_logs_with_stiffness_curve(ideal_log, tmp_path, capsys, monkeyp
     sfile = tmp_path / "stiff.toml"
     sfile.write_text('schema = "sysid.params/1"\n[model]\nR = 1.0\n[stiffness]\nmodel = "cubic"\n'
                      f'[stiffness.coefficients]\nk1 = {p.K}\nk3 = 1.0e5\n')
-    code, out, err = _run_cli(capsys, monkeypatch, "evaluate", path, "--params", params, "--stiffness", sfile,
-                              "--kn-ratios", "1", "--json")
+    code, out, err = cli_run(["evaluate", path, "--params", params, "--stiffness", sfile,
+                              "--kn-ratios", "1", "--json"])
     assert code == 0, err
     doc = json.loads(out)
     assert doc["stiffness"].startswith("cubic") and doc["variants"][0]["time_model"] == "bench"
