@@ -284,17 +284,19 @@ def read_frf_csv(path: str | Path) -> FRFData:
     noise_var = np.full((nf, ny), np.nan)
     dist_var = np.full((nf, ny), np.nan)
     coherence = np.full((nf, ny), np.nan)
+    def variance(name: str):
+        """``NAME_var`` when written (exact round trip), else ``NAME_std`` squared, else None."""
+        v = _optional(path, frame, f"{name}_var")
+        if v is None:
+            sd = _optional(path, frame, f"{name}_std")
+            v = sd**2 if sd is not None else None
+        return v
+
     for j, o in enumerate(outputs):
-        nv = _optional(path, frame, f"{o}_noise_var")
-        if nv is None:
-            ns = _optional(path, frame, f"{o}_noise_std")
-            nv = ns**2 if ns is not None else None
+        nv = variance(f"{o}_noise")
         if nv is not None:
             noise_var[:, j] = nv
-        dv = _optional(path, frame, f"{o}_dist_var")
-        if dv is None:
-            ds = _optional(path, frame, f"{o}_dist_std")
-            dv = ds**2 if ds is not None else None
+        dv = variance(f"{o}_dist")
         if dv is not None:
             dist_var[:, j] = dv
         c = _optional(path, frame, f"{o}_coherence")

@@ -300,13 +300,17 @@ def _ts_basis(a: np.ndarray, th1: float, th2: float) -> np.ndarray:
     return np.column_stack([np.minimum(a, th1), np.clip(a - th1, 0.0, th2 - th1), np.maximum(a - th2, 0.0)])
 
 
-def _ts_tau(x, th):
-    """Three-segment torque from internal theta = (K1, K2, K3, th1, th2) (breakpoints in rad)."""
+def _ts_unpack(th):
+    """(K1, K2, K3, th1, th2) from one internal theta or a stack of them (one per row)."""
     th = np.asarray(th, float)
     if th.ndim > 1:
-        K1, K2, K3, b1, b2 = (th[:, i : i + 1] for i in range(5))
-    else:
-        K1, K2, K3, b1, b2 = th
+        return tuple(th[:, i : i + 1] for i in range(5))
+    return tuple(th)
+
+
+def _ts_tau(x, th):
+    """Three-segment torque from internal theta = (K1, K2, K3, th1, th2) (breakpoints in rad)."""
+    K1, K2, K3, b1, b2 = _ts_unpack(th)
     a = np.abs(x)
     b1 = np.maximum(b1, 0.0)
     b2 = np.maximum(b2, b1)
@@ -315,11 +319,7 @@ def _ts_tau(x, th):
 
 
 def _ts_k(x, th):
-    th = np.asarray(th, float)
-    if th.ndim > 1:
-        K1, K2, K3, b1, b2 = (th[:, i : i + 1] for i in range(5))
-    else:
-        K1, K2, K3, b1, b2 = th
+    K1, K2, K3, b1, b2 = _ts_unpack(th)
     a = np.abs(x)
     return np.where(a < b1, K1, np.where(a < b2, K2, K3)) * np.ones_like(a)
 
