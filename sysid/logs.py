@@ -13,7 +13,9 @@ import csv
 import gzip
 import hashlib
 import io
+import threading
 import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -270,6 +272,81 @@ def _numeric(path: Path, raw: pd.Series, column: str) -> np.ndarray:
     raise InputError(f"{path}: {_where(column, i)}: {_cell(raw.iloc[i])} is not a finite number")
 
 
+#: Fast-path values must lie strictly inside +-2**53: there an integer cell parses to the same float
+#: whether pandas reads its column as integers (then cast) or as floats.
+_EXACT_INT = 2.0**53
+
+
+def _read_csv_fast(path: Path, header: Sequence[str], columns: list[str], min_samples: int) -> dict | None:
+    """The used CSV columns as finite float64 arrays in one pass, or None for the general path to decide.
+
+    The common case, a clean log, is read with every used column declared float64 (no type inference,
+    no second pass) and without ``skipinitialspace`` (the float parser skips leading blanks itself);
+    with all columns used it passes no ``usecols``, which lets pandas parse the file in parallel.
+    Anything unusual (a cell that is not a finite number, blanks around a header name, too few rows,
+    rows with extra fields, integers beyond 2**53, any parser warning) returns None: the general path
+    then reads the file as before and gives the same values or the same error. When this returns
+    arrays (column name -> array) they are bit-identical to the general path's.
+    """
+    if any(h != h.strip() for h in header):
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a warning would print lines of its own: let the general path see it
+            frame = pd.read_csv(
+                path,
+                usecols=None if list(header) == columns else columns,
+                dtype=dict.fromkeys(columns, "float64"),
+                engine="c",
+            )
+    except Exception:  # any parse failure: the general path names it
+        return None
+    if len(frame) < min_samples or not isinstance(frame.index, pd.RangeIndex) or list(frame.columns) != columns:
+        return None  # too short, or pandas took a first column as the index (rows with extra fields)
+    out = {}
+    for col in columns:
+        values = frame[col].to_numpy()
+        # min/max are NaN when a NaN is present, so these comparisons also reject NaN and inf
+        if values.dtype != np.float64 or not (-_EXACT_INT < values.min() and values.max() < _EXACT_INT):
+            return None
+        out[col] = values
+    return out
+
+
+def _read_frame(path: Path, columns: list[str]) -> pd.DataFrame:
+    """The used columns as pandas reads them (Parquet or CSV), types inferred; bad files as InputError."""
+    try:
+        if _is_parquet(path):
+            return pd.read_parquet(path, columns=columns)
+        # low_memory=False: a column with a bad cell is read in one piece (no DtypeWarning),
+        # and _numeric names the cell
+        return pd.read_csv(path, usecols=columns, engine="c", skipinitialspace=True, low_memory=False)
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError) as exc:
+        raise InputError(f"{path}: cannot parse ({str(exc).splitlines()[0]})") from None
+
+
+def _hash_in_background(path: Path):
+    """Start hashing ``path`` in a thread (hashlib releases the GIL); return a callable giving the hex digest."""
+    result: dict = {}
+
+    def work():
+        try:
+            result["hex"] = sha256_file(path)
+        except BaseException as exc:  # re-raised by the caller
+            result["exc"] = exc
+
+    thread = threading.Thread(target=work, name="sysid-sha256", daemon=True)
+    thread.start()
+
+    def digest() -> str:
+        thread.join()
+        if "exc" in result:
+            raise result["exc"]
+        return result["hex"]
+
+    return digest
+
+
 def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, float]:
     steps = np.diff(t)
     nonpos = steps <= 0
@@ -341,22 +418,17 @@ def read_log(
     sources = _resolve_sources(path, header, mapping)
     columns = sorted({s.column for s in sources.values()}, key=header.index)
 
-    try:
-        if _is_parquet(path):
-            frame = pd.read_parquet(path, columns=columns)
-        else:
-            # low_memory=False: a column with a bad cell is read in one piece (no DtypeWarning),
-            # and _numeric names the cell
-            frame = pd.read_csv(path, usecols=columns, engine="c", skipinitialspace=True, low_memory=False)
-    except (ValueError, pd.errors.ParserError, UnicodeDecodeError, EOFError, OSError) as exc:
-        raise InputError(f"{path}: cannot parse ({str(exc).splitlines()[0]})") from None
-
-    if len(frame) < min_samples:
-        raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
+    digest = _hash_in_background(path)
+    raw = None if _is_parquet(path) else _read_csv_fast(path, header, columns, min_samples)
+    if raw is None:
+        frame = _read_frame(path, columns)
+        if len(frame) < min_samples:
+            raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
+        raw = {src.column: _numeric(path, frame[src.column], src.column) for src in sources.values()}
 
     data = {}
     for signal, src in sources.items():
-        values = _numeric(path, frame[src.column], src.column)
+        values = raw[src.column]
         factor = unit_factor(signal, src.unit, f"{path}: column {src.column!r}")
         data[signal] = values * factor if factor != 1.0 else values
     dt, jitter, jitter_std = _time_checks(path, data["t"], sources["t"].column)
@@ -370,6 +442,6 @@ def read_log(
         dt=dt,
         jitter=jitter,
         jitter_std=jitter_std,
-        sha256=sha256_file(path),
+        sha256=digest(),
         n_columns=len(header),
     )

@@ -239,3 +239,88 @@ def test_bad_cell_deep_in_a_large_log_is_still_one_line(tmp_path, cli_run):
     assert err.strip().splitlines() == [
         f"sysid: error: {path}: column 'tau_s' row 299001 (file line 299002): 'abc' is not a finite number"
     ]
+
+
+# ---------------------------------------------------------------- fast path of clean CSVs = general path
+
+
+def _blank_cells(path):
+    """Blanks after the commas, as some loggers write them."""
+    _canonical().to_csv(path, index=False)
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0]] + [line.replace(",", ",  ") for line in lines[1:]]) + "\n")
+    return None
+
+
+def _large(path):
+    """Large enough (> 5 MB) for pandas to parse it in parallel chunks."""
+    n = 120_000
+    rng = np.random.default_rng(3)
+    t = np.arange(n) * DT
+    frame = pd.DataFrame({"t": t, **{s: rng.normal(size=n) for s in ("tau_m", "tau_s", "theta_m", "theta_l")}})
+    frame.to_csv(path, index=False)
+    assert path.stat().st_size > 5 * 1024 * 1024
+    return None
+
+
+def _plain(path):
+    _canonical().to_csv(path, index=False)
+    return None
+
+
+def _vendor_mapped(path):
+    """Only some columns used (so pandas is given usecols), units to convert, integer counts."""
+    _vendor(path)
+    return VENDOR_MAP
+
+
+#: Writer (returns the --map entries) and file name of each clean log.
+CLEAN = {
+    "canonical": (_plain, "run.csv"),
+    "gzip": (_plain, "run.csv.gz"),
+    "vendor_subset_and_units": (_vendor_mapped, "run.csv"),
+    "blank_cells": (_blank_cells, "run.csv"),
+    "large_parallel": (_large, "run.csv"),
+}
+
+
+@pytest.mark.parametrize("name", list(CLEAN))
+def test_fast_path_gives_the_general_paths_log_bit_for_bit(tmp_path, monkeypatch, name):
+    import sysid.logs as logs
+
+    write, fname = CLEAN[name]
+    path = tmp_path / fname
+    maps = write(path)
+    fast = read_log(path, maps=maps)
+    header = logs._csv_header(path)
+    used = sorted({s.column for s in fast.sources.values()}, key=header.index)
+    assert logs._read_csv_fast(path, header, used, logs.MIN_SAMPLES) is not None  # the fast path was taken
+    monkeypatch.setattr(logs, "_read_csv_fast", lambda *args: None)
+    general = read_log(path, maps=maps)
+    pd.testing.assert_frame_equal(fast.data, general.data, check_exact=True)
+    for col in fast.data.columns:  # bit for bit, signed zeros included
+        assert np.array_equal(fast.data[col].to_numpy().view(np.int64), general.data[col].to_numpy().view(np.int64))
+    assert (fast.dt, fast.jitter, fast.jitter_std, fast.sha256, fast.sources, fast.n_columns) == (
+        general.dt, general.jitter, general.jitter_std, general.sha256, general.sources, general.n_columns)
+    assert fast.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_unusual_csvs_are_left_to_the_general_path(tmp_path):
+    import sysid.logs as logs
+
+    f = _canonical()
+    cases = {
+        # one field more than the header on every row: pandas would take the first column as the index
+        "extra_field.csv": "t,tau_m\n" + "\n".join(f"{a},{b},0" for a, b in zip(f.t, f.tau_m)),
+        # an integer beyond 2**53: its float depends on whether pandas reads the column as integers
+        "huge_int.csv": "t,tau_m\n" + "\n".join(f"{a},{2**60 + i}" for i, a in enumerate(f.t)),
+        "blank_header.csv": "t, tau_m\n" + "\n".join(f"{a},{b}" for a, b in zip(f.t, f.tau_m)),
+        "nan.csv": "t,tau_m\n" + "\n".join(f"{a},{'nan' if i == 7 else b}" for i, (a, b) in enumerate(zip(f.t, f.tau_m))),
+        "text.csv": "t,tau_m\n" + "\n".join(f"{a},{'x' if i == 7 else b}" for i, (a, b) in enumerate(zip(f.t, f.tau_m))),
+    }
+    for name, text in cases.items():
+        p = tmp_path / name
+        p.write_text(text + "\n")
+        header = logs._csv_header(p)
+        assert logs._read_csv_fast(p, header, ["t", "tau_m"], logs.MIN_SAMPLES) is None, name
+    assert logs._read_csv_fast(tmp_path / "nan.csv", ["t", "tau_m"], ["t", "tau_m"], 10**6) is None  # too few rows
