@@ -416,7 +416,8 @@ def read_log(
     else:
         header = _csv_header(path)
     sources = _resolve_sources(path, header, mapping)
-    columns = sorted({s.column for s in sources.values()}, key=header.index)
+    names = [h.strip() for h in header]  # as _resolve_sources matched them
+    columns = sorted({s.column for s in sources.values()}, key=names.index)
 
     digest = _hash_in_background(path)
     raw = None if _is_parquet(path) else _read_csv_fast(path, header, columns, min_samples)

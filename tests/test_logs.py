@@ -324,3 +324,11 @@ def test_unusual_csvs_are_left_to_the_general_path(tmp_path):
         header = logs._csv_header(p)
         assert logs._read_csv_fast(p, header, ["t", "tau_m"], logs.MIN_SAMPLES) is None, name
     assert logs._read_csv_fast(tmp_path / "nan.csv", ["t", "tau_m"], ["t", "tau_m"], 10**6) is None  # too few rows
+
+
+def test_blanks_after_the_commas_of_the_header_are_ignored(tmp_path):
+    plain, padded = tmp_path / "plain.csv", tmp_path / "padded.csv"
+    _canonical().to_csv(plain, index=False)
+    lines = plain.read_text().splitlines()
+    padded.write_text("\n".join([lines[0].replace(",", ", ")] + lines[1:]) + "\n")
+    pd.testing.assert_frame_equal(read_log(padded).data, read_log(plain).data, check_exact=True)
