@@ -763,6 +763,9 @@ def _fit_text(res, interval) -> str:
                  + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
     if "lag" in res.stddev:
         lines.append(f"  actuator lag {res.lag:.4g} s" + (" (fixed)" if "lag" in res.fixed else f" +- {res.stddev['lag']:.2g} s"))
+    if "k_ground" in res.stddev:
+        lines.append(f"  motor stiffness to ground {res.k_ground:.4g} N m/rad"
+                     + (" (fixed)" if "k_ground" in res.fixed else f" +- {res.stddev['k_ground']:.2g} N m/rad"))
     fr = res.friction
     if fr is not None:
         lines.append(f"  motor Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m (velocity rms {fr.sigma_omega:.3g} rad/s, "
@@ -787,6 +790,9 @@ def fit_cmd(
     lag: Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
                                                 "lag 1/(1 + s lag) or not; default: kept when the data call for it "
                                                 "(likelihood ratio); or give it with --fix lag=SECONDS.")] = None,
+    ground: Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
+                                                   "k_ground (the linear part of cogging torque) or not; default: kept "
+                                                   "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")] = None,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
@@ -807,6 +813,8 @@ def fit_cmd(
         raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
     if lag is not None and "lag" in fixed:
         raise InputError(f"--lag with --fix lag={fixed['lag']:g}: estimate the lag or fix it, not both")
+    if ground is not None and "k_ground" in fixed:
+        raise InputError(f"--ground with --fix k_ground={fixed['k_ground']:g}: estimate it or fix it, not both")
     kinds = [_is_frf_csv(p) for p in inputs]
     if any(kinds) and not all(kinds):
         raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
@@ -843,10 +851,11 @@ def fit_cmd(
     if not R > 0:
         raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
     if all(kinds):
-        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag)
+        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag,
+                           estimate_ground=ground)
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
-                       estimate_lag=lag)
+                       estimate_lag=lag, estimate_ground=ground)
     known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
     pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
     write_params(out, pf)

@@ -34,6 +34,14 @@ give, after linearising the estimator around the truth and averaging over many l
 * the efficiency loss of SML against the Cramer-Rao bound with known noise is
   ``sqrt(b) / a = sqrt(n (n - p) / ((n - p)^2 - 1))`` in standard deviation.
 
+Best linear approximation with stochastic distortion
+----------------------------------------------------
+When ``frf.cov_total`` is given (several realizations, distortion significant), ``frf.cov`` holds
+the noise plus a distortion variance smoothed over neighbouring lines: weights, not an exact
+covariance. The fit is then weighted least squares ("wls-bla"), its covariance the sandwich
+``A^-1 (J^T S J) A^-1`` with ``S`` from the residuals (:func:`_sandwich`), and its expected cost
+comes from the realizations' spread ``cov_total``.
+
 Per-line residual test: ``q_k = e_k^H C_hat_k^-1 e_k`` is a complex Hotelling T^2 with
 ``q (n - p + 1) / (n p) ~ F(2 p, 2 (n - p + 1))`` (``2 q ~ chi2(2 p)`` for known ``C``).
 
@@ -44,6 +52,13 @@ Model errors that bias the fit, and what is done about them
 * Current loop: a first-order lag ``1 / (1 + s lag)`` is a delay in phase but droops in magnitude;
   at high SNR it biases J_M and the damping. ``estimate_lag=True`` (or ``fix={"lag": ...}``)
   models it; it is reported in the ``[fit]`` table.
+* Cogging (detent) torque ``-A sin(n theta_M + phi)``: around the angle ``theta_0`` it holds,
+  its best linear approximation is a spring to ground at the motor, ``k_g = A n cos(n theta_0 + phi)
+  exp(-n^2 sigma^2 / 2)`` for a Gaussian motion of rms ``sigma`` (Bussgang), of either sign. The
+  model's denominator becomes ``D(s) + k_g (J_L s^2 + D_L s + K)`` (numerators unchanged); at the
+  lowest lines it changes ``|theta_M / T_M|`` by ``k_g / (J w^2)``, which biases the inertias by
+  many standard deviations when the SNR is high. ``estimate_ground`` models it (default: when the
+  likelihood ratio calls for it, like the lag); it is reported in the ``[fit]`` table.
 * Coulomb friction: the best linear approximation of ``F_c sign(omega)`` is viscous damping,
   ``F_c sqrt(2/pi) / sigma_omega`` for a Gaussian velocity (Bussgang), so D_M comes out too large
   (on the paper bench at 0.2 N m rms +20 % to +160 % depending on F_c, on a cobot joint +230 %).
@@ -101,8 +116,12 @@ __all__ = [
 FIT_NAMES = PARAMETER_NAMES + ("delay",)
 #: Also fixable or (``estimate_lag``) estimable: the time constant ``lag`` [s] of a first-order
 #: actuator (current-loop) lag ``1 / (1 + s lag)``, reported in the ``[fit]`` table.
-FIXABLE_NAMES = FIT_NAMES + ("lag",)
-_LINEAR = ("delay",)  # linear (scaled); all others, lag included, log-parametrized (positive)
+#: ``k_ground`` [N m/rad] is a stiffness from the motor to ground, of either sign (the linear part of
+#: cogging), fixable or (``estimate_ground``) estimable, reported in the ``[fit]`` table.
+FIXABLE_NAMES = FIT_NAMES + ("lag", "k_ground")
+#: Nuisance terms of the fit model that are not two-mass parameters.
+EXTRA_NAMES = ("lag", "k_ground")
+_LINEAR = ("delay", "k_ground")  # linear (scaled); all others, lag included, log-parametrized (positive)
 
 _MAX_NFEV = 400
 _SCREEN_NFEV = 25
@@ -112,7 +131,11 @@ _REL_SD_WARN = 0.3
 
 # --------------------------------------------------------------------------- model and Jacobian
 def _poly(p: dict, R: float, s: np.ndarray):
-    """Denominator D(s) of eq. (8) and its derivatives with respect to J_M, J_L, D_M, D_L, K."""
+    """Denominator D(s) of eq. (8) and its derivatives with respect to J_M, J_L, D_M, D_L, K.
+
+    With a motor stiffness to ground ``p["k_ground"]`` the denominator gains
+    ``k_ground (J_L s^2 + D_L s + K)``, and ``dD`` then has a ``k_ground`` entry too.
+    """
     JM, JL, DM, DL, K = (p[n] for n in PARAMETER_NAMES)
     R2 = R * R
     s2, s3 = s * s, s * s * s
@@ -124,6 +147,14 @@ def _poly(p: dict, R: float, s: np.ndarray):
         "D_L": s * (JM * s2 + DM * s + K / R2),
         "K": s * ((JM + JL / R2) * s + DM + DL / R2),
     }
+    kg = float(p.get("k_ground", 0.0))
+    load = JL * s2 + DL * s + K
+    dD["k_ground"] = load
+    if kg:
+        D = D + kg * load
+        dD["J_L"] = dD["J_L"] + kg * s2
+        dD["D_L"] = dD["D_L"] + kg * s
+        dD["K"] = dD["K"] + kg
     return D, dD
 
 
@@ -147,7 +178,8 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
     ----------
     values : dict
         ``J_M, J_L`` [kg m^2], ``D_M, D_L`` [N m s/rad], ``K`` [N m/rad], ``delay`` [s], optional
-        ``lag`` [s] (first-order actuator lag ``1 / (1 + s lag)``).
+        ``lag`` [s] (first-order actuator lag ``1 / (1 + s lag)``) and ``k_ground`` [N m/rad]
+        (motor stiffness to ground).
     R : float
         Gear ratio.
     f_hz : array_like
@@ -175,7 +207,7 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
         g = N / D
         cols.append(g * delay)
         if jacobian:
-            for name in PARAMETER_NAMES:
+            for name in PARAMETER_NAMES + ("k_ground",):
                 dg = (dN.get(name, 0.0) - g * dD[name]) / D
                 dcols[name].append(dg * delay)
             dcols["delay"].append(-s * g * delay)
@@ -195,14 +227,17 @@ def model_jacobian(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS) ->
 ALIASES = 6
 
 
-def fitted_frf(params: TwoMassParams, f_hz, outputs=OUTPUTS, lag: float = 0.0, fs: float | None = None) -> np.ndarray:
+def fitted_frf(
+    params: TwoMassParams, f_hz, outputs=OUTPUTS, lag: float = 0.0, fs: float | None = None, k_ground: float = 0.0
+) -> np.ndarray:
     """The fitted model's FRF at ``f_hz`` [Hz], shape (nf, ny), as :func:`fit_two_mass` fits it.
 
     ``params.delay`` is the effective delay (the hold's half sample included), ``lag`` the
-    actuator lag [s] and ``fs`` [Hz], when given, selects the exact sampled-data (ZOH) model.
-    A parameter file carries ``lag`` and ``fs`` in its ``[fit]`` table (``actuator_lag``, ``fs``).
+    actuator lag [s], ``k_ground`` the motor stiffness to ground [N m/rad] and ``fs`` [Hz], when
+    given, selects the exact sampled-data (ZOH) model. A parameter file carries them in its
+    ``[fit]`` table (``actuator_lag``, ``motor_ground_stiffness``, ``fs``).
     """
-    v = {**params.as_dict(), "lag": float(lag)}
+    v = {**params.as_dict(), "lag": float(lag), "k_ground": float(k_ground)}
     if fs:
         v["delay"] = v["delay"] - 0.5 / fs
         return sampled_frf(v, params.R, np.asarray(f_hz, dtype=float), fs, tuple(outputs))
@@ -293,7 +328,9 @@ def _whitener(cov: np.ndarray, f: np.ndarray) -> np.ndarray:
     return np.linalg.solve(L, eye)
 
 
-def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES, lag: float = 0.0) -> np.ndarray:
+def cramer_rao(
+    params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES, lag: float = 0.0, k_ground: float = 0.0
+) -> np.ndarray:
     """Cramer-Rao bound of the ``free`` parameters (their units, not logs) for known noise.
 
     Parameters
@@ -306,8 +343,8 @@ def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES
         True covariance of the measured FRF at each line.
     outputs, free : sequence of str
         FRF outputs and the estimated parameters (names of :data:`FIXABLE_NAMES`).
-    lag : float
-        Actuator lag [s] of the true model.
+    lag, k_ground : float
+        Actuator lag [s] and motor stiffness to ground [N m/rad] of the true model.
 
     Returns
     -------
@@ -315,7 +352,7 @@ def cramer_rao(params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES
     """
     f_hz = np.asarray(f_hz, dtype=float)
     Linv = _whitener(cov, f_hz)
-    dG = model_jacobian({**params.as_dict(), "lag": lag}, params.R, f_hz, outputs)
+    dG = model_jacobian({**params.as_dict(), "lag": lag, "k_ground": k_ground}, params.R, f_hz, outputs)
     cols = []
     for name in free:
         w = np.einsum("kij,kj->ki", Linv, dG[name]).ravel()
@@ -405,6 +442,8 @@ class FitResult:
         Actuator lag time constant [s] (0 unless estimated or fixed); its stddev is ``stddev["lag"]``.
     fs : float or None
         Sample rate [Hz] of the sampled-data (zero-order hold) model, None for the continuous one.
+    k_ground : float
+        Motor stiffness to ground [N m/rad] (0 unless estimated or fixed); stddev ``stddev["k_ground"]``.
     """
 
     params: TwoMassParams
@@ -431,6 +470,7 @@ class FitResult:
     lag: float = 0.0
     friction_load: "CoulombEstimate | None" = None
     fs: float | None = None
+    k_ground: float = 0.0
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -440,7 +480,7 @@ class FitResult:
 
     def model(self) -> np.ndarray:
         """Model FRF at the data's lines (nf, ny), as fitted (sampled-data model when ``fs``)."""
-        return fitted_frf(self.params, self.frf.f, self.frf.outputs, lag=self.lag, fs=self.fs)
+        return fitted_frf(self.params, self.frf.f, self.frf.outputs, lag=self.lag, fs=self.fs, k_ground=self.k_ground)
 
     def fit_table(self) -> dict:
         """The ``[fit]`` table of the parameter file."""
@@ -468,6 +508,9 @@ class FitResult:
         if self.lag or "lag" in self.stddev:  # estimated or fixed: the model needs it
             table["actuator_lag"] = float(self.lag)
             table["actuator_lag_stddev"] = float(self.stddev.get("lag", 0.0))
+        if self.k_ground or "k_ground" in self.stddev:
+            table["motor_ground_stiffness"] = float(self.k_ground)
+            table["motor_ground_stiffness_stddev"] = float(self.stddev.get("k_ground", 0.0))
         if self.friction is not None:
             table["friction"] = self.friction.as_table()
         if self.friction_load is not None:
@@ -513,6 +556,11 @@ def _check_fix(fix: dict) -> dict:
         if name not in FIXABLE_NAMES:
             raise InputError(f"fix: unknown parameter {name!r}, expected one of {', '.join(FIXABLE_NAMES)}")
         v = float(value)
+        if name == "k_ground":  # a spring to ground of either sign
+            if not math.isfinite(v):
+                raise InputError(f"fix: k_ground = {value!r} must be finite")
+            fixed[name] = v
+            continue
         if not math.isfinite(v) or v < 0 or (v == 0 and name in ("J_M", "J_L", "K")):
             rule = "> 0" if name in ("J_M", "J_L", "K") else ">= 0"
             raise InputError(f"fix: {name} = {value!r} must be finite and {rule}")
@@ -535,17 +583,19 @@ class _Problem:
         self.fixed = dict(fixed)
         self.Linv = _whitener(frf.cov, self.f)
         self.tau_scale = 1.0 / (2 * math.pi * self.f[-1])
+        # a stiffness unit: the dynamic stiffness |T_M / output| at the first line (J w^2 for an angle)
+        self.scales = {"delay": self.tau_scale, "k_ground": 1.0 / abs(self.G[0, 0])}
         self.WG = np.einsum("kij,kj->ki", self.Linv, self.G)
 
     def values(self, x: np.ndarray) -> dict:
         v = dict(self.fixed)
         for name, xi in zip(self.free, x):
-            v[name] = xi * self.tau_scale if name in _LINEAR else math.exp(xi)
+            v[name] = xi * self.scales[name] if name in _LINEAR else math.exp(xi)
         return v
 
     def to_x(self, values: dict) -> np.ndarray:
         return np.array(
-            [values.get(n, 0.0) / self.tau_scale if n in _LINEAR else math.log(values[n]) for n in self.free],
+            [values.get(n, 0.0) / self.scales[n] if n in _LINEAR else math.log(values[n]) for n in self.free],
             dtype=float,
         )
 
@@ -573,7 +623,7 @@ class _Problem:
         _, dG = self.model(v, jacobian=True)
         cols = []
         for name in self.free:
-            scale = self.tau_scale if name in _LINEAR else v[name]
+            scale = self.scales[name] if name in _LINEAR else v[name]
             cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, dG[name] * scale)))
         return np.stack(cols, axis=1)
 
@@ -746,9 +796,10 @@ def fit_two_mass(
     *,
     max_nfev: int = _MAX_NFEV,
     multistart: bool = True,
-    start: TwoMassParams | None = None,
+    start: "TwoMassParams | FitResult | None" = None,
     estimate_lag: bool | None = False,
     sampled: bool | None = None,
+    estimate_ground: bool | None = False,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -775,14 +826,20 @@ def fit_two_mass(
         p < 0.002 for one parameter; ``a`` the SML factor) and is determined to 50 %. The pure delay absorbs the
         lag's phase but not its magnitude droop, ``1 / sqrt(1 + (w lag)^2)``, which at high SNR
         biases J_M and the damping.
+    estimate_ground : bool or None
+        Also estimate ``k_ground`` [N m/rad], a stiffness from the motor to ground of either sign
+        (the best linear approximation of cogging torque around the angle held); otherwise fixed
+        (at ``fix["k_ground"]`` or 0). None: decide from the data by the same likelihood-ratio rule
+        as the lag (after the lag is decided).
     sampled : bool, optional
         Fit the exact sampled-data response (zero-order hold, :func:`sampled_frf`) instead of the
         continuous model with a delay; default: when ``frf.meta["fs"]`` (the log's sample rate) is
         known. The reported ``delay`` stays the effective one (delay before the hold + half a sample),
         the one :func:`sysid.model.frf` needs; ``[fit]`` also gives the delay before the hold.
-    start : TwoMassParams, optional
+    start : TwoMassParams or FitResult, optional
         A starting point from an earlier fit of related data (e.g. the same log before friction
-        compensation). It is tried first; the data-driven starts follow when it fits poorly.
+        compensation); a FitResult also gives its lag and ``k_ground``. It is tried first; the
+        data-driven starts follow when it fits poorly.
 
     Returns
     -------
@@ -795,19 +852,9 @@ def fit_two_mass(
     ConvergenceError
         No local fit converged, or a free parameter is not identifiable (singular information).
     """
-    if estimate_lag is None:
-        kw = dict(fix=fix, estimate_delay=estimate_delay, max_nfev=max_nfev, multistart=multistart, sampled=sampled)
-        base = fit_two_mass(frf, R, start=start, estimate_lag=False, **kw)
-        if "lag" in (fix or {}):
-            return base
-        try:
-            lagged = fit_two_mass(frf, R, start=base.params, estimate_lag=True, **kw)
-        except ConvergenceError:
-            return base
-        a_lr = sml_factors(frf.dof, len(frf.outputs))[0]
-        if base.cost - lagged.cost > 5.0 * a_lr and 0 < lagged.stddev.get("lag", math.inf) < 0.5 * lagged.lag:
-            return lagged
-        return base
+    if estimate_lag is None or estimate_ground is None:
+        return _select_extras(frf, R, start, estimate_lag, estimate_ground, fix=fix, estimate_delay=estimate_delay,
+                              max_nfev=max_nfev, multistart=multistart, sampled=sampled)
     try:
         R = float(R)
     except (TypeError, ValueError):
@@ -828,6 +875,8 @@ def fit_two_mass(
         reported_fixed.setdefault("delay", half)
     if not estimate_lag:
         fixed.setdefault("lag", 0.0)
+    if not estimate_ground:
+        fixed.setdefault("k_ground", 0.0)
     free = tuple(n for n in FIXABLE_NAMES if n not in fixed)
     if not free:
         raise InputError("fix: every parameter is fixed; nothing to fit")
@@ -843,7 +892,10 @@ def fit_two_mass(
         raise InputError(f"FRF at {f[k]:.6g} Hz: value {frf.G[k].tolist()} is not finite and nonzero")
     if 2 * len(f) * ny <= len(free) + 1:
         raise InputError(f"FRF: {len(f)} lines x {ny} outputs are too few to fit {len(free)} parameters")
-    dof = frf.dof
+    # a BLA with stochastic distortion: weights from frf.cov (noise + smoothed distortion, taken as
+    # known), the estimates' covariance from the realizations' spread (sandwich, see _sandwich)
+    bla = frf.cov_total is not None
+    dof = None if bla else frf.dof
     a, b = sml_factors(dof, ny)
 
     prob = _Problem(frf, R, free, fixed, fs=fs_model)
@@ -852,14 +904,17 @@ def fit_two_mass(
     lag0 = 0.5 / (2 * math.pi * f[-1])  # lag start; the sign of a lag is barely identifiable: lag > 0 by construction
 
     def _with_lag(v: dict) -> dict:
-        if "lag" not in free:
+        if "lag" not in free or v.get("lag", 0.0) > 0:
             return v
         return {**v, "lag": lag0, "delay": max(v.get("delay", 0.0) - lag0, 0.0) if "delay" in free else v["delay"]}
 
     starts, first_sol = [], None
     if start is not None:
-        warm = {n: getattr(start, n) for n in FIT_NAMES}
+        p_start = start.params if isinstance(start, FitResult) else start
+        warm = {n: getattr(p_start, n) for n in FIT_NAMES}
         warm["delay"] = max(warm["delay"] - half, 0.0)
+        if isinstance(start, FitResult):
+            warm.update(lag=start.lag, k_ground=start.k_ground)
         starts.append(_with_lag({**warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold:
@@ -912,7 +967,7 @@ def fit_two_mass(
         Jd = prob.jac(best.x)
         k = free.index(name)
         try:
-            sd_neg = math.sqrt(np.linalg.inv(Jd.T @ Jd)[k, k] * b / a) * prob.tau_scale
+            sd_neg = math.sqrt(np.linalg.inv(Jd.T @ Jd)[k, k] * b / a) * prob.scales[name]
         except np.linalg.LinAlgError:
             sd_neg = math.inf
         if values[name] < -3 * sd_neg:
@@ -938,19 +993,23 @@ def fit_two_mass(
         if not np.isfinite(cond) or cond > 1e14:
             raise np.linalg.LinAlgError
         cov_x = np.linalg.inv(info) * (b / a)
+        if bla:
+            cov_x, e_mean = _sandwich(prob, best.x, Jr, frf.cov_total)
     except np.linalg.LinAlgError:
         raise ConvergenceError(
             "the information matrix is singular: some parameter is not identifiable from these lines "
             f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix NAME=VALUE"
         ) from None
     # from log / scaled parameters to SI units
-    scale = np.array([prob.tau_scale if n in _LINEAR else values[n] for n in free])
+    scale = np.array([prob.scales[n] if n in _LINEAR else values[n] for n in free])
     cov = cov_x * np.outer(scale, scale)
     sd = np.sqrt(np.diag(cov))
     corr = cov / np.outer(sd, sd)
     stddev = {n: 0.0 for n in FIT_NAMES}
     if estimate_lag or "lag" in reported_fixed:
         stddev["lag"] = 0.0
+    if estimate_ground or "k_ground" in reported_fixed:
+        stddev["k_ground"] = 0.0
     stddev.update({n: float(v) for n, v in zip(free, sd)})
 
     params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, 0.0))
@@ -971,6 +1030,8 @@ def fit_two_mass(
                 "K and the inertia split are poorly determined"
             )
     for n, v in zip(free, sd):
+        if n == "k_ground":  # may be 0; whether it is needed at all is the likelihood ratio's call
+            continue
         ref = abs(values[n])
         if n in _LINEAR:
             ref = max(ref, 1.0 / (2 * math.pi * f[-1]))
@@ -1011,12 +1072,76 @@ def fit_two_mass(
         n_iter=int(best.nfev),
         frf=frf,
         dof=dof,
-        method="sml" if dof is not None else "ml",
+        method="wls-bla" if bla else ("sml" if dof is not None else "ml"),
         starts=tried,
         initial=TwoMassParams(**{n: starts[0][n] for n in PARAMETER_NAMES}, R=R, delay=starts[0]["delay"] + half),
         lag=float(values.get("lag", 0.0)),
         fs=fs_model,
+        k_ground=float(values.get("k_ground", 0.0)),
     )
+
+
+def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray, cov_total: np.ndarray) -> tuple[np.ndarray, float]:
+    """Covariance of the estimates (in ``x``) and expected cost when the weights are approximate.
+
+    The weighted least-squares estimate with whitened residuals ``r`` and Jacobian ``J`` has
+    ``cov(x) = A^-1 (J^T S J) A^-1``, ``A = J^T J``, ``S = cov(r)``. In the real stacking of ``r``
+    a per-line complex covariance ``C`` is ``S = [[Re C, -Im C], [Im C, Re C]]``, so
+    ``J^T S J = Re sum_k J_k^H C_k J_k`` with ``J_k`` the complex Jacobian rows of line ``k``.
+
+    ``C_k`` is estimated from the residuals ``r_k r_k^H`` (White's heteroscedasticity-consistent
+    estimator, scaled by ``2N / (2N - n)`` for the ``n`` fitted parameters): consistent for errors
+    independent across lines, whatever their per-line covariance, and blind to error components
+    the parameters absorb. The realizations' spread is not used for it: part of it is a
+    realization-dependent operating point (cogging's spring depends on the angle held, friction's
+    damping on the velocity rms), which moves the nuisance terms, not the physical parameters, and
+    would be counted as independent noise at every line. The expected cost at the optimum,
+    ``sum_k tr C_w - tr(A^-1 J^T S_w J) / 2`` with ``C_w`` the whitened spread over realizations
+    (``cov_total``), is what the normalized cost compares with.
+    """
+    nf, ny = prob.WG.shape
+    half = nf * ny
+    n = Jr.shape[1]
+    Jc = (Jr[:half] + 1j * Jr[half:]).reshape(nf, ny, n)
+    r = prob.residual(x)
+    rc = ((r[:half] + 1j * r[half:]) / math.sqrt(2.0)).reshape(nf, ny)  # whitened complex residuals
+    g = np.einsum("kip,ki->kp", Jc.conj(), rc)
+    meat = np.real(g.T @ g.conj()) * (2.0 * half / (2.0 * half - n))
+    A_inv = np.linalg.inv(Jr.T @ Jr)
+    cov_x = A_inv @ meat @ A_inv
+    Cw = prob.Linv @ np.asarray(cov_total, dtype=complex) @ np.conj(np.swapaxes(prob.Linv, 1, 2))
+    meat_t = np.real(np.einsum("kip,kij,kjq->pq", Jc.conj(), Cw, Jc))
+    e_mean = float(np.real(np.einsum("kii->", Cw))) - 0.5 * float(np.trace(A_inv @ meat_t))
+    return 0.5 * (cov_x + cov_x.T), e_mean
+
+
+def _select_extras(frf, R, start, estimate_lag, estimate_ground, *, fix, **kw) -> FitResult:
+    """The fit with the lag and ``k_ground`` each kept only when the data call for it (None flags).
+
+    First the model with neither undecided term; then, one at a time (lag first), the model with it
+    added, started from the current fit. A term is kept when it lowers the cost by more than
+    ``5 a`` (likelihood ratio ``2 dV > 10``, about p < 0.002 for one parameter; ``a`` the SML
+    factor); the lag must also be determined to 50 % (its sign is barely identifiable).
+    """
+    fix = dict(fix or {})
+    flags = {"lag": estimate_lag, "k_ground": estimate_ground}
+    decided = {n: bool(v) for n, v in flags.items()}
+    cur = fit_two_mass(frf, R, fix=fix, start=start, estimate_lag=decided["lag"], estimate_ground=decided["k_ground"], **kw)
+    # the likelihood-ratio unit: the SML factor, and the dispersion when the cost exceeds its expectation
+    a_lr = sml_factors(None if frf.cov_total is not None else frf.dof, len(frf.outputs))[0]
+    a_lr *= max(1.0, cur.normalized_cost)
+    for name in EXTRA_NAMES:
+        if flags[name] is not None or name in fix:
+            continue
+        trial = {**decided, name: True}
+        try:
+            alt = fit_two_mass(frf, R, fix=fix, start=cur, estimate_lag=trial["lag"], estimate_ground=trial["k_ground"], **kw)
+        except ConvergenceError:
+            continue
+        determined = name != "lag" or 0 < alt.stddev.get("lag", math.inf) < 0.5 * alt.lag
+        if cur.cost - alt.cost > 5.0 * a_lr and determined:
+            cur, decided = alt, trial
+    return cur
 
 
 # --------------------------------------------------------------------------- synthetic data
@@ -1242,6 +1367,7 @@ def fit_logs(
     estimate_delay: bool = True,
     friction: bool = True,
     estimate_lag: bool | None = None,
+    estimate_ground: bool | None = None,
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
@@ -1257,7 +1383,8 @@ def fit_logs(
     Parameters
     ----------
     logs : sequence of sysid.logs.Log
-    R, fix, estimate_delay, estimate_lag : see :func:`fit_two_mass`
+    R, fix, estimate_delay, estimate_lag, estimate_ground : see :func:`fit_two_mass`; the lag and
+        ``k_ground`` are decided (None) once, on the first fit.
     friction : bool
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
@@ -1265,11 +1392,11 @@ def fit_logs(
 
     logs = list(logs)
     frf = frf_from_logs(logs, **frf_options)
-    first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag)
+    first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag,
+                         estimate_ground=estimate_ground)
     if not friction:
         return first
-    if estimate_lag is None:  # decided once, on the first fit
-        estimate_lag = "lag" in first.names
+    extras = dict(estimate_lag="lag" in first.names, estimate_ground="k_ground" in first.names)
     eff_delay = first.params.delay + first.lag  # the lag's phase is a delay at low frequency
     f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
     motor = _pooled([coulomb_friction(lg, R, eff_delay, f_max=fm) for lg, fm in zip(logs, f_max)], "motor")
@@ -1279,8 +1406,7 @@ def fit_logs(
     if motor.coulomb > 3 * motor.stddev:
         used = [compensate_coulomb(lg, motor.coulomb, eff_delay) for lg in logs]
         frf = frf_from_logs(used, **frf_options)
-        result = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, start=first.params,
-                              estimate_lag=estimate_lag)
+        result = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, start=first, **extras)
         motor = _replace_dc(motor, compensated=True)
     result = _with_friction(result, motor)
     load = _pooled([coulomb_friction(lg, R, 0.0, f_max=fm, side="load") for lg, fm in zip(used, f_max)], "load")
@@ -1308,9 +1434,9 @@ def fit_logs(
     # the noise of H enters the corrected FRF: cov += F_c^2 var(H) G_dL G_dL^H
     var_h = np.real(H.cov[:, 0, 0])
     extra = load.coulomb**2 * var_h[:, None, None] * Gdl[:, :, None] * np.conj(Gdl[:, None, :])
-    corrected = _replace(frf, G=frf.G - load.coulomb * Gdl * H.G[:, :1], cov=frf.cov + extra)
-    refit = fit_two_mass(corrected, R, fix=fix, estimate_delay=estimate_delay, start=result.params,
-                         estimate_lag=estimate_lag)
+    corrected = _replace(frf, G=frf.G - load.coulomb * Gdl * H.G[:, :1], cov=frf.cov + extra,
+                         cov_total=None if frf.cov_total is None else frf.cov_total + extra)
+    refit = fit_two_mass(corrected, R, fix=fix, estimate_delay=estimate_delay, start=result, **extras)
     refit = _with_friction(refit, motor)
     return _with_friction(refit, _replace_dc(load, compensated=True))
 

@@ -110,7 +110,8 @@ def model_response(source):
 
     ``response(f_hz, outputs)`` is the model as fitted: with the actuator lag and the exact
     sampled-data (ZOH) response when the fit used them, taken from a fit result (``lag``,
-    ``fs``) or from a parameter file's ``[fit]`` table (``actuator_lag``, ``fs``); a bare
+    ``fs``, ``k_ground``) or from a parameter file's ``[fit]`` table (``actuator_lag``, ``fs``,
+    ``motor_ground_stiffness``); a bare
     :class:`TwoMassParams` gives the continuous model with its delay.
     """
     from .fit import fitted_frf
@@ -118,14 +119,15 @@ def model_response(source):
     p = model_params(source)
     if p is None:
         return None, None
-    lag, fs = 0.0, None
+    lag, fs, kg = 0.0, None, 0.0
     if hasattr(source, "lag") and hasattr(source, "fs"):
-        lag, fs = float(source.lag or 0.0), source.fs
+        lag, fs, kg = float(source.lag or 0.0), source.fs, float(getattr(source, "k_ground", 0.0) or 0.0)
     elif isinstance(getattr(source, "tables", None), dict) and isinstance(source.tables.get("fit"), dict):
         table = source.tables["fit"]
         lag = float(table.get("actuator_lag", 0.0))
+        kg = float(table.get("motor_ground_stiffness", 0.0))
         fs = table.get("fs") if table.get("model") == "sampled-zoh" else None
-    return p, (lambda f, outputs: fitted_frf(p, f, outputs, lag=lag, fs=fs))
+    return p, (lambda f, outputs: fitted_frf(p, f, outputs, lag=lag, fs=fs, k_ground=kg))
 
 
 def _db(x: np.ndarray) -> np.ndarray:

@@ -61,6 +61,80 @@ def test_jacobian_matches_finite_differences(p):
         np.testing.assert_allclose(dG[name], fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max(), err_msg=name)
 
 
+def test_ground_stiffness_model_against_the_impedance_matrix():
+    """A motor stiffness to ground k_g: solve the 2x2 mechanical impedance matrix directly."""
+    f = np.array([0.5, 3.0, 20.0, 40.0, 150.0])
+    for p, kg in ((PAPER, 0.8), (COBOT, -3e-3)):
+        s = 2j * np.pi * f
+        G = model_frf({**p.as_dict(), "k_ground": kg}, p.R, f, OUT3)
+        for k, sk in enumerate(s):
+            Z = np.array([[p.J_M * sk**2 + p.D_M * sk + kg + p.K / p.R**2, -p.K / p.R],
+                          [-p.K / p.R, p.J_L * sk**2 + p.D_L * sk + p.K]])
+            th = np.linalg.solve(Z, np.array([1.0, 0.0])) * np.exp(-sk * p.delay)
+            want = [th[0], th[1], p.K * (th[0] / p.R - th[1])]
+            np.testing.assert_allclose(G[k], want, rtol=1e-9)
+        v = {**p.as_dict(), "k_ground": kg}
+        dG = model_jacobian(v, p.R, f, OUT3)
+        for name in FIT_NAMES[:5] + ("k_ground",):
+            h = 1e-6 * abs(v[name])
+            up, dn = {**v, name: v[name] + h}, {**v, name: v[name] - h}
+            fd = (model_frf(up, p.R, f, OUT3) - model_frf(dn, p.R, f, OUT3)) / (2 * h)
+            np.testing.assert_allclose(dG[name], fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max(), err_msg=name)
+
+
+def test_ground_stiffness_kept_only_when_the_data_call_for_it():
+    """Cogging-like spring to ground: estimated when the likelihood ratio calls for it (and then
+    recovered within its stddev, the inertias unbiased), left out when it is not in the data."""
+    rng = np.random.default_rng(31)
+    kg = 0.03  # 2.5 % of J w^2 at the first line (2 Hz)
+    data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=45, periods=None, rng=rng)
+    G_kg = model_frf({**PAPER.as_dict(), "k_ground": kg}, 1.0, F_PAPER, OUT2)
+    G0 = model_frf(PAPER.as_dict(), 1.0, F_PAPER, OUT2)
+    with_kg = FRFData(f=data.f, outputs=data.outputs, G=data.G - G0 + G_kg, cov=data.cov, dof=None)
+    plain = fit_two_mass(with_kg, 1.0)
+    r = fit_two_mass(with_kg, 1.0, estimate_ground=None)
+    assert plain.cost - r.cost > 5  # the likelihood ratio's threshold (known noise: a = 1)
+    assert "k_ground" in r.names and abs(r.k_ground - kg) < 4 * r.stddev["k_ground"]
+    sd = np.array([r.stddev[n] for n in FIT_NAMES])
+    assert np.all(np.abs(_vec(r.params) - _vec(PAPER)) < 4 * sd)
+    t = r.fit_table()
+    assert t["motor_ground_stiffness"] == pytest.approx(r.k_ground) and t["motor_ground_stiffness_stddev"] > 0
+    np.testing.assert_allclose(r.model(), model_frf({**r.params.as_dict(), "k_ground": r.k_ground}, 1.0, F_PAPER, OUT2))
+    assert "k_ground" not in fit_two_mass(data, 1.0, estimate_ground=None).names
+    fixed = fit_two_mass(with_kg, 1.0, fix={"k_ground": kg})
+    assert fixed.k_ground == kg and fixed.fixed == {"k_ground": kg}
+
+
+def test_sandwich_covariance_is_right_when_the_weights_are_wrong():
+    """Weights off by a factor 4 at every other line (as smoothed distortion levels can be): the
+    weighted fit stays consistent, and with the realizations' spread (cov_total) given, its reported
+    stddev (residual-based sandwich) matches the Monte Carlo spread; the naive inverse does not."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(41)
+    runs = 80
+    wrong = np.where(np.arange(len(F_PAPER)) % 2 == 0, 4.0, 0.25)[:, None, None]
+    est, sds = [], []
+    for _ in range(runs):
+        data, C = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=30, periods=None, rng=rng)
+        bla = replace(data, cov=C * wrong, cov_total=C)
+        r = fit_two_mass(bla, 1.0)
+        assert r.method == "wls-bla"
+        est.append(_vec(r.params))
+        sds.append([r.stddev[n] for n in FIT_NAMES])
+    est, sds = np.array(est), np.array(sds)
+    spread = est.std(axis=0, ddof=1)
+    ratio = np.median(sds, axis=0) / spread
+    tol = 4 / math.sqrt(2 * runs)
+    assert np.all(np.abs(ratio - 1) < tol + 0.1), ratio  # + the residual estimator's O(n/N) and median bias
+    z = (est - _vec(PAPER)) / sds
+    assert np.all(np.abs(z.mean(axis=0)) < 4 / math.sqrt(runs)), z.mean(axis=0)
+    # the covariance the weights alone imply understates the spread by about 40 %
+    data, C = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=30, periods=None, rng=rng)
+    alone = fit_two_mass(replace(data, cov=C * wrong), 1.0)
+    assert np.all(np.array([alone.stddev[n] for n in FIT_NAMES]) / spread < 0.75)
+
+
 # ------------------------------------------------------------------ sample-covariance statistics
 @pytest.mark.parametrize("n,p", [(5, 1), (9, 2), (11, 3)])
 def test_sml_factors_match_complex_wishart(n, p):
