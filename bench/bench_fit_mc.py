@@ -36,7 +36,8 @@ from sysid.model import PAPER_TABLE1, TwoMassParams
 COBOT = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
 
 
-def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, crb: np.ndarray, names, eff=None) -> bool:
+def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, crb: np.ndarray, names, eff=None,
+             bound_label: str = "spread/CRB") -> bool:
     runs = len(est)
     spread = est.std(axis=0, ddof=1)
     ratio = np.median(sds, axis=0) / spread
@@ -45,7 +46,7 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
     eff_crb = spread / crb
     bias = (est.mean(axis=0) - truth) / truth
     print(f"\n{label}: {runs} runs")
-    print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {'spread/CRB':>11}")
+    print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {bound_label:>11}")
     ok = True
     for i, n in enumerate(names):
         se = spread[i] / math.sqrt(runs)
@@ -121,15 +122,20 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
     if "noripple" in variant:
         changes.update(ripple_amplitude=0.0)
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
-    est, sds, covs, lags = [], [], [], []
+    est, sds, covs, lags, grounds, fric = [], [], [], [], [], []
     t = time.perf_counter()
     for seed in range(runs):
         lg = _paper_log(folder, seed + 100, **changes)
         r = fit_logs([lg], 1.0, estimate_lag=lag, friction="nofric" not in variant)
         lags.append(r.lag)
+        grounds.append(r.k_ground)
+        # the friction's share of the damping variance: (sqrt(2/pi) sd(F_c) / sigma_omega)^2 per side
+        fric.append([(e.stddev * math.sqrt(2 / math.pi) / e.sigma_omega) ** 2 if e is not None and e.compensated else 0.0
+                     for e in (r.friction, r.friction_load)])
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
-        covs.append(r.frf.cov)
+        # the FRF's error covariance: the realizations' unbiased spread where the distortion shows
+        covs.append(r.frf.cov_total if r.frf.cov_total is not None else r.frf.cov)
         f, outs = r.frf.f, r.frf.outputs
         (folder / f"paper_{seed + 100}.csv").unlink()
     print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
@@ -137,16 +143,30 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
     # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
     truth = np.array([getattr(PAPER_TABLE1, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
     p_true = PAPER_TABLE1.replace(delay=float(truth[5]))
-    # the bound of each run from that run's noise covariance, averaged over the runs (variances);
-    # the mean covariance would be dominated by the noisiest runs
-    free = FIT_NAMES + (("lag",) if lag else ())
+    # The Cramer-Rao bound of the FRF fit from the FRF's error covariance: the mean over the runs of
+    # each run's unbiased per-line estimate (noise and stochastic distortion; 50 runs give it ~50
+    # dof per line), at the truth, with the fit's nuisance terms (lag, motor ground stiffness) free
+    # at their mean estimates. Coulomb friction is a further unknown the FRF cannot separate from
+    # the damping (its best linear approximation is a damping): its information comes from the
+    # harmonics, through the friction regression, whose least-squares variance (Gauss-Markov: the
+    # bound of that linear Gaussian model) adds (sqrt(2/pi) sd(F_c) / sigma_omega)^2 to D_M (motor)
+    # and D_L (load). The target is checked against this joint bound; the FRF-only ratio is printed.
     lag_true = float(np.mean(lags))
-    crb_var = np.mean([np.diag(cramer_rao(p_true, f, C, outs, free=free, lag=lag_true)) for C in covs], axis=0)
-    crb = np.sqrt(crb_var)[: len(FIT_NAMES)]
+    kg_true = float(np.mean(grounds))
+    free = FIT_NAMES + (("lag",) if lag else ()) + (("k_ground",) if any(grounds) else ())
+    C_mean = np.mean(covs, axis=0)
+    crb_var = np.diag(cramer_rao(p_true, f, C_mean, outs, free=free, lag=lag_true, k_ground=kg_true))[: len(FIT_NAMES)]
+    fric_var = np.mean(fric, axis=0)
+    joint_var = crb_var.copy()
+    joint_var[FIT_NAMES.index("D_M")] += fric_var[0]
+    joint_var[FIT_NAMES.index("D_L")] += fric_var[1]
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
-          f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi 1500 Hz) = {1 / (2 * math.pi * 1500):.4g} s)")
+          f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi 1500 Hz) = {1 / (2 * math.pi * 1500):.4g} s;"
+          f" k_ground kept in {np.mean(np.array(grounds) != 0):.0%} of the runs, mean {kg_true:.3g} N m/rad)")
+    spread = est.std(axis=0, ddof=1)
+    print("  spread / FRF-only CRB: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(crb_var))))
     label = f"bench simulator, paper bench ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
-    return _summary(label, est, sds, truth, crb, FIT_NAMES)
+    return _summary(label, est, sds, truth, np.sqrt(joint_var), FIT_NAMES, bound_label="spread/bound")
 
 
 def grid(seed: int = 3) -> bool:

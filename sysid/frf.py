@@ -113,7 +113,12 @@ class FRFData:
     noise_var : ndarray, shape (nf, ny) or None
         Noise-only variance of ``G``.
     dist_var : ndarray, shape (nf, ny) or None
-        Variance from nonlinear distortion (best linear approximation), when known.
+        Variance from nonlinear distortion (best linear approximation), when known: the diagonal
+        of the smoothed distortion covariance that ``cov`` includes (see ``cov_total``).
+    cov_total : ndarray, complex, shape (nf, ny, ny) or None
+        When the distortion is in ``cov``: the unbiased sample covariance of ``G`` over the
+        realizations at each line (noise and stochastic distortion; realizations - 1 dof). A fit
+        weights with ``cov`` and takes the covariance of its estimates from this one (sandwich).
     coherence : ndarray, shape (nf, ny) or None
         Magnitude-squared coherence (non-periodic estimates).
     input : str
@@ -134,6 +139,7 @@ class FRFData:
     noise_var: np.ndarray | None = None
     dist_var: np.ndarray | None = None
     coherence: np.ndarray | None = None
+    cov_total: np.ndarray | None = None
     input: str = "tau_m"
     method: str = "periodic"
     sources: tuple = ()
@@ -397,8 +403,45 @@ def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
     return {"odd": free[free % 2 == 1], "even": free[free % 2 == 0]}
 
 
+#: Half-width, in lines, of the window the relative distortion covariance is averaged over.
+DIST_SMOOTH_LINES = 5
+
+
+def _smoothed_distortion(Gm: np.ndarray, G: np.ndarray, cov_n: np.ndarray, half: int = DIST_SMOOTH_LINES) -> np.ndarray:
+    """Distortion covariance of the BLA ``G`` (nl, ny, ny), smooth over the lines.
+
+    With few realizations the per-line spread has ``M - 1`` dof (an exponential variable for
+    ``M = 2``): as a weight it would trust some lines far too much. The stochastic distortions
+    of a plant driven through its input are, relative to ``G``, smooth in frequency and strongly
+    correlated across outputs (a torque-like error ``G delta`` is the same fraction of every
+    output), so the relative covariance ``E[(G_m - G)_i (G_m - G)_j^* / (G_i G_j^*)]`` less the
+    relative noise covariance is averaged over ``2 half + 1`` neighbouring lines, made positive
+    semi-definite and scaled back by ``G``. The average is the least-squares fit of
+    ``excess_l = c G_l G_l^H`` (elementwise) over the window, ``c = sum excess conj(GG^H) / sum |GG^H|^2``:
+    lines where ``G`` is small (anti-resonances), whose relative spread is large and erratic, count
+    little.
+    """
+    M, nl, ny = Gm.shape
+    gg = G[:, :, None] * np.conj(G[:, None, :])
+    excess = _herm_outer(Gm - G[None]) / (M * (M - 1)) - cov_n  # distortion, per line (M - 1 dof)
+
+    def window_sum(x):
+        csum = np.concatenate([np.zeros((1,) + x.shape[1:], x.dtype), np.cumsum(x, axis=0)])
+        lo = np.clip(np.arange(nl) - half, 0, nl)
+        hi = np.clip(np.arange(nl) + half + 1, 0, nl)
+        return csum[hi] - csum[lo]
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smooth = window_sum(excess * np.conj(gg)) / window_sum(np.abs(gg) ** 2)
+    smooth = np.where(np.isfinite(smooth), smooth, 0.0)
+    smooth = 0.5 * (smooth + np.conj(np.swapaxes(smooth, 1, 2)))
+    w, V = np.linalg.eigh(smooth)
+    smooth = np.einsum("kij,kj,klj->kil", V, np.maximum(w, 0.0), V.conj())
+    return smooth * gg
+
+
 def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int):
-    """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info."""
+    """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info, cov_total."""
     M = len(reals)
     Gm = np.stack([r.G for r in reals])
     covm = np.stack([r.cov for r in reals])
@@ -408,16 +451,17 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
     dof = int(sum(r.dof for r in reals))
     coherence = np.mean([r.coherence for r in reals], axis=0)
     info: dict = {}
-    dist_var = None
+    dist_var = cov_total = None
     cov = cov_n
     if M >= 2:
         D = Gm - G
         cov_t = _herm_outer(D) / (M * (M - 1))
         total_var = _diag_real(cov_t)
-        # the variance of the stochastic distortions of the BLA estimate, total - noise, per line
-        # (M - 1 dof: noisy, but unbiased up to the clipping; smoothing it over neighbouring lines
-        # relative to |G|^2 was tried and overestimated the Monte Carlo spread by 35-50 %)
-        dist_var = np.maximum(total_var - noise_var, 0.0)
+        # the covariance of the stochastic distortions of the BLA estimate: total - noise, smoothed
+        # over neighbouring lines relative to G (weights); the raw per-line total covariance, M - 1
+        # dof but unbiased, stays for the fit's covariance of its estimates (cov_total)
+        C_d = _smoothed_distortion(Gm, G, cov_n)
+        dist_var = _diag_real(C_d)
         # is there distortion at all?  mean of total/noise over the lines is about
         # d/(d-1) (d = pooled noise dof) without distortion, with std 1/sqrt((M-1) n_lines)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -430,7 +474,10 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
         significant = bool(np.any(z > 4.0))
         include = significant if include_distortion is None else bool(include_distortion)
         if include:
+            # diagonal: weights that trusted the smoothed cross-output correlation of the distortion
+            # made the fit hinge on the few directions it leaves to the noise, and on any model error there
             cov = cov_n + np.einsum("ki,ij->kij", dist_var, np.eye(ny))
+            cov_total = cov_t
         info = {
             "total_to_noise_ratio": [float(v) for v in mean_ratio],
             "distortion_z": [float(v) for v in z],
@@ -438,7 +485,7 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
             "distortion_in_cov": include,
             "dist_dof": M - 1,
         }
-    return G, cov, dof, noise_var, dist_var, coherence, info
+    return G, cov, dof, noise_var, dist_var, coherence, info, cov_total
 
 
 def frf_periodic(
@@ -633,7 +680,7 @@ def _periodic_result(
 ) -> FRFData:
     reals, lines, det_bins, n_per = parts.reals, parts.lines, parts.det_bins, parts.n_per
     ny = len(outputs)
-    G, cov, dof, noise_var, dist_var, coherence, dinfo = _combine(reals, include_distortion, ny)
+    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_total = _combine(reals, include_distortion, ny)
     f = lines * (fs / n_per)
     M = len(reals)
     method = "closed-loop" if closed_loop else ("bla" if M > 1 else "periodic")
@@ -665,7 +712,7 @@ def _periodic_result(
         info["detection_lines"] = {k: int(len(v)) for k, v in det_bins.items()}
     return FRFData(
         f=f, outputs=tuple(outputs), G=G, cov=cov, dof=dof, noise_var=noise_var, dist_var=dist_var,
-        coherence=coherence, input="tau_m", method=method, sources=tuple(sources), meta=info,
+        coherence=coherence, cov_total=cov_total, input="tau_m", method=method, sources=tuple(sources), meta=info,
     )
 
 

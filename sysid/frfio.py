@@ -21,7 +21,9 @@ magnitude in those units), ``<out>_phase_deg`` [deg], ``<out>_noise_std``,
 variances, so that a round trip is exact), then the full per-line covariance
 of ``G`` across outputs: ``cov_<a>_<a>_re`` for each output and
 ``cov_<a>_<b>_re``, ``cov_<a>_<b>_im`` for each pair ``a`` before ``b``
-(``cov[k, a, b] = E[dG_a conj(dG_b)]``). Empty cells are missing values.
+(``cov[k, a, b] = E[dG_a conj(dG_b)]``); when the FRF is a best linear
+approximation with its distortion in ``cov``, the same for the realizations'
+spread ``cov_total`` as ``covtot_<a>_<b>_re``/``_im``. Empty cells are missing values.
 Numbers are written with 17 significant digits: reading gives back the same
 floats.
 
@@ -132,13 +134,33 @@ def frf_frame(frf: FRFData) -> pd.DataFrame:
         cols[f"{out}_noise_var"] = np.asarray(nv, dtype=float)
         cols[f"{out}_dist_var"] = np.asarray(dv, dtype=float)
     ny = len(frf.outputs)
+    for prefix, C in (("cov", frf.cov), ("covtot", frf.cov_total)):
+        if C is None:
+            continue
+        for a in range(ny):
+            for b in range(a, ny):
+                name = f"{prefix}_{frf.outputs[a]}_{frf.outputs[b]}"
+                cols[f"{name}_re"] = C[:, a, b].real
+                if b != a:
+                    cols[f"{name}_im"] = C[:, a, b].imag
+    return pd.DataFrame(cols)
+
+
+def _read_cov(path: Path, frame: pd.DataFrame, outputs: tuple, prefix: str) -> np.ndarray:
+    """The per-line Hermitian covariance from the ``<prefix>_<a>_<b>_re/_im`` columns."""
+    nf, ny = len(frame), len(outputs)
+    cov = np.zeros((nf, ny, ny), complex)
     for a in range(ny):
         for b in range(a, ny):
-            name = f"cov_{frf.outputs[a]}_{frf.outputs[b]}"
-            cols[f"{name}_re"] = frf.cov[:, a, b].real
-            if b != a:
-                cols[f"{name}_im"] = frf.cov[:, a, b].imag
-    return pd.DataFrame(cols)
+            name = f"{prefix}_{outputs[a]}_{outputs[b]}"
+            re = _finite(path, f"{name}_re", _column(path, frame, f"{name}_re"))
+            if a == b:
+                cov[:, a, a] = _finite(path, f"{name}_re", re, positive=True)
+            else:
+                im = _finite(path, f"{name}_im", _column(path, frame, f"{name}_im"))
+                cov[:, a, b] = re + 1j * im
+                cov[:, b, a] = re - 1j * im
+    return cov
 
 
 def write_frf_csv(path: str | Path, frf: FRFData) -> Path:
@@ -306,17 +328,7 @@ def read_frf_csv(path: str | Path) -> FRFData:
     cov_names = [f"cov_{o}_{o}_re" for o in outputs]
     have_cov = all(c in frame.columns for c in cov_names)
     if have_cov:
-        cov = np.zeros((nf, ny, ny), complex)
-        for a in range(ny):
-            for b in range(a, ny):
-                name = f"cov_{outputs[a]}_{outputs[b]}"
-                re = _finite(path, f"{name}_re", _column(path, frame, f"{name}_re"))
-                if a == b:
-                    cov[:, a, a] = _finite(path, f"{name}_re", re, positive=True)
-                else:
-                    im = _finite(path, f"{name}_im", _column(path, frame, f"{name}_im"))
-                    cov[:, a, b] = re + 1j * im
-                    cov[:, b, a] = re - 1j * im
+        cov = _read_cov(path, frame, outputs, "cov")
     else:
         for j, o in enumerate(outputs):
             if np.all(np.isnan(noise_var[:, j])):
@@ -346,6 +358,7 @@ def read_frf_csv(path: str | Path) -> FRFData:
         dof=dof,
         noise_var=noise_var,
         dist_var=None if np.all(np.isnan(dist_var)) else dist_var,
+        cov_total=_read_cov(path, frame, outputs, "covtot") if f"covtot_{outputs[0]}_{outputs[0]}_re" in frame.columns else None,
         coherence=None if np.all(np.isnan(coherence)) else coherence,
         input=str(head.get("input", "tau_m")),
         method=str(head.get("method", "external")),
