@@ -134,8 +134,8 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
                      for e in (r.friction, r.friction_load)])
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
-        # the FRF's error covariance: the realizations' unbiased spread where the distortion shows
-        covs.append(r.frf.cov_total if r.frf.cov_total is not None else r.frf.cov)
+        # the FRF's noise covariance (without the distortion, which the fit's nuisance terms absorb)
+        covs.append(r.frf.cov_noise if r.frf.cov_noise is not None else r.frf.cov)
         f, outs = r.frf.f, r.frf.outputs
         (folder / f"paper_{seed + 100}.csv").unlink()
     print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
@@ -143,10 +143,9 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
     # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
     truth = np.array([getattr(PAPER_TABLE1, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
     p_true = PAPER_TABLE1.replace(delay=float(truth[5]))
-    # The Cramer-Rao bound of the FRF fit from the FRF's error covariance: the mean over the runs of
-    # each run's unbiased per-line estimate (noise and stochastic distortion; 50 runs give it ~50
-    # dof per line), at the truth, with the fit's nuisance terms (lag, motor ground stiffness) free
-    # at their mean estimates. Coulomb friction is a further unknown the FRF cannot separate from
+    # The Cramer-Rao bound of the FRF fit from the FRF's noise covariance: the mean over the runs of
+    # each run's sample covariance (50 runs give it ~50 times its dof), at the truth, with the fit's
+    # nuisance terms (lag, motor ground stiffness) free at their mean estimates. Coulomb friction is a further unknown the FRF cannot separate from
     # the damping (its best linear approximation is a damping): its information comes from the
     # harmonics, through the friction regression, whose least-squares variance (Gauss-Markov: the
     # bound of that linear Gaussian model) adds (sqrt(2/pi) sd(F_c) / sigma_omega)^2 to D_M (motor)

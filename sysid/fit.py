@@ -36,11 +36,14 @@ give, after linearising the estimator around the truth and averaging over many l
 
 Best linear approximation with stochastic distortion
 ----------------------------------------------------
-When ``frf.cov_total`` is given (several realizations, distortion significant), ``frf.cov`` holds
-the noise plus a distortion variance smoothed over neighbouring lines: weights, not an exact
-covariance. The fit is then weighted least squares ("wls-bla"), its covariance the sandwich
-``A^-1 (J^T S J) A^-1`` with ``S`` from the residuals (:func:`_sandwich`), and its expected cost
-comes from the realizations' spread ``cov_total``.
+When ``frf.cov_noise`` is given (several realizations whose spread exceeds the noise), the fit
+weights with the noise covariance, as SML, but reports the sandwich covariance
+``A^-1 (J^T S J) A^-1`` with ``S`` from the residuals (:func:`_sandwich`, method "sml-bla"). Most
+of the spread between realizations is a realization-dependent operating point the nuisance
+terms absorb (on the paper bench, cogging's spring to ground differs with the angle held): fits
+of single realizations have a normalized cost of 1 against the noise alone, while their spread
+exceeds the noise several times. Weights that counted that spread as noise lost efficiency; any
+genuine distortion left shows in the normalized cost and is covered by the sandwich.
 
 Per-line residual test: ``q_k = e_k^H C_hat_k^-1 e_k`` is a complex Hotelling T^2 with
 ``q (n - p + 1) / (n p) ~ F(2 p, 2 (n - p + 1))`` (``2 q ~ chi2(2 p)`` for known ``C``).
@@ -80,14 +83,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from dataclasses import replace as _replace_frf
 
 import numpy as np
-from scipy import optimize, special  # scipy.special, not scipy.stats: a much lighter import
 
 from .errors import ConvergenceError, InputError
 from .frf import FRFData
+from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
+
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .params import ParamFile
+from .stats import NORMAL_975, chi2_sf_even, f_sf_even
 
 __all__ = [
     "FIT_NAMES",
@@ -474,7 +480,7 @@ class FitResult:
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
-        z = float(special.ndtri(0.975))
+        z = NORMAL_975
         values = self.params.as_dict()
         return {n: (values[n] - z * self.stddev[n], values[n] + z * self.stddev[n]) for n in FIT_NAMES}
 
@@ -739,10 +745,10 @@ def _residual_check(prob: _Problem, values: dict, dof: int | None) -> ResidualCh
     w = prob.WG - np.einsum("kij,kj->ki", prob.Linv, G)
     q = np.sum(np.abs(w) ** 2, axis=1)
     if dof is None:
-        pv = special.chdtrc(2 * ny, 2 * q)
+        pv = chi2_sf_even(2 * q, 2 * ny)
     else:
         n, p = float(dof), float(ny)
-        pv = special.fdtrc(2 * p, 2 * (n - p + 1), q * (n - p + 1) / (n * p))
+        pv = f_sf_even(q * (n - p + 1) / (n * p), 2 * p, 2 * (n - p + 1))
     nf = len(q)
     low = pv < 0.01
     cluster = np.zeros(nf, dtype=bool)
@@ -773,9 +779,7 @@ def _residual_check(prob: _Problem, values: dict, dof: int | None) -> ResidualCh
 def _run_lm(prob: _Problem, start: dict, max_nfev: int):
     x0 = prob.to_x(start)
     try:
-        sol = optimize.least_squares(
-            prob.residual, x0, jac=prob.jac, method="lm", x_scale="jac", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10
-        )
+        sol = levenberg_marquardt(prob.residual, x0, prob.jac, max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
     except (ValueError, FloatingPointError, np.linalg.LinAlgError):
         return None
     if not np.all(np.isfinite(sol.x)) or not np.isfinite(sol.cost):
@@ -892,13 +896,13 @@ def fit_two_mass(
         raise InputError(f"FRF at {f[k]:.6g} Hz: value {frf.G[k].tolist()} is not finite and nonzero")
     if 2 * len(f) * ny <= len(free) + 1:
         raise InputError(f"FRF: {len(f)} lines x {ny} outputs are too few to fit {len(free)} parameters")
-    # a BLA with stochastic distortion: weights from frf.cov (noise + smoothed distortion, taken as
-    # known), the estimates' covariance from the realizations' spread (sandwich, see _sandwich)
-    bla = frf.cov_total is not None
-    dof = None if bla else frf.dof
+    # a BLA whose realizations scatter beyond the noise: noise weights, covariance from the residuals
+    bla = frf.cov_noise is not None
+    dof = frf.dof
     a, b = sml_factors(dof, ny)
+    data = _replace_frf(frf, cov=frf.cov_noise, cov_noise=None) if bla else frf
 
-    prob = _Problem(frf, R, free, fixed, fs=fs_model)
+    prob = _Problem(data, R, free, fixed, fs=fs_model)
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
     threshold = e_mean + 5 * e_std + 0.05 * e_mean
     lag0 = 0.5 / (2 * math.pi * f[-1])  # lag start; the sign of a lag is barely identifiable: lag > 0 by construction
@@ -918,9 +922,9 @@ def fit_two_mass(
         starts.append(_with_lag({**warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold:
-            starts += [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(frf, R)]
+            starts += [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(data, R)]
     else:
-        starts = [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(frf, R)]
+        starts = [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(data, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
     # other starts and a grid over K and the inertia split, each screened with a short run; the best
@@ -978,7 +982,7 @@ def fit_two_mass(
         fixed[name] = 0.0
         reported_fixed[name] = 0.0
         free = tuple(n for n in free if n != name)
-        prob = _Problem(frf, R, free, fixed, fs=fs_model)
+        prob = _Problem(data, R, free, fixed, fs=fs_model)
         sol = _run_lm(prob, {**values, name: 0.0}, max_nfev)
         if sol is None or sol.status <= 0:
             raise ConvergenceError(f"the fit with {name} fixed at 0 did not converge")
@@ -994,7 +998,7 @@ def fit_two_mass(
             raise np.linalg.LinAlgError
         cov_x = np.linalg.inv(info) * (b / a)
         if bla:
-            cov_x, e_mean = _sandwich(prob, best.x, Jr, frf.cov_total)
+            cov_x = _sandwich(prob, best.x, Jr)
     except np.linalg.LinAlgError:
         raise ConvergenceError(
             "the information matrix is singular: some parameter is not identifiable from these lines "
@@ -1013,7 +1017,7 @@ def fit_two_mass(
     stddev.update({n: float(v) for n, v in zip(free, sd)})
 
     params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, 0.0))
-    cost = float(best.cost)  # least_squares cost = 0.5 sum r^2 = sum |w|^2 = V
+    cost = float(best.cost)  # the solver's cost = 0.5 sum r^2 = sum |w|^2 = V
     norm_cost = cost / e_mean
     Gm = prob.model(values)
     fitp = _fit_percent(np.asarray(frf.G), Gm, frf.outputs)
@@ -1072,7 +1076,7 @@ def fit_two_mass(
         n_iter=int(best.nfev),
         frf=frf,
         dof=dof,
-        method="wls-bla" if bla else ("sml" if dof is not None else "ml"),
+        method=("sml" if dof is not None else "ml") + ("-bla" if bla else ""),
         starts=tried,
         initial=TwoMassParams(**{n: starts[0][n] for n in PARAMETER_NAMES}, R=R, delay=starts[0]["delay"] + half),
         lag=float(values.get("lag", 0.0)),
@@ -1081,23 +1085,17 @@ def fit_two_mass(
     )
 
 
-def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray, cov_total: np.ndarray) -> tuple[np.ndarray, float]:
-    """Covariance of the estimates (in ``x``) and expected cost when the weights are approximate.
+def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
+    """Covariance of the estimates (in ``x``) from the residuals, whatever the weights.
 
     The weighted least-squares estimate with whitened residuals ``r`` and Jacobian ``J`` has
     ``cov(x) = A^-1 (J^T S J) A^-1``, ``A = J^T J``, ``S = cov(r)``. In the real stacking of ``r``
-    a per-line complex covariance ``C`` is ``S = [[Re C, -Im C], [Im C, Re C]]``, so
+    a per-line complex covariance ``C_k`` is ``S = [[Re C, -Im C], [Im C, Re C]]``, so
     ``J^T S J = Re sum_k J_k^H C_k J_k`` with ``J_k`` the complex Jacobian rows of line ``k``.
-
-    ``C_k`` is estimated from the residuals ``r_k r_k^H`` (White's heteroscedasticity-consistent
-    estimator, scaled by ``2N / (2N - n)`` for the ``n`` fitted parameters): consistent for errors
-    independent across lines, whatever their per-line covariance, and blind to error components
-    the parameters absorb. The realizations' spread is not used for it: part of it is a
-    realization-dependent operating point (cogging's spring depends on the angle held, friction's
-    damping on the velocity rms), which moves the nuisance terms, not the physical parameters, and
-    would be counted as independent noise at every line. The expected cost at the optimum,
-    ``sum_k tr C_w - tr(A^-1 J^T S_w J) / 2`` with ``C_w`` the whitened spread over realizations
-    (``cov_total``), is what the normalized cost compares with.
+    ``C_k`` is estimated by ``r_k r_k^H`` (White's heteroscedasticity-consistent estimator, scaled
+    by ``2N / (2N - n)`` for the ``n`` fitted parameters): consistent for errors independent across
+    lines whatever their per-line covariance (noise and stochastic distortion alike), and blind to
+    error components the parameters absorb.
     """
     nf, ny = prob.WG.shape
     half = nf * ny
@@ -1109,10 +1107,7 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray, cov_total: np.ndarr
     meat = np.real(g.T @ g.conj()) * (2.0 * half / (2.0 * half - n))
     A_inv = np.linalg.inv(Jr.T @ Jr)
     cov_x = A_inv @ meat @ A_inv
-    Cw = prob.Linv @ np.asarray(cov_total, dtype=complex) @ np.conj(np.swapaxes(prob.Linv, 1, 2))
-    meat_t = np.real(np.einsum("kip,kij,kjq->pq", Jc.conj(), Cw, Jc))
-    e_mean = float(np.real(np.einsum("kii->", Cw))) - 0.5 * float(np.trace(A_inv @ meat_t))
-    return 0.5 * (cov_x + cov_x.T), e_mean
+    return 0.5 * (cov_x + cov_x.T)
 
 
 def _select_extras(frf, R, start, estimate_lag, estimate_ground, *, fix, **kw) -> FitResult:
@@ -1127,15 +1122,15 @@ def _select_extras(frf, R, start, estimate_lag, estimate_ground, *, fix, **kw) -
     flags = {"lag": estimate_lag, "k_ground": estimate_ground}
     decided = {n: bool(v) for n, v in flags.items()}
     cur = fit_two_mass(frf, R, fix=fix, start=start, estimate_lag=decided["lag"], estimate_ground=decided["k_ground"], **kw)
-    # the likelihood-ratio unit: the SML factor, and the dispersion when the cost exceeds its expectation
-    a_lr = sml_factors(None if frf.cov_total is not None else frf.dof, len(frf.outputs))[0]
-    a_lr *= max(1.0, cur.normalized_cost)
+    a_lr = sml_factors(frf.dof, len(frf.outputs))[0]
     for name in EXTRA_NAMES:
         if flags[name] is not None or name in fix:
             continue
         trial = {**decided, name: True}
+        # nested in the current model and started at its optimum: a local fit suffices
         try:
-            alt = fit_two_mass(frf, R, fix=fix, start=cur, estimate_lag=trial["lag"], estimate_ground=trial["k_ground"], **kw)
+            alt = fit_two_mass(frf, R, fix=fix, start=cur, estimate_lag=trial["lag"], estimate_ground=trial["k_ground"],
+                               **{**kw, "multistart": False})
         except ConvergenceError:
             continue
         determined = name != "lag" or 0 < alt.stddev.get("lag", math.inf) < 0.5 * alt.lag
@@ -1435,7 +1430,7 @@ def fit_logs(
     var_h = np.real(H.cov[:, 0, 0])
     extra = load.coulomb**2 * var_h[:, None, None] * Gdl[:, :, None] * np.conj(Gdl[:, None, :])
     corrected = _replace(frf, G=frf.G - load.coulomb * Gdl * H.G[:, :1], cov=frf.cov + extra,
-                         cov_total=None if frf.cov_total is None else frf.cov_total + extra)
+                         cov_noise=None if frf.cov_noise is None else frf.cov_noise + extra)
     refit = fit_two_mass(corrected, R, fix=fix, estimate_delay=estimate_delay, start=result, **extras)
     refit = _with_friction(refit, motor)
     return _with_friction(refit, _replace_dc(load, compensated=True))

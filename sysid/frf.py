@@ -114,11 +114,12 @@ class FRFData:
         Noise-only variance of ``G``.
     dist_var : ndarray, shape (nf, ny) or None
         Variance from nonlinear distortion (best linear approximation), when known: the diagonal
-        of the smoothed distortion covariance that ``cov`` includes (see ``cov_total``).
-    cov_total : ndarray, complex, shape (nf, ny, ny) or None
-        When the distortion is in ``cov``: the unbiased sample covariance of ``G`` over the
-        realizations at each line (noise and stochastic distortion; realizations - 1 dof). A fit
-        weights with ``cov`` and takes the covariance of its estimates from this one (sandwich).
+        of the smoothed distortion covariance whose diagonal ``cov`` includes.
+    cov_noise : ndarray, complex, shape (nf, ny, ny) or None
+        When the distortion is in ``cov``: the noise-only covariance of ``G`` across outputs
+        (``dof``). A fit weights with it and takes the covariance of its estimates from its
+        residuals (sandwich), because the realizations' spread is largely a realization-dependent
+        operating point (cogging's spring around the angle held) that the fit absorbs.
     coherence : ndarray, shape (nf, ny) or None
         Magnitude-squared coherence (non-periodic estimates).
     input : str
@@ -139,7 +140,7 @@ class FRFData:
     noise_var: np.ndarray | None = None
     dist_var: np.ndarray | None = None
     coherence: np.ndarray | None = None
-    cov_total: np.ndarray | None = None
+    cov_noise: np.ndarray | None = None
     input: str = "tau_m"
     method: str = "periodic"
     sources: tuple = ()
@@ -441,7 +442,7 @@ def _smoothed_distortion(Gm: np.ndarray, G: np.ndarray, cov_n: np.ndarray, half:
 
 
 def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int):
-    """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info, cov_total."""
+    """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info, cov_noise."""
     M = len(reals)
     Gm = np.stack([r.G for r in reals])
     covm = np.stack([r.cov for r in reals])
@@ -451,15 +452,14 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
     dof = int(sum(r.dof for r in reals))
     coherence = np.mean([r.coherence for r in reals], axis=0)
     info: dict = {}
-    dist_var = cov_total = None
+    dist_var = cov_noise = None
     cov = cov_n
     if M >= 2:
         D = Gm - G
         cov_t = _herm_outer(D) / (M * (M - 1))
         total_var = _diag_real(cov_t)
         # the covariance of the stochastic distortions of the BLA estimate: total - noise, smoothed
-        # over neighbouring lines relative to G (weights); the raw per-line total covariance, M - 1
-        # dof but unbiased, stays for the fit's covariance of its estimates (cov_total)
+        # over neighbouring lines relative to G
         C_d = _smoothed_distortion(Gm, G, cov_n)
         dist_var = _diag_real(C_d)
         # is there distortion at all?  mean of total/noise over the lines is about
@@ -474,10 +474,8 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
         significant = bool(np.any(z > 4.0))
         include = significant if include_distortion is None else bool(include_distortion)
         if include:
-            # diagonal: weights that trusted the smoothed cross-output correlation of the distortion
-            # made the fit hinge on the few directions it leaves to the noise, and on any model error there
             cov = cov_n + np.einsum("ki,ij->kij", dist_var, np.eye(ny))
-            cov_total = cov_t
+            cov_noise = cov_n
         info = {
             "total_to_noise_ratio": [float(v) for v in mean_ratio],
             "distortion_z": [float(v) for v in z],
@@ -485,7 +483,7 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
             "distortion_in_cov": include,
             "dist_dof": M - 1,
         }
-    return G, cov, dof, noise_var, dist_var, coherence, info, cov_total
+    return G, cov, dof, noise_var, dist_var, coherence, info, cov_noise
 
 
 def frf_periodic(
@@ -649,7 +647,7 @@ def _distortion_levels(reals: list, outputs) -> dict:
     ``*_to_excited_db`` is the mean power at the detection lines relative to
     the mean power at the excited lines.
     """
-    from scipy.special import fdtri  # the F quantile without importing scipy.stats (~0.5 s)
+    from .stats import f_median_even
 
     M = len(reals)
     d = sum(r.dof for r in reals)
@@ -665,7 +663,7 @@ def _distortion_levels(reals: list, outputs) -> dict:
             noise = np.mean([g[1][:, j] for g in got], axis=0)
             ok = noise > 0
             if ok.any():
-                med = float(np.median(sig[ok] / noise[ok])) / float(fdtri(2 * M, 2 * d, 0.5))
+                med = float(np.median(sig[ok] / noise[ok])) / f_median_even(2 * M, 2 * d)
                 entry[f"{name}_to_noise_db"] = float(10 * np.log10(med)) if med > 0 else -math.inf
             if exc > 0 and sig.mean() > 0:
                 entry[f"{name}_to_excited_db"] = float(10 * np.log10(sig.mean() / exc))
@@ -680,7 +678,7 @@ def _periodic_result(
 ) -> FRFData:
     reals, lines, det_bins, n_per = parts.reals, parts.lines, parts.det_bins, parts.n_per
     ny = len(outputs)
-    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_total = _combine(reals, include_distortion, ny)
+    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_noise = _combine(reals, include_distortion, ny)
     f = lines * (fs / n_per)
     M = len(reals)
     method = "closed-loop" if closed_loop else ("bla" if M > 1 else "periodic")
@@ -712,7 +710,7 @@ def _periodic_result(
         info["detection_lines"] = {k: int(len(v)) for k, v in det_bins.items()}
     return FRFData(
         f=f, outputs=tuple(outputs), G=G, cov=cov, dof=dof, noise_var=noise_var, dist_var=dist_var,
-        coherence=coherence, cov_total=cov_total, input="tau_m", method=method, sources=tuple(sources), meta=info,
+        coherence=coherence, cov_noise=cov_noise, input="tau_m", method=method, sources=tuple(sources), meta=info,
     )
 
 

@@ -22,8 +22,8 @@ variances, so that a round trip is exact), then the full per-line covariance
 of ``G`` across outputs: ``cov_<a>_<a>_re`` for each output and
 ``cov_<a>_<b>_re``, ``cov_<a>_<b>_im`` for each pair ``a`` before ``b``
 (``cov[k, a, b] = E[dG_a conj(dG_b)]``); when the FRF is a best linear
-approximation with its distortion in ``cov``, the same for the realizations'
-spread ``cov_total`` as ``covtot_<a>_<b>_re``/``_im``. Empty cells are missing values.
+approximation with its distortion in ``cov``, the same for the noise-only
+covariance ``cov_noise`` as ``noisecov_<a>_<b>_re``/``_im``. Empty cells are missing values.
 Numbers are written with 17 significant digits: reading gives back the same
 floats.
 
@@ -134,7 +134,7 @@ def frf_frame(frf: FRFData) -> pd.DataFrame:
         cols[f"{out}_noise_var"] = np.asarray(nv, dtype=float)
         cols[f"{out}_dist_var"] = np.asarray(dv, dtype=float)
     ny = len(frf.outputs)
-    for prefix, C in (("cov", frf.cov), ("covtot", frf.cov_total)):
+    for prefix, C in (("cov", frf.cov), ("noisecov", frf.cov_noise)):
         if C is None:
             continue
         for a in range(ny):
@@ -358,7 +358,8 @@ def read_frf_csv(path: str | Path) -> FRFData:
         dof=dof,
         noise_var=noise_var,
         dist_var=None if np.all(np.isnan(dist_var)) else dist_var,
-        cov_total=_read_cov(path, frame, outputs, "covtot") if f"covtot_{outputs[0]}_{outputs[0]}_re" in frame.columns else None,
+        cov_noise=(_read_cov(path, frame, outputs, "noisecov")
+                   if f"noisecov_{outputs[0]}_{outputs[0]}_re" in frame.columns else None),
         coherence=None if np.all(np.isnan(coherence)) else coherence,
         input=str(head.get("input", "tau_m")),
         method=str(head.get("method", "external")),

@@ -106,9 +106,9 @@ def test_ground_stiffness_kept_only_when_the_data_call_for_it():
 
 
 def test_sandwich_covariance_is_right_when_the_weights_are_wrong():
-    """Weights off by a factor 4 at every other line (as smoothed distortion levels can be): the
-    weighted fit stays consistent, and with the realizations' spread (cov_total) given, its reported
-    stddev (residual-based sandwich) matches the Monte Carlo spread; the naive inverse does not."""
+    """Weights off by a factor 4 at every other line (as noise weights are where distortion adds to
+    the noise): the weighted fit stays consistent, and as a BLA (cov_noise given: weights) its
+    reported stddev (residual-based sandwich) matches the Monte Carlo spread; the naive inverse does not."""
     from dataclasses import replace
 
     rng = np.random.default_rng(41)
@@ -117,9 +117,9 @@ def test_sandwich_covariance_is_right_when_the_weights_are_wrong():
     est, sds = [], []
     for _ in range(runs):
         data, C = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=30, periods=None, rng=rng)
-        bla = replace(data, cov=C * wrong, cov_total=C)
+        bla = replace(data, cov=C, cov_noise=C * wrong)
         r = fit_two_mass(bla, 1.0)
-        assert r.method == "wls-bla"
+        assert r.method == "ml-bla"
         est.append(_vec(r.params))
         sds.append([r.stddev[n] for n in FIT_NAMES])
     est, sds = np.array(est), np.array(sds)

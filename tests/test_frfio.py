@@ -39,7 +39,7 @@ def test_round_trip_is_exact(tmp_path, name):
     fr = _bla_frf()
     path = write_frf_csv(tmp_path / name, fr)
     back = read_frf_csv(path)
-    for field in ("f", "G", "cov", "cov_total", "noise_var", "dist_var", "coherence"):
+    for field in ("f", "G", "cov", "cov_noise", "noise_var", "dist_var", "coherence"):
         np.testing.assert_array_equal(getattr(back, field), getattr(fr, field), err_msg=field)
     assert back.outputs == fr.outputs and back.dof == fr.dof and back.method == fr.method
     assert back.sources == fr.sources and back.input == "tau_m"
