@@ -921,7 +921,7 @@ def fit_two_mass(
             warm.update(lag=start.lag, k_ground=start.k_ground)
         starts.append(_with_lag({**warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
-        if first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold:
+        if multistart and (first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold):
             starts += [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(data, R)]
     else:
         starts = [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(data, R)]
@@ -1338,18 +1338,22 @@ def coulomb_friction(
 def compensate_coulomb(log, coulomb: float, delay: float = 0.0):
     """The log with ``F_c sign(omega_M)`` taken out of the motor torque.
 
-    ``tau_m[k] - F_c sign(omega_M[k + d])``, ``d = round(delay * fs)``: the command of row k acts
-    ``delay`` later, when the friction it has to overcome is that of the later velocity. The FRF
-    of the result is that of the linear plant (viscous damping only). Returns a new Log; the
-    input is not changed.
+    ``tau_m[k] - F_c sign(omega_M(t_k + delay))``: the command of row k acts ``delay`` later, when
+    the friction it has to overcome is that of the later velocity. The FRF of the result is that
+    of the linear plant (viscous damping only). The velocity is interpolated at the fractional
+    delay: rounding the delay to whole samples would move every sign change the same way, and a
+    friction step misplaced by ``dt`` in time is a torque ``~ 2 F_c delta(omega) alpha dt``, which
+    the fit takes for inertia (on the paper bench J_M came out 7 standard errors low). Returns a
+    new Log; the input is not changed.
     """
     from dataclasses import replace as _replace
 
     th = log.signal("theta_m")
     omega = np.gradient(th) / log.dt
-    d = int(round(delay / log.dt))
-    if d > 0:
-        omega = np.concatenate([omega[d:], np.repeat(omega[-1:], d)])
+    shift = delay / log.dt
+    if shift > 0:
+        k = np.arange(len(omega), dtype=float)
+        omega = np.interp(k + shift, k, omega)  # held at the last value past the end
     data = log.data.copy()
     data["tau_m"] = data["tau_m"].to_numpy() - coulomb * np.sign(omega)
     return _replace(log, data=data)
@@ -1401,7 +1405,7 @@ def fit_logs(
     if motor.coulomb > 3 * motor.stddev:
         used = [compensate_coulomb(lg, motor.coulomb, eff_delay) for lg in logs]
         frf = frf_from_logs(used, **frf_options)
-        result = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, start=first, **extras)
+        result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, **extras)
         motor = _replace_dc(motor, compensated=True)
     result = _with_friction(result, motor)
     load = _pooled([coulomb_friction(lg, R, 0.0, f_max=fm, side="load") for lg, fm in zip(used, f_max)], "load")
@@ -1431,9 +1435,18 @@ def fit_logs(
     extra = load.coulomb**2 * var_h[:, None, None] * Gdl[:, :, None] * np.conj(Gdl[:, None, :])
     corrected = _replace(frf, G=frf.G - load.coulomb * Gdl * H.G[:, :1], cov=frf.cov + extra,
                          cov_noise=None if frf.cov_noise is None else frf.cov_noise + extra)
-    refit = fit_two_mass(corrected, R, fix=fix, estimate_delay=estimate_delay, start=result, **extras)
+    refit = _refit(corrected, R, result, fix=fix, estimate_delay=estimate_delay, **extras)
     refit = _with_friction(refit, motor)
     return _with_friction(refit, _replace_dc(load, compensated=True))
+
+
+def _refit(frf: FRFData, R: float, previous: FitResult, **kw) -> FitResult:
+    """Fit of slightly changed data (friction taken out) from the previous optimum; the automatic
+    multi-start only if that local fit fails (a start this close makes it redundant)."""
+    try:
+        return fit_two_mass(frf, R, start=previous, multistart=False, **kw)
+    except ConvergenceError:
+        return fit_two_mass(frf, R, start=previous, **kw)
 
 
 def _replace_dc(est: CoulombEstimate, **changes) -> CoulombEstimate:

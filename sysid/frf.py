@@ -408,37 +408,29 @@ def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
 DIST_SMOOTH_LINES = 5
 
 
-def _smoothed_distortion(Gm: np.ndarray, G: np.ndarray, cov_n: np.ndarray, half: int = DIST_SMOOTH_LINES) -> np.ndarray:
-    """Distortion covariance of the BLA ``G`` (nl, ny, ny), smooth over the lines.
+def _smoothed_distortion(Gm: np.ndarray, G: np.ndarray, noise_var: np.ndarray, half: int = DIST_SMOOTH_LINES) -> np.ndarray:
+    """Distortion variance of the BLA ``G`` (nl, ny), smooth over the lines.
 
     With few realizations the per-line spread has ``M - 1`` dof (an exponential variable for
-    ``M = 2``): as a weight it would trust some lines far too much. The stochastic distortions
-    of a plant driven through its input are, relative to ``G``, smooth in frequency and strongly
-    correlated across outputs (a torque-like error ``G delta`` is the same fraction of every
-    output), so the relative covariance ``E[(G_m - G)_i (G_m - G)_j^* / (G_i G_j^*)]`` less the
-    relative noise covariance is averaged over ``2 half + 1`` neighbouring lines, made positive
-    semi-definite and scaled back by ``G``. The average is the least-squares fit of
-    ``excess_l = c G_l G_l^H`` (elementwise) over the window, ``c = sum excess conj(GG^H) / sum |GG^H|^2``:
-    lines where ``G`` is small (anti-resonances), whose relative spread is large and erratic, count
-    little.
+    ``M = 2``). The stochastic distortions of a plant driven through its input are, relative to
+    ``|G|^2``, smooth in frequency, so the spread in excess of the noise is fitted by a constant
+    relative level over ``2 half + 1`` neighbouring lines (the ratio of sums
+    ``c = sum excess / sum |G|^2``: lines where ``G`` is small, anti-resonances, whose relative
+    spread is large and erratic, count little), clipped at 0 and scaled back by ``|G|^2``.
     """
     M, nl, ny = Gm.shape
-    gg = G[:, :, None] * np.conj(G[:, None, :])
-    excess = _herm_outer(Gm - G[None]) / (M * (M - 1)) - cov_n  # distortion, per line (M - 1 dof)
+    g2 = np.abs(G) ** 2
+    excess = np.sum(np.abs(Gm - G[None]) ** 2, axis=0) / (M * (M - 1)) - noise_var  # per line, M - 1 dof
 
     def window_sum(x):
-        csum = np.concatenate([np.zeros((1,) + x.shape[1:], x.dtype), np.cumsum(x, axis=0)])
+        csum = np.concatenate([np.zeros((1, ny)), np.cumsum(x, axis=0)])
         lo = np.clip(np.arange(nl) - half, 0, nl)
         hi = np.clip(np.arange(nl) + half + 1, 0, nl)
         return csum[hi] - csum[lo]
 
     with np.errstate(invalid="ignore", divide="ignore"):
-        smooth = window_sum(excess * np.conj(gg)) / window_sum(np.abs(gg) ** 2)
-    smooth = np.where(np.isfinite(smooth), smooth, 0.0)
-    smooth = 0.5 * (smooth + np.conj(np.swapaxes(smooth, 1, 2)))
-    w, V = np.linalg.eigh(smooth)
-    smooth = np.einsum("kij,kj,klj->kil", V, np.maximum(w, 0.0), V.conj())
-    return smooth * gg
+        level = window_sum(excess) / window_sum(g2)
+    return np.maximum(np.where(np.isfinite(level), level, 0.0), 0.0) * g2
 
 
 def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int):
@@ -460,8 +452,7 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
         total_var = _diag_real(cov_t)
         # the covariance of the stochastic distortions of the BLA estimate: total - noise, smoothed
         # over neighbouring lines relative to G
-        C_d = _smoothed_distortion(Gm, G, cov_n)
-        dist_var = _diag_real(C_d)
+        dist_var = _smoothed_distortion(Gm, G, noise_var)
         # is there distortion at all?  mean of total/noise over the lines is about
         # d/(d-1) (d = pooled noise dof) without distortion, with std 1/sqrt((M-1) n_lines)
         with np.errstate(invalid="ignore", divide="ignore"):
