@@ -766,16 +766,14 @@ def _fit_text(res, interval) -> str:
     if "k_ground" in res.stddev:
         lines.append(f"  motor stiffness to ground {res.k_ground:.4g} N m/rad"
                      + (" (fixed)" if "k_ground" in res.fixed else f" +- {res.stddev['k_ground']:.2g} N m/rad"))
-    fr = res.friction
-    if fr is not None:
-        lines.append(f"  motor Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m (velocity rms {fr.sigma_omega:.3g} rad/s, "
-                     f"worth {fr.d_equivalent:.3g} N m s/rad of damping): "
-                     + ("compensated before the FRF" if fr.compensated else "not significant, not compensated"))
-    fl = getattr(res, "friction_load", None)
-    if fl is not None:
-        lines.append(f"  load Coulomb friction {fl.coulomb:.4g} +- {fl.stddev:.2g} N m (velocity rms {fl.sigma_omega:.3g} rad/s, "
-                     f"worth {fl.d_equivalent:.3g} N m s/rad of damping): "
-                     + ("taken out of the FRF" if fl.compensated else "not significant, not compensated"))
+    for side, fr in (("motor", res.friction), ("load", getattr(res, "friction_load", None))):
+        if fr is None:
+            continue
+        stribeck = (f", Stribeck +{fr.stribeck:.3g} +- {fr.stribeck_stddev:.2g} N m below {fr.stribeck_velocity:.3g} rad/s"
+                    if fr.stribeck_velocity > 0 else "")
+        lines.append(f"  {side} Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m{stribeck} (velocity rms "
+                     f"{fr.sigma_omega:.3g} rad/s, worth {fr.d_equivalent:.3g} N m s/rad of damping): "
+                     + ("modelled in the fit" if fr.compensated else "not significant, left out"))
     lines.extend(f"warning: {w}" for w in res.warnings)
     return "\n".join(lines)
 

@@ -109,7 +109,23 @@ def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, d
     return read_log(path)
 
 
-def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
+def _cobot_log(folder: Path, seed: int, rms: float = 0.3, **bench_changes):
+    """The R = 100 cobot joint at 2 kHz (linear spring: the small-signal K is then the truth)."""
+    from sysid.excitation import design_multisine
+    from sysid.fileio import write_csv, write_toml
+    from sysid.logs import read_log
+    from sysid.simulator import cobot_bench, multisine_run
+
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=rms, seed=seed)
+    cfg = cobot_bench(fs=2000.0, seed=seed, plant=COBOT, curve=None, **bench_changes)
+    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    path = folder / f"cobot_{seed}.csv"
+    write_csv(path, sl.frame)
+    write_toml(folder / f"cobot_{seed}.toml", sl.meta)
+    return read_log(path)
+
+
+def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "paper") -> bool:
     """Full pipeline on bench-simulator logs. Diagnostic variants switch bench effects off:
     "nofric" the friction, "noripple" the cogging ripple (a position-dependent torque that acts
     as a spring to ground on the motor, outside the two-mass model), "noripple-nofric" both
@@ -124,31 +140,31 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
     est, sds, covs, lags, grounds, fric = [], [], [], [], [], []
     t = time.perf_counter()
+    truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
     for seed in range(runs):
-        lg = _paper_log(folder, seed + 100, **changes)
-        r = fit_logs([lg], 1.0, estimate_lag=lag, friction="nofric" not in variant)
+        lg = make(folder, seed + 100, **changes)
+        r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant)
         lags.append(r.lag)
         grounds.append(r.k_ground)
-        # the friction's share of the damping variance: (sqrt(2/pi) sd(F_c) / sigma_omega)^2 per side
-        fric.append([(e.stddev * math.sqrt(2 / math.pi) / e.sigma_omega) ** 2 if e is not None and e.compensated else 0.0
-                     for e in (r.friction, r.friction_load)])
+        # the friction's share of the damping variance (its Bussgang damping's variance) per side
+        fric.append([e.d_stddev**2 if e is not None and e.compensated else 0.0 for e in (r.friction, r.friction_load)])
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
         # the FRF's noise covariance (without the distortion, which the fit's nuisance terms absorb)
         covs.append(r.frf.cov_noise if r.frf.cov_noise is not None else r.frf.cov)
         f, outs = r.frf.f, r.frf.outputs
-        (folder / f"paper_{seed + 100}.csv").unlink()
+        lg.path.unlink()
     print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
     est, sds = np.array(est), np.array(sds)
     # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
-    truth = np.array([getattr(PAPER_TABLE1, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
-    p_true = PAPER_TABLE1.replace(delay=float(truth[5]))
+    truth = np.array([getattr(truth_p, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
+    p_true = truth_p.replace(delay=float(truth[5]))
     # The Cramer-Rao bound of the FRF fit from the FRF's noise covariance: the mean over the runs of
     # each run's sample covariance (50 runs give it ~50 times its dof), at the truth, with the fit's
     # nuisance terms (lag, motor ground stiffness) free at their mean estimates. Coulomb friction is a further unknown the FRF cannot separate from
     # the damping (its best linear approximation is a damping): its information comes from the
     # harmonics, through the friction regression, whose least-squares variance (Gauss-Markov: the
-    # bound of that linear Gaussian model) adds (sqrt(2/pi) sd(F_c) / sigma_omega)^2 to D_M (motor)
+    # bound of that linear Gaussian model) adds the variance of its Bussgang damping to D_M (motor)
     # and D_L (load). The target is checked against this joint bound; the FRF-only ratio is printed.
     lag_true = float(np.mean(lags))
     kg_true = float(np.mean(grounds))
@@ -164,7 +180,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default") -> bool:
           f" k_ground kept in {np.mean(np.array(grounds) != 0):.0%} of the runs, mean {kg_true:.3g} N m/rad)")
     spread = est.std(axis=0, ddof=1)
     print("  spread / FRF-only CRB: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(crb_var))))
-    label = f"bench simulator, paper bench ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
+    label = f"bench simulator, {plant} ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
     return _summary(label, est, sds, truth, np.sqrt(joint_var), FIT_NAMES, bound_label="spread/bound")
 
 
@@ -228,6 +244,8 @@ def main() -> None:
     ap.add_argument("study", nargs="?", default="all", choices=("synthetic", "bench", "grid", "all"))
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--no-lag", action="store_true", help="bench: do not estimate the current-loop lag")
+    ap.add_argument("--plant", default="paper", choices=("paper", "cobot"),
+                    help="bench: the paper bench (R = 1, 10 kHz) or the cobot joint (R = 100, 2 kHz)")
     ap.add_argument("--variant", default="default", choices=("default", "nofric", "noripple", "noripple-nofric"),
                     help="bench: switch friction and/or cogging ripple off (diagnostics)")
     args = ap.parse_args()
@@ -235,7 +253,7 @@ def main() -> None:
     if args.study in ("synthetic", "all"):
         results.append(synthetic(args.runs))
     if args.study in ("bench", "all"):
-        results.append(bench(args.runs, lag=not args.no_lag, variant=args.variant))
+        results.append(bench(args.runs, lag=not args.no_lag, variant=args.variant, plant=args.plant))
     if args.study in ("grid", "all"):
         results.append(grid())
     sys.exit(0 if all(results) else 1)

@@ -65,13 +65,18 @@ Model errors that bias the fit, and what is done about them
 * Coulomb friction: the best linear approximation of ``F_c sign(omega)`` is viscous damping,
   ``F_c sqrt(2/pi) / sigma_omega`` for a Gaussian velocity (Bussgang), so D_M comes out too large
   (on the paper bench at 0.2 N m rms +20 % to +160 % depending on F_c, on a cobot joint +230 %).
-  :func:`fit_logs` estimates F_c from the motor equation of the period-averaged log
-  (:func:`coulomb_friction`), removes ``F_c sign(omega_M)`` from the motor torque
-  (:func:`compensate_coulomb`) and fits the FRF of the result; D_M's variance gains the share of
-  F_c's uncertainty. Load-side friction acts as a load torque ``d_L = F_cL sign(omega_L)``: it is
-  estimated from the load equation (``side="load"``) and ``F_cL G_dL(theta) H`` is subtracted
-  from the FRF, ``H`` being the FRF of ``sign(omega_L)`` (its noise enters the covariance); on the
-  paper bench it moved D_L from +0.9 % to -0.1 %.
+  :func:`fit_logs` estimates the friction ``F(omega) = (F_c + dF exp(-(omega/v_s)^2)) sign(omega)``
+  of each side (the Stribeck term only when the data call for it) from the motor and the load
+  equations of the period-averaged log (:func:`friction_estimate`: the harmonics of
+  ``sign(omega)`` separate it from the viscous damping, which the FRF at the excited lines
+  cannot). The final fit models it as a known torque on the plant: with ``H`` the measured FRF
+  from the motor torque to ``F(omega)``, the motor side enters as ``-P_M H``, the load side as
+  ``G_dL H`` (:class:`FrictionFRF`), and the friction's uncertainty is propagated into the
+  covariance of all parameters. Compensating the motor torque in the time domain instead
+  (``tau_m - F(omega(t + delay))``) hinged on timing: a friction step misplaced by ``dt`` is a
+  torque ``~ 2 F_c delta(omega) alpha dt``, which the fit takes for inertia; on the cobot joint
+  half a sample moved J_M by 8 standard deviations and its 50-run spread stayed at 3 times its
+  noise bound.
 
 Initial values come from the data only: resonance and anti-resonance from the extrema of
 ``|theta_M / T_M| w^2`` (or the resonance of the other outputs), the total inertia from the
@@ -114,7 +119,9 @@ __all__ = [
     "synthetic_frf",
     "CoulombEstimate",
     "coulomb_friction",
-    "compensate_coulomb",
+    "FrictionFRF",
+    "plant_frf",
+    "friction_estimate",
     "fit_logs",
 ]
 
@@ -177,6 +184,47 @@ def _numerators(p: dict, R: float, s: np.ndarray, output: str):
     raise InputError(f"output {output!r}: expected one of {', '.join(OUTPUTS)}")
 
 
+def _load_numerators(p: dict, R: float, s: np.ndarray, output: str):
+    """Numerator of d_L -> ``output`` (a load torque opposing the load, eqs. 6, 7, 13) and its
+    nonzero parameter derivatives (``k_ground`` included)."""
+    JM, DM, K = p["J_M"], p["D_M"], p["K"]
+    kg = float(p.get("k_ground", 0.0))
+    s2 = s * s
+    one = np.ones_like(s)
+    if output == "theta_m":
+        return np.full_like(s, -K / R), {"K": -one / R}
+    if output == "theta_l":
+        return -(JM * s2 + DM * s + kg + K / (R * R)), {"J_M": -s2, "D_M": -s, "k_ground": -one, "K": -one / (R * R)}
+    if output == "tau_s":
+        m = JM * s2 + DM * s + kg
+        return K * m, {"J_M": K * s2, "D_M": K * s, "k_ground": K * one, "K": m}
+    raise InputError(f"output {output!r}: expected one of {', '.join(OUTPUTS)}")
+
+
+def plant_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, source: str = "motor", jacobian: bool = False):
+    """The mechanics alone, without actuator (no delay, lag or hold): from a torque on the motor
+    (``source="motor"``, eqs. 4, 5, 12) or a load torque ``d_L`` (``"load"``, eqs. 6, 7, 13).
+
+    Friction acts there: on the plant directly, not through the drive. Returns ``G`` (nf, ny)
+    and, with ``jacobian``, ``dG / dvalue`` for the physical parameters and ``k_ground``.
+    """
+    s = 2j * np.pi * np.asarray(f_hz, dtype=float)
+    D, dD = _poly(values, R, s)
+    numerators = _numerators if source == "motor" else _load_numerators
+    cols, dcols = [], {n: [] for n in PARAMETER_NAMES + ("k_ground",)}
+    for out in outputs:
+        N, dN = numerators(values, R, s, out)
+        g = N / D
+        cols.append(g)
+        if jacobian:
+            for name in dcols:
+                dcols[name].append((dN.get(name, 0.0) - g * dD[name]) / D)
+    G = np.stack(cols, axis=-1)
+    if not jacobian:
+        return G
+    return G, {n: np.stack(v, axis=-1) for n, v in dcols.items()}
+
+
 def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobian: bool = False):
     """Model FRF with input delay, optionally with its derivatives.
 
@@ -202,26 +250,19 @@ def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobia
     """
     f_hz = np.asarray(f_hz, dtype=float)
     s = 2j * np.pi * f_hz
-    D, dD = _poly(values, R, s)
     lag = float(values.get("lag", 0.0))
-    delay = np.exp(-s * float(values.get("delay", 0.0)))
+    act = np.exp(-s * float(values.get("delay", 0.0)))
     if lag:
-        delay = delay / (1.0 + s * lag)
-    cols, dcols = [], {n: [] for n in FIXABLE_NAMES}
-    for out in outputs:
-        N, dN = _numerators(values, R, s, out)
-        g = N / D
-        cols.append(g * delay)
-        if jacobian:
-            for name in PARAMETER_NAMES + ("k_ground",):
-                dg = (dN.get(name, 0.0) - g * dD[name]) / D
-                dcols[name].append(dg * delay)
-            dcols["delay"].append(-s * g * delay)
-            dcols["lag"].append(-s * g * delay / (1.0 + s * lag))
-    G = np.stack(cols, axis=-1)
+        act = act / (1.0 + s * lag)
+    act = act[:, None]
     if not jacobian:
-        return G
-    return G, {n: np.stack(v, axis=-1) for n, v in dcols.items()}
+        return plant_frf(values, R, f_hz, outputs) * act
+    g, dg = plant_frf(values, R, f_hz, outputs, jacobian=True)
+    G = g * act
+    dG = {n: d * act for n, d in dg.items()}
+    dG["delay"] = -s[:, None] * G
+    dG["lag"] = -s[:, None] * G / (1.0 + s[:, None] * lag)
+    return G, dG
 
 
 def model_jacobian(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS) -> dict:
@@ -576,10 +617,37 @@ def _check_fix(fix: dict) -> dict:
     return fixed
 
 
+@dataclass(frozen=True)
+class FrictionFRF:
+    """A friction torque on one side, known from the time-domain regression, as it enters the FRF.
+
+    The torque is ``h(omega) @ coef`` (basis ``h``: ``sign(omega)``, and a Stribeck shape when
+    kept) and acts on the plant directly. With ``H`` the measured FRF from the motor torque to
+    each basis signal, the measured FRF is ``G - P_M (H @ coef)`` for the motor side and
+    ``G + G_dL (H @ coef)`` for the load side (:func:`plant_frf`; ``d_L`` opposes the load).
+    ``cov`` is the coefficients' covariance, propagated into the fit's.
+    """
+
+    side: str
+    coef: np.ndarray  # (nb,) [N m]
+    cov: np.ndarray  # (nb, nb)
+    H: np.ndarray  # (nf, nb) complex
+
+    def model_term(self, values: dict, R: float, f: np.ndarray, outputs, jacobian: bool = False):
+        """The term added to the model FRF (nf, ny), and its parameter derivatives."""
+        h = (self.H @ self.coef)[:, None]
+        sign = -1.0 if self.side == "motor" else 1.0
+        if not jacobian:
+            return sign * plant_frf(values, R, f, outputs, source=self.side) * h
+        P, dP = plant_frf(values, R, f, outputs, source=self.side, jacobian=True)
+        return sign * P * h, {n: sign * d * h for n, d in dP.items()}, sign * P
+
+
 class _Problem:
     """Whitened residuals of one FRF data set for a set of free parameters."""
 
-    def __init__(self, frf: FRFData, R: float, free: tuple, fixed: dict, fs: float | None = None):
+    def __init__(self, frf: FRFData, R: float, free: tuple, fixed: dict, fs: float | None = None, friction=()):
+        self.friction = tuple(friction)
         self.fs = fs
         self.f = np.asarray(frf.f, dtype=float)
         self.G = np.asarray(frf.G, dtype=complex)
@@ -611,8 +679,29 @@ class _Problem:
 
     def model(self, values: dict, jacobian: bool = False):
         if self.fs:
-            return sampled_frf(values, self.R, self.f, self.fs, self.outputs, jacobian=jacobian)
-        return model_frf(values, self.R, self.f, self.outputs, jacobian=jacobian)
+            out = sampled_frf(values, self.R, self.f, self.fs, self.outputs, jacobian=jacobian)
+        else:
+            out = model_frf(values, self.R, self.f, self.outputs, jacobian=jacobian)
+        if not self.friction:
+            return out
+        G, dG = out if jacobian else (out, None)
+        for term in self.friction:
+            if not jacobian:
+                G = G + term.model_term(values, self.R, self.f, self.outputs)
+                continue
+            t, dt, _ = term.model_term(values, self.R, self.f, self.outputs, jacobian=True)
+            G = G + t
+            dG = {n: d + dt[n] if n in dt else d for n, d in dG.items()}
+        return (G, dG) if jacobian else G
+
+    def friction_jac(self, values: dict) -> np.ndarray:
+        """``dr / dcoef`` (2 nf ny, total basis functions) of the friction terms' coefficients."""
+        cols = []
+        for term in self.friction:
+            _, _, P = term.model_term(values, self.R, self.f, self.outputs, jacobian=True)
+            for b in range(term.H.shape[1]):
+                cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, P * term.H[:, b : b + 1])))
+        return np.stack(cols, axis=1)
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         # a trial step far outside the physical range (overflow) gets a huge residual: LM rejects it
@@ -804,6 +893,7 @@ def fit_two_mass(
     estimate_lag: bool | None = False,
     sampled: bool | None = None,
     estimate_ground: bool | None = False,
+    friction=(),
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -844,6 +934,9 @@ def fit_two_mass(
         A starting point from an earlier fit of related data (e.g. the same log before friction
         compensation); a FitResult also gives its lag and ``k_ground``. It is tried first; the
         data-driven starts follow when it fits poorly.
+    friction : sequence of FrictionFRF
+        Friction torques known from the logs (:func:`friction_estimate`) in the model; their
+        coefficients' uncertainty is propagated into the covariance of the estimates.
 
     Returns
     -------
@@ -858,7 +951,7 @@ def fit_two_mass(
     """
     if estimate_lag is None or estimate_ground is None:
         return _select_extras(frf, R, start, estimate_lag, estimate_ground, fix=fix, estimate_delay=estimate_delay,
-                              max_nfev=max_nfev, multistart=multistart, sampled=sampled)
+                              max_nfev=max_nfev, multistart=multistart, sampled=sampled, friction=friction)
     try:
         R = float(R)
     except (TypeError, ValueError):
@@ -902,7 +995,7 @@ def fit_two_mass(
     a, b = sml_factors(dof, ny)
     data = _replace_frf(frf, cov=frf.cov_noise, cov_noise=None) if bla else frf
 
-    prob = _Problem(data, R, free, fixed, fs=fs_model)
+    prob = _Problem(data, R, free, fixed, fs=fs_model, friction=friction)
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
     threshold = e_mean + 5 * e_std + 0.05 * e_mean
     lag0 = 0.5 / (2 * math.pi * f[-1])  # lag start; the sign of a lag is barely identifiable: lag > 0 by construction
@@ -982,7 +1075,7 @@ def fit_two_mass(
         fixed[name] = 0.0
         reported_fixed[name] = 0.0
         free = tuple(n for n in free if n != name)
-        prob = _Problem(data, R, free, fixed, fs=fs_model)
+        prob = _Problem(data, R, free, fixed, fs=fs_model, friction=friction)
         sol = _run_lm(prob, {**values, name: 0.0}, max_nfev)
         if sol is None or sol.status <= 0:
             raise ConvergenceError(f"the fit with {name} fixed at 0 did not converge")
@@ -999,6 +1092,10 @@ def fit_two_mass(
         cov_x = np.linalg.inv(info) * (b / a)
         if bla:
             cov_x = _sandwich(prob, best.x, Jr)
+        if prob.friction:  # the friction coefficients' uncertainty: dx/dcoef = -A^-1 J^T dr/dcoef
+            S = -np.linalg.solve(info, Jr.T @ prob.friction_jac(values))
+            C = _block_diag([term.cov for term in prob.friction])
+            cov_x = cov_x + S @ C @ S.T
     except np.linalg.LinAlgError:
         raise ConvergenceError(
             "the information matrix is singular: some parameter is not identifiable from these lines "
@@ -1083,6 +1180,17 @@ def fit_two_mass(
         fs=fs_model,
         k_ground=float(values.get("k_ground", 0.0)),
     )
+
+
+def _block_diag(blocks) -> np.ndarray:
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        k = b.shape[0]
+        out[i : i + k, i : i + k] = b
+        i += k
+    return out
 
 
 def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
@@ -1181,27 +1289,47 @@ def synthetic_frf(
     return FRFData(f=f_hz, outputs=tuple(outputs), G=G, cov=S, dof=M - 1, meta={"R": params.R}), C
 
 
-# --------------------------------------------------------------------------- Coulomb friction
+# --------------------------------------------------------------------------- friction
+#: Stribeck velocities tried, relative to the velocity rms (the profile of the friction regression).
+STRIBECK_GRID = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
+#: t-value a Stribeck term needs to be kept (a scan over the grid: well beyond chance).
+STRIBECK_T = 5.0
+
+
 @dataclass(frozen=True)
 class CoulombEstimate:
-    """Motor-side Coulomb friction estimated from a periodic log, and its use.
+    """Friction on one side estimated from a periodic log, and its use.
+
+    The friction torque is ``F(omega) = (F_c + dF exp(-(omega / v_s)^2)) sign(omega)``: Coulomb
+    ``F_c`` and, when the data call for it, a Stribeck term of height ``dF`` (static friction
+    ``F_c + dF``) and velocity ``v_s``.
 
     Attributes
     ----------
     coulomb : float
-        Coulomb friction torque F_c at the motor [N m] (``F_c sign(omega_M)``).
+        Coulomb friction torque F_c [N m].
     stddev : float
         Its standard deviation [N m] (least squares, residual-based).
     sigma_omega : float
-        Standard deviation of the motor velocity during the excitation [rad/s].
+        Standard deviation of the velocity during the excitation [rad/s].
     d_equivalent : float
-        Damping a linear fit attributes to this friction, ``F_c sqrt(2 / pi) / sigma_omega``
-        [N m s/rad] (Bussgang: the best linear approximation of ``F_c sign(v)`` for Gaussian ``v``).
+        Damping a linear fit attributes to this friction [N m s/rad], the Bussgang gain
+        ``E[F'(omega)]`` for a Gaussian velocity: ``F_c sqrt(2/pi) / sigma`` for the Coulomb part
+        and ``dF sqrt(2/pi) v_s^2 / (sigma (2 sigma^2 + v_s^2))`` for the Stribeck part.
     compensated : bool
-        Whether the friction was compensated: motor side in the motor torque before the FRF, load
-        side by subtracting ``F_c G_dL(theta) H`` from the FRF (``H`` the FRF of ``sign(omega_L)``).
+        Whether the friction is in the fit's model (:class:`FrictionFRF`: ``-P_M H`` for the motor
+        side, ``G_dL H`` for the load side, ``H`` the measured FRF of ``F(omega)``).
     side : str
         ``"motor"`` or ``"load"``.
+    stribeck, stribeck_stddev : float
+        ``dF`` and its standard deviation [N m] (0 without a Stribeck term).
+    stribeck_velocity : float
+        ``v_s`` [rad/s] (0 without a Stribeck term).
+    d_stddev : float
+        Standard deviation of ``d_equivalent`` from the friction parameters' covariance: what an
+        error in the modelled friction leaves as damping in the FRF.
+    coef_cov : ndarray
+        Covariance of ``(F_c, dF)`` (of ``(F_c,)`` without a Stribeck term).
     """
 
     coulomb: float
@@ -1210,17 +1338,53 @@ class CoulombEstimate:
     d_equivalent: float
     compensated: bool
     side: str = "motor"
+    stribeck: float = 0.0
+    stribeck_stddev: float = 0.0
+    stribeck_velocity: float = 0.0
+    d_stddev: float = 0.0
+    coef_cov: np.ndarray | None = None
+
+    def basis(self, omega: np.ndarray) -> np.ndarray:
+        """The friction's basis signals (n, nb) for ``coefficients``: ``sign``, then the Stribeck shape."""
+        omega = np.asarray(omega, dtype=float)
+        cols = [np.sign(omega)]
+        if self.stribeck_velocity > 0:
+            cols.append(np.sign(omega) * np.exp(-((omega / self.stribeck_velocity) ** 2)))
+        return np.column_stack(cols)
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        return np.array([self.coulomb, self.stribeck][: 2 if self.stribeck_velocity > 0 else 1])
+
+    def torque(self, omega: np.ndarray) -> np.ndarray:
+        """``F(omega)`` [N m]."""
+        omega = np.asarray(omega, dtype=float)
+        level = self.coulomb
+        if self.stribeck_velocity > 0:
+            level = level + self.stribeck * np.exp(-((omega / self.stribeck_velocity) ** 2))
+        return level * np.sign(omega)
+
+    @property
+    def significant(self) -> bool:
+        """Worth compensating: Coulomb above 3 stddev, or a Stribeck term (kept only when significant)."""
+        return self.coulomb > 3 * self.stddev or self.stribeck_velocity > 0
 
     def as_table(self) -> dict:
         k = "m" if self.side == "motor" else "l"
-        return {
-            "model": f"coulomb-{self.side}",
+        table = {
+            "model": f"{'stribeck' if self.stribeck_velocity > 0 else 'coulomb'}-{self.side}",
             f"coulomb_{k}": float(self.coulomb),
             f"coulomb_{k}_stddev": float(self.stddev),
             f"sigma_omega_{k}": float(self.sigma_omega),
             "d_equivalent": float(self.d_equivalent),
+            "d_equivalent_stddev": float(self.d_stddev),
             "compensated": bool(self.compensated),
         }
+        if self.stribeck_velocity > 0:
+            table[f"stribeck_{k}"] = float(self.stribeck)
+            table[f"stribeck_{k}_stddev"] = float(self.stribeck_stddev)
+            table[f"stribeck_velocity_{k}"] = float(self.stribeck_velocity)
+        return table
 
 
 def _periodic_average(x: np.ndarray, start: int, n_per: int, first: int, last: int) -> np.ndarray:
@@ -1238,42 +1402,26 @@ def _fft_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
     return np.fft.irfft(X * D, n)
 
 
-def _shift(x: np.ndarray, delay: float, dt: float) -> np.ndarray:
-    """Periodic signal delayed by ``delay`` [s] (fractional, exact for periodic signals)."""
+def _actuate(x: np.ndarray, delay: float, lag: float, dt: float) -> np.ndarray:
+    """A periodic signal through the actuator ``exp(-s delay) / (1 + s lag)`` (exact for periodic
+    signals: DFT of the period)."""
     n = len(x)
-    w = 2 * np.pi * np.fft.rfftfreq(n, dt)
-    X = np.fft.rfft(x) * np.exp(-1j * w * delay)
+    s = 2j * np.pi * np.fft.rfftfreq(n, dt)
+    X = np.fft.rfft(x) * np.exp(-s * delay) / (1.0 + s * lag)
     if n % 2 == 0:
         X[-1] = X[-1].real
     return np.fft.irfft(X, n)
 
 
-def coulomb_friction(
-    log, R: float, delay: float = 0.0, f_max: float | None = None, side: str = "motor"
-) -> CoulombEstimate | None:
-    """Estimate Coulomb friction from a periodic multisine log with a torque sensor.
-
-    ``side="load"`` uses the load equation ``T_S = J_L alpha_L + D_L omega_L + F_c sign(omega_L) + c``
-    (open loop, no applied load torque) instead of the motor equation below.
-
-    On the period average of each realization (transient periods dropped), the motor equation
-    ``T_M(t - delay) - T_S(t) / R = J_M alpha + D_M omega + F_c sign(omega) + c`` is solved by
-    linear least squares for ``J_M, D_M, F_c, c`` (``c`` absorbs sensor offsets) in the frequency
-    domain, on the DFT bins up to ``f_max`` [Hz] (default: a tenth of the sample rate), where the
-    pure-delay picture of actuation and current loop is accurate. ``omega`` and ``alpha`` are exact
-    derivatives of the periodic motor angle (a constant drift velocity kept). ``sign(omega)`` is not
-    proportional to ``omega``; its harmonics separate F_c from D_M.
-
-    Returns None when the log lacks ``tau_m``, ``tau_s``, ``theta_m`` or a periodic ``[excitation]``
-    with ``samples_per_period``.
-    """
+def _friction_periods(log, R: float, delay: float, f_max: float | None, side: str, lag: float = 0.0):
+    """Per realization of a periodic log: ``(omega, [alpha, omega] bins, y bins, kmax)``, or []."""
     angle = "theta_m" if side == "motor" else "theta_l"
     if not log.has("tau_m", "tau_s", angle):
-        return None
+        return []
     exc = log.table("excitation")
     n_per = exc.get("samples_per_period")
     if not isinstance(n_per, int) or exc.get("signal", "tau_m") != "tau_m":
-        return None
+        return []
     periods = int(exc.get("periods", len(log.data) // n_per))
     trans = exc.get("transient_periods", 1)
     trans = int(trans[0] if isinstance(trans, list) else trans)
@@ -1282,7 +1430,7 @@ def coulomb_friction(
     f_max = 0.1 / dt if f_max is None else float(f_max)
     kmax = max(2, min(n_per // 2 - 1, int(f_max * n_per * dt)))
     tm, ts, th = log.signal("tau_m"), log.signal("tau_s"), log.signal(angle)
-    rows, rhs, omegas = [], [], []
+    out = []
     for s0 in starts:
         s0 = int(s0)
         if s0 + periods * n_per > len(th) or periods - trans < 3:
@@ -1293,70 +1441,140 @@ def coulomb_friction(
         per = _periodic_average(th, s0, n_per, trans, periods) - v0 * np.arange(n_per) * dt
         omega = _fft_derivative(per, dt, 1) + v0
         alpha = _fft_derivative(per, dt, 2)
-        um = _shift(_periodic_average(tm, s0, n_per, trans, periods), delay, dt)
+        um = _actuate(_periodic_average(tm, s0, n_per, trans, periods), delay, lag, dt)
         us = _periodic_average(ts, s0, n_per, trans, periods)
         y = um - us / R if side == "motor" else us
-        cols = np.column_stack([alpha, omega, np.sign(omega), np.ones_like(omega), y])
-        X = np.fft.rfft(cols, axis=0)[1 : kmax + 1] / n_per  # DC left out with the offset c
-        rows.append(X[:, :3])
-        rhs.append(X[:, 4])
-        omegas.append(omega)
-    if not rows:
-        return None
-    # weighted least squares over the complex bins: the equation error grows with frequency
-    # (encoder noise in alpha, current-loop lag), so weights come from the smoothed residual
-    # power of an unweighted first pass (two passes, then the covariance of the weighted fit)
-    A, y = np.vstack(rows), np.concatenate(rhs)
-    w = np.ones(len(y))
-    for _ in range(2):
-        Aw, yw = A * w[:, None], y * w
-        Ar, yr = np.vstack([Aw.real, Aw.imag]), np.concatenate([yw.real, yw.imag])
-        coef, *_ = np.linalg.lstsq(Ar, yr, rcond=None)
-        res = y - A @ coef
-        power = np.abs(res) ** 2
-        k = min(31, len(power))
-        smooth = np.convolve(np.pad(power, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
-        w = 1.0 / np.sqrt(np.maximum(smooth, 1e-300))
+        X = np.fft.rfft(np.column_stack([alpha, omega, y]), axis=0)[1 : kmax + 1] / n_per  # no DC: offsets
+        out.append((omega, X[:, :2], X[:, 2], kmax))
+    return out
+
+
+#: Points per sample interval at which friction signals are evaluated and averaged.
+SUBSAMPLES = 8
+
+
+def interval_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES) -> np.ndarray:
+    """``shape(omega)`` averaged over each sample interval (``omega`` linear between samples).
+
+    Friction ``F(omega(t))`` acts in continuous time and jumps where the velocity crosses zero,
+    between samples. Sampled as ``F(omega_k)`` its spectrum carries the jump train's aliases
+    (on the cobot joint ~8 % of the friction's FRF at 150 Hz, 2 kHz); the interval mean is the
+    signal through a box filter, whose zeros at the multiples of the sample rate remove them,
+    leaving the known in-band factor ``sinc(f / fs)`` (divided out by the callers).
+    """
+    omega = np.asarray(omega, dtype=float)
+    prev = np.concatenate([omega[:1], omega[:-1]])
+    nxt = np.concatenate([omega[1:], omega[-1:]])
+    out = np.zeros_like(omega)
+    for j in range(sub):
+        u = (j + 0.5) / sub - 0.5  # offset in samples, in (-0.5, 0.5)
+        om = omega + u * (omega - prev) if u < 0 else omega + u * (nxt - omega)
+        out += shape(om)
+    return out / sub
+
+
+def _shape_bins(parts, shape) -> np.ndarray:
+    """DFT bins (1..kmax of each realization, stacked) of ``shape(omega)``, continuous-time
+    (interval mean, the hold's sinc divided out)."""
+    out = []
+    for om, _, _, k in parts:
+        X = np.fft.rfft(interval_mean(shape, om))[1 : k + 1] / len(om)
+        out.append(X / np.sinc(np.arange(1, k + 1) / len(om)))
+    return np.concatenate(out)
+
+
+def _weighted_ls(A: np.ndarray, y: np.ndarray, w: np.ndarray):
+    """Complex weighted least squares as a real problem: ``(coef, residual, cost, dof, cov)``."""
     Aw, yw = A * w[:, None], y * w
     Ar, yr = np.vstack([Aw.real, Aw.imag]), np.concatenate([yw.real, yw.imag])
     coef, *_ = np.linalg.lstsq(Ar, yr, rcond=None)
     res = yr - Ar @ coef
     dof = max(len(yr) - Ar.shape[1], 1)
-    s2 = float(res @ res) / dof
-    cov = s2 * np.linalg.inv(Ar.T @ Ar)
-    Fc = float(coef[2])
-    sw = float(np.std(np.concatenate(omegas)))
+    cost = float(res @ res)
+    cov = cost / dof * np.linalg.inv(Ar.T @ Ar)
+    return coef, y - A @ coef, cost, dof, cov
+
+
+def friction_estimate(
+    logs, R: float, delay: float = 0.0, f_max=None, side: str = "motor", lag: float = 0.0
+) -> CoulombEstimate | None:
+    """Estimate the friction of one side from periodic multisine logs with a torque sensor.
+
+    On the period average of each realization (transient periods dropped) of every log, the motor
+    equation ``A T_M - T_S / R = J_M alpha + D_M omega + F(omega) + c``, ``A = exp(-s delay) /
+    (1 + s lag)`` the actuator of the fit (delay and current-loop lag), (or, with
+    ``side="load"``, the load equation ``T_S = J_L alpha_L + D_L omega_L + F(omega_L) + c``: open
+    loop, no applied load torque) is solved by linear least squares in the frequency domain, on
+    the DFT bins up to ``f_max`` [Hz] (default: a tenth of each log's sample rate), where the
+    pure-delay picture of actuation and current loop is accurate; ``c`` (sensor offsets) stays in
+    the DC bin, left out. ``omega`` and ``alpha`` are exact derivatives of the periodic angle (a
+    constant drift velocity kept). ``sign(omega)`` is not proportional to ``omega``; its harmonics
+    separate F_c from the viscous damping.
+
+    Weights come from the smoothed residual power of a first pass (the equation error grows with
+    frequency: encoder noise in alpha, current-loop lag). A Stribeck term
+    ``dF exp(-(omega / v_s)^2) sign(omega)`` is then tried for ``v_s`` on :data:`STRIBECK_GRID`
+    times the velocity rms (profile least squares) and kept when the best one has ``dF > 0`` at
+    a t-value above :data:`STRIBECK_T`.
+
+    Parameters
+    ----------
+    logs : Log or sequence of Log
+    f_max : float or sequence of float, optional
+        Per log.
+
+    Returns
+    -------
+    CoulombEstimate, or None when no log has ``tau_m``, ``tau_s``, the angle and a periodic
+    ``[excitation]`` with ``samples_per_period``.
+    """
+    logs = [logs] if not isinstance(logs, (list, tuple)) else list(logs)
+    f_maxes = list(f_max) if isinstance(f_max, (list, tuple)) else [f_max] * len(logs)
+    parts = [p for lg, fm in zip(logs, f_maxes) for p in _friction_periods(lg, R, delay, fm, side, lag)]
+    if not parts:
+        return None
+    A = np.vstack([X for _, X, _, _ in parts])
+    y = np.concatenate([Y for _, _, Y, _ in parts])
+    A = np.column_stack([A, _shape_bins(parts, np.sign)])
+    w = np.ones(len(y))
+    for _ in range(2):
+        _, res, *_ = _weighted_ls(A, y, w)
+        power = np.abs(res) ** 2
+        k = min(31, len(power))
+        smooth = np.convolve(np.pad(power, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
+        w = 1.0 / np.sqrt(np.maximum(smooth, 1e-300))
+    coef, _, cost, dof, cov = _weighted_ls(A, y, w)
+    omegas = np.concatenate([om for om, _, _, _ in parts])
+    sw = float(np.std(omegas))
+    best = None
+    if sw > 0:
+        for rel in STRIBECK_GRID:
+            vs = rel * sw
+            col = _shape_bins(parts, lambda om, vs=vs: np.sign(om) * np.exp(-((om / vs) ** 2)))
+            c2, _, cost2, dof2, cov2 = _weighted_ls(np.column_stack([A, col]), y, w)
+            if best is None or cost2 < best[2]:
+                best = (vs, c2, cost2, cov2)
+    Fc, sd_c, dF, sd_s, vs = float(coef[2]), float(math.sqrt(cov[2, 2])), 0.0, 0.0, 0.0
+    coef_cov = cov[2:3, 2:3]
+    gain_c = math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf
+    d_eq, d_sd = Fc * gain_c, float(math.sqrt(cov[2, 2])) * gain_c
+    if best is not None and best[1][3] > STRIBECK_T * math.sqrt(best[3][3, 3]):
+        vs, c2, _, cov2 = best
+        Fc, dF = float(c2[2]), float(c2[3])
+        sd_c, sd_s = float(math.sqrt(cov2[2, 2])), float(math.sqrt(cov2[3, 3]))
+        g = np.array([gain_c, math.sqrt(2 / math.pi) * vs**2 / (sw * (2 * sw**2 + vs**2))])
+        d_eq = float(g @ c2[2:4])
+        d_sd = float(math.sqrt(g @ cov2[2:4, 2:4] @ g))
+        coef_cov = cov2[2:4, 2:4]
     return CoulombEstimate(
-        coulomb=Fc,
-        stddev=float(math.sqrt(cov[2, 2])),
-        sigma_omega=sw,
-        d_equivalent=Fc * math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf,
-        compensated=False,
+        coulomb=Fc, stddev=sd_c, sigma_omega=sw, d_equivalent=d_eq, compensated=False, side=side,
+        stribeck=dF, stribeck_stddev=sd_s, stribeck_velocity=float(vs), d_stddev=d_sd, coef_cov=np.array(coef_cov),
     )
 
 
-def compensate_coulomb(log, coulomb: float, delay: float = 0.0):
-    """The log with ``F_c sign(omega_M)`` taken out of the motor torque.
-
-    ``tau_m[k] - F_c sign(omega_M(t_k + delay))``: the command of row k acts ``delay`` later, when
-    the friction it has to overcome is that of the later velocity. The FRF of the result is that
-    of the linear plant (viscous damping only). The velocity is interpolated at the fractional
-    delay: rounding the delay to whole samples would move every sign change the same way, and a
-    friction step misplaced by ``dt`` in time is a torque ``~ 2 F_c delta(omega) alpha dt``, which
-    the fit takes for inertia (on the paper bench J_M came out 7 standard errors low). Returns a
-    new Log; the input is not changed.
-    """
-    from dataclasses import replace as _replace
-
-    th = log.signal("theta_m")
-    omega = np.gradient(th) / log.dt
-    shift = delay / log.dt
-    if shift > 0:
-        k = np.arange(len(omega), dtype=float)
-        omega = np.interp(k + shift, k, omega)  # held at the last value past the end
-    data = log.data.copy()
-    data["tau_m"] = data["tau_m"].to_numpy() - coulomb * np.sign(omega)
-    return _replace(log, data=data)
+def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = None, side: str = "motor"):
+    """:func:`friction_estimate` of one log (kept for callers of one log at a time)."""
+    return friction_estimate([log], R, delay, f_max, side)
 
 
 def fit_logs(
@@ -1371,13 +1589,14 @@ def fit_logs(
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
 
-    With ``friction`` (default) and periodic logs with a torque sensor, motor-side Coulomb
-    friction is estimated after a first fit (:func:`coulomb_friction`, with that fit's delay)
-    and, when significant (above 3 stddev), compensated in the motor torque before the FRF is
-    estimated again and refitted: the best linear approximation of a plant with Coulomb
-    friction otherwise shows the friction as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``.
-    Then load-side friction likewise (when the log has ``theta_l``), taken out of the FRF as
-    ``F_cL G_dL H`` with ``H`` the FRF of ``sign(omega_L)``, and a last refit.
+    With ``friction`` (default) and periodic logs with a torque sensor, the friction of each side
+    (Coulomb, and Stribeck when the data call for it) is estimated after a first fit
+    (:func:`friction_estimate`, with that fit's actuator) and, when significant, put into the
+    model of the final fit as a known torque: its basis signals' FRFs ``H`` from the motor torque
+    are measured from the log (:class:`FrictionFRF`), so the fit's model is the measured FRF's own
+    decomposition, with no timing approximations; the friction coefficients' uncertainty is
+    propagated into the covariance. Without it, the best linear approximation of a plant with
+    Coulomb friction shows the friction as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``.
 
     Parameters
     ----------
@@ -1387,6 +1606,8 @@ def fit_logs(
     friction : bool
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
+    from dataclasses import replace as _replace
+
     from .frf import frf_from_logs
 
     logs = list(logs)
@@ -1396,52 +1617,62 @@ def fit_logs(
     if not friction:
         return first
     extras = dict(estimate_lag="lag" in first.names, estimate_ground="k_ground" in first.names)
-    eff_delay = first.params.delay + first.lag  # the lag's phase is a delay at low frequency
     f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
-    motor = _pooled([coulomb_friction(lg, R, eff_delay, f_max=fm) for lg, fm in zip(logs, f_max)], "motor")
-    if motor is None:
-        return first
-    result, used = first, logs
-    if motor.coulomb > 3 * motor.stddev:
-        used = [compensate_coulomb(lg, motor.coulomb, eff_delay) for lg in logs]
-        frf = frf_from_logs(used, **frf_options)
-        result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, **extras)
-        motor = _replace_dc(motor, compensated=True)
-    result = _with_friction(result, motor)
-    load = _pooled([coulomb_friction(lg, R, 0.0, f_max=fm, side="load") for lg, fm in zip(used, f_max)], "load")
-    if load is None:
-        return result
-    if not load.coulomb > 3 * load.stddev:
-        return _with_friction(result, load)
-    # load friction d_L = F_c sign(omega_L) adds F_c G_dL H to the FRF (H = FRF of sign(omega_L)):
-    # take it out with the parameters of the fit so far, and refit
+    motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag)
+    load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load")
+    modelled = [e for e in (motor, load) if e is not None and e.significant]
+    terms = _friction_frfs(logs, modelled, frf, frf_options)
+    result = first
+    if terms:
+        result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, friction=terms, **extras)
+    for est in (motor, load):
+        if est is not None:
+            result = _attach(result, _replace(est, compensated=est in modelled and bool(terms)))
+    return result
+
+
+def _friction_frfs(logs, estimates, frf: FRFData, frf_options: dict) -> list:
+    """:class:`FrictionFRF` of each estimate: the FRFs from ``tau_m`` to its basis signals.
+
+    The basis signals (of ``omega = d theta / dt`` of their side) go through the FRF estimator of
+    the logs in place of the outputs (at most three per pass), so that lines, periods and
+    realizations are those of ``frf``. Empty when the lines differ.
+    """
     from dataclasses import replace as _replace
 
-    from .model import g_ts_dl, g_thl_dl, g_thm_dl
+    from .frf import frf_from_logs
 
-    marked = []
-    for lg in used:
-        data = lg.data.copy()
-        data["tau_s"] = np.sign(np.gradient(lg.signal("theta_l")))
-        marked.append(_replace(lg, data=data))
-    H = frf_from_logs(marked, outputs=("tau_s",), **frf_options)
-    if H.f.shape != frf.f.shape or not np.allclose(H.f, frf.f):
-        return _with_friction(result, load)
-    s_ = 2j * np.pi * frf.f
-    by_output = {"theta_m": g_thm_dl, "theta_l": g_thl_dl, "tau_s": g_ts_dl}
-    Gdl = np.column_stack([by_output[o](result.params, s_) for o in frf.outputs])
-    # the noise of H enters the corrected FRF: cov += F_c^2 var(H) G_dL G_dL^H
-    var_h = np.real(H.cov[:, 0, 0])
-    extra = load.coulomb**2 * var_h[:, None, None] * Gdl[:, :, None] * np.conj(Gdl[:, None, :])
-    corrected = _replace(frf, G=frf.G - load.coulomb * Gdl * H.G[:, :1], cov=frf.cov + extra,
-                         cov_noise=None if frf.cov_noise is None else frf.cov_noise + extra)
-    refit = _refit(corrected, R, result, fix=fix, estimate_delay=estimate_delay, **extras)
-    refit = _with_friction(refit, motor)
-    return _with_friction(refit, _replace_dc(load, compensated=True))
+    signals = []  # (estimate index, basis index, per-log arrays)
+    for i, est in enumerate(estimates):
+        angle = "theta_m" if est.side == "motor" else "theta_l"
+        per_log = [np.column_stack([interval_mean(lambda om, b=b: est.basis(om)[:, b], np.gradient(lg.signal(angle)) / lg.dt)
+                                    for b in range(len(est.coefficients))]) for lg in logs]
+        signals += [(i, b, [x[:, b] for x in per_log]) for b in range(per_log[0].shape[1])]
+    H = {}
+    slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
+    for start in range(0, len(signals), len(slots)):
+        chunk = signals[start : start + len(slots)]
+        marked = []
+        for k, lg in enumerate(logs):
+            data = lg.data[[c for c in ("t", "tau_m", "r") if c in lg.data]].copy()
+            for slot, (_, _, arrays) in zip(slots, chunk):
+                data[slot] = arrays[k]
+            marked.append(_replace(lg, data=data))
+        fr = frf_from_logs(marked, outputs=slots[: len(chunk)], **frf_options)
+        if fr.f.shape != frf.f.shape or not np.allclose(fr.f, frf.f):
+            return []
+        fs = float(fr.meta.get("fs", 1.0 / logs[0].dt))
+        for j, (i, b, _) in enumerate(chunk):
+            H[i, b] = fr.G[:, j] / np.sinc(fr.f / fs)  # the interval mean's in-band factor
+    return [
+        FrictionFRF(side=est.side, coef=est.coefficients, cov=np.atleast_2d(est.coef_cov),
+                    H=np.column_stack([H[i, b] for b in range(len(est.coefficients))]))
+        for i, est in enumerate(estimates)
+    ]
 
 
 def _refit(frf: FRFData, R: float, previous: FitResult, **kw) -> FitResult:
-    """Fit of slightly changed data (friction taken out) from the previous optimum; the automatic
+    """Fit of related data (friction now in the model) from the previous optimum; the automatic
     multi-start only if that local fit fails (a start this close makes it redundant)."""
     try:
         return fit_two_mass(frf, R, start=previous, multistart=False, **kw)
@@ -1449,43 +1680,13 @@ def _refit(frf: FRFData, R: float, previous: FitResult, **kw) -> FitResult:
         return fit_two_mass(frf, R, start=previous, **kw)
 
 
-def _replace_dc(est: CoulombEstimate, **changes) -> CoulombEstimate:
-    from dataclasses import replace as _replace
-
-    return _replace(est, **changes)
-
-
-def _pooled(estimates, side: str) -> CoulombEstimate | None:
-    """Inverse-variance pooling of per-log friction estimates (None if any log gives none)."""
-    if not estimates or any(e is None or not e.stddev > 0 for e in estimates):
-        return None
-    w = np.array([1.0 / e.stddev**2 for e in estimates])
-    Fc = float(np.sum(w * [e.coulomb for e in estimates]) / np.sum(w))
-    sd = float(1.0 / math.sqrt(np.sum(w)))
-    sw = float(np.mean([e.sigma_omega for e in estimates]))
-    return CoulombEstimate(Fc, sd, sw, Fc * math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf, False, side)
-
-
-def _with_friction(res: FitResult, est: CoulombEstimate) -> FitResult:
-    """Attach a friction estimate; when compensated, the damping of its side gains its share.
-
-    An error dF in the compensated F_c leaves ``dF sqrt(2/pi) / sigma_omega`` of damping in the
-    FRF, so ``var(D) += (stddev(F_c) sqrt(2/pi) / sigma_omega)^2`` for D_M (motor) or D_L (load).
-    """
+def _attach(res: FitResult, est: CoulombEstimate) -> FitResult:
+    """Attach a friction estimate (``compensated``: modelled in the fit, ``+coulomb`` in the method)."""
     from dataclasses import replace as _replace
 
     field_name = "friction" if est.side == "motor" else "friction_load"
-    name = "D_M" if est.side == "motor" else "D_L"
-    if not est.compensated or name not in res.names:
+    if not est.compensated:
         return _replace(res, **{field_name: est})
-    extra = (est.stddev * math.sqrt(2 / math.pi) / est.sigma_omega) ** 2
-    k = res.names.index(name)
-    cov = res.cov.copy()
-    cov[k, k] += extra
-    sd = np.sqrt(np.diag(cov))
-    stddev = dict(res.stddev)
-    stddev[name] = float(sd[k])
     tag = "+coulomb" if est.side == "motor" else "+coulomb-load"
     method = res.method if tag in res.method else res.method + tag
-    return _replace(res, cov=cov, correlation=cov / np.outer(sd, sd), stddev=stddev, method=method,
-                    **{field_name: est})
+    return _replace(res, method=method, **{field_name: est})
