@@ -774,6 +774,11 @@ def _fit_text(res, interval) -> str:
         lines.append(f"  {side} Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m{stribeck} (velocity rms "
                      f"{fr.sigma_omega:.3g} rad/s, worth {fr.d_equivalent:.3g} N m s/rad of damping): "
                      + ("modelled in the fit" if fr.compensated else "not significant, left out"))
+    cog = sorted({int(n[len("cogging"):].split("_")[0]) for n in res.torques if n.startswith("cogging")})
+    for n in cog:
+        (a, sa), (b, sb) = res.torques[f"cogging{n}_sin"], res.torques[f"cogging{n}_cos"]
+        lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
+                     f"(amplitude {math.hypot(a, b):.3g} N m)")
     lines.extend(f"warning: {w}" for w in res.warnings)
     return "\n".join(lines)
 
@@ -791,6 +796,9 @@ def fit_cmd(
     ground: Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
                                                    "k_ground (the linear part of cogging torque) or not; default: kept "
                                                    "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")] = None,
+    cogging: Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
+                                                         help="Logs: model a cogging torque of this order per motor "
+                                                         "revolution (data sheet: slots and poles), repeatable.")] = None,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
@@ -814,6 +822,10 @@ def fit_cmd(
     if ground is not None and "k_ground" in fixed:
         raise InputError(f"--ground with --fix k_ground={fixed['k_ground']:g}: estimate it or fix it, not both")
     kinds = [_is_frf_csv(p) for p in inputs]
+    if cogging and all(kinds):
+        raise InputError(f"{inputs[0]}: --cogging needs logs (the motor angle), not an FRF CSV")
+    if any(n < 1 for n in cogging or ()):
+        raise InputError(f"--cogging {min(cogging)}: expected a positive order per motor revolution")
     if any(kinds) and not all(kinds):
         raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
@@ -853,7 +865,7 @@ def fit_cmd(
                            estimate_ground=ground)
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
-                       estimate_lag=lag, estimate_ground=ground)
+                       estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()))
     known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
     pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
     write_params(out, pf)

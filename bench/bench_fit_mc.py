@@ -125,7 +125,7 @@ def _cobot_log(folder: Path, seed: int, rms: float = 0.3, **bench_changes):
     return read_log(path)
 
 
-def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "paper") -> bool:
+def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "paper", cogging=()) -> bool:
     """Full pipeline on bench-simulator logs. Diagnostic variants switch bench effects off:
     "nofric" the friction, "noripple" the cogging ripple (a position-dependent torque that acts
     as a spring to ground on the motor, outside the two-mass model), "noripple-nofric" both
@@ -143,11 +143,10 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
     for seed in range(runs):
         lg = make(folder, seed + 100, **changes)
-        r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant)
+        r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant, cogging_orders=cogging)
         lags.append(r.lag)
         grounds.append(r.k_ground)
-        # the friction's share of the damping variance (its Bussgang damping's variance) per side
-        fric.append([e.d_stddev**2 if e is not None and e.compensated else 0.0 for e in (r.friction, r.friction_load)])
+        fric.append((r.torque_terms, r.torques, r.frf.meta.get("fs")))
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
         # the FRF's noise covariance (without the distortion, which the fit's nuisance terms absorb)
@@ -159,29 +158,30 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
     truth = np.array([getattr(truth_p, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
     p_true = truth_p.replace(delay=float(truth[5]))
-    # The Cramer-Rao bound of the FRF fit from the FRF's noise covariance: the mean over the runs of
-    # each run's sample covariance (50 runs give it ~50 times its dof), at the truth, with the fit's
-    # nuisance terms (lag, motor ground stiffness) free at their mean estimates. Coulomb friction is a further unknown the FRF cannot separate from
-    # the damping (its best linear approximation is a damping): its information comes from the
-    # harmonics, through the friction regression, whose least-squares variance (Gauss-Markov: the
-    # bound of that linear Gaussian model) adds the variance of its Bussgang damping to D_M (motor)
-    # and D_L (load). The target is checked against this joint bound; the FRF-only ratio is printed.
+    # The Cramer-Rao bound of each run from that run's noise covariance (the FRF's sample noise
+    # covariance), averaged over the runs (variances), at the truth, for the model the fit uses:
+    # the sampled-data two-mass model with its nuisance terms (lag, motor ground stiffness) at
+    # their mean estimates and the torques of known shape (friction, cogging) with their measured
+    # FRFs, all free. The torques' FRFs are data of the run, like the input spectrum. Also
+    # printed: the bound without the torques (as if the friction were known), to show their cost.
     lag_true = float(np.mean(lags))
     kg_true = float(np.mean(grounds))
-    free = FIT_NAMES + (("lag",) if lag else ()) + (("k_ground",) if any(grounds) else ())
-    C_mean = np.mean(covs, axis=0)
-    crb_var = np.diag(cramer_rao(p_true, f, C_mean, outs, free=free, lag=lag_true, k_ground=kg_true))[: len(FIT_NAMES)]
-    fric_var = np.mean(fric, axis=0)
-    joint_var = crb_var.copy()
-    joint_var[FIT_NAMES.index("D_M")] += fric_var[0]
-    joint_var[FIT_NAMES.index("D_L")] += fric_var[1]
+    base_free = FIT_NAMES + (("lag",) if lag else ()) + (("k_ground",) if any(grounds) else ())
+    full, known = [], []
+    for C, (terms, torques, fs) in zip(covs, fric):
+        names = tuple(n for t in terms for n in t.names)
+        full.append(np.diag(cramer_rao(p_true, f, C, outs, free=base_free + names, lag=lag_true, k_ground=kg_true,
+                                       torques=terms, fs=fs))[: len(FIT_NAMES)])
+        known.append(np.diag(cramer_rao(p_true, f, C, outs, free=base_free, lag=lag_true, k_ground=kg_true,
+                                        torques=terms, fs=fs))[: len(FIT_NAMES)])
+    crb_var, known_var = np.mean(full, axis=0), np.mean(known, axis=0)
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
           f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi 1500 Hz) = {1 / (2 * math.pi * 1500):.4g} s;"
           f" k_ground kept in {np.mean(np.array(grounds) != 0):.0%} of the runs, mean {kg_true:.3g} N m/rad)")
     spread = est.std(axis=0, ddof=1)
-    print("  spread / FRF-only CRB: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(crb_var))))
+    print("  spread / bound with the torques known: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))
     label = f"bench simulator, {plant} ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
-    return _summary(label, est, sds, truth, np.sqrt(joint_var), FIT_NAMES, bound_label="spread/bound")
+    return _summary(label, est, sds, truth, np.sqrt(crb_var), FIT_NAMES, bound_label="spread/CRB")
 
 
 def grid(seed: int = 3) -> bool:
@@ -244,6 +244,8 @@ def main() -> None:
     ap.add_argument("study", nargs="?", default="all", choices=("synthetic", "bench", "grid", "all"))
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--no-lag", action="store_true", help="bench: do not estimate the current-loop lag")
+    ap.add_argument("--cogging", type=int, action="append", default=[], metavar="N",
+                    help="bench: model cogging of order N (per motor revolution; the cobot bench's is 8)")
     ap.add_argument("--plant", default="paper", choices=("paper", "cobot"),
                     help="bench: the paper bench (R = 1, 10 kHz) or the cobot joint (R = 100, 2 kHz)")
     ap.add_argument("--variant", default="default", choices=("default", "nofric", "noripple", "noripple-nofric"),
@@ -253,7 +255,8 @@ def main() -> None:
     if args.study in ("synthetic", "all"):
         results.append(synthetic(args.runs))
     if args.study in ("bench", "all"):
-        results.append(bench(args.runs, lag=not args.no_lag, variant=args.variant, plant=args.plant))
+        results.append(bench(args.runs, lag=not args.no_lag, variant=args.variant, plant=args.plant,
+                             cogging=tuple(args.cogging)))
     if args.study in ("grid", "all"):
         results.append(grid())
     sys.exit(0 if all(results) else 1)

@@ -71,7 +71,7 @@ Model errors that bias the fit, and what is done about them
   ``sign(omega)`` separate it from the viscous damping, which the FRF at the excited lines
   cannot). The final fit models it as a known torque on the plant: with ``H`` the measured FRF
   from the motor torque to ``F(omega)``, the motor side enters as ``-P_M H``, the load side as
-  ``G_dL H`` (:class:`FrictionFRF`), and the friction's uncertainty is propagated into the
+  ``G_dL H`` (:class:`TorqueTerm`), and the friction's uncertainty is propagated into the
   covariance of all parameters. Compensating the motor torque in the time domain instead
   (``tau_m - F(omega(t + delay))``) hinged on timing: a friction step misplaced by ``dt`` is a
   torque ``~ 2 F_c delta(omega) alpha dt``, which the fit takes for inertia; on the cobot joint
@@ -87,7 +87,7 @@ inertia split, stiffness and delay follows when the local fit is poor.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from dataclasses import replace as _replace_frf
 
 import numpy as np
@@ -119,7 +119,7 @@ __all__ = [
     "synthetic_frf",
     "CoulombEstimate",
     "coulomb_friction",
-    "FrictionFRF",
+    "TorqueTerm",
     "plant_frf",
     "friction_estimate",
     "fit_logs",
@@ -376,7 +376,8 @@ def _whitener(cov: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 
 def cramer_rao(
-    params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES, lag: float = 0.0, k_ground: float = 0.0
+    params: TwoMassParams, f_hz, cov, outputs=OUTPUTS, free=FIT_NAMES, lag: float = 0.0, k_ground: float = 0.0,
+    torques=(), fs: float | None = None,
 ) -> np.ndarray:
     """Cramer-Rao bound of the ``free`` parameters (their units, not logs) for known noise.
 
@@ -392,6 +393,10 @@ def cramer_rao(
         FRF outputs and the estimated parameters (names of :data:`FIXABLE_NAMES`).
     lag, k_ground : float
         Actuator lag [s] and motor stiffness to ground [N m/rad] of the true model.
+    torques : sequence of TorqueTerm
+        Torques of known shape in the model, at their ``coef`` (their names may be in ``free``).
+    fs : float, optional
+        Sample rate of the sampled-data (ZOH) model; ``params.delay`` is then the effective delay.
 
     Returns
     -------
@@ -399,7 +404,16 @@ def cramer_rao(
     """
     f_hz = np.asarray(f_hz, dtype=float)
     Linv = _whitener(cov, f_hz)
-    dG = model_jacobian({**params.as_dict(), "lag": lag, "k_ground": k_ground}, params.R, f_hz, outputs)
+    values = {**params.as_dict(), "lag": lag, "k_ground": k_ground}
+    if fs:
+        values["delay"] -= 0.5 / fs
+        dG = sampled_frf(values, params.R, f_hz, fs, outputs, jacobian=True)[1]
+    else:
+        dG = model_jacobian(values, params.R, f_hz, outputs)
+    for term in torques:
+        _, dt = term.model_term(values, params.R, f_hz, outputs, jacobian=True)
+        dG = {n: d + dt[n] if n in dt else d for n, d in dG.items()}
+        dG.update({n: dt[n] for n in term.names})
     cols = []
     for name in free:
         w = np.einsum("kij,kj->ki", Linv, dG[name]).ravel()
@@ -491,6 +505,11 @@ class FitResult:
         Sample rate [Hz] of the sampled-data (zero-order hold) model, None for the continuous one.
     k_ground : float
         Motor stiffness to ground [N m/rad] (0 unless estimated or fixed); stddev ``stddev["k_ground"]``.
+    torques : dict
+        Coefficient name -> ``(value, stddev)`` [N m] of the :class:`TorqueTerm` torques fitted
+        (friction ``coulomb_m``, ``stribeck_m``, ``coulomb_l``, ...; cogging ``cogging6_sin``, ...).
+    torque_terms : tuple of TorqueTerm
+        Those torques' terms (their measured FRFs), as the fit modelled them.
     """
 
     params: TwoMassParams
@@ -518,6 +537,8 @@ class FitResult:
     friction_load: "CoulombEstimate | None" = None
     fs: float | None = None
     k_ground: float = 0.0
+    torques: dict = field(default_factory=dict)
+    torque_terms: tuple = ()
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -562,6 +583,8 @@ class FitResult:
             table["friction"] = self.friction.as_table()
         if self.friction_load is not None:
             table["friction_load"] = self.friction_load.as_table()
+        if self.torques:
+            table["torques"] = {n: {"value": v, "stddev": sd} for n, (v, sd) in self.torques.items()}
         return table
 
     def correlation_table(self) -> dict:
@@ -618,29 +641,36 @@ def _check_fix(fix: dict) -> dict:
 
 
 @dataclass(frozen=True)
-class FrictionFRF:
-    """A friction torque on one side, known from the time-domain regression, as it enters the FRF.
+class TorqueTerm:
+    """A torque of known shape and unknown size acting on the plant (friction, cogging).
 
-    The torque is ``h(omega) @ coef`` (basis ``h``: ``sign(omega)``, and a Stribeck shape when
-    kept) and acts on the plant directly. With ``H`` the measured FRF from the motor torque to
-    each basis signal, the measured FRF is ``G - P_M (H @ coef)`` for the motor side and
-    ``G + G_dL (H @ coef)`` for the load side (:func:`plant_frf`; ``d_L`` opposes the load).
-    ``cov`` is the coefficients' covariance, propagated into the fit's.
+    The torque is ``h @ coef``, ``h`` basis signals of the log (``sign(omega)``, a Stribeck
+    shape, ``sin``/``cos(n theta_M)``), and acts on the plant directly, not through the drive.
+    With ``H`` the measured FRF from the motor torque to each basis signal, the measured FRF is
+    ``G - P_M (H @ coef)`` for a torque on the motor (opposing the drive) and
+    ``G + G_dL (H @ coef)`` for one on the load (:func:`plant_frf`; ``d_L`` opposes the load).
+    The coefficients ``names`` are parameters of the fit (linear), started at ``coef``. The
+    measured ``H`` carries the realization's own nonlinear pattern, which separates Coulomb
+    friction from viscous damping even at the excited lines alone.
     """
 
     side: str
-    coef: np.ndarray  # (nb,) [N m]
-    cov: np.ndarray  # (nb, nb)
+    names: tuple
+    coef: np.ndarray  # (nb,) start values [N m]
     H: np.ndarray  # (nf, nb) complex
 
     def model_term(self, values: dict, R: float, f: np.ndarray, outputs, jacobian: bool = False):
-        """The term added to the model FRF (nf, ny), and its parameter derivatives."""
-        h = (self.H @ self.coef)[:, None]
+        """The term added to the model FRF (nf, ny) at ``values`` (which hold the coefficients),
+        and with ``jacobian`` its derivatives: plant parameters, then coefficients."""
+        c = np.array([values.get(n, c0) for n, c0 in zip(self.names, self.coef)])
+        h = (self.H @ c)[:, None]
         sign = -1.0 if self.side == "motor" else 1.0
         if not jacobian:
             return sign * plant_frf(values, R, f, outputs, source=self.side) * h
         P, dP = plant_frf(values, R, f, outputs, source=self.side, jacobian=True)
-        return sign * P * h, {n: sign * d * h for n, d in dP.items()}, sign * P
+        d = {n: sign * v * h for n, v in dP.items()}
+        d.update({n: sign * P * self.H[:, b : b + 1] for b, n in enumerate(self.names)})
+        return sign * P * h, d
 
 
 class _Problem:
@@ -659,17 +689,22 @@ class _Problem:
         self.tau_scale = 1.0 / (2 * math.pi * self.f[-1])
         # a stiffness unit: the dynamic stiffness |T_M / output| at the first line (J w^2 for an angle)
         self.scales = {"delay": self.tau_scale, "k_ground": 1.0 / abs(self.G[0, 0])}
+        # torque coefficients: in units of the torque whose FRF term is as large as the data's
+        for term in self.friction:
+            for b, n in enumerate(term.names):
+                self.scales[n] = 1.0 / max(float(np.median(np.abs(term.H[:, b]))), 1e-300)
+        self.linear = set(_LINEAR) | {n for term in self.friction for n in term.names}
         self.WG = np.einsum("kij,kj->ki", self.Linv, self.G)
 
     def values(self, x: np.ndarray) -> dict:
         v = dict(self.fixed)
         for name, xi in zip(self.free, x):
-            v[name] = xi * self.scales[name] if name in _LINEAR else math.exp(xi)
+            v[name] = xi * self.scales[name] if name in self.linear else math.exp(xi)
         return v
 
     def to_x(self, values: dict) -> np.ndarray:
         return np.array(
-            [values.get(n, 0.0) / self.scales[n] if n in _LINEAR else math.log(values[n]) for n in self.free],
+            [values.get(n, 0.0) / self.scales[n] if n in self.linear else math.log(values[n]) for n in self.free],
             dtype=float,
         )
 
@@ -689,19 +724,11 @@ class _Problem:
             if not jacobian:
                 G = G + term.model_term(values, self.R, self.f, self.outputs)
                 continue
-            t, dt, _ = term.model_term(values, self.R, self.f, self.outputs, jacobian=True)
+            t, dt = term.model_term(values, self.R, self.f, self.outputs, jacobian=True)
             G = G + t
             dG = {n: d + dt[n] if n in dt else d for n, d in dG.items()}
+            dG.update({n: dt[n] for n in term.names})
         return (G, dG) if jacobian else G
-
-    def friction_jac(self, values: dict) -> np.ndarray:
-        """``dr / dcoef`` (2 nf ny, total basis functions) of the friction terms' coefficients."""
-        cols = []
-        for term in self.friction:
-            _, _, P = term.model_term(values, self.R, self.f, self.outputs, jacobian=True)
-            for b in range(term.H.shape[1]):
-                cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, P * term.H[:, b : b + 1])))
-        return np.stack(cols, axis=1)
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         # a trial step far outside the physical range (overflow) gets a huge residual: LM rejects it
@@ -718,7 +745,7 @@ class _Problem:
         _, dG = self.model(v, jacobian=True)
         cols = []
         for name in self.free:
-            scale = self.scales[name] if name in _LINEAR else v[name]
+            scale = self.scales[name] if name in self.linear else v[name]
             cols.append(-self._stack(np.einsum("kij,kj->ki", self.Linv, dG[name] * scale)))
         return np.stack(cols, axis=1)
 
@@ -934,9 +961,9 @@ def fit_two_mass(
         A starting point from an earlier fit of related data (e.g. the same log before friction
         compensation); a FitResult also gives its lag and ``k_ground``. It is tried first; the
         data-driven starts follow when it fits poorly.
-    friction : sequence of FrictionFRF
-        Friction torques known from the logs (:func:`friction_estimate`) in the model; their
-        coefficients' uncertainty is propagated into the covariance of the estimates.
+    friction : sequence of TorqueTerm
+        Torques of known shape on the plant (friction, cogging) whose coefficients are fitted
+        with the other parameters (reported in ``torques``).
 
     Returns
     -------
@@ -974,7 +1001,10 @@ def fit_two_mass(
         fixed.setdefault("lag", 0.0)
     if not estimate_ground:
         fixed.setdefault("k_ground", 0.0)
-    free = tuple(n for n in FIXABLE_NAMES if n not in fixed)
+    friction = tuple(friction)
+    torque_names = tuple(n for term in friction for n in term.names)
+    torque_start = {n: float(c) for term in friction for n, c in zip(term.names, term.coef)}
+    free = tuple(n for n in FIXABLE_NAMES if n not in fixed) + torque_names
     if not free:
         raise InputError("fix: every parameter is fixed; nothing to fit")
     unknown = [o for o in frf.outputs if o not in OUTPUTS]
@@ -1012,12 +1042,16 @@ def fit_two_mass(
         warm["delay"] = max(warm["delay"] - half, 0.0)
         if isinstance(start, FitResult):
             warm.update(lag=start.lag, k_ground=start.k_ground)
-        starts.append(_with_lag({**warm, **fixed}))
+        if isinstance(start, FitResult):
+            warm.update({n: v for n, (v, _) in start.torques.items() if n in torque_start})
+        starts.append(_with_lag({**torque_start, **warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if multistart and (first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold):
-            starts += [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(data, R)]
+            starts += [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, 0.0), **fixed})
+                       for v in initial_guess(data, R)]
     else:
-        starts = [_with_lag({**v, "delay": max(v["delay"] - half, 0.0), **fixed}) for v in initial_guess(data, R)]
+        starts = [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, 0.0), **fixed})
+                  for v in initial_guess(data, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
     # other starts and a grid over K and the inertia split, each screened with a short run; the best
@@ -1092,17 +1126,13 @@ def fit_two_mass(
         cov_x = np.linalg.inv(info) * (b / a)
         if bla:
             cov_x = _sandwich(prob, best.x, Jr)
-        if prob.friction:  # the friction coefficients' uncertainty: dx/dcoef = -A^-1 J^T dr/dcoef
-            S = -np.linalg.solve(info, Jr.T @ prob.friction_jac(values))
-            C = _block_diag([term.cov for term in prob.friction])
-            cov_x = cov_x + S @ C @ S.T
     except np.linalg.LinAlgError:
         raise ConvergenceError(
             "the information matrix is singular: some parameter is not identifiable from these lines "
             f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix NAME=VALUE"
         ) from None
     # from log / scaled parameters to SI units
-    scale = np.array([prob.scales[n] if n in _LINEAR else values[n] for n in free])
+    scale = np.array([prob.scales[n] if n in prob.linear else values[n] for n in free])
     cov = cov_x * np.outer(scale, scale)
     sd = np.sqrt(np.diag(cov))
     corr = cov / np.outer(sd, sd)
@@ -1111,7 +1141,8 @@ def fit_two_mass(
         stddev["lag"] = 0.0
     if estimate_ground or "k_ground" in reported_fixed:
         stddev["k_ground"] = 0.0
-    stddev.update({n: float(v) for n, v in zip(free, sd)})
+    stddev_t = {n: float(v) for n, v in zip(free, sd) if n in torque_start}
+    stddev.update({n: float(v) for n, v in zip(free, sd) if n not in torque_start})
 
     params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, 0.0))
     cost = float(best.cost)  # the solver's cost = 0.5 sum r^2 = sum |w|^2 = V
@@ -1131,7 +1162,7 @@ def fit_two_mass(
                 "K and the inertia split are poorly determined"
             )
     for n, v in zip(free, sd):
-        if n == "k_ground":  # may be 0; whether it is needed at all is the likelihood ratio's call
+        if n == "k_ground" or n in torque_start:  # may be 0; whether needed is not this check's call
             continue
         ref = abs(values[n])
         if n in _LINEAR:
@@ -1179,18 +1210,9 @@ def fit_two_mass(
         lag=float(values.get("lag", 0.0)),
         fs=fs_model,
         k_ground=float(values.get("k_ground", 0.0)),
+        torques={n: (float(values[n]), float(stddev_t[n])) for n in torque_names},
+        torque_terms=friction,
     )
-
-
-def _block_diag(blocks) -> np.ndarray:
-    n = sum(b.shape[0] for b in blocks)
-    out = np.zeros((n, n))
-    i = 0
-    for b in blocks:
-        k = b.shape[0]
-        out[i : i + k, i : i + k] = b
-        i += k
-    return out
 
 
 def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
@@ -1317,7 +1339,7 @@ class CoulombEstimate:
         ``E[F'(omega)]`` for a Gaussian velocity: ``F_c sqrt(2/pi) / sigma`` for the Coulomb part
         and ``dF sqrt(2/pi) v_s^2 / (sigma (2 sigma^2 + v_s^2))`` for the Stribeck part.
     compensated : bool
-        Whether the friction is in the fit's model (:class:`FrictionFRF`: ``-P_M H`` for the motor
+        Whether the friction is in the fit's model (:class:`TorqueTerm`: ``-P_M H`` for the motor
         side, ``G_dL H`` for the load side, ``H`` the measured FRF of ``F(omega)``).
     side : str
         ``"motor"`` or ``"load"``.
@@ -1345,7 +1367,7 @@ class CoulombEstimate:
     coef_cov: np.ndarray | None = None
 
     def basis(self, omega: np.ndarray) -> np.ndarray:
-        """The friction's basis signals (n, nb) for ``coefficients``: ``sign``, then the Stribeck shape."""
+        """The friction's basis signals (n, nb): ``sign``, then the Stribeck shape when kept."""
         omega = np.asarray(omega, dtype=float)
         cols = [np.sign(omega)]
         if self.stribeck_velocity > 0:
@@ -1354,7 +1376,14 @@ class CoulombEstimate:
 
     @property
     def coefficients(self) -> np.ndarray:
+        """``(F_c,)`` or ``(F_c, dF)``: the coefficients of :meth:`basis`."""
         return np.array([self.coulomb, self.stribeck][: 2 if self.stribeck_velocity > 0 else 1])
+
+    @property
+    def names(self) -> tuple:
+        """Parameter names of the coefficients in a fit: ``coulomb_m``, ``stribeck_m`` (``_l`` on the load)."""
+        k = "m" if self.side == "motor" else "l"
+        return (f"coulomb_{k}", f"stribeck_{k}")[: len(self.coefficients)]
 
     def torque(self, omega: np.ndarray) -> np.ndarray:
         """``F(omega)`` [N m]."""
@@ -1366,7 +1395,7 @@ class CoulombEstimate:
 
     @property
     def significant(self) -> bool:
-        """Worth compensating: Coulomb above 3 stddev, or a Stribeck term (kept only when significant)."""
+        """Worth modelling: Coulomb above 3 stddev, or a Stribeck term (kept only when significant)."""
         return self.coulomb > 3 * self.stddev or self.stribeck_velocity > 0
 
     def as_table(self) -> dict:
@@ -1413,8 +1442,18 @@ def _actuate(x: np.ndarray, delay: float, lag: float, dt: float) -> np.ndarray:
     return np.fft.irfft(X, n)
 
 
+@dataclass(frozen=True)
+class _Periods:
+    """One realization's period averages for the friction regression."""
+
+    omega: np.ndarray  # period-averaged velocity (n_per,)
+    X: np.ndarray  # DFT bins 1..kmax of [alpha, omega]
+    Y: np.ndarray  # DFT bins of the equation's left side
+    kmax: int
+
+
 def _friction_periods(log, R: float, delay: float, f_max: float | None, side: str, lag: float = 0.0):
-    """Per realization of a periodic log: ``(omega, [alpha, omega] bins, y bins, kmax)``, or []."""
+    """Per realization of a periodic log: :class:`_Periods`, or []."""
     angle = "theta_m" if side == "motor" else "theta_l"
     if not log.has("tau_m", "tau_s", angle):
         return []
@@ -1445,7 +1484,7 @@ def _friction_periods(log, R: float, delay: float, f_max: float | None, side: st
         us = _periodic_average(ts, s0, n_per, trans, periods)
         y = um - us / R if side == "motor" else us
         X = np.fft.rfft(np.column_stack([alpha, omega, y]), axis=0)[1 : kmax + 1] / n_per  # no DC: offsets
-        out.append((omega, X[:, :2], X[:, 2], kmax))
+        out.append(_Periods(omega, X[:, :2], X[:, 2], kmax))
     return out
 
 
@@ -1477,9 +1516,9 @@ def _shape_bins(parts, shape) -> np.ndarray:
     """DFT bins (1..kmax of each realization, stacked) of ``shape(omega)``, continuous-time
     (interval mean, the hold's sinc divided out)."""
     out = []
-    for om, _, _, k in parts:
-        X = np.fft.rfft(interval_mean(shape, om))[1 : k + 1] / len(om)
-        out.append(X / np.sinc(np.arange(1, k + 1) / len(om)))
+    for p in parts:
+        X = np.fft.rfft(interval_mean(shape, p.omega))[1 : p.kmax + 1] / len(p.omega)
+        out.append(X / np.sinc(np.arange(1, p.kmax + 1) / len(p.omega)))
     return np.concatenate(out)
 
 
@@ -1533,9 +1572,41 @@ def friction_estimate(
     parts = [p for lg, fm in zip(logs, f_maxes) for p in _friction_periods(lg, R, delay, fm, side, lag)]
     if not parts:
         return None
-    A = np.vstack([X for _, X, _, _ in parts])
-    y = np.concatenate([Y for _, _, Y, _ in parts])
-    A = np.column_stack([A, _shape_bins(parts, np.sign)])
+    A = np.vstack([p.X for p in parts])
+    y = np.concatenate([p.Y for p in parts])
+    A = np.column_stack([A, _shape_bins(parts, np.sign)])  # alpha, omega, sign: F_c is column 2
+    w = _ls_weights(A, y)
+    sw = float(np.std(np.concatenate([p.omega for p in parts])))
+    # a Stribeck term: the best velocity of the grid, kept at t > STRIBECK_T with dF > 0
+    vs = 0.0
+    if sw > 0:
+        trials = []
+        for rel in STRIBECK_GRID:
+            col = _shape_bins(parts, lambda om, v=rel * sw: np.sign(om) * np.exp(-((om / v) ** 2)))
+            c2, _, cost2, _, cov2 = _weighted_ls(np.column_stack([A, col]), y, w)
+            trials.append((cost2, rel * sw, col, c2[3], math.sqrt(cov2[3, 3])))
+        cost2, v, col, dF, sd = min(trials, key=lambda t: t[0])
+        if dF > STRIBECK_T * sd:
+            vs, A = v, np.column_stack([A, col])
+    n_fric = A.shape[1] - 2
+    coef, _, cost, dof, cov = _weighted_ls(A, y, w)
+    fc = coef[2 : 2 + n_fric]
+    Fc, sd_c = float(fc[0]), float(math.sqrt(cov[2, 2]))
+    g = [math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf]
+    if vs > 0:
+        g.append(math.sqrt(2 / math.pi) * vs**2 / (sw * (2 * sw**2 + vs**2)))
+    g = np.array(g)
+    C_f = cov[2 : 2 + n_fric, 2 : 2 + n_fric]
+    return CoulombEstimate(
+        coulomb=Fc, stddev=sd_c, sigma_omega=sw, d_equivalent=float(g @ fc), compensated=False, side=side,
+        stribeck=float(fc[1]) if vs > 0 else 0.0, stribeck_stddev=float(math.sqrt(cov[3, 3])) if vs > 0 else 0.0,
+        stribeck_velocity=float(vs), d_stddev=float(math.sqrt(g @ C_f @ g)), coef_cov=np.array(C_f),
+    )
+
+
+def _ls_weights(A: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Weights from the smoothed residual power of two passes (the equation error grows with
+    frequency: encoder noise in alpha, current-loop lag)."""
     w = np.ones(len(y))
     for _ in range(2):
         _, res, *_ = _weighted_ls(A, y, w)
@@ -1543,33 +1614,7 @@ def friction_estimate(
         k = min(31, len(power))
         smooth = np.convolve(np.pad(power, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
         w = 1.0 / np.sqrt(np.maximum(smooth, 1e-300))
-    coef, _, cost, dof, cov = _weighted_ls(A, y, w)
-    omegas = np.concatenate([om for om, _, _, _ in parts])
-    sw = float(np.std(omegas))
-    best = None
-    if sw > 0:
-        for rel in STRIBECK_GRID:
-            vs = rel * sw
-            col = _shape_bins(parts, lambda om, vs=vs: np.sign(om) * np.exp(-((om / vs) ** 2)))
-            c2, _, cost2, dof2, cov2 = _weighted_ls(np.column_stack([A, col]), y, w)
-            if best is None or cost2 < best[2]:
-                best = (vs, c2, cost2, cov2)
-    Fc, sd_c, dF, sd_s, vs = float(coef[2]), float(math.sqrt(cov[2, 2])), 0.0, 0.0, 0.0
-    coef_cov = cov[2:3, 2:3]
-    gain_c = math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf
-    d_eq, d_sd = Fc * gain_c, float(math.sqrt(cov[2, 2])) * gain_c
-    if best is not None and best[1][3] > STRIBECK_T * math.sqrt(best[3][3, 3]):
-        vs, c2, _, cov2 = best
-        Fc, dF = float(c2[2]), float(c2[3])
-        sd_c, sd_s = float(math.sqrt(cov2[2, 2])), float(math.sqrt(cov2[3, 3]))
-        g = np.array([gain_c, math.sqrt(2 / math.pi) * vs**2 / (sw * (2 * sw**2 + vs**2))])
-        d_eq = float(g @ c2[2:4])
-        d_sd = float(math.sqrt(g @ cov2[2:4, 2:4] @ g))
-        coef_cov = cov2[2:4, 2:4]
-    return CoulombEstimate(
-        coulomb=Fc, stddev=sd_c, sigma_omega=sw, d_equivalent=d_eq, compensated=False, side=side,
-        stribeck=dF, stribeck_stddev=sd_s, stribeck_velocity=float(vs), d_stddev=d_sd, coef_cov=np.array(coef_cov),
-    )
+    return w
 
 
 def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = None, side: str = "motor"):
@@ -1585,18 +1630,23 @@ def fit_logs(
     friction: bool = True,
     estimate_lag: bool | None = None,
     estimate_ground: bool | None = None,
+    cogging_orders=(),
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
 
     With ``friction`` (default) and periodic logs with a torque sensor, the friction of each side
     (Coulomb, and Stribeck when the data call for it) is estimated after a first fit
-    (:func:`friction_estimate`, with that fit's actuator) and, when significant, put into the
-    model of the final fit as a known torque: its basis signals' FRFs ``H`` from the motor torque
-    are measured from the log (:class:`FrictionFRF`), so the fit's model is the measured FRF's own
-    decomposition, with no timing approximations; the friction coefficients' uncertainty is
-    propagated into the covariance. Without it, the best linear approximation of a plant with
-    Coulomb friction shows the friction as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``.
+    (:func:`friction_estimate`, with that fit's actuator) and, when significant, enters the final
+    fit as a torque of known shape (:class:`TorqueTerm`): the FRFs of its basis signals from the
+    motor torque are measured from the log, and its coefficients are fitted with the other
+    parameters, started at the regression's values. The measured FRFs carry the realization's
+    own nonlinear pattern, which pins the friction down far better than the regression (on the
+    cobot joint 4 times, on the paper bench 2.5 times) and separates it from the viscous damping.
+    Without it, the best linear approximation of a plant with Coulomb friction shows the friction
+    as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``. ``cogging_orders`` (per motor
+    revolution, from the motor's data sheet) add cogging torques ``a sin(n theta_M) + b cos(n
+    theta_M)`` the same way.
 
     Parameters
     ----------
@@ -1604,6 +1654,7 @@ def fit_logs(
     R, fix, estimate_delay, estimate_lag, estimate_ground : see :func:`fit_two_mass`; the lag and
         ``k_ground`` are decided (None) once, on the first fit.
     friction : bool
+    cogging_orders : sequence of int
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
     from dataclasses import replace as _replace
@@ -1611,43 +1662,94 @@ def fit_logs(
     from .frf import frf_from_logs
 
     logs = list(logs)
+    orders = tuple(int(n) for n in cogging_orders)
+    if any(n < 1 for n in orders):
+        raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
     frf = frf_from_logs(logs, **frf_options)
     first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag,
                          estimate_ground=estimate_ground)
-    if not friction:
+    if not friction and not orders:
         return first
     extras = dict(estimate_lag="lag" in first.names, estimate_ground="k_ground" in first.names)
-    f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
-    motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag)
-    load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load")
+    motor = load = None
+    if friction:
+        f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
+        motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag)
+        load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load")
     modelled = [e for e in (motor, load) if e is not None and e.significant]
-    terms = _friction_frfs(logs, modelled, frf, frf_options)
+    specs = [_friction_spec(logs, e) for e in modelled] + ([_cogging_spec(logs, orders)] if orders else [])
+    terms = _torque_terms(logs, specs, frf, frf_options) if specs else []
+    if orders and not terms:
+        raise InputError("cogging: the logs' FRF grids differ; model cogging on logs of one experiment design")
     result = first
     if terms:
         result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, friction=terms, **extras)
     for est in (motor, load):
         if est is not None:
-            result = _attach(result, _replace(est, compensated=est in modelled and bool(terms)))
+            fitted = est in modelled and bool(terms)
+            result = _attach(result, _fitted_friction(est, result.torques) if fitted else est)
     return result
 
 
-def _friction_frfs(logs, estimates, frf: FRFData, frf_options: dict) -> list:
-    """:class:`FrictionFRF` of each estimate: the FRFs from ``tau_m`` to its basis signals.
+def _fitted_friction(est: CoulombEstimate, torques: dict) -> CoulombEstimate:
+    """The friction estimate with the fit's coefficients (marked as modelled)."""
+    from dataclasses import replace as _replace
 
-    The basis signals (of ``omega = d theta / dt`` of their side) go through the FRF estimator of
-    the logs in place of the outputs (at most three per pass), so that lines, periods and
-    realizations are those of ``frf``. Empty when the lines differ.
+    c = np.array([torques[n][0] for n in est.names])
+    sd = np.array([torques[n][1] for n in est.names])
+    sw = est.sigma_omega
+    g = [math.sqrt(2 / math.pi) / sw]
+    if est.stribeck_velocity > 0:
+        vs = est.stribeck_velocity
+        g.append(math.sqrt(2 / math.pi) * vs**2 / (sw * (2 * sw**2 + vs**2)))
+    g = np.array(g)
+    return _replace(
+        est, coulomb=float(c[0]), stddev=float(sd[0]), d_equivalent=float(g @ c), d_stddev=float(math.sqrt(np.sum((g * sd) ** 2))),
+        stribeck=float(c[1]) if len(c) > 1 else 0.0, stribeck_stddev=float(sd[1]) if len(c) > 1 else 0.0, compensated=True,
+    )
+
+
+@dataclass(frozen=True)
+class _TorqueSpec:
+    """A torque to model: its side, coefficient names, start values and basis signals per log."""
+
+    side: str
+    names: tuple
+    coef: np.ndarray
+    signals: list  # per log: (n, nb) basis signals
+    boxed: tuple  # per basis: averaged over the sample interval (sinc to divide out)
+
+
+def _friction_spec(logs, est: CoulombEstimate) -> _TorqueSpec:
+    """Friction of ``est``'s side: ``basis(omega)`` averaged over each sample interval."""
+    angle = "theta_m" if est.side == "motor" else "theta_l"
+    nb = len(est.coefficients)
+    signals = []
+    for lg in logs:
+        omega = np.gradient(lg.signal(angle)) / lg.dt
+        signals.append(np.column_stack([interval_mean(lambda om, b=b: est.basis(om)[:, b], omega) for b in range(nb)]))
+    return _TorqueSpec(est.side, est.names, est.coefficients, signals, (True,) * nb)
+
+
+def _cogging_spec(logs, orders) -> _TorqueSpec:
+    """Cogging torque ``a_n sin(n theta_M) + b_n cos(n theta_M)`` of the given orders (per motor revolution)."""
+    names = tuple(f"cogging{n}_{f}" for n in orders for f in ("sin", "cos"))
+    signals = [np.column_stack([f(n * lg.signal("theta_m")) for n in orders for f in (np.sin, np.cos)]) for lg in logs]
+    return _TorqueSpec("motor", names, np.zeros(len(names)), signals, (False,) * len(names))
+
+
+def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
+    """:class:`TorqueTerm` of each spec: the FRFs from ``tau_m`` to its basis signals.
+
+    The basis signals go through the FRF estimator of the logs in place of the outputs (at most
+    three per pass), so that lines, periods and realizations are those of ``frf``. Empty when
+    the lines differ.
     """
     from dataclasses import replace as _replace
 
     from .frf import frf_from_logs
 
-    signals = []  # (estimate index, basis index, per-log arrays)
-    for i, est in enumerate(estimates):
-        angle = "theta_m" if est.side == "motor" else "theta_l"
-        per_log = [np.column_stack([interval_mean(lambda om, b=b: est.basis(om)[:, b], np.gradient(lg.signal(angle)) / lg.dt)
-                                    for b in range(len(est.coefficients))]) for lg in logs]
-        signals += [(i, b, [x[:, b] for x in per_log]) for b in range(per_log[0].shape[1])]
+    signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
     for start in range(0, len(signals), len(slots)):
@@ -1655,19 +1757,18 @@ def _friction_frfs(logs, estimates, frf: FRFData, frf_options: dict) -> list:
         marked = []
         for k, lg in enumerate(logs):
             data = lg.data[[c for c in ("t", "tau_m", "r") if c in lg.data]].copy()
-            for slot, (_, _, arrays) in zip(slots, chunk):
-                data[slot] = arrays[k]
+            for slot, (i, b) in zip(slots, chunk):
+                data[slot] = specs[i].signals[k][:, b]
             marked.append(_replace(lg, data=data))
         fr = frf_from_logs(marked, outputs=slots[: len(chunk)], **frf_options)
         if fr.f.shape != frf.f.shape or not np.allclose(fr.f, frf.f):
             return []
         fs = float(fr.meta.get("fs", 1.0 / logs[0].dt))
-        for j, (i, b, _) in enumerate(chunk):
-            H[i, b] = fr.G[:, j] / np.sinc(fr.f / fs)  # the interval mean's in-band factor
+        for j, (i, b) in enumerate(chunk):
+            H[i, b] = fr.G[:, j] / np.sinc(fr.f / fs) if specs[i].boxed[b] else fr.G[:, j]
     return [
-        FrictionFRF(side=est.side, coef=est.coefficients, cov=np.atleast_2d(est.coef_cov),
-                    H=np.column_stack([H[i, b] for b in range(len(est.coefficients))]))
-        for i, est in enumerate(estimates)
+        TorqueTerm(side=sp.side, names=sp.names, coef=sp.coef, H=np.column_stack([H[i, b] for b in range(len(sp.names))]))
+        for i, sp in enumerate(specs)
     ]
 
 
