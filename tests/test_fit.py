@@ -584,3 +584,97 @@ def test_sampled_frf_is_the_zoh_discretization(p, fs):
     G = sampled_frf({**p.as_dict(), "delay": d / fs}, p.R, f, fs, OUT3)
     # the neglected aliases (|k| > 6) fall off as 1/k^3
     np.testing.assert_allclose(G, H, rtol=3e-4)
+
+
+# ------------------------------------------------------------------ torques of known shape (friction, cogging)
+def test_plant_frf_from_the_load_matches_the_disturbance_transfer_functions():
+    """plant_frf(source="load") against eqs. 6, 7, 13 of the model module and, with a spring to
+    ground, against the impedance matrix solved directly; its Jacobian against finite differences."""
+    from sysid.fit import plant_frf
+    from sysid.model import g_thl_dl, g_thm_dl, g_ts_dl
+
+    f = np.array([0.5, 3.0, 20.0, 40.0, 150.0])
+    s = 2j * np.pi * f
+    for p in (PAPER, COBOT):
+        G = plant_frf(p.as_dict(), p.R, f, OUT3, source="load")
+        np.testing.assert_allclose(G, np.column_stack([g_thm_dl(p, s), g_thl_dl(p, s), g_ts_dl(p, s)]), rtol=1e-10)
+        kg = 0.02 * p.K / p.R**2
+        v = {**p.as_dict(), "k_ground": kg}
+        G = plant_frf(v, p.R, f, OUT3, source="load")
+        for k, sk in enumerate(s):
+            Z = np.array([[p.J_M * sk**2 + p.D_M * sk + kg + p.K / p.R**2, -p.K / p.R],
+                          [-p.K / p.R, p.J_L * sk**2 + p.D_L * sk + p.K]])
+            th = np.linalg.solve(Z, np.array([0.0, -1.0]))  # d_L opposes the load
+            np.testing.assert_allclose(G[k], [th[0], th[1], p.K * (th[0] / p.R - th[1])], rtol=1e-9)
+        _, dG = plant_frf(v, p.R, f, OUT3, source="load", jacobian=True)
+        for name in FIT_NAMES[:5] + ("k_ground",):
+            h = 1e-6 * abs(v[name])
+            fd = (plant_frf({**v, name: v[name] + h}, p.R, f, OUT3, source="load")
+                  - plant_frf({**v, name: v[name] - h}, p.R, f, OUT3, source="load")) / (2 * h)
+            np.testing.assert_allclose(dG[name], fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max(), err_msg=name)
+
+
+def _friction_like_H(rng, f):
+    """A measured-FRF-like H of a friction signal: a damping-like part plus a realization's pattern."""
+    g = model_frf(PAPER.as_dict(), 1.0, f, ("theta_m",))[:, 0]
+    s = 2j * np.pi * f
+    return 2.0 * s * g + 0.3 * np.abs(s * g) * (rng.standard_normal(len(f)) + 1j * rng.standard_normal(len(f)))
+
+
+def test_torque_coefficients_are_fitted_with_calibrated_uncertainty():
+    """Data = model - P_M H c (Coulomb friction through its measured FRF): over 60 noise realizations
+    the fit recovers c and the plant without bias, and the reported stddevs match the spread."""
+    from dataclasses import replace
+
+    from sysid.fit import TorqueTerm, plant_frf
+
+    rng = np.random.default_rng(51)
+    H = _friction_like_H(rng, F_PAPER)
+    c_true = 0.004
+    P = plant_frf(PAPER.as_dict(), 1.0, F_PAPER, OUT2)
+    runs = 60
+    est, sds = [], []
+    for _ in range(runs):
+        data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=35, periods=10, rng=rng)
+        data = replace(data, G=data.G - P * (H * c_true)[:, None])
+        term = TorqueTerm(side="motor", names=("coulomb_m",), coef=np.array([0.5 * c_true]), H=H[:, None])
+        r = fit_two_mass(data, 1.0, friction=[term])
+        est.append(list(_vec(r.params)) + [r.torques["coulomb_m"][0]])
+        sds.append([r.stddev[n] for n in FIT_NAMES] + [r.torques["coulomb_m"][1]])
+    est, sds = np.array(est), np.array(sds)
+    z = (est - np.append(_vec(PAPER), c_true)) / sds
+    tol = 4 / math.sqrt(2 * runs)
+    assert np.all(np.abs(z.std(axis=0, ddof=1) - 1) < tol), z.std(axis=0, ddof=1)
+    assert np.all(np.abs(z.mean(axis=0)) < 4 / math.sqrt(runs)), z.mean(axis=0)
+    # without the torque in the model the same data put the friction into the damping
+    plain = fit_two_mass(data, 1.0)
+    assert abs(plain.params.D_M - PAPER.D_M) > 5 * plain.stddev["D_M"]
+
+
+def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_path, monkeypatch):
+    """The cobot bench's 8th-order cogging (2 mN m, -A sin(8 theta_M) on the drive, i.e. a resisting
+    +A sin) comes back within its stddev when the order is given."""
+    from sysid.excitation import design_multisine
+    from sysid.fit import fit_logs
+    from sysid.logs import read_log
+    from sysid.simulator import cobot_bench, multisine_run
+
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=4)
+    cfg = cobot_bench(fs=2000.0, seed=4, plant=COBOT_SIM, curve=None)
+    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    write_csv(tmp_path / "cog.csv", sl.frame)
+    write_toml(tmp_path / "cog.toml", sl.meta)
+    r = fit_logs([read_log(tmp_path / "cog.csv")], 100.0, cogging_orders=(8,))
+    (a, sa), (b, sb) = r.torques["cogging8_sin"], r.torques["cogging8_cos"]
+    assert abs(a - cfg.ripple_amplitude) < 4 * sa and abs(b) < 4 * sb
+    assert r.fit_table()["torques"]["cogging8_sin"]["stddev"] == pytest.approx(sa)
+    for args, what in ((["--cogging", "0"], "positive order"), (["--cogging", "6"], "needs logs")):
+        frf_csv = tmp_path / "x.frf.csv"
+        if what == "needs logs":
+            from sysid.frfio import write_frf_csv
+
+            write_frf_csv(frf_csv, synthetic_frf(PAPER, F_PAPER, OUT2, rng=np.random.default_rng(1))[0])
+        target = frf_csv if what == "needs logs" else tmp_path / "cog.csv"
+        res = _run(["fit", target, "--gear-ratio", "100", *args, "--out", "o.toml", "--quiet"], tmp_path)
+        assert res.returncode == 2 and what in res.stderr and "Traceback" not in res.stderr, res.stderr
+        assert not (tmp_path / "o.toml").exists()
