@@ -7,14 +7,18 @@ Three studies, each printing its figures and PASS/FAIL against the issue's targe
    (sample covariance, SML). Per parameter: reported stddev / spread of the estimates
    (target 0.7-1.4), coverage of the 95 % intervals (88-99 %), spread / Cramer-Rao bound from the
    true noise covariance (<= 1.3; SML itself loses sqrt(b)/a, printed).
-2. ``bench``: the same on 50 bench-simulator logs (paper bench: noise, quantization, delay,
-   current loop, friction, ripple; new seed each) through the full pipeline (FRF, friction
-   compensation, fit). The Cramer-Rao bound is that of each run's noise covariance, averaged.
+2. ``bench``: the same on 50 bench-simulator logs (``--plant paper``: noise, quantization, delay,
+   current loop, friction, cogging; ``--plant cobot``: the R = 100 joint at 2 kHz; new seed each)
+   through the full pipeline (FRF, friction regression, fit with the friction torques and, with
+   ``--cogging N``, cogging). The Cramer-Rao bound is that of the fit's model (sampled two-mass
+   model, lag, ground stiffness, the torques through their measured FRFs) from each run's noise
+   covariance, averaged over the runs.
 3. ``grid``: robustness; delay 0-3 samples x fs 1-20 kHz x line SNR 20-60 dB (synthetic, both
    plants, random seeds) plus the bench simulator at every fs and delay: the fit must converge from
    its automatic start; failures are counted and listed, never hidden.
 
-    .venv/bin/python bench/bench_fit_mc.py [synthetic|bench|grid|all] [--runs 50]
+    .venv/bin/python bench/bench_fit_mc.py [synthetic|bench|grid|all] [--runs 50] [--plant paper|cobot]
+        [--cogging N] [--variant default|nofric|noripple|noripple-nofric]
 """
 
 from __future__ import annotations
