@@ -38,7 +38,11 @@ Best linear approximation with stochastic distortion
 ----------------------------------------------------
 When ``frf.cov_noise`` is given (several realizations whose spread exceeds the noise), the fit
 weights with the noise covariance, as SML, but reports the sandwich covariance
-``A^-1 (J^T S J) A^-1`` with ``S`` from the residuals (:func:`_sandwich`, method "sml-bla"). Most
+``A^-1 (J^T S J) A^-1`` with ``S`` from the residuals (:func:`_sandwich`, method "sml-bla"). The
+same sandwich serves every FRF estimated from periodic logs (``meta["estimator"]``): the local
+polynomial's noise estimate at the lowest lines carries the leakage of the angles' random walk
+(a 1/f^2 spectrum a quadratic does not follow), which made the SML covariance of D_L 1.46 times
+the 50-run spread on a bench without friction and cogging (1.23 with the sandwich). Most
 of the spread between realizations is a realization-dependent operating point the nuisance
 terms absorb (on the paper bench, cogging's spring to ground differs with the angle held): fits
 of single realizations have a normalized cost of 1 against the noise alone, while their spread
@@ -118,7 +122,6 @@ __all__ = [
     "parse_fix",
     "synthetic_frf",
     "CoulombEstimate",
-    "coulomb_friction",
     "TorqueTerm",
     "plant_frf",
     "friction_estimate",
@@ -510,6 +513,9 @@ class FitResult:
         (friction ``coulomb_m``, ``stribeck_m``, ``coulomb_l``, ...; cogging ``cogging6_sin``, ...).
     torque_terms : tuple of TorqueTerm
         Those torques' terms (their measured FRFs), as the fit modelled them.
+    covariance : str
+        ``"model"``: ``(b / a) (J^T J)^-1`` from the noise covariance (SML); ``"sandwich"``: from
+        the residuals (:func:`_sandwich`), for FRFs estimated from logs.
     """
 
     params: TwoMassParams
@@ -539,6 +545,7 @@ class FitResult:
     k_ground: float = 0.0
     torques: dict = field(default_factory=dict)
     torque_terms: tuple = ()
+    covariance: str = "model"
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -565,6 +572,7 @@ class FitResult:
             "converged": bool(self.converged),
             "function_evaluations": int(self.n_iter),
             "model": "sampled-zoh" if self.fs else "continuous",
+            "covariance": self.covariance,
             "starts": int(self.starts),
             "fixed": {k: float(v) for k, v in self.fixed.items()},
             "residual_check": self.residual_check.summary(),
@@ -1019,8 +1027,10 @@ def fit_two_mass(
         raise InputError(f"FRF at {f[k]:.6g} Hz: value {frf.G[k].tolist()} is not finite and nonzero")
     if 2 * len(f) * ny <= len(free) + 1:
         raise InputError(f"FRF: {len(f)} lines x {ny} outputs are too few to fit {len(free)} parameters")
-    # a BLA whose realizations scatter beyond the noise: noise weights, covariance from the residuals
+    # a BLA whose realizations scatter beyond the noise: noise weights, covariance from the residuals;
+    # and from the residuals too for any FRF estimated from periodic logs (see the module notes)
     bla = frf.cov_noise is not None
+    robust = bla or (isinstance(frf.meta, dict) and frf.meta.get("estimator") == "periodic")
     dof = frf.dof
     a, b = sml_factors(dof, ny)
     data = _replace_frf(frf, cov=frf.cov_noise, cov_noise=None) if bla else frf
@@ -1124,7 +1134,7 @@ def fit_two_mass(
         if not np.isfinite(cond) or cond > 1e14:
             raise np.linalg.LinAlgError
         cov_x = np.linalg.inv(info) * (b / a)
-        if bla:
+        if robust:
             cov_x = _sandwich(prob, best.x, Jr)
     except np.linalg.LinAlgError:
         raise ConvergenceError(
@@ -1212,6 +1222,7 @@ def fit_two_mass(
         k_ground=float(values.get("k_ground", 0.0)),
         torques={n: (float(values[n]), float(stddev_t[n])) for n in torque_names},
         torque_terms=friction,
+        covariance="sandwich" if robust else "model",
     )
 
 
@@ -1615,11 +1626,6 @@ def _ls_weights(A: np.ndarray, y: np.ndarray) -> np.ndarray:
         smooth = np.convolve(np.pad(power, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
         w = 1.0 / np.sqrt(np.maximum(smooth, 1e-300))
     return w
-
-
-def coulomb_friction(log, R: float, delay: float = 0.0, f_max: float | None = None, side: str = "motor"):
-    """:func:`friction_estimate` of one log (kept for callers of one log at a time)."""
-    return friction_estimate([log], R, delay, f_max, side)
 
 
 def fit_logs(
