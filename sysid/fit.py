@@ -1658,7 +1658,8 @@ def fit_logs(
     ----------
     logs : sequence of sysid.logs.Log
     R, fix, estimate_delay, estimate_lag, estimate_ground : see :func:`fit_two_mass`; the lag and
-        ``k_ground`` are decided (None) once, on the first fit.
+        ``k_ground`` are decided (None) on the first fit, and what it left out is tried again in
+        the final fit.
     friction : bool
     cogging_orders : sequence of int
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
@@ -1676,7 +1677,11 @@ def fit_logs(
                          estimate_ground=estimate_ground)
     if not friction and not orders:
         return first
-    extras = dict(estimate_lag="lag" in first.names, estimate_ground="k_ground" in first.names)
+    # the final fit keeps what the first kept and tries again what it left out: strong friction,
+    # not yet modelled in the first fit, can hide the lag from the likelihood ratio (a cobot log
+    # kept no lag and had J_M 0.2 % high)
+    extras = {f"estimate_{k}": flag if flag is not None else (True if name in first.names else None)
+              for k, name, flag in (("lag", "lag", estimate_lag), ("ground", "k_ground", estimate_ground))}
     motor = load = None
     if friction:
         f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
