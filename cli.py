@@ -789,7 +789,7 @@ def fit_cmd(
     gear_ratio: GearOpt = None,
     no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
     no_friction: Annotated[bool, typer.Option("--no-friction",
-                                              help="Logs: do not estimate and compensate motor Coulomb friction.")] = False,
+                                              help="Logs: do not estimate and model the motor and load friction.")] = False,
     lag: Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
                                                 "lag 1/(1 + s lag) or not; default: kept when the data call for it "
                                                 "(likelihood ratio); or give it with --fix lag=SECONDS.")] = None,
@@ -1286,7 +1286,7 @@ def demo_cmd(
     start = time.perf_counter()
 
     def step(n: int, what: str) -> None:
-        say(f"\n== {n}/6 {what}  ({time.perf_counter() - start:.1f} s)", quiet)
+        say(f"\n== {n}/6 {what}  (at {time.perf_counter() - start:.1f} s)", quiet)
 
     step(1, f"sysid info {multisine.name}")
     if not quiet:

@@ -242,6 +242,38 @@ def _adequacy_lines(fit, params) -> list[str]:
     return lines
 
 
+def _model_term_lines(fit, params) -> list[str]:
+    """The fit's terms beside the two-mass parameters: actuator lag, ground stiffness, friction, torques."""
+    table = _fit_table(fit, params)
+    if table is None:
+        return []
+    lines = []
+    if "actuator_lag" in table:
+        lines.append(f"actuator (current-loop) lag {_fmt(table['actuator_lag'], 4)} +- "
+                     f"{_fmt(table.get('actuator_lag_stddev'), 2)} s")
+    if "motor_ground_stiffness" in table:
+        lines.append(f"motor stiffness to ground {_fmt(table['motor_ground_stiffness'], 4)} +- "
+                     f"{_fmt(table.get('motor_ground_stiffness_stddev'), 2)} N m/rad (the linear part of cogging)")
+    for key, side in (("friction", "motor"), ("friction_load", "load")):
+        fr = table.get(key)
+        if not isinstance(fr, dict):
+            continue
+        k = "m" if side == "motor" else "l"
+        s = (f"{side} Coulomb friction {_fmt(fr.get(f'coulomb_{k}'), 4)} +- {_fmt(fr.get(f'coulomb_{k}_stddev'), 2)} N m, "
+             f"worth {_fmt(fr.get('d_equivalent'), 3)} N m s/rad of damping at velocity rms "
+             f"{_fmt(fr.get(f'sigma_omega_{k}'), 3)} rad/s")
+        if f"stribeck_{k}" in fr:
+            s += (f"; Stribeck +{_fmt(fr[f'stribeck_{k}'], 3)} +- {_fmt(fr.get(f'stribeck_{k}_stddev'), 2)} N m "
+                  f"below {_fmt(fr.get(f'stribeck_velocity_{k}'), 3)} rad/s")
+        lines.append(s + ("; modelled in the fit" if fr.get("compensated") else "; not significant, left out"))
+    for name, entry in (table.get("torques") or {}).items():
+        if name.startswith("cogging") and isinstance(entry, dict):
+            order, _, part = name[len("cogging"):].partition("_")
+            lines.append(f"cogging order {order}, {part} term {_fmt(entry.get('value'), 3)} +- "
+                         f"{_fmt(entry.get('stddev'), 2)} N m")
+    return lines
+
+
 def _frf_lines(frf: FRFData) -> list[str]:
     """Key facts of the FRF estimate (:func:`sysid.frf.frf_summary`), one line each."""
     from .frf import frf_summary
@@ -475,10 +507,14 @@ def report_pages(
         if corr is not None and names:
             corr = np.asarray(corr, dtype=float)
             rows.append("")
-            rows.append("correlation " + "".join(f"{n:>9}" for n in names))
+            w = max(9, max(len(str(n)) for n in names) + 2)
+            rows.append(f"{'correlation':<{w}}" + "".join(f"{n:>{w}}" for n in names))
             for n, row in zip(names, corr):
-                rows.append(f"{n:<12}" + "".join(f"{x:>9.3f}" for x in row))
+                rows.append(f"{n:<{w}}" + "".join(f"{x:>{w}.3f}" for x in row))
         blocks.append(TextBlock("Two-mass parameters (1 sd; 95 % interval = value +- 1.96 sd)", tuple(rows)))
+        terms = _model_term_lines(fit, params)
+        if terms:
+            blocks.append(TextBlock("Fit model terms beside the two-mass parameters", tuple(terms), wrap=True))
     else:
         blocks.append(TextBlock("Two-mass parameters", ("no parameters in the input",)))
     if frf is not None:

@@ -330,3 +330,23 @@ def test_log_sidecar_is_listed_with_its_hash(tmp_path):
     _, text = pdf_text(out)
     digest = hashlib.sha256((tmp_path / "run.toml").read_bytes()).hexdigest()
     assert f"sidecar run.toml  sha256 {digest}" in text[0]
+
+
+def test_fit_model_terms_are_in_the_summary(tmp_path, fitted):
+    """Lag, ground stiffness, friction and cogging of a fit's [fit] table are printed with their
+    stddevs (a warning about the lag must not point to a lag the report never states)."""
+    pf = fitted.to_paramfile({"tool": "twomass-sysid"})
+    fit = {**pf.tables["fit"], "actuator_lag": 1.09e-4, "actuator_lag_stddev": 2.9e-6,
+           "motor_ground_stiffness": 4.87e-3, "motor_ground_stiffness_stddev": 6.5e-4,
+           "friction": {"model": "coulomb-motor", "coulomb_m": 2.096e-3, "coulomb_m_stddev": 3.7e-5, "sigma_omega_m": 0.714,
+                        "d_equivalent": 2.34e-3, "d_equivalent_stddev": 4e-5, "compensated": True},
+           "torques": {"cogging8_sin": {"value": 2.01e-3, "stddev": 7e-5}}}
+    pf = ParamFile(R=pf.R, parameters=pf.parameters, stddev=pf.stddev, provenance=pf.provenance,
+                   tables={**pf.tables, "fit": fit})
+    out = tmp_path / "terms.pdf"
+    write_report(out, params=pf, figsize=SMALL)
+    joined = " ".join(pdf_text(out)[1]).replace("\n", " ")
+    assert "actuator (current-loop) lag 0.000109 +- 2.9e-06 s" in joined
+    assert "motor stiffness to ground 0.00487 +- 0.00065 N m/rad" in joined
+    assert "motor Coulomb friction 0.002096 +- 3.7e-05 N m" in joined and "modelled in the fit" in joined
+    assert "cogging order 8, sin term 0.00201 +- 7e-05 N m" in joined
