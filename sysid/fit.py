@@ -92,12 +92,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from dataclasses import replace as _replace_frf
+from dataclasses import replace as _replace
 
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .frf import FRFData
+from .frf import FRFData, frf_from_logs
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -1033,7 +1033,7 @@ def fit_two_mass(
     robust = bla or (isinstance(frf.meta, dict) and frf.meta.get("estimator") == "periodic")
     dof = frf.dof
     a, b = sml_factors(dof, ny)
-    data = _replace_frf(frf, cov=frf.cov_noise, cov_noise=None) if bla else frf
+    data = _replace(frf, cov=frf.cov_noise, cov_noise=None) if bla else frf
 
     prob = _Problem(data, R, free, fixed, fs=fs_model, friction=friction)
     e_mean, e_std = expected_cost(len(f), ny, len(free), dof)
@@ -1664,10 +1664,6 @@ def fit_logs(
     cogging_orders : sequence of int
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
-    from dataclasses import replace as _replace
-
-    from .frf import frf_from_logs
-
     logs = list(logs)
     orders = tuple(int(n) for n in cogging_orders)
     if any(n < 1 for n in orders):
@@ -1704,8 +1700,6 @@ def fit_logs(
 
 def _fitted_friction(est: CoulombEstimate, torques: dict) -> CoulombEstimate:
     """The friction estimate with the fit's coefficients (marked as modelled)."""
-    from dataclasses import replace as _replace
-
     c = np.array([torques[n][0] for n in est.names])
     sd = np.array([torques[n][1] for n in est.names])
     sw = est.sigma_omega
@@ -1756,10 +1750,6 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     three per pass), so that lines, periods and realizations are those of ``frf``. Empty when
     the lines differ.
     """
-    from dataclasses import replace as _replace
-
-    from .frf import frf_from_logs
-
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
@@ -1794,8 +1784,6 @@ def _refit(frf: FRFData, R: float, previous: FitResult, **kw) -> FitResult:
 
 def _attach(res: FitResult, est: CoulombEstimate) -> FitResult:
     """Attach a friction estimate (``compensated``: modelled in the fit, ``+coulomb`` in the method)."""
-    from dataclasses import replace as _replace
-
     field_name = "friction" if est.side == "motor" else "friction_load"
     if not est.compensated:
         return _replace(res, **{field_name: est})
