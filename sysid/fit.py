@@ -1600,19 +1600,27 @@ def friction_estimate(
         if dF > STRIBECK_T * sd:
             vs, A = v, np.column_stack([A, col])
     n_fric = A.shape[1] - 2
-    coef, _, cost, dof, cov = _weighted_ls(A, y, w)
+    coef, _, _, _, cov = _weighted_ls(A, y, w)
     fc = coef[2 : 2 + n_fric]
     Fc, sd_c = float(fc[0]), float(math.sqrt(cov[2, 2]))
-    g = [math.sqrt(2 / math.pi) / sw if sw > 0 else math.inf]
-    if vs > 0:
-        g.append(math.sqrt(2 / math.pi) * vs**2 / (sw * (2 * sw**2 + vs**2)))
-    g = np.array(g)
+    g = _bussgang_gains(sw, vs)
     C_f = cov[2 : 2 + n_fric, 2 : 2 + n_fric]
     return CoulombEstimate(
         coulomb=Fc, stddev=sd_c, sigma_omega=sw, d_equivalent=float(g @ fc), compensated=False, side=side,
         stribeck=float(fc[1]) if vs > 0 else 0.0, stribeck_stddev=float(math.sqrt(cov[3, 3])) if vs > 0 else 0.0,
         stribeck_velocity=float(vs), d_stddev=float(math.sqrt(g @ C_f @ g)), coef_cov=np.array(C_f),
     )
+
+
+def _bussgang_gains(sigma: float, stribeck_velocity: float = 0.0) -> np.ndarray:
+    """Damping a linear fit sees per unit of each friction coefficient, ``E[dh/domega]`` for a
+    Gaussian velocity of rms ``sigma``: ``sqrt(2/pi) / sigma`` for ``sign``, and
+    ``sqrt(2/pi) v^2 / (sigma (2 sigma^2 + v^2))`` for the Stribeck shape (when ``v > 0``)."""
+    g = [math.sqrt(2 / math.pi) / sigma if sigma > 0 else math.inf]
+    if stribeck_velocity > 0:
+        v = stribeck_velocity
+        g.append(math.sqrt(2 / math.pi) * v**2 / (sigma * (2 * sigma**2 + v**2)))
+    return np.array(g)
 
 
 def _ls_weights(A: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -1702,12 +1710,7 @@ def _fitted_friction(est: CoulombEstimate, torques: dict) -> CoulombEstimate:
     """The friction estimate with the fit's coefficients (marked as modelled)."""
     c = np.array([torques[n][0] for n in est.names])
     sd = np.array([torques[n][1] for n in est.names])
-    sw = est.sigma_omega
-    g = [math.sqrt(2 / math.pi) / sw]
-    if est.stribeck_velocity > 0:
-        vs = est.stribeck_velocity
-        g.append(math.sqrt(2 / math.pi) * vs**2 / (sw * (2 * sw**2 + vs**2)))
-    g = np.array(g)
+    g = _bussgang_gains(est.sigma_omega, est.stribeck_velocity)
     return _replace(
         est, coulomb=float(c[0]), stddev=float(sd[0]), d_equivalent=float(g @ c), d_stddev=float(math.sqrt(np.sum((g * sd) ** 2))),
         stribeck=float(c[1]) if len(c) > 1 else 0.0, stribeck_stddev=float(sd[1]) if len(c) > 1 else 0.0, compensated=True,

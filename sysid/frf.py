@@ -408,8 +408,9 @@ def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
 DIST_SMOOTH_LINES = 5
 
 
-def _smoothed_distortion(Gm: np.ndarray, G: np.ndarray, noise_var: np.ndarray, half: int = DIST_SMOOTH_LINES) -> np.ndarray:
-    """Distortion variance of the BLA ``G`` (nl, ny), smooth over the lines.
+def _smoothed_distortion(excess: np.ndarray, G: np.ndarray, half: int = DIST_SMOOTH_LINES) -> np.ndarray:
+    """Distortion variance of the BLA ``G`` (nl, ny), smooth over the lines, from ``excess``, the
+    realizations' spread of ``G`` less its noise variance at each line.
 
     With few realizations the per-line spread has ``M - 1`` dof (an exponential variable for
     ``M = 2``). The stochastic distortions of a plant driven through its input are, relative to
@@ -418,9 +419,8 @@ def _smoothed_distortion(Gm: np.ndarray, G: np.ndarray, noise_var: np.ndarray, h
     ``c = sum excess / sum |G|^2``: lines where ``G`` is small, anti-resonances, whose relative
     spread is large and erratic, count little), clipped at 0 and scaled back by ``|G|^2``.
     """
-    M, nl, ny = Gm.shape
+    nl, ny = G.shape
     g2 = np.abs(G) ** 2
-    excess = np.sum(np.abs(Gm - G[None]) ** 2, axis=0) / (M * (M - 1)) - noise_var  # per line, M - 1 dof
 
     def window_sum(x):
         csum = np.concatenate([np.zeros((1, ny)), np.cumsum(x, axis=0)])
@@ -452,7 +452,7 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
         total_var = _diag_real(cov_t)
         # the covariance of the stochastic distortions of the BLA estimate: total - noise, smoothed
         # over neighbouring lines relative to G
-        dist_var = _smoothed_distortion(Gm, G, noise_var)
+        dist_var = _smoothed_distortion(total_var - noise_var, G)
         # is there distortion at all?  mean of total/noise over the lines is about
         # d/(d-1) (d = pooled noise dof) without distortion, with std 1/sqrt((M-1) n_lines)
         with np.errstate(invalid="ignore", divide="ignore"):
