@@ -47,7 +47,11 @@ of the spread between realizations is a realization-dependent operating point th
 terms absorb (on the paper bench, cogging's spring to ground differs with the angle held): fits
 of single realizations have a normalized cost of 1 against the noise alone, while their spread
 exceeds the noise several times. Weights that counted that spread as noise lost efficiency; any
-genuine distortion left shows in the normalized cost and is covered by the sandwich.
+genuine distortion left shows in the normalized cost and is covered by the sandwich. The
+sandwich corrects each line's residual for its leverage (HC2): where a few lines carry a
+parameter (D_M and J_M at the lowest lines) the fit shrinks their residuals, and the uncorrected
+estimator reported 0.67 of D_M's variance on 14 lines, and on the cobot bench 0.66 of D_M's
+spread as its stddev (0.70 with the correction).
 
 Per-line residual test: ``q_k = e_k^H C_hat_k^-1 e_k`` is a complex Hotelling T^2 with
 ``q (n - p + 1) / (n p) ~ F(2 p, 2 (n - p + 1))`` (``2 q ~ chi2(2 p)`` for known ``C``).
@@ -1233,10 +1237,12 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     ``cov(x) = A^-1 (J^T S J) A^-1``, ``A = J^T J``, ``S = cov(r)``. In the real stacking of ``r``
     a per-line complex covariance ``C_k`` is ``S = [[Re C, -Im C], [Im C, Re C]]``, so
     ``J^T S J = Re sum_k J_k^H C_k J_k`` with ``J_k`` the complex Jacobian rows of line ``k``.
-    ``C_k`` is estimated by ``r_k r_k^H`` (White's heteroscedasticity-consistent estimator, scaled
-    by ``2N / (2N - n)`` for the ``n`` fitted parameters): consistent for errors independent across
-    lines whatever their per-line covariance (noise and stochastic distortion alike), and blind to
-    error components the parameters absorb.
+    ``C_k`` is estimated from ``r_k r_k^H`` (White's heteroscedasticity-consistent estimator with
+    the leverage correction HC2 of MacKinnon and White: ``r_k`` scaled by ``(I - H_kk / 2)^-1/2``,
+    ``H_kk`` the line's block of the hat matrix ``J A^-1 J^H``, which makes it unbiased for
+    errors of equal covariance): consistent for errors independent across lines whatever their
+    per-line covariance (noise and stochastic distortion alike), and blind to error components
+    the parameters absorb.
     """
     nf, ny = prob.WG.shape
     half = nf * ny
@@ -1244,9 +1250,15 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     Jc = (Jr[:half] + 1j * Jr[half:]).reshape(nf, ny, n)
     r = prob.residual(x)
     rc = ((r[:half] + 1j * r[half:]) / math.sqrt(2.0)).reshape(nf, ny)  # whitened complex residuals
-    g = np.einsum("kip,ki->kp", Jc.conj(), rc)
-    meat = np.real(g.T @ g.conj()) * (2.0 * half / (2.0 * half - n))
     A_inv = np.linalg.inv(Jr.T @ Jr)
+    # leverage correction (HC2): the residuals of line k have covariance I - H_kk / 2 (complex
+    # form of the hat matrix's block), smaller than the errors' where a few lines carry a
+    # parameter (D_M at the lowest lines); scaling by (I - H_kk / 2)^(-1/2) undoes that shrinkage
+    Hk = 0.5 * np.einsum("kip,pq,kjq->kij", Jc, A_inv, Jc.conj())
+    lam, V = np.linalg.eigh(np.eye(ny)[None] - Hk)
+    shrink = np.einsum("kij,kj,klj->kil", V, np.clip(lam, 1e-6, None) ** -0.5, V.conj())
+    g = np.einsum("kip,ki->kp", Jc.conj(), np.einsum("kij,kj->ki", shrink, rc))
+    meat = np.real(g.T @ g.conj())
     cov_x = A_inv @ meat @ A_inv
     return 0.5 * (cov_x + cov_x.T)
 

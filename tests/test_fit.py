@@ -135,6 +135,27 @@ def test_sandwich_covariance_is_right_when_the_weights_are_wrong():
     assert np.all(np.array([alone.stddev[n] for n in FIT_NAMES]) / spread < 0.75)
 
 
+def test_sandwich_variance_is_unbiased_where_few_lines_carry_a_parameter():
+    """14 log-spaced lines: a few lines carry D_M and J_M (high leverage), whose residuals the fit
+    shrinks. With the leverage correction the mean reported variance over 200 runs matches the
+    Cramer-Rao variance of the true noise (which the spread attains); the uncorrected White
+    estimator gives 0.67 of it for D_M here."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(7)
+    f = np.geomspace(3.0, 250.0, 14)
+    runs = 200
+    var = []
+    for _ in range(runs):
+        data, C = synthetic_frf(PAPER, f, OUT2, snr_db=50, periods=None, rng=rng)
+        r = fit_two_mass(replace(data, meta={**data.meta, "estimator": "periodic"}), 1.0)
+        assert r.covariance == "sandwich"
+        var.append([r.stddev[n] ** 2 for n in FIT_NAMES])
+    crb = np.diag(cramer_rao(PAPER, f, C, OUT2))[: len(FIT_NAMES)]
+    ratio = np.mean(var, axis=0) / crb
+    assert np.all(np.abs(ratio - 1) < 0.1), ratio
+
+
 # ------------------------------------------------------------------ sample-covariance statistics
 @pytest.mark.parametrize("n,p", [(5, 1), (9, 2), (11, 3)])
 def test_sml_factors_match_complex_wishart(n, p):
