@@ -779,6 +779,11 @@ def _fit_text(res, interval) -> str:
         (a, sa), (b, sb) = res.torques[f"cogging{n}_sin"], res.torques[f"cogging{n}_cos"]
         lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
                      f"(amplitude {math.hypot(a, b):.3g} N m)")
+    scan = res.cogging_scan
+    if scan:
+        found = ", ".join(str(n) for n in scan["found"]) or "none"
+        lines.append(f"  cogging scan: orders {scan['tried'][0]}-{scan['tried'][-1]} per motor revolution tried, "
+                     f"found: {found}")
     lines.extend(f"warning: {w}" for w in res.warnings)
     return "\n".join(lines)
 
@@ -799,6 +804,10 @@ def fit_cmd(
     cogging: Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
                                                          help="Logs: model a cogging torque of this order per motor "
                                                          "revolution (data sheet: slots and poles), repeatable.")] = None,
+    scan_cogging: Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
+                                               help="Logs: look for cogging orders up to 24 per motor revolution "
+                                               "(those the motor travels a period of) and model those the data "
+                                               "call for.")] = True,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
@@ -865,7 +874,8 @@ def fit_cmd(
                            estimate_ground=ground)
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
-                       estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()))
+                       estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()),
+                       scan_cogging=scan_cogging)
     known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
     pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
     write_params(out, pf)

@@ -134,7 +134,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     "nofric" the friction, "noripple" the cogging ripple (a position-dependent torque that acts
     as a spring to ground on the motor, outside the two-mass model), "noripple-nofric" both
     (what is left is noise, quantization, ZOH, delay and current loop)."""
-    from sysid.simulator import Friction
+    from sysid.simulator import Friction, cobot_bench
 
     changes = {}
     if "nofric" in variant:
@@ -169,6 +169,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     # FRFs, all free. The torques' FRFs are data of the run, like the input spectrum. Also
     # printed: the bound without the torques (as if the friction were known), to show their cost.
     lag_true = float(np.mean(lags))
+    bw = 1500.0 if plant == "paper" else cobot_bench(fs=2000.0).current_bandwidth  # the logs' current loops
     kg_true = float(np.mean(grounds))
     base_free = FIT_NAMES + (("lag",) if lag else ()) + (("k_ground",) if any(grounds) else ())
     full, known = [], []
@@ -180,7 +181,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
                                         torques=terms, fs=fs))[: len(FIT_NAMES)])
     crb_var, known_var = np.mean(full, axis=0), np.mean(known, axis=0)
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
-          f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi 1500 Hz) = {1 / (2 * math.pi * 1500):.4g} s;"
+          f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi {bw:g} Hz) = {1 / (2 * math.pi * bw):.4g} s;"
           f" k_ground kept in {np.mean(np.array(grounds) != 0):.0%} of the runs, mean {kg_true:.3g} N m/rad)")
     spread = est.std(axis=0, ddof=1)
     print("  spread / bound with the torques known: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))

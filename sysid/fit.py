@@ -550,6 +550,10 @@ class FitResult:
     torques: dict = field(default_factory=dict)
     torque_terms: tuple = ()
     covariance: str = "model"
+    #: the automatic cogging scan: ``{"tried": [orders], "found": [orders]}`` (empty when not run)
+    cogging_scan: dict = field(default_factory=dict)
+    #: the whitened problem and its optimum (for score tests of further terms)
+    problem: tuple = field(default=(), repr=False, compare=False)
 
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
@@ -597,6 +601,8 @@ class FitResult:
             table["friction_load"] = self.friction_load.as_table()
         if self.torques:
             table["torques"] = {n: {"value": v, "stddev": sd} for n, (v, sd) in self.torques.items()}
+        if self.cogging_scan:
+            table["cogging_scan"] = {k: [int(n) for n in v] for k, v in self.cogging_scan.items()}
         return table
 
     def correlation_table(self) -> dict:
@@ -1227,6 +1233,7 @@ def fit_two_mass(
         torques={n: (float(values[n]), float(stddev_t[n])) for n in torque_names},
         torque_terms=friction,
         covariance="sandwich" if robust else "model",
+        problem=(prob, best.x),
     )
 
 
@@ -1657,6 +1664,7 @@ def fit_logs(
     estimate_lag: bool | None = None,
     estimate_ground: bool | None = None,
     cogging_orders=(),
+    scan_cogging: bool = True,
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
@@ -1672,7 +1680,10 @@ def fit_logs(
     Without it, the best linear approximation of a plant with Coulomb friction shows the friction
     as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``. ``cogging_orders`` (per motor
     revolution, from the motor's data sheet) add cogging torques ``a sin(n theta_M) + b cos(n
-    theta_M)`` the same way.
+    theta_M)`` the same way. With ``scan_cogging`` (default) further cogging orders are looked
+    for in the data (:func:`_cogging_scan`: orders up to :data:`COGGING_SCAN_MAX` over whose
+    period the motor travels), and a Stribeck term of each modelled friction side is tried in the
+    FRF fit (:func:`_stribeck_scan`), where friction is better determined than in the regression.
 
     Parameters
     ----------
@@ -1682,6 +1693,7 @@ def fit_logs(
         the final fit.
     friction : bool
     cogging_orders : sequence of int
+    scan_cogging : bool
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
     logs = list(logs)
@@ -1691,7 +1703,7 @@ def fit_logs(
     frf = frf_from_logs(logs, **frf_options)
     first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag,
                          estimate_ground=estimate_ground)
-    if not friction and not orders:
+    if not friction and not orders and not scan_cogging:
         return first
     # the final fit keeps what the first kept and tries again what it left out: strong friction,
     # not yet modelled in the first fit, can hide the lag from the likelihood ratio (a cobot log
@@ -1711,10 +1723,26 @@ def fit_logs(
     result = first
     if terms:
         result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, friction=terms, **extras)
+    # further terms, each decided in the FRF fit by a score test and a likelihood ratio; the
+    # refits keep the lag and ground decisions made so far
+    kw = {"fix": fix, "estimate_delay": estimate_delay,
+          "estimate_lag": "lag" in result.names, "estimate_ground": "k_ground" in result.names}
+    if modelled and terms:
+        result, modelled, terms = _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw)
+    scan = {}
+    if scan_cogging and all("theta_m" in lg.data for lg in logs):
+        # each scan sees the other's term unmodelled: a Stribeck bump can pass for cogging and
+        # cogging can hide a Stribeck term, so the Stribeck scan goes first and again after cogging is found
+        result, terms, scan = _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw)
+        if scan.get("found") and modelled:
+            result, modelled, terms = _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw)
+    if scan:
+        result = _replace(result, cogging_scan=scan, method=result.method + ("+cogging-scan" if scan["found"] else ""))
     for est in (motor, load):
         if est is not None:
-            fitted = est in modelled and bool(terms)
-            result = _attach(result, _fitted_friction(est, result.torques) if fitted else est)
+            kept = [m for m in modelled if m.side == est.side]
+            fitted = bool(kept) and bool(terms)
+            result = _attach(result, _fitted_friction(kept[0], result.torques) if fitted else est)
     return result
 
 
@@ -1727,6 +1755,196 @@ def _fitted_friction(est: CoulombEstimate, torques: dict) -> CoulombEstimate:
         est, coulomb=float(c[0]), stddev=float(sd[0]), d_equivalent=float(g @ c), d_stddev=float(math.sqrt(np.sum((g * sd) ** 2))),
         stribeck=float(c[1]) if len(c) > 1 else 0.0, stribeck_stddev=float(sd[1]) if len(c) > 1 else 0.0, compensated=True,
     )
+
+
+#: Highest cogging order (per motor revolution) the automatic scan tries.
+COGGING_SCAN_MAX = 24
+#: Family-wise false-alarm probability of the cogging scan (over all orders tried).
+COGGING_SCAN_P = 0.002
+#: At most this many cogging orders are added by the scan.
+COGGING_SCAN_TERMS = 3
+#: Cogging periods the motor must travel (over its angle range) for an order to be scanned: over
+#: less, ``sin``/``cos(n theta_M)`` are a smooth local function of the angle, any
+#: position-dependent torque (a spring to ground and its curvature) rather than cogging.
+COGGING_SCAN_PERIODS = 3
+
+
+def _score_stats(result: FitResult, cands) -> np.ndarray:
+    """Heteroscedasticity-robust score (Lagrange multiplier) statistic of each candidate
+    :class:`TorqueTerm`, chi2 with the term's coefficient count under the fitted model.
+
+    The term's whitened columns ``Z`` are made orthogonal to the Jacobian (``Z~``); with the
+    residual ``r`` at the optimum, the score is ``s = sum_k g_k``, ``g_k = Z~_k^T r_k`` over the
+    lines ``k``, and the statistic ``s^T (sum_k g_k g_k^T)^-1 s`` (Wooldridge's robust LM test):
+    valid whatever each line's error level, so distortion beyond the noise weights does not
+    pass for a term.
+    """
+    prob, x = result.problem
+    J = prob.jac(x)
+    r = prob.residual(x)
+    Q, _ = np.linalg.qr(J)
+    v = prob.values(x)
+    nf, ny = prob.WG.shape
+    half = nf * ny
+    rr, ri = r[:half].reshape(nf, ny), r[half:].reshape(nf, ny)
+    plants = {side: plant_frf(v, prob.R, prob.f, prob.outputs, source=side) for side in {t.side for t in cands}}
+    stats = []
+    for t in cands:
+        P = plants[t.side]
+        Z = np.stack([prob._stack(np.einsum("kij,kj->ki", prob.Linv, P * t.H[:, b : b + 1])) for b in range(t.H.shape[1])], axis=1)
+        Z = Z - Q @ (Q.T @ Z)
+        g = (np.einsum("kip,ki->kp", Z[:half].reshape(nf, ny, -1), rr)
+             + np.einsum("kip,ki->kp", Z[half:].reshape(nf, ny, -1), ri))
+        sc = g.sum(axis=0)
+        stats.append(float(sc @ np.linalg.solve(g.T @ g, sc)))
+    return np.array(stats)
+
+
+def _wald(result: FitResult, names) -> float:
+    """Wald statistic of the fitted coefficients ``names`` against zero (the fit's covariance)."""
+    idx = [result.names.index(n) for n in names]
+    c = np.array([result.torques[n][0] for n in names])
+    return float(c @ np.linalg.solve(result.cov[np.ix_(idx, idx)], c))
+
+
+def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
+    """FRFs (nf, ns) from ``tau_m`` to extra signals of the logs, at ``frf``'s lines, on its
+    realizations and steady periods: period averages, their DFT at the lines over that of
+    ``tau_m``, averaged over the realizations (no leakage or noise estimate: for ranking
+    candidates). ``signals[k]`` (ns, n_k), rows the signals, belongs to ``logs[k]``. None when
+    ``frf`` is not a periodic estimate of these logs."""
+    m = frf.meta if isinstance(frf.meta, dict) else {}
+    if m.get("estimator") != "periodic" or "start_samples" not in m:
+        return None
+    n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
+    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(m["start_samples"])]
+    if len(counts) != len(logs) or sum(counts) != len(m["start_samples"]):
+        return None
+    H, k = [], 0
+    for lg, sig, c in zip(logs, signals, counts):
+        u = lg.signal("tau_m")
+        for j in range(k, k + c):
+            a = m["start_samples"][j] + m["periods_dropped"][j] * n_per
+            P = m["periods_used"][j]
+            U = np.fft.rfft(u[a : a + P * n_per].reshape(P, n_per).mean(axis=0))[lines]
+            X = np.fft.rfft(sig[:, a : a + P * n_per].reshape(len(sig), P, n_per).mean(axis=1), axis=1)[:, lines]
+            H.append((X / U).T)
+        k += c
+    return np.mean(H, axis=0)
+
+
+def _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
+    """Cogging torques found in the data: orders ``n`` (per motor revolution, up to
+    :data:`COGGING_SCAN_MAX`) of which the motor travels :data:`COGGING_SCAN_PERIODS` periods in
+    every log, ranked by a robust score test (:func:`_score_stats`) on quick FRFs of
+    ``sin``/``cos(n theta_M)``; the best is refitted with its measured FRFs and kept when its
+    Wald statistic clears the same threshold (chi2(2) at :data:`COGGING_SCAN_P` over all orders
+    tried), up to :data:`COGGING_SCAN_TERMS` orders."""
+    span = min(float(np.ptp(lg.signal("theta_m"))) for lg in logs)
+    if span <= 0:
+        return result, terms, {}
+    n_min = max(1, math.ceil(COGGING_SCAN_PERIODS * 2 * math.pi / span))
+    cands = [n for n in range(n_min, COGGING_SCAN_MAX + 1) if n not in orders]
+    if not cands:
+        return result, terms, {}
+    Hq = _quick_frf(logs, frf, [_harmonics(lg.signal("theta_m"), cands) for lg in logs])
+    if Hq is None:
+        return result, terms, {}
+    threshold = 2.0 * math.log(len(cands) / COGGING_SCAN_P)  # chi2(2) tail exp(-x / 2), Bonferroni
+    found = []
+    while len(found) < COGGING_SCAN_TERMS and len(found) < len(cands):
+        left = [i for i, n in enumerate(cands) if n not in found]
+        stats = _score_stats(result, [TorqueTerm("motor", (), np.zeros(2), Hq[:, 2 * i : 2 * i + 2]) for i in left])
+        best = int(np.argmax(stats))
+        if stats[best] <= threshold:
+            break
+        n = cands[left[best]]
+        new = _torque_terms(logs, [_cogging_spec(logs, (n,))], frf, frf_options)
+        if not new:
+            break
+        try:
+            alt = _refit(frf, R, result, friction=list(terms) + new, **kw)
+        except ConvergenceError:
+            break
+        if _wald(alt, new[0].names) <= threshold:
+            break
+        result, terms = alt, list(terms) + new
+        found.append(n)
+    return result, terms, {"tried": cands, "found": sorted(found)}
+
+
+def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
+    """Stribeck terms decided in the FRF fit, where friction is far better determined than in
+    the regression (on the cobot joint its Coulomb level 15 times): for each modelled side
+    without one, ``v_s`` on :data:`STRIBECK_GRID` times the velocity rms ranked by a robust score
+    test on quick FRFs of the shape; the best, when its statistic exceeds ``STRIBECK_T^2``, is
+    refitted with its measured FRF and kept at a t-value above :data:`STRIBECK_T` with ``dF > 0``."""
+    modelled = list(modelled)
+    for i, est in enumerate(list(modelled)):
+        if est.stribeck_velocity > 0 or est.sigma_omega <= 0:
+            continue
+        cands = [_replace(est, stribeck_velocity=rel * est.sigma_omega, stribeck=0.0) for rel in STRIBECK_GRID]
+        angle = "theta_m" if est.side == "motor" else "theta_l"
+        Hq = _quick_frf(logs, frf, [_stribeck_shapes(np.gradient(lg.signal(angle)) / lg.dt, [c.stribeck_velocity for c in cands])
+                                    for lg in logs])
+        if Hq is None:
+            continue
+        stats = _score_stats(result, [TorqueTerm(est.side, (), np.zeros(1), Hq[:, j : j + 1]) for j in range(len(cands))])
+        j = int(np.argmax(stats))
+        if stats[j] <= STRIBECK_T**2:
+            continue
+        new = _torque_terms(logs, [_stribeck_spec(logs, cands[j])], frf, frf_options)
+        if not new:
+            continue
+        friction = [TorqueTerm(t.side, t.names + new[0].names, np.append([result.torques[n][0] for n in t.names], 0.0),
+                               np.column_stack([t.H, new[0].H])) if t.names == est.names else t for t in terms]
+        try:
+            alt = _refit(frf, R, result, friction=friction, **kw)
+        except ConvergenceError:
+            continue
+        dF, sd = alt.torques[cands[j].names[1]]
+        if dF > STRIBECK_T * sd:
+            result, modelled[i], terms = alt, cands[j], friction
+    return result, modelled, terms
+
+
+def _harmonics(theta: np.ndarray, orders) -> np.ndarray:
+    """``sin(n theta)``, ``cos(n theta)`` for increasing ``orders``, rows (2 len(orders), n); the
+    next order by the angle-addition rotation where orders are consecutive."""
+    out = np.empty((2 * len(orders), len(theta)))
+    c1, s1 = np.cos(theta), np.sin(theta)
+    prev = None
+    for i, n in enumerate(orders):
+        sn, cn = out[2 * i], out[2 * i + 1]
+        if prev is not None and n == prev + 1:
+            ps, pc = out[2 * i - 2], out[2 * i - 1]
+            np.multiply(ps, c1, out=sn)
+            sn += pc * s1
+            np.multiply(pc, c1, out=cn)
+            cn -= ps * s1
+        else:
+            np.sin(n * theta, out=sn)
+            np.cos(n * theta, out=cn)
+        prev = n
+    return out
+
+
+def _stribeck_shapes(omega: np.ndarray, velocities) -> np.ndarray:
+    """``sign(omega) exp(-(omega / v)^2)`` for each ``v``, rows (len(velocities), n)."""
+    w2, sg = omega**2, np.sign(omega)
+    out = np.empty((len(velocities), len(omega)))
+    for j, v in enumerate(velocities):
+        # exponents clipped at -50 (exp -50 ~ 2e-22): underflow to subnormals is slow
+        np.exp(np.maximum(w2 * (-1.0 / v**2), -50.0), out=out[j])
+        out[j] *= sg
+    return out
+
+
+def _stribeck_spec(logs, est: CoulombEstimate) -> _TorqueSpec:
+    """The Stribeck basis of ``est`` alone (its ``v_s``), averaged over each sample interval."""
+    angle = "theta_m" if est.side == "motor" else "theta_l"
+    signals = [interval_mean(lambda om: est.basis(om)[:, 1], np.gradient(lg.signal(angle)) / lg.dt)[:, None] for lg in logs]
+    return _TorqueSpec(est.side, est.names[1:], np.zeros(1), signals, (True,))
 
 
 @dataclass(frozen=True)

@@ -674,9 +674,9 @@ def test_torque_coefficients_are_fitted_with_calibrated_uncertainty():
 
 def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_path, monkeypatch):
     """The cobot bench's 8th-order cogging (2 mN m, -A sin(8 theta_M) on the drive, i.e. a resisting
-    +A sin) comes back within its stddev when the order is given."""
+    +A sin) comes back within its stddev when the order is given, and the scan finds it."""
     from sysid.excitation import design_multisine
-    from sysid.fit import fit_logs
+    from sysid.fit import COGGING_SCAN_MAX, fit_logs
     from sysid.logs import read_log
     from sysid.simulator import cobot_bench, multisine_run
 
@@ -685,10 +685,17 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
     sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
     write_csv(tmp_path / "cog.csv", sl.frame)
     write_toml(tmp_path / "cog.toml", sl.meta)
-    r = fit_logs([read_log(tmp_path / "cog.csv")], 100.0, cogging_orders=(8,))
+    log = read_log(tmp_path / "cog.csv")
+    r = fit_logs([log], 100.0, cogging_orders=(8,))
     (a, sa), (b, sb) = r.torques["cogging8_sin"], r.torques["cogging8_cos"]
     assert abs(a - cfg.ripple_amplitude) < 4 * sa and abs(b) < 4 * sb
     assert r.fit_table()["torques"]["cogging8_sin"]["stddev"] == pytest.approx(sa)
+    # the scan (default) finds the order itself and gives the same torque
+    found = fit_logs([log], 100.0)
+    assert found.cogging_scan["found"] == [8] and found.cogging_scan["tried"][-1] == COGGING_SCAN_MAX
+    assert found.fit_table()["cogging_scan"]["found"] == [8] and "cogging-scan" in found.method
+    assert found.torques["cogging8_sin"][0] == pytest.approx(a, abs=sa) and abs(found.torques["cogging8_cos"][0]) < 4 * sb
+    assert not any(n.startswith("cogging") for n in fit_logs([log], 100.0, scan_cogging=False).torques)
     for args, what in ((["--cogging", "0"], "positive order"), (["--cogging", "6"], "needs logs")):
         frf_csv = tmp_path / "x.frf.csv"
         if what == "needs logs":
@@ -699,3 +706,27 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
         res = _run(["fit", target, "--gear-ratio", "100", *args, "--out", "o.toml", "--quiet"], tmp_path)
         assert res.returncode == 2 and what in res.stderr and "Traceback" not in res.stderr, res.stderr
         assert not (tmp_path / "o.toml").exists()
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_there_is_one(tmp_path, seed):
+    """The same cobot joint without cogging: the scan over orders 1-24 adds no term (its
+    false-alarm rate is 0.2 %). Its motor friction with a strong Stribeck bump (static 0.05 N m
+    over Coulomb 0.02 N m below 3 rad/s): the FRF fit keeps a Stribeck term of positive height."""
+    from sysid.excitation import design_multisine
+    from sysid.fit import fit_logs
+    from sysid.logs import read_log
+    from sysid.simulator import Friction, cobot_bench, multisine_run
+
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=seed)
+    bump = Friction(coulomb=0.02, static=0.05, stribeck_velocity=3.0, smoothing_velocity=0.02)
+    cfg = cobot_bench(fs=2000.0, seed=seed, plant=COBOT_SIM, curve=None, ripple_amplitude=0.0, motor_friction=bump)
+    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    write_csv(tmp_path / "nocog.csv", sl.frame)
+    write_toml(tmp_path / "nocog.toml", sl.meta)
+    r = fit_logs([read_log(tmp_path / "nocog.csv")], 100.0)
+    assert r.cogging_scan["tried"][0] == 1 and r.cogging_scan["found"] == []
+    assert not any(n.startswith("cogging") for n in r.torques)
+    dF, sd = r.torques["stribeck_m"]
+    assert dF > 5 * sd and r.friction.stribeck_velocity > 0 and r.friction.compensated
+    _check_bounds(r.params.as_dict(), COBOT_SIM)
