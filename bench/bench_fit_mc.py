@@ -142,7 +142,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     if "noripple" in variant:
         changes.update(ripple_amplitude=0.0)
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
-    est, sds, covs, lags, grounds, fric = [], [], [], [], [], []
+    est, sds, covs, lags, grounds, fric, found, stribeck = [], [], [], [], [], [], [], []
     t = time.perf_counter()
     truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
     for seed in range(runs):
@@ -150,6 +150,8 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant, cogging_orders=cogging)
         lags.append(r.lag)
         grounds.append(r.k_ground)
+        found.append(tuple(r.cogging_scan.get("found", ())))
+        stribeck.append(any(n.startswith("stribeck") for n in r.torques))
         fric.append((r.torque_terms, r.torques, r.frf.meta.get("fs")))
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         sds.append([r.stddev[n] for n in FIT_NAMES])
@@ -183,6 +185,9 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
           f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi {bw:g} Hz) = {1 / (2 * math.pi * bw):.4g} s;"
           f" k_ground kept in {np.mean(np.array(grounds) != 0):.0%} of the runs, mean {kg_true:.3g} N m/rad)")
+    counts = {k: found.count(k) for k in sorted(set(found))}
+    print("  cogging orders found by the scan (runs): " + ", ".join(f"{list(k) or 'none'}: {v}" for k, v in counts.items())
+          + f"; a Stribeck term kept in {np.mean(stribeck):.0%} of the runs")
     spread = est.std(axis=0, ddof=1)
     print("  spread / bound with the torques known: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))
     label = f"bench simulator, {plant} ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
