@@ -779,11 +779,10 @@ def _fit_text(res, interval) -> str:
         (a, sa), (b, sb) = res.torques[f"cogging{n}_sin"], res.torques[f"cogging{n}_cos"]
         lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
                      f"(amplitude {math.hypot(a, b):.3g} N m)")
-    scan = res.cogging_scan
-    if scan:
-        found = ", ".join(str(n) for n in scan["found"]) or "none"
-        lines.append(f"  cogging scan: orders {scan['tried'][0]}-{scan['tried'][-1]} per motor revolution tried, "
-                     f"found: {found}")
+    if res.cogging_scan:
+        from sysid.fit import cogging_scan_text
+
+        lines.append("  " + cogging_scan_text(res.cogging_scan))
     lines.extend(f"warning: {w}" for w in res.warnings)
     return "\n".join(lines)
 
@@ -806,8 +805,8 @@ def fit_cmd(
                                                          "revolution (data sheet: slots and poles), repeatable.")] = None,
     scan_cogging: Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
                                                help="Logs: look for cogging orders up to 24 per motor revolution "
-                                               "(those the motor travels a period of) and model those the data "
-                                               "call for.")] = True,
+                                               "(those of which the motor travels 3 periods) and model those the "
+                                               "data call for.")] = True,
     fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",

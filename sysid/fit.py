@@ -550,7 +550,8 @@ class FitResult:
     torques: dict = field(default_factory=dict)
     torque_terms: tuple = ()
     covariance: str = "model"
-    #: the automatic cogging scan: ``{"tried": [orders], "found": [orders]}`` (empty when not run)
+    #: the automatic cogging scan: ``{"tried": [orders], "found": [orders], "motor_range": rad}``
+    #: (empty when not run)
     cogging_scan: dict = field(default_factory=dict)
     #: the whitened problem and its optimum (for score tests of further terms)
     problem: tuple = field(default=(), repr=False, compare=False)
@@ -602,7 +603,8 @@ class FitResult:
         if self.torques:
             table["torques"] = {n: {"value": v, "stddev": sd} for n, (v, sd) in self.torques.items()}
         if self.cogging_scan:
-            table["cogging_scan"] = {k: [int(n) for n in v] for k, v in self.cogging_scan.items()}
+            table["cogging_scan"] = {k: [int(n) for n in v] if isinstance(v, list) else float(v)
+                                     for k, v in self.cogging_scan.items()}
         return table
 
     def correlation_table(self) -> dict:
@@ -1769,6 +1771,17 @@ COGGING_SCAN_TERMS = 3
 COGGING_SCAN_PERIODS = 3
 
 
+def cogging_scan_text(scan: dict) -> str:
+    """One line on the fit's cogging scan (``[fit] cogging_scan``): orders tried and found."""
+    rng = scan.get("motor_range")
+    where = f" (motor range {rng:.3g} rad)" if isinstance(rng, (int, float)) else ""
+    if not scan.get("tried"):
+        return (f"cogging scan: no order up to {COGGING_SCAN_MAX} per motor revolution has {COGGING_SCAN_PERIODS} periods "
+                f"in the motor's range{where}; cogging there acts as the ground stiffness")
+    found = ", ".join(str(n) for n in scan.get("found") or []) or "none"
+    return f"cogging scan: orders {scan['tried'][0]}-{scan['tried'][-1]} per motor revolution tried{where}, found: {found}"
+
+
 def _score_stats(result: FitResult, cands) -> np.ndarray:
     """Heteroscedasticity-robust score (Lagrange multiplier) statistic of each candidate
     :class:`TorqueTerm`, chi2 with the term's coefficient count under the fitted model.
@@ -1841,12 +1854,11 @@ def _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
     Wald statistic clears the same threshold (chi2(2) at :data:`COGGING_SCAN_P` over all orders
     tried), up to :data:`COGGING_SCAN_TERMS` orders."""
     span = min(float(np.ptp(lg.signal("theta_m"))) for lg in logs)
-    if span <= 0:
-        return result, terms, {}
-    n_min = max(1, math.ceil(COGGING_SCAN_PERIODS * 2 * math.pi / span))
+    n_min = max(1, math.ceil(COGGING_SCAN_PERIODS * 2 * math.pi / span)) if span > 0 else COGGING_SCAN_MAX + 1
     cands = [n for n in range(n_min, COGGING_SCAN_MAX + 1) if n not in orders]
+    none = {"tried": [], "found": [], "motor_range": span}
     if not cands:
-        return result, terms, {}
+        return result, terms, none
     Hq = _quick_frf(logs, frf, [_harmonics(lg.signal("theta_m"), cands) for lg in logs])
     if Hq is None:
         return result, terms, {}
@@ -1870,7 +1882,7 @@ def _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
             break
         result, terms = alt, list(terms) + new
         found.append(n)
-    return result, terms, {"tried": cands, "found": sorted(found)}
+    return result, terms, {"tried": cands, "found": sorted(found), "motor_range": span}
 
 
 def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):

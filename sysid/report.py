@@ -272,10 +272,12 @@ def _model_term_lines(fit, params) -> list[str]:
             lines.append(f"cogging order {order}, {part} term {_fmt(entry.get('value'), 3)} +- "
                          f"{_fmt(entry.get('stddev'), 2)} N m")
     scan = table.get("cogging_scan")
-    if isinstance(scan, dict) and scan.get("tried"):
-        found = ", ".join(str(n) for n in scan.get("found") or []) or "none"
-        lines.append(f"cogging scan: orders {scan['tried'][0]}-{scan['tried'][-1]} per motor revolution tried, found: {found}")
+    if isinstance(scan, dict) and "tried" in scan:
+        from .fit import cogging_scan_text
+
+        lines.append(cogging_scan_text(scan))
     return lines
+
 
 
 def _frf_lines(frf: FRFData) -> list[str]:

@@ -26,3 +26,12 @@ def test_every_command_has_help(cli_run):
     for args in (["--help"], ["info", "--help"], ["fit", "--help"], ["simulate", "multisine", "--help"], ["demo", "--help"]):
         code, out, err = cli_run(args)
         assert code == 0 and "Usage" in out, (args, err)
+
+
+def test_fit_help_states_the_cogging_scan_limits():
+    """The --scan-cogging help quotes the scan's limits; they must be the fit's."""
+    from sysid.fit import COGGING_SCAN_MAX, COGGING_SCAN_PERIODS
+
+    fit = typer.main.get_command(cli.app).commands["fit"]
+    text = next(p.help for p in fit.params if p.name == "scan_cogging")
+    assert f"up to {COGGING_SCAN_MAX} per motor revolution" in text and f"travels {COGGING_SCAN_PERIODS} periods" in text

@@ -696,6 +696,9 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
     assert found.fit_table()["cogging_scan"]["found"] == [8] and "cogging-scan" in found.method
     assert found.torques["cogging8_sin"][0] == pytest.approx(a, abs=sa) and abs(found.torques["cogging8_cos"][0]) < 4 * sb
     assert not any(n.startswith("cogging") for n in fit_logs([log], 100.0, scan_cogging=False).torques)
+    res = _run(["fit", "cog.csv", "--out", "scan.toml"], tmp_path)
+    assert res.returncode == 0 and "cogging scan: orders 1-24 per motor revolution tried" in res.stderr, res.stderr
+    assert "found: 8" in res.stderr and "cogging order 8:" in res.stderr
     for args, what in ((["--cogging", "0"], "positive order"), (["--cogging", "6"], "needs logs")):
         frf_csv = tmp_path / "x.frf.csv"
         if what == "needs logs":

@@ -340,7 +340,8 @@ def test_fit_model_terms_are_in_the_summary(tmp_path, fitted):
            "motor_ground_stiffness": 4.87e-3, "motor_ground_stiffness_stddev": 6.5e-4,
            "friction": {"model": "coulomb-motor", "coulomb_m": 2.096e-3, "coulomb_m_stddev": 3.7e-5, "sigma_omega_m": 0.714,
                         "d_equivalent": 2.34e-3, "d_equivalent_stddev": 4e-5, "compensated": True},
-           "torques": {"cogging8_sin": {"value": 2.01e-3, "stddev": 7e-5}}}
+           "torques": {"cogging8_sin": {"value": 2.01e-3, "stddev": 7e-5}},
+           "cogging_scan": {"tried": list(range(1, 25)), "found": [8], "motor_range": 12.5}}
     pf = ParamFile(R=pf.R, parameters=pf.parameters, stddev=pf.stddev, provenance=pf.provenance,
                    tables={**pf.tables, "fit": fit})
     out = tmp_path / "terms.pdf"
@@ -350,3 +351,4 @@ def test_fit_model_terms_are_in_the_summary(tmp_path, fitted):
     assert "motor stiffness to ground 0.00487 +- 0.00065 N m/rad" in joined
     assert "motor Coulomb friction 0.002096 +- 3.7e-05 N m" in joined and "modelled in the fit" in joined
     assert "cogging order 8, sin term 0.00201 +- 7e-05 N m" in joined
+    assert "cogging scan: orders 1-24 per motor revolution tried (motor range 12.5 rad), found: 8" in joined
