@@ -696,6 +696,15 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
     assert found.fit_table()["cogging_scan"]["found"] == [8] and "cogging-scan" in found.method
     assert found.torques["cogging8_sin"][0] == pytest.approx(a, abs=sa) and abs(found.torques["cogging8_cos"][0]) < 4 * sb
     assert not any(n.startswith("cogging") for n in fit_logs([log], 100.0, scan_cogging=False).torques)
+    # two logs of the same design (other phases) combine: the scan runs on their four realizations
+    ms2 = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=5)
+    sl2 = multisine_run(cobot_bench(fs=2000.0, seed=5, plant=COBOT_SIM, curve=None), ms2, periods=8, transient_periods=1,
+                        realizations=2)
+    write_csv(tmp_path / "cog2.csv", sl2.frame)
+    write_toml(tmp_path / "cog2.toml", sl2.meta)
+    both = fit_logs([log, read_log(tmp_path / "cog2.csv")], 100.0)
+    assert both.cogging_scan["found"] == [8] and both.frf.meta["realizations"] == 4
+    assert abs(both.torques["cogging8_sin"][0] - cfg.ripple_amplitude) < 4 * both.torques["cogging8_sin"][1]
     res = _run(["fit", "cog.csv", "--out", "scan.toml"], tmp_path)
     assert res.returncode == 0 and "cogging scan: orders 1-24 per motor revolution tried" in res.stderr, res.stderr
     assert "found: 8" in res.stderr and "cogging order 8:" in res.stderr
