@@ -14,6 +14,7 @@ Python and importing pandas does). The in-process figure is printed too.
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import subprocess
 import sys
@@ -58,18 +59,23 @@ def main() -> None:
     print(f"pandas.read_csv: {t_read:.3f} s wall, {c_read:.3f} s CPU for {len(frame)} rows, {size:.1f} MB")
     del frame
 
+    # the processes run as on a user's machine, where Python keeps the compiled bytecode of the
+    # modules it imports (some shells and sandboxes set PYTHONDONTWRITEBYTECODE, which makes every
+    # run compile the editable install's sources again); a first run, not timed, writes it
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     cmd = [sys.executable, "-c", "import cli; cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
+    subprocess.run(cmd, check=True, env=env)
     walls, cpus = [], []
     for _ in range(3):
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
-        subprocess.run(cmd, check=True)
+        subprocess.run(cmd, check=True, env=env)
         walls.append(time.perf_counter() - t)
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-c", "import cli, sysid.fit, sysid.frf, sysid.logs, sysid.frfio"], check=True)
+    subprocess.run([sys.executable, "-c", "import cli, sysid.fit, sysid.frf, sysid.logs, sysid.frfio"], check=True, env=env)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     c_import = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     wall = min(walls)
@@ -83,7 +89,7 @@ def main() -> None:
     read_walls = []
     for _ in range(3):
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", f"import pandas; pandas.read_csv({str(log)!r})"], check=True)
+        subprocess.run([sys.executable, "-c", f"import pandas; pandas.read_csv({str(log)!r})"], check=True, env=env)
         read_walls.append(time.perf_counter() - t)
     print(f"a fresh process doing only `import pandas; pandas.read_csv(LOG)`: {min(read_walls):.3f} s wall (best of 3); "
           f"sysid fit end to end is {wall / min(read_walls):.2f}x that")
