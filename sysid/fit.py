@@ -1562,6 +1562,22 @@ def interval_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES) -> np.ndarray
     return out / sub
 
 
+def sign_interval_mean(omega: np.ndarray) -> np.ndarray:
+    """``sign(omega)`` averaged over each sample interval exactly, for ``omega`` linear between
+    samples (as :func:`interval_mean`): over a segment from ``a`` to ``b`` the mean of
+    ``sign = d|omega|/domega`` is ``(|b| - |a|) / (b - a)`` (``sign(a)`` when ``a = b``)."""
+    omega = np.asarray(omega, dtype=float)
+    prev = np.concatenate([omega[:1], omega[:-1]])
+    nxt = np.concatenate([omega[1:], omega[-1:]])
+
+    def mean(a, b):
+        d = b - a
+        same = np.abs(d) <= 1e-12 * np.maximum(np.abs(a), np.abs(b))
+        return np.where(same, np.sign(b), (np.abs(b) - np.abs(a)) / np.where(same, 1.0, d))
+
+    return 0.5 * (mean(0.5 * (prev + omega), omega) + mean(omega, 0.5 * (omega + nxt)))
+
+
 def _shape_bins(parts, shape) -> np.ndarray:
     """DFT bins (1..kmax of each realization, stacked) of ``shape(omega)``, continuous-time
     (interval mean, the hold's sinc divided out)."""
@@ -1808,7 +1824,7 @@ def _score_stats(result: FitResult, cands) -> np.ndarray:
     residual ``r`` at the optimum, the score is ``s = sum_k g_k``, ``g_k = Z~_k^T r_k`` over the
     lines ``k``, and the statistic ``s^T (sum_k g_k g_k^T)^-1 s`` (Wooldridge's robust LM test):
     valid whatever each line's error level, so distortion beyond the noise weights does not
-    pass for a term.
+    pass for a term. Also returns each term's coefficients to first order.
     """
     prob, x = result.problem
     J = prob.jac(x)
@@ -1819,7 +1835,7 @@ def _score_stats(result: FitResult, cands) -> np.ndarray:
     half = nf * ny
     rr, ri = r[:half].reshape(nf, ny), r[half:].reshape(nf, ny)
     plants = {side: plant_frf(v, prob.R, prob.f, prob.outputs, source=side) for side in {t.side for t in cands}}
-    stats = []
+    stats, coefs = [], []
     for t in cands:
         P = plants[t.side]
         Z = np.stack([prob._stack(np.einsum("kij,kj->ki", prob.Linv, P * t.H[:, b : b + 1])) for b in range(t.H.shape[1])], axis=1)
@@ -1828,7 +1844,9 @@ def _score_stats(result: FitResult, cands) -> np.ndarray:
              + np.einsum("kip,ki->kp", Z[half:].reshape(nf, ny, -1), ri))
         sc = g.sum(axis=0)
         stats.append(float(sc @ np.linalg.solve(g.T @ g, sc)))
-    return np.array(stats)
+        # the coefficients to first order: the term is -P H c on the motor (+ on the load)
+        coefs.append((1.0 if t.side == "load" else -1.0) * np.linalg.solve(Z.T @ Z, sc))
+    return np.array(stats), coefs
 
 
 def _wald(result: FitResult, names) -> float:
@@ -1884,7 +1902,7 @@ def _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
     found = []
     while len(found) < COGGING_SCAN_TERMS and len(found) < len(cands):
         left = [i for i, n in enumerate(cands) if n not in found]
-        stats = _score_stats(result, [TorqueTerm("motor", (), np.zeros(2), Hq[:, 2 * i : 2 * i + 2]) for i in left])
+        stats, _ = _score_stats(result, [TorqueTerm("motor", (), np.zeros(2), Hq[:, 2 * i : 2 * i + 2]) for i in left])
         best = int(np.argmax(stats))
         if stats[best] <= threshold:
             break
@@ -1919,7 +1937,8 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
                                     for lg in logs])
         if Hq is None:
             continue
-        stats = _score_stats(result, [TorqueTerm(est.side, (), np.zeros(1), Hq[:, j : j + 1]) for j in range(len(cands))])
+        stats, coefs = _score_stats(result, [TorqueTerm(est.side, (), np.zeros(1), Hq[:, j : j + 1]) for j in range(len(cands))])
+        stats = np.where([c[0] > 0 for c in coefs], stats, 0.0)  # a static friction above Coulomb: dF > 0
         j = int(np.argmax(stats))
         if stats[j] <= STRIBECK_T**2:
             continue
@@ -1995,7 +2014,9 @@ def _friction_spec(logs, est: CoulombEstimate) -> _TorqueSpec:
     signals = []
     for lg in logs:
         omega = sample_velocity(lg.signal(angle), lg.dt)
-        signals.append(np.column_stack([interval_mean(lambda om, b=b: est.basis(om)[:, b], omega) for b in range(nb)]))
+        cols = [sign_interval_mean(omega)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
+        cols += [interval_mean(lambda om, b=b: est.basis(om)[:, b], omega) for b in range(1, nb)]
+        signals.append(np.column_stack(cols))
     return _TorqueSpec(est.side, est.names, est.coefficients, signals, (True,) * nb)
 
 

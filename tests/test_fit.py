@@ -742,3 +742,20 @@ def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_the
     dF, sd = r.torques["stribeck_m"]
     assert dF > 5 * sd and r.friction.stribeck_velocity > 0 and r.friction.compensated
     _check_bounds(r.params.as_dict(), COBOT_SIM)
+
+
+def test_interval_means_of_the_friction_signals():
+    """The sample-interval means of sign(omega) in closed form match a fine sub-sampling of
+    omega linear between samples, crossings included, and the fourth-order velocity of a
+    sampled sine is within 0.5 % at 150 Hz, 2 kHz (the central difference: 3.7 %)."""
+    from sysid.fit import interval_mean, sample_velocity, sign_interval_mean
+
+    om = np.random.default_rng(3).normal(size=3000)
+    np.testing.assert_allclose(sign_interval_mean(om), interval_mean(np.sign, om, sub=2000), atol=1.5e-3)
+    assert sign_interval_mean(np.array([1.0, -3.0]))[0] == pytest.approx(0.5)  # zero a quarter sample after
+    fs, f = 2000.0, 150.0
+    t = np.arange(400) / fs
+    v = sample_velocity(np.sin(2 * np.pi * f * t), 1 / fs)[10:-10]
+    assert np.max(np.abs(v / (2 * np.pi * f) - np.cos(2 * np.pi * f * t[10:-10]))) < 0.005
+    c = np.gradient(np.sin(2 * np.pi * f * t), 1 / fs)[10:-10]
+    assert np.max(np.abs(c / (2 * np.pi * f) - np.cos(2 * np.pi * f * t[10:-10]))) > 0.03
