@@ -9,8 +9,8 @@ Three studies, each printing its figures and PASS/FAIL against the issue's targe
    true noise covariance (<= 1.3; SML itself loses sqrt(b)/a, printed).
 2. ``bench``: the same on 50 bench-simulator logs (``--plant paper``: noise, quantization, delay,
    current loop, friction, cogging; ``--plant cobot``: the R = 100 joint at 2 kHz; new seed each)
-   through the full pipeline (FRF, friction regression, fit with the friction torques and, with
-   ``--cogging N``, cogging). The Cramer-Rao bound is that of the fit's model (sampled two-mass
+   through the full pipeline (FRF, friction regression, fit with the friction torques, the
+   Stribeck trial and the cogging scan; ``--cogging N`` gives an order). The Cramer-Rao bound is that of the fit's model (sampled two-mass
    model, lag, ground stiffness, the torques through their measured FRFs) from each run's noise
    covariance, averaged over the runs.
 3. ``grid``: robustness; delay 0-3 samples x fs 1-20 kHz x line SNR 20-60 dB (synthetic, both

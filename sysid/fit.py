@@ -69,7 +69,11 @@ Model errors that bias the fit, and what is done about them
   model's denominator becomes ``D(s) + k_g (J_L s^2 + D_L s + K)`` (numerators unchanged); at the
   lowest lines it changes ``|theta_M / T_M|`` by ``k_g / (J w^2)``, which biases the inertias by
   many standard deviations when the SNR is high. ``estimate_ground`` models it (default: when the
-  likelihood ratio calls for it, like the lag); it is reported in the ``[fit]`` table.
+  likelihood ratio calls for it, like the lag); it is reported in the ``[fit]`` table. A motor
+  that travels several cogging periods (a fast motor behind a large gear ratio) sees cogging as
+  a nonlinear distortion instead, which on the cobot joint doubled J_M's spread: :func:`fit_logs`
+  scans the orders it travels three periods of and models those the data call for as torques
+  of known shape ``sin``/``cos(n theta_M)`` (:func:`_cogging_scan`).
 * Coulomb friction: the best linear approximation of ``F_c sign(omega)`` is viscous damping,
   ``F_c sqrt(2/pi) / sigma_omega`` for a Gaussian velocity (Bussgang), so D_M comes out too large
   (on the paper bench at 0.2 N m rms +20 % to +160 % depending on F_c, on a cobot joint +230 %).
@@ -84,7 +88,10 @@ Model errors that bias the fit, and what is done about them
   (``tau_m - F(omega(t + delay))``) hinged on timing: a friction step misplaced by ``dt`` is a
   torque ``~ 2 F_c delta(omega) alpha dt``, which the fit takes for inertia; on the cobot joint
   half a sample moved J_M by 8 standard deviations and its 50-run spread stayed at 3 times its
-  noise bound.
+  noise bound. The friction signals take the velocity from a fourth-order difference of the
+  angle (:func:`sample_velocity`), since the crossings decide their pattern. The Stribeck term
+  is tried again in the FRF fit, which determines friction far better than the regression
+  (:func:`_stribeck_scan`).
 
 Initial values come from the data only: resonance and anti-resonance from the extrema of
 ``|theta_M / T_M| w^2`` (or the resonance of the other outputs), the total inertia from the
@@ -1717,9 +1724,10 @@ def fit_logs(
     as extra viscous damping ``F_c sqrt(2/pi) / sigma_omega``. ``cogging_orders`` (per motor
     revolution, from the motor's data sheet) add cogging torques ``a sin(n theta_M) + b cos(n
     theta_M)`` the same way. With ``scan_cogging`` (default) further cogging orders are looked
-    for in the data (:func:`_cogging_scan`: orders up to :data:`COGGING_SCAN_MAX` over whose
-    period the motor travels), and a Stribeck term of each modelled friction side is tried in the
-    FRF fit (:func:`_stribeck_scan`), where friction is better determined than in the regression.
+    for in the data (:func:`_cogging_scan`: orders up to :data:`COGGING_SCAN_MAX` of which the
+    motor travels :data:`COGGING_SCAN_PERIODS` periods). A Stribeck term of each modelled
+    friction side is tried in the FRF fit (:func:`_stribeck_scan`), where friction is better
+    determined than in the regression.
 
     Parameters
     ----------
@@ -1759,8 +1767,8 @@ def fit_logs(
     result = first
     if terms:
         result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, friction=terms, **extras)
-    # further terms, each decided in the FRF fit by a score test and a likelihood ratio; the
-    # refits keep the lag and ground decisions made so far
+    # further terms, each decided in the FRF fit by a robust score test, then a refit that must
+    # determine it; the refits keep the lag and ground decisions made so far
     kw = {"fix": fix, "estimate_delay": estimate_delay,
           "estimate_lag": "lag" in result.names, "estimate_ground": "k_ground" in result.names}
     if modelled and terms:
@@ -1816,7 +1824,7 @@ def cogging_scan_text(scan: dict) -> str:
     return f"cogging scan: orders {scan['tried'][0]}-{scan['tried'][-1]} per motor revolution tried{where}, found: {found}"
 
 
-def _score_stats(result: FitResult, cands) -> np.ndarray:
+def _score_stats(result: FitResult, cands) -> tuple[np.ndarray, list]:
     """Heteroscedasticity-robust score (Lagrange multiplier) statistic of each candidate
     :class:`TorqueTerm`, chi2 with the term's coefficient count under the fitted model.
 
