@@ -1531,20 +1531,38 @@ def _friction_periods(log, R: float, delay: float, f_max: float | None, side: st
 SUBSAMPLES = 8
 
 
-def sample_velocity(theta: np.ndarray, dt: float) -> np.ndarray:
-    """Velocity at the samples from a logged angle: the fourth-order central difference
-    ``(-x[k+2] + 8 x[k+1] - 8 x[k-1] + x[k-2]) / (12 dt)`` (second order at the two ends).
+def angle_quantum(theta: np.ndarray, n: int = 20000) -> float:
+    """The logged angle's resolution [rad]: the smallest step between its distinct values (of
+    the first ``n`` samples; steps below 1e-12 of the largest angle are rounding), the encoder's
+    quantum for a quantized angle, about 0 for an unquantized one."""
+    x = np.asarray(theta, dtype=float)[:n]
+    d = np.diff(np.unique(x))
+    d = d[d > 1e-12 * max(float(np.max(np.abs(x))) if len(x) else 0.0, 1e-300)]
+    return float(np.min(d)) if len(d) else 0.0
 
-    Friction torques are modelled as functions of it, and where the velocity crosses zero
-    decides their pattern: the plain central difference attenuates a component at ``f`` by
-    ``sinc``-like ``sin(w dt) / (w dt)`` (3.7 % at 150 Hz, 2 kHz), which shifts the crossings and
-    left J_M and D_M of a noise-free cobot bench 0.0045 % and 0.39 % high; this one (0.4 %
-    there) leaves what the true velocity leaves (0.003 %, 0.2 %).
+
+def sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None) -> np.ndarray:
+    """Velocity at the samples from a logged angle, for the friction signals.
+
+    Where the velocity crosses zero decides the friction's pattern. The central difference
+    attenuates a component at ``f`` by ``sin(w dt) / (w dt)``, about ``(w dt)^2 / 6``: 3.7 % at
+    150 Hz and 2 kHz, which shifted the crossings and left J_M and D_M of a noise-free cobot bench
+    0.0045 % and 0.39 % high. The fourth-order difference ``(-x[k+2] + 8 x[k+1] - 8 x[k-1] +
+    x[k-2]) / (12 dt)`` (0.4 % there; second order at the two ends) leaves what the true
+    velocity leaves (0.003 %, 0.2 %), but its noise from the angle's quantum ``q`` is larger: the
+    two add ``0.18 q / dt`` in quadrature (variance ``130/144`` against ``1/2`` of ``q^2 / (12
+    dt^2)``). It is used when the central difference's error at the band edge ``f_max`` [Hz],
+    ``(w dt)^2 / 6`` times the velocity's rms, exceeds that; otherwise (and without ``f_max``)
+    the central difference: on a slow paper bench at 5-10 kHz and 0.05 N m the quantization
+    dominates and the fourth-order stencil had put D_M 16 % low instead of 9 %.
     """
     x = np.asarray(theta, dtype=float)
-    if len(x) < 5:
-        return np.gradient(x) / dt
     om = np.gradient(x) / dt
+    if len(x) < 5 or f_max is None:
+        return om
+    truncation = (2 * math.pi * f_max * dt) ** 2 / 6 * float(np.std(om))
+    if truncation <= 0.18 * angle_quantum(x) / dt:
+        return om
     om[2:-2] = (x[:-4] - x[4:] + 8.0 * (x[3:-1] - x[1:-3])) / (12.0 * dt)
     return om
 
@@ -1760,7 +1778,7 @@ def fit_logs(
         motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag)
         load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load")
     modelled = [e for e in (motor, load) if e is not None and e.significant]
-    specs = [_friction_spec(logs, e) for e in modelled] + ([_cogging_spec(logs, orders)] if orders else [])
+    specs = [_friction_spec(logs, e, float(frf.f[-1])) for e in modelled] + ([_cogging_spec(logs, orders)] if orders else [])
     terms = _torque_terms(logs, specs, frf, frf_options) if specs else []
     if orders and not terms:
         raise InputError("cogging: the logs' FRF grids differ; model cogging on logs of one experiment design")
@@ -1941,7 +1959,7 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
             continue
         cands = [_replace(est, stribeck_velocity=rel * est.sigma_omega, stribeck=0.0) for rel in STRIBECK_GRID]
         angle = "theta_m" if est.side == "motor" else "theta_l"
-        Hq = _quick_frf(logs, frf, [_stribeck_shapes(sample_velocity(lg.signal(angle), lg.dt), [c.stribeck_velocity for c in cands])
+        Hq = _quick_frf(logs, frf, [_stribeck_shapes(sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]), [c.stribeck_velocity for c in cands])
                                     for lg in logs])
         if Hq is None:
             continue
@@ -1950,7 +1968,7 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
         j = int(np.argmax(stats))
         if stats[j] <= STRIBECK_T**2:
             continue
-        new = _torque_terms(logs, [_stribeck_spec(logs, cands[j])], frf, frf_options)
+        new = _torque_terms(logs, [_stribeck_spec(logs, cands[j], frf.f[-1])], frf, frf_options)
         if not new:
             continue
         friction = [TorqueTerm(t.side, t.names + new[0].names, np.append([result.torques[n][0] for n in t.names], 0.0),
@@ -1997,10 +2015,12 @@ def _stribeck_shapes(omega: np.ndarray, velocities) -> np.ndarray:
     return out
 
 
-def _stribeck_spec(logs, est: CoulombEstimate) -> _TorqueSpec:
-    """The Stribeck basis of ``est`` alone (its ``v_s``), averaged over each sample interval."""
+def _stribeck_spec(logs, est: CoulombEstimate, f_max: float) -> _TorqueSpec:
+    """The Stribeck basis of ``est`` alone (its ``v_s``), averaged over each sample interval;
+    ``f_max`` the band edge [Hz] (:func:`sample_velocity`)."""
     angle = "theta_m" if est.side == "motor" else "theta_l"
-    signals = [interval_mean(lambda om: est.basis(om)[:, 1], sample_velocity(lg.signal(angle), lg.dt))[:, None] for lg in logs]
+    signals = [interval_mean(lambda om: est.basis(om)[:, 1], sample_velocity(lg.signal(angle), lg.dt, f_max))[:, None]
+               for lg in logs]
     return _TorqueSpec(est.side, est.names[1:], np.zeros(1), signals, (True,))
 
 
@@ -2015,13 +2035,14 @@ class _TorqueSpec:
     boxed: tuple  # per basis: averaged over the sample interval (sinc to divide out)
 
 
-def _friction_spec(logs, est: CoulombEstimate) -> _TorqueSpec:
-    """Friction of ``est``'s side: ``basis(omega)`` averaged over each sample interval."""
+def _friction_spec(logs, est: CoulombEstimate, f_max: float) -> _TorqueSpec:
+    """Friction of ``est``'s side: ``basis(omega)`` averaged over each sample interval; ``f_max``
+    the band edge [Hz] (:func:`sample_velocity`)."""
     angle = "theta_m" if est.side == "motor" else "theta_l"
     nb = len(est.coefficients)
     signals = []
     for lg in logs:
-        omega = sample_velocity(lg.signal(angle), lg.dt)
+        omega = sample_velocity(lg.signal(angle), lg.dt, f_max)
         cols = [sign_interval_mean(omega)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
         cols += [interval_mean(lambda om, b=b: est.basis(om)[:, b], omega) for b in range(1, nb)]
         signals.append(np.column_stack(cols))

@@ -747,15 +747,21 @@ def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_the
 def test_interval_means_of_the_friction_signals():
     """The sample-interval means of sign(omega) in closed form match a fine sub-sampling of
     omega linear between samples, crossings included, and the fourth-order velocity of a
-    sampled sine is within 0.5 % at 150 Hz, 2 kHz (the central difference: 3.7 %)."""
-    from sysid.fit import interval_mean, sample_velocity, sign_interval_mean
+    sampled sine is within 0.5 % at 150 Hz, 2 kHz (the central difference: 3.7 %); a coarsely
+    quantized angle keeps the central difference."""
+    from sysid.fit import angle_quantum, interval_mean, sample_velocity, sign_interval_mean
 
     om = np.random.default_rng(3).normal(size=3000)
     np.testing.assert_allclose(sign_interval_mean(om), interval_mean(np.sign, om, sub=2000), atol=1.5e-3)
     assert sign_interval_mean(np.array([1.0, -3.0]))[0] == pytest.approx(0.5)  # zero a quarter sample after
     fs, f = 2000.0, 150.0
     t = np.arange(400) / fs
-    v = sample_velocity(np.sin(2 * np.pi * f * t), 1 / fs)[10:-10]
+    v = sample_velocity(np.sin(2 * np.pi * f * t), 1 / fs, f_max=f)[10:-10]
     assert np.max(np.abs(v / (2 * np.pi * f) - np.cos(2 * np.pi * f * t[10:-10]))) < 0.005
     c = np.gradient(np.sin(2 * np.pi * f * t), 1 / fs)[10:-10]
     assert np.max(np.abs(c / (2 * np.pi * f) - np.cos(2 * np.pi * f * t[10:-10]))) > 0.03
+    # a coarse quantum makes the central difference's smaller noise worth more than its accuracy
+    q = 2 * np.pi / 2**8
+    coarse = np.floor(0.05 * np.sin(2 * np.pi * f * t) / q) * q
+    assert angle_quantum(coarse) == pytest.approx(q)
+    np.testing.assert_array_equal(sample_velocity(coarse, 1 / fs, f_max=f), np.gradient(coarse, 1 / fs))
