@@ -88,8 +88,9 @@ Model errors that bias the fit, and what is done about them
   (``tau_m - F(omega(t + delay))``) hinged on timing: a friction step misplaced by ``dt`` is a
   torque ``~ 2 F_c delta(omega) alpha dt``, which the fit takes for inertia; on the cobot joint
   half a sample moved J_M by 8 standard deviations and its 50-run spread stayed at 3 times its
-  noise bound. The friction signals take the velocity from a fourth-order difference of the
-  angle (:func:`sample_velocity`), since the crossings decide their pattern. The Stribeck term
+  noise bound. The friction signals take the velocity from the angle by the central or the
+  fourth-order difference, whichever errs less on the log (:func:`sample_velocity`), since the
+  crossings decide their pattern. The Stribeck term
   is tried again in the FRF fit, which determines friction far better than the regression
   (:func:`_stribeck_scan`).
 
