@@ -190,7 +190,8 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
           + f"; a Stribeck term kept in {np.mean(stribeck):.0%} of the runs")
     spread = est.std(axis=0, ddof=1)
     print("  spread / bound with the torques known: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))
-    label = f"bench simulator, {plant} ({variant}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
+    given = f", --cogging {' '.join(str(n) for n in cogging)}" if cogging else ""
+    label = f"bench simulator, {plant} ({variant}{given}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
     return _summary(label, est, sds, truth, np.sqrt(crb_var), FIT_NAMES, bound_label="spread/CRB")
 
 
