@@ -1457,8 +1457,9 @@ class CoulombEstimate:
 
 
 def _periodic_average(x: np.ndarray, start: int, n_per: int, first: int, last: int) -> np.ndarray:
-    seg = x[start + first * n_per : start + last * n_per]
-    return seg.reshape(last - first, n_per).mean(axis=0)
+    """Mean over periods ``first..last-1`` from sample ``start``, along the last axis."""
+    seg = x[..., start + first * n_per : start + last * n_per]
+    return seg.reshape(*x.shape[:-1], last - first, n_per).mean(axis=-2)
 
 
 def _fft_derivative(x: np.ndarray, dt: float, order: int) -> np.ndarray:
@@ -1900,10 +1901,10 @@ def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     for lg, sig, c in zip(logs, signals, counts):
         u = lg.signal("tau_m")
         for j in range(k, k + c):
-            a = m["start_samples"][j] + m["periods_dropped"][j] * n_per
-            P = m["periods_used"][j]
-            U = np.fft.rfft(u[a : a + P * n_per].reshape(P, n_per).mean(axis=0))[lines]
-            X = np.fft.rfft(sig[:, a : a + P * n_per].reshape(len(sig), P, n_per).mean(axis=1), axis=1)[:, lines]
+            s0, first = m["start_samples"][j], m["periods_dropped"][j]
+            last = first + m["periods_used"][j]
+            U = np.fft.rfft(_periodic_average(u, s0, n_per, first, last))[lines]
+            X = np.fft.rfft(_periodic_average(sig, s0, n_per, first, last), axis=-1)[:, lines]
             H.append((X / U).T)
         k += c
     return np.mean(H, axis=0)
@@ -2016,11 +2017,16 @@ def _stribeck_shapes(omega: np.ndarray, velocities) -> np.ndarray:
     return out
 
 
+def _stribeck_signal(omega: np.ndarray, v: float) -> np.ndarray:
+    """The Stribeck shape of velocity ``v`` averaged over each sample interval."""
+    return interval_mean(lambda om: _stribeck_shapes(om, [v])[0], omega)
+
+
 def _stribeck_spec(logs, est: CoulombEstimate, f_max: float) -> _TorqueSpec:
     """The Stribeck basis of ``est`` alone (its ``v_s``), averaged over each sample interval;
     ``f_max`` the band edge [Hz] (:func:`sample_velocity`)."""
     angle = "theta_m" if est.side == "motor" else "theta_l"
-    signals = [interval_mean(lambda om: est.basis(om)[:, 1], sample_velocity(lg.signal(angle), lg.dt, f_max))[:, None]
+    signals = [_stribeck_signal(sample_velocity(lg.signal(angle), lg.dt, f_max), est.stribeck_velocity)[:, None]
                for lg in logs]
     return _TorqueSpec(est.side, est.names[1:], np.zeros(1), signals, (True,))
 
@@ -2045,7 +2051,7 @@ def _friction_spec(logs, est: CoulombEstimate, f_max: float) -> _TorqueSpec:
     for lg in logs:
         omega = sample_velocity(lg.signal(angle), lg.dt, f_max)
         cols = [sign_interval_mean(omega)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
-        cols += [interval_mean(lambda om, b=b: est.basis(om)[:, b], omega) for b in range(1, nb)]
+        cols += [_stribeck_signal(omega, est.stribeck_velocity)] if nb > 1 else []
         signals.append(np.column_stack(cols))
     return _TorqueSpec(est.side, est.names, est.coefficients, signals, (True,) * nb)
 
