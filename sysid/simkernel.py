@@ -5,7 +5,8 @@ its inputs from a :class:`sysid.simulator.BenchConfig` and is the public API.
 
 The plant (DESIGN section 3, with the non-ideal effects of the simulator) has
 six continuous states, integrated with classic RK4 in ``nsub`` equal substeps
-per controller sample:
+per controller sample (a substep in which a friction switches is redone in
+:data:`SWITCH_REFINE` steps):
 
     x = [theta_M, omega_M, theta_L, omega_L, T_act, h]
 
@@ -163,6 +164,46 @@ def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
     return x1, dw_m, dth_l, dw_l, di, dh
 
 
+#: RK4 steps a substep is split into where a friction switches (:func:`_switches`).
+SWITCH_REFINE = 8
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _switches(w0, w1, fc, fst, vc):
+    """Whether friction of Coulomb ``fc`` / static ``fst`` and tanh width ``vc`` switches over a
+    substep from velocity ``w0`` to ``w1``: a sign change, or its tanh changing by more than 0.1
+    (a joint held at rest, in the tanh's linear part, is not refined)."""
+    if fc == 0.0 and fst == 0.0:
+        return False
+    if w0 * w1 < 0.0:
+        return True
+    if abs(w0) > 20.0 * vc and abs(w1) > 20.0 * vc:  # both on the flat part
+        return False
+    return abs(math.tanh(w1 / vc) - math.tanh(w0 / vc)) > 0.1
+
+
+@njit(cache=True, error_model="numpy")
+def _rk4(p, x0, x1, x2, x3, x4, x5, u, dl, dt, lock):
+    """One classic RK4 step of length ``dt`` (hysteresis state clipped to [-1, 1], load held
+    when locked)."""
+    a0, a1, a2, a3, a4, a5 = _rhs(p, x0, x1, x2, x3, x4, x5, u, dl)
+    h = 0.5 * dt
+    b0, b1, b2, b3, b4, b5 = _rhs(p, x0 + h * a0, x1 + h * a1, x2 + h * a2, x3 + h * a3, x4 + h * a4, x5 + h * a5, u, dl)
+    c0, c1, c2, c3, c4, c5 = _rhs(p, x0 + h * b0, x1 + h * b1, x2 + h * b2, x3 + h * b3, x4 + h * b4, x5 + h * b5, u, dl)
+    e0, e1, e2, e3, e4, e5 = _rhs(p, x0 + dt * c0, x1 + dt * c1, x2 + dt * c2, x3 + dt * c3, x4 + dt * c4, x5 + dt * c5, u, dl)
+    s = dt / 6.0
+    y0 = x0 + s * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
+    y1 = x1 + s * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
+    y2 = x2 + s * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
+    y3 = x3 + s * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
+    y4 = x4 + s * (a4 + 2.0 * b4 + 2.0 * c4 + e4)
+    y5 = min(1.0, max(-1.0, x5 + s * (a5 + 2.0 * b5 + 2.0 * c5 + e5)))
+    if lock:
+        y2 = 0.0
+        y3 = 0.0
+    return y0, y1, y2, y3, y4, y5
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _quantize(theta, offset, cpr):
     v = theta + offset
@@ -267,31 +308,16 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
             x4 = u
         dl = d_l[k]
         for _ in range(nsub):
-            a0, a1, a2, a3, a4, a5 = _rhs(p, x0, x1, x2, x3, x4, x5, u, dl)
-            h = 0.5 * dt
-            b0, b1, b2, b3, b4, b5 = _rhs(
-                p, x0 + h * a0, x1 + h * a1, x2 + h * a2, x3 + h * a3, x4 + h * a4, x5 + h * a5, u, dl
-            )
-            c0, c1, c2, c3, c4, c5 = _rhs(
-                p, x0 + h * b0, x1 + h * b1, x2 + h * b2, x3 + h * b3, x4 + h * b4, x5 + h * b5, u, dl
-            )
-            e0, e1, e2, e3, e4, e5 = _rhs(
-                p, x0 + dt * c0, x1 + dt * c1, x2 + dt * c2, x3 + dt * c3, x4 + dt * c4, x5 + dt * c5, u, dl
-            )
-            s = dt / 6.0
-            x0 += s * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
-            x1 += s * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
-            x2 += s * (a2 + 2.0 * b2 + 2.0 * c2 + e2)
-            x3 += s * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
-            x4 += s * (a4 + 2.0 * b4 + 2.0 * c4 + e4)
-            x5 += s * (a5 + 2.0 * b5 + 2.0 * c5 + e5)
-            if x5 > 1.0:
-                x5 = 1.0
-            elif x5 < -1.0:
-                x5 = -1.0
-            if lock:
-                x2 = 0.0
-                x3 = 0.0
+            y0, y1, y2, y3, y4, y5 = _rk4(p, x0, x1, x2, x3, x4, x5, u, dl, dt, lock)
+            if _switches(x1, y1, p[P_FCM], p[P_FSM], p[P_VCM]) or _switches(x3, y3, p[P_FCL], p[P_FSL], p[P_VCL]):
+                # the friction switches inside this substep: RK4 across the switch (a tanh of width
+                # smoothing_velocity, passed in tens of microseconds) misplaces its impulse by up
+                # to a third of the step, a jitter of the friction's effect of ~1 %; redone in
+                # SWITCH_REFINE steps
+                y0, y1, y2, y3, y4, y5 = x0, x1, x2, x3, x4, x5
+                for _ in range(SWITCH_REFINE):
+                    y0, y1, y2, y3, y4, y5 = _rk4(p, y0, y1, y2, y3, y4, y5, u, dl, dt / SWITCH_REFINE, lock)
+            x0, x1, x2, x3, x4, x5 = y0, y1, y2, y3, y4, y5
 
 
 @njit(cache=True, error_model="numpy")

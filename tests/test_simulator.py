@@ -302,6 +302,27 @@ def test_friction_stops_a_small_torque():
     assert abs(free.states["omega_m"].iloc[-1]) > 0.1
 
 
+def test_friction_switches_are_integrated_as_finely_as_a_fine_simulation():
+    """Coulomb friction under a multisine on the cobot joint (R = 100, 2 kHz): with the default 8
+    substeps the trajectory matches a simulation 16 times finer. RK4 across a friction switch (a
+    tanh of 0.02 rad/s passed in ~20 us) had misplaced each switch's impulse, which drifted the
+    angle by 0.02 rad in 6 s (0.1 rad in 12 s) and changed the friction's FRF by 1 %."""
+    from sysid.excitation import design_multisine
+    from sysid.model import TwoMassParams
+    from sysid.simulator import cobot_bench
+
+    plant = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=5)
+    u = ms.signal(periods=6)
+    quiet = dict(plant=plant, curve=None, current_noise=0.0, counts_m=0, counts_l=0, tau_s_noise=0.0, ripple_amplitude=0.0,
+                 motor_friction=Friction(coulomb=0.02, smoothing_velocity=0.02))
+    coarse = simulate(cobot_bench(fs=2000.0, seed=1, **quiet), len(u), tau_ff=u)
+    fine = simulate(cobot_bench(fs=32000.0, seed=1, delay_samples=16, substeps=8, **quiet), 16 * len(u), tau_ff=np.repeat(u, 16))
+    th_c = coarse.states["theta_m"].to_numpy()
+    th_f = fine.states["theta_m"].to_numpy()[::16]
+    assert np.max(np.abs(th_c - th_f)) < 2e-4 * np.std(th_c)  # 0.02 % of the motion (before: 0.7 %)
+
+
 def test_same_seed_same_output_bit_for_bit():
     cfg = paper_bench(seed=42, jitter=0.15)
     n = 5000
