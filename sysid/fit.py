@@ -1493,8 +1493,10 @@ class _Periods:
     kmax: int
 
 
-def _friction_periods(log, R: float, delay: float, f_max: float | None, side: str, lag: float = 0.0):
-    """Per realization of a periodic log: :class:`_Periods`, or []."""
+def _friction_periods(log, R: float, delay: float, f_max: float | None, side: str, lag: float = 0.0,
+                      transient=None):
+    """Per realization of a periodic log: :class:`_Periods`, or []; ``transient`` the periods to
+    drop per realization (default the sidecar's)."""
     angle = "theta_m" if side == "motor" else "theta_l"
     if not log.has("tau_m", "tau_s", angle):
         return []
@@ -1503,16 +1505,16 @@ def _friction_periods(log, R: float, delay: float, f_max: float | None, side: st
     if not isinstance(n_per, int) or exc.get("signal", "tau_m") != "tau_m":
         return []
     periods = int(exc.get("periods", len(log.data) // n_per))
-    trans = exc.get("transient_periods", 1)
-    trans = int(trans[0] if isinstance(trans, list) else trans)
     starts = exc.get("start_samples", [0])
+    given = exc.get("transient_periods", 1) if transient is None else transient
+    given = list(given) if isinstance(given, (list, tuple)) else [given] * len(starts)
     dt = float(log.dt)
     f_max = 0.1 / dt if f_max is None else float(f_max)
     kmax = max(2, min(n_per // 2 - 1, int(f_max * n_per * dt)))
     tm, ts, th = log.signal("tau_m"), log.signal("tau_s"), log.signal(angle)
     out = []
-    for s0 in starts:
-        s0 = int(s0)
+    for s0, trans in zip(starts, given):
+        s0, trans = int(s0), int(trans)
         if s0 + periods * n_per > len(th) or periods - trans < 3:
             continue
         a = _periodic_average(th, s0, n_per, trans, periods - 1)
@@ -1628,7 +1630,7 @@ def _weighted_ls(A: np.ndarray, y: np.ndarray, w: np.ndarray):
 
 
 def friction_estimate(
-    logs, R: float, delay: float = 0.0, f_max=None, side: str = "motor", lag: float = 0.0
+    logs, R: float, delay: float = 0.0, f_max=None, side: str = "motor", lag: float = 0.0, transient=None
 ) -> CoulombEstimate | None:
     """Estimate the friction of one side from periodic multisine logs with a torque sensor.
 
@@ -1654,6 +1656,9 @@ def friction_estimate(
     logs : Log or sequence of Log
     f_max : float or sequence of float, optional
         Per log.
+    transient : sequence, optional
+        Per log, the transient periods of each realization (those the FRF dropped); default the
+        sidecar's ``transient_periods``.
 
     Returns
     -------
@@ -1662,7 +1667,8 @@ def friction_estimate(
     """
     logs = [logs] if not isinstance(logs, (list, tuple)) else list(logs)
     f_maxes = list(f_max) if isinstance(f_max, (list, tuple)) else [f_max] * len(logs)
-    parts = [p for lg, fm in zip(logs, f_maxes) for p in _friction_periods(lg, R, delay, fm, side, lag)]
+    trans = list(transient) if transient is not None else [None] * len(logs)
+    parts = [p for lg, fm, tr in zip(logs, f_maxes, trans) for p in _friction_periods(lg, R, delay, fm, side, lag, tr)]
     if not parts:
         return None
     A = np.vstack([p.X for p in parts])
@@ -1777,8 +1783,10 @@ def fit_logs(
     motor = load = None
     if friction:
         f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
-        motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag)
-        load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load")
+        dropped = _same_periods(frf, len(logs)).get("transient_periods")
+        dropped = [dropped] if dropped is not None and len(logs) == 1 else dropped
+        motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag, transient=dropped)
+        load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load", transient=dropped)
     modelled = [e for e in (motor, load) if e is not None and e.significant]
     specs = [_friction_spec(logs, e, float(frf.f[-1])) for e in modelled] + ([_cogging_spec(logs, orders)] if orders else [])
     terms = _torque_terms(logs, specs, frf, frf_options) if specs else []
@@ -2063,6 +2071,23 @@ def _cogging_spec(logs, orders) -> _TorqueSpec:
     return _TorqueSpec("motor", names, np.zeros(len(names)), signals, (False,) * len(names))
 
 
+def _same_periods(frf: FRFData, n_logs: int) -> dict:
+    """The transient periods ``frf`` dropped, per log, as an option of :func:`frf_from_logs`: the
+    estimator's detection would judge other signals differently."""
+    m = frf.meta if isinstance(frf.meta, dict) else {}
+    dropped = m.get("periods_dropped")
+    if m.get("estimator") != "periodic" or dropped is None:
+        return {}
+    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(dropped)]
+    if len(counts) != n_logs or sum(counts) != len(dropped):
+        return {}
+    per_log, k = [], 0
+    for c in counts:
+        per_log.append([int(d) for d in dropped[k : k + c]])
+        k += c
+    return {"transient_periods": per_log if n_logs > 1 else per_log[0]}
+
+
 def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     """:class:`TorqueTerm` of each spec: the FRFs from ``tau_m`` to its basis signals.
 
@@ -2071,6 +2096,7 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     the lines differ.
     """
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
+    frf_options = {**frf_options, **_same_periods(frf, len(logs))}
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
     for start in range(0, len(signals), len(slots)):

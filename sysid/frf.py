@@ -283,14 +283,16 @@ class _Realization:
 
 def _one_realization(
     x: np.ndarray, n_per: int, P: int, lines: np.ndarray, n_in: int, transient: int | None, detrend: bool,
-    det_bins: dict, degree: int = 2,
+    det_bins: dict, degree: int = 2, at_least: bool = False,
 ) -> _Realization:
-    """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r)."""
+    """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r). ``transient``
+    periods are dropped (None: detected); with ``at_least``, more when detected."""
     ns = x.shape[1]
     seg = x[: P * n_per].reshape(P, n_per, ns)
-    if transient is None:
+    if transient is None or at_least:
         Z = np.fft.rfft(seg, axis=1)[:, lines, :]  # per-period spectra at the lines
         dropped, scores = detect_transient_periods(Z)
+        dropped = dropped if transient is None else max(int(transient), dropped)
     else:
         dropped, scores = int(transient), []
     Pu = P - dropped
@@ -560,7 +562,8 @@ class _PeriodicParts:
 
 
 def _periodic_parts(
-    u, y, *, samples_per_period, lines, periods, start_samples, transient_periods, reference, detrend
+    u, y, *, samples_per_period, lines, periods, start_samples, transient_periods, reference, detrend,
+    transient_at_least: bool = False,
 ) -> _PeriodicParts:
     u = np.asarray(u, dtype=float)
     N = len(u)
@@ -620,7 +623,7 @@ def _periodic_parts(
         )
     det_bins = _detection_bins(lines, n_per)
     reals = [
-        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins)
+        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, at_least=transient_at_least)
         for s, P, t in zip(starts, counts, trans)
     ]
     tsrc = "detected" if all(t is None for t in trans) else "given"
@@ -1008,6 +1011,7 @@ class _Plan:
     fs: float
     grid: str | None
     transient_source: str
+    transient_at_least: bool = False  # the sidecar's count: more are dropped when detected
 
 
 def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
@@ -1081,7 +1085,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
     return _Plan(
         method=method, n_per=n_per, lines=lines, periods=periods, starts=starts, transient=transient_periods,
         reference=closed, period_source=period_source or "none", fs=fs, grid=exc.get("grid"),
-        transient_source=transient_source,
+        transient_source=transient_source, transient_at_least=transient_source == "sidecar",
     )
 
 
@@ -1120,7 +1124,10 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
         Default: ``theta_m``, ``theta_l`` and ``tau_s``, those logged.
     transient_periods : int or list of int, optional
         Leading periods to drop per realization; default the sidecar's
-        ``[excitation] transient_periods``, else detected.
+        ``[excitation] transient_periods`` and more where the data show the
+        response still settling (:func:`detect_transient_periods`; a joint with
+        friction can take several periods to reach its drift velocity), else
+        detected.
     method : str
         ``auto`` (periodic/BLA when the log is periodic, by the sidecar's
         ``[excitation]`` or detected; closed-loop when its excitation signal is
@@ -1161,8 +1168,13 @@ def _log_parts(log, outputs, transient_periods, method, options):
             parts = _periodic_parts(
                 u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
                 start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
+                transient_at_least=plan.transient_at_least,
             )
-            parts = replace(parts, transient_source=plan.transient_source)
+            tsrc = plan.transient_source
+            declared = plan.transient if np.ndim(plan.transient) else [plan.transient] * len(parts.reals)
+            if plan.transient_at_least and any(r.dropped > int(t) for r, t in zip(parts.reals, declared)):
+                tsrc += " and detected"  # the data showed more transient periods than the sidecar
+            parts = replace(parts, transient_source=tsrc)
             meta["_options"] = {"include_distortion": include}
             return parts, plan, outputs, meta
         for k in periodic_keys:
@@ -1194,14 +1206,19 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
     Non-periodic logs: the estimates on a common frequency grid are averaged
     (``cov`` summed and divided by ``M**2``, ``dof`` summed).
 
-    Parameters are those of :func:`frf_from_log`.
+    Parameters are those of :func:`frf_from_log`; ``transient_periods`` may
+    also give one value (or list) per log.
     """
     logs = list(logs)
     if not logs:
         raise InputError("no log given")
     if len(logs) == 1:
         return frf_from_log(logs[0], outputs, transient_periods, method, **options)
-    results = [_log_parts(lg, outputs, transient_periods, method, dict(options)) for lg in logs]
+    # transient periods per log (a sequence of per-log values) or one value for all
+    per_log_transient = (list(transient_periods) if isinstance(transient_periods, (list, tuple))
+                         and len(transient_periods) == len(logs) and all(np.ndim(t) == 1 for t in transient_periods)
+                         else [transient_periods] * len(logs))
+    results = [_log_parts(lg, outputs, t, method, dict(options)) for lg, t in zip(logs, per_log_transient)]
     first_parts, first_plan, outs, meta0 = results[0]
     sources = tuple(lg.path.name for lg in logs)
     for (parts, plan, o, _m), lg in zip(results[1:], logs[1:]):
