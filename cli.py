@@ -769,7 +769,8 @@ def _fit_text(res, interval) -> str:
     for side, fr in (("motor", res.friction), ("load", getattr(res, "friction_load", None))):
         if fr is None:
             continue
-        stribeck = (f", Stribeck +{fr.stribeck:.3g} +- {fr.stribeck_stddev:.2g} N m below {fr.stribeck_velocity:.3g} rad/s"
+        v_sd = f" +- {fr.stribeck_velocity_stddev:.2g}" if fr.stribeck_velocity_stddev > 0 else ""
+        stribeck = (f", Stribeck +{fr.stribeck:.3g} +- {fr.stribeck_stddev:.2g} N m below {fr.stribeck_velocity:.3g}{v_sd} rad/s"
                     if fr.stribeck_velocity > 0 else "")
         lines.append(f"  {side} Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m{stribeck} (velocity rms "
                      f"{fr.sigma_omega:.3g} rad/s, worth {fr.d_equivalent:.3g} N m s/rad of damping): "

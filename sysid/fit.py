@@ -92,7 +92,9 @@ Model errors that bias the fit, and what is done about them
   fourth-order difference, whichever errs less on the log (:func:`sample_velocity`), since the
   crossings decide their pattern. The Stribeck term
   is tried again in the FRF fit, which determines friction far better than the regression
-  (:func:`_stribeck_scan`).
+  (:func:`_stribeck_scan`), and its velocity is fitted there (:func:`_stribeck_refine`): a
+  velocity left on a grid point a factor 1.8 off mis-shapes the term, and the error, a different
+  one in each realization, put D_M outside its 95 % interval in 14 % of the cobot bench's logs.
 
 Initial values come from the data only: resonance and anti-resonance from the extrema of
 ``|theta_M / T_M| w^2`` (or the resonance of the other outputs), the total inertia from the
@@ -1356,6 +1358,14 @@ def synthetic_frf(
 STRIBECK_GRID = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
 #: t-value a Stribeck term needs to be kept (a scan over the grid: well beyond chance).
 STRIBECK_T = 5.0
+#: Stribeck velocities the FRF fit's scan ranks, relative to the velocity rms (a factor 1.8 apart).
+STRIBECK_SCAN_GRID = tuple(float(v) for v in np.geomspace(0.003, 1.0, 11))
+#: Robust score statistic (as a t-value) at which the best velocity is refitted (the refit's
+#: t-value then decides): the score at dF = 0 is weaker evidence than the refit's t.
+STRIBECK_SCORE_T = 3.0
+#: Gauss-Newton steps on ``ln v_s`` (:func:`_stribeck_refine`), and the step that counts as converged.
+STRIBECK_REFINE_STEPS = 4
+STRIBECK_REFINE_TOL = 0.02
 
 
 @dataclass(frozen=True)
@@ -1387,6 +1397,8 @@ class CoulombEstimate:
         ``dF`` and its standard deviation [N m] (0 without a Stribeck term).
     stribeck_velocity : float
         ``v_s`` [rad/s] (0 without a Stribeck term).
+    stribeck_velocity_stddev : float
+        Its standard deviation [rad/s] when fitted in the FRF fit (0 on the regression's grid).
     d_stddev : float
         Standard deviation of ``d_equivalent`` from the friction parameters' covariance: what an
         error in the modelled friction leaves as damping in the FRF.
@@ -1404,6 +1416,7 @@ class CoulombEstimate:
     stribeck_stddev: float = 0.0
     stribeck_velocity: float = 0.0
     d_stddev: float = 0.0
+    stribeck_velocity_stddev: float = 0.0
     coef_cov: np.ndarray | None = None
 
     def basis(self, omega: np.ndarray) -> np.ndarray:
@@ -1453,6 +1466,7 @@ class CoulombEstimate:
             table[f"stribeck_{k}"] = float(self.stribeck)
             table[f"stribeck_{k}_stddev"] = float(self.stribeck_stddev)
             table[f"stribeck_velocity_{k}"] = float(self.stribeck_velocity)
+            table[f"stribeck_velocity_{k}_stddev"] = float(self.stribeck_velocity_stddev)
         return table
 
 
@@ -1560,14 +1574,54 @@ def sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None) ->
     the central difference: on a slow paper bench at 5-10 kHz and 0.05 N m the quantization
     dominates and the fourth-order stencil had put D_M 16 % low instead of 9 %.
     """
+    return _sample_velocity(theta, dt, f_max)[0]
+
+
+_CENTRAL = {-1: -0.5, 1: 0.5}
+_FOURTH = {-2: 1 / 12, -1: -8 / 12, 1: 8 / 12, 2: -1 / 12}
+
+
+def _sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None):
+    """:func:`sample_velocity` and its stencil (offset -> weight, times ``1 / dt``)."""
     x = np.asarray(theta, dtype=float)
     om = np.gradient(x) / dt
     if len(x) < 5 or f_max is None:
-        return om
+        return om, _CENTRAL
     truncation = (2 * math.pi * f_max * dt) ** 2 / 6 * float(np.std(om))
     if truncation <= 0.18 * angle_quantum(x) / dt:
-        return om
+        return om, _CENTRAL
     om[2:-2] = (x[:-4] - x[4:] + 8.0 * (x[3:-1] - x[1:-3])) / (12.0 * dt)
+    return om, _FOURTH
+
+
+def friction_velocity(theta: np.ndarray, dt: float, f_max: float | None = None, kink: "Kink | None" = None) -> np.ndarray:
+    """:func:`sample_velocity` with the stencil's error at the friction's kinks removed.
+
+    Where the velocity crosses zero the friction flips, and the velocity has the friction's
+    V-shaped part ``+-V(t - t_c)`` (:class:`Kink`); a difference stencil (weights ``w_j``) across
+    it errs by ``+-(sum_j w_j Theta(i + j - t_c) - V(i - t_c))`` at sample ``i``, ``Theta`` the
+    integral of ``V``, which moves the crossings: on the noise-free cobot bench J_M came out
+    0.0009 % high with the plain stencil and 0.0001 % with the true velocity. The crossings and
+    the correction are iterated three times (the error falls about 20 times per pass).
+    """
+    om0, stencil = _sample_velocity(theta, dt, f_max)
+    if kink is None or len(om0) < 5:
+        return om0
+    om = om0
+    offsets = np.array(list(stencil), dtype=float)
+    weights = np.array([stencil[j] for j in stencil])
+    reach = int(np.max(np.abs(offsets))) + 2  # the Stribeck part of V is curved a little further
+    for _ in range(3):
+        _, _, _, _, k, xc, sv, a = _velocity_segments(om, kink)
+        tc = k + xc
+        corr = np.zeros_like(om)
+        for i0 in range(1 - reach, reach + 1):
+            i = k + i0
+            ok = (i >= reach) & (i < len(om) - reach)
+            u = i[:, None] + offsets[None, :] - tc[:, None]
+            err = sv * (kink.theta(u, a[:, None]) @ weights - kink.v(i - tc, a))
+            np.add.at(corr, i[ok], err[ok])
+        om = om0 - corr
     return om
 
 
@@ -1591,20 +1645,164 @@ def interval_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES) -> np.ndarray
     return out / sub
 
 
-def sign_interval_mean(omega: np.ndarray) -> np.ndarray:
-    """``sign(omega)`` averaged over each sample interval exactly, for ``omega`` linear between
-    samples (as :func:`interval_mean`): over a segment from ``a`` to ``b`` the mean of
-    ``sign = d|omega|/domega`` is ``(|b| - |a|) / (b - a)`` (``sign(a)`` when ``a = b``)."""
-    omega = np.asarray(omega, dtype=float)
-    prev = np.concatenate([omega[:1], omega[:-1]])
-    nxt = np.concatenate([omega[1:], omega[-1:]])
+def _cubic(a, b, c, d):
+    """Coefficients ``(c0, c1, c2, c3)`` in ``x`` of the cubic through ``a, b, c, d`` at ``x = -1, 0, 1, 2``."""
+    return b, -a / 3 - b / 2 + c - d / 6, a / 2 - b + c / 2, -a / 6 + b / 2 - c / 2 + d / 6
 
-    def mean(a, b):
-        d = b - a
-        same = np.abs(d) <= 1e-12 * np.maximum(np.abs(a), np.abs(b))
-        return np.where(same, np.sign(b), (np.abs(b) - np.abs(a)) / np.where(same, 1.0, d))
 
-    return 0.5 * (mean(0.5 * (prev + omega), omega) + mean(omega, 0.5 * (omega + nxt)))
+@dataclass(frozen=True)
+class Kink:
+    """The friction's part of the velocity around a crossing, in units of one sample.
+
+    Where the velocity crosses zero (at ``t_c``) the friction ``F(|omega|)`` flips and the velocity
+    gains ``+-V(u)``, ``u = (t - t_c) / dt``, V-shaped: ``V(u) = (dt / J) int_0^|u| F`` with the
+    velocity ``omega ~ a s`` through the crossing (``a`` its change per sample), i.e.
+    ``coulomb |u| + stribeck (v / a) (sqrt(pi) / 2) erf(a |u| / v)``: the slope changes by
+    ``2 F(0) dt / J`` at the crossing and by ``2 F_c dt / J`` a few ``v / a`` later.
+    ``coulomb``, ``stribeck`` are ``F_c dt / J`` and ``dF dt / J`` [rad/s per sample], ``velocity``
+    ``v_s`` [rad/s].
+    """
+
+    coulomb: float
+    stribeck: float = 0.0
+    velocity: float = 0.0
+
+    @property
+    def _curved(self) -> bool:
+        return self.stribeck > 0 and self.velocity > 0
+
+    def v(self, u, a):
+        """``V(u)`` for slopes ``a`` [rad/s per sample] (broadcast)."""
+        au = np.abs(u)
+        out = self.coulomb * au
+        if self._curved:
+            b = np.abs(a) / self.velocity
+            out = out + self.stribeck * (math.sqrt(math.pi) / 2) * _erf(b * au) / b
+        return out
+
+    def theta(self, u, a):
+        """``int_0^u V`` (odd in ``u``)."""
+        au = np.abs(u)
+        out = self.coulomb * au**2 / 2
+        if self._curved:
+            b = np.abs(a) / self.velocity
+            out = out + self.stribeck * (math.sqrt(math.pi) / 2) / b * (au * _erf(b * au) + (np.exp(-((b * au) ** 2)) - 1) / (b * math.sqrt(math.pi)))
+        return np.sign(u) * out
+
+    @property
+    def jump(self) -> float:
+        """The change of the slope at the crossing, ``2 F(0) dt / J``."""
+        return 2.0 * (self.coulomb + max(self.stribeck, 0.0))
+
+
+def _erf(x):
+    """The error function, elementwise (on the few samples around crossings; scipy.special is
+    not imported on the fit's path, its import costs more than a fit)."""
+    return np.vectorize(math.erf, otypes=[float])(x) if np.ndim(x) else math.erf(float(x))
+
+
+def _velocity_segments(omega: np.ndarray, kink: Kink | None = None):
+    """The velocity between samples: per interval ``[k, k+1]`` (``x`` in [0, 1]) a cubic through
+    the four samples around it, and where the velocity crosses zero, the friction's kink.
+
+    At a crossing the friction torque flips: the velocity is steeper before the crossing than
+    after. Interpolating through it puts the crossing late; on the cobot bench the linear
+    interpolation was 0.013 samples late on average (0.025 rms), the cubic 0.009 (0.016). There
+    the velocity is modelled as a cubic of its smooth part (the friction's V-shaped part
+    :class:`Kink` removed from the four samples) plus that part, the crossing ``x_c`` found by
+    Newton on the cubic and iterated with it (0.001 late, 0.004 rms).
+
+    Returns ``(c0, c1, c2, c3, k, xc, sv, a)``: the cubic coefficients per interval, the
+    crossing intervals ``k``, the crossings ``xc`` in them, the sign ``sv`` of the friction part
+    there (+1 for a downward crossing) and the velocity's change ``a`` over the interval.
+    """
+    w = np.asarray(omega, dtype=float)
+    pad = np.concatenate([w[:1], w, w[-1:], w[-1:]])
+    A, B, C, D = pad[:-4], pad[1:-3], pad[2:-2], pad[3:-1]  # samples k-1 .. k+2, intervals k = 0 .. n-2
+    c0, c1, c2, c3 = (np.array(v) for v in _cubic(A, B, C, D))
+    k = np.nonzero(w[:-1] * w[1:] < 0)[0]
+    sv = np.sign(w[k])
+    a = np.abs(w[k + 1] - w[k])
+    x = w[k] / (w[k] - w[k + 1])
+    if kink is None or not len(k):
+        if len(k):
+            q = _cubic(A[k], B[k], C[k], D[k])
+            x = _cubic_root(q, x)
+        return c0, c1, c2, c3, k, x, sv, a
+    # the friction's part may change the slope by less than the change over the interval, or the
+    # motion would turn back (the joint sticks: outside this model); scaled down where it would
+    scale = np.minimum(1.0, 0.9 * a / max(kink.jump, 1e-300))
+    # start: the kinked line through the two samples, ks x^2 + (w1 - w0 - ks) x + w0 = 0
+    ks = sv * kink.jump * scale
+    w0, w1 = w[k], w[k + 1]
+    qb = w1 - w0 - ks
+    disc = np.sqrt(np.maximum(qb * qb - 4.0 * ks * w0, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(ks != 0, (-qb - np.sign(qb) * disc) / (2.0 * np.where(ks != 0, ks, 1.0)), x)
+        r2 = np.where(r != 0, w0 / (ks * np.where(r != 0, r, 1.0)), x)  # the other root (Vieta)
+    x = np.where((r >= 0) & (r <= 1), r, np.where((r2 >= 0) & (r2 <= 1), r2, x))
+    J = np.array([-1.0, 0.0, 1.0, 2.0])
+    win = np.stack([A[k], B[k], C[k], D[k]], axis=1)
+    sv_eff = sv * scale
+    for _ in range(3):
+        smooth = win - sv_eff[:, None] * kink.v(J[None, :] - x[:, None], a[:, None])
+        q = _cubic(*smooth.T)
+        x = _cubic_root(q, x)
+    c0[k], c1[k], c2[k], c3[k] = q
+    return c0, c1, c2, c3, k, x, sv_eff, a
+
+
+def _cubic_root(q, x):
+    """Newton on the cubic ``q`` (coefficients) from ``x``, kept in [0, 1]."""
+    q0, q1, q2, q3 = q
+    for _ in range(4):
+        p = q0 + x * (q1 + x * (q2 + x * q3))
+        dp = q1 + x * (2 * q2 + 3 * x * q3)
+        x = np.clip(x - np.where(dp != 0, p / np.where(dp != 0, dp, 1.0), 0.0), 0.0, 1.0)
+    return x
+
+
+def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarray:
+    """``sign(omega(t))`` under the triangle weight ``1 - |t - t_k| / dt`` of the two intervals
+    around each sample, exactly, with the crossings of :func:`_velocity_segments`.
+
+    The basis of a torque that acts in continuous time on the motor: the sampled angle of a
+    double integrator ``theta'' = s(t)`` obeys exactly ``theta_(k+1) - 2 theta_k + theta_(k-1) =
+    dt^2 s_k`` with ``s_k`` this mean, so at a line ``Theta = -S / (w^2 sinc^2(f / fs))``: the
+    aliases of the friction's jumps that the motor folds into the sampled angles are accounted for
+    (``sinc^2`` divided out by :func:`_torque_terms`). The box mean of one interval
+    (:func:`interval_mean`) is exact only for a single integrator.
+    """
+    w = np.asarray(omega, dtype=float)
+    s = np.sign(w)
+    out = s.copy()
+    _, _, _, _, k, x, _, _ = _velocity_segments(w, kink)
+    sk, sk1 = s[k], s[k + 1]
+    # interval [k, k+1] with the crossing at x: weight 1 - x' towards t_k, x' towards t_(k+1);
+    # without a crossing each end would get half its own sign (already in ``out``)
+    np.add.at(out, k, sk * (x - x**2 / 2) + sk1 * (1 - x) ** 2 / 2 - sk / 2)
+    np.add.at(out, k + 1, sk * x**2 / 2 + sk1 * (1 - x**2) / 2 - sk1 / 2)
+    return out
+
+
+def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | None = None) -> np.ndarray:
+    """``shape(omega(t))`` under the triangle weight of :func:`sign_triangle_mean`, by ``sub``
+    sub-samples of each interval on the velocity of :func:`_velocity_segments`."""
+    w = np.asarray(omega, dtype=float)
+    c0, c1, c2, c3, k, xc, sv, a = _velocity_segments(w, kink)
+    out = np.zeros_like(w)
+    for j in range(sub):
+        x = (j + 0.5) / sub
+        v = c0 + x * (c1 + x * (c2 + x * c3))  # on interval [k, k+1], k = 0..n-2
+        if kink is not None:
+            v[k] += sv * kink.v(x - xc, a)
+        v = shape(v)
+        out[:-1] += (1.0 - x) * v
+        out[1:] += x * v
+    out /= sub
+    out[0] *= 2.0  # the end samples have one interval only
+    out[-1] *= 2.0
+    return out
 
 
 def _shape_bins(parts, shape) -> np.ndarray:
@@ -1753,7 +1951,7 @@ def fit_logs(
     for in the data (:func:`_cogging_scan`: orders up to :data:`COGGING_SCAN_MAX` of which the
     motor travels :data:`COGGING_SCAN_PERIODS` periods). A Stribeck term of each modelled
     friction side is tried in the FRF fit (:func:`_stribeck_scan`), where friction is better
-    determined than in the regression.
+    determined than in the regression, and its velocity is fitted there.
 
     Parameters
     ----------
@@ -1788,7 +1986,7 @@ def fit_logs(
         motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag, transient=dropped)
         load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load", transient=dropped)
     modelled = [e for e in (motor, load) if e is not None and e.significant]
-    specs = [_friction_spec(logs, e, float(frf.f[-1])) for e in modelled] + ([_cogging_spec(logs, orders)] if orders else [])
+    specs = [_friction_spec(logs, e, float(frf.f[-1]), first.params) for e in modelled] + ([_cogging_spec(logs, orders)] if orders else [])
     terms = _torque_terms(logs, specs, frf, frf_options) if specs else []
     if orders and not terms:
         raise InputError("cogging: the logs' FRF grids differ; model cogging on logs of one experiment design")
@@ -1959,15 +2157,26 @@ def _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
 
 def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
     """Stribeck terms decided in the FRF fit, where friction is far better determined than in
-    the regression (on the cobot joint its Coulomb level 15 times): for each modelled side
-    without one, ``v_s`` on :data:`STRIBECK_GRID` times the velocity rms ranked by a robust score
-    test on quick FRFs of the shape; the best, when its statistic exceeds ``STRIBECK_T^2``, is
-    refitted with its measured FRF and kept at a t-value above :data:`STRIBECK_T` with ``dF > 0``."""
+    the regression (on the cobot joint its Coulomb level 15 times).
+
+    For each modelled side without one, ``v_s`` on :data:`STRIBECK_SCAN_GRID` times the velocity
+    rms is ranked by a robust score test on quick FRFs of the shape; the best, when its statistic
+    exceeds ``STRIBECK_SCORE_T^2``, is refitted with its measured FRF, its velocity refined in
+    the fit (:func:`_stribeck_refine`), and the term kept at a t-value above :data:`STRIBECK_T`
+    with ``dF > 0``. A term already modelled (from the regression's coarse grid) has its velocity
+    refined the same way. The score test only picks what to refit: the refit's t-value decides.
+    """
     modelled = list(modelled)
     for i, est in enumerate(list(modelled)):
-        if est.stribeck_velocity > 0 or est.sigma_omega <= 0:
+        if est.sigma_omega <= 0:
             continue
-        cands = [_replace(est, stribeck_velocity=rel * est.sigma_omega, stribeck=0.0) for rel in STRIBECK_GRID]
+        if est.stribeck_velocity > 0:
+            try:
+                result, terms, modelled[i], _ = _stribeck_refine(logs, frf, frf_options, R, result, terms, est, **kw)
+            except ConvergenceError:
+                pass
+            continue
+        cands = [_replace(est, stribeck_velocity=rel * est.sigma_omega, stribeck=0.0) for rel in STRIBECK_SCAN_GRID]
         angle = "theta_m" if est.side == "motor" else "theta_l"
         Hq = _quick_frf(logs, frf, [_stribeck_shapes(sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]), [c.stribeck_velocity for c in cands])
                                     for lg in logs])
@@ -1976,21 +2185,81 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
         stats, coefs = _score_stats(result, [TorqueTerm(est.side, (), np.zeros(1), Hq[:, j : j + 1]) for j in range(len(cands))])
         stats = np.where([c[0] > 0 for c in coefs], stats, 0.0)  # a static friction above Coulomb: dF > 0
         j = int(np.argmax(stats))
-        if stats[j] <= STRIBECK_T**2:
+        if stats[j] <= STRIBECK_SCORE_T**2:
             continue
-        new = _torque_terms(logs, [_stribeck_spec(logs, cands[j], frf.f[-1])], frf, frf_options)
+        new = _torque_terms(logs, [_stribeck_spec(logs, cands[j], frf.f[-1], result.params)], frf, frf_options)
         if not new:
             continue
         friction = [TorqueTerm(t.side, t.names + new[0].names, np.append([result.torques[n][0] for n in t.names], 0.0),
                                np.column_stack([t.H, new[0].H])) if t.names == est.names else t for t in terms]
         try:
             alt = _refit(frf, R, result, friction=friction, **kw)
+            alt, friction, cand, t_value = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cands[j], **kw)
         except ConvergenceError:
             continue
-        dF, sd = alt.torques[cands[j].names[1]]
-        if dF > STRIBECK_T * sd:
-            result, modelled[i], terms = alt, cands[j], friction
+        if t_value > STRIBECK_T:
+            result, modelled[i], terms = alt, cand, friction
     return result, modelled, terms
+
+
+def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstimate, **kw):
+    """The Stribeck velocity of ``est``'s term fitted in the FRF fit (Gauss-Newton in ``ln v_s``).
+
+    The model is linear in ``dF`` but not in ``v_s``; a grid point can be a factor 1.8 off, and
+    the shape's error then biases ``F_c`` and ``D_M`` by a realization-dependent amount the
+    covariance cannot see (on the cobot bench D_M's 95 % intervals covered 86 %). Each step adds
+    the measured FRF of the shape's derivative, ``d/d ln v_s``, whose fitted coefficient ``g``
+    (named ``stribeck_m_dlnv``, N m) gives the step ``g / dF``. The final fit keeps that term at
+    the refined velocity, where ``g ~ 0``: the velocity's stddev is ``v_s sd(g) / dF`` and its
+    uncertainty is in the covariance of the other parameters. Returns the fit, the terms, the
+    friction estimate with the refined ``v_s`` and the t-value of ``dF`` at that ``v_s``.
+    """
+    side = est.side
+    angle = "theta_m" if side == "motor" else "theta_l"
+    kinks = [_kink(_replace(est, coulomb=result.torques[est.names[0]][0]), result.params, lg.dt) for lg in logs]
+    omegas = [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
+    k = next(i for i, t in enumerate(terms) if t.names[:2] == est.names)
+    name_dv = est.names[1] + "_dlnv"
+    v = est.stribeck_velocity
+
+    def with_shape(v: float, derivative: bool):
+        cols = [[_stribeck_signal(om, v, kn)] + ([triangle_mean(lambda w: _stribeck_dlnv(w, v), om, kink=kn)] if derivative else [])
+                for om, kn in zip(omegas, kinks)]
+        names = est.names[1:] + ((name_dv,) if derivative else ())
+        spec = _TorqueSpec(side, names, np.zeros(len(names)), [np.column_stack(c) for c in cols], (True,) * len(names))
+        new = _torque_terms(logs, [spec], frf, frf_options)
+        if not new:
+            raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
+        t = terms[k]
+        coef = np.append([result.torques[n][0] for n in est.names], np.zeros(len(names) - 1))
+        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, np.column_stack([t.H[:, :1], new[0].H]))] + terms[k + 1 :]
+
+    for _ in range(STRIBECK_REFINE_STEPS):
+        friction = with_shape(v, True)
+        trial = _refit(frf, R, result, friction=friction, **kw)
+        dF, g = trial.torques[est.names[1]][0], trial.torques[name_dv][0]
+        if dF <= 0:
+            break
+        step = float(np.clip(g / dF, -1.0, 1.0))
+        v *= math.exp(step)
+        if abs(step) < STRIBECK_REFINE_TOL:
+            break
+    # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
+    # with v_s given (under dF = 0 the velocity does not exist; the grid scan's threshold covers
+    # having picked the best one)
+    cond = _refit(frf, R, result, friction=with_shape(v, False), **kw)
+    dF, sd = cond.torques[est.names[1]]
+    t_value = dF / sd if sd > 0 else 0.0
+    # the final fit keeps the derivative (its coefficient ~0 at the refined v_s), so that the
+    # velocity's uncertainty is in the covariance: without it dF's stddev was a third of its
+    # spread on the strong-bump bench (dF and v_s are strongly correlated)
+    friction = with_shape(v, True)
+    final = _refit(frf, R, result, friction=friction, **kw)
+    dF, (g, sd_g) = final.torques[est.names[1]][0], final.torques[name_dv]
+    if dF > 0:
+        v *= math.exp(float(np.clip(g / dF, -1.0, 1.0)))
+    refined = _replace(est, stribeck_velocity=v, stribeck_velocity_stddev=v * sd_g / dF if dF > 0 else 0.0)
+    return final, friction, refined, t_value
 
 
 def _harmonics(theta: np.ndarray, orders) -> np.ndarray:
@@ -2025,17 +2294,34 @@ def _stribeck_shapes(omega: np.ndarray, velocities) -> np.ndarray:
     return out
 
 
-def _stribeck_signal(omega: np.ndarray, v: float) -> np.ndarray:
-    """The Stribeck shape of velocity ``v`` averaged over each sample interval."""
-    return interval_mean(lambda om: _stribeck_shapes(om, [v])[0], omega)
+def _stribeck_dlnv(omega: np.ndarray, v: float) -> np.ndarray:
+    """``d/d ln v`` of the Stribeck shape: ``sign(omega) exp(-(omega / v)^2) 2 (omega / v)^2``."""
+    u2 = (omega / v) ** 2
+    return np.sign(omega) * np.exp(np.maximum(-u2, -50.0)) * 2.0 * u2
 
 
-def _stribeck_spec(logs, est: CoulombEstimate, f_max: float) -> _TorqueSpec:
-    """The Stribeck basis of ``est`` alone (its ``v_s``), averaged over each sample interval;
-    ``f_max`` the band edge [Hz] (:func:`sample_velocity`)."""
+def _stribeck_signal(omega: np.ndarray, v: float, kink: Kink | None = None) -> np.ndarray:
+    """The Stribeck shape of velocity ``v`` under the triangle weight (:func:`triangle_mean`)."""
+    return triangle_mean(lambda om: _stribeck_shapes(om, [v])[0], omega, kink=kink)
+
+
+def _kink(est: CoulombEstimate, params: TwoMassParams, dt: float) -> Kink | None:
+    """``est``'s friction as the velocity's kink at a crossing (:class:`Kink`), with J_M or J_L."""
+    J = params.J_M if est.side == "motor" else params.J_L
+    if not J > 0 or est.coulomb <= 0:
+        return None
+    return Kink(est.coulomb * dt / J, max(est.stribeck, 0.0) * dt / J, est.stribeck_velocity)
+
+
+def _stribeck_spec(logs, est: CoulombEstimate, f_max: float, params: TwoMassParams) -> _TorqueSpec:
+    """The Stribeck basis of ``est`` alone (its ``v_s``) under the triangle weight; ``f_max``
+    the band edge [Hz] (:func:`sample_velocity`), ``params`` the inertias for the friction's kink."""
     angle = "theta_m" if est.side == "motor" else "theta_l"
-    signals = [_stribeck_signal(sample_velocity(lg.signal(angle), lg.dt, f_max), est.stribeck_velocity)[:, None]
-               for lg in logs]
+    signals = []
+    for lg in logs:
+        kink = _kink(est, params, lg.dt)
+        omega = friction_velocity(lg.signal(angle), lg.dt, f_max, kink)
+        signals.append(_stribeck_signal(omega, est.stribeck_velocity, kink)[:, None])
     return _TorqueSpec(est.side, est.names[1:], np.zeros(1), signals, (True,))
 
 
@@ -2047,19 +2333,20 @@ class _TorqueSpec:
     names: tuple
     coef: np.ndarray
     signals: list  # per log: (n, nb) basis signals
-    boxed: tuple  # per basis: averaged over the sample interval (sinc to divide out)
+    boxed: tuple  # per basis: a triangle mean (:func:`triangle_mean`; sinc^2 to divide out)
 
 
-def _friction_spec(logs, est: CoulombEstimate, f_max: float) -> _TorqueSpec:
-    """Friction of ``est``'s side: ``basis(omega)`` averaged over each sample interval; ``f_max``
-    the band edge [Hz] (:func:`sample_velocity`)."""
+def _friction_spec(logs, est: CoulombEstimate, f_max: float, params: TwoMassParams) -> _TorqueSpec:
+    """Friction of ``est``'s side: ``basis(omega)`` under the triangle weight; ``f_max`` the band
+    edge [Hz] (:func:`sample_velocity`), ``params`` the inertias for the friction's kink."""
     angle = "theta_m" if est.side == "motor" else "theta_l"
     nb = len(est.coefficients)
     signals = []
     for lg in logs:
-        omega = sample_velocity(lg.signal(angle), lg.dt, f_max)
-        cols = [sign_interval_mean(omega)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
-        cols += [_stribeck_signal(omega, est.stribeck_velocity)] if nb > 1 else []
+        kink = _kink(est, params, lg.dt)
+        omega = friction_velocity(lg.signal(angle), lg.dt, f_max, kink)
+        cols = [sign_triangle_mean(omega, kink)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
+        cols += [_stribeck_signal(omega, est.stribeck_velocity, kink)] if nb > 1 else []
         signals.append(np.column_stack(cols))
     return _TorqueSpec(est.side, est.names, est.coefficients, signals, (True,) * nb)
 
@@ -2112,7 +2399,7 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
             return []
         fs = float(fr.meta.get("fs", 1.0 / logs[0].dt))
         for j, (i, b) in enumerate(chunk):
-            H[i, b] = fr.G[:, j] / np.sinc(fr.f / fs) if specs[i].boxed[b] else fr.G[:, j]
+            H[i, b] = fr.G[:, j] / np.sinc(fr.f / fs) ** 2 if specs[i].boxed[b] else fr.G[:, j]
     return [
         TorqueTerm(side=sp.side, names=sp.names, coef=sp.coef, H=np.column_stack([H[i, b] for b in range(len(sp.names))]))
         for i, sp in enumerate(specs)

@@ -264,7 +264,9 @@ def _model_term_lines(fit, params) -> list[str]:
              f"{_fmt(fr.get(f'sigma_omega_{k}'), 3)} rad/s")
         if f"stribeck_{k}" in fr:
             s += (f"; Stribeck +{_fmt(fr[f'stribeck_{k}'], 3)} +- {_fmt(fr.get(f'stribeck_{k}_stddev'), 2)} N m "
-                  f"below {_fmt(fr.get(f'stribeck_velocity_{k}'), 3)} rad/s")
+                  f"below {_fmt(fr.get(f'stribeck_velocity_{k}'), 3)}"
+                  + (f" +- {_fmt(fr[f'stribeck_velocity_{k}_stddev'], 2)}" if fr.get(f"stribeck_velocity_{k}_stddev") else "")
+                  + " rad/s")
         lines.append(s + ("; modelled in the fit" if fr.get("compensated") else "; not significant, left out"))
     for name, entry in (table.get("torques") or {}).items():
         if name.startswith("cogging") and isinstance(entry, dict):

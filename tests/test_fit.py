@@ -724,13 +724,18 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
 def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_there_is_one(tmp_path, seed):
     """The same cobot joint without cogging: the scan over orders 1-24 adds no term (its
     false-alarm rate is 0.2 %). Its motor friction with a strong Stribeck bump (static 0.05 N m
-    over Coulomb 0.02 N m below 3 rad/s): the FRF fit keeps a Stribeck term of positive height."""
+    over Coulomb 0.02 N m below 3 rad/s, between grid points of the scan): the FRF fit keeps a
+    Stribeck term and fits its velocity: velocity and height within 10 % (grid points are a factor
+    1.8 apart), the Coulomb level within 4 standard deviations. On this bump the height's stddev is
+    about half its spread (12 seeds: z-values of rms 2.2): 1 % of the crossings are slow (the drive
+    barely beats the static friction, the joint nearly sticks), which no function of the velocity
+    models; at 0.3 N m rms 4 % are, and v_s came out up to 8 standard deviations low."""
     from sysid.excitation import design_multisine
     from sysid.fit import fit_logs
     from sysid.logs import read_log
     from sysid.simulator import Friction, cobot_bench, multisine_run
 
-    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=seed)
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.6, seed=seed)
     bump = Friction(coulomb=0.02, static=0.05, stribeck_velocity=3.0, smoothing_velocity=0.02)
     cfg = cobot_bench(fs=2000.0, seed=seed, plant=COBOT_SIM, curve=None, ripple_amplitude=0.0, motor_friction=bump)
     sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
@@ -740,20 +745,18 @@ def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_the
     assert r.cogging_scan["tried"][0] == 1 and r.cogging_scan["found"] == []
     assert not any(n.startswith("cogging") for n in r.torques)
     dF, sd = r.torques["stribeck_m"]
-    assert dF > 5 * sd and r.friction.stribeck_velocity > 0 and r.friction.compensated
+    fr = r.friction
+    assert dF > 5 * sd and fr.compensated and fr.stribeck_velocity_stddev > 0
+    assert abs(fr.stribeck_velocity / 3.0 - 1) < 0.1 and abs(dF / 0.03 - 1) < 0.1
+    assert abs(fr.coulomb - 0.02) < 4 * fr.stddev
     _check_bounds(r.params.as_dict(), COBOT_SIM)
 
 
-def test_interval_means_of_the_friction_signals():
-    """The sample-interval means of sign(omega) in closed form match a fine sub-sampling of
-    omega linear between samples, crossings included, and the fourth-order velocity of a
-    sampled sine is within 0.5 % at 150 Hz, 2 kHz (the central difference: 3.7 %); a coarsely
-    quantized angle keeps the central difference."""
-    from sysid.fit import angle_quantum, interval_mean, sample_velocity, sign_interval_mean
+def test_velocity_stencil_of_the_friction_signals():
+    """The fourth-order velocity of a sampled sine is within 0.5 % at 150 Hz, 2 kHz (the central
+    difference: 3.7 %); a coarsely quantized angle keeps the central difference."""
+    from sysid.fit import angle_quantum, sample_velocity
 
-    om = np.random.default_rng(3).normal(size=3000)
-    np.testing.assert_allclose(sign_interval_mean(om), interval_mean(np.sign, om, sub=2000), atol=1.5e-3)
-    assert sign_interval_mean(np.array([1.0, -3.0]))[0] == pytest.approx(0.5)  # zero a quarter sample after
     fs, f = 2000.0, 150.0
     t = np.arange(400) / fs
     v = sample_velocity(np.sin(2 * np.pi * f * t), 1 / fs, f_max=f)[10:-10]
@@ -765,3 +768,63 @@ def test_interval_means_of_the_friction_signals():
     coarse = np.floor(0.05 * np.sin(2 * np.pi * f * t) / q) * q
     assert angle_quantum(coarse) == pytest.approx(q)
     np.testing.assert_array_equal(sample_velocity(coarse, 1 / fs, f_max=f), np.gradient(coarse, 1 / fs))
+
+
+def test_stribeck_velocity_derivative_basis():
+    """The basis the Stribeck velocity is fitted with is d/d ln v of the shape (central
+    difference in ln v), zero at zero velocity and negligible far above v."""
+    from sysid.fit import _stribeck_dlnv, _stribeck_shapes
+
+    om = np.linspace(-5.0, 5.0, 1001)
+    v, h = 0.7, 1e-5
+    fd = (_stribeck_shapes(om, [v * math.exp(h)])[0] - _stribeck_shapes(om, [v * math.exp(-h)])[0]) / (2 * h)
+    np.testing.assert_allclose(_stribeck_dlnv(om, v), fd, atol=1e-8)
+    assert _stribeck_dlnv(np.array([0.0]), v)[0] == 0.0 and abs(_stribeck_dlnv(np.array([100.0]), v)[0]) < 1e-15
+
+
+def test_triangle_means_and_friction_kinks():
+    """The friction bases of the FRF fit: the triangle mean of sign(omega) in closed form matches
+    a fine sub-sampling (with and without the kink), satisfies the double integrator's identity
+    theta_(k+1) - 2 theta_k + theta_(k-1) = dt^2 s_k for a velocity that is linear between samples,
+    finds a kinked crossing exactly where the linear interpolation is late, and the stencil
+    correction at the kink recovers the velocity of a kinked trajectory."""
+    from sysid.fit import Kink, _velocity_segments, friction_velocity, sample_velocity, sign_triangle_mean, triangle_mean
+
+    t = np.arange(400) * 0.01
+    w = np.sin(3 * t) + 0.3 * np.sin(11 * t + 1)
+    for kink in (None, Kink(0.025), Kink(0.02, 0.01, 0.3)):
+        np.testing.assert_allclose(sign_triangle_mean(w, kink)[1:-1], triangle_mean(np.sign, w, sub=4000, kink=kink)[1:-1],
+                                   atol=3e-4)
+    # the friction's V: Theta' = V, V's slope F(0) dt / J at the crossing and F_c dt / J far from it
+    kk = Kink(0.02, 0.01, 0.3)
+    u, h = np.linspace(-4.0, 4.0, 81), 1e-6
+    np.testing.assert_allclose((kk.theta(u + h, 0.5) - kk.theta(u - h, 0.5)) / (2 * h), kk.v(u, 0.5), atol=1e-7)
+    assert kk.v(1e-6, 0.5) / 1e-6 == pytest.approx(0.03, rel=1e-4)
+    assert (kk.v(40.0, 0.5) - kk.v(39.0, 0.5)) == pytest.approx(0.02, rel=1e-9)
+    # double integrator theta'' = sign(omega(t)) for a linear omega (the cubic is then exact),
+    # crossing upwards at t_c: theta = -t^2 / 2 + (t - t_c)_+^2, and its sampled second
+    # difference (dt = 1) is the triangle mean
+    n = 60
+    w_lin = np.arange(n) * 0.37 - 11.3
+    tc = 11.3 / 0.37
+    kk = np.arange(n, dtype=float)
+    th = -(kk**2) / 2 + np.maximum(kk - tc, 0.0) ** 2
+    np.testing.assert_allclose(th[2:] - 2 * th[1:-1] + th[:-2], sign_triangle_mean(w_lin)[1:-1], atol=1e-12)
+    # a crossing with a kink: the slope rises by 0.5 per sample after it
+    for tc in (0.1, 0.37, 0.8):
+        j = np.arange(-3, 5, dtype=float)
+        wv = -2 * (j - tc) + 0.1 * (j - tc) ** 2 + 0.5 * np.maximum(j - tc, 0)
+        _, _, _, _, k, x, _, _ = _velocity_segments(wv, Kink(0.25))  # 0.25 per side
+        assert k[0] + x[0] - 3 == pytest.approx(tc, abs=1e-3)
+        assert k[0] + wv[k[0]] / (wv[k[0]] - wv[k[0] + 1]) - 3 > tc + 0.03  # the linear guess is late
+    # the stencil at a kinked trajectory: theta with a slope change of the velocity at t_c
+    dt, kink = 1e-3, 0.02  # rad/s per sample (the velocity falls by 0.05 per sample before, 0.03 after)
+    tk = np.arange(200) * dt
+    tc = 100.3 * dt
+    om_true = -50.0 * (tk - tc) + (kink / dt) * np.maximum(tk - tc, 0.0)
+    theta = -25.0 * (tk - tc) ** 2 + 0.5 * (kink / dt) * np.maximum(tk - tc, 0.0) ** 2
+    plain = sample_velocity(theta, dt, f_max=300.0)
+    fixed = friction_velocity(theta, dt, f_max=300.0, kink=Kink(kink / 2))
+    near = slice(97, 104)
+    assert np.max(np.abs(plain[near] - om_true[near])) > 0.02 * kink
+    assert np.max(np.abs(fixed[near] - om_true[near])) < 1e-3 * np.max(np.abs(plain[near] - om_true[near]))
