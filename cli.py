@@ -675,6 +675,10 @@ def _frf_text(summary: dict) -> str:
         lines.append(f"  period {summary['samples_per_period']} samples ({summary.get('period_source', '?')}); "
                      f"{summary['realizations']} realization(s); periods used {summary['periods_used']}, "
                      f"transient periods dropped {summary['periods_dropped']} ({summary.get('transient_source')})")
+        if summary.get("transient_suggested"):
+            lines.append(f"  the periods after the declared transient still differ from the steady state beyond the noise "
+                         f"(detector: {summary['transient_suggested']} transient); if the response is slow to settle, "
+                         f"declare more (--transient-periods)")
     if "segments" in summary:
         lines.append(f"  {summary['segments']} Welch segments")
     snr = summary.get("snr_db", {})

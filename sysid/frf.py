@@ -279,20 +279,23 @@ class _Realization:
     dof: int  # noise bins behind cov
     input_snr: np.ndarray  # (nk,) dB, |U|^2 over the input noise at each line
     exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
+    suggested: int = 0  # transient periods the detector sees where a count was given
 
 
 def _one_realization(
     x: np.ndarray, n_per: int, P: int, lines: np.ndarray, n_in: int, transient: int | None, detrend: bool,
-    det_bins: dict, degree: int = 2, at_least: bool = False,
+    det_bins: dict, degree: int = 2, check: bool = False,
 ) -> _Realization:
     """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r). ``transient``
-    periods are dropped (None: detected); with ``at_least``, more when detected."""
+    periods are dropped (None: detected); with ``check``, the detector's count is recorded too."""
     ns = x.shape[1]
     seg = x[: P * n_per].reshape(P, n_per, ns)
-    if transient is None or at_least:
+    suggested = 0
+    if transient is None or check:
         Z = np.fft.rfft(seg, axis=1)[:, lines, :]  # per-period spectra at the lines
-        dropped, scores = detect_transient_periods(Z)
-        dropped = dropped if transient is None else max(int(transient), dropped)
+        detected, scores = detect_transient_periods(Z)
+        dropped = detected if transient is None else int(transient)
+        suggested = detected if transient is not None else 0
     else:
         dropped, scores = int(transient), []
     Pu = P - dropped
@@ -353,6 +356,7 @@ def _one_realization(
     return _Realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
+        suggested=suggested,
     )
 
 
@@ -563,7 +567,7 @@ class _PeriodicParts:
 
 def _periodic_parts(
     u, y, *, samples_per_period, lines, periods, start_samples, transient_periods, reference, detrend,
-    transient_at_least: bool = False,
+    check_transient: bool = False,
 ) -> _PeriodicParts:
     u = np.asarray(u, dtype=float)
     N = len(u)
@@ -623,7 +627,7 @@ def _periodic_parts(
         )
     det_bins = _detection_bins(lines, n_per)
     reals = [
-        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, at_least=transient_at_least)
+        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, check=check_transient)
         for s, P, t in zip(starts, counts, trans)
     ]
     tsrc = "detected" if all(t is None for t in trans) else "given"
@@ -689,6 +693,8 @@ def _periodic_result(
             "start_samples": parts.starts,
             "periods_used": [r.periods for r in reals],
             "periods_dropped": [r.dropped for r in reals],
+            **({"transient_suggested": [max(r.dropped, r.suggested) for r in reals]}
+               if any(r.suggested > r.dropped for r in reals) else {}),
             "transient_source": parts.transient_source,
             "transient_scores": [r.scores for r in reals],
             "drift_removed": [[o for o, d in zip(outputs, r.drift[-len(outputs):]) if d] for r in reals],
@@ -1011,7 +1017,7 @@ class _Plan:
     fs: float
     grid: str | None
     transient_source: str
-    transient_at_least: bool = False  # the sidecar's count: more are dropped when detected
+    check_transient: bool = False  # the sidecar's count: checked against the detector
 
 
 def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
@@ -1085,7 +1091,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
     return _Plan(
         method=method, n_per=n_per, lines=lines, periods=periods, starts=starts, transient=transient_periods,
         reference=closed, period_source=period_source or "none", fs=fs, grid=exc.get("grid"),
-        transient_source=transient_source, transient_at_least=transient_source == "sidecar",
+        transient_source=transient_source, check_transient=transient_source == "sidecar",
     )
 
 
@@ -1124,10 +1130,13 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
         Default: ``theta_m``, ``theta_l`` and ``tau_s``, those logged.
     transient_periods : int or list of int, optional
         Leading periods to drop per realization; default the sidecar's
-        ``[excitation] transient_periods`` and more where the data show the
-        response still settling (:func:`detect_transient_periods`; a joint with
-        friction can take several periods to reach its drift velocity), else
-        detected.
+        ``[excitation] transient_periods``, else detected. A sidecar's count is
+        checked: where the detector (:func:`detect_transient_periods`) sees the
+        response still settling after it (a joint with friction can take several
+        periods to reach its drift velocity), ``meta["transient_suggested"]``
+        has its counts; they are not applied, since on a quiet bench the
+        detector also flags remnants far below what matters, and every period
+        dropped costs the noise estimate dof.
     method : str
         ``auto`` (periodic/BLA when the log is periodic, by the sidecar's
         ``[excitation]`` or detected; closed-loop when its excitation signal is
@@ -1168,13 +1177,9 @@ def _log_parts(log, outputs, transient_periods, method, options):
             parts = _periodic_parts(
                 u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
                 start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
-                transient_at_least=plan.transient_at_least,
+                check_transient=plan.check_transient,
             )
-            tsrc = plan.transient_source
-            declared = plan.transient if np.ndim(plan.transient) else [plan.transient] * len(parts.reals)
-            if plan.transient_at_least and any(r.dropped > int(t) for r, t in zip(parts.reals, declared)):
-                tsrc += " and detected"  # the data showed more transient periods than the sidecar
-            parts = replace(parts, transient_source=tsrc)
+            parts = replace(parts, transient_source=plan.transient_source)
             meta["_options"] = {"include_distortion": include}
             return parts, plan, outputs, meta
         for k in periodic_keys:
@@ -1284,7 +1289,8 @@ def frf_summary(frf: FRFData) -> dict:
         "sources": list(frf.sources),
     }
     for key in ("R", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
-                "periods_dropped", "transient_source", "segments", "records", "snr_db", "distortion_levels"):
+                "periods_dropped", "transient_source", "transient_suggested", "segments", "records", "snr_db",
+                "distortion_levels"):
         if key in m:
             out[key] = m[key]
     if frf.dist_var is not None:

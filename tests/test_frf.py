@@ -589,11 +589,12 @@ def test_closed_loop_noise_reference_lpm_and_h1_unbiased_naive_biased():
         assert np.all(ratio < ratio_ref - 0.03), (fn.__name__, ratio_ref, ratio)
 
 
-def test_sidecar_transient_count_is_a_minimum():
+def test_sidecar_transient_count_is_checked_and_explicit_counts_per_log():
     """A log that declares fewer transient periods than it has: the cobot joint under friction
     settles to its drift velocity over several periods; the estimator drops what the sidecar
-    says and the further periods it detects ('sidecar and detected'), and a per-log list of
-    counts given explicitly is used as given. On the linear bench the declared count stands."""
+    says and records what the detector sees (not applied: on the quiet paper bench it flags
+    remnants that cost more dof than they bias). A per-log list of counts is used as given. On
+    the linear bench with enough declared periods there is no suggestion."""
     from sysid.model import TwoMassParams
 
     plant = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
@@ -601,10 +602,11 @@ def test_sidecar_transient_count_is_a_minimum():
     run = sim.multisine_run(sim.cobot_bench(fs=2000.0, seed=101, plant=plant, curve=None), ms, periods=8,
                             transient_periods=1, realizations=2)
     fr = frf_from_log(as_log(run, "cobot.csv"))
-    assert min(fr.meta["periods_dropped"]) >= 2 and fr.meta["transient_source"] == "sidecar and detected"
+    assert fr.meta["periods_dropped"] == [1, 1] and fr.meta["transient_source"] == "sidecar"
+    assert min(fr.meta["transient_suggested"]) >= 2
     given = frf_from_logs([as_log(run, "a.csv"), as_log(run, "b.csv")], transient_periods=[[1, 2], [3, 1]])
     assert given.meta["periods_dropped"] == [1, 2, 3, 1] and given.meta["transient_source"] == "given"
     lin = sim.multisine_run(linear_bench(3), design_multisine(SIM_FS, 1000, 2, 200, grid="random-odd", rms=0.1, seed=4),
-                            periods=6, transient_periods=2, realizations=1)
+                            periods=8, transient_periods=3, realizations=1)
     fl = frf_from_log(as_log(lin, "lin.csv"))
-    assert fl.meta["periods_dropped"] == [2] and fl.meta["transient_source"] == "sidecar"
+    assert fl.meta["periods_dropped"] == [3] and "transient_suggested" not in fl.meta
