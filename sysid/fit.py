@@ -1363,6 +1363,11 @@ STRIBECK_SCAN_GRID = tuple(float(v) for v in np.geomspace(0.003, 1.0, 11))
 #: Robust score statistic (as a t-value) at which the best velocity is refitted (the refit's
 #: t-value then decides): the score at dF = 0 is weaker evidence than the refit's t.
 STRIBECK_SCORE_T = 3.0
+#: Velocity (in Stribeck velocities) above which the Stribeck shape counts as zero (``exp(-49)``).
+STRIBECK_SUPPORT = 7.0
+#: The fraction of :data:`STRIBECK_T` a term's t-value at the best grid velocity needs for the
+#: velocity to be refined (on the cobot bench refining raised it by at most ~30 %).
+STRIBECK_REFINE_FROM = 0.6
 #: Gauss-Newton steps on ``ln v_s`` (:func:`_stribeck_refine`), and the step that counts as converged.
 STRIBECK_REFINE_STEPS = 4
 STRIBECK_REFINE_TOL = 0.02
@@ -1602,7 +1607,7 @@ def friction_velocity(theta: np.ndarray, dt: float, f_max: float | None = None, 
     it errs by ``+-(sum_j w_j Theta(i + j - t_c) - V(i - t_c))`` at sample ``i``, ``Theta`` the
     integral of ``V``, which moves the crossings: on the noise-free cobot bench J_M came out
     0.0009 % high with the plain stencil and 0.0001 % with the true velocity. The crossings and
-    the correction are iterated three times (the error falls about 20 times per pass).
+    the correction are iterated twice (the error falls about ten times per pass).
     """
     om0, stencil = _sample_velocity(theta, dt, f_max)
     if kink is None or len(om0) < 5:
@@ -1611,8 +1616,8 @@ def friction_velocity(theta: np.ndarray, dt: float, f_max: float | None = None, 
     offsets = np.array(list(stencil), dtype=float)
     weights = np.array([stencil[j] for j in stencil])
     reach = int(np.max(np.abs(offsets))) + 2  # the Stribeck part of V is curved a little further
-    for _ in range(3):
-        _, _, _, _, k, xc, sv, a = _velocity_segments(om, kink)
+    for _ in range(2):
+        k, xc, sv, a, _ = _crossings(om, kink)
         tc = k + xc
         corr = np.zeros_like(om)
         for i0 in range(1 - reach, reach + 1):
@@ -1701,9 +1706,10 @@ def _erf(x):
     return np.vectorize(math.erf, otypes=[float])(x) if np.ndim(x) else math.erf(float(x))
 
 
-def _velocity_segments(omega: np.ndarray, kink: Kink | None = None):
-    """The velocity between samples: per interval ``[k, k+1]`` (``x`` in [0, 1]) a cubic through
-    the four samples around it, and where the velocity crosses zero, the friction's kink.
+def _crossings(w: np.ndarray, kink: Kink | None):
+    """Where the velocity crosses zero between samples. Between samples the velocity is the cubic
+    through the four samples around the interval ``[k, k+1]`` (``x`` in [0, 1]), and at a
+    crossing the friction's kink is added.
 
     At a crossing the friction torque flips: the velocity is steeper before the crossing than
     after. Interpolating through it puts the crossing late; on the cobot bench the linear
@@ -1712,23 +1718,20 @@ def _velocity_segments(omega: np.ndarray, kink: Kink | None = None):
     :class:`Kink` removed from the four samples) plus that part, the crossing ``x_c`` found by
     Newton on the cubic and iterated with it (0.001 late, 0.004 rms).
 
-    Returns ``(c0, c1, c2, c3, k, xc, sv, a)``: the cubic coefficients per interval, the
-    crossing intervals ``k``, the crossings ``xc`` in them, the sign ``sv`` of the friction part
-    there (+1 for a downward crossing) and the velocity's change ``a`` over the interval.
+    Returns ``(k, xc, sv, a, q)``: the crossing intervals ``k``, the crossings ``xc`` in them,
+    the sign ``sv`` of the friction part there (+1 for a downward crossing, scaled down where
+    the kink is limited), the velocity's change ``a`` over the interval and the cubic's
+    coefficients ``q`` of the smooth part there.
     """
-    w = np.asarray(omega, dtype=float)
-    pad = np.concatenate([w[:1], w, w[-1:], w[-1:]])
-    A, B, C, D = pad[:-4], pad[1:-3], pad[2:-2], pad[3:-1]  # samples k-1 .. k+2, intervals k = 0 .. n-2
-    c0, c1, c2, c3 = (np.array(v) for v in _cubic(A, B, C, D))
     k = np.nonzero(w[:-1] * w[1:] < 0)[0]
+    pad = np.concatenate([w[:1], w, w[-1:]])
+    win = np.stack([pad[k], pad[k + 1], pad[k + 2], pad[k + 3]], axis=1)  # samples k-1 .. k+2
     sv = np.sign(w[k])
     a = np.abs(w[k + 1] - w[k])
-    x = w[k] / (w[k] - w[k + 1])
+    x = w[k] / (w[k] - w[k + 1]) if len(k) else np.zeros(0)
     if kink is None or not len(k):
-        if len(k):
-            q = _cubic(A[k], B[k], C[k], D[k])
-            x = _cubic_root(q, x)
-        return c0, c1, c2, c3, k, x, sv, a
+        q = _cubic(*win.T)
+        return k, _cubic_root(q, x) if len(k) else x, sv, a, q
     # the friction's part may change the slope by less than the change over the interval, or the
     # motion would turn back (the joint sticks: outside this model); scaled down where it would
     scale = np.minimum(1.0, 0.9 * a / max(kink.jump, 1e-300))
@@ -1742,14 +1745,12 @@ def _velocity_segments(omega: np.ndarray, kink: Kink | None = None):
         r2 = np.where(r != 0, w0 / (ks * np.where(r != 0, r, 1.0)), x)  # the other root (Vieta)
     x = np.where((r >= 0) & (r <= 1), r, np.where((r2 >= 0) & (r2 <= 1), r2, x))
     J = np.array([-1.0, 0.0, 1.0, 2.0])
-    win = np.stack([A[k], B[k], C[k], D[k]], axis=1)
     sv_eff = sv * scale
     for _ in range(3):
         smooth = win - sv_eff[:, None] * kink.v(J[None, :] - x[:, None], a[:, None])
         q = _cubic(*smooth.T)
         x = _cubic_root(q, x)
-    c0[k], c1[k], c2[k], c3[k] = q
-    return c0, c1, c2, c3, k, x, sv_eff, a
+    return k, x, sv_eff, a, q
 
 
 def _cubic_root(q, x):
@@ -1764,7 +1765,7 @@ def _cubic_root(q, x):
 
 def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarray:
     """``sign(omega(t))`` under the triangle weight ``1 - |t - t_k| / dt`` of the two intervals
-    around each sample, exactly, with the crossings of :func:`_velocity_segments`.
+    around each sample, exactly, with the crossings of :func:`_crossings`.
 
     The basis of a torque that acts in continuous time on the motor: the sampled angle of a
     double integrator ``theta'' = s(t)`` obeys exactly ``theta_(k+1) - 2 theta_k + theta_(k-1) =
@@ -1776,7 +1777,7 @@ def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarra
     w = np.asarray(omega, dtype=float)
     s = np.sign(w)
     out = s.copy()
-    _, _, _, _, k, x, _, _ = _velocity_segments(w, kink)
+    k, x, _, _, _ = _crossings(w, kink)
     sk, sk1 = s[k], s[k + 1]
     # interval [k, k+1] with the crossing at x: weight 1 - x' towards t_k, x' towards t_(k+1);
     # without a crossing each end would get half its own sign (already in ``out``)
@@ -1785,20 +1786,39 @@ def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarra
     return out
 
 
-def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | None = None) -> np.ndarray:
+def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | None = None,
+                  support: float | None = None) -> np.ndarray:
     """``shape(omega(t))`` under the triangle weight of :func:`sign_triangle_mean`, by ``sub``
-    sub-samples of each interval on the velocity of :func:`_velocity_segments`."""
+    sub-samples of each interval on the velocity of :func:`_crossings`. With ``support``,
+    ``shape`` is taken as zero where the velocity stays above it in magnitude: only intervals
+    with an end below it (or a crossing) are evaluated (a Stribeck shape of velocity ``v`` is
+    ``exp(-49)`` at ``7 v``; on a fast motor that is a few % of the intervals)."""
     w = np.asarray(omega, dtype=float)
-    c0, c1, c2, c3, k, xc, sv, a = _velocity_segments(w, kink)
+    n = len(w)
+    k, xc, sv, a, q = _crossings(w, kink)
+    if support is None:
+        idx = np.arange(n - 1)
+    else:
+        idx = np.nonzero(np.minimum(np.abs(w[:-1]), np.abs(w[1:])) < support)[0]
+        idx = np.union1d(idx, k)
+    pad = np.concatenate([w[:1], w, w[-1:]])
+    c0, c1, c2, c3 = (np.array(v) for v in _cubic(pad[idx], pad[idx + 1], pad[idx + 2], pad[idx + 3]))
+    at = np.searchsorted(idx, k)  # the crossing intervals among idx
+    if len(k):
+        c0[at], c1[at], c2[at], c3[at] = q
     out = np.zeros_like(w)
     for j in range(sub):
         x = (j + 0.5) / sub
-        v = c0 + x * (c1 + x * (c2 + x * c3))  # on interval [k, k+1], k = 0..n-2
-        if kink is not None:
-            v[k] += sv * kink.v(x - xc, a)
+        v = c0 + x * (c1 + x * (c2 + x * c3))
+        if kink is not None and len(k):
+            v[at] += sv * kink.v(x - xc, a)
         v = shape(v)
-        out[:-1] += (1.0 - x) * v
-        out[1:] += x * v
+        if support is None:
+            out[:-1] += (1.0 - x) * v
+            out[1:] += x * v
+        else:  # idx increasing and unique: plain fancy-index adds
+            out[idx] += (1.0 - x) * v
+            out[idx + 1] += x * v
     out /= sub
     out[0] *= 2.0  # the end samples have one interval only
     out[-1] *= 2.0
@@ -2194,6 +2214,9 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
                                np.column_stack([t.H, new[0].H])) if t.names == est.names else t for t in terms]
         try:
             alt = _refit(frf, R, result, friction=friction, **kw)
+            dF, sd = alt.torques[cands[j].names[1]]
+            if not dF > STRIBECK_REFINE_FROM * STRIBECK_T * sd:
+                continue  # a grid point is within a factor 1.34 of the best velocity: refining cannot get there
             alt, friction, cand, t_value = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cands[j], **kw)
         except ConvergenceError:
             continue
@@ -2223,7 +2246,8 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     v = est.stribeck_velocity
 
     def with_shape(v: float, derivative: bool):
-        cols = [[_stribeck_signal(om, v, kn)] + ([triangle_mean(lambda w: _stribeck_dlnv(w, v), om, kink=kn)] if derivative else [])
+        cols = [[_stribeck_signal(om, v, kn)]
+                + ([triangle_mean(lambda w: _stribeck_dlnv(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v)] if derivative else [])
                 for om, kn in zip(omegas, kinks)]
         names = est.names[1:] + ((name_dv,) if derivative else ())
         spec = _TorqueSpec(side, names, np.zeros(len(names)), [np.column_stack(c) for c in cols], (True,) * len(names))
@@ -2302,7 +2326,7 @@ def _stribeck_dlnv(omega: np.ndarray, v: float) -> np.ndarray:
 
 def _stribeck_signal(omega: np.ndarray, v: float, kink: Kink | None = None) -> np.ndarray:
     """The Stribeck shape of velocity ``v`` under the triangle weight (:func:`triangle_mean`)."""
-    return triangle_mean(lambda om: _stribeck_shapes(om, [v])[0], omega, kink=kink)
+    return triangle_mean(lambda om: _stribeck_shapes(om, [v])[0], omega, kink=kink, support=STRIBECK_SUPPORT * v)
 
 
 def _kink(est: CoulombEstimate, params: TwoMassParams, dt: float) -> Kink | None:

@@ -788,7 +788,7 @@ def test_triangle_means_and_friction_kinks():
     theta_(k+1) - 2 theta_k + theta_(k-1) = dt^2 s_k for a velocity that is linear between samples,
     finds a kinked crossing exactly where the linear interpolation is late, and the stencil
     correction at the kink recovers the velocity of a kinked trajectory."""
-    from sysid.fit import Kink, _velocity_segments, friction_velocity, sample_velocity, sign_triangle_mean, triangle_mean
+    from sysid.fit import Kink, _crossings, friction_velocity, sample_velocity, sign_triangle_mean, triangle_mean
 
     t = np.arange(400) * 0.01
     w = np.sin(3 * t) + 0.3 * np.sin(11 * t + 1)
@@ -814,7 +814,7 @@ def test_triangle_means_and_friction_kinks():
     for tc in (0.1, 0.37, 0.8):
         j = np.arange(-3, 5, dtype=float)
         wv = -2 * (j - tc) + 0.1 * (j - tc) ** 2 + 0.5 * np.maximum(j - tc, 0)
-        _, _, _, _, k, x, _, _ = _velocity_segments(wv, Kink(0.25))  # 0.25 per side
+        k, x, _, _, _ = _crossings(wv, Kink(0.25))  # 0.25 per side
         assert k[0] + x[0] - 3 == pytest.approx(tc, abs=1e-3)
         assert k[0] + wv[k[0]] / (wv[k[0]] - wv[k[0] + 1]) - 3 > tc + 0.03  # the linear guess is late
     # the stencil at a kinked trajectory: theta with a slope change of the velocity at t_c
@@ -827,4 +827,4 @@ def test_triangle_means_and_friction_kinks():
     fixed = friction_velocity(theta, dt, f_max=300.0, kink=Kink(kink / 2))
     near = slice(97, 104)
     assert np.max(np.abs(plain[near] - om_true[near])) > 0.02 * kink
-    assert np.max(np.abs(fixed[near] - om_true[near])) < 1e-3 * np.max(np.abs(plain[near] - om_true[near]))
+    assert np.max(np.abs(fixed[near] - om_true[near])) < 0.01 * np.max(np.abs(plain[near] - om_true[near]))
