@@ -733,8 +733,10 @@ class _Problem:
         return v
 
     def to_x(self, values: dict) -> np.ndarray:
+        # a positive parameter a degenerate fit drove to exp(-inf) = 0 (a lag the data do not
+        # determine) restarts from the smallest positive number instead of failing
         return np.array(
-            [values.get(n, 0.0) / self.scales[n] if n in self.linear else math.log(values[n]) for n in self.free],
+            [values.get(n, 0.0) / self.scales[n] if n in self.linear else math.log(max(values[n], 1e-300)) for n in self.free],
             dtype=float,
         )
 
@@ -1130,7 +1132,8 @@ def fit_two_mass(
         Jd = prob.jac(best.x)
         k = free.index(name)
         try:
-            sd_neg = math.sqrt(np.linalg.inv(Jd.T @ Jd)[k, k] * b / a) * prob.scales[name]
+            var = np.linalg.inv(Jd.T @ Jd)[k, k] * b / a
+            sd_neg = math.sqrt(var) * prob.scales[name] if var > 0 else math.inf  # <= 0: a singular information
         except np.linalg.LinAlgError:
             sd_neg = math.inf
         if values[name] < -3 * sd_neg:
@@ -1365,9 +1368,6 @@ STRIBECK_SCAN_GRID = tuple(float(v) for v in np.geomspace(0.003, 1.0, 11))
 STRIBECK_SCORE_T = 3.0
 #: Velocity (in Stribeck velocities) above which the Stribeck shape counts as zero (``exp(-49)``).
 STRIBECK_SUPPORT = 7.0
-#: The fraction of :data:`STRIBECK_T` a term's t-value at the best grid velocity needs for the
-#: velocity to be refined (on the cobot bench refining raised it by at most ~30 %).
-STRIBECK_REFINE_FROM = 0.6
 #: Gauss-Newton steps on ``ln v_s`` (:func:`_stribeck_refine`), and the step that counts as converged.
 STRIBECK_REFINE_STEPS = 4
 STRIBECK_REFINE_TOL = 0.02
@@ -2097,9 +2097,13 @@ def _score_stats(result: FitResult, cands) -> tuple[np.ndarray, list]:
         g = (np.einsum("kip,ki->kp", Z[:half].reshape(nf, ny, -1), rr)
              + np.einsum("kip,ki->kp", Z[half:].reshape(nf, ny, -1), ri))
         sc = g.sum(axis=0)
-        stats.append(float(sc @ np.linalg.solve(g.T @ g, sc)))
-        # the coefficients to first order: the term is -P H c on the motor (+ on the load)
-        coefs.append((1.0 if t.side == "load" else -1.0) * np.linalg.solve(Z.T @ Z, sc))
+        try:
+            stats.append(float(sc @ np.linalg.solve(g.T @ g, sc)))
+            # the coefficients to first order: the term is -P H c on the motor (+ on the load)
+            coefs.append((1.0 if t.side == "load" else -1.0) * np.linalg.solve(Z.T @ Z, sc))
+        except np.linalg.LinAlgError:  # a signal that is zero at every line (a shape the motion never reaches)
+            stats.append(0.0)
+            coefs.append(np.zeros(Z.shape[1]))
     return np.array(stats), coefs
 
 
@@ -2181,9 +2185,9 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
 
     For each modelled side without one, ``v_s`` on :data:`STRIBECK_SCAN_GRID` times the velocity
     rms is ranked by a robust score test on quick FRFs of the shape; the best, when its statistic
-    exceeds ``STRIBECK_SCORE_T^2``, is refitted with its measured FRF, its velocity refined in
-    the fit (:func:`_stribeck_refine`), and the term kept at a t-value above :data:`STRIBECK_T`
-    with ``dF > 0``. A term already modelled (from the regression's coarse grid) has its velocity
+    exceeds ``STRIBECK_SCORE_T^2``, is refitted, its velocity refined in the fit
+    (:func:`_stribeck_refine`, on the estimator's FRFs at the end), and the term kept at a t-value
+    above :data:`STRIBECK_T` with ``dF > 0``. A term already modelled (from the regression's coarse grid) has its velocity
     refined the same way. The score test only picks what to refit: the refit's t-value decides.
     """
     modelled = list(modelled)
@@ -2207,25 +2211,23 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
         j = int(np.argmax(stats))
         if stats[j] <= STRIBECK_SCORE_T**2:
             continue
-        new = _torque_terms(logs, [_stribeck_spec(logs, cands[j], frf.f[-1], result.params)], frf, frf_options)
-        if not new:
-            continue
-        friction = [TorqueTerm(t.side, t.names + new[0].names, np.append([result.torques[n][0] for n in t.names], 0.0),
-                               np.column_stack([t.H, new[0].H])) if t.names == est.names else t for t in terms]
+        # the start: the candidate's quick FRF (the refinement measures its own)
+        friction = [TorqueTerm(t.side, t.names + cands[j].names[1:], np.append([result.torques[n][0] for n in t.names], 0.0),
+                               np.column_stack([t.H, Hq[:, j]])) if t.names == est.names else t for t in terms]
         try:
             alt = _refit(frf, R, result, friction=friction, **kw)
-            dF, sd = alt.torques[cands[j].names[1]]
-            if not dF > STRIBECK_REFINE_FROM * STRIBECK_T * sd:
-                continue  # a grid point is within a factor 1.34 of the best velocity: refining cannot get there
-            alt, friction, cand, t_value = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cands[j], **kw)
+            refined = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cands[j], trial_only=True, **kw)
         except ConvergenceError:
             continue
+        if refined is None:
+            continue
+        alt, friction, cand, t_value = refined
         if t_value > STRIBECK_T:
             result, modelled[i], terms = alt, cand, friction
     return result, modelled, terms
 
 
-def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstimate, **kw):
+def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstimate, trial_only: bool = False, **kw):
     """The Stribeck velocity of ``est``'s term fitted in the FRF fit (Gauss-Newton in ``ln v_s``).
 
     The model is linear in ``dF`` but not in ``v_s``; a grid point can be a factor 1.8 off, and
@@ -2235,7 +2237,8 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     (named ``stribeck_m_dlnv``, N m) gives the step ``g / dF``. The final fit keeps that term at
     the refined velocity, where ``g ~ 0``: the velocity's stddev is ``v_s sd(g) / dF`` and its
     uncertainty is in the covariance of the other parameters. Returns the fit, the terms, the
-    friction estimate with the refined ``v_s`` and the t-value of ``dF`` at that ``v_s``.
+    friction estimate with the refined ``v_s`` and the t-value of ``dF`` at that ``v_s``; with
+    ``trial_only`` (a candidate), None as soon as ``dF`` falls to zero or below.
     """
     side = est.side
     angle = "theta_m" if side == "motor" else "theta_l"
@@ -2244,40 +2247,56 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     k = next(i for i, t in enumerate(terms) if t.names[:2] == est.names)
     name_dv = est.names[1] + "_dlnv"
     v = est.stribeck_velocity
+    fs = float(frf.meta.get("fs", 1.0 / logs[0].dt)) if isinstance(frf.meta, dict) else 1.0 / logs[0].dt
 
-    def with_shape(v: float, derivative: bool):
-        cols = [[_stribeck_signal(om, v, kn)]
-                + ([triangle_mean(lambda w: _stribeck_dlnv(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v)] if derivative else [])
+    def signals(v: float):
+        """Per log the shape and its derivative (n, 2)."""
+        return [np.column_stack([_stribeck_signal(om, v, kn),
+                                 triangle_mean(lambda w: _stribeck_dlnv(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v)])
                 for om, kn in zip(omegas, kinks)]
+
+    def with_H(H: np.ndarray, derivative: bool):
         names = est.names[1:] + ((name_dv,) if derivative else ())
-        spec = _TorqueSpec(side, names, np.zeros(len(names)), [np.column_stack(c) for c in cols], (True,) * len(names))
-        new = _torque_terms(logs, [spec], frf, frf_options)
-        if not new:
-            raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
         t = terms[k]
         coef = np.append([result.torques[n][0] for n in est.names], np.zeros(len(names) - 1))
-        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, np.column_stack([t.H[:, :1], new[0].H]))] + terms[k + 1 :]
+        H = H[:, : len(names)]
+        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, np.column_stack([t.H[:, :1], H]))] + terms[k + 1 :]
 
+    # the steps on quick FRFs of the shapes (period averages: the step's direction needs no
+    # leakage or noise estimate), the decision and the final fit on the estimator's FRFs
     for _ in range(STRIBECK_REFINE_STEPS):
-        friction = with_shape(v, True)
-        trial = _refit(frf, R, result, friction=friction, **kw)
+        Hq = _quick_frf(logs, frf, [sig.T for sig in signals(v)])
+        if Hq is None:
+            break
+        try:
+            trial = _refit(frf, R, result, friction=with_H(Hq / np.sinc(frf.f / fs)[:, None] ** 2, True), **kw)
+        except ConvergenceError:  # shape and derivative not separable (a velocity the motion hardly reaches)
+            if trial_only:
+                return None
+            break
         dF, g = trial.torques[est.names[1]][0], trial.torques[name_dv][0]
         if dF <= 0:
+            if trial_only:
+                return None  # no static friction above Coulomb there: the one-sided test rejects
             break
         step = float(np.clip(g / dF, -1.0, 1.0))
         v *= math.exp(step)
         if abs(step) < STRIBECK_REFINE_TOL:
             break
+    spec = _TorqueSpec(side, (est.names[1], name_dv), np.zeros(2), signals(v), (True, True))
+    new = _torque_terms(logs, [spec], frf, frf_options)
+    if not new:
+        raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
     # with v_s given (under dF = 0 the velocity does not exist; the grid scan's threshold covers
     # having picked the best one)
-    cond = _refit(frf, R, result, friction=with_shape(v, False), **kw)
+    cond = _refit(frf, R, result, friction=with_H(new[0].H, False), **kw)
     dF, sd = cond.torques[est.names[1]]
     t_value = dF / sd if sd > 0 else 0.0
     # the final fit keeps the derivative (its coefficient ~0 at the refined v_s), so that the
     # velocity's uncertainty is in the covariance: without it dF's stddev was a third of its
     # spread on the strong-bump bench (dF and v_s are strongly correlated)
-    friction = with_shape(v, True)
+    friction = with_H(new[0].H, True)
     final = _refit(frf, R, result, friction=friction, **kw)
     dF, (g, sd_g) = final.torques[est.names[1]][0], final.torques[name_dv]
     if dF > 0:
@@ -2335,18 +2354,6 @@ def _kink(est: CoulombEstimate, params: TwoMassParams, dt: float) -> Kink | None
     if not J > 0 or est.coulomb <= 0:
         return None
     return Kink(est.coulomb * dt / J, max(est.stribeck, 0.0) * dt / J, est.stribeck_velocity)
-
-
-def _stribeck_spec(logs, est: CoulombEstimate, f_max: float, params: TwoMassParams) -> _TorqueSpec:
-    """The Stribeck basis of ``est`` alone (its ``v_s``) under the triangle weight; ``f_max``
-    the band edge [Hz] (:func:`sample_velocity`), ``params`` the inertias for the friction's kink."""
-    angle = "theta_m" if est.side == "motor" else "theta_l"
-    signals = []
-    for lg in logs:
-        kink = _kink(est, params, lg.dt)
-        omega = friction_velocity(lg.signal(angle), lg.dt, f_max, kink)
-        signals.append(_stribeck_signal(omega, est.stribeck_velocity, kink)[:, None])
-    return _TorqueSpec(est.side, est.names[1:], np.zeros(1), signals, (True,))
 
 
 @dataclass(frozen=True)

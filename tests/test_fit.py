@@ -828,3 +828,22 @@ def test_triangle_means_and_friction_kinks():
     near = slice(97, 104)
     assert np.max(np.abs(plain[near] - om_true[near])) > 0.02 * kink
     assert np.max(np.abs(fixed[near] - om_true[near])) < 0.01 * np.max(np.abs(plain[near] - om_true[near]))
+
+
+@pytest.mark.parametrize("seed", [106, 129])
+def test_degenerate_stribeck_candidate_is_rejected_not_a_crash(tmp_path, seed):
+    """On these paper-bench logs (pure Coulomb friction) the Stribeck scan's best candidate has a
+    velocity the motion hardly reaches: its refinement steps are singular or drive the lag to 0.
+    The candidate is dropped and the fit completes (it used to raise a math domain error)."""
+    from sysid.excitation import design_multisine
+    from sysid.fit import fit_logs
+    from sysid.logs import read_log
+    from sysid.simulator import multisine_run, paper_bench
+
+    ms = design_multisine(10000.0, 10000, 1.0, 300.0, spacing="log", n_lines=150, rms=0.5, seed=seed)
+    sl = multisine_run(paper_bench(fs=10000.0, seed=seed, delay_samples=1, current_bandwidth=1500.0), ms, periods=8,
+                       transient_periods=1, realizations=2)
+    write_csv(tmp_path / "p.csv", sl.frame)
+    write_toml(tmp_path / "p.toml", sl.meta)
+    r = fit_logs([read_log(tmp_path / "p.csv")], 1.0)
+    _check_bounds(r.params.as_dict(), PAPER_TABLE1)
