@@ -122,7 +122,11 @@ def _cobot_log(folder: Path, seed: int, rms: float = 0.3, **bench_changes):
 
     ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=rms, seed=seed)
     cfg = cobot_bench(fs=2000.0, seed=seed, plant=COBOT, curve=None, **bench_changes)
-    sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    # the resonance decays with 2 J_L / D_L = 1.3 s and the drift velocity under friction settles
+    # over 3-4 periods of 1 s: 4 transient periods, 8 steady ones (with 1 of 8 declared, the
+    # estimator drops 3-4 itself, and what remains of the resonance's transient left J_L and K
+    # covering 84 %)
+    sl = multisine_run(cfg, ms, periods=12, transient_periods=4, realizations=2)
     path = folder / f"cobot_{seed}.csv"
     write_csv(path, sl.frame)
     write_toml(folder / f"cobot_{seed}.toml", sl.meta)
