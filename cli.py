@@ -678,7 +678,7 @@ def _frf_text(summary: dict) -> str:
         if summary.get("transient_suggested"):
             lines.append(f"  the periods after the declared transient still differ from the steady state beyond the noise "
                          f"(detector: {summary['transient_suggested']} transient); if the response is slow to settle, "
-                         f"declare more (--transient-periods)")
+                         f"declare more ([excitation] transient_periods in the sidecar, or --transient-periods)")
     if "segments" in summary:
         lines.append(f"  {summary['segments']} Welch segments")
     snr = summary.get("snr_db", {})
