@@ -727,9 +727,10 @@ def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_the
     over Coulomb 0.02 N m below 3 rad/s, between grid points of the scan): the FRF fit keeps a
     Stribeck term and fits its velocity: velocity and height within 10 % (grid points are a factor
     1.8 apart), the Coulomb level within 4 standard deviations. On this bump the height's stddev is
-    about half its spread (12 seeds: z-values of rms 2.2): 1 % of the crossings are slow (the drive
-    barely beats the static friction, the joint nearly sticks), which no function of the velocity
-    models; at 0.3 N m rms 4 % are, and v_s came out up to 8 standard deviations low."""
+    about half its spread (6 seeds: z-values of rms 2.2; a third without the velocity in the
+    fit): 1 % of the crossings are slow (the drive barely beats the static friction, the joint
+    nearly sticks), which no function of the velocity models; at 0.3 N m rms 4 % are, and v_s
+    came out up to 8 standard deviations low."""
     from sysid.excitation import design_multisine
     from sysid.fit import fit_logs
     from sysid.logs import read_log
