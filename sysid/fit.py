@@ -2001,8 +2001,7 @@ def fit_logs(
     motor = load = None
     if friction:
         f_max = [min(float(frf.f[-1]), 0.2 / lg.dt) for lg in logs]
-        dropped = _same_periods(frf, len(logs)).get("transient_periods")
-        dropped = [dropped] if dropped is not None and len(logs) == 1 else dropped
+        dropped = _dropped_per_log(frf, len(logs))
         motor = friction_estimate(logs, R, first.params.delay, f_max=f_max, lag=first.lag, transient=dropped)
         load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load", transient=dropped)
     modelled = [e for e in (motor, load) if e is not None and e.significant]
@@ -2121,12 +2120,10 @@ def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     candidates). ``signals[k]`` (ns, n_k), rows the signals, belongs to ``logs[k]``. None when
     ``frf`` is not a periodic estimate of these logs."""
     m = frf.meta if isinstance(frf.meta, dict) else {}
-    if m.get("estimator") != "periodic" or "start_samples" not in m:
+    counts = _log_counts(m, len(logs))
+    if counts is None:
         return None
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
-    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(m["start_samples"])]
-    if len(counts) != len(logs) or sum(counts) != len(m["start_samples"]):
-        return None
     H, k = [], 0
     for lg, sig, c in zip(logs, signals, counts):
         u = lg.signal("tau_m")
@@ -2389,21 +2386,24 @@ def _cogging_spec(logs, orders) -> _TorqueSpec:
     return _TorqueSpec("motor", names, np.zeros(len(names)), signals, (False,) * len(names))
 
 
-def _same_periods(frf: FRFData, n_logs: int) -> dict:
-    """The transient periods ``frf`` dropped, per log, as an option of :func:`frf_from_logs`: the
-    estimator's detection would judge other signals differently."""
+def _log_counts(m: dict, n_logs: int) -> list | None:
+    """Realizations per log of a periodic FRF's ``meta`` (None when it is not one of ``n_logs`` logs)."""
+    if m.get("estimator") != "periodic" or "start_samples" not in m:
+        return None
+    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(m["start_samples"])]
+    return counts if len(counts) == n_logs and sum(counts) == len(m["start_samples"]) else None
+
+
+def _dropped_per_log(frf: FRFData, n_logs: int) -> list | None:
+    """The transient periods ``frf`` dropped, per log and realization: the FRFs of the torque
+    signals and the friction regression use the same (the estimator's detection would judge
+    other signals differently)."""
     m = frf.meta if isinstance(frf.meta, dict) else {}
-    dropped = m.get("periods_dropped")
-    if m.get("estimator") != "periodic" or dropped is None:
-        return {}
-    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(dropped)]
-    if len(counts) != n_logs or sum(counts) != len(dropped):
-        return {}
-    per_log, k = [], 0
-    for c in counts:
-        per_log.append([int(d) for d in dropped[k : k + c]])
-        k += c
-    return {"transient_periods": per_log if n_logs > 1 else per_log[0]}
+    counts = _log_counts(m, n_logs)
+    if counts is None or "periods_dropped" not in m:
+        return None
+    starts = np.cumsum([0] + counts)
+    return [[int(d) for d in m["periods_dropped"][a:b]] for a, b in zip(starts[:-1], starts[1:])]
 
 
 def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
@@ -2414,7 +2414,9 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     the lines differ.
     """
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
-    frf_options = {**frf_options, **_same_periods(frf, len(logs))}
+    dropped = _dropped_per_log(frf, len(logs))
+    if dropped is not None:
+        frf_options = {**frf_options, "transient_periods": dropped if len(logs) > 1 else dropped[0]}
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
     for start in range(0, len(signals), len(slots)):
