@@ -111,7 +111,7 @@ from dataclasses import replace as _replace
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, frf_from_logs
+from .frf import FRFData, frf_from_logs, leakage_map
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -428,7 +428,7 @@ def cramer_rao(
     else:
         dG = model_jacobian(values, params.R, f_hz, outputs)
     for term in torques:
-        _, dt = term.model_term(values, params.R, f_hz, outputs, jacobian=True)
+        _, dt = term.model_term(values, params.R, outputs, jacobian=True)
         dG = {n: d + dt[n] if n in dt else d for n, d in dG.items()}
         dG.update({n: dt[n] for n in term.names})
     cols = []
@@ -675,32 +675,80 @@ class TorqueTerm:
     """A torque of known shape and unknown size acting on the plant (friction, cogging).
 
     The torque is ``h @ coef``, ``h`` basis signals of the log (``sign(omega)``, a Stribeck
-    shape, ``sin``/``cos(n theta_M)``), and acts on the plant directly, not through the drive.
-    With ``H`` the measured FRF from the motor torque to each basis signal, the measured FRF is
-    ``G - P_M (H @ coef)`` for a torque on the motor (opposing the drive) and
-    ``G + G_dL (H @ coef)`` for one on the load (:func:`plant_frf`; ``d_L`` opposes the load).
-    The coefficients ``names`` are parameters of the fit (linear), started at ``coef``. The
-    measured ``H`` carries the realization's own nonlinear pattern, which separates Coulomb
-    friction from viscous damping even at the excited lines alone.
+    shape, ``sin``/``cos(n theta_M)``), and acts on the plant directly, not through the drive:
+    the measured FRF is ``G - (P_M h) @ coef`` for a torque on the motor (opposing the drive) and
+    ``G + (G_dL h) @ coef`` for one on the load (:func:`plant_frf`; ``d_L`` opposes the load),
+    where ``(P h)`` is the estimator's FRF from the motor torque to the basis signals as they
+    reach each output through the plant ``P``. That is linear in ``P`` on the record's bins
+    (:func:`sysid.frf.leakage_map`): ``groups`` holds, per group of basis signals, the bin
+    frequencies ``fu`` [Hz] (nu,), per line the indices ``idx`` (nf, ne) into them and the
+    weights ``A`` (nb_g, nf, ne), so that basis ``b`` reaches the outputs as
+    ``sum_e A[b, :, e] P(fu[idx[:, e]])``. Terms measured at the lines alone
+    (:meth:`at_lines`: ``P`` taken as flat over each line's bins) have one entry per line. The
+    coefficients ``names`` are parameters of the fit (linear), started at ``coef``. The measured
+    FRFs carry the realization's own nonlinear pattern, which separates Coulomb friction from
+    viscous damping even at the excited lines alone.
     """
 
     side: str
     names: tuple
     coef: np.ndarray  # (nb,) start values [N m]
-    H: np.ndarray  # (nf, nb) complex
+    groups: tuple  # ((fu, idx, A), ...); column 0 of idx: the line itself
+    exact: bool = False  # on the bins (else P at the line: the screening and the fits before the last)
 
-    def model_term(self, values: dict, R: float, f: np.ndarray, outputs, jacobian: bool = False):
+    @classmethod
+    def at_lines(cls, side: str, names, coef, f: np.ndarray, H: np.ndarray) -> "TorqueTerm":
+        """A term whose basis FRFs ``H`` (nf, nb) act at the lines ``f`` [Hz] alone."""
+        f = np.asarray(f, dtype=float)
+        H = np.asarray(H, dtype=complex).reshape(len(f), -1)
+        return cls(side, tuple(names), np.asarray(coef, dtype=float), ((f, np.arange(len(f))[:, None], H.T[:, :, None]),))
+
+    @property
+    def H(self) -> np.ndarray:
+        """The basis signals' FRFs themselves (nf, nb), with ``P = 1``."""
+        return np.concatenate([A.sum(axis=2).T for _fu, _idx, A in self.groups], axis=1)
+
+    def head(self, nb: int) -> tuple:
+        """The groups of the first ``nb`` basis signals."""
+        out = []
+        for fu, idx, A in self.groups:
+            if nb <= 0:
+                break
+            out.append((fu, idx, A[:nb]))
+            nb -= len(A)
+        return tuple(out)
+
+    def columns(self, values: dict, R: float, outputs, jacobian: bool = False):
+        """``(P h)`` (nf, ny, nb) at the plant ``values``, and with ``jacobian`` its derivatives
+        (name -> (nf, ny, nb)) for the names of :func:`plant_frf`."""
+        T, dT = [], []
+        names = PARAMETER_NAMES + ("k_ground",)
+        for fu, idx, A in self.groups:
+            if not self.exact:  # P flat over each line's bins
+                fu, idx, A = fu[idx[:, 0]], np.arange(len(idx))[:, None], A.sum(axis=2, keepdims=True)
+            out = plant_frf(values, R, fu, outputs, source=self.side, jacobian=jacobian)
+            P = out[0] if jacobian else out
+            T.append(np.einsum("bfe,fey->fyb", A, P[idx]))
+            if jacobian:
+                D = np.stack([out[1][n] for n in names], axis=-1)  # (nu, ny, np)
+                dT.append(np.einsum("bfe,feyp->pfyb", A, D[idx]))
+        T = np.concatenate(T, axis=-1)
+        if not jacobian:
+            return T
+        dT = np.concatenate(dT, axis=-1)
+        return T, {n: dT[i] for i, n in enumerate(names)}
+
+    def model_term(self, values: dict, R: float, outputs, jacobian: bool = False):
         """The term added to the model FRF (nf, ny) at ``values`` (which hold the coefficients),
         and with ``jacobian`` its derivatives: plant parameters, then coefficients."""
         c = np.array([values.get(n, c0) for n, c0 in zip(self.names, self.coef)])
-        h = (self.H @ c)[:, None]
         sign = -1.0 if self.side == "motor" else 1.0
         if not jacobian:
-            return sign * plant_frf(values, R, f, outputs, source=self.side) * h
-        P, dP = plant_frf(values, R, f, outputs, source=self.side, jacobian=True)
-        d = {n: sign * v * h for n, v in dP.items()}
-        d.update({n: sign * P * self.H[:, b : b + 1] for b, n in enumerate(self.names)})
-        return sign * P * h, d
+            return sign * (self.columns(values, R, outputs) @ c)
+        T, dT = self.columns(values, R, outputs, jacobian=True)
+        d = {n: sign * (v @ c) for n, v in dT.items()}
+        d.update({n: sign * T[:, :, b] for b, n in enumerate(self.names)})
+        return sign * (T @ c), d
 
 
 class _Problem:
@@ -721,8 +769,9 @@ class _Problem:
         self.scales = {"delay": self.tau_scale, "k_ground": 1.0 / abs(self.G[0, 0])}
         # torque coefficients: in units of the torque whose FRF term is as large as the data's
         for term in self.friction:
+            level = term.H
             for b, n in enumerate(term.names):
-                self.scales[n] = 1.0 / max(float(np.median(np.abs(term.H[:, b]))), 1e-300)
+                self.scales[n] = 1.0 / max(float(np.median(np.abs(level[:, b]))), 1e-300)
         self.linear = set(_LINEAR) | {n for term in self.friction for n in term.names}
         self.WG = np.einsum("kij,kj->ki", self.Linv, self.G)
 
@@ -754,9 +803,9 @@ class _Problem:
         G, dG = out if jacobian else (out, None)
         for term in self.friction:
             if not jacobian:
-                G = G + term.model_term(values, self.R, self.f, self.outputs)
+                G = G + term.model_term(values, self.R, self.outputs)
                 continue
-            t, dt = term.model_term(values, self.R, self.f, self.outputs, jacobian=True)
+            t, dt = term.model_term(values, self.R, self.outputs, jacobian=True)
             G = G + t
             dG = {n: d + dt[n] if n in dt else d for n, d in dG.items()}
             dG.update({n: dt[n] for n in term.names})
@@ -1792,36 +1841,39 @@ def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | 
     sub-samples of each interval on the velocity of :func:`_crossings`. With ``support``,
     ``shape`` is taken as zero where the velocity stays above it in magnitude: only intervals
     with an end below it (or a crossing) are evaluated (a Stribeck shape of velocity ``v`` is
-    ``exp(-49)`` at ``7 v``; on a fast motor that is a few % of the intervals)."""
+    ``exp(-49)`` at ``7 v``; on a fast motor that is a few % of the intervals). A ``shape`` that
+    returns rows (m, len) gives m means (m, n) from one pass."""
     w = np.asarray(omega, dtype=float)
     n = len(w)
     k, xc, sv, a, q = _crossings(w, kink)
-    if support is None:
-        idx = np.arange(n - 1)
+    if support is not None:
+        near = np.minimum(np.abs(w[:-1]), np.abs(w[1:])) < support
+        near[k] = True
+        idx = np.flatnonzero(near)
     else:
-        idx = np.nonzero(np.minimum(np.abs(w[:-1]), np.abs(w[1:])) < support)[0]
-        idx = np.union1d(idx, k)
+        idx = np.arange(n - 1)
     pad = np.concatenate([w[:1], w, w[-1:]])
     c0, c1, c2, c3 = (np.array(v) for v in _cubic(pad[idx], pad[idx + 1], pad[idx + 2], pad[idx + 3]))
     at = np.searchsorted(idx, k)  # the crossing intervals among idx
     if len(k):
         c0[at], c1[at], c2[at], c3[at] = q
-    out = np.zeros_like(w)
+    left = right = None  # the intervals' shares of their left and right samples
     for j in range(sub):
         x = (j + 0.5) / sub
         v = c0 + x * (c1 + x * (c2 + x * c3))
         if kink is not None and len(k):
             v[at] += sv * kink.v(x - xc, a)
         v = shape(v)
-        if support is None:
-            out[:-1] += (1.0 - x) * v
-            out[1:] += x * v
-        else:  # idx increasing and unique: plain fancy-index adds
-            out[idx] += (1.0 - x) * v
-            out[idx + 1] += x * v
+        if left is None:
+            left, right = np.zeros_like(v), np.zeros_like(v)
+        left += (1.0 - x) * v
+        right += x * v
+    out = np.zeros(left.shape[:-1] + (n,))
+    out[..., idx] += left  # idx increasing and unique: plain fancy-index adds
+    out[..., idx + 1] += right
     out /= sub
-    out[0] *= 2.0  # the end samples have one interval only
-    out[-1] *= 2.0
+    out[..., 0] *= 2.0  # the end samples have one interval only
+    out[..., -1] *= 2.0
     return out
 
 
@@ -2025,6 +2077,9 @@ def fit_logs(
         result, terms, scan = _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw)
         if scan.get("found") and modelled:
             result, modelled, terms = _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw)
+    if any(idx.shape[1] > 1 for t in result.torque_terms for _fu, idx, _A in t.groups):
+        # the decisions were made with the torques' FRFs at the lines; the last fit has them on the bins
+        result = _refit(frf, R, result, friction=_exact_terms(result), **kw)
     if scan:
         result = _replace(result, cogging_scan=scan, method=result.method + ("+cogging-scan" if scan["found"] else ""))
     for est in (motor, load):
@@ -2087,11 +2142,10 @@ def _score_stats(result: FitResult, cands) -> tuple[np.ndarray, list]:
     nf, ny = prob.WG.shape
     half = nf * ny
     rr, ri = r[:half].reshape(nf, ny), r[half:].reshape(nf, ny)
-    plants = {side: plant_frf(v, prob.R, prob.f, prob.outputs, source=side) for side in {t.side for t in cands}}
     stats, coefs = [], []
     for t in cands:
-        P = plants[t.side]
-        Z = np.stack([prob._stack(np.einsum("kij,kj->ki", prob.Linv, P * t.H[:, b : b + 1])) for b in range(t.H.shape[1])], axis=1)
+        T = t.columns(v, prob.R, prob.outputs)
+        Z = np.stack([prob._stack(np.einsum("kij,kj->ki", prob.Linv, T[:, :, b])) for b in range(T.shape[2])], axis=1)
         Z = Z - Q @ (Q.T @ Z)
         g = (np.einsum("kip,ki->kp", Z[:half].reshape(nf, ny, -1), rr)
              + np.einsum("kip,ki->kp", Z[half:].reshape(nf, ny, -1), ri))
@@ -2157,7 +2211,7 @@ def _cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
     found = []
     while len(found) < COGGING_SCAN_TERMS and len(found) < len(cands):
         left = [i for i, n in enumerate(cands) if n not in found]
-        stats, _ = _score_stats(result, [TorqueTerm("motor", (), np.zeros(2), Hq[:, 2 * i : 2 * i + 2]) for i in left])
+        stats, _ = _score_stats(result, [TorqueTerm.at_lines("motor", (), np.zeros(2), frf.f, Hq[:, 2 * i : 2 * i + 2]) for i in left])
         best = int(np.argmax(stats))
         if stats[best] <= threshold:
             break
@@ -2203,14 +2257,15 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
                                     for lg in logs])
         if Hq is None:
             continue
-        stats, coefs = _score_stats(result, [TorqueTerm(est.side, (), np.zeros(1), Hq[:, j : j + 1]) for j in range(len(cands))])
+        stats, coefs = _score_stats(result, [TorqueTerm.at_lines(est.side, (), np.zeros(1), frf.f, Hq[:, j : j + 1]) for j in range(len(cands))])
         stats = np.where([c[0] > 0 for c in coefs], stats, 0.0)  # a static friction above Coulomb: dF > 0
         j = int(np.argmax(stats))
         if stats[j] <= STRIBECK_SCORE_T**2:
             continue
         # the start: the candidate's quick FRF (the refinement measures its own)
         friction = [TorqueTerm(t.side, t.names + cands[j].names[1:], np.append([result.torques[n][0] for n in t.names], 0.0),
-                               np.column_stack([t.H, Hq[:, j]])) if t.names == est.names else t for t in terms]
+                               t.groups + TorqueTerm.at_lines(t.side, (), (), frf.f, Hq[:, j : j + 1]).groups)
+                    if t.names == est.names else t for t in terms]
         try:
             alt = _refit(frf, R, result, friction=friction, **kw)
             refined = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cands[j], trial_only=True, **kw)
@@ -2248,16 +2303,15 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
 
     def signals(v: float):
         """Per log the shape and its derivative (n, 2)."""
-        return [np.column_stack([_stribeck_signal(om, v, kn),
-                                 triangle_mean(lambda w: _stribeck_dlnv(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v)])
+        return [triangle_mean(lambda w: _stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v).T
                 for om, kn in zip(omegas, kinks)]
 
-    def with_H(H: np.ndarray, derivative: bool):
+    def with_shape(new: TorqueTerm, derivative: bool):
+        """The friction term with its Coulomb basis and ``new``'s shape (and derivative)."""
         names = est.names[1:] + ((name_dv,) if derivative else ())
         t = terms[k]
         coef = np.append([result.torques[n][0] for n in est.names], np.zeros(len(names) - 1))
-        H = H[:, : len(names)]
-        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, np.column_stack([t.H[:, :1], H]))] + terms[k + 1 :]
+        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, t.head(1) + new.head(len(names)))] + terms[k + 1 :]
 
     # the steps on quick FRFs of the shapes (period averages: the step's direction needs no
     # leakage or noise estimate), the decision and the final fit on the estimator's FRFs
@@ -2266,7 +2320,8 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         if Hq is None:
             break
         try:
-            trial = _refit(frf, R, result, friction=with_H(Hq / np.sinc(frf.f / fs)[:, None] ** 2, True), **kw)
+            quick = TorqueTerm.at_lines(side, (), (), frf.f, Hq / np.sinc(frf.f / fs)[:, None] ** 2)
+            trial = _refit(frf, R, result, friction=with_shape(quick, True), **kw)
         except ConvergenceError:  # shape and derivative not separable (a velocity the motion hardly reaches)
             if trial_only:
                 return None
@@ -2287,13 +2342,15 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
     # with v_s given (under dF = 0 the velocity does not exist; the grid scan's threshold covers
     # having picked the best one)
-    cond = _refit(frf, R, result, friction=with_H(new[0].H, False), **kw)
+    cond = _refit(frf, R, result, friction=with_shape(new[0], False), **kw)
     dF, sd = cond.torques[est.names[1]]
     t_value = dF / sd if sd > 0 else 0.0
+    if trial_only and not t_value > STRIBECK_T:
+        return None  # a candidate the decision rejects
     # the final fit keeps the derivative (its coefficient ~0 at the refined v_s), so that the
     # velocity's uncertainty is in the covariance: without it dF's stddev was a third of its
     # spread on the strong-bump bench (dF and v_s are strongly correlated)
-    friction = with_H(new[0].H, True)
+    friction = with_shape(new[0], True)
     final = _refit(frf, R, result, friction=friction, **kw)
     dF, (g, sd_g) = final.torques[est.names[1]][0], final.torques[name_dv]
     if dF > 0:
@@ -2338,6 +2395,16 @@ def _stribeck_dlnv(omega: np.ndarray, v: float) -> np.ndarray:
     """``d/d ln v`` of the Stribeck shape: ``sign(omega) exp(-(omega / v)^2) 2 (omega / v)^2``."""
     u2 = (omega / v) ** 2
     return np.sign(omega) * np.exp(np.maximum(-u2, -50.0)) * 2.0 * u2
+
+
+def _stribeck_pair(omega: np.ndarray, v: float) -> np.ndarray:
+    """The Stribeck shape and its ``d/d ln v`` (:func:`_stribeck_dlnv`), rows (2, n)."""
+    u2 = (omega / v) ** 2
+    out = np.empty((2, len(omega)))
+    np.exp(np.maximum(-u2, -50.0), out=out[0])
+    out[0] *= np.sign(omega)
+    np.multiply(out[0], 2.0 * u2, out=out[1])
+    return out
 
 
 def _stribeck_signal(omega: np.ndarray, v: float, kink: Kink | None = None) -> np.ndarray:
@@ -2407,16 +2474,22 @@ def _dropped_per_log(frf: FRFData, n_logs: int) -> list | None:
 
 
 def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
-    """:class:`TorqueTerm` of each spec: the FRFs from ``tau_m`` to its basis signals.
+    """:class:`TorqueTerm` of each spec, measured as the estimator of ``frf`` measures the outputs.
 
-    The basis signals go through the FRF estimator of the logs in place of the outputs (at most
-    three per pass), so that lines, periods and realizations are those of ``frf``. Empty when
-    the lines differ.
+    A periodic ``frf``: each realization's record (its steady periods) through
+    :func:`sysid.frf.leakage_map`, the realizations averaged, so that the term is exact on the
+    record's bins. Where a basis signal is not periodic (cogging of a drifting motor, friction)
+    its content in the bins around a line enters the estimator's leakage step there through the
+    plant, which at the lowest lines changes steeply from bin to bin; evaluated at the line alone,
+    that left J_M 1.5 stddev high on a noise-free cobot bench. Otherwise the basis signals go
+    through the estimator in place of the outputs (at most three per pass), at the lines. Empty
+    when the lines differ.
     """
+    m = frf.meta if isinstance(frf.meta, dict) else {}
+    counts = _log_counts(m, len(logs))
+    if counts is not None:
+        return [_binned_term(logs, sp, m, counts) for sp in specs]
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
-    dropped = _dropped_per_log(frf, len(logs))
-    if dropped is not None:
-        frf_options = {**frf_options, "transient_periods": dropped if len(logs) > 1 else dropped[0]}
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
     for start in range(0, len(signals), len(slots)):
@@ -2433,10 +2506,74 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
         fs = float(fr.meta.get("fs", 1.0 / logs[0].dt))
         for j, (i, b) in enumerate(chunk):
             H[i, b] = fr.G[:, j] / np.sinc(fr.f / fs) ** 2 if specs[i].boxed[b] else fr.G[:, j]
-    return [
-        TorqueTerm(side=sp.side, names=sp.names, coef=sp.coef, H=np.column_stack([H[i, b] for b in range(len(sp.names))]))
-        for i, sp in enumerate(specs)
-    ]
+    return [TorqueTerm.at_lines(sp.side, sp.names, sp.coef, frf.f, np.column_stack([H[i, b] for b in range(len(sp.names))]))
+            for i, sp in enumerate(specs)]
+
+
+def _binned_term(logs, sp: "_TorqueSpec", m: dict, counts: list) -> TorqueTerm:
+    """``sp``'s term on the record bins of a periodic FRF's realizations (``m`` its meta)."""
+    n_per, lines, fs = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int), float(m["fs"])
+    boxed = np.array(sp.boxed, dtype=bool)
+    freqs, weights = [], []
+    owner = [k for k, c in enumerate(counts) for _ in range(c)]  # the log of each realization
+    for j, k in enumerate(owner):
+        a = m["start_samples"][j] + m["periods_dropped"][j] * n_per
+        b = a + m["periods_used"][j] * n_per
+        bins, A, N = leakage_map(logs[k].signal("tau_m")[a:b], sp.signals[k][a:b], n_per, lines)
+        A[:, :, boxed] /= np.sinc(bins / N)[:, :, None] ** 2
+        freqs.append(bins * (fs / N))
+        weights.append(A)
+    fu, inv = np.unique(np.concatenate(freqs, axis=1), return_inverse=True)
+    idx = inv.reshape(len(lines), -1)
+    A = np.concatenate(weights, axis=1).transpose(2, 0, 1) / len(weights)  # (nb, nf, ne): mean over realizations
+    return TorqueTerm(sp.side, sp.names, sp.coef, ((fu, idx, A),))
+
+
+#: The error a term on the bins may leave at a line by taking ``P`` as flat over some of them,
+#: in noise standard deviations there (summed bound, at the fitted coefficients plus 3 stddev).
+EXACT_TOL = 0.01
+
+
+def _exact_terms(result: FitResult, tol: float = EXACT_TOL) -> list:
+    """``result``'s torque terms evaluated on the record's bins (:class:`TorqueTerm` ``exact``).
+
+    Per line only the bins whose share ``c A_e (P(f_e) - P(f_line))`` (whitened, at the fit's
+    plant and coefficients ``|c| + 3 sd``) matters are kept; the others are folded into the line,
+    as long as the sum of their shares stays below ``tol``: on the paper bench that leaves one or
+    two bins of a line's hundreds, on the cobot joint (a drifting motor, cogging) most of them.
+    """
+    prob, x = result.problem
+    values = prob.values(x)
+    out = []
+    for t in result.torque_terms:
+        scale = np.array([abs(result.torques[n][0]) + 3.0 * result.torques[n][1] for n in t.names])
+        groups, b0 = [], 0
+        for fu, idx, A in t.groups:
+            nb = len(A)
+            if idx.shape[1] == 1:
+                groups.append((fu, idx, A))
+                b0 += nb
+                continue
+            P = plant_frf(values, prob.R, fu, prob.outputs, source=t.side)
+            dP = P[idx] - P[idx[:, :1]]  # (nf, ne, ny)
+            share = np.linalg.norm(np.einsum("kij,kej->kei", prob.Linv, dP), axis=2)  # (nf, ne)
+            share = share * np.max(np.abs(A) * scale[b0 : b0 + nb, None, None], axis=0)
+            order = np.argsort(share[:, 1:], axis=1) + 1
+            drop = np.cumsum(np.take_along_axis(share, order, axis=1), axis=1) <= tol
+            keep = [order[l][~drop[l]] for l in range(len(idx))]
+            ne = 1 + max(len(k) for k in keep)
+            idx2 = np.repeat(idx[:, :1], ne, axis=1)
+            A2 = np.zeros((nb, len(idx), ne), dtype=complex)
+            A2[:, :, 0] = A.sum(axis=2)
+            for l, k in enumerate(keep):
+                idx2[l, 1 : 1 + len(k)] = idx[l, k]
+                A2[:, l, 1 : 1 + len(k)] = A[:, l, k]
+                A2[:, l, 0] -= A[:, l, k].sum(axis=1)
+            used, inv = np.unique(idx2, return_inverse=True)
+            groups.append((fu[used], inv.reshape(idx2.shape), A2))
+            b0 += nb
+        out.append(_replace(t, groups=tuple(groups), exact=True))
+    return out
 
 
 def _refit(frf: FRFData, R: float, previous: FitResult, **kw) -> FitResult:

@@ -658,7 +658,7 @@ def test_torque_coefficients_are_fitted_with_calibrated_uncertainty():
     for _ in range(runs):
         data, _ = synthetic_frf(PAPER, F_PAPER, OUT2, snr_db=35, periods=10, rng=rng)
         data = replace(data, G=data.G - P * (H * c_true)[:, None])
-        term = TorqueTerm(side="motor", names=("coulomb_m",), coef=np.array([0.5 * c_true]), H=H[:, None])
+        term = TorqueTerm.at_lines("motor", ("coulomb_m",), [0.5 * c_true], F_PAPER, H[:, None])
         r = fit_two_mass(data, 1.0, friction=[term])
         est.append(list(_vec(r.params)) + [r.torques["coulomb_m"][0]])
         sds.append([r.stddev[n] for n in FIT_NAMES] + [r.torques["coulomb_m"][1]])
@@ -718,6 +718,35 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
         res = _run(["fit", target, "--gear-ratio", "100", *args, "--out", "o.toml", "--quiet"], tmp_path)
         assert res.returncode == 2 and what in res.stderr and "Traceback" not in res.stderr, res.stderr
         assert not (tmp_path / "o.toml").exists()
+
+
+def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench(tmp_path, monkeypatch):
+    """A quiet cobot bench (fine encoders, little current noise) with Coulomb friction and 8th-order
+    cogging: the motor drifts, so neither torque is periodic, and their content in the bins around
+    a line reaches the outputs through the plant, which at the lowest lines changes steeply from
+    bin to bin. With the torques' FRFs taken at the lines alone J_M came out 1.5 stddev high; on
+    the record's bins (the last fit) it is within half a stddev, the other parameters too."""
+    from sysid import fit as fit_module
+    from sysid.excitation import design_multisine
+    from sysid.fit import fit_logs
+    from sysid.logs import read_log
+    from sysid.simulator import Friction, cobot_bench, multisine_run
+
+    ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=5)
+    cfg = cobot_bench(fs=2000.0, seed=5, plant=COBOT_SIM, curve=None, current_noise=1e-5, counts_m=2**40, counts_l=2**40,
+                      tau_s_noise=1e-4, motor_friction=Friction(coulomb=0.02, smoothing_velocity=0.02))
+    sl = multisine_run(cfg, ms, periods=12, transient_periods=4, realizations=2)
+    write_csv(tmp_path / "quiet.csv", sl.frame)
+    write_toml(tmp_path / "quiet.toml", sl.meta)
+    log = read_log(tmp_path / "quiet.csv")
+    r = fit_logs([log], 100.0)
+    assert r.cogging_scan["found"] == [8] and all(t.exact for t in r.torque_terms)
+    z = {n: (getattr(r.params, n) - getattr(COBOT_SIM, n)) / r.stddev[n] for n in ("J_M", "J_L", "D_M", "D_L")}
+    assert all(abs(v) < 0.75 for v in z.values()), z
+    assert abs(z["J_M"]) < 0.5, z
+    monkeypatch.setattr(fit_module, "_exact_terms", lambda res: list(res.torque_terms))
+    flat = fit_logs([log], 100.0)
+    assert (flat.params.J_M - COBOT_SIM.J_M) / flat.stddev["J_M"] > 1.0
 
 
 @pytest.mark.parametrize("seed", [5, 6])

@@ -205,6 +205,46 @@ def test_excited_lines_found_without_being_told():
     assert fr.meta["lines"] == [int(k) for k in lines]
 
 
+def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_signal():
+    """:func:`sysid.frf.leakage_map` against the estimator itself and against time-domain
+    filtering. x is a cogging-like signal of a drifting angle (not periodic: content in the bins
+    between the lines). With P = 1 the map's sum is the estimator's FRF to x (the same algebra).
+    Through a discrete plant (a pole and a resonance with 5 % damping, scipy's lfilter from rest,
+    the first periods dropped) the estimator's FRF to the plant's output is the map evaluated at
+    the plant on the record's bins; P at the line times the FRF to x, which takes P as flat over
+    each line's bins, is wrong by hundreds of times more. What the map leaves out is the plant's
+    memory of x before the record (a transient the leakage step does not remove where the plant's
+    poles are sharper than the bins: with a pole at 0.99 the map's error is a tenth of the flat
+    one's)."""
+    from sysid.frf import leakage_map
+
+    rng = np.random.default_rng(12)
+    n_per, P, drop = 500, 10, 4
+    lines = np.arange(1, 60, 2)
+    u = np.tile(multisine(n_per, lines, rng), P)
+    t = np.arange(P * n_per)
+    angle = 0.004 * t + 0.3 * np.cumsum(u) / n_per + 0.05 * np.cumsum(rng.standard_normal(len(t))) / 50
+    x = np.column_stack([np.sin(8 * angle), np.sign(np.sin(3 * angle))])
+    rec = slice(drop * n_per, P * n_per)
+    bins, A, N = leakage_map(u[rec], x[rec], n_per, lines)
+    assert N == (P - drop) * n_per and bins.shape == A.shape[:2] and np.all(bins[:, 0] == lines * (P - drop))
+    plain = frf_periodic(u, x, fs=1.0, samples_per_period=n_per, lines=lines, transient_periods=drop, detrend=False)
+    np.testing.assert_allclose(A.sum(axis=1), plain.G, rtol=1e-10, atol=1e-12 * np.abs(plain.G).max())
+    # a plant driven by x: a pole and a resonance at 0.05 cycles per sample
+    r, th = 0.95, 2 * np.pi * 0.05
+    b, a = [0.01], np.convolve([1.0, -0.95], [1.0, -2 * r * np.cos(th), r * r])
+    y = lfilter(b, a, x, axis=0)
+    est = frf_periodic(u, y, fs=1.0, samples_per_period=n_per, lines=lines, transient_periods=drop, detrend=False)
+    z = np.exp(2j * np.pi * bins / N)
+    Pz = np.polyval(b, z) * z ** (len(a) - len(b)) / np.polyval(a, z)  # b(z^-1) / a(z^-1) on the bins
+    mapped = np.einsum("le,leb->lb", Pz, A)
+    flat = Pz[:, :1] * A.sum(axis=1)
+    err_map = np.abs(mapped - est.G).max(axis=0)
+    err_flat = np.abs(flat - est.G).max(axis=0)
+    assert np.all(err_map < 0.01 * err_flat), (err_map, err_flat)
+    assert np.all(err_map < 1e-3 * np.abs(est.G).max(axis=0)), err_map
+
+
 def test_linear_drift_of_the_angles_is_removed():
     """A constant velocity (ramp in both angles): removed as a ramp, and the local leakage term absorbs it too."""
     rng = np.random.default_rng(6)
