@@ -2306,13 +2306,16 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         return [triangle_mean(lambda w: _stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v).T
                 for om, kn in zip(omegas, kinks)]
 
-    def with_shape(new: TorqueTerm, derivative: bool):
-        """The friction term with its Coulomb basis and ``new``'s shape (and derivative)."""
+    def with_shape(new: TorqueTerm, derivative: bool, measured: bool = False):
+        """The friction term with ``new``'s shape (and derivative) and the current Coulomb basis,
+        or (``measured``) ``new``'s Coulomb basis, shape and derivative."""
         names = est.names[1:] + ((name_dv,) if derivative else ())
         t = terms[k]
         coef = np.append([result.torques[n][0] for n in est.names], np.zeros(len(names) - 1))
-        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, t.head(1) + new.head(len(names)))] + terms[k + 1 :]
+        groups = new.head(1 + len(names)) if measured else t.head(1) + new.head(len(names))
+        return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, groups)] + terms[k + 1 :]
 
+    dF_now = result.torques[est.names[1]][0] if est.names[1] in result.torques else est.stribeck
     # the steps on quick FRFs of the shapes (period averages: the step's direction needs no
     # leakage or noise estimate), the decision and the final fit on the estimator's FRFs
     for _ in range(STRIBECK_REFINE_STEPS):
@@ -2327,6 +2330,7 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
                 return None
             break
         dF, g = trial.torques[est.names[1]][0], trial.torques[name_dv][0]
+        dF_now = dF
         if dF <= 0:
             if trial_only:
                 return None  # no static friction above Coulomb there: the one-sided test rejects
@@ -2335,14 +2339,25 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         v *= math.exp(step)
         if abs(step) < STRIBECK_REFINE_TOL:
             break
-    spec = _TorqueSpec(side, (est.names[1], name_dv), np.zeros(2), signals(v), (True, True))
+    # the crossings again with the Stribeck part of the friction's kink (a candidate started
+    # without it: the velocity's slope changes by 2 (F_c + dF) dt / J there, not 2 F_c dt / J,
+    # and crossings placed with the smaller kink left J_M 0.4 stddev high on the cobot bench),
+    # and the Coulomb basis with them
+    if dF_now > 0:
+        kinks = [_kink(_replace(est, coulomb=result.torques[est.names[0]][0], stribeck=dF_now, stribeck_velocity=v),
+                       result.params, lg.dt) for lg in logs]
+        omegas = [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
+    shapes = signals(v)
+    spec = _TorqueSpec(side, est.names[:1] + (est.names[1], name_dv), np.zeros(3),
+                       [np.column_stack([sign_triangle_mean(om, kn), sh]) for om, kn, sh in zip(omegas, kinks, shapes)],
+                       (True, True, True))
     new = _torque_terms(logs, [spec], frf, frf_options)
     if not new:
         raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
     # with v_s given (under dF = 0 the velocity does not exist; the grid scan's threshold covers
     # having picked the best one)
-    cond = _refit(frf, R, result, friction=with_shape(new[0], False), **kw)
+    cond = _refit(frf, R, result, friction=with_shape(new[0], False, measured=True), **kw)
     dF, sd = cond.torques[est.names[1]]
     t_value = dF / sd if sd > 0 else 0.0
     if trial_only and not t_value > STRIBECK_T:
@@ -2350,7 +2365,7 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     # the final fit keeps the derivative (its coefficient ~0 at the refined v_s), so that the
     # velocity's uncertainty is in the covariance: without it dF's stddev was a third of its
     # spread on the strong-bump bench (dF and v_s are strongly correlated)
-    friction = with_shape(new[0], True)
+    friction = with_shape(new[0], True, measured=True)
     final = _refit(frf, R, result, friction=friction, **kw)
     dF, (g, sd_g) = final.torques[est.names[1]][0], final.torques[name_dv]
     if dF > 0:
