@@ -228,18 +228,20 @@ def plant_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, source:
     s = 2j * np.pi * np.asarray(f_hz, dtype=float)
     D, dD = _poly(values, R, s)
     numerators = _numerators if source == "motor" else _load_numerators
-    cols, dcols = [], {n: [] for n in PARAMETER_NAMES + ("k_ground",)}
-    for out in outputs:
-        N, dN = numerators(values, R, s, out)
-        g = N / D
-        cols.append(g)
-        if jacobian:
-            for name in dcols:
-                dcols[name].append((dN.get(name, 0.0) - g * dD[name]) / D)
-    G = np.stack(cols, axis=-1)
+    parts = [numerators(values, R, s, out) for out in outputs]
+    inv = (1.0 / D)[:, None]
+    G = np.stack([N for N, _ in parts], axis=-1) * inv
     if not jacobian:
         return G
-    return G, {n: np.stack(v, axis=-1) for n, v in dcols.items()}
+    zero = np.zeros_like(s)
+    dG = {}
+    for name in PARAMETER_NAMES + ("k_ground",):
+        dN = [d[name] for _, d in parts if name in d]
+        d = -G * dD[name][:, None]
+        if dN:  # the outputs whose numerator depends on the parameter
+            d += np.stack([dd.get(name, zero) for _, dd in parts], axis=-1)
+        dG[name] = d * inv
+    return G, dG
 
 
 def model_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, jacobian: bool = False):
