@@ -2043,9 +2043,14 @@ def fit_logs(
     if any(n < 1 for n in orders):
         raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
     frf = frf_from_logs(logs, **frf_options)
+    # with torques to model, the first fit's cost carries them: it is improbable for every log with
+    # friction, and a multi-start would screen starts for nothing (on the logs of the benchmarks
+    # it found the local optimum again, at 4-5 times the cost); the multi-start is decided once
+    # the torques are in the model (below)
+    torques = bool(friction or orders or scan_cogging)
     first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag,
-                         estimate_ground=estimate_ground)
-    if not friction and not orders and not scan_cogging:
+                         estimate_ground=estimate_ground, multistart=not torques)
+    if not torques:
         return first
     # the final fit keeps what the first kept and tries again what it left out: strong friction,
     # not yet modelled in the first fit, can hide the lag from the likelihood ratio (a cobot log
@@ -2063,9 +2068,12 @@ def fit_logs(
     terms = _torque_terms(logs, specs, frf, frf_options) if specs else []
     if orders and not terms:
         raise InputError("cogging: the logs' FRF grids differ; model cogging on logs of one experiment design")
-    result = first
+    # from the first fit, and from the data-driven starts as well where the cost is still improbable
     if terms:
-        result = _refit(frf, R, first, fix=fix, estimate_delay=estimate_delay, friction=terms, **extras)
+        result = fit_two_mass(frf, R, start=first, fix=fix, estimate_delay=estimate_delay, friction=terms, **extras)
+    else:
+        result = fit_two_mass(frf, R, start=first, fix=fix, estimate_delay=estimate_delay,
+                              estimate_lag="lag" in first.names, estimate_ground="k_ground" in first.names)
     # further terms, each decided in the FRF fit by a robust score test, then a refit that must
     # determine it; the refits keep the lag and ground decisions made so far
     kw = {"fix": fix, "estimate_delay": estimate_delay,
