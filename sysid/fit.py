@@ -111,7 +111,7 @@ from dataclasses import replace as _replace
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, frf_from_logs, leakage_map
+from .frf import FRFData, frf_from_logs, leakage_rows
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -2513,7 +2513,8 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     m = frf.meta if isinstance(frf.meta, dict) else {}
     counts = _log_counts(m, len(logs))
     if counts is not None:
-        return [_binned_term(logs, sp, m, counts) for sp in specs]
+        rows = _realization_rows(logs, m, counts)
+        return [_binned_term(sp, m, rows) for sp in specs]
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
@@ -2535,21 +2536,33 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
             for i, sp in enumerate(specs)]
 
 
-def _binned_term(logs, sp: "_TorqueSpec", m: dict, counts: list) -> TorqueTerm:
-    """``sp``'s term on the record bins of a periodic FRF's realizations (``m`` its meta)."""
-    n_per, lines, fs = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int), float(m["fs"])
-    boxed = np.array(sp.boxed, dtype=bool)
-    freqs, weights = [], []
+def _realization_rows(logs, m: dict, counts: list) -> list:
+    """Per realization of a periodic FRF (``m`` its meta): its log, its record and the estimator's
+    rows (:func:`sysid.frf.leakage_rows`), shared by every basis signal."""
+    n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
     owner = [k for k, c in enumerate(counts) for _ in range(c)]  # the log of each realization
+    out = []
     for j, k in enumerate(owner):
         a = m["start_samples"][j] + m["periods_dropped"][j] * n_per
         b = a + m["periods_used"][j] * n_per
-        bins, A, N = leakage_map(logs[k].signal("tau_m")[a:b], sp.signals[k][a:b], n_per, lines)
+        out.append((k, slice(a, b), leakage_rows(logs[k].signal("tau_m")[a:b], n_per, lines)))
+    return out
+
+
+def _binned_term(sp: "_TorqueSpec", m: dict, rows: list) -> TorqueTerm:
+    """``sp``'s term on the record bins of a periodic FRF's realizations (``m`` its meta, ``rows``
+    from :func:`_realization_rows`)."""
+    fs = float(m["fs"])
+    boxed = np.array(sp.boxed, dtype=bool)
+    freqs, weights = [], []
+    for k, rec, (bins, w, N) in rows:
+        x = sp.signals[k][rec]
+        A = w[:, :, None] * np.fft.rfft(x[:N], axis=0)[bins]
         A[:, :, boxed] /= np.sinc(bins / N)[:, :, None] ** 2
         freqs.append(bins * (fs / N))
         weights.append(A)
     fu, inv = np.unique(np.concatenate(freqs, axis=1), return_inverse=True)
-    idx = inv.reshape(len(lines), -1)
+    idx = inv.reshape(len(freqs[0]), -1)
     A = np.concatenate(weights, axis=1).transpose(2, 0, 1) / len(weights)  # (nb, nf, ne): mean over realizations
     return TorqueTerm(sp.side, sp.names, sp.coef, ((fu, idx, A),))
 

@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -368,7 +369,14 @@ def _without_drift(used: np.ndarray, Pu: int, n_per: int):
 
 def _leakage_weights(nbin: int, centers: np.ndarray, P: int, degree: int):
     """The local polynomial of :func:`_local_leakage`: per centre the offsets of its ``n_o`` free
-    bins (nc, n_o), the regressor ``K`` (nc, n_o, degree + 1), its pseudo-inverse ``Kp`` and ``dof``."""
+    bins (nc, n_o), the regressor ``K`` (nc, n_o, degree + 1), its pseudo-inverse ``Kp`` and
+    ``dof``. The same for every signal and realization of a design: the last few are kept."""
+    return _weights_of(int(nbin), np.asarray(centers, dtype=np.int64).tobytes(), int(P), int(degree))
+
+
+@lru_cache(maxsize=8)
+def _weights_of(nbin: int, centers_bytes: bytes, P: int, degree: int):
+    centers = np.frombuffer(centers_bytes, dtype=np.int64)
     n_o = max(4 * (P - 1), degree + 5)
     dof = n_o - degree - 1
     W = 2 * P
@@ -385,7 +393,10 @@ def _leakage_weights(nbin: int, centers: np.ndarray, P: int, degree: int):
         near = bins[np.argsort(np.abs(bins - centers[i]), kind="stable")[:n_o]]
         offs[i] = np.sort(near - centers[i])
     K = (offs[:, :, None] / W) ** np.arange(degree + 1)[None, None, :]  # (nc, n_o, degree+1)
-    return offs, K, np.linalg.pinv(K), dof
+    Kp = np.linalg.pinv(K)
+    for a in (offs, K, Kp):
+        a.setflags(write=False)  # shared by the callers
+    return offs, K, Kp, dof
 
 
 def _local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int):
@@ -425,21 +436,27 @@ def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2
     line's bins. ``x`` is taken as it is (no drift removal: bounded signals such as friction
     and cogging shapes). Returns ``bins`` (nl, ne) int, ``A`` (nl, ne, nb) complex and ``N``.
     """
-    u = np.asarray(u, dtype=float)
+    bins, w, N = leakage_rows(u, n_per, lines, degree)
     x = np.asarray(x, dtype=float).reshape(len(u), -1)
+    return bins, w[:, :, None] * np.fft.rfft(x[:N], axis=0)[bins], N
+
+
+def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2):
+    """The part of :func:`leakage_map` that depends on ``u`` alone (the same for every signal):
+    ``bins`` (nl, ne), the weights ``w`` (nl, ne) with ``A = w X[bins]``, and ``N``."""
+    u = np.asarray(u, dtype=float)
     N = len(u) - len(u) % n_per
     P = N // n_per
     lines = np.asarray(lines, dtype=int)
     uu, _ = _without_drift(u[:N, None], P, n_per)
     Xu = np.fft.rfft(uu[:, 0])
-    Xx = np.fft.rfft(x[:N], axis=0)
     centers = lines * P
     offs, _K, Kp, _dof = _leakage_weights(len(Xu), centers, P, degree)
     k0 = Kp[:, 0, :]  # (nl, n_o)
     Uc = Xu[centers] - np.einsum("kj,kj->k", k0, Xu[centers[:, None] + offs])
     bins = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1)
     w = np.concatenate([np.ones((len(centers), 1)), -k0], axis=1) / Uc[:, None]
-    return bins, w[:, :, None] * Xx[bins], N
+    return bins, w, N
 
 
 def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
