@@ -25,6 +25,10 @@ from pathlib import Path
 import pandas as pd
 
 
+#: Timed runs of the fit and of the process that only reads the CSV.
+RUNS = 5
+
+
 def make_log(folder: Path) -> Path:
     from sysid.excitation import design_multisine
     from sysid.fileio import write_csv, write_toml
@@ -65,8 +69,14 @@ def main() -> None:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     cmd = [sys.executable, "-c", "import cli; cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
     subprocess.run(cmd, check=True, env=env)
-    walls, cpus = [], []
-    for _ in range(3):
+    # the fit and the process that only reads the CSV (a fresh Python that imports pandas and
+    # reads it) alternate, so that a machine whose speed drifts affects both alike
+    reader = [sys.executable, "-c", f"import pandas; pandas.read_csv({str(log)!r})"]
+    walls, cpus, read_walls = [], [], []
+    for _ in range(RUNS):
+        t = time.perf_counter()
+        subprocess.run(reader, check=True, env=env)
+        read_walls.append(time.perf_counter() - t)
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run(cmd, check=True, env=env)
@@ -79,20 +89,16 @@ def main() -> None:
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     c_import = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     wall = min(walls)
-    print(f"sysid fit end to end: {wall:.3f} s wall (best of 3: {', '.join(f'{w:.2f}' for w in walls)}), "
+    print(f"sysid fit end to end: {wall:.3f} s wall (best of {RUNS}: {', '.join(f'{w:.2f}' for w in walls)}), "
           f"{wall / t_read:.2f}x read_csv, CPU {min(cpus):.2f} s (user+sys; less sensitive to other load), "
           f"peak memory {peak_mb:.0f} MB")
     print(f"  of which Python start-up and imports (numpy, pandas, typer): {c_import:.2f} s CPU; "
           f"CPU ratio to read_csv {min(cpus) / c_read:.2f}x")
 
-    # the same comparison process against process: a fresh Python that imports pandas and reads the CSV
-    read_walls = []
-    for _ in range(3):
-        t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", f"import pandas; pandas.read_csv({str(log)!r})"], check=True, env=env)
-        read_walls.append(time.perf_counter() - t)
-    print(f"a fresh process doing only `import pandas; pandas.read_csv(LOG)`: {min(read_walls):.3f} s wall (best of 3); "
-          f"sysid fit end to end is {wall / min(read_walls):.2f}x that")
+    pairs = sorted(w / r for w, r in zip(walls, read_walls))
+    print(f"a fresh process doing only `import pandas; pandas.read_csv(LOG)`: {min(read_walls):.3f} s wall "
+          f"(best of {RUNS}, run in turn with the fit); sysid fit end to end is {wall / min(read_walls):.2f}x that "
+          f"(run by run {pairs[0]:.2f}-{pairs[-1]:.2f}x, median {pairs[len(pairs) // 2]:.2f}x)")
 
     # in-process breakdown
     from sysid.fit import fit_logs, fit_two_mass
