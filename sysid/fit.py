@@ -1417,6 +1417,9 @@ STRIBECK_SCAN_GRID = tuple(float(v) for v in np.geomspace(0.003, 1.0, 11))
 #: Robust score statistic (as a t-value) at which the best velocity is refitted (the refit's
 #: t-value then decides): the score at dF = 0 is weaker evidence than the refit's t.
 STRIBECK_SCORE_T = 3.0
+#: t-value of a Stribeck candidate's height at its grid velocity (the estimator's FRFs) below which
+#: its velocity is not refined (the refinement's t-value decides, at STRIBECK_T).
+STRIBECK_PRE_T = 3.5
 #: Velocity (in Stribeck velocities) above which the Stribeck shape counts as zero (``exp(-49)``).
 STRIBECK_SUPPORT = 7.0
 #: Gauss-Newton steps on ``ln v_s`` (:func:`_stribeck_refine`), and the step that counts as converged.
@@ -2272,13 +2275,20 @@ def _stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
         j = int(np.argmax(stats))
         if stats[j] <= STRIBECK_SCORE_T**2:
             continue
-        # the start: the candidate's quick FRF (the refinement measures its own)
-        friction = [TorqueTerm(t.side, t.names + cands[j].names[1:], np.append([result.torques[n][0] for n in t.names], 0.0),
-                               t.groups + TorqueTerm.at_lines(t.side, (), (), frf.f, Hq[:, j : j + 1]).groups)
-                    if t.names == est.names else t for t in terms]
+        # the candidate measured at its grid velocity (the estimator's FRFs): where its height's
+        # t-value there stays below STRIBECK_PRE_T, the refinement is not tried (over 60 cobot logs
+        # it raised the t-value of candidates below 4.5 by 1.7 at most, and none below 3.5 reached 5)
+        cand = cands[j]
         try:
+            measured = _stribeck_basis(logs, frf, frf_options, cand, result.torques[est.names[0]][0], 0.0,
+                                       cand.stribeck_velocity, result.params)
+            friction = [TorqueTerm(est.side, cand.names, np.append([result.torques[n][0] for n in t.names], 0.0),
+                                   measured.head(2)) if t.names == est.names else t for t in terms]
             alt = _refit(frf, R, result, friction=friction, **kw)
-            refined = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cands[j], trial_only=True, **kw)
+            dF, sd = alt.torques[cand.names[1]]
+            if not dF > STRIBECK_PRE_T * sd:
+                continue
+            refined = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cand, trial_only=True, **kw)
         except ConvergenceError:
             continue
         if refined is None:
@@ -2303,12 +2313,12 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     ``trial_only`` (a candidate), None as soon as ``dF`` falls to zero or below.
     """
     side = est.side
-    angle = "theta_m" if side == "motor" else "theta_l"
-    kinks = [_kink(_replace(est, coulomb=result.torques[est.names[0]][0]), result.params, lg.dt) for lg in logs]
-    omegas = [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
     k = next(i for i, t in enumerate(terms) if t.names[:2] == est.names)
     name_dv = est.names[1] + "_dlnv"
     v = est.stribeck_velocity
+    coulomb = result.torques[est.names[0]][0]
+    dF_now = result.torques[est.names[1]][0] if est.names[1] in result.torques else est.stribeck
+    kinks, omegas = _kinked_velocities(logs, frf, est, coulomb, dF_now, v, result.params)
     fs = float(frf.meta.get("fs", 1.0 / logs[0].dt)) if isinstance(frf.meta, dict) else 1.0 / logs[0].dt
 
     def signals(v: float):
@@ -2325,7 +2335,6 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         groups = new.head(1 + len(names)) if measured else t.head(1) + new.head(len(names))
         return terms[:k] + [TorqueTerm(side, t.names[:1] + names, coef, groups)] + terms[k + 1 :]
 
-    dF_now = result.torques[est.names[1]][0] if est.names[1] in result.torques else est.stribeck
     # the steps on quick FRFs of the shapes (period averages: the step's direction needs no
     # leakage or noise estimate), the decision and the final fit on the estimator's FRFs
     for _ in range(STRIBECK_REFINE_STEPS):
@@ -2349,25 +2358,12 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         v *= math.exp(step)
         if abs(step) < STRIBECK_REFINE_TOL:
             break
-    # the crossings again with the Stribeck part of the friction's kink (a candidate started
-    # without it: the velocity's slope changes by 2 (F_c + dF) dt / J there, not 2 F_c dt / J,
-    # and crossings placed with the smaller kink left J_M 0.4 stddev high on the cobot bench),
-    # and the Coulomb basis with them
-    if dF_now > 0:
-        kinks = [_kink(_replace(est, coulomb=result.torques[est.names[0]][0], stribeck=dF_now, stribeck_velocity=v),
-                       result.params, lg.dt) for lg in logs]
-        omegas = [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
-    shapes = signals(v)
-    spec = _TorqueSpec(side, est.names[:1] + (est.names[1], name_dv), np.zeros(3),
-                       [np.column_stack([sign_triangle_mean(om, kn), sh]) for om, kn, sh in zip(omegas, kinks, shapes)],
-                       (True, True, True))
-    new = _torque_terms(logs, [spec], frf, frf_options)
-    if not new:
-        raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
+    # measured at the refined velocity, the crossings placed with the fitted height
+    basis = _stribeck_basis(logs, frf, frf_options, est, coulomb, dF_now, v, result.params)
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
     # with v_s given (under dF = 0 the velocity does not exist; the grid scan's threshold covers
     # having picked the best one)
-    cond = _refit(frf, R, result, friction=with_shape(new[0], False, measured=True), **kw)
+    cond = _refit(frf, R, result, friction=with_shape(basis, False, measured=True), **kw)
     dF, sd = cond.torques[est.names[1]]
     t_value = dF / sd if sd > 0 else 0.0
     if trial_only and not t_value > STRIBECK_T:
@@ -2375,13 +2371,39 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
     # the final fit keeps the derivative (its coefficient ~0 at the refined v_s), so that the
     # velocity's uncertainty is in the covariance: without it dF's stddev was a third of its
     # spread on the strong-bump bench (dF and v_s are strongly correlated)
-    friction = with_shape(new[0], True, measured=True)
+    friction = with_shape(basis, True, measured=True)
     final = _refit(frf, R, result, friction=friction, **kw)
     dF, (g, sd_g) = final.torques[est.names[1]][0], final.torques[name_dv]
     if dF > 0:
         v *= math.exp(float(np.clip(g / dF, -1.0, 1.0)))
     refined = _replace(est, stribeck_velocity=v, stribeck_velocity_stddev=v * sd_g / dF if dF > 0 else 0.0)
     return final, friction, refined, t_value
+
+
+def _kinked_velocities(logs, frf: FRFData, est: CoulombEstimate, coulomb: float, dF: float, v: float, params):
+    """Per log the friction's kink at the crossings (:class:`Kink`, with the Stribeck part of
+    height ``dF`` and velocity ``v``) and the friction velocity placed with it."""
+    angle = "theta_m" if est.side == "motor" else "theta_l"
+    kinks = [_kink(_replace(est, coulomb=coulomb, stribeck=max(dF, 0.0), stribeck_velocity=v), params, lg.dt) for lg in logs]
+    return kinks, [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
+
+
+def _stribeck_basis(logs, frf: FRFData, frf_options: dict, est: CoulombEstimate, coulomb: float, dF: float, v: float,
+                    params) -> TorqueTerm:
+    """The Coulomb basis, the Stribeck shape of velocity ``v`` and its ``d/d ln v``, measured as
+    the estimator of ``frf`` measures the outputs (:func:`_torque_terms`), the crossings placed
+    with the kink of ``coulomb`` and ``dF``: the velocity's slope changes by ``2 (F_c + dF) dt / J``
+    there, and crossings placed with the Coulomb kink alone (a candidate starts at dF = 0) left
+    J_M 0.3 stddev high on the cobot bench."""
+    kinks, omegas = _kinked_velocities(logs, frf, est, coulomb, dF, v, params)
+    names = est.names + (est.names[1] + "_dlnv",)
+    signals = [np.column_stack([sign_triangle_mean(om, kn),
+                                triangle_mean(lambda w: _stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v).T])
+               for om, kn in zip(omegas, kinks)]
+    new = _torque_terms(logs, [_TorqueSpec(est.side, names, np.zeros(3), signals, (True,) * 3)], frf, frf_options)
+    if not new:
+        raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
+    return new[0]
 
 
 def _harmonics(theta: np.ndarray, orders) -> np.ndarray:
