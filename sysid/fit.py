@@ -236,9 +236,8 @@ def plant_frf(values: dict, R: float, f_hz: np.ndarray, outputs=OUTPUTS, source:
     zero = np.zeros_like(s)
     dG = {}
     for name in PARAMETER_NAMES + ("k_ground",):
-        dN = [d[name] for _, d in parts if name in d]
         d = -G * dD[name][:, None]
-        if dN:  # the outputs whose numerator depends on the parameter
+        if any(name in dd for _, dd in parts):  # a numerator depends on the parameter
             d += np.stack([dd.get(name, zero) for _, dd in parts], axis=-1)
         dG[name] = d * inv
     return G, dG
