@@ -107,11 +107,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from dataclasses import replace as _replace
+from functools import cached_property
 
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, frf_from_logs, leakage_rows
+from .frf import FRFData, frf_from_logs, leakage_apply, leakage_rows
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -709,6 +710,15 @@ class TorqueTerm:
         """The basis signals' FRFs themselves (nf, nb), with ``P = 1``."""
         return np.concatenate([A.sum(axis=2).T for _fu, _idx, A in self.groups], axis=1)
 
+    @cached_property
+    def _evaluated(self) -> tuple:
+        """The groups :meth:`columns` evaluates: the bins, or (not ``exact``) each line alone with
+        its bins' weights summed (``P`` flat over them), derived once."""
+        if self.exact:
+            return self.groups
+        return tuple((fu[idx[:, 0]], np.arange(len(idx))[:, None], A.sum(axis=2, keepdims=True))
+                     for fu, idx, A in self.groups)
+
     def head(self, nb: int) -> tuple:
         """The groups of the first ``nb`` basis signals."""
         out = []
@@ -724,9 +734,7 @@ class TorqueTerm:
         (name -> (nf, ny, nb)) for the names of :func:`plant_frf`."""
         T, dT = [], []
         names = PARAMETER_NAMES + ("k_ground",)
-        for fu, idx, A in self.groups:
-            if not self.exact:  # P flat over each line's bins
-                fu, idx, A = fu[idx[:, 0]], np.arange(len(idx))[:, None], A.sum(axis=2, keepdims=True)
+        for fu, idx, A in self._evaluated:
             out = plant_frf(values, R, fu, outputs, source=self.side, jacobian=jacobian)
             P = out[0] if jacobian else out
             T.append(np.einsum("bfe,fey->fyb", A, P[idx]))
@@ -2576,9 +2584,8 @@ def _binned_term(sp: "_TorqueSpec", m: dict, rows: list) -> TorqueTerm:
     fs = float(m["fs"])
     boxed = np.array(sp.boxed, dtype=bool)
     freqs, weights = [], []
-    for k, rec, (bins, w, N) in rows:
-        x = sp.signals[k][rec]
-        A = w[:, :, None] * np.fft.rfft(x[:N], axis=0)[bins]
+    for k, rec, row in rows:
+        bins, A, N = leakage_apply(row, sp.signals[k][rec])
         A[:, :, boxed] /= np.sinc(bins / N)[:, :, None] ** 2
         freqs.append(bins * (fs / N))
         weights.append(A)

@@ -436,8 +436,13 @@ def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2
     line's bins. ``x`` is taken as it is (no drift removal: bounded signals such as friction
     and cogging shapes). Returns ``bins`` (nl, ne) int, ``A`` (nl, ne, nb) complex and ``N``.
     """
-    bins, w, N = leakage_rows(u, n_per, lines, degree)
-    x = np.asarray(x, dtype=float).reshape(len(u), -1)
+    return leakage_apply(leakage_rows(u, n_per, lines, degree), x)
+
+
+def leakage_apply(rows, x: np.ndarray):
+    """:func:`leakage_map` from the input's rows (:func:`leakage_rows`) and signals ``x`` (N, nb)."""
+    bins, w, N = rows
+    x = np.asarray(x, dtype=float).reshape(len(x), -1)
     return bins, w[:, :, None] * np.fft.rfft(x[:N], axis=0)[bins], N
 
 
