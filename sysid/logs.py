@@ -136,6 +136,29 @@ class Log:
                     return float(t[key])
         return None
 
+    def _experiment_choice(self, key: str, choices: tuple[str, ...]) -> str:
+        value = self.table("experiment").get(key, choices[0])
+        if value not in choices:
+            where = self.meta_path.name if self.meta_path is not None else "sidecar"
+            raise InputError(
+                f"{where}: [experiment] {key} = {value!r}; expected one of {', '.join(map(repr, choices))}"
+            )
+        return value
+
+    @property
+    def tau_m_kind(self) -> str:
+        """``"command"`` (a held command, zero-order hold between samples; the default) or
+        ``"measured"`` (the sample of a continuous signal, e.g. a measured current), from
+        ``[experiment] tau_m``."""
+        return self._experiment_choice("tau_m", ("command", "measured"))
+
+    @property
+    def tau_s_kind(self) -> str:
+        """``"sensor"`` (a joint torque sensor at the gear's output; the default) or ``"current"``
+        (a joint torque computed from the motor current, carrying the motor's friction), from
+        ``[experiment] tau_s``."""
+        return self._experiment_choice("tau_s", ("sensor", "current"))
+
 
 def parse_map(entries: Iterable[str] | Mapping[str, str] | None) -> dict[str, SignalSource]:
     """Parse ``SIGNAL=COLUMN[:UNIT]`` entries (or a ``[signals]`` table).

@@ -332,3 +332,23 @@ def test_blanks_after_the_commas_of_the_header_are_ignored(tmp_path):
     lines = plain.read_text().splitlines()
     padded.write_text("\n".join([lines[0].replace(",", ", ")] + lines[1:]) + "\n")
     pd.testing.assert_frame_equal(read_log(padded).data, read_log(plain).data, check_exact=True)
+
+
+def test_experiment_kinds_default_and_validated(tmp_path):
+    import numpy as np
+    import pandas as pd
+    import pytest
+
+    from sysid.errors import InputError
+    from sysid.logs import read_log
+
+    t = np.arange(32) * 1e-3
+    pd.DataFrame({"t": t, "tau_m": np.sin(t)}).to_csv(tmp_path / "a.csv", index=False)
+    log = read_log(tmp_path / "a.csv")
+    assert (log.tau_m_kind, log.tau_s_kind) == ("command", "sensor")
+    (tmp_path / "a.toml").write_text('[experiment]\ntau_m = "measured"\ntau_s = "current"\n')
+    log = read_log(tmp_path / "a.csv")
+    assert (log.tau_m_kind, log.tau_s_kind) == ("measured", "current")
+    (tmp_path / "a.toml").write_text('[experiment]\ntau_m = "held"\n')
+    with pytest.raises(InputError, match=r"\[experiment\] tau_m = 'held'; expected one of 'command', 'measured'"):
+        read_log(tmp_path / "a.csv").tau_m_kind
