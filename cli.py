@@ -34,6 +34,10 @@ MetaOpt = Annotated[Optional[Path], typer.Option("--meta", help="Sidecar TOML (d
 GearOpt = Annotated[Optional[float], typer.Option("--gear-ratio", help="Gear ratio R (overrides the sidecar).")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file.")]
 ReportOpt = Annotated[Optional[Path], typer.Option("--report", help="Also write a PDF report to this file.")]
+BandOpt = Annotated[Optional[str], typer.Option("--band", metavar="FMIN:FMAX",
+                                                 help="Use only the lines from FMIN to FMAX [Hz] (either may be empty).")]
+ExcludeOpt = Annotated[Optional[list[str]], typer.Option("--exclude", metavar="FMIN:FMAX",
+                                                         help="Leave out the lines from FMIN to FMAX [Hz], repeatable.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or messages on stderr.")]
 
@@ -645,8 +649,20 @@ def simulate_reference_cmd(
 
 
 # ---------------------------------------------------------------- frf (identification)
+def _band_options(band, exclude) -> dict:
+    """``--band`` and ``--exclude`` as the ``band`` and ``exclude`` options of the FRF and the fit."""
+    from sysid.frf import parse_band
+
+    out = {}
+    if band is not None:
+        out["band"] = parse_band(band, "--band")
+    if exclude:
+        out["exclude"] = [parse_band(e, "--exclude") for e in exclude]
+    return out
+
+
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
-                 map_=None, meta=None, quiet: bool = False):
+                 map_=None, meta=None, quiet: bool = False, band=None, exclude=None):
     """Read logs and estimate one FRF; returns ``(FRFData, files used)`` (also for --report hooks)."""
     from sysid.frf import frf_from_logs
     from sysid.logs import read_log
@@ -660,6 +676,7 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
             read.append(read_log(p, maps=map_, meta=meta))
             advance()
     options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
+    options.update(_band_options(band, exclude))
     frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
     used = list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]
     return frf, list(dict.fromkeys(used))
@@ -710,6 +727,8 @@ def frf_cmd(
     transient_periods: Annotated[Optional[int], typer.Option(
         "--transient-periods", help="Leading periods to drop per realization (default: sidecar, else detected).")] = None,
     gear_ratio: GearOpt = None,
+    band: BandOpt = None,
+    exclude: ExcludeOpt = None,
     report: ReportOpt = None,
     map_: MapOpt = None,
     meta: MetaOpt = None,
@@ -726,7 +745,8 @@ def frf_cmd(
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
-    frf, used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet)
+    _band_options(band, exclude)  # a bad flag fails before the logs are read
+    frf, used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet, band, exclude)
     write_frf_csv(out, frf)
     _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
     summary = frf_summary(frf)
@@ -816,6 +836,8 @@ def fit_cmd(
                                                      help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
                                                 help="Parameter file (default: FIRST_INPUT.params.toml here).")] = None,
+    band: BandOpt = None,
+    exclude: ExcludeOpt = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
     map_: MapOpt = None,
@@ -828,6 +850,7 @@ def fit_cmd(
     from sysid.params import write_params
 
     fixed = parse_fix(fix)
+    selection = _band_options(band, exclude)
     if no_delay and "delay" in fixed and fixed["delay"] != 0:
         raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
     if lag is not None and "lag" in fixed:
@@ -851,7 +874,9 @@ def fit_cmd(
             raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
         if map_ or meta:
             raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
-        frf = read_frf_csv(inputs[0])
+        from sysid.frf import select_lines
+
+        frf = select_lines(read_frf_csv(inputs[0]), selection.get("band"), selection.get("exclude", ()))
         R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
     else:
@@ -879,7 +904,7 @@ def fit_cmd(
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
                        estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()),
-                       scan_cogging=scan_cogging)
+                       scan_cogging=scan_cogging, **selection)
     known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
     pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
     write_params(out, pf)

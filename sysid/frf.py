@@ -84,6 +84,9 @@ __all__ = [
     "detect_transient_periods",
     "default_outputs",
     "frf_summary",
+    "parse_band",
+    "select_lines",
+    "line_mask",
 ]
 
 #: Values of ``method`` accepted by :func:`frf_from_log` (``auto`` chooses).
@@ -1210,7 +1213,8 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
         ``detrend``, ``include_distortion`` (periodic); ``nperseg``,
         ``noverlap``, ``window`` (h1); ``degree``, ``half_width``, ``step``
         (lpm); ``f_range`` (h1, lpm); ``gear_ratio`` (recorded as ``meta["R"]``,
-        default the sidecar's).
+        default the sidecar's); ``band`` ``(fmin, fmax)`` [Hz] and ``exclude`` (a list of such
+        pairs): the lines kept (:func:`select_lines`), any estimator.
 
     Returns
     -------
@@ -1218,12 +1222,14 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
         ``meta`` holds ``R`` (when known), ``fs``, periods used and dropped,
         realizations, SNR and distortion levels.
     """
-    parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, dict(options))
+    options = dict(options)
+    band, exclude = options.pop("band", None), options.pop("exclude", ())
+    parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, options)
     if isinstance(parts, FRFData):
-        return parts
+        return select_lines(parts, band, exclude)
     opts = meta.pop("_options")
-    return _periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
-                            sources=(log.path.name,), meta=meta, **opts)
+    return select_lines(_periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
+                                         sources=(log.path.name,), meta=meta, **opts), band, exclude)
 
 
 def _log_parts(log, outputs, transient_periods, method, options):
@@ -1283,6 +1289,12 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
         raise InputError("no log given")
     if len(logs) == 1:
         return frf_from_log(logs[0], outputs, transient_periods, method, **options)
+    options = dict(options)
+    band, exclude = options.pop("band", None), options.pop("exclude", ())
+    return select_lines(_frf_of_logs(logs, outputs, transient_periods, method, options), band, exclude)
+
+
+def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
     # transient periods per log (a sequence of per-log values) or one value for all
     per_log_transient = (list(transient_periods) if isinstance(transient_periods, (list, tuple))
                          and len(transient_periods) == len(logs) and all(np.ndim(t) == 1 for t in transient_periods)
@@ -1339,6 +1351,71 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
     )
 
 
+def parse_band(text: str, flag: str = "--band") -> tuple[float, float]:
+    """``"FMIN:FMAX"`` [Hz] as a pair of floats, ``0 <= FMIN < FMAX`` (either side may be empty:
+    open)."""
+    lo, sep, hi = str(text).partition(":")
+    try:
+        a = float(lo) if lo.strip() else 0.0
+        b = float(hi) if hi.strip() else math.inf
+    except ValueError:
+        a = b = math.nan
+    if not sep or not (a >= 0 and b > a) or math.isnan(b):
+        raise InputError(f"{flag} {text!r}: expected FMIN:FMAX in Hz with 0 <= FMIN < FMAX (e.g. 13:150)")
+    return a, b
+
+
+def line_mask(f: np.ndarray, band=None, exclude=()) -> np.ndarray:
+    """Lines of ``f`` [Hz] inside ``band`` ``(fmin, fmax)`` (inclusive, None: all) and outside every
+    ``exclude`` range (inclusive)."""
+    f = np.asarray(f, dtype=float)
+    keep = np.ones(len(f), dtype=bool)
+    if band is not None:
+        keep &= (f >= band[0]) & (f <= band[1])
+    for lo, hi in exclude or ():
+        keep &= ~((f >= lo) & (f <= hi))
+    return keep
+
+
+def select_lines(frf: FRFData, band=None, exclude=()) -> FRFData:
+    """``frf`` at the lines in ``band`` and outside ``exclude`` (``(fmin, fmax)`` pairs [Hz]).
+
+    Every per-line array is cut; a periodic estimate's ``meta["lines"]`` (the bins the FRFs of
+    other signals of the same logs are taken at) follows, while the noise and distortion
+    estimates stay those of the whole record (the free bins between the lines do not depend on
+    which lines are kept). ``meta["selection"]`` records the band, the exclusions and the lines
+    left out. Raises :class:`InputError` when no line remains.
+    """
+    exclude = [tuple(map(float, e)) for e in (exclude or ())]
+    if band is None and not exclude:
+        return frf
+    keep = line_mask(frf.f, band, exclude)
+    if keep.sum() < 1:
+        what = (f"band {band[0]:g}:{band[1]:g} Hz" if band is not None else "the band") + "".join(
+            f", excluding {lo:g}:{hi:g} Hz" for lo, hi in exclude)
+        raise InputError(f"{what}: none of the {len(frf.f)} lines ({frf.f[0]:.4g}-{frf.f[-1]:.4g} Hz) remains")
+
+    def cut(a):
+        return None if a is None else np.asarray(a)[keep]
+
+    meta = dict(frf.meta)
+    if "lines" in meta and len(meta["lines"]) == len(frf.f):
+        meta["lines"] = [int(k) for k, ok in zip(meta["lines"], keep) if ok]
+    noise_var = cut(frf.noise_var)
+    if noise_var is not None:
+        meta["snr_db"] = _snr_db(cut(frf.G), noise_var, tuple(frf.outputs))
+    prev = meta.get("selection", {})
+    meta["selection"] = {
+        "band_hz": [float(band[0]), float(band[1])] if band is not None else prev.get("band_hz"),
+        "exclude_hz": prev.get("exclude_hz", []) + [[lo, hi] for lo, hi in exclude],
+        "lines_left_out": int(prev.get("lines_left_out", 0) + (~keep).sum()),
+    }
+    if meta["selection"]["band_hz"] is None:
+        del meta["selection"]["band_hz"]
+    return replace(frf, f=cut(frf.f), G=cut(frf.G), cov=cut(frf.cov), noise_var=noise_var, dist_var=cut(frf.dist_var),
+                   coherence=cut(frf.coherence), cov_noise=cut(frf.cov_noise), meta=meta)
+
+
 def frf_summary(frf: FRFData) -> dict:
     """A short summary for messages and ``--json``: lines, band, periods, SNR, distortion."""
     m = frf.meta
@@ -1354,7 +1431,7 @@ def frf_summary(frf: FRFData) -> dict:
     }
     for key in ("R", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
                 "periods_dropped", "transient_source", "transient_suggested", "segments", "records", "snr_db",
-                "distortion_levels"):
+                "distortion_levels", "selection"):
         if key in m:
             out[key] = m[key]
     if frf.dist_var is not None:
