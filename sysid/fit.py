@@ -562,6 +562,8 @@ class FitResult:
     torques: dict = field(default_factory=dict)
     torque_terms: tuple = ()
     covariance: str = "model"
+    #: the input is a measured signal (continuous model, delay of either sign)
+    measured_input: bool = False
     #: the automatic cogging scan: ``{"tried": [orders], "found": [orders], "motor_range": rad}``
     #: (empty when not run)
     cogging_scan: dict = field(default_factory=dict)
@@ -593,6 +595,7 @@ class FitResult:
             "converged": bool(self.converged),
             "function_evaluations": int(self.n_iter),
             "model": "sampled-zoh" if self.fs else "continuous",
+            "input": "measured" if self.measured_input else "command",
             "covariance": self.covariance,
             "starts": int(self.starts),
             "fixed": {k: float(v) for k, v in self.fixed.items()},
@@ -1011,6 +1014,7 @@ def fit_two_mass(
     sampled: bool | None = None,
     estimate_ground: bool | None = False,
     friction=(),
+    measured_input: bool | None = None,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -1054,6 +1058,10 @@ def fit_two_mass(
     friction : sequence of TorqueTerm
         Torques of known shape on the plant (friction, cogging) whose coefficients are fitted
         with the other parameters (reported in ``torques``).
+    measured_input : bool, optional
+        The input is the sample of a continuous signal (a measured current), not a held command:
+        the model is the continuous one (no hold) with a delay of either sign. Default: from
+        ``frf.meta["tau_m"]`` (``"measured"``, the log's ``[experiment] tau_m``).
 
     Returns
     -------
@@ -1068,7 +1076,8 @@ def fit_two_mass(
     """
     if estimate_lag is None or estimate_ground is None:
         return _select_extras(frf, R, start, estimate_lag, estimate_ground, fix=fix, estimate_delay=estimate_delay,
-                              max_nfev=max_nfev, multistart=multistart, sampled=sampled, friction=friction)
+                              max_nfev=max_nfev, multistart=multistart, sampled=sampled, friction=friction,
+                              measured_input=measured_input)
     try:
         R = float(R)
     except (TypeError, ValueError):
@@ -1077,9 +1086,16 @@ def fit_two_mass(
         raise InputError(f"gear ratio R = {R!r} must be finite and > 0")
     fixed = _check_fix(fix)
     fs_meta = frf.meta.get("fs") if isinstance(frf.meta, dict) else None
+    if measured_input is None:
+        measured_input = isinstance(frf.meta, dict) and frf.meta.get("tau_m") == "measured"
     if sampled and not fs_meta:
         raise InputError("sampled fit: the FRF has no sample rate (meta 'fs'); fit the continuous model")
-    fs_model = float(fs_meta) if (sampled is None or sampled) and fs_meta else None
+    if sampled and measured_input:
+        raise InputError("sampled fit: the input is measured ([experiment] tau_m = \"measured\"), not held between "
+                         "samples; fit the continuous model")
+    fs_model = float(fs_meta) if (sampled is None or sampled) and fs_meta and not measured_input else None
+    # a held command acts after it is computed; a measured input may lag the torque it samples
+    delay_floor = -math.inf if measured_input else 0.0
     half = 0.5 / fs_model if fs_model else 0.0  # the hold's half sample, inside the sampled model
     reported_fixed = dict(fixed)
     if "delay" in fixed:
@@ -1131,7 +1147,7 @@ def fit_two_mass(
     if start is not None:
         p_start = start.params if isinstance(start, FitResult) else start
         warm = {n: getattr(p_start, n) for n in FIT_NAMES}
-        warm["delay"] = max(warm["delay"] - half, 0.0)
+        warm["delay"] = max(warm["delay"] - half, delay_floor)
         if isinstance(start, FitResult):
             warm.update(lag=start.lag, k_ground=start.k_ground)
         if isinstance(start, FitResult):
@@ -1139,10 +1155,10 @@ def fit_two_mass(
         starts.append(_with_lag({**torque_start, **warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if multistart and (first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold):
-            starts += [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, 0.0), **fixed})
+            starts += [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, delay_floor), **fixed})
                        for v in initial_guess(data, R)]
     else:
-        starts = [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, 0.0), **fixed})
+        starts = [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, delay_floor), **fixed})
                   for v in initial_guess(data, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
@@ -1183,9 +1199,11 @@ def fit_two_mass(
 
     warnings: list[str] = []
     values = prob.values(best.x)
-    for name, what in (("delay", "non-causal: check that input and outputs are aligned"),
-                       ("lag", "a lead, not a lag")):
-        if name not in free or values[name] >= 0:
+    held = ("non-causal for a held command: if the logged torque is a measured signal (a current), declare "
+            "[experiment] tau_m = \"measured\" in the sidecar, and the continuous model is fitted with a delay of "
+            "either sign; otherwise check that input and outputs are aligned")
+    for name, what in (("delay", held), ("lag", "a lead, not a lag")):
+        if name not in free or values[name] >= 0 or (name == "delay" and measured_input):
             continue
         Jd = prob.jac(best.x)
         k = free.index(name)
@@ -1237,7 +1255,7 @@ def fit_two_mass(
     stddev_t = {n: float(v) for n, v in zip(free, sd) if n in torque_start}
     stddev.update({n: float(v) for n, v in zip(free, sd) if n not in torque_start})
 
-    params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, 0.0))
+    params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, delay_floor))
     cost = float(best.cost)  # the solver's cost = 0.5 sum r^2 = sum |w|^2 = V
     norm_cost = cost / e_mean
     Gm = prob.model(values)
@@ -1306,6 +1324,7 @@ def fit_two_mass(
         torques={n: (float(values[n]), float(stddev_t[n])) for n in torque_names},
         torque_terms=friction,
         covariance="sandwich" if robust else "model",
+        measured_input=bool(measured_input),
         problem=(prob, best.x),
     )
 

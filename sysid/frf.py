@@ -1166,7 +1166,7 @@ def _log_meta(log, plan: _Plan, options: dict) -> dict:
     R = options.pop("gear_ratio", None)
     if R is None:
         R = log.gear_ratio
-    meta = {"period_source": plan.period_source}
+    meta = {"period_source": plan.period_source, "tau_m": log.tau_m_kind}
     if R is not None:
         meta["R"] = float(R)
     if plan.grid is not None:
@@ -1305,6 +1305,9 @@ def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
     for (parts, plan, o, _m), lg in zip(results[1:], logs[1:]):
         if o != outs:
             raise InputError(f"{lg.path.name}: outputs {o} differ from {outs} of {logs[0].path.name}")
+        if _m.get("tau_m") != meta0.get("tau_m"):
+            raise InputError(f"{lg.path.name}: [experiment] tau_m = {_m.get('tau_m')!r} differs from "
+                             f"{meta0.get('tau_m')!r} of {logs[0].path.name}; expected one kind of input")
         if isinstance(parts, FRFData) != isinstance(first_parts, FRFData) or plan.method != first_plan.method:
             raise InputError(f"{lg.path.name}: estimator {plan.method} differs from {first_plan.method} of "
                              f"{logs[0].path.name}; pass --method to choose one")

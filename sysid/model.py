@@ -62,7 +62,8 @@ class TwoMassParams:
     R : float
         Gear ratio (motor angle / load angle), 1 on the paper's bench.
     delay : float
-        Input delay of the motor torque [s] (actuation, computation, ZOH).
+        Input delay of the motor torque [s] (actuation, computation, ZOH); negative when the
+        logged torque is a measured signal that lags the torque acting on the motor.
     """
 
     J_M: float
@@ -83,7 +84,9 @@ class TwoMassParams:
             if not math.isfinite(value):
                 raise InputError(f"parameter {name}: {value!r} is not finite")
             strict = name in ("J_M", "J_L", "K", "R")
-            if value < 0 or (strict and value == 0):
+            # a delay may be negative: a measured input (a current) can lag the instant the model's
+            # input acts at
+            if (value < 0 and name != "delay") or (strict and value == 0):
                 rule = "> 0" if strict else ">= 0"
                 raise InputError(f"parameter {name}: {value!r} must be {rule}")
             object.__setattr__(self, name, value)

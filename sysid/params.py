@@ -66,14 +66,14 @@ class ParamFile:
         return doc
 
 
-def _check_value(where: str, key: str, value, allow_zero: bool) -> float:
+def _check_value(where: str, key: str, value, allow_zero: bool, signed: bool = False) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise InputError(f"{where}: {key} = {value!r} is not a number") from None
     if not math.isfinite(v):
         raise InputError(f"{where}: {key} = {value!r} is not finite")
-    if v < 0 or (v == 0 and not allow_zero):
+    if (v < 0 and not signed) or (v == 0 and not allow_zero):
         raise InputError(f"{where}: {key} = {value!r} must be {'>= 0' if allow_zero else '> 0'}")
     return v
 
@@ -97,7 +97,8 @@ def from_doc(doc: dict, source: str = "parameter file", require_model: bool = Tr
                 raise InputError(f"{source} [parameters]: {key} is missing")
     checked = {}
     for key, value in params.items():
-        checked[key] = _check_value(f"{source} [parameters]", key, value, allow_zero=key not in ("J_M", "J_L", "K"))
+        checked[key] = _check_value(f"{source} [parameters]", key, value, allow_zero=key not in ("J_M", "J_L", "K"),
+                                    signed=key == "delay")  # a measured input's delay may be negative
     sd = {key: _check_value(f"{source} [stddev]", key, v, allow_zero=True) for key, v in stddev.items()}
     reserved = {"schema", "model", "parameters", "stddev", "provenance"}
     tables = {k: v for k, v in doc.items() if k not in reserved}
