@@ -785,6 +785,8 @@ def _fit_text(res, interval) -> str:
                  f"normalized cost {res.normalized_cost:.4g} (about 1 when the model is adequate)")
     lines.append("  fit " + ", ".join(f"{k} {v:.2f} %" for k, v in res.fit_percent.items())
                  + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
+    if res.uncertainty is not None:
+        lines.append(f"  uncertainty: {res.uncertainty.verdict}")
     if "lag" in res.stddev:
         lines.append(f"  actuator lag {res.lag:.4g} s" + (" (fixed)" if "lag" in res.fixed else f" +- {res.stddev['lag']:.2g} s"))
     if "k_ground" in res.stddev:
@@ -846,7 +848,7 @@ def fit_cmd(
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
     from sysid.fileio import provenance
-    from sysid.fit import fit_logs, fit_two_mass, parse_fix
+    from sysid.fit import fit_logs, fit_two_mass, parse_fix, with_model_error
     from sysid.params import write_params
 
     fixed = parse_fix(fix)
@@ -899,8 +901,8 @@ def fit_cmd(
     if not R > 0:
         raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
     if all(kinds):
-        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag,
-                           estimate_ground=ground)
+        res = with_model_error(fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag,
+                                            estimate_ground=ground))
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
                        estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()),

@@ -41,13 +41,13 @@ COBOT = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
 
 
 def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, crb: np.ndarray, names, eff=None,
-             bound_label: str = "spread/CRB") -> bool:
+             bound_label: str = "spread/CRB", judge_ratio: bool = True) -> bool:
     runs = len(est)
     spread = est.std(axis=0, ddof=1)
     ratio = np.median(sds, axis=0) / spread
     z = (est - truth) / sds
     cover = np.mean(np.abs(z) < stats.norm.ppf(0.975), axis=0)
-    eff_crb = spread / crb
+    eff_crb = spread / crb if crb is not None else np.zeros_like(spread)  # None: no bound to compare with
     bias = (est.mean(axis=0) - truth) / truth
     print(f"\n{label}: {runs} runs")
     print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {bound_label:>11}")
@@ -59,7 +59,7 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
         k = int(round(cover[i] * runs))
         lo = stats.beta.ppf(0.025, k, runs - k + 1) if k > 0 else 0.0
         hi = stats.beta.ppf(0.975, k + 1, runs - k) if k < runs else 1.0
-        good = 0.7 <= ratio[i] <= 1.4 and hi >= 0.88 and lo <= 0.99 and eff_crb[i] <= 1.3
+        good = (0.7 <= ratio[i] <= 1.4 or not judge_ratio) and hi >= 0.88 and lo <= 0.99 and eff_crb[i] <= 1.3
         ok &= good
         print(f"  {n:<6} {100 * bias[i]:>9.4f} {(est.mean(axis=0)[i] - truth[i]) / se:>8.2f} {ratio[i]:>10.3f} "
               f"{cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13} {eff_crb[i]:>11.3f}  {'ok' if good else 'FAIL'}")

@@ -112,12 +112,13 @@ from functools import cached_property
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, frf_from_logs, leakage_apply, leakage_rows
+from .frf import FRFData, frf_from_logs, leakage_apply, leakage_rows, take_lines
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .params import ParamFile
 from .stats import NORMAL_975, chi2_sf_even, f_sf_even
+from .uncertainty import BAND_CUT, Uncertainty, assess
 
 __all__ = [
     "FIT_NAMES",
@@ -141,6 +142,7 @@ __all__ = [
     "plant_frf",
     "friction_estimate",
     "fit_logs",
+    "with_model_error",
 ]
 
 #: Names a fit can estimate or fix, in order: the physical parameters and the delay [s].
@@ -564,6 +566,8 @@ class FitResult:
     covariance: str = "model"
     #: the input is a measured signal (continuous model, delay of either sign)
     measured_input: bool = False
+    #: which uncertainty ``stddev`` is and why (:func:`with_model_error`); None: the fit's own
+    uncertainty: "Uncertainty | None" = None
     #: the automatic cogging scan: ``{"tried": [orders], "found": [orders], "motor_range": rad}``
     #: (empty when not run)
     cogging_scan: dict = field(default_factory=dict)
@@ -617,6 +621,8 @@ class FitResult:
             table["friction_load"] = self.friction_load.as_table()
         if self.torques:
             table["torques"] = {n: {"value": v, "stddev": sd} for n, (v, sd) in self.torques.items()}
+        if self.uncertainty is not None:
+            table["uncertainty"] = self.uncertainty.to_dict()
         if self.cogging_scan:
             table["cogging_scan"] = {k: [int(n) for n in v] if isinstance(v, list) else float(v)
                                      for k, v in self.cogging_scan.items()}
@@ -721,6 +727,11 @@ class TorqueTerm:
             return self.groups
         return tuple((fu[idx[:, 0]], np.arange(len(idx))[:, None], A.sum(axis=2, keepdims=True))
                      for fu, idx, A in self.groups)
+
+    def take(self, keep: np.ndarray) -> "TorqueTerm":
+        """The term at the lines where the boolean ``keep`` (nf,) is True."""
+        keep = np.asarray(keep, dtype=bool)
+        return _replace(self, groups=tuple((fu, idx[keep], A[:, keep]) for fu, idx, A in self.groups))
 
     def head(self, nb: int) -> tuple:
         """The groups of the first ``nb`` basis signals."""
@@ -1343,6 +1354,16 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     per-line covariance (noise and stochastic distortion alike), and blind to error components
     the parameters absorb.
     """
+    A_inv, g = line_scores(prob, x, Jr)
+    meat = np.real(g.T @ g.conj())
+    cov_x = A_inv @ meat @ A_inv
+    return 0.5 * (cov_x + cov_x.T)
+
+
+def line_scores(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(A^-1, g)``: the inverse Gauss-Newton information ``(J^T J)^-1`` (in ``x``) and each
+    line's score ``g_k = J_k^H (I - H_kk / 2)^(-1/2) r_k`` (nf, n_x) complex, with the leverage
+    correction HC2 of :func:`_sandwich`; the real-stacked score of line ``k`` is ``sqrt(2) Re g_k``."""
     nf, ny = prob.WG.shape
     half = nf * ny
     n = Jr.shape[1]
@@ -1357,9 +1378,75 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     lam, V = np.linalg.eigh(np.eye(ny)[None] - Hk)
     shrink = np.einsum("kij,kj,klj->kil", V, np.clip(lam, 1e-6, None) ** -0.5, V.conj())
     g = np.einsum("kip,ki->kp", Jc.conj(), np.einsum("kij,kj->ki", shrink, rc))
-    meat = np.real(g.T @ g.conj())
-    cov_x = A_inv @ meat @ A_inv
-    return 0.5 * (cov_x + cov_x.T)
+    return A_inv, g
+
+
+def _free_values(res: FitResult) -> tuple[dict, dict]:
+    """Estimates and stddevs (SI, as reported) of every free parameter of ``res``, torques included."""
+    values = {**res.params.as_dict(), "lag": res.lag, "k_ground": res.k_ground}
+    values.update({n: v for n, (v, _) in res.torques.items()})
+    sd = dict(res.stddev)
+    sd.update({n: s for n, (_, s) in res.torques.items()})
+    return {n: values[n] for n in res.names}, {n: sd[n] for n in res.names}
+
+
+def _refit_lines(res: FitResult, keep: np.ndarray) -> FitResult:
+    """``res``'s model refitted at the lines where ``keep`` is True, from its optimum; the lag and
+    the ground stiffness decided again by the data of those lines (as an analysis of that band
+    alone would), unless fixed."""
+    return fit_two_mass(take_lines(res.frf, keep), res.params.R, fix=dict(res.fixed), start=res, multistart=False,
+                        estimate_lag=None, estimate_ground=None,
+                        friction=[t.take(keep) for t in res.torque_terms], measured_input=res.measured_input,
+                        sampled=res.fs is not None)
+
+
+def with_model_error(res: FitResult) -> FitResult:
+    """``res`` with the uncertainty that includes model error when its residual test fails
+    (:mod:`sysid.uncertainty`), and in any case the account of which uncertainty it reports.
+
+    For an adequate model the stddevs stay the fit's own. Otherwise they come from the
+    residuals with their correlation between neighbouring lines, plus the spread of refits
+    with the top and the bottom :data:`sysid.uncertainty.BAND_CUT` of the lines left out
+    beyond what the noise explains.
+    """
+    prob, x = res.problem
+    values, sd = _free_values(res)
+    Jr = prob.jac(x)
+    A_inv, g = line_scores(prob, x, Jr)
+    pv = prob.values(x)
+    to_si = np.array([prob.scales[n] if n in prob.linear else pv[n] for n in res.names])
+    a = sml_factors(res.dof, len(res.frf.outputs))[0]
+    excess = res.residual_check.q - a * len(res.frf.outputs)
+    nf = len(res.frf.f)
+    cut = max(1, int(round(BAND_CUT * nf)))
+
+    def refit(keep):
+        def run():
+            r = _refit_lines(res, keep)
+            v, s = _free_values(r)
+            return (float(r.frf.f[0]), float(r.frf.f[-1])), v, s
+        return run
+
+    # the band's ends, but never the lines that carry the modes (within 25 % of the anti-resonance
+    # and the resonance): a refit without them measures their identifiability, not model error
+    p = res.params
+    f_a = math.sqrt(p.K / p.J_L) / (2 * math.pi)
+    f_r = math.sqrt(p.K / p.J_L + p.K / (p.R**2 * p.J_M)) / (2 * math.pi)
+    f = res.frf.f
+    top = f <= max(f[nf - cut - 1], 1.25 * f_r)
+    bottom = f >= min(f[cut], 0.75 * f_a)
+    sd_new, cov, u = assess(values, res.names, sd, adequate=res.residual_check.adequate,
+                            normalized_cost=res.normalized_cost, f=res.frf.f, excess=excess, A_inv=A_inv,
+                            scores=math.sqrt(2.0) * g.real, to_si=to_si,
+                            refits=[(label, refit(keep)) for label, keep in (("top left out", top), ("bottom left out", bottom))
+                                    if 0 < np.sum(~keep) and np.sum(keep) > len(res.names)])
+    if cov is None:
+        return _replace(res, uncertainty=u)
+    stddev = {n: (sd_new[n] if n in sd_new else v) for n, v in res.stddev.items()}
+    torques = {n: (v, sd_new.get(n, s)) for n, (v, s) in res.torques.items()}
+    d = np.sqrt(np.diag(cov))
+    return _replace(res, stddev=stddev, torques=torques, cov=cov, correlation=cov / np.outer(d, d), uncertainty=u,
+                    covariance=res.covariance + "+model-error")
 
 
 def _select_extras(frf, R, start, estimate_lag, estimate_ground, *, fix, **kw) -> FitResult:
@@ -2035,6 +2122,7 @@ def fit_logs(
     estimate_ground: bool | None = None,
     cogging_orders=(),
     scan_cogging: bool = True,
+    model_error: bool = True,
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
@@ -2065,6 +2153,9 @@ def fit_logs(
     friction : bool
     cogging_orders : sequence of int
     scan_cogging : bool
+    model_error : bool
+        Report the uncertainty with the model error included when the residual test fails
+        (:func:`with_model_error`).
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
     logs = list(logs)
@@ -2080,7 +2171,7 @@ def fit_logs(
     first = fit_two_mass(frf, R, fix=fix, estimate_delay=estimate_delay, estimate_lag=estimate_lag,
                          estimate_ground=estimate_ground, multistart=not torques)
     if not torques:
-        return first
+        return with_model_error(first) if model_error else first
     # the final fit keeps what the first kept and tries again what it left out: strong friction,
     # not yet modelled in the first fit, can hide the lag from the likelihood ratio (a cobot log
     # kept no lag and had J_M 0.2 % high)
@@ -2126,7 +2217,7 @@ def fit_logs(
             kept = [m for m in modelled if m.side == est.side]
             fitted = bool(kept) and bool(terms)
             result = _attach(result, _fitted_friction(kept[0], result.torques) if fitted else est)
-    return result
+    return with_model_error(result) if model_error else result
 
 
 def _fitted_friction(est: CoulombEstimate, torques: dict) -> CoulombEstimate:

@@ -86,6 +86,7 @@ __all__ = [
     "frf_summary",
     "parse_band",
     "select_lines",
+    "take_lines",
     "line_mask",
 ]
 
@@ -1397,6 +1398,19 @@ def select_lines(frf: FRFData, band=None, exclude=()) -> FRFData:
         what = (f"band {band[0]:g}:{band[1]:g} Hz" if band is not None else "the band") + "".join(
             f", excluding {lo:g}:{hi:g} Hz" for lo, hi in exclude)
         raise InputError(f"{what}: none of the {len(frf.f)} lines ({frf.f[0]:.4g}-{frf.f[-1]:.4g} Hz) remains")
+    out = take_lines(frf, keep)
+    prev = frf.meta.get("selection", {})
+    sel = {"exclude_hz": prev.get("exclude_hz", []) + [[lo, hi] for lo, hi in exclude],
+           "lines_left_out": int(prev.get("lines_left_out", 0) + (~keep).sum())}
+    if band is not None or "band_hz" in prev:
+        sel["band_hz"] = [float(band[0]), float(band[1])] if band is not None else prev["band_hz"]
+    out.meta["selection"] = sel
+    return out
+
+
+def take_lines(frf: FRFData, keep: np.ndarray) -> FRFData:
+    """``frf`` at the lines where the boolean ``keep`` (nf,) is True (see :func:`select_lines`)."""
+    keep = np.asarray(keep, dtype=bool)
 
     def cut(a):
         return None if a is None else np.asarray(a)[keep]
@@ -1407,14 +1421,6 @@ def select_lines(frf: FRFData, band=None, exclude=()) -> FRFData:
     noise_var = cut(frf.noise_var)
     if noise_var is not None:
         meta["snr_db"] = _snr_db(cut(frf.G), noise_var, tuple(frf.outputs))
-    prev = meta.get("selection", {})
-    meta["selection"] = {
-        "band_hz": [float(band[0]), float(band[1])] if band is not None else prev.get("band_hz"),
-        "exclude_hz": prev.get("exclude_hz", []) + [[lo, hi] for lo, hi in exclude],
-        "lines_left_out": int(prev.get("lines_left_out", 0) + (~keep).sum()),
-    }
-    if meta["selection"]["band_hz"] is None:
-        del meta["selection"]["band_hz"]
     return replace(frf, f=cut(frf.f), G=cut(frf.G), cov=cut(frf.cov), noise_var=noise_var, dist_var=cut(frf.dist_var),
                    coherence=cut(frf.coherence), cov_noise=cut(frf.cov_noise), meta=meta)
 

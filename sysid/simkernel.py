@@ -61,8 +61,9 @@ __all__ = ["N_PARAMS", "run_kernel", "curve_torque_array"]
     P_OFFL,
     P_TSOFF,  # torque-sensor offset [N m]
     P_TLIM,  # drive torque limit on the command [N m], 0 = none
-) = range(34)
-N_PARAMS = 34
+    P_CQUAD,  # quadratic gear damping [N m s^2/rad^2] on d(dtheta)/dt |d(dtheta)/dt|
+) = range(35)
+N_PARAMS = 35
 
 TWO_PI = 2.0 * math.pi
 
@@ -113,7 +114,7 @@ def _joint_torque(p, thm, wm, thl, wl, h):
     d = thm / R - thl
     dd = wm / R - wl
     de, contact = _dead(p, d)
-    return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + p[P_CGEAR] * dd)
+    return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + (p[P_CGEAR] + p[P_CQUAD] * abs(dd)) * dd)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -244,7 +245,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     states : (n, 7) float64
         Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
     """
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33])  # parameters as a tuple: constants in registers for the inner loop
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33], p[34])  # parameters as a tuple: constants in registers for the inner loop
     dt = 1.0 / fs / nsub
     nc = Ac.shape[0]
     xc = np.zeros(nc)

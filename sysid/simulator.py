@@ -234,6 +234,10 @@ class BenchConfig:
         Torsion stiffness curve; None means linear with ``plant.K``.
     gear_damping : float
         Internal gear damping on d(dtheta)/dt [N m s/rad], part of the measured joint torque.
+    gear_damping_quadratic : float
+        Gear damping that grows with the torsion rate: a torque ``c |d(dtheta)/dt| d(dtheta)/dt``
+        [N m s^2/rad^2] (turbulent or squeeze-film loss; at the resonance its equivalent viscous
+        damping grows with the amplitude), which the two-mass model does not have.
     motor_friction, load_friction : Friction
         Coulomb/Stribeck friction on the motor and the load side.
     delay_samples : int
@@ -271,6 +275,7 @@ class BenchConfig:
     plant: TwoMassParams = PAPER_TABLE1
     curve: StiffnessCurve | None = None
     gear_damping: float = 0.0
+    gear_damping_quadratic: float = 0.0
     motor_friction: Friction = field(default_factory=Friction)
     load_friction: Friction = field(default_factory=Friction)
     delay_samples: int = 0
@@ -295,7 +300,7 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TwoMassParams):
             raise InputError(f"parameter plant: expected TwoMassParams, got {type(self.plant).__name__}")
-        for name in ("gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise", "torque_limit"):
+        for name in ("gear_damping", "gear_damping_quadratic", "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise", "torque_limit"):
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
         for name in ("ripple_order", "ripple_phase", "encoder_offset_m", "encoder_offset_l", "tau_s_offset"):
             object.__setattr__(self, name, _finite(name, getattr(self, name), minimum=None))
@@ -363,6 +368,8 @@ class BenchConfig:
             "motor_friction": self.motor_friction.as_dict(),
             "load_friction": self.load_friction.as_dict(),
         }
+        if self.gear_damping_quadratic:  # only when used: the shipped logs' truth tables stay as they were
+            t["gear_damping_quadratic"] = self.gear_damping_quadratic
         if self.seed is not None:
             t["seed"] = self.seed
         return t
@@ -442,7 +449,7 @@ def cobot_bench(fs: float = 4000.0, seed: int | None = 0, **changes) -> BenchCon
 _PLANT_KEYS = ("J_M", "J_L", "D_M", "D_L", "K", "R")
 _INT_KEYS = ("delay_samples", "counts_m", "counts_l", "substeps", "seed")
 _CONFIG_KEYS = (
-    "gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
+    "gear_damping", "gear_damping_quadratic", "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
     "encoder_offset_m", "encoder_offset_l", "tau_s_noise", "tau_s_offset", "fs", "jitter", "torque_limit",
 ) + _INT_KEYS
 _FRICTION_KEYS = ("coulomb", "static", "stribeck_velocity", "smoothing_velocity")
@@ -537,6 +544,7 @@ def _param_vector(cfg: BenchConfig) -> np.ndarray:
     p[_k.P_JM], p[_k.P_JL], p[_k.P_DM], p[_k.P_DL], p[_k.P_R] = pl.J_M, pl.J_L, pl.D_M, pl.D_L, pl.R
     _fill_curve(p, c)
     p[_k.P_CGEAR] = cfg.gear_damping
+    p[_k.P_CQUAD] = cfg.gear_damping_quadratic
     for side, fr in (("M", cfg.motor_friction), ("L", cfg.load_friction)):
         p[getattr(_k, f"P_FC{side}")] = fr.coulomb
         p[getattr(_k, f"P_FS{side}")] = fr.static_level

@@ -1,0 +1,142 @@
+"""Uncertainty with model error: correlated-residual covariance, band sensitivity, the verdict in words."""
+
+import gzip
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from sysid.fit import fit_logs, fit_two_mass, synthetic_frf, with_model_error
+from sysid.frf import FRFData
+from sysid.model import PAPER_TABLE1
+from sysid.uncertainty import hac_covariance, hac_lags, misfit_ranges
+
+F = np.geomspace(2.0, 300.0, 120)
+OUT2 = ("theta_m", "theta_l")
+
+
+def test_hac_covariance_of_a_correlated_mean_matches_its_variance():
+    """The mean of an AR(1) series: the Bartlett sandwich with Andrews' lags approaches the true
+    variance, where the white-noise formula is off by (1 + rho) / (1 - rho)."""
+    rng = np.random.default_rng(3)
+    n, rho, runs = 400, 0.6, 300
+    true_var = 1.0 / (1 - rho) ** 2 / n  # large-n variance of the mean (long-run variance / n)
+    est_white, est_hac = [], []
+    for _ in range(runs):
+        w = rng.standard_normal(n)
+        w[0] /= math.sqrt(1 - rho**2)  # stationary from the start
+        e = lfilter([1.0], [1.0, -rho], w)
+        s = (e - e.mean())[:, None]
+        A_inv = np.array([[1.0 / n]])
+        est_white.append(hac_covariance(A_inv, s, 0)[0, 0])
+        est_hac.append(hac_covariance(A_inv, s, hac_lags(s))[0, 0])
+    # the white-noise formula gives var(e) / n, (1 - rho) / (1 + rho) = 0.25 of it
+    assert abs(np.mean(est_white) / true_var - 0.25) < 0.03
+    # Bartlett's kernel at Andrews' lags is biased low by O(lags^-1) (about 20 % here), and unbiased as n grows
+    assert 0.75 < np.mean(est_hac) / true_var < 1.0, np.mean(est_hac) / true_var
+    white = rng.standard_normal((n, 1))
+    assert hac_lags(white) <= 2
+
+
+def test_misfit_ranges_find_the_bump():
+    f = np.arange(10.0, 250.0, 4.0)
+    excess = np.where((f >= 60) & (f <= 90), 50.0, 1.0)
+    ranges = misfit_ranges(f, excess)
+    lo, hi, share = ranges[0]
+    assert 60 <= lo <= 62 and 86 <= hi <= 90 and share > 0.5
+    assert misfit_ranges(f, np.zeros_like(f)) == ()
+
+
+def _extra_mode(data: FRFData, f0: float, gain: float) -> FRFData:
+    s = 2j * np.pi * data.f
+    w0, z0 = 2 * np.pi * f0, 0.03
+    extra = 1 + gain * (s**2) / (s**2 + 2 * z0 * w0 * s + w0**2)
+    return FRFData(f=data.f, outputs=data.outputs, G=data.G * extra[:, None], cov=data.cov, dof=data.dof,
+                   meta={"estimator": "periodic"})
+
+
+def test_adequate_model_keeps_the_noise_uncertainty():
+    data, _ = synthetic_frf(PAPER_TABLE1, F, OUT2, snr_db=40, periods=10, rng=np.random.default_rng(1))
+    r = fit_two_mass(data, 1.0)
+    u = with_model_error(r)
+    assert u.uncertainty.kind == "noise" and u.stddev == r.stddev
+    assert "explains the data to the noise" in u.uncertainty.verdict
+    assert u.fit_table()["uncertainty"]["reported"] == "noise"
+
+
+def test_second_resonance_in_the_band_widens_the_intervals_and_says_where():
+    rng = np.random.default_rng(2)
+    data, _ = synthetic_frf(PAPER_TABLE1, F, OUT2, snr_db=40, periods=10, rng=rng)
+    bad = _extra_mode(data, 150.0, 0.05)
+    r = fit_two_mass(bad, 1.0)
+    u = with_model_error(r)
+    assert not r.residual_check.adequate and u.uncertainty.kind == "model-error"
+    lo, hi, _ = u.uncertainty.misfit_hz[0]
+    assert lo <= 160 and hi >= 140, u.uncertainty.misfit_hz
+    for n in ("J_M", "J_L", "K"):
+        assert u.stddev[n] >= r.stddev[n]
+    # the refits leave out the band's ends, never the modes (20 and 40 Hz)
+    for c in u.uncertainty.checks:
+        assert not c.error and c.band_hz[0] < 20 * 0.9 and c.band_hz[1] > 40 * 1.1
+    v = u.uncertainty.verdict
+    assert "times the noise" in v and "Hz" in v and "J_M" in v and "model error included" in v
+    assert u.fit_table()["uncertainty"]["reported"] == "model-error"
+    assert u.covariance.endswith("+model-error")
+
+
+def test_model_error_intervals_cover_the_truth_with_an_unmodelled_resonance():
+    """A resonance of the structure above the two-mass modes (60 Hz), the same every run, noise new:
+    the intervals with the model error cover the truth of J_M, J_L, K where the noise's do not."""
+    rng = np.random.default_rng(7)
+    runs, cover, cover_noise = 16, [], []
+    for _ in range(runs):
+        data, _ = synthetic_frf(PAPER_TABLE1, F, OUT2, snr_db=35, periods=10, rng=rng)
+        r = with_model_error(fit_two_mass(_extra_mode(data, 60.0, 0.02), 1.0))
+        for n in ("J_M", "J_L", "K"):
+            err = abs(getattr(r.params, n) - getattr(PAPER_TABLE1, n))
+            cover.append(err < 1.96 * r.stddev[n])
+            cover_noise.append(err < 1.96 * r.uncertainty.stddev_noise[n])
+    assert np.mean(cover_noise) < 0.6
+    assert np.mean(cover) >= 0.85, np.mean(cover)
+
+
+KUL = __import__("pathlib").Path(__file__).parent / "data" / "kul_motorbench_oddodd.csv.gz"
+KUL_MAP = ["--map", "t=time_us:us", "--map", "tau_m=iq_A", "--map", "r=iq_ref_A", "--map", "theta_m=theta_motor_rad",
+           "--map", "theta_l=theta_load_rad", "--gear-ratio", "1"]
+
+
+@pytest.fixture(scope="module")
+def kul_log(tmp_path_factory):
+    """The KU Leuven bench's odd-odd log with its load encoder turned to the model's convention
+    (a copy; the current read as a torque per ampere) and its input declared measured."""
+    import pandas as pd
+
+    folder = tmp_path_factory.mktemp("kul")
+    frame = pd.read_csv(KUL)
+    frame["theta_load_rad"] = -frame["theta_load_rad"]
+    frame.to_csv(folder / "kul.csv", index=False)
+    (folder / "kul.toml").write_text('[experiment]\ntau_m = "measured"\n')
+    return folder / "kul.csv"
+
+
+def test_kul_bench_full_band_interval_holds_the_narrower_bands(kul_log, cli_run):
+    import json
+
+    fits = {}
+    for band in (None, "13:150", "13:100"):
+        args = ["fit", kul_log, *KUL_MAP, "--out", kul_log.parent / f"{band}.toml", "--json"]
+        code, out, err = cli_run(args + (["--band", band] if band else []))
+        assert code == 0, err
+        fits[band] = json.loads(out)
+    full = fits[None]
+    u = full["fit"]["uncertainty"]
+    assert u["reported"] == "model-error" and full["fit"]["input"] == "measured" and full["fit"]["model"] == "continuous"
+    for band in ("13:150", "13:100"):
+        for n in ("J_M", "J_L", "K"):
+            lo, hi = full["interval95"][n]
+            assert lo <= fits[band]["parameters"][n] <= hi, (band, n, fits[band]["parameters"][n], (lo, hi))
+    # the verdict in words, on the terminal too
+    assert "times the noise; the misfit is at" in u["verdict"] and "J_M" in u["verdict"]
+    code, out, err = cli_run(["fit", kul_log, *KUL_MAP, "--out", kul_log.parent / "t.toml"])
+    assert "model error included" in err and "misfit is at" in err
