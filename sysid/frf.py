@@ -284,6 +284,7 @@ class _Realization:
     dof: int  # noise bins behind cov
     input_snr: np.ndarray  # (nk,) dB, |U|^2 over the input noise at each line
     exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
+    u2: np.ndarray | None = None  # (nk,) |U|^2 at the lines (record DFT, leakage removed)
     suggested: int = 0  # transient periods the detector sees where a count was given
 
 
@@ -345,7 +346,7 @@ def _one_realization(
     return _Realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
-        suggested=suggested,
+        suggested=suggested, u2=np.abs(U) ** 2,
     )
 
 
@@ -507,7 +508,36 @@ def _smoothed_distortion(excess: np.ndarray, G: np.ndarray, half: int = DIST_SMO
     return np.maximum(np.where(np.isfinite(level), level, 0.0), 0.0) * g2
 
 
-def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int):
+def _detection_distortion(real: _Realization, lines: np.ndarray, det_bins: dict, half: int = DIST_SMOOTH_LINES):
+    """Stochastic distortion variance of ``G`` (nl, ny) at the excited ``lines`` of one realization,
+    from the output at the odd detection lines, and its z-score (ny,) against noise alone.
+
+    An odd nonlinearity driven by an odd multisine puts its contributions at odd bins, excited or
+    not, at a level smooth in frequency: the power at the odd detection lines in excess of the
+    noise there, averaged over ``2 half + 1`` neighbouring detection lines and taken at the nearest
+    excited lines, estimates the distortion's variance at those (Pintelon and Schoukens, the BLA
+    from one realization); divided by ``|U|^2`` it is that of ``G``. None when the grid has no
+    odd detection lines.
+    """
+    if "odd" not in real.det_level or real.u2 is None or len(det_bins.get("odd", ())) < 3:
+        return None, None
+    y2, noise = real.det_level["odd"]  # (nd, ny)
+    bins = np.asarray(det_bins["odd"], dtype=float)
+    nd, ny = y2.shape
+    ratio = y2 / np.maximum(noise, 1e-300)
+    d = float(real.dof)
+    # |Z|^2 over the noise estimate (d dof) is F(2, 2d) without distortion
+    mean_f, sd_f = d / (d - 1.0), math.sqrt(d**3 / ((d - 1) ** 2 * (d - 2))) if d > 2 else math.inf
+    z = (ratio.mean(axis=0) - mean_f) / (sd_f / math.sqrt(nd))
+    excess = y2 - noise * mean_f
+    csum = np.concatenate([np.zeros((1, ny)), np.cumsum(excess, axis=0)])
+    lo, hi = np.clip(np.arange(nd) - half, 0, nd), np.clip(np.arange(nd) + half + 1, 0, nd)
+    smooth = np.maximum((csum[hi] - csum[lo]) / (hi - lo)[:, None], 0.0)
+    at_lines = np.stack([np.interp(lines, bins, smooth[:, j]) for j in range(ny)], axis=1)
+    return at_lines / real.u2[:, None], z
+
+
+def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int, lines=None, det_bins=None):
     """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info, cov_noise."""
     M = len(reals)
     Gm = np.stack([r.G for r in reals])
@@ -548,6 +578,22 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
             "distortion_in_cov": include,
             "dist_dof": M - 1,
         }
+    elif lines is not None and det_bins:
+        dist, z = _detection_distortion(reals[0], np.asarray(lines), det_bins)
+        if dist is not None:
+            significant = bool(np.any(z > 4.0))
+            include = significant if include_distortion is None else bool(include_distortion)
+            dist_var = dist
+            if include:
+                # one realization: the distortion is part of the error the fit must weight with, and
+                # the residual test judges the model against noise and distortion together
+                cov = cov_n + np.einsum("ki,ij->kij", dist_var, np.eye(ny))
+            info = {
+                "source": "odd detection lines",
+                "distortion_z": [float(v) for v in z],
+                "distortion_significant": significant,
+                "distortion_in_cov": include,
+            }
     return G, cov, dof, noise_var, dist_var, coherence, info, cov_noise
 
 
@@ -744,7 +790,7 @@ def _periodic_result(
 ) -> FRFData:
     reals, lines, det_bins, n_per = parts.reals, parts.lines, parts.det_bins, parts.n_per
     ny = len(outputs)
-    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_noise = _combine(reals, include_distortion, ny)
+    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_noise = _combine(reals, include_distortion, ny, lines, det_bins)
     f = lines * (fs / n_per)
     M = len(reals)
     method = "closed-loop" if closed_loop else ("bla" if M > 1 else "periodic")

@@ -140,3 +140,35 @@ def test_kul_bench_full_band_interval_holds_the_narrower_bands(kul_log, cli_run)
     assert "times the noise; the misfit is at" in u["verdict"] and "J_M" in u["verdict"]
     code, out, err = cli_run(["fit", kul_log, *KUL_MAP, "--out", kul_log.parent / "t.toml"])
     assert "model error included" in err and "misfit is at" in err
+
+
+def test_distortion_from_the_detection_lines_of_one_realization_matches_the_spread_over_many():
+    """Odd-odd multisine through a plant with a cubic output term: the distortion variance at the
+    excited lines estimated from one realization's odd detection lines agrees with the spread of
+    the FRF over 10 realizations (the BLA estimate), and it enters the covariance."""
+    from scipy.signal import lfilter
+
+    from sysid.frf import frf_periodic
+
+    n, P, M = 1024, 4, 10
+    lines = np.arange(5, 200, 4)  # 4k + 1: odd, every other odd line a detection line
+    rng = np.random.default_rng(4)
+    b, a = [0.02, 0.0], [1.0, -1.6, 0.7]  # a resonant discrete plant
+    u_all, y_all = [], []
+    for _ in range(M):
+        X = np.zeros(n // 2 + 1, complex)
+        X[lines] = np.exp(2j * np.pi * rng.random(len(lines)))
+        u = np.tile(np.fft.irfft(X, n), P + 1)
+        u /= u.std()
+        x = lfilter(b, a, u)
+        y = x + 3.0 * x**3 + 1e-4 * rng.standard_normal(len(u))
+        u_all.append(u)
+        y_all.append(y)
+    one = frf_periodic(u_all[0], y_all[0], fs=1.0, samples_per_period=n, lines=lines, transient_periods=1)
+    assert one.meta["distortion"]["distortion_significant"] and one.meta["distortion"]["source"] == "odd detection lines"
+    assert np.all(np.real(np.diagonal(one.cov, axis1=1, axis2=2)) >= one.dist_var - 1e-30)
+    many = frf_periodic(np.concatenate(u_all), np.concatenate(y_all), fs=1.0, samples_per_period=n, lines=lines,
+                        start_samples=[k * (P + 1) * n for k in range(M)], transient_periods=1)
+    # the BLA's distortion variance is that of the mean over M realizations: M times smaller
+    ratio = np.median(one.dist_var[:, 0] / (M * many.dist_var[:, 0]))
+    assert 0.6 < ratio < 1.6, ratio
