@@ -227,6 +227,10 @@ def _adequacy_lines(fit, params) -> list[str]:
         lines.append(
             f"residual test: {verdict}; {len(flagged)} flagged lines; neighbour-correlation z = {_fmt(rc.get('lag1_z'), 3)}"
         )
+    unc = table.get("uncertainty") or {}
+    if unc.get("verdict"):
+        what = "model error included" if unc.get("reported") == "model-error" else "noise only"
+        lines.append(f"uncertainty reported ({what}): {unc['verdict']}")
     facts = []
     for key, label in (("method", "estimator"), ("lines", "lines"), ("band_hz", "band [Hz]"), ("dof", "covariance dof"),
                        ("starts", "starting points"), ("converged", "converged")):
