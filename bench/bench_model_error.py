@@ -14,7 +14,13 @@ Studies, each printing its figures and PASS/FAIL against the issue's targets:
 3. ``adequate``: the independent bench without hysteresis (the issue's bench): the model is
    adequate there and the reported uncertainty must stay the noise's (sd/spread 0.7-1.4).
 
-    .venv/bin/python bench/bench_model_error.py [quadratic|hysteresis|adequate|all] [--runs 50]
+4. ``bound``: the independent bench with one excitation and new noise in every run: the spread of
+   the FRF over the runs is its actual error at each line, against the estimator's own noise
+   estimate (per band), and the spread of the fit against the Cramer-Rao bound from each. The
+   bound from the actual error covariance is one the spread cannot beat (up to the bias of a
+   sample covariance of RUNS - 1 dof, about sqrt(RUNS - 1) / sqrt(RUNS - 4) in stddev).
+
+    .venv/bin/python bench/bench_model_error.py [quadratic|hysteresis|adequate|bound|all] [--runs 50]
 """
 
 from __future__ import annotations
@@ -43,11 +49,13 @@ INDEPENDENT = {"J_M": 1.2e-4, "J_L": 2.1, "D_M": 5.0e-4, "D_L": 3.0, "K": 2.4e4}
 SYSID = str(Path(sys.executable).parent / "sysid")
 
 
-def independent_log(folder: Path, seed: int, hysteresis: float = 0.0) -> Path:
+def independent_log(folder: Path, seed: int, hysteresis: float = 0.0, excitation_seed: int | None = None) -> Path:
     """The issue's independent bench, built with the command line as a user would."""
-    ms, log = folder / f"ms{seed}.csv", folder / f"ind{seed}.csv"
-    subprocess.run([SYSID, "excite", "--fs", "2000", "--period", "2", "--fmin", "0.5", "--fmax", "400", "--lines", "240",
-                    "--spacing", "log", "--rms", "0.3", "--seed", str(seed), "-o", str(ms), "-q"], check=True)
+    es = seed if excitation_seed is None else excitation_seed
+    ms, log = folder / f"ms{es}.csv", folder / f"ind{seed}.csv"
+    if not ms.exists():
+        subprocess.run([SYSID, "excite", "--fs", "2000", "--period", "2", "--fmin", "0.5", "--fmax", "400", "--lines", "240",
+                        "--spacing", "log", "--rms", "0.3", "--seed", str(es), "-o", str(ms), "-q"], check=True)
     subprocess.run([SYSID, "simulate", "multisine", "-o", str(log), "--excitation", str(ms), "--periods", "10",
                     "--transient-periods", "1", "--realizations", "1", "--plant", "cobot", "--curve", "linear",
                     "--set", "R=100", "--set", "motor_coulomb=0", "--set", "motor_static=0", "--set", "ripple_amplitude=0",
@@ -99,9 +107,49 @@ def _study(label: str, runs: int, make, truth: dict, judged=JUDGED, expect_model
 PAPER = {n: getattr(PAPER_TABLE1, n) for n in NAMES}
 
 
+def bound(runs: int) -> bool:
+    """Spread of the fit against the bound from the estimator's noise estimate and from the FRF's
+    actual error over runs of one excitation (see the module notes)."""
+    from sysid.fit import FIT_NAMES, cramer_rao
+    from sysid.model import TwoMassParams
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_bound_"))
+    G, own, est = [], [], []
+    for seed in range(runs):
+        path = independent_log(folder, seed, excitation_seed=1)
+        r = fit_logs([read_log(path)], 100.0, model_error=False)
+        G.append(r.frf.G)
+        own.append(r.frf.cov)
+        est.append([getattr(r.params, n) for n in FIT_NAMES])
+        path.unlink()
+    G, est = np.array(G), np.array(est)
+    D = G - G.mean(axis=0)
+    actual = np.einsum("rki,rkj->kij", D, D.conj()) / (runs - 1)
+    own = np.mean(own, axis=0)
+    f, outs = r.frf.f, r.frf.outputs
+    ratio = np.real(np.einsum("kii->ki", own)) / np.real(np.einsum("kii->ki", actual))
+    print(f"\nindependent bench, one excitation, {runs} noise realizations: the FRF estimator's noise variance "
+          "over the actual spread of G (median per band)")
+    for lo, hi in ((0, 2), (2, 10), (10, 40), (40, 100), (100, 400)):
+        m = (f >= lo) & (f < hi)
+        print(f"  {lo:>3}-{hi:<3} Hz ({m.sum():>3} lines): " + ", ".join(f"{o} {v:.2f}" for o, v in zip(outs, np.median(ratio[m], axis=0))))
+    p = TwoMassParams(**INDEPENDENT, R=100.0, delay=float(est[:, -1].mean()))
+    spread = est.std(axis=0, ddof=1)
+    ok = True
+    for label, C in (("the estimator's own noise covariance", own), ("the actual error covariance", actual)):
+        crb = np.sqrt(np.diag(cramer_rao(p, f, C, outs, fs=r.fs)))
+        print(f"  spread / CRB from {label}: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / crb)))
+        if label.startswith("the actual"):
+            # a bound: the spread cannot beat it beyond the sample covariance's own error
+            slack = math.sqrt((runs - 4) / (runs - 1)) * (1 - 3 / math.sqrt(2 * runs))
+            ok = bool(np.all(spread / crb >= slack))
+            print(f"  the spread does not beat the bound from the actual error (>= {slack:.2f}): {'PASS' if ok else 'FAIL'}")
+    return ok
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("study", nargs="?", default="all", choices=("quadratic", "hysteresis", "adequate", "all"))
+    ap.add_argument("study", nargs="?", default="all", choices=("quadratic", "hysteresis", "adequate", "bound", "all"))
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--c2", type=float, default=1e-4, help="quadratic gear damping [N m s^2/rad^2]")
     args = ap.parse_args()
@@ -115,6 +163,8 @@ def main() -> None:
     if args.study in ("adequate", "all"):
         results.append(_study("independent bench (adequate model)", args.runs, independent_log, INDEPENDENT,
                               judged=NAMES, expect_model_error=False))
+    if args.study in ("bound", "all"):
+        results.append(bound(min(args.runs, 30)))
     sys.exit(0 if all(results) else 1)
 
 
