@@ -65,8 +65,9 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
               f"{cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13} {eff_crb[i]:>11.3f}  {'ok' if good else 'FAIL'}")
     if eff is not None:
         print(f"  (SML with this dof loses sqrt(b)/a = {eff:.3f} in stddev against the known-noise CRB)")
-    print(f"  {label}: {'PASS' if ok else 'FAIL'} (sd/spread 0.7-1.4, coverage rate consistent with 0.88-0.99, "
-          "spread/CRB <= 1.3)")
+    rules = ("sd/spread 0.7-1.4, " if judge_ratio else "") + "coverage rate consistent with 0.88-0.99" + (
+        ", spread/CRB <= 1.3" if crb is not None else "")
+    print(f"  {label}: {'PASS' if ok else 'FAIL'} ({rules})")
     return ok
 
 
