@@ -1394,7 +1394,10 @@ def _refit_lines(res: FitResult, keep: np.ndarray) -> FitResult:
     """``res``'s model refitted at the lines where ``keep`` is True, from its optimum; the lag and
     the ground stiffness decided again by the data of those lines (as an analysis of that band
     alone would), unless fixed."""
-    return fit_two_mass(take_lines(res.frf, keep), res.params.R, fix=dict(res.fixed), start=res, multistart=False,
+    fix = dict(res.fixed)
+    if "delay" in fix:  # the effective delay (a fit that pinned a negative one at 0 before the hold reports 0)
+        fix["delay"] = res.params.delay
+    return fit_two_mass(take_lines(res.frf, keep), res.params.R, fix=fix, start=res, multistart=False,
                         estimate_lag=None, estimate_ground=None,
                         friction=[t.take(keep) for t in res.torque_terms], measured_input=res.measured_input,
                         sampled=res.fs is not None)
