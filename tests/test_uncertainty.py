@@ -172,3 +172,23 @@ def test_distortion_from_the_detection_lines_of_one_realization_matches_the_spre
     # the BLA's distortion variance is that of the mean over M realizations: M times smaller
     ratio = np.median(one.dist_var[:, 0] / (M * many.dist_var[:, 0]))
     assert 0.6 < ratio < 1.6, ratio
+
+
+def test_quadratic_gear_damping_is_the_torque_the_simulator_transmits():
+    """The bench option the model lacks: the transmitted torque is K dtheta + c |d dtheta/dt| d dtheta/dt
+    at every sample (true states), and 0 leaves the bench as it was."""
+    from sysid.simulator import ideal_bench, simulate
+
+    rng = np.random.default_rng(0)
+    u = 0.3 * rng.standard_normal(4000)
+    c = 0.02
+    base = ideal_bench(fs=5000.0)
+    st = simulate(base.replace(gear_damping_quadratic=c), 4000, tau_ff=u).states
+    R = base.plant.R
+    d = st["theta_m"] / R - st["theta_l"]
+    dd = st["omega_m"] / R - st["omega_l"]
+    expected = base.plant.K * d + c * np.abs(dd) * dd
+    assert np.allclose(st["tau_s"], expected, rtol=1e-9, atol=1e-12)
+    assert np.max(np.abs(c * np.abs(dd) * dd)) > 1e-3 * np.max(np.abs(st["tau_s"]))  # the term matters here
+    plain = simulate(base, 4000, tau_ff=u).states
+    assert np.array_equal(simulate(base.replace(gear_damping_quadratic=0.0), 4000, tau_ff=u).states["tau_s"], plain["tau_s"])
