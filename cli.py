@@ -28,14 +28,41 @@ app = typer.Typer(
 # ---------------------------------------------------------------- common options
 MapOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--map", help="SIGNAL=COLUMN\\[:UNIT], repeatable; overrides the sidecar's \\[signals] table."),
+    typer.Option("--map", help="SIGNAL=\\[-]COLUMN\\[:UNIT], repeatable (a leading - negates the column; "
+                 "{joint} in COLUMN is filled from --joint); overrides the sidecar's \\[signals] table."),
 ]
+JointOpt = Annotated[Optional[str], typer.Option("--joint", metavar="N", help="Joint number filled into {joint} of mapped column names (overrides \\[experiment] joint).")]
+KtOpt = Annotated[Optional[str], typer.Option("--torque-constant", metavar="KT", help="Torque constant [N m/A] for signals mapped in A (overrides \\[experiment] torque_constant; without it K_t = 1 and the parameters are per N m/A).")]
 MetaOpt = Annotated[Optional[Path], typer.Option("--meta", help="Sidecar TOML (default: LOG.toml next to LOG).")]
 GearOpt = Annotated[Optional[float], typer.Option("--gear-ratio", help="Gear ratio R (overrides the sidecar).")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file.")]
 ReportOpt = Annotated[Optional[Path], typer.Option("--report", help="Also write a PDF report to this file.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or messages on stderr.")]
+
+
+def _read_logs(paths, map_=None, meta=None, joint=None, torque_constant=None, quiet=False, what="reading logs"):
+    """Read logs with the common mapping flags (``--map``, ``--meta``, ``--joint``, ``--torque-constant``)."""
+    from sysid.logs import read_log
+
+    joint = _flag_number("--joint", joint, int)
+    kt = _flag_number("--torque-constant", torque_constant, float, " [N m/A]")
+    read = []
+    with progress(what, total=len(paths), quiet=quiet) as advance:
+        for p in paths:
+            read.append(read_log(p, maps=map_, meta=meta, joint=joint, torque_constant=kt))
+            advance()
+    return read
+
+
+def _warn_conventions(logs, R, quiet: bool = False) -> tuple:
+    """Print the logs' convention remarks (signs, gear ratio, time unit, torque unit) as warnings."""
+    from sysid.conventions import logs_notes
+
+    notes = logs_notes(logs, R)
+    for note in notes:
+        say(f"warning: {note}", quiet)
+    return notes
 
 
 def say(message: str, quiet: bool = False) -> None:
@@ -110,8 +137,18 @@ def _info_text(info) -> str:
         f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt",
         f"sidecar     {info.sidecar or '(none)'}" + (f"  tables: {', '.join(info.tables)}" if info.tables else ""),
     ]
+    if info.torque_unit:
+        out.append(f"torque      {info.torque_unit}")
     if info.gear_ratio is not None:
         out.append(f"gear ratio  {info.gear_ratio:g}")
+    tr = info.travel
+    if tr is not None:
+        if tr["moving"]:
+            out.append(f"travel      motor/load {tr['ratio']:.5g} below {tr['band_hz']:g} Hz (motor {tr['motor_travel']:.4g} rad, "
+                       f"load {tr['load_travel']:.4g} rad, correlation {tr['correlation']:.4f})")
+        else:
+            out.append(f"travel      the joint hardly moves below {tr['band_hz']:g} Hz (load {tr['load_travel']:.3g} rad, "
+                       f"correlation {tr['correlation']:.2f}): no travel ratio")
     out.append("signals")
     width = max(len(s.name) for s in info.signals)
     for s in info.signals:
@@ -141,13 +178,17 @@ def info_cmd(
     log: Annotated[Path, typer.Argument(help="Log file (CSV, CSV.gz or Parquet).")],
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    gear_ratio: GearOpt = None,
+    joint: JointOpt = None,
+    torque_constant: KtOpt = None,
     json_: JsonOpt = False,
 ) -> None:
-    """What is in a log: duration, sample rate, jitter, signals and ranges, the multisine period and lines."""
+    """What is in a log: duration, sample rate, jitter, signals and ranges, the multisine period and lines,
+    the motor/load travel ratio and the sign conventions."""
     from sysid.info import summarize_log
-    from sysid.logs import read_log
 
-    info = summarize_log(read_log(log, maps=map_, meta=meta))
+    (read,) = _read_logs([log], map_, meta, joint, torque_constant, quiet=True)
+    info = summarize_log(read, R=gear_ratio)
     if json_:
         emit_json(info.to_dict())
     else:
@@ -646,23 +687,26 @@ def simulate_reference_cmd(
 
 # ---------------------------------------------------------------- frf (identification)
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
-                 map_=None, meta=None, quiet: bool = False):
-    """Read logs and estimate one FRF; returns ``(FRFData, files used)`` (also for --report hooks)."""
+                 map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None):
+    """Read logs and estimate one FRF; returns ``(FRFData, files used, convention notes)``."""
+    from sysid.conventions import logs_notes, reference_candidates, reference_hint
     from sysid.frf import frf_from_logs
-    from sysid.logs import read_log
+    from sysid.logs import read_columns
 
     outs = None
     if outputs:
         outs = [o.strip() for entry in outputs for o in str(entry).split(",") if o.strip()]
-    read = []
-    with progress("reading logs", total=len(logs), quiet=quiet) as advance:
-        for p in logs:
-            read.append(read_log(p, maps=map_, meta=meta))
-            advance()
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet)
     options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
     frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
     used = list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]
-    return frf, list(dict.fromkeys(used))
+    R = gear_ratio if gear_ratio is not None else read[0].gear_ratio
+    notes = list(logs_notes(read, R, frf))
+    wanted = reference_candidates(read[0], frf)
+    hint = reference_hint(read[0], frf, read_columns(read[0], wanted)) if wanted else None
+    if hint:
+        notes.append(hint)
+    return frf, list(dict.fromkeys(used)), notes
 
 
 def _frf_text(summary: dict) -> str:
@@ -697,6 +741,7 @@ def _frf_text(summary: dict) -> str:
         txt = ", ".join(f"{o} {v:+.1f} dB" if v is not None else f"{o} none" for o, v in d2n.items())
         lines.append(f"  nonlinear distortion / noise variance: {txt}; "
                      f"{'included in' if summary.get('distortion_in_cov') else 'not significant, not in'} the covariance")
+    lines.extend(f"warning: {n}" for n in summary.get("notes", ()))
     return "\n".join(lines)
 
 
@@ -713,6 +758,8 @@ def frf_cmd(
     report: ReportOpt = None,
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    joint: JointOpt = None,
+    torque_constant: KtOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -726,10 +773,11 @@ def frf_cmd(
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
-    frf, used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet)
+    frf, used, notes = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet,
+                                    joint, torque_constant)
     write_frf_csv(out, frf)
     _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
-    summary = frf_summary(frf)
+    summary = {**frf_summary(frf), "notes": notes}
     if json_:
         emit_json({**summary, "out": str(out)})
     say(_frf_text(summary), quiet)
@@ -748,11 +796,14 @@ def _fit_text(res, interval) -> str:
     """Human-readable table of a :class:`sysid.fit.FitResult`."""
     from sysid.fit import FIT_NAMES
 
-    units = {"J_M": "kg m^2", "J_L": "kg m^2", "D_M": "N m s/rad", "D_L": "N m s/rad", "K": "N m/rad", "delay": "s"}
+    units = res.units
     values = res.params.as_dict()
     lines = [f"two-mass fit, R = {res.params.R:g}, {len(res.frf.f)} lines {res.frf.f[0]:.4g}-{res.frf.f[-1]:.4g} Hz, "
-             f"outputs {', '.join(res.frf.outputs)}, {res.method.upper()} (dof {res.dof if res.dof is not None else 'exact'})",
-             f"  {'name':<6} {'value':>12} {'stddev':>11} {'rel %':>7}   {'95 % interval':<27} unit"]
+             f"outputs {', '.join(res.frf.outputs)}, {res.method.upper()} (dof {res.dof if res.dof is not None else 'exact'})"]
+    if res.per_amp:
+        lines.append("  torque logged as a current [A] without a torque constant (K_t = 1): J_M, J_L, D_M, D_L, K "
+                     "are per N m/A; multiply by K_t [N m/A] for SI (or refit with --torque-constant KT)")
+    lines.append(f"  {'name':<6} {'value':>12} {'stddev':>11} {'rel %':>7}   {'95 % interval':<27} unit")
     for n in FIT_NAMES:
         v, sd = values[n], res.stddev[n]
         if n in res.fixed:
@@ -768,8 +819,8 @@ def _fit_text(res, interval) -> str:
     if "lag" in res.stddev:
         lines.append(f"  actuator lag {res.lag:.4g} s" + (" (fixed)" if "lag" in res.fixed else f" +- {res.stddev['lag']:.2g} s"))
     if "k_ground" in res.stddev:
-        lines.append(f"  motor stiffness to ground {res.k_ground:.4g} N m/rad"
-                     + (" (fixed)" if "k_ground" in res.fixed else f" +- {res.stddev['k_ground']:.2g} N m/rad"))
+        lines.append(f"  motor stiffness to ground {res.k_ground:.4g} {units['K']}"
+                     + (" (fixed)" if "k_ground" in res.fixed else f" +- {res.stddev['k_ground']:.2g} {units['K']}"))
     for side, fr in (("motor", res.friction), ("load", getattr(res, "friction_load", None))):
         if fr is None:
             continue
@@ -820,6 +871,8 @@ def fit_cmd(
     json_: JsonOpt = False,
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    joint: JointOpt = None,
+    torque_constant: KtOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
@@ -849,19 +902,13 @@ def fit_cmd(
 
         if len(inputs) > 1:
             raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if map_ or meta:
-            raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
+        if map_ or meta or joint is not None or torque_constant is not None:
+            raise InputError(f"{inputs[0]}: --map, --meta, --joint and --torque-constant apply to logs, not to an FRF CSV")
         frf = read_frf_csv(inputs[0])
         R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
     else:
-        from sysid.logs import read_log
-
-        logs = []
-        with progress("reading logs", total=len(inputs), quiet=quiet) as advance:
-            for p in inputs:
-                logs.append(read_log(p, maps=map_, meta=meta))
-                advance()
+        logs = _read_logs(inputs, map_, meta, joint, torque_constant, quiet)
         used += [lg.meta_path for lg in logs if getattr(lg, "meta_path", None) is not None]
         R = gear_ratio if gear_ratio is not None else logs[0].gear_ratio
         where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
@@ -890,7 +937,7 @@ def fit_cmd(
         emit_json({
             "parameters": doc["parameters"], "stddev": doc["stddev"], "R": doc["model"]["R"], "fit": doc["fit"],
             "correlation": doc["correlation"], "interval95": {k: list(v) for k, v in res.interval95().items()},
-            "out": str(out),
+            "units": doc["units"], "out": str(out),
         })
     say(_fit_text(res, res.interval95()), quiet)
     say(f"wrote {out}", quiet)

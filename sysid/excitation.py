@@ -43,6 +43,8 @@ __all__ = [
     "detect_period",
     "guess_grid",
     "excited_lines",
+    "far_above",
+    "line_power",
     "write_excitation",
     "read_excitation_csv",
     "GRIDS",
@@ -637,6 +639,10 @@ def guess_grid(lines, fmin_bin: int | None = None, fmax_bin: int | None = None) 
     return "odd"
 
 
+#: Least drop [dB] between the excited lines and the rest of a spectrum's content above the noise.
+FAR_ABOVE_DB = 10.0
+
+
 def detect_period(x, dt: float, max_period: int | None = None, threshold: float = 0.5):
     """Find the period and the excited lines of a periodic excitation.
 
@@ -658,7 +664,8 @@ def detect_period(x, dt: float, max_period: int | None = None, threshold: float 
         None when the signal is not periodic.
     lines : ndarray of int
         Excited bins relative to that period (``f = k / (N dt)``): bins whose
-        energy in the period-averaged spectrum is far above the noise floor.
+        energy in the period-averaged spectrum is far above the noise floor and
+        far above the rest of the spectrum (:func:`excited_lines`).
 
     Notes
     -----
@@ -774,31 +781,74 @@ def _refine_period(x: np.ndarray, period: int, r: np.ndarray, span: int = 3, max
         best = new
 
 
-def excited_lines(x, period: int, ratio: float = 100.0) -> np.ndarray:
-    """Bins excited in a signal of known period [samples].
+def far_above(power, candidates, gap_db: float = FAR_ABOVE_DB) -> np.ndarray:
+    """The candidate bins that stand far above the rest of them, as a user reads a spectrum.
 
-    Averages the whole periods at the end of ``x`` (leaving out the earliest
-    one when there are three or more) and keeps the bins whose energy exceeds
-    ``ratio`` times the noise floor (and 1e-12 of the largest).
+    Sorted by level, the candidates' levels are cut at the largest drop between neighbours when it
+    is at least ``gap_db``; the bins above the cut are kept (all of them without such a drop). A
+    measured current holds the excitation's lines and, tens of dB lower but still above the noise,
+    the loop's response at every other bin: only the first are the excitation.
+
+    Parameters
+    ----------
+    power : array_like
+        Power of every bin (any unit of power).
+    candidates : array_like of int
+        Indices into ``power`` already above the noise.
+    gap_db : float
+        Least drop [dB] that separates excited lines from the rest.
+    """
+    cand = np.asarray(candidates, dtype=np.int64)
+    if cand.size < 2:
+        return cand
+    level = 10.0 * np.log10(np.maximum(np.asarray(power, dtype=float)[cand], 1e-300))
+    order = np.argsort(level)[::-1]
+    drops = level[order[:-1]] - level[order[1:]]
+    i = int(np.argmax(drops))
+    if drops[i] < gap_db:
+        return cand
+    return np.sort(cand[order[: i + 1]])
+
+
+def line_power(x, period: int) -> tuple[np.ndarray, float]:
+    """Power of the period-averaged spectrum at bins 1 .. period/2 - 1 and its noise floor.
+
+    Averages the whole periods at the end of ``x`` (leaving out the earliest one when there are three
+    or more); the floor is the median over bins of the mean's variance across periods (with one period,
+    the median bin power), at least 1e-12 of the largest power.
     """
     x = np.asarray(x, dtype=float)
     m = x.size // period
     if m < 1:
-        return np.zeros(0, dtype=np.int64)
+        return np.zeros(0), 0.0
     if m >= 3:
         m -= 1  # the earliest whole period may still hold a start-up transient
     blocks = x[x.size - m * period :].reshape(m, period)
     spectra = np.fft.rfft(blocks, axis=1)[:, 1 : (period + 1) // 2]
     mean = spectra.mean(axis=0)
     power = np.abs(mean) ** 2
+    if power.size == 0:
+        return power, 0.0
     if m >= 2:
         # variance of the mean per bin, averaged over bins: a robust floor
         var = np.sum(np.abs(spectra - mean) ** 2, axis=0) / (m - 1) / m
         floor = float(np.median(var))
     else:
         floor = float(np.median(power))
-    floor = max(floor, 1e-12 * float(power.max()))
-    return (np.nonzero(power > ratio * floor)[0] + 1).astype(np.int64)
+    return power, max(floor, 1e-12 * float(power.max()))
+
+
+def excited_lines(x, period: int, ratio: float = 100.0) -> np.ndarray:
+    """Bins excited in a signal of known period [samples].
+
+    The bins of the period-averaged spectrum (:func:`line_power`) whose power exceeds ``ratio``
+    times the noise floor, and of those the ones far above the rest (:func:`far_above`).
+    """
+    power, floor = line_power(x, period)
+    if power.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    above = np.nonzero(power > ratio * floor)[0]
+    return (far_above(power, above) + 1).astype(np.int64)
 
 
 # ---------------------------------------------------------------- I/O helpers

@@ -111,6 +111,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .conventions import logs_notes
 from .errors import ConvergenceError, InputError
 from .frf import FRFData, frf_from_logs, leakage_apply, leakage_rows
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
@@ -118,6 +119,7 @@ from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .params import ParamFile
 from .stats import NORMAL_975, chi2_sf_even, f_sf_even
+from .units import parameter_units
 
 __all__ = [
     "FIT_NAMES",
@@ -568,6 +570,17 @@ class FitResult:
     #: the whitened problem and its optimum (for score tests of further terms)
     problem: tuple = field(default=(), repr=False, compare=False)
 
+    @property
+    def per_amp(self) -> bool:
+        """True when the torque was a current without a torque constant (K_t = 1): the inertias,
+        damping and stiffness are then per N m/A."""
+        return isinstance(self.frf.meta, dict) and self.frf.meta.get("torque_unit") == "A"
+
+    @property
+    def units(self) -> dict:
+        """Units of the parameters as reported (``... per N m/A`` when :attr:`per_amp`)."""
+        return parameter_units(self.per_amp)
+
     def interval95(self) -> dict:
         """95 % confidence intervals (normal approximation) for every parameter, SI units."""
         z = NORMAL_975
@@ -619,6 +632,13 @@ class FitResult:
                                      for k, v in self.cogging_scan.items()}
         return table
 
+    def units_table(self) -> dict:
+        """The ``[units]`` table of the parameter file: each parameter's unit, and the torque's."""
+        table = {n: u for n, u in self.units.items() if n in FIT_NAMES}
+        table["torque"] = ("A (a current, no torque constant: K_t = 1, the parameters are per N m/A)"
+                           if self.per_amp else "N m")
+        return table
+
     def correlation_table(self) -> dict:
         return {"names": list(self.names), "matrix": [[float(x) for x in row] for row in self.correlation]}
 
@@ -630,7 +650,7 @@ class FitResult:
             parameters={n: float(values[n]) for n in FIT_NAMES},
             stddev={n: float(self.stddev[n]) for n in FIT_NAMES},
             provenance=dict(provenance or {}),
-            tables={"fit": self.fit_table(), "correlation": self.correlation_table()},
+            tables={"fit": self.fit_table(), "correlation": self.correlation_table(), "units": self.units_table()},
         )
 
 
@@ -1194,13 +1214,20 @@ def fit_two_mass(
             sd_neg = math.sqrt(var) * prob.scales[name] if var > 0 else math.inf  # <= 0: a singular information
         except np.linalg.LinAlgError:
             sd_neg = math.inf
-        if values[name] < -3 * sd_neg:
+        held = half if name == "delay" else 0.0  # the reported delay carries the hold's half sample
+        if values[name] < -3 * sd_neg and held:
+            warnings.append(
+                f"delay estimate {values[name] + held:.3g} s (stddev {sd_neg:.2g} s) is significantly below the "
+                f"zero-order hold's half sample ({what}); refitted with the delay fixed at {held:.3g} s, the "
+                "hold's half sample (no delay before the hold)"
+            )
+        elif values[name] < -3 * sd_neg:
             warnings.append(
                 f"{name} estimate {values[name]:.3g} s (stddev {sd_neg:.2g} s) is significantly negative "
                 f"({what}); refitted with {name} fixed at 0"
             )
         fixed[name] = 0.0
-        reported_fixed[name] = 0.0
+        reported_fixed[name] = held
         free = tuple(n for n in free if n != name)
         prob = _Problem(data, R, free, fixed, fs=fs_model, friction=friction)
         sol = _run_lm(prob, {**values, name: 0.0}, max_nfev)
@@ -1220,9 +1247,11 @@ def fit_two_mass(
         if robust:
             cov_x = _sandwich(prob, best.x, Jr)
     except np.linalg.LinAlgError:
+        name = _unidentifiable(info, free)
         raise ConvergenceError(
-            "the information matrix is singular: some parameter is not identifiable from these lines "
-            f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix NAME=VALUE"
+            f"the information matrix is singular: {name} is not identifiable from these lines "
+            f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix {name}=VALUE, or check the log's signs "
+            "and the excited band"
         ) from None
     # from log / scaled parameters to SI units
     scale = np.array([prob.scales[n] if n in prob.linear else values[n] for n in free])
@@ -1308,6 +1337,18 @@ def fit_two_mass(
         covariance="sandwich" if robust else "model",
         problem=(prob, best.x),
     )
+
+
+def _unidentifiable(info: np.ndarray, free) -> str:
+    """The free parameter that the information's weakest direction moves most (its eigenvector of
+    the smallest eigenvalue, after scaling the information to unit diagonal)."""
+    d = np.sqrt(np.clip(np.abs(np.diag(info)), 1e-300, None))
+    if not np.all(np.isfinite(info)):
+        return free[int(np.argmin(np.where(np.isfinite(d), d, -1.0)))]
+    if np.any(np.diag(info) <= 1e-300 * max(float(np.max(np.abs(np.diag(info)))), 1e-300)):
+        return free[int(np.argmin(np.diag(info)))]  # a parameter the model does not depend on
+    w, v = np.linalg.eigh(info / np.outer(d, d))
+    return free[int(np.argmax(np.abs(v[:, 0])))]
 
 
 def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
@@ -1571,6 +1612,25 @@ class _Periods:
     X: np.ndarray  # DFT bins 1..kmax of [alpha, omega]
     Y: np.ndarray  # DFT bins of the equation's left side
     kmax: int
+
+
+def _friction_skipped(logs) -> list:
+    """Why the friction regression (:func:`friction_estimate`) cannot use each log: a reason, or ""."""
+    out = []
+    for log in logs:
+        exc = log.table("excitation")
+        if not log.has("tau_s"):
+            out.append("no tau_s in the log (the regression needs the joint torque sensor)")
+        elif not isinstance(exc.get("samples_per_period"), int):
+            out.append("no [excitation] samples_per_period in the sidecar (it needs the declared period)")
+        elif exc.get("signal", "tau_m") != "tau_m":
+            out.append("the excitation is in r (closed loop); the regression needs it in tau_m")
+        else:
+            periods = int(exc.get("periods", len(log.data) // exc["samples_per_period"]))
+            trans = exc.get("transient_periods", 1)
+            trans = max(trans) if isinstance(trans, (list, tuple)) and trans else trans
+            out.append("fewer than 3 steady periods per realization" if periods - int(trans) < 3 else "")
+    return out
 
 
 def _friction_periods(log, R: float, delay: float, f_max: float | None, side: str, lag: float = 0.0,
@@ -2053,6 +2113,23 @@ def fit_logs(
     if any(n < 1 for n in orders):
         raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
     frf = frf_from_logs(logs, **frf_options)
+    notes = list(logs_notes(logs, R, frf))
+    if friction:
+        notes += [f"friction not estimated: {why}" for why in dict.fromkeys(_friction_skipped(logs)) if why]
+    try:
+        result = _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders,
+                           scan_cogging, frf_options)
+    except ConvergenceError as exc:
+        signs = [n for n in notes if n.startswith("sign:") or "sign: " in n]
+        if not signs:
+            raise
+        raise ConvergenceError(f"{exc}; {'; '.join(signs)}") from None
+    return _replace(result, warnings=notes + list(result.warnings))
+
+
+def _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders, scan_cogging,
+              frf_options) -> FitResult:
+    """:func:`fit_logs` after the FRF: the first fit, the torque terms and the final fit."""
     # with torques to model, the first fit's cost carries them: it is improbable for every log with
     # friction, and a multi-start would screen starts for nothing (on the logs of the benchmarks
     # it found the local optimum again, at 4-5 times the cost); the multi-start is decided once

@@ -72,6 +72,7 @@ from typing import Sequence
 import numpy as np
 
 from .errors import InputError
+from .excitation import far_above
 
 __all__ = [
     "FRFData",
@@ -252,7 +253,8 @@ def detect_transient_periods(Z: np.ndarray, max_drop: int | None = None) -> tupl
 
 
 def _excited_lines(X: np.ndarray, rel: float = 1e-3) -> np.ndarray:
-    """Bins (1..N/2-1) whose mean spectrum over periods stands out; X shape (P, nbin)."""
+    """Bins (1..N/2-1) whose mean spectrum over periods stands out (above the noise, and far above
+    the rest: :func:`sysid.excitation.far_above`); X shape (P, nbin)."""
     Xm = X.mean(axis=0)
     mag2 = np.abs(Xm) ** 2
     nb = len(Xm)
@@ -261,7 +263,7 @@ def _excited_lines(X: np.ndarray, rel: float = 1e-3) -> np.ndarray:
     ok = (mag2 > (rel**2) * mag2[1 : nb - 1].max()) & (mag2 > 100.0 * noise)
     ok[0] = False
     ok[-1] = False
-    return np.flatnonzero(ok)
+    return far_above(mag2, np.flatnonzero(ok))
 
 
 # ---------------------------------------------------------------------------- periodic
@@ -1166,6 +1168,8 @@ def _log_meta(log, plan: _Plan, options: dict) -> dict:
     meta = {"period_source": plan.period_source}
     if R is not None:
         meta["R"] = float(R)
+    if getattr(log, "per_amp", False):
+        meta["torque_unit"] = "A"  # a current without a torque constant: the FRFs and the fit's parameters per A
     if plan.grid is not None:
         meta["grid"] = str(plan.grid)
     return meta
@@ -1287,6 +1291,11 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
     per_log_transient = (list(transient_periods) if isinstance(transient_periods, (list, tuple))
                          and len(transient_periods) == len(logs) and all(np.ndim(t) == 1 for t in transient_periods)
                          else [transient_periods] * len(logs))
+    kinds = {bool(getattr(lg, "per_amp", False)) for lg in logs}
+    if len(kinds) > 1:
+        odd = next(lg for lg in logs if getattr(lg, "per_amp", False) != getattr(logs[0], "per_amp", False))
+        raise InputError(f"{odd.path.name}: its torque is {'a current in A without' if odd.per_amp else 'in N m, with'} "
+                         f"a torque constant, unlike {logs[0].path.name}; give --torque-constant for all of them")
     results = [_log_parts(lg, outputs, t, method, dict(options)) for lg, t in zip(logs, per_log_transient)]
     first_parts, first_plan, outs, meta0 = results[0]
     sources = tuple(lg.path.name for lg in logs)
@@ -1352,7 +1361,7 @@ def frf_summary(frf: FRFData) -> dict:
         "dof": frf.dof,
         "sources": list(frf.sources),
     }
-    for key in ("R", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
+    for key in ("R", "torque_unit", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
                 "periods_dropped", "transient_source", "transient_suggested", "segments", "records", "snr_db",
                 "distortion_levels"):
         if key in m:

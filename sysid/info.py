@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .conventions import log_notes, travel_ratio
 from .errors import InputError
 from .excitation import Multisine, detect_period, guess_grid
 from .logs import Log
@@ -100,7 +101,14 @@ class LogInfo:
     gear_ratio : float or None
     multisine : MultisineSummary or None
     notes : tuple of str
-        Remarks (e.g. sidecar and log disagree).
+        Remarks (e.g. sidecar and log disagree, a signal against the sign convention, a gear ratio
+        the data contradict: :func:`sysid.conventions.log_notes`).
+    travel : dict or None
+        Motor/load angle travel (:class:`sysid.conventions.TravelRatio` as a dict) when both angles
+        are logged.
+    torque_unit : str
+        ``""`` for torques in N m; otherwise what the torque signals are (a current in A, with or
+        without a torque constant).
     """
 
     file: str
@@ -117,6 +125,8 @@ class LogInfo:
     gear_ratio: float | None
     multisine: MultisineSummary | None
     notes: tuple = field(default_factory=tuple)
+    travel: dict | None = None
+    torque_unit: str = ""
 
     def to_dict(self) -> dict:
         """Plain dict (lists, floats, None) for JSON."""
@@ -225,7 +235,16 @@ def _detected(log: Log) -> MultisineSummary | None:
     return None
 
 
-def summarize_log(log: Log, detect: bool = True) -> LogInfo:
+def _torque_unit(log: Log) -> str:
+    cur = log.current_signals
+    if not cur:
+        return ""
+    if log.torque_constant is not None:
+        return f"{', '.join(cur)} in A times K_t = {log.torque_constant:g} N m/A"
+    return f"{', '.join(cur)} in A, no torque constant (K_t = 1): parameters per N m/A"
+
+
+def summarize_log(log: Log, detect: bool = True, R: float | None = None) -> LogInfo:
     """Summarize a log: size, timing, signals, sidecar tables, multisine.
 
     Parameters
@@ -235,6 +254,8 @@ def summarize_log(log: Log, detect: bool = True) -> LogInfo:
     detect : bool
         Without an ``[excitation]`` sidecar table, look for a periodic
         excitation in ``r``, then ``tau_m`` (:func:`sysid.excitation.detect_period`).
+    R : float, optional
+        Gear ratio to check the data against (default the sidecar's).
 
     Raises
     ------
@@ -250,6 +271,9 @@ def summarize_log(log: Log, detect: bool = True) -> LogInfo:
         raise InputError(f"{log.meta_path}: [excitation] must be a table")
     elif detect:
         multisine = _detected(log)
+    R = R if R is not None else log.gear_ratio
+    notes.extend(log_notes(log, R))
+    travel = travel_ratio(log)
     return LogInfo(
         file=str(log.path),
         rows=int(len(log.data)),
@@ -262,7 +286,9 @@ def summarize_log(log: Log, detect: bool = True) -> LogInfo:
         signals=_signal_summaries(log),
         tables=tuple(k for k, v in log.meta.items() if isinstance(v, dict)),
         sidecar=str(log.meta_path) if log.meta_path is not None else None,
-        gear_ratio=log.gear_ratio,
+        gear_ratio=R,
         multisine=multisine,
         notes=tuple(notes),
+        travel=travel.to_dict() if travel is not None else None,
+        torque_unit=_torque_unit(log),
     )

@@ -3,20 +3,23 @@
 A log has one row per sample. Columns are mapped to canonical signals
 (:data:`sysid.units.SIGNAL_KIND`) by, in rising priority: a column already
 named like the signal (taken as SI), the sidecar TOML's ``[signals]`` table,
-and ``--map SIGNAL=COLUMN[:UNIT]`` entries. The sidecar is ``LOG.toml`` next
-to the log unless a path is given. Reading never changes the input file.
+and ``--map SIGNAL=[-]COLUMN[:UNIT]`` entries (a leading ``-`` negates the
+column; ``{joint}`` in a column name is filled from the joint number). The
+sidecar is ``LOG.toml`` next to the log unless a path is given. Reading never
+changes the input file. The conventions these follow are in docs/log-conventions.md.
 """
 
 from __future__ import annotations
 
 import csv
+import difflib
 import gzip
 import hashlib
 import io
 import threading
 import tomllib
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
@@ -24,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
-from .units import SIGNAL_KIND, unit_factor
+from .units import CURRENT_UNIT, SIGNAL_KIND, unit_factor
 
 __all__ = [
     "Log",
@@ -33,6 +36,7 @@ __all__ = [
     "sidecar_path",
     "read_sidecar",
     "read_log",
+    "read_columns",
     "sha256_file",
     "MIN_SAMPLES",
     "GAP_FACTOR",
@@ -48,13 +52,23 @@ _LOG_SUFFIXES = (".csv.gz", ".csv", ".parquet", ".pq")
 
 @dataclass(frozen=True)
 class SignalSource:
-    """Where a canonical signal came from: column name and unit as given."""
+    """Where a canonical signal came from: column name and unit as given, and whether the
+    column is negated (an encoder or a sensor that counts the other way)."""
 
     column: str
     unit: str | None = None
+    negate: bool = False
 
     def describe(self) -> str:
-        return f"{self.column}" + (f" [{self.unit}]" if self.unit else "")
+        return ("-" if self.negate else "") + f"{self.column}" + (f" [{self.unit}]" if self.unit else "")
+
+    def spec(self) -> str:
+        """The ``[-]COLUMN[:UNIT]`` text of a ``--map`` entry."""
+        return ("-" if self.negate else "") + self.column + (f":{self.unit}" if self.unit else "")
+
+    def flipped(self) -> "SignalSource":
+        """The same column with the opposite sign."""
+        return replace(self, negate=not self.negate)
 
 
 @dataclass(frozen=True)
@@ -81,6 +95,15 @@ class Log:
         Standard deviation of the time steps relative to ``dt``.
     sha256 : str
         SHA-256 of the file's bytes.
+    n_columns : int
+        Columns in the file (mapped or not).
+    torque_constant : float or None
+        K_t [N m/A] applied to the signals logged as a motor current (unit ``A``); None when
+        none is or when it was not given (then K_t = 1: see :attr:`per_amp`).
+    joint : int or None
+        The joint number filled into ``{joint}`` of the mapped column names.
+    columns : tuple of str
+        The file's column names (mapped or not).
     """
 
     path: Path
@@ -93,6 +116,20 @@ class Log:
     jitter_std: float
     sha256: str
     n_columns: int = 0
+    torque_constant: float | None = None
+    joint: int | None = None
+    columns: tuple = ()
+
+    @property
+    def current_signals(self) -> tuple:
+        """Signals logged as a motor current (unit ``A``)."""
+        return tuple(k for k, src in self.sources.items() if src.unit == CURRENT_UNIT)
+
+    @property
+    def per_amp(self) -> bool:
+        """True when the torque is a current without a torque constant (K_t = 1): the identified
+        inertias, damping and stiffness are then per N m/A."""
+        return bool(self.current_signals) and self.torque_constant is None
 
     @property
     def fs(self) -> float:
@@ -160,11 +197,25 @@ class Log:
         return self._experiment_choice("tau_s", ("sensor", "current"))
 
 
-def parse_map(entries: Iterable[str] | Mapping[str, str] | None) -> dict[str, SignalSource]:
-    """Parse ``SIGNAL=COLUMN[:UNIT]`` entries (or a ``[signals]`` table).
+def _fill_joint(column: str, joint: int | None, where: str) -> str:
+    if "{" not in column and "}" not in column:
+        return column
+    if column.replace("{joint}", "").count("{") or column.replace("{joint}", "").count("}"):
+        raise InputError(f"{where}: braces in the column name; the only placeholder is {{joint}}")
+    if joint is None:
+        raise InputError(f"{where}: the column name has {{joint}}; give the joint with --joint N "
+                         "(or [experiment] joint in the sidecar)")
+    return column.replace("{joint}", str(joint))
+
+
+def parse_map(
+    entries: Iterable[str] | Mapping[str, str] | None, joint: int | None = None
+) -> dict[str, SignalSource]:
+    """Parse ``SIGNAL=[-]COLUMN[:UNIT]`` entries (or a ``[signals]`` table).
 
     The unit is everything after the first colon, so ``theta_m=enc:counts:16777216``
-    maps column ``enc`` in counts of 2^24 per revolution.
+    maps column ``enc`` in counts of 2^24 per revolution. A leading ``-`` negates the
+    column (``theta_l=-enc_load``); ``{joint}`` in the column name is replaced by ``joint``.
     """
     out: dict[str, SignalSource] = {}
     if entries is None:
@@ -175,7 +226,7 @@ def parse_map(entries: Iterable[str] | Mapping[str, str] | None) -> dict[str, Si
         for entry in entries:
             signal, eq, rest = str(entry).partition("=")
             if not eq or not signal.strip() or not rest.strip():
-                raise InputError(f"--map {entry!r}: expected SIGNAL=COLUMN[:UNIT]")
+                raise InputError(f"--map {entry!r}: expected SIGNAL=[-]COLUMN[:UNIT]")
             if any(sig == signal.strip() for sig, _ in parsed):
                 raise InputError(f"--map {entry!r}: signal {signal.strip()!r} is mapped twice; give it once")
             parsed.append((signal.strip(), rest.strip()))
@@ -183,13 +234,15 @@ def parse_map(entries: Iterable[str] | Mapping[str, str] | None) -> dict[str, Si
     for signal, spec in items:
         where = f"--map {signal}={spec}"
         if not isinstance(spec, str):
-            raise InputError(f"[signals] {signal}: expected a string 'COLUMN[:UNIT]', got {spec!r}")
+            raise InputError(f"[signals] {signal}: expected a string '[-]COLUMN[:UNIT]', got {spec!r}")
         column, _, unit = spec.partition(":")
         unit = unit or None
         unit_factor(signal, unit, where)  # validates signal and unit
+        negate = column.startswith("-")
+        column = column[1:].strip() if negate else column
         if not column:
             raise InputError(f"{where}: the column name is empty")
-        out[signal] = SignalSource(column, unit)
+        out[signal] = SignalSource(_fill_joint(column, joint, where), unit, negate)
     return out
 
 
@@ -240,6 +293,15 @@ def _is_parquet(path: Path) -> bool:
     return path.suffix.lower() in (".parquet", ".pq")
 
 
+def _nearest(column: str, names: Sequence[str], n: int = 3) -> str:
+    """``; nearest: 'a', 'b'`` from the header (case-insensitive), or ``""``."""
+    lower = {}
+    for name in names:
+        lower.setdefault(name.lower(), name)
+    close = difflib.get_close_matches(column.lower(), list(lower), n=n, cutoff=0.6)
+    return ("; nearest: " + ", ".join(repr(lower[c]) for c in close)) if close else ""
+
+
 def _resolve_sources(path: Path, header: Sequence[str], mapping: dict[str, SignalSource]) -> dict[str, SignalSource]:
     names = [h.strip() for h in header]
     sources: dict[str, SignalSource] = {}
@@ -247,10 +309,13 @@ def _resolve_sources(path: Path, header: Sequence[str], mapping: dict[str, Signa
         if signal in names:
             sources[signal] = SignalSource(signal, None)
     sources.update(mapping)
-    for signal, src in sources.items():
+    for signal, src in list(sources.items()):
+        if src.negate and src.column not in names and "-" + src.column in names:
+            sources[signal] = src = SignalSource("-" + src.column, src.unit)  # a header name that begins with '-'
         count = names.count(src.column)
         if count == 0:
-            raise InputError(f"{path}: column {src.column!r} (for signal {signal}) not found in the header")
+            raise InputError(f"{path}: column {src.column!r} (for signal {signal}) not found in the header "
+                             f"({len(names)} columns){_nearest(src.column, names)}")
         if count > 1:
             raise InputError(f"{path}: column {src.column!r} (for signal {signal}) appears {count} times in the header")
     if "t" not in sources:
@@ -391,11 +456,38 @@ def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, 
     return dt, float(np.max(np.abs(rel))), float(np.std(rel))
 
 
+def _joint_number(value, where: str) -> int | None:
+    if value is None:
+        return None
+    try:
+        n = int(value) if not isinstance(value, bool) and float(value) == int(float(value)) else None
+    except (TypeError, ValueError):
+        n = None
+    if n is None or n < 0:
+        raise InputError(f"{where} {value!r}: expected a joint number (a whole number >= 0)")
+    return n
+
+
+def _torque_constant(value, where: str) -> float | None:
+    """K_t [N m/A] checked: a positive finite number, or None."""
+    if value is None:
+        return None
+    try:
+        kt = float(value) if not isinstance(value, bool) else float("nan")
+    except (TypeError, ValueError):
+        kt = float("nan")
+    if not (kt > 0 and kt < float("inf")):
+        raise InputError(f"{where} {value!r}: expected the torque constant, a positive number [N m/A]")
+    return kt
+
+
 def read_log(
     path: str | Path,
     maps: Iterable[str] | None = None,
     meta: str | Path | None = None,
     min_samples: int = MIN_SAMPLES,
+    joint: int | None = None,
+    torque_constant: float | None = None,
 ) -> Log:
     """Read a log into canonical SI signals.
 
@@ -404,11 +496,16 @@ def read_log(
     path : path-like
         CSV (optionally gzip-compressed, ``.csv.gz``) or Parquet file.
     maps : iterable of str, optional
-        ``SIGNAL=COLUMN[:UNIT]`` entries; they override the sidecar.
+        ``SIGNAL=[-]COLUMN[:UNIT]`` entries; they override the sidecar.
     meta : path-like, optional
         Sidecar TOML; default ``LOG.toml`` next to the log, if it exists.
     min_samples : int
         Fewest rows accepted.
+    joint : int, optional
+        Fills ``{joint}`` in mapped column names; default the sidecar's ``[experiment] joint``.
+    torque_constant : float, optional
+        K_t [N m/A] for signals logged as a motor current (unit ``A``); default the sidecar's
+        ``[experiment] torque_constant``, else K_t = 1 (the parameters are then per N m/A).
 
     Raises
     ------
@@ -425,8 +522,16 @@ def read_log(
         meta_dict = read_sidecar(meta_path)
     else:
         meta_dict, meta_path = {}, None
-    mapping = parse_map(meta_dict.get("signals", {}))
-    mapping.update(parse_map(list(maps or [])))
+    experiment = meta_dict.get("experiment", {}) if isinstance(meta_dict.get("experiment", {}), dict) else {}
+    where = f"{meta_path.name if meta_path is not None else 'sidecar'} [experiment]"
+    joint = _joint_number(joint if joint is not None else experiment.get("joint"),
+                          "--joint" if joint is not None else f"{where} joint")
+    if torque_constant is not None:
+        kt = _torque_constant(torque_constant, "--torque-constant")
+    else:
+        kt = _torque_constant(experiment.get("torque_constant"), f"{where} torque_constant")
+    mapping = parse_map(meta_dict.get("signals", {}), joint)
+    mapping.update(parse_map(list(maps or []), joint))
 
     if _is_parquet(path):
         try:
@@ -454,6 +559,10 @@ def read_log(
     for signal, src in sources.items():
         values = raw[src.column]
         factor = unit_factor(signal, src.unit, f"{path}: column {src.column!r}")
+        if src.unit == CURRENT_UNIT and kt is not None:
+            factor *= kt
+        if src.negate:
+            factor = -factor
         data[signal] = values * factor if factor != 1.0 else values
     dt, jitter, jitter_std = _time_checks(path, data["t"], sources["t"].column)
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
@@ -468,4 +577,22 @@ def read_log(
         jitter_std=jitter_std,
         sha256=digest(),
         n_columns=len(header),
+        torque_constant=kt if any(src.unit == CURRENT_UNIT for src in sources.values()) else None,
+        joint=joint,
+        columns=tuple(names),
     )
+
+
+def read_columns(log: Log, columns: Sequence[str]) -> dict[str, np.ndarray]:
+    """Further columns of a log's file, as raw floats (no unit, no sign), for checks that look
+    beyond the mapping; a column that is not numeric is left out."""
+    columns = [c for c in dict.fromkeys(columns) if c in log.columns]
+    if not columns:
+        return {}
+    frame = _read_frame(log.path, columns)
+    out = {}
+    for c in columns:
+        values = pd.to_numeric(frame[c], errors="coerce").to_numpy(dtype=float)
+        if values.size == len(log.data) and np.all(np.isfinite(values)):
+            out[c] = values
+    return out

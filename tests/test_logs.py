@@ -176,7 +176,7 @@ def _case_unknown_unit(tmp_path):
 
 
 def _case_bad_map(tmp_path):
-    return _write(tmp_path, _canonical()), ["theta_m"], "expected SIGNAL=COLUMN"
+    return _write(tmp_path, _canonical()), ["theta_m"], r"expected SIGNAL=\[-\]COLUMN"
 
 
 def _case_no_time(tmp_path):

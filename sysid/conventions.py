@@ -1,0 +1,367 @@
+"""Does a log follow the model's conventions? Signs, gear ratio, time unit, torque unit.
+
+The two-mass model takes ``theta_l`` to turn with ``theta_m / R`` (the torsion is
+``theta_m / R - theta_l``), ``tau_s`` to grow with the torsion and ``tau_m`` to accelerate
+the motor forwards. Real loggers often count one encoder the other way or log a current
+instead of a torque; these checks read that from the data and say which signal runs
+against the convention and how to map it the other way (``--map SIGNAL=-COLUMN``). They
+only ever report: nothing here changes a log. See docs/log-conventions.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .excitation import excited_lines, line_power
+from .logs import Log
+from .units import CURRENT_UNIT, UNITS
+
+__all__ = [
+    "TravelRatio",
+    "SignCheck",
+    "travel_ratio",
+    "sign_checks",
+    "gear_ratio_note",
+    "time_unit_note",
+    "current_note",
+    "log_notes",
+    "logs_notes",
+    "reference_candidates",
+    "reference_hint",
+    "LOW_HZ",
+    "RATIO_TOLERANCE",
+]
+
+#: Upper edge of the "low frequency" band [Hz] where a joint moves as one rigid body
+#: (well below the first anti-resonance of robot joints and motor benches).
+LOW_HZ = 2.0
+#: Least |correlation| of the low-passed angles for the joint to count as moving.
+MOVING_CORRELATION = 0.95
+#: Relative disagreement between the travel ratio and the given gear ratio that is reported.
+RATIO_TOLERANCE = 0.05
+#: Share of the lines that must agree for an FRF sign test to decide (and 1 - it to decide the other way).
+_MAJORITY = 0.75
+#: Fewest excited lines for the FRF sign tests (a majority of one or two lines says little).
+_MIN_LINES = 4
+#: Sample rates [Hz] a controller's log plausibly has.
+_PLAUSIBLE_FS = (1.0, 1e6)
+_LIKELY_FS = (10.0, 1e5)
+
+
+@dataclass(frozen=True)
+class TravelRatio:
+    """Motor against load angle travel where the joint moves.
+
+    Attributes
+    ----------
+    ratio : float
+        Least-squares slope of the low-passed ``theta_m`` on the low-passed ``theta_l`` [-]:
+        the gear ratio the data show, negative when the encoders count opposite ways.
+    correlation : float
+        Correlation of the two low-passed angles (near +-1 when the joint moves).
+    motor_travel, load_travel : float
+        Range of the low-passed angles [rad].
+    band_hz : float
+        Upper edge of the low-pass [Hz].
+    moving : bool
+        Whether the joint moved enough for the ratio to mean something.
+    """
+
+    ratio: float
+    correlation: float
+    motor_travel: float
+    load_travel: float
+    band_hz: float
+    moving: bool
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class SignCheck:
+    """A signal the data show running against the model's convention.
+
+    Attributes
+    ----------
+    signal : str
+        The canonical signal to flip (``theta_l``, ``theta_m``, ``tau_m`` or ``tau_s``).
+    evidence : str
+        What the data show.
+    flip : str
+        The ``--map`` entry that flips it.
+    alternative : str
+        Another entry that would also restore the convention, when the data cannot tell
+        which one counts the other way (empty otherwise).
+    """
+
+    signal: str
+    evidence: str
+    flip: str
+    alternative: str = ""
+
+    @property
+    def message(self) -> str:
+        alt = f" (or, if it is the other signal that counts the other way, {self.alternative})" if self.alternative else ""
+        return f"sign: {self.evidence}; flip {self.signal} with {self.flip}{alt}"
+
+
+def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
+    x = np.asarray(x, dtype=float) - float(np.mean(x))
+    wn = f_cut * 2.0 * dt
+    if wn >= 1.0 or x.size < 16:
+        return x
+    from scipy import signal as sps  # here: the import costs more than most checks
+
+    sos = sps.butter(2, wn, output="sos")
+    return sps.sosfiltfilt(sos, x)
+
+
+def _band(log: Log) -> float:
+    return min(LOW_HZ, 0.05 * log.fs)
+
+
+def travel_ratio(log: Log) -> TravelRatio | None:
+    """The motor/load travel ratio of a log with both angles (None without them)."""
+    if not log.has("theta_m", "theta_l"):
+        return None
+    f_cut = _band(log)
+    m = _low_passed(log.signal("theta_m"), log.dt, f_cut)
+    lo = _low_passed(log.signal("theta_l"), log.dt, f_cut)
+    mm, ll = float(np.dot(m, m)), float(np.dot(lo, lo))
+    if mm <= 0 or ll <= 0:
+        return TravelRatio(math.nan, 0.0, float(np.ptp(m)), float(np.ptp(lo)), f_cut, False)
+    ml = float(np.dot(m, lo))
+    corr = ml / math.sqrt(mm * ll)
+    return TravelRatio(ml / ll, corr, float(np.ptp(m)), float(np.ptp(lo)), f_cut, abs(corr) >= MOVING_CORRELATION)
+
+
+def gear_ratio_note(travel: TravelRatio | None, R: float | None) -> str | None:
+    """A warning when the joint moves at a travel ratio other than the given gear ratio."""
+    if travel is None or not travel.moving or R is None or not travel.ratio == travel.ratio:
+        return None
+    r = abs(travel.ratio)
+    if abs(r / R - 1.0) <= RATIO_TOLERANCE:
+        return None
+    return (f"gear ratio: the motor angle travels {r:.4g} times the load angle "
+            f"({travel.motor_travel:.4g} against {travel.load_travel:.4g} rad below {travel.band_hz:g} Hz), "
+            f"but R = {R:g} was given; check the gear ratio (--gear-ratio, [experiment] R) and the encoders' units")
+
+
+def _flip(log: Log, name: str) -> str:
+    return f"--map {name}={log.sources[name].flipped().spec()}"
+
+
+def _lowest_lines_sign(G_m: np.ndarray, G_l: np.ndarray, R: float) -> int:
+    """+1 / -1 when ``R G_l / G_m`` at the two lowest lines looks like the rigid-body ratio
+    ``+-K / (K - J_L w^2)`` (magnitude near 1 and not falling with frequency), else 0."""
+    if G_m.size < 2:
+        return 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = R * G_l[:2] / G_m[:2]
+    a1, a2 = np.abs(rho)
+    if not (np.all(np.isfinite(rho)) and 0.5 <= a1 <= 2.0 and a2 >= 0.95 * a1):
+        return 0
+    if abs(rho[0].imag) > abs(rho[0].real):
+        return 0
+    return 1 if rho[0].real > 0 else -1
+
+
+def _majority(values: np.ndarray) -> int:
+    """+1 when most values are positive, -1 when most are negative, 0 when undecided."""
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return 0
+    share = float(np.mean(values > 0))
+    return 1 if share >= _MAJORITY else (-1 if share <= 1.0 - _MAJORITY else 0)
+
+
+def _frf_columns(frf, names) -> dict:
+    """The FRF columns, when the FRF is a plant's: measured with an excitation (a multisine, or the
+    reference ``r``), not the response to the controller's own torque (that shows the controller)."""
+    meta = getattr(frf, "meta", {}) or {}
+    if (frf.method != "closed-loop" and "samples_per_period" not in meta) or len(frf.f) < _MIN_LINES:
+        return {}
+    return {o: np.asarray(frf.G)[:, j] for j, o in enumerate(frf.outputs) if o in names}
+
+
+def sign_checks(log: Log, R: float | None = None, frf=None) -> tuple:
+    """The mapped signals of ``log`` that run against the model's sign convention.
+
+    Parameters
+    ----------
+    log : Log
+    R : float, optional
+        Gear ratio (default the sidecar's; the sign tests need only its sign, > 0).
+    frf : sysid.frf.FRFData, optional
+        The FRFs from ``tau_m`` of this log's experiment; they add the tests against ``tau_m``
+        (the motor is a mass at most lines: ``Re(theta_m / tau_m) < 0``) and, where the angles
+        hardly move at low frequency, the load's sign from the lowest lines.
+
+    Returns
+    -------
+    tuple of SignCheck
+    """
+    R = R if R is not None else (log.gear_ratio or 1.0)
+    out: list[SignCheck] = []
+    travel = travel_ratio(log)
+    cols = _frf_columns(frf, ("theta_m", "theta_l", "tau_s")) if frf is not None else {}
+    s_ml, how = 0, ""
+    if travel is not None and travel.moving:
+        s_ml = 1 if travel.ratio > 0 else -1
+        how = (f"the motor/load travel ratio is {travel.ratio:.4g} below {travel.band_hz:g} Hz "
+               f"(correlation {travel.correlation:.3f})")
+    elif "theta_m" in cols and "theta_l" in cols and log.has("theta_m", "theta_l"):
+        s_ml = _lowest_lines_sign(cols["theta_m"], cols["theta_l"], R)
+        rho = R * cols["theta_l"][0] / cols["theta_m"][0] if s_ml else 0
+        how = f"R theta_l / theta_m at the lowest line ({frf.f[0]:.4g} Hz) is {rho.real:.3g}" if s_ml else ""
+    s_mt = 0
+    if "theta_m" in cols and log.has("tau_m", "theta_m"):
+        s_mt = -_majority(cols["theta_m"].real)  # a mass: Re(G_m) < 0, so +1 when the motor follows tau_m
+    if s_ml < 0:
+        ev = f"theta_l runs against theta_m / R: {how}"
+        if s_mt > 0:
+            out.append(SignCheck("theta_l", ev + "; theta_m follows tau_m", _flip(log, "theta_l")))
+        elif s_mt < 0:
+            out.append(SignCheck("theta_m", ev + "; theta_m also runs against tau_m (Re theta_m/tau_m > 0 "
+                                 "at most lines), theta_l with it", _flip(log, "theta_m")))
+        else:
+            out.append(SignCheck("theta_l", ev, _flip(log, "theta_l"), _flip(log, "theta_m")))
+    elif s_mt < 0 and log.has("tau_m"):
+        ev = ("theta_m runs against tau_m (Re theta_m/tau_m > 0 at most lines: the torque decelerates the motor)"
+              + (", theta_l with it" if s_ml > 0 else ""))
+        alt = _flip(log, "theta_m") + (" and " + _flip(log, "theta_l") if log.has("theta_l") else "")
+        out.append(SignCheck("tau_m", ev, _flip(log, "tau_m"), alt))
+    load_sign = -1 if s_ml < 0 else 1
+    if log.has("tau_s", "theta_m", "theta_l") and log.tau_s_kind == "sensor" and s_ml != 0:
+        s_ts = _torque_sign(log, R, load_sign, cols)
+        if s_ts < 0:
+            out.append(SignCheck("tau_s", "tau_s runs against the torsion theta_m / R - theta_l", _flip(log, "tau_s")))
+    return tuple(out)
+
+
+def _torque_sign(log: Log, R: float, load_sign: int, cols: dict) -> int:
+    """Sign of ``tau_s`` against the torsion: from the FRFs (``tau_s / torsion`` is K + j w D, so its
+    real part is positive at every line), else from the low-passed signals when they correlate."""
+    if {"theta_m", "theta_l", "tau_s"} <= set(cols):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = cols["tau_s"] / (cols["theta_m"] / R - load_sign * cols["theta_l"])
+        return _majority(k.real)
+    f_cut = _band(log)
+    dth = _low_passed(log.signal("theta_m") / R - load_sign * log.signal("theta_l"), log.dt, f_cut)
+    ts = _low_passed(log.signal("tau_s"), log.dt, f_cut)
+    den = math.sqrt(float(np.dot(dth, dth)) * float(np.dot(ts, ts)))
+    corr = float(np.dot(dth, ts)) / den if den > 0 else 0.0
+    return 1 if corr >= 0.9 else (-1 if corr <= -0.9 else 0)
+
+
+def time_unit_note(log: Log) -> str | None:
+    """A warning when the time column's unit gives an implausible sample rate, naming the likely unit."""
+    src = log.sources.get("t")
+    fs = log.fs
+    if src is None or _PLAUSIBLE_FS[0] <= fs <= _PLAUSIBLE_FS[1]:
+        return None
+    given = UNITS["time"].get(src.unit or "s", 1.0)
+    best = None
+    for unit, factor in UNITS["time"].items():
+        rate = fs * factor / given
+        if _LIKELY_FS[0] <= rate <= _LIKELY_FS[1]:
+            score = abs(math.log10(rate / 1e3)) - (1.0 if src.column.lower().endswith(unit) else 0.0)
+            if best is None or score < best[0]:
+                best = (score, unit, rate)
+    what = f"time column {src.column!r}" + (f" in {src.unit}" if src.unit else " without a unit (read as s)")
+    hint = (f"; if it is in {best[1]} ({best[2]:.6g} Hz), map it with --map t={src.column}:{best[1]}"
+            if best is not None else "; check its unit")
+    return f"{what} gives a sample rate of {fs:.6g} Hz, which no controller logs at{hint}"
+
+
+def current_note(log: Log) -> str | None:
+    """What a torque logged as a current means for the results."""
+    cur = log.current_signals
+    if not cur:
+        return None
+    if log.torque_constant is not None:
+        return None
+    note = (f"{', '.join(cur)} logged in A without a torque constant: K_t = 1, so inertias, damping and stiffness "
+            "are per N m/A; give --torque-constant KT [N m/A] (or [experiment] torque_constant) for SI values")
+    if log.has("tau_s") and (log.sources["tau_s"].unit or "") != CURRENT_UNIT:
+        note += "; tau_s is a torque [N m] while tau_m is per A, so the torque-sensor FRF mixes units"
+    return note
+
+
+def log_notes(log: Log, R: float | None = None, frf=None) -> tuple:
+    """Every convention remark on one log (strings), for ``info``, ``frf`` and ``fit``."""
+    R = R if R is not None else log.gear_ratio
+    notes = [time_unit_note(log), gear_ratio_note(travel_ratio(log), R), current_note(log)]
+    notes += [c.message for c in sign_checks(log, R, frf)]
+    return tuple(n for n in notes if n)
+
+
+def logs_notes(logs, R: float | None = None, frf=None) -> tuple:
+    """:func:`log_notes` of several logs of one experiment, each remark once (with the file's
+    name when there are several logs)."""
+    logs = list(logs)
+    out: list[str] = []
+    for lg in logs:
+        for note in log_notes(lg, R, frf):
+            text = f"{lg.path.name}: {note}" if len(logs) > 1 else note
+            if text not in out:
+                out.append(text)
+    return tuple(out)
+
+
+#: Parts of a column name that suggest a commanded value (a reference, a set point).
+_REFERENCE_WORDS = ("ref", "cmd", "command", "target", "set", "des", "demand")
+#: The torque has "content at every line" when this many times the excited lines stand above its noise.
+_EVERYWHERE = 3
+
+
+def _bins(frf) -> np.ndarray | None:
+    meta = frf.meta or {}
+    n_per, fs = meta.get("samples_per_period"), meta.get("fs")
+    if not n_per or not fs:
+        return None
+    return np.rint(np.asarray(frf.f) * n_per / fs).astype(np.int64)
+
+
+def _torque_everywhere(log: Log, frf) -> tuple[int, int] | None:
+    """(bins above the noise, bins) of ``tau_m`` when it has content far beyond the excited lines."""
+    meta = frf.meta or {}
+    bins = _bins(frf)
+    if bins is None or log.has("r") or meta.get("excitation_signal") != "tau_m" or not log.has("tau_m"):
+        return None
+    power, floor = line_power(log.signal("tau_m"), int(meta["samples_per_period"]))
+    above = int(np.count_nonzero(power > 100.0 * floor))
+    return (above, int(power.size)) if above >= _EVERYWHERE * bins.size else None
+
+
+def reference_candidates(log: Log, frf) -> list[str]:
+    """Unmapped columns whose names suggest a commanded reference, when the FRF's excitation is a
+    ``tau_m`` with content at every line (empty otherwise: nothing to read)."""
+    if _torque_everywhere(log, frf) is None:
+        return []
+    used = {src.column for src in log.sources.values()}
+    return [c for c in log.columns if c not in used and any(w in c.lower() for w in _REFERENCE_WORDS)][:12]
+
+
+def reference_hint(log: Log, frf, columns: dict) -> str | None:
+    """Suggest ``--map r=COLUMN`` when ``tau_m`` has content at every line and one of ``columns``
+    (raw values of the candidates) carries exactly the excited lines, as a commanded reference does."""
+    seen = _torque_everywhere(log, frf)
+    if seen is None:
+        return None
+    bins = _bins(frf)
+    n_per = int(frf.meta["samples_per_period"])
+    unit = log.sources["tau_m"].unit
+    for name, x in columns.items():
+        k = excited_lines(x, n_per)
+        if k.size and np.isin(bins, k).all() and k.size <= 1.5 * bins.size:
+            return (f"tau_m has content above its noise at {seen[0]} of {seen[1]} lines, not only at the "
+                    f"{bins.size} excited ones (a measured torque or current inside a loop); column {name!r} "
+                    f"carries the excited lines like a commanded reference: map it with "
+                    f"--map r={name}{':' + unit if unit else ''} (the FRF is then taken against r, "
+                    "free of the input's noise)")
+    return None
