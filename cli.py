@@ -978,6 +978,8 @@ def stiffness_cmd(
     json_: JsonOpt = False,
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    joint: JointOpt = None,
+    torque_constant: KtOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """K(dtheta) curve, hysteresis, lost motion and stiffness models -> \\[stiffness] table of a parameter file."""
@@ -996,11 +998,8 @@ def stiffness_cmd(
     inputs = list(logs) + [p for p in (params, range_log) if p is not None]
     check_outputs_differ(inputs, [out, report])
     fitfile = read_params(params) if params is not None else None
-    with progress("stiffness", total=len(logs) + 1, quiet=quiet or json_) as advance:
-        read = []
-        for path in logs:
-            read.append(read_log(path, maps=map_, meta=meta))
-            advance()
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet or json_)
+    with progress("stiffness", total=1, quiet=quiet or json_) as advance:
         R = gear_ratio
         r_note = ""
         if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
@@ -1008,6 +1007,7 @@ def stiffness_cmd(
             r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
         result = st.stiffness_from_logs(read, R=R, model=model)
         advance()
+    _warn_conventions(read, result.R, quiet or json_)
     check = None
     if fitfile is not None and abs(fitfile.R - result.R) > 1e-9 * result.R:
         say(f"stiffness: warning: {params.name} has R = {fitfile.R:g}, the sweep R = {result.R:g}", quiet or json_)
@@ -1076,10 +1076,9 @@ def stiffness_cmd(
 # ---------------------------------------------------------------- evaluate
 def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5", scenario=None,
                       dl_cutoff="30", diagnose=True, duration="3", amplitude="0.5", freq="1",
-                      map_=None, meta=None, quiet=False):
+                      map_=None, meta=None, quiet=False, joint=None, torque_constant=None):
     """Read inputs and run the evaluation; returns ``(Evaluation, files read)`` (also for --report hooks)."""
     from experiments.evaluate import curve_from_stiffness_table, evaluate_logs, evaluate_paper, parse_kn_ratios
-    from sysid.logs import read_log
     from sysid.params import read_params
 
     ratios = parse_kn_ratios(kn_ratios)
@@ -1116,11 +1115,8 @@ def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5
         curve = curve_from_stiffness_table(table, where=f"{stiffness} [stiffness]")
         curve_name = f"{table.get('model', '?')} from {Path(stiffness).name}"
         files.append(stiffness)
-    read = []
-    with progress("reading logs", total=len(logs), quiet=quiet) as advance:
-        for p in logs:
-            read.append(read_log(p, maps=map_, meta=meta))
-            advance()
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet)
+    _warn_conventions(read, plant.R, quiet)
     files = list(logs) + files
     n_work = len(read) + 2 * 2 + len(ratios)
     with progress("evaluating", total=n_work, quiet=quiet) as advance:
@@ -1144,13 +1140,15 @@ def evaluate_cmd(
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="--scenario paper: load disturbance frequency [Hz].")] = "1",
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    joint: JointOpt = None,
+    torque_constant: KtOpt = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
     ev, files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
-                                  duration, amplitude, freq, map_, meta, quiet)
+                                  duration, amplitude, freq, map_, meta, quiet, joint, torque_constant)
     if report is not None and params is not None:
         from sysid.params import read_params
 
@@ -1216,10 +1214,11 @@ def report_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="The PDF to write.")] = Path("report.pdf"),
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    joint: JointOpt = None,
+    torque_constant: KtOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """PDF report from files already produced: FRF CSV, parameter files, logs (and evaluations run now)."""
-    from sysid.logs import read_log
     from sysid.params import read_params
     from sysid.report import write_report
 
@@ -1245,11 +1244,7 @@ def report_cmd(
     sf = read_params(stiffness, require_model=False) if stiffness is not None else None
     if sf is not None and not isinstance(sf.tables.get("stiffness"), dict):
         raise InputError(f"{stiffness}: no [stiffness] table; expected a parameter file written by `sysid stiffness`")
-    read = []
-    with progress("reading logs", total=len(logs or []), quiet=quiet) as advance:
-        for p in logs or []:
-            read.append(read_log(p, maps=map_, meta=meta))
-            advance()
+    read = _read_logs(logs or [], map_, meta, joint, torque_constant, quiet)
     path = write_report(out, logs=read, frf=frf_data, params=pf, stiffness_params=sf, pages=pages, inputs=inputs,
                         title=title)
     say(f"wrote {path}", quiet)

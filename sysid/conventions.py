@@ -179,6 +179,30 @@ def _majority(values: np.ndarray) -> int:
     return 1 if share >= _MAJORITY else (-1 if share <= 1.0 - _MAJORITY else 0)
 
 
+def _rigid_lines(cols: dict, R: float) -> np.ndarray:
+    """Indices of the lowest lines where the joint moves as one body: ``|R theta_l / theta_m|`` near 1
+    from the lowest line up (just the lowest three without ``theta_l``). There the motor is a mass,
+    ``theta_m / tau_m = -1 / (J w^2)``, before any delay or current loop turns the phase much."""
+    G_m = cols["theta_m"]
+    if "theta_l" not in cols:
+        return np.arange(min(3, G_m.size))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.abs(R * cols["theta_l"] / G_m)
+    ok = (a >= 0.7) & (a <= 1.4)
+    n = int(np.argmin(ok)) if not ok.all() else ok.size
+    return np.arange(n)
+
+
+def _motor_follows_torque(cols: dict, R: float) -> int:
+    """+1 when ``tau_m`` accelerates the motor forwards at the rigid-body lines, -1 when backwards."""
+    idx = _rigid_lines(cols, R)
+    if idx.size == 0:
+        return 0
+    g = cols["theta_m"][idx]
+    score = float(np.mean(-g.real / np.abs(g)))  # +1: exactly the mass line
+    return 1 if score > 0.5 else (-1 if score < -0.5 else 0)
+
+
 def _frf_columns(frf, names) -> dict:
     """The FRF columns, when the FRF is a plant's: measured with an excitation (a multisine, or the
     reference ``r``), not the response to the controller's own torque (that shows the controller)."""
@@ -220,38 +244,42 @@ def sign_checks(log: Log, R: float | None = None, frf=None) -> tuple:
         how = f"R theta_l / theta_m at the lowest line ({frf.f[0]:.4g} Hz) is {rho.real:.3g}" if s_ml else ""
     s_mt = 0
     if "theta_m" in cols and log.has("tau_m", "theta_m"):
-        s_mt = -_majority(cols["theta_m"].real)  # a mass: Re(G_m) < 0, so +1 when the motor follows tau_m
+        s_mt = _motor_follows_torque(cols, R)
     if s_ml < 0:
         ev = f"theta_l runs against theta_m / R: {how}"
         if s_mt > 0:
             out.append(SignCheck("theta_l", ev + "; theta_m follows tau_m", _flip(log, "theta_l")))
         elif s_mt < 0:
-            out.append(SignCheck("theta_m", ev + "; theta_m also runs against tau_m (Re theta_m/tau_m > 0 "
-                                 "at most lines), theta_l with it", _flip(log, "theta_m")))
+            out.append(SignCheck("theta_m", ev + "; theta_m also runs against tau_m (the torque decelerates "
+                                 "the motor at the lowest lines), theta_l follows tau_m", _flip(log, "theta_m")))
         else:
             out.append(SignCheck("theta_l", ev, _flip(log, "theta_l"), _flip(log, "theta_m")))
     elif s_mt < 0 and log.has("tau_m"):
-        ev = ("theta_m runs against tau_m (Re theta_m/tau_m > 0 at most lines: the torque decelerates the motor)"
-              + (", theta_l with it" if s_ml > 0 else ""))
+        ev = ("theta_m runs against tau_m (the torque decelerates the motor at the lowest lines, where the joint "
+              "moves as one body)" + (", theta_l with it" if s_ml > 0 else ""))
         alt = _flip(log, "theta_m") + (" and " + _flip(log, "theta_l") if log.has("theta_l") else "")
         out.append(SignCheck("tau_m", ev, _flip(log, "tau_m"), alt))
-    load_sign = -1 if s_ml < 0 else 1
-    if log.has("tau_s", "theta_m", "theta_l") and log.tau_s_kind == "sensor" and s_ml != 0:
-        s_ts = _torque_sign(log, R, load_sign, cols)
+    # the torsion's sign needs to know which angle is the flipped one
+    load_sign = -1 if (s_ml < 0 and s_mt > 0) else 1
+    motor_sign = -1 if (s_ml < 0 and s_mt < 0) else 1
+    if (log.has("tau_s", "theta_m", "theta_l") and log.tau_s_kind == "sensor" and s_ml != 0
+            and not (s_ml < 0 and s_mt == 0)):
+        s_ts = _torque_sign(log, R, motor_sign, load_sign, cols)
         if s_ts < 0:
             out.append(SignCheck("tau_s", "tau_s runs against the torsion theta_m / R - theta_l", _flip(log, "tau_s")))
     return tuple(out)
 
 
-def _torque_sign(log: Log, R: float, load_sign: int, cols: dict) -> int:
-    """Sign of ``tau_s`` against the torsion: from the FRFs (``tau_s / torsion`` is K + j w D, so its
-    real part is positive at every line), else from the low-passed signals when they correlate."""
+def _torque_sign(log: Log, R: float, motor_sign: int, load_sign: int, cols: dict) -> int:
+    """Sign of ``tau_s`` against the torsion (the angles' signs corrected as found): from the FRFs
+    (``tau_s / torsion`` is about K + j w D, its real part positive at every line, and the input's
+    delay cancels in the ratio), else from the low-passed signals when they correlate."""
     if {"theta_m", "theta_l", "tau_s"} <= set(cols):
         with np.errstate(divide="ignore", invalid="ignore"):
-            k = cols["tau_s"] / (cols["theta_m"] / R - load_sign * cols["theta_l"])
+            k = cols["tau_s"] / (motor_sign * cols["theta_m"] / R - load_sign * cols["theta_l"])
         return _majority(k.real)
     f_cut = _band(log)
-    dth = _low_passed(log.signal("theta_m") / R - load_sign * log.signal("theta_l"), log.dt, f_cut)
+    dth = _low_passed(motor_sign * log.signal("theta_m") / R - load_sign * log.signal("theta_l"), log.dt, f_cut)
     ts = _low_passed(log.signal("tau_s"), log.dt, f_cut)
     den = math.sqrt(float(np.dot(dth, dth)) * float(np.dot(ts, ts)))
     corr = float(np.dot(dth, ts)) / den if den > 0 else 0.0
@@ -267,7 +295,7 @@ def time_unit_note(log: Log) -> str | None:
     given = UNITS["time"].get(src.unit or "s", 1.0)
     best = None
     for unit, factor in UNITS["time"].items():
-        rate = fs * factor / given
+        rate = fs * given / factor  # the rate if the column's numbers were in this unit
         if _LIKELY_FS[0] <= rate <= _LIKELY_FS[1]:
             score = abs(math.log10(rate / 1e3)) - (1.0 if src.column.lower().endswith(unit) else 0.0)
             if best is None or score < best[0]:

@@ -42,19 +42,12 @@ from .frf import FRFData
 from .logs import sha256_file
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
 from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
+from .units import parameter_units
 
 __all__ = ["Page", "TextBlock", "write_report", "report_pages", "text_pages", "parameter_rows", "PARAMETER_UNITS"]
 
-#: Units of the parameters as printed in the tables.
-PARAMETER_UNITS = {
-    "J_M": "kg m^2",
-    "J_L": "kg m^2",
-    "D_M": "N m s/rad",
-    "D_L": "N m s/rad",
-    "K": "N m/rad",
-    "delay": "s",
-    "R": "-",
-}
+#: Units of the parameters as printed in the tables (SI; see :func:`sysid.units.parameter_units`).
+PARAMETER_UNITS = parameter_units()
 
 #: Units of the stiffness models' coefficients (sysid.stiffness).
 _STIFFNESS_UNITS = {"k": "N m/rad", "k1": "N m/rad", "k3": "N m/rad^3", "K1": "N m/rad", "K2": "N m/rad",
@@ -163,12 +156,14 @@ def _fmt(x, digits: int = 5) -> str:
     return f"{v:.{digits}g}"
 
 
-def parameter_rows(values: dict, stddev: dict, R: float | None = None) -> list[str]:
+def parameter_rows(values: dict, stddev: dict, R: float | None = None, units: dict | None = None) -> list[str]:
     """The parameter table as fixed-width lines: name, value, stddev, relative stddev, 95 % interval, unit.
 
     The interval is ``value +- 1.96 stddev`` (normal approximation); a parameter without a
-    standard deviation says so.
+    standard deviation says so. ``units`` overrides :data:`PARAMETER_UNITS` (e.g. the ``per N m/A``
+    units of a fit whose torque was a current without a torque constant).
     """
+    units = {**PARAMETER_UNITS, **(units or {})}
     head = f"{'parameter':<10}{'value':>14}{'stddev':>14}{'rel. sd':>10}   {'95 % interval':<31}{'unit':<12}"
     rows = [head, "-" * len(head)]
     names = [n for n in PARAMETER_NAMES + ("delay",) if n in values] + sorted(
@@ -176,7 +171,7 @@ def parameter_rows(values: dict, stddev: dict, R: float | None = None) -> list[s
     )
     for n in names:
         v = float(values[n])
-        unit = PARAMETER_UNITS.get(n, "")
+        unit = units.get(n, "")
         if n in stddev and stddev[n] is not None:
             sd = float(stddev[n])
             rel = f"{100 * sd / abs(v):.2g} %" if v != 0 else "-"
@@ -506,7 +501,15 @@ def report_pages(
     else:
         values = None
     if values is not None:
-        rows = parameter_rows(values, sd, R)
+        if fit is not None and hasattr(fit, "units"):
+            units, torque = fit.units, fit.units_table().get("torque", "N m")
+        else:
+            table = params.tables.get("units") if params is not None else None
+            units = {k: str(v) for k, v in table.items()} if isinstance(table, dict) else {}
+            torque = units.pop("torque", "N m")
+        rows = parameter_rows(values, sd, R, units)
+        if torque != "N m":
+            rows.append(f"torque logged as {torque}")
         rows += _model_lines(model)
         corr = getattr(fit, "correlation", None) if fit is not None else None
         names = getattr(fit, "names", None) if fit is not None else None
