@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,15 @@ def _kul_map(**changes):
 @pytest.fixture(scope="module")
 def kul():
     return read_log(KUL, maps=KUL_MAP)
+
+
+def _flipped(log, *signals):
+    """The log with these signals negated, as ``--map SIGNAL=-COLUMN`` reads them (without rereading)."""
+    data = log.data.copy()
+    for sig in signals:
+        data[sig] = -data[sig]
+    sources = {k: (v.flipped() if k in signals else v) for k, v in log.sources.items()}
+    return replace(log, data=data, sources=sources)
 
 
 @pytest.fixture(scope="module")
@@ -158,14 +168,14 @@ def test_kul_as_logged_names_theta_l_and_its_flip(kul):
     assert tr.moving and tr.ratio == pytest.approx(-1.0, abs=0.02)
 
 
-@pytest.mark.parametrize("maps, signal", [
-    (dict(theta_l="theta_l=-theta_load_rad"), None),
-    (dict(theta_l="theta_l=-theta_load_rad", theta_m="theta_m=-theta_motor_rad"), "theta_m"),
-    (dict(tau_m="tau_m=-iq_A:A", r="r=-iq_ref_A:A"), "theta_m"),
-    (dict(theta_l="theta_l=-theta_load_rad", tau_m="tau_m=-iq_A:A", r="r=-iq_ref_A:A"), "tau_m"),
+@pytest.mark.parametrize("negate, signal", [
+    (("theta_l",), None),
+    (("theta_l", "theta_m"), "theta_m"),
+    (("tau_m", "r"), "theta_m"),
+    (("theta_l", "tau_m", "r"), "tau_m"),
 ])
-def test_kul_each_flip_is_named(maps, signal):
-    log = read_log(KUL, maps=_kul_map(**maps))
+def test_kul_each_flip_is_named(kul, negate, signal):
+    log = _flipped(kul, *negate)
     checks = sign_checks(log, 1.0, frf_from_logs([log]))
     assert [c.signal for c in checks] == ([signal] if signal else [])
 
@@ -180,6 +190,28 @@ def test_simulated_bench_signs(bench_log, negate, signal):
     assert [c.signal for c in checks] == ([signal] if signal else [])
     if signal:
         assert checks[0].flip == f"--map {signal}={signal}"
+
+
+@pytest.fixture(scope="module")
+def cobot_hold_log(tmp_path_factory):
+    """A bench set up differently: the cobot joint (R = 101) held by a position loop, multisine in r."""
+    from conftest import run_cli
+
+    out = tmp_path_factory.mktemp("cobot") / "hold.csv"
+    code, _o, err = run_cli(["simulate", "position-hold", "--plant", "cobot", "--fs", "1000", "--samples", "500",
+                             "--periods", "3", "--realizations", "1", "--fmin", "2", "--fmax", "200", "--seed", "7",
+                             "--out", out, "--quiet"])
+    assert code == 0, err
+    return out
+
+
+@pytest.mark.parametrize("negate, signal", [((), None), (("theta_l",), "theta_l"), (("theta_m",), "theta_m"),
+                                            (("tau_s",), "tau_s"), (("tau_m",), "tau_m")])
+def test_simulated_cobot_in_closed_loop_signs(cobot_hold_log, negate, signal):
+    log = read_log(cobot_hold_log, maps=[f"{s}=-{s}" for s in negate])
+    frf = frf_from_logs([log])
+    assert frf.method == "closed-loop"
+    assert [c.signal for c in sign_checks(log, None, frf)] == ([signal] if signal else [])
 
 
 def _lara8_regular(tmp_path, name, dt):
@@ -229,20 +261,19 @@ def test_time_without_its_unit_names_the_likely_one():
     assert time_unit_note(read_log(KUL, maps=KUL_MAP)) is None
 
 
-def test_measured_current_alone_suggests_the_reference():
-    log = read_log(KUL, maps=[m for m in KUL_MAP if not m.startswith("r=")])
+def test_measured_current_alone_suggests_the_reference(kul):
+    log = replace(kul, data=kul.data.drop(columns="r"), sources={k: v for k, v in kul.sources.items() if k != "r"})
     frf = frf_from_logs([log])
     wanted = reference_candidates(log, frf)
     assert "iq_ref_A" in wanted
     hint = reference_hint(log, frf, read_columns(log, wanted))
     assert "--map r=iq_ref_A:A" in hint
-    with_r = read_log(KUL, maps=KUL_MAP)
-    assert reference_candidates(with_r, frf_from_logs([with_r])) == []
+    assert reference_candidates(kul, frf_from_logs([kul])) == []
 
 
 def test_current_without_torque_constant_is_noted(kul):
     assert any("per N m/A" in n for n in log_notes(kul, 1.0))
-    assert not any("per N m/A" in n for n in log_notes(read_log(KUL, maps=KUL_MAP, torque_constant=0.1), 1.0))
+    assert not any("per N m/A" in n for n in log_notes(replace(kul, torque_constant=0.1), 1.0))
 
 
 # ---------------------------------------------------------------- fit messages
