@@ -212,7 +212,7 @@ def _frf_columns(frf, names) -> dict:
     return {o: np.asarray(frf.G)[:, j] for j, o in enumerate(frf.outputs) if o in names}
 
 
-def sign_checks(log: Log, R: float | None = None, frf=None) -> tuple:
+def sign_checks(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:
     """The mapped signals of ``log`` that run against the model's sign convention.
 
     Parameters
@@ -225,13 +225,16 @@ def sign_checks(log: Log, R: float | None = None, frf=None) -> tuple:
         (the motor is a mass at most lines: ``Re(theta_m / tau_m) < 0``) and, where the angles
         hardly move at low frequency, the load's sign from the lowest lines.
 
+    travel : TravelRatio, optional
+        :func:`travel_ratio` of the log, when already computed.
+
     Returns
     -------
     tuple of SignCheck
     """
     R = R if R is not None else (log.gear_ratio or 1.0)
     out: list[SignCheck] = []
-    travel = travel_ratio(log)
+    travel = travel if travel is not None else travel_ratio(log)
     cols = _frf_columns(frf, ("theta_m", "theta_l", "tau_s")) if frf is not None else {}
     s_ml, how = 0, ""
     if travel is not None and travel.moving:
@@ -320,11 +323,12 @@ def current_note(log: Log) -> str | None:
     return note
 
 
-def log_notes(log: Log, R: float | None = None, frf=None) -> tuple:
+def log_notes(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:
     """Every convention remark on one log (strings), for ``info``, ``frf`` and ``fit``."""
     R = R if R is not None else log.gear_ratio
-    notes = [time_unit_note(log), gear_ratio_note(travel_ratio(log), R), current_note(log)]
-    notes += [c.message for c in sign_checks(log, R, frf)]
+    travel = travel if travel is not None else travel_ratio(log)
+    notes = [time_unit_note(log), gear_ratio_note(travel, R), current_note(log)]
+    notes += [c.message for c in sign_checks(log, R, frf, travel)]
     return tuple(n for n in notes if n)
 
 

@@ -272,8 +272,8 @@ def summarize_log(log: Log, detect: bool = True, R: float | None = None) -> LogI
     elif detect:
         multisine = _detected(log)
     R = R if R is not None else log.gear_ratio
-    notes.extend(log_notes(log, R))
     travel = travel_ratio(log)
+    notes.extend(log_notes(log, R, travel=travel))
     return LogInfo(
         file=str(log.path),
         rows=int(len(log.data)),

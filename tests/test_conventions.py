@@ -327,6 +327,13 @@ def test_cli_fit_kul_flipped_in_amps_says_per_n_m_per_a(tmp_path, cli_run):
     f_a = math.sqrt(p["K"] / p["J_L"]) / (2 * math.pi)
     f_r = math.sqrt(p["K"] / p["J_L"] + p["K"] / p["J_M"]) / (2 * math.pi)
     assert f_a == pytest.approx(54, rel=0.05) and f_r == pytest.approx(76, rel=0.05)
+    # the report's summary from that parameter file prints the same units
+    from sysid.params import read_params
+    from sysid.report import report_pages
+
+    fig = report_pages(params=read_params(out))[0].build()
+    text = " ".join(t.get_text() for t in fig.findobj(lambda a: hasattr(a, "get_text")))
+    assert "kg m^2 per N m/A" in text and "N m/rad per N m/A" in text and "K_t = 1" in text
 
 
 def test_cli_frf_kul_without_r_suggests_it(tmp_path, cli_run):
