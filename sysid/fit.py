@@ -1247,10 +1247,12 @@ def fit_two_mass(
         if robust:
             cov_x = _sandwich(prob, best.x, Jr)
     except np.linalg.LinAlgError:
-        name = _unidentifiable(info, free)
+        names = _unidentifiable(info, free)
+        what = (f"{names[0]} is not identifiable" if len(names) == 1 else
+                f"{', '.join(names[:-1])} and {names[-1]} are not separately identifiable")
         raise ConvergenceError(
-            f"the information matrix is singular: {name} is not identifiable from these lines "
-            f"({f[0]:.4g}-{f[-1]:.4g} Hz); fix it with --fix {name}=VALUE, or check the log's signs "
+            f"the information matrix is singular: {what} from these lines ({f[0]:.4g}-{f[-1]:.4g} Hz); "
+            f"fix {'it' if len(names) == 1 else 'one'} with --fix {names[0]}=VALUE, or check the log's signs "
             "and the excited band"
         ) from None
     # from log / scaled parameters to SI units
@@ -1339,16 +1341,17 @@ def fit_two_mass(
     )
 
 
-def _unidentifiable(info: np.ndarray, free) -> str:
-    """The free parameter that the information's weakest direction moves most (its eigenvector of
-    the smallest eigenvalue, after scaling the information to unit diagonal)."""
-    d = np.sqrt(np.clip(np.abs(np.diag(info)), 1e-300, None))
-    if not np.all(np.isfinite(info)):
-        return free[int(np.argmin(np.where(np.isfinite(d), d, -1.0)))]
-    if np.any(np.diag(info) <= 1e-300 * max(float(np.max(np.abs(np.diag(info)))), 1e-300)):
-        return free[int(np.argmin(np.diag(info)))]  # a parameter the model does not depend on
-    w, v = np.linalg.eigh(info / np.outer(d, d))
-    return free[int(np.argmax(np.abs(v[:, 0])))]
+def _unidentifiable(info: np.ndarray, free) -> tuple:
+    """The free parameters that the information's weakest direction moves (its eigenvector of the
+    smallest eigenvalue, after scaling the information to unit diagonal), the most moved first."""
+    diag = np.diag(info)
+    if not np.all(np.isfinite(info)) or np.any(diag <= 0):
+        return (free[int(np.argmin(np.nan_to_num(diag, nan=-np.inf)))],)  # one the model does not depend on
+    d = np.sqrt(diag)
+    _w, v = np.linalg.eigh(info / np.outer(d, d))
+    weak = np.abs(v[:, 0])
+    order = np.argsort(weak)[::-1]
+    return tuple(free[i] for i in order if weak[i] >= 0.3)
 
 
 def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
@@ -2120,7 +2123,7 @@ def fit_logs(
         result = _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders,
                            scan_cogging, frf_options)
     except ConvergenceError as exc:
-        signs = [n for n in notes if n.startswith("sign:") or "sign: " in n]
+        signs = [n for n in notes if "sign: " in n]
         if not signs:
             raise
         raise ConvergenceError(f"{exc}; {'; '.join(signs)}") from None

@@ -197,7 +197,7 @@ class Log:
         return self._experiment_choice("tau_s", ("sensor", "current"))
 
 
-def _fill_joint(column: str, joint: int | None, where: str) -> str:
+def _fill_joint(column: str, joint, where: str) -> str:
     if "{" not in column and "}" not in column:
         return column
     if column.replace("{joint}", "").count("{") or column.replace("{joint}", "").count("}"):
@@ -205,7 +205,7 @@ def _fill_joint(column: str, joint: int | None, where: str) -> str:
     if joint is None:
         raise InputError(f"{where}: the column name has {{joint}}; give the joint with --joint N "
                          "(or [experiment] joint in the sidecar)")
-    return column.replace("{joint}", str(joint))
+    return column.replace("{joint}", str(_joint_number(joint, f"{where}: joint")))
 
 
 def parse_map(
@@ -524,8 +524,10 @@ def read_log(
         meta_dict, meta_path = {}, None
     experiment = meta_dict.get("experiment", {}) if isinstance(meta_dict.get("experiment", {}), dict) else {}
     where = f"{meta_path.name if meta_path is not None else 'sidecar'} [experiment]"
-    joint = _joint_number(joint if joint is not None else experiment.get("joint"),
-                          "--joint" if joint is not None else f"{where} joint")
+    if joint is not None:
+        joint = _joint_number(joint, "--joint")
+    else:  # the sidecar's joint may be a name (fleet metadata): it must be a number only where {joint} needs one
+        joint = experiment.get("joint")
     if torque_constant is not None:
         kt = _torque_constant(torque_constant, "--torque-constant")
     else:
@@ -578,7 +580,7 @@ def read_log(
         sha256=digest(),
         n_columns=len(header),
         torque_constant=kt if any(src.unit == CURRENT_UNIT for src in sources.values()) else None,
-        joint=joint,
+        joint=joint if isinstance(joint, int) and not isinstance(joint, bool) else None,
         columns=tuple(names),
     )
 
@@ -589,7 +591,10 @@ def read_columns(log: Log, columns: Sequence[str]) -> dict[str, np.ndarray]:
     columns = [c for c in dict.fromkeys(columns) if c in log.columns]
     if not columns:
         return {}
-    frame = _read_frame(log.path, columns)
+    try:
+        frame = _read_frame(log.path, columns)
+    except InputError:  # these columns are optional: a file that does not parse them gives none
+        return {}
     out = {}
     for c in columns:
         values = pd.to_numeric(frame[c], errors="coerce").to_numpy(dtype=float)

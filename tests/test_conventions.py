@@ -124,6 +124,11 @@ def test_read_log_negates_scales_currents_and_fills_the_joint(tmp_path):
     assert log.per_amp and log.torque_constant is None and log.current_signals == ("tau_m",)
     np.testing.assert_array_equal(log.signal("tau_m"), raw["iq"].to_numpy())
     assert set(read_columns(log, ["load_2", "nope"])) == {"load_2"}
+    # a sidecar's joint may be a name (fleet metadata): fine until {joint} needs a number
+    write_toml(tmp_path / "small.toml", {"experiment": {"joint": "A1"}})
+    assert read_log(p, maps=["t=time", "theta_m=enc_1"]).joint is None
+    with pytest.raises(InputError, match="joint 'A1': expected a joint number"):
+        read_log(p, maps=["t=time", "theta_m=enc_{joint}"])
 
 
 def test_missing_column_lists_the_nearest_header_names(tmp_path):
@@ -281,10 +286,10 @@ def test_unidentifiable_names_the_parameter():
     rng = np.random.default_rng(0)
     J = rng.standard_normal((40, 4))
     J[:, 2] = 0.0  # the model does not depend on the third
-    assert _unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay")) == "K"
+    assert _unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay")) == ("K",)
     J = rng.standard_normal((40, 4))
-    J[:, 1] = 1e3 * J[:, 3]  # two parameters move the model alike: the weaker scaled one is named
-    assert _unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay")) in ("J_L", "delay")
+    J[:, 1] = 1e3 * J[:, 3]  # two parameters move the model alike, whatever their scales: both are named
+    assert set(_unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay"))) == {"J_L", "delay"}
 
 
 def test_delay_below_the_hold_is_reported_one_way():
