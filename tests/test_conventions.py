@@ -346,6 +346,10 @@ def test_cli_frf_kul_without_r_suggests_it(tmp_path, cli_run):
     code, _out, err = cli_run(["frf", KUL, *[x for m in maps for x in ("--map", m)], "--out", tmp_path / "f.csv"])
     assert code == 0, err
     assert "--map r=iq_ref_A" in err and "60 lines 13-249 Hz" in err
+    # the FRF file keeps the torque's unit: a fit of it is per N m/A too
+    code, out, err = cli_run(["fit", tmp_path / "f.csv", "--gear-ratio", "1", "--out", tmp_path / "p.toml", "--json"])
+    assert code == 0, err
+    assert json.loads(out)["units"]["J_L"] == "kg m^2 per N m/A"
 
 
 BAD_FLAGS = [
@@ -355,6 +359,7 @@ BAD_FLAGS = [
     (["--torque-constant", "0"], r"--torque-constant 0.0: expected the torque constant, a positive number \[N m/A\]"),
     (["--map", "theta_l=-theta_load"], "nearest: 'theta_load_rad'"),
     (["--map", "theta_l=-"], "the column name is empty"),
+    (["--map", "theta_m=theta_{motor}_rad"], r"braces in the column name; the only placeholder is \{joint\}"),
 ]
 
 
@@ -371,8 +376,37 @@ def test_cli_bad_convention_flags_one_line_exit_2_nothing_written(tmp_path, cli_
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
-def test_cli_bad_sidecar_torque_constant(tmp_path, cli_run):
-    p, _ = _small_log(tmp_path, {"experiment": {"torque_constant": "big"}})
-    code, _out, err = cli_run(["info", p, "--map", "t=time", "--map", "tau_m=iq:A"])
-    assert code == 2 and err.count("\n") == 1
-    assert "small.toml [experiment] torque_constant 'big': expected the torque constant" in err
+@pytest.mark.parametrize("experiment, maps, pattern", [
+    ({"torque_constant": "big"}, ["tau_m=iq:A"], "small.toml [experiment] torque_constant 'big': expected the torque constant"),
+    ({"joint": "A1"}, ["theta_m=enc_{joint}"], "joint 'A1': expected a joint number"),
+])
+def test_cli_bad_sidecar_conventions(tmp_path, cli_run, experiment, maps, pattern):
+    p, _ = _small_log(tmp_path, {"experiment": experiment})
+    before = sorted(q.name for q in tmp_path.iterdir())
+    code, _out, err = cli_run(["fit", p, "--map", "t=time", *[x for m in maps for x in ("--map", m)],
+                               "--gear-ratio", "1", "--out", tmp_path / "p.toml"])
+    assert code == 2 and err.count("\n") == 1 and pattern in err, err
+    assert sorted(q.name for q in tmp_path.iterdir()) == before
+
+
+def test_cli_logs_with_and_without_torque_constant_do_not_mix(tmp_path, cli_run):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a, _ = _small_log(tmp_path / "a", {"experiment": {"torque_constant": 0.1}})
+    b, _ = _small_log(tmp_path / "b")
+    out = tmp_path / "f.csv"
+    code, _o, err = cli_run(["frf", a, b, "--map", "t=time", "--map", "tau_m=iq:A", "--map", "theta_m=enc_1",
+                             "--out", out])
+    assert code == 2 and err.count("\n") == 1 and "give --torque-constant for all of them" in err, err
+    assert not out.exists()
+
+
+def test_cli_fit_of_an_frf_csv_refuses_log_flags(tmp_path, cli_run, bench_log):
+    frf_csv = tmp_path / "f.csv"
+    code, _o, err = cli_run(["frf", bench_log, "--out", frf_csv, "--quiet"])
+    assert code == 0, err
+    before = sorted(q.name for q in tmp_path.iterdir())
+    for flag in (["--joint", "1"], ["--torque-constant", "0.1"]):
+        code, _o, err = cli_run(["fit", frf_csv, *flag, "--gear-ratio", "1", "--out", tmp_path / "p.toml"])
+        assert code == 2 and err.count("\n") == 1 and "apply to logs, not to an FRF CSV" in err, err
+    assert sorted(q.name for q in tmp_path.iterdir()) == before
