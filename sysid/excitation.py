@@ -785,9 +785,11 @@ def far_above(power, candidates, gap_db: float = FAR_ABOVE_DB) -> np.ndarray:
     """The candidate bins that stand far above the rest of them, as a user reads a spectrum.
 
     Sorted by level, the candidates' levels are cut at the largest drop between neighbours when it
-    is at least ``gap_db``; the bins above the cut are kept (all of them without such a drop). A
-    measured current holds the excitation's lines and, tens of dB lower but still above the noise,
-    the loop's response at every other bin: only the first are the excitation.
+    is at least ``gap_db`` and what lies below is "the rest": no fewer bins than above the cut, and
+    filling at least half of the other bins between the lowest and the highest bin above it. The
+    bins above the cut are kept (all of them otherwise). A measured current holds the excitation's
+    lines and, tens of dB lower but still above the noise, the loop's response at every other bin:
+    only the first are the excitation. A design with lines of unequal amplitudes keeps them all.
 
     Parameters
     ----------
@@ -807,7 +809,13 @@ def far_above(power, candidates, gap_db: float = FAR_ABOVE_DB) -> np.ndarray:
     i = int(np.argmax(drops))
     if drops[i] < gap_db:
         return cand
-    return np.sort(cand[order[: i + 1]])
+    upper, lower = cand[order[: i + 1]], cand[order[i + 1 :]]
+    lo, hi = int(upper.min()), int(upper.max())
+    others = hi - lo + 1 - upper.size
+    inside = int(np.count_nonzero((lower > lo) & (lower < hi)))
+    if lower.size < upper.size or others == 0 or inside < 0.5 * others:
+        return cand
+    return np.sort(upper)
 
 
 def line_power(x, period: int) -> tuple[np.ndarray, float]:

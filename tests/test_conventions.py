@@ -151,6 +151,10 @@ def test_far_above_keeps_the_excitation_not_the_loop_response():
     x = np.tile(np.fft.irfft(spec, n), periods) + 1e-6 * rng.standard_normal(n * periods)
     np.testing.assert_array_equal(excited_lines(x, n), lines)
     assert far_above(np.array([1.0, 0.5, 0.2]), np.arange(3)).size == 3  # no drop of 10 dB: all kept
+    # a design of five lines at 0, -10, -20, -20, -20 dB on an odd grid: drops, but no "rest" below them
+    power = np.zeros(20)
+    power[[1, 3, 5, 7, 9]] = [1.0, 0.1, 0.01, 0.01, 0.01]
+    np.testing.assert_array_equal(far_above(power, [1, 3, 5, 7, 9]), [1, 3, 5, 7, 9])
 
 
 def test_kul_lines_from_the_measured_current_are_the_design(kul):
