@@ -414,3 +414,16 @@ def test_cli_fit_of_an_frf_csv_refuses_log_flags(tmp_path, cli_run, bench_log):
         code, _o, err = cli_run(["fit", frf_csv, *flag, "--gear-ratio", "1", "--out", tmp_path / "p.toml"])
         assert code == 2 and err.count("\n") == 1 and "apply to logs, not to an FRF CSV" in err, err
     assert sorted(q.name for q in tmp_path.iterdir()) == before
+
+
+def test_cli_frf_warns_when_the_data_contradict_the_gear_ratio(tmp_path, cli_run, cobot_hold_log):
+    """The cobot joint has R = 101; told 121, the FRF summary says what the encoders show."""
+    import re
+
+    code, _o, err = cli_run(["frf", cobot_hold_log, "--gear-ratio", "121", "--out", tmp_path / "f.csv"])
+    assert code == 0, err
+    (line,) = [w for w in err.splitlines() if w.startswith("warning: gear ratio")]
+    seen = float(re.search(r"travels ([0-9.]+) times the load angle", line).group(1))
+    assert seen == pytest.approx(101, rel=0.01) and "R = 121" in line
+    code, _o, err = cli_run(["frf", cobot_hold_log, "--gear-ratio", "101", "--out", tmp_path / "f.csv"])
+    assert code == 0 and "gear ratio" not in err, err
