@@ -110,14 +110,22 @@ class SignCheck:
 
 
 def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
-    x = np.asarray(x, dtype=float) - float(np.mean(x))
-    wn = f_cut * 2.0 * dt
-    if wn >= 1.0 or x.size < 16:
-        return x
-    from scipy import signal as sps  # here: the import costs more than most checks
+    """``x`` without its mean and without content above ``f_cut`` [Hz].
 
-    sos = sps.butter(2, wn, output="sos")
-    return sps.sosfiltfilt(sos, x)
+    Zero-phase, by FFT, with the gain of a second-order Butterworth low-pass run forwards and
+    backwards, ``1 / (1 + (f / f_cut)^4)``: the straight line through the end samples is taken out
+    first (so that the record wraps around without a step) and put back after. Written with numpy
+    rather than scipy.signal, whose import alone takes longer than these checks.
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    if n < 16 or f_cut * 2.0 * dt >= 1.0:
+        return x - float(np.mean(x))
+    line = x[0] + (x[-1] - x[0]) * np.arange(n) / (n - 1)
+    spec = np.fft.rfft(x - line)
+    f = np.fft.rfftfreq(n, dt)
+    y = np.fft.irfft(spec / (1.0 + (f / f_cut) ** 4), n) + line
+    return y - float(np.mean(y))
 
 
 def _band(log: Log) -> float:

@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 
 from sysid.conventions import (
+    RATIO_TOLERANCE,
     gear_ratio_note,
     log_notes,
     reference_candidates,
@@ -424,6 +425,6 @@ def test_cli_frf_warns_when_the_data_contradict_the_gear_ratio(tmp_path, cli_run
     assert code == 0, err
     (line,) = [w for w in err.splitlines() if w.startswith("warning: gear ratio")]
     seen = float(re.search(r"travels ([0-9.]+) times the load angle", line).group(1))
-    assert seen == pytest.approx(101, rel=0.01) and "R = 121" in line
+    assert seen == pytest.approx(101, rel=RATIO_TOLERANCE) and "R = 121" in line  # no alarm at the true R
     code, _o, err = cli_run(["frf", cobot_hold_log, "--gear-ratio", "101", "--out", tmp_path / "f.csv"])
     assert code == 0 and "gear ratio" not in err, err
