@@ -103,6 +103,9 @@ class SignCheck:
     flip: str
     alternative: str = ""
 
+    def to_dict(self) -> dict:
+        return {**asdict(self), "message": self.message}
+
     @property
     def message(self) -> str:
         alt = f" (or, if it is the other signal that counts the other way, {self.alternative})" if self.alternative else ""
@@ -229,10 +232,10 @@ def sign_checks(log: Log, R: float | None = None, frf=None, travel: TravelRatio 
     R : float, optional
         Gear ratio (default the sidecar's; the sign tests need only its sign, > 0).
     frf : sysid.frf.FRFData, optional
-        The FRFs from ``tau_m`` of this log's experiment; they add the tests against ``tau_m``
-        (the motor is a mass at most lines: ``Re(theta_m / tau_m) < 0``) and, where the angles
-        hardly move at low frequency, the load's sign from the lowest lines.
-
+        The FRFs from ``tau_m`` of this log's experiment; they add the test against ``tau_m`` (at
+        the lowest lines, where the joint moves as one body, the motor is a mass:
+        ``theta_m / tau_m`` is near ``-1 / (J w^2)``), the torque sensor's test at every line and,
+        where the angles hardly move at low frequency, the load's sign from the lowest lines.
     travel : TravelRatio, optional
         :func:`travel_ratio` of the log, when already computed.
 

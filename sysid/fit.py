@@ -1249,7 +1249,7 @@ def fit_two_mass(
     except np.linalg.LinAlgError:
         names = _unidentifiable(info, free)
         what = (f"{names[0]} is not identifiable" if len(names) == 1 else
-                f"{', '.join(names[:-1])} and {names[-1]} are not separately identifiable")
+                f"{', '.join(names[:-1])} and {names[-1]} are not identifiable separately")
         raise ConvergenceError(
             f"the information matrix is singular: {what} from these lines ({f[0]:.4g}-{f[-1]:.4g} Hz); "
             f"fix {'it' if len(names) == 1 else 'one'} with --fix {names[0]}=VALUE, or check the log's signs "
