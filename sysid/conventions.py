@@ -323,10 +323,11 @@ def time_unit_note(log: Log) -> str | None:
 def current_note(log: Log) -> str | None:
     """What a torque logged as a current means for the results."""
     cur = log.current_signals
-    if not cur:
+    if not cur or log.torque_constant is not None:
         return None
-    if log.torque_constant is not None:
-        return None
+    if not log.per_amp:
+        return (f"{', '.join(cur)} logged in A without a torque constant (K_t = 1) while tau_m is a torque; "
+                "give --torque-constant KT [N m/A] (or [experiment] torque_constant) to compare them")
     note = (f"{', '.join(cur)} logged in A without a torque constant: K_t = 1, so inertias, damping and stiffness "
             "are per N m/A; give --torque-constant KT [N m/A] (or [experiment] torque_constant) for SI values")
     if log.has("tau_s") and (log.sources["tau_s"].unit or "") != CURRENT_UNIT:

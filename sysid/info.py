@@ -241,6 +241,8 @@ def _torque_unit(log: Log) -> str:
         return ""
     if log.torque_constant is not None:
         return f"{', '.join(cur)} in A times K_t = {log.torque_constant:g} N m/A"
+    if not log.per_amp:
+        return f"{', '.join(cur)} in A, no torque constant (K_t = 1)"
     return f"{', '.join(cur)} in A, no torque constant (K_t = 1): parameters per N m/A"
 
 

@@ -127,9 +127,10 @@ class Log:
 
     @property
     def per_amp(self) -> bool:
-        """True when the torque is a current without a torque constant (K_t = 1): the identified
-        inertias, damping and stiffness are then per N m/A."""
-        return bool(self.current_signals) and self.torque_constant is None
+        """True when ``tau_m`` is a current without a torque constant (K_t = 1): the identified
+        inertias, damping and stiffness are then per N m/A (``r`` in A alone does not scale them:
+        it cancels in the closed-loop FRF)."""
+        return "tau_m" in self.current_signals and self.torque_constant is None
 
     @property
     def fs(self) -> float:
