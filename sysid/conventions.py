@@ -323,16 +323,23 @@ def time_unit_note(log: Log) -> str | None:
 def current_note(log: Log) -> str | None:
     """What a torque logged as a current means for the results."""
     cur = log.current_signals
-    if not cur or log.torque_constant is not None:
+    if not cur:
         return None
-    if not log.per_amp:
-        return (f"{', '.join(cur)} logged in A without a torque constant (K_t = 1) while tau_m is a torque; "
-                "give --torque-constant KT [N m/A] (or [experiment] torque_constant) to compare them")
-    note = (f"{', '.join(cur)} logged in A without a torque constant: K_t = 1, so inertias, damping and stiffness "
-            "are per N m/A; give --torque-constant KT [N m/A] (or [experiment] torque_constant) for SI values")
-    if log.has("tau_s") and (log.sources["tau_s"].unit or "") != CURRENT_UNIT:
-        note += "; tau_s is a torque [N m] while tau_m is per A, so the torque-sensor FRF mixes units"
-    return note
+    notes = []
+    if log.torque_constant is None and not log.per_amp:
+        notes.append(f"{', '.join(cur)} logged in A without a torque constant (K_t = 1) while tau_m is a torque; "
+                     "give --torque-constant KT [N m/A] (or [experiment] torque_constant) to compare them")
+    elif log.torque_constant is None:
+        note = (f"{', '.join(cur)} logged in A without a torque constant: K_t = 1, so inertias, damping and "
+                "stiffness are per N m/A; give --torque-constant KT [N m/A] (or [experiment] torque_constant) "
+                "for SI values")
+        if log.has("tau_s") and (log.sources["tau_s"].unit or "") != CURRENT_UNIT:
+            note += "; tau_s is a torque [N m] while tau_m is per A, so the torque-sensor FRF mixes units"
+        notes.append(note)
+    if "tau_m" in cur and "tau_m" not in log.table("experiment"):
+        notes.append("tau_m is a current in A, often the measured one: if it is not the held command, declare "
+                     '[experiment] tau_m = "measured" in the sidecar (the fit\'s model follows it)')
+    return "; ".join(notes) or None
 
 
 def log_notes(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:

@@ -284,6 +284,10 @@ def test_measured_current_alone_suggests_the_reference(kul):
 def test_current_without_torque_constant_is_noted(kul):
     assert any("per N m/A" in n for n in log_notes(kul, 1.0))
     assert not any("per N m/A" in n for n in log_notes(replace(kul, torque_constant=0.1), 1.0))
+    # a current is often the measured one: said until the sidecar declares what tau_m is
+    assert any('[experiment] tau_m = "measured"' in n for n in log_notes(kul, 1.0))
+    declared = replace(kul, meta={"experiment": {"tau_m": "measured"}})
+    assert not any('[experiment] tau_m = "measured"' in n for n in log_notes(declared, 1.0))
     # r in A, tau_m a torque: the parameters keep their units (r cancels in the closed-loop FRF)
     nm = replace(kul, sources={**kul.sources, "tau_m": replace(kul.sources["tau_m"], unit="Nm")})
     assert not nm.per_amp and not any("per N m/A" in n for n in log_notes(nm, 1.0))
