@@ -306,9 +306,12 @@ def time_unit_note(log: Log) -> str | None:
     fs = log.fs
     if src is None or _PLAUSIBLE_FS[0] <= fs <= _PLAUSIBLE_FS[1]:
         return None
-    given = UNITS["time"].get(src.unit or "s", 1.0)
+    scales = {u: f for u, f in UNITS["time"].items() if isinstance(f, (int, float))}  # stamps have no scale
+    given = scales.get(src.unit or "s")
+    if given is None:
+        return None
     best = None
-    for unit, factor in UNITS["time"].items():
+    for unit, factor in scales.items():
         rate = fs * given / factor  # the rate if the column's numbers were in this unit
         if _LIKELY_FS[0] <= rate <= _LIKELY_FS[1]:
             score = abs(math.log10(rate / 1e3)) - (1.0 if src.column.lower().endswith(unit) else 0.0)
