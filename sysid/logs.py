@@ -320,7 +320,9 @@ def _resolve_sources(path: Path, header: Sequence[str], mapping: dict[str, Signa
         if count > 1:
             raise InputError(f"{path}: column {src.column!r} (for signal {signal}) appears {count} times in the header")
     if "t" not in sources:
-        raise InputError(f"{path}: no time column; expected a column 't' [s] or --map t=COLUMN[:UNIT]")
+        timed = [n for n in names if any(w in n.lower() for w in ("time", "stamp"))][:3]
+        hint = f" (the header has {', '.join(map(repr, timed))})" if timed else ""
+        raise InputError(f"{path}: no time column; expected a column 't' [s] or --map t=COLUMN[:UNIT]{hint}")
     used = [s.column for s in sources.values()]
     for col in set(used):
         if used.count(col) > 1:

@@ -137,6 +137,8 @@ def test_missing_column_lists_the_nearest_header_names(tmp_path):
     with pytest.raises(InputError, match=r"column 'enc1' \(for signal theta_m\) not found in the header "
                                          r"\(6 columns\); nearest: 'enc_1', 'enc_2'"):
         read_log(p, maps=["t=time", "theta_m=enc1"])
+    with pytest.raises(InputError, match=r"no time column; .* \(the header has 'time'\)"):
+        read_log(p, maps=["theta_m=enc_1"])
 
 
 # ---------------------------------------------------------------- excited lines
