@@ -372,6 +372,7 @@ BAD_FLAGS = [
     (["--map", "theta_m=theta_motor_{joint}"], r"\{joint\}; give the joint with --joint N"),
     (["--joint", "one"], "--joint 'one': expected an integer"),
     (["--torque-constant", "0"], r"--torque-constant 0.0: expected the torque constant, a positive number \[N m/A\]"),
+    (["--torque-constant", "0.1Nm"], r"--torque-constant '0.1Nm': expected a number \[N m/A\]"),
     (["--map", "theta_l=-theta_load"], "nearest: 'theta_load_rad'"),
     (["--map", "theta_l=-"], "the column name is empty"),
     (["--map", "theta_m=theta_{motor}_rad"], r"braces in the column name; the only placeholder is \{joint\}"),
