@@ -166,14 +166,19 @@ def test_schroeder_is_the_classic_formula_on_consecutive_flat_lines():
 @settings(max_examples=15, deadline=None)
 @given(st.integers(10, 150), st.integers(0, 2**32 - 1))
 def test_schroeder_crest_below_random_on_average(n_lines, seed):
-    # linear, flat: Schroeder's low-crest property (random phases give a crest factor near sqrt(2 ln N))
-    n = 2048
-    sch = design_multisine(1000.0, n, 0.0, 500.0, n_lines=n_lines, phases="schroeder").crest_factor
+    # Schroeder's low-crest property holds for flat amplitudes on a uniform grid (random phases give a crest
+    # factor near sqrt(2 ln N)); on a grid of uneven steps (56 lines over 1023 bins: steps of 18 and 19) it
+    # does not, so the band is chosen to make every step the same
+    fs, n = 1000.0, 2048
+    step = (n // 2 - 2) // (n_lines - 1)
+    f_max = (1 + step * (n_lines - 1)) * fs / n
+    design = design_multisine(fs, n, fs / n, f_max, n_lines=n_lines, phases="schroeder")
+    assert np.unique(np.diff(design.lines)).tolist() == [step]
     rand = [
-        design_multisine(1000.0, n, 0.0, 500.0, n_lines=n_lines, phases="random", seed=seed + i).crest_factor
+        design_multisine(fs, n, fs / n, f_max, n_lines=n_lines, phases="random", seed=seed + i).crest_factor
         for i in range(10)
     ]
-    assert sch < np.mean(rand)
+    assert design.crest_factor < np.mean(rand)
 
 
 @settings(max_examples=8, deadline=None)
