@@ -102,30 +102,25 @@ def test_model_error_intervals_cover_the_truth_with_an_unmodelled_resonance():
 
 
 KUL = __import__("pathlib").Path(__file__).parent / "data" / "kul_motorbench_oddodd.csv.gz"
-KUL_MAP = ["--map", "t=time_us:us", "--map", "tau_m=iq_A", "--map", "r=iq_ref_A", "--map", "theta_m=theta_motor_rad",
-           "--map", "theta_l=theta_load_rad", "--gear-ratio", "1"]
+KUL_MAP = ["--map", "t=time_us:us", "--map", "tau_m=iq_A:A", "--map", "r=iq_ref_A:A", "--map", "theta_m=theta_motor_rad",
+           "--map", "theta_l=-theta_load_rad", "--gear-ratio", "1"]
 
 
 @pytest.fixture(scope="module")
-def kul_log(tmp_path_factory):
-    """The KU Leuven bench's odd-odd log with its load encoder turned to the model's convention
-    (a copy; the current read as a torque per ampere) and its input declared measured."""
-    import pandas as pd
-
+def kul_meta(tmp_path_factory):
+    """The KU Leuven bench's odd-odd log (its load encoder counts the other way: negated by the
+    mapping) with a sidecar that declares its input measured (the q-current)."""
     folder = tmp_path_factory.mktemp("kul")
-    frame = pd.read_csv(KUL)
-    frame["theta_load_rad"] = -frame["theta_load_rad"]
-    frame.to_csv(folder / "kul.csv", index=False)
     (folder / "kul.toml").write_text('[experiment]\ntau_m = "measured"\n')
-    return folder / "kul.csv"
+    return folder / "kul.toml"
 
 
-def test_kul_bench_full_band_interval_holds_the_narrower_bands(kul_log, cli_run):
+def test_kul_bench_full_band_interval_holds_the_narrower_bands(kul_meta, cli_run):
     import json
 
     fits = {}
     for band in (None, "13:150", "13:100"):
-        args = ["fit", kul_log, *KUL_MAP, "--out", kul_log.parent / f"{band}.toml", "--json"]
+        args = ["fit", KUL, *KUL_MAP, "--meta", kul_meta, "--out", kul_meta.parent / f"{band}.toml", "--json"]
         code, out, err = cli_run(args + (["--band", band] if band else []))
         assert code == 0, err
         fits[band] = json.loads(out)
@@ -138,7 +133,7 @@ def test_kul_bench_full_band_interval_holds_the_narrower_bands(kul_log, cli_run)
             assert lo <= fits[band]["parameters"][n] <= hi, (band, n, fits[band]["parameters"][n], (lo, hi))
     # the verdict in words, on the terminal too
     assert "times the noise; the misfit is at" in u["verdict"] and "J_M" in u["verdict"]
-    code, out, err = cli_run(["fit", kul_log, *KUL_MAP, "--out", kul_log.parent / "t.toml"])
+    code, out, err = cli_run(["fit", KUL, *KUL_MAP, "--meta", kul_meta, "--out", kul_meta.parent / "t.toml"])
     assert "model error included" in err and "misfit is at" in err
 
 
