@@ -33,7 +33,11 @@ Domain Approach*, 2nd ed., chapters 2, 3 and 7):
     it is significant over the band (``meta["distortion"]``). On an odd grid
     the output at the non-excited odd and even bins of the band, relative to
     the noise there, gives the odd and even distortion levels
-    (``meta["distortion_levels"]``, about 0 dB without distortion).
+    (``meta["distortion_levels"]``, about 0 dB without distortion). With one
+    realization of such a grid the odd detection lines' excess over the noise,
+    smoothed over neighbours and divided by ``|U|^2``, is the distortion
+    variance at the excited lines (``dist_var``); it enters ``cov`` when
+    significant (``meta["distortion"]["source"]``).
 ``closed-loop``
     The excitation is the injected signal ``r``: ``G = S_YR / S_UR`` (ratio of
     cross spectra with the reference), which feedback of the noise does not
