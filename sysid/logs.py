@@ -23,6 +23,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from .clock import SampleClock, reconstruct_clock
 from .errors import InputError
 from .units import SIGNAL_KIND, unit_factor
 
@@ -35,13 +36,10 @@ __all__ = [
     "read_log",
     "sha256_file",
     "MIN_SAMPLES",
-    "GAP_FACTOR",
 ]
 
 #: Fewest rows a log may have.
 MIN_SAMPLES = 16
-#: A step longer than this many nominal periods is a gap of dropped samples.
-GAP_FACTOR = 1.5
 
 _LOG_SUFFIXES = (".csv.gz", ".csv", ".parquet", ".pq")
 
@@ -66,7 +64,9 @@ class Log:
     path : Path
         The file read.
     data : pandas.DataFrame
-        Canonical signals in SI (``t`` in s, angles in rad, torques in N m).
+        Canonical signals in SI (``t`` in s, angles in rad, torques in N m), one row per slot of the
+        reconstructed sample clock: ``t`` is the slot's clock time, and a slot without a sample
+        (a dropped sample, ``present`` False) holds values interpolated from its neighbours.
     sources : dict
         Signal name -> :class:`SignalSource` it was read from.
     meta : dict
@@ -74,13 +74,21 @@ class Log:
     meta_path : Path or None
         The sidecar read, if any.
     dt : float
-        Nominal sample period [s]: the median time step.
+        Nominal sample period [s]: the declared ``1/fs``, else the slope of the robust line of
+        stamp time against clock slot (:func:`sysid.clock.reconstruct_clock`).
     jitter : float
-        Largest deviation of a time step from ``dt``, relative to ``dt``.
+        Largest distance of a stamp from its slot's clock time, relative to ``dt``.
     jitter_std : float
-        Standard deviation of the time steps relative to ``dt``.
+        Standard deviation of the stamps about the clock, relative to ``dt``.
     sha256 : str
         SHA-256 of the file's bytes.
+    n_columns : int
+        Columns in the file.
+    clock : SampleClock or None
+        The reconstructed clock (slots, fitted period and its standard error, dropped samples,
+        double stamps); None for a log built in memory on a regular grid.
+    stamps : numpy.ndarray or None
+        The time stamps as read [s], one per sample (``t`` of the rows where ``present``).
     """
 
     path: Path
@@ -93,6 +101,32 @@ class Log:
     jitter_std: float
     sha256: str
     n_columns: int = 0
+    clock: SampleClock | None = None
+    stamps: np.ndarray | None = None
+
+    @property
+    def present(self) -> np.ndarray:
+        """Boolean mask over the rows: True where the logger wrote a sample (False: a dropped
+        sample's slot, filled by interpolation)."""
+        if self.clock is None:
+            return np.ones(len(self.data), dtype=bool)
+        return self.clock.present
+
+    @property
+    def dropped(self) -> int:
+        """Empty slots of the clock (dropped samples)."""
+        return 0 if self.clock is None else self.clock.dropped
+
+    @property
+    def samples(self) -> int:
+        """Samples the file holds (rows read)."""
+        return len(self.data) - self.dropped
+
+    def gap_free_segments(self, min_length: int = 1) -> list[tuple[int, int]]:
+        """Row ranges ``(start, stop)`` without a dropped sample, at least ``min_length`` rows long."""
+        present = self.present
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], present.astype(np.int8), [0]])))
+        return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_length]
 
     @property
     def fs(self) -> float:
@@ -370,25 +404,120 @@ def _hash_in_background(path: Path):
     return digest
 
 
-def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, float]:
+def _declared_fs(value, where: str) -> float:
+    """A declared controller rate [Hz] (``--fs`` or ``[experiment] fs``), checked."""
+    try:
+        fs = float(value)
+    except (TypeError, ValueError):
+        fs = float("nan")
+    if isinstance(value, bool) or not np.isfinite(fs) or fs <= 0:
+        raise InputError(f"{where}: fs = {value!r}; expected a positive sample rate [Hz]")
+    return fs
+
+
+#: An ISO 8601 date and time at the start of a cell ("2024-11-30 20:53:20.000000", "2024-11-30T20:53:20Z").
+_ISO = r"^\s*\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}"
+
+
+def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
+    """Time stamps as seconds since the first one, and the first stamp [s] (0 for epoch-like stamps).
+
+    Integer stamps (e.g. nanoseconds since 1970) are differenced in integers before scaling, and ISO
+    8601 text is parsed to integer nanoseconds, so no precision is lost to a large epoch offset;
+    their ``t`` then starts at 0. Float stamps keep their origin.
+    """
+    column = src.column
+    where = f"{path}: column {column!r}"
+    series = raw if isinstance(raw, pd.Series) else None
+    values = raw.to_numpy() if series is not None else np.asarray(raw)
+    text = values.dtype.kind in "OUS" or (series is not None and pd.api.types.is_string_dtype(series.dtype))
+    if src.unit == "datetime" or (text and src.unit is None and series.astype(str).str.match(_ISO).iloc[0]):
+        if series is None:
+            series = pd.Series(values)
+        try:
+            parsed = pd.to_datetime(series, format="ISO8601", utc=True)
+        except (ValueError, TypeError):
+            parsed = pd.to_datetime(series, format="ISO8601", utc=True, errors="coerce")
+        bad = parsed.isna().to_numpy()
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"{path}: {_where(column, i)}: {_cell(series.iloc[i])} is not an ISO 8601 date and time "
+                             "(e.g. '2024-11-30 20:53:20.000000')")
+        ns = parsed.to_numpy().astype("datetime64[ns]").astype(np.int64)
+        return (ns - ns[0]).astype(float) * 1e-9, 0.0
+    factor = unit_factor("t", src.unit, where)
+    if values.dtype.kind in "iu":
+        ints = values.astype(np.int64)
+        return (ints - ints[0]).astype(float) * factor, 0.0
+    t = _numeric(path, series, column) if series is not None else values
+    if np.all(t == np.round(t)) and np.max(np.abs(t)) < 2.0**53:
+        return (t - t[0]) * factor, 0.0  # whole numbers (an integer column read as floats): as integers
+    return (t - t[0]) * factor, float(t[0]) * factor
+
+
+def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
+    """The sample clock behind strictly increasing stamps ``t`` [s]; bad time as InputError."""
     steps = np.diff(t)
-    nonpos = steps <= 0
-    if nonpos.any():
-        i = int(np.argmax(nonpos)) + 1
+    back = steps < 0
+    if back.any():
+        i = int(np.argmax(back)) + 1
         raise InputError(
-            f"{path}: {_where(column, i)}: time {float(t[i])!r} does not increase (previous {float(t[i - 1])!r}); "
-            "expected strictly increasing time"
+            f"{path}: {_where(column, i)}: time goes backwards by {-steps[i - 1]:.6g} s "
+            f"(previous row {i} (file line {i + 1})); expected increasing time"
         )
-    dt = float(np.median(steps))
-    gap = steps > GAP_FACTOR * dt
-    if gap.any():
-        i = int(np.argmax(gap)) + 1
+    same = steps == 0
+    if same.any():
+        i = int(np.argmax(same)) + 1
         raise InputError(
-            f"{path}: {_where(column, i)}: a step of {steps[i - 1]:.6g} s after {dt:.6g} s nominal "
-            f"(more than {GAP_FACTOR} periods): samples were dropped"
+            f"{path}: {_where(column, i)}: time repeats the previous row's stamp "
+            f"(row {i}, file line {i + 1}); expected strictly increasing time"
         )
-    rel = steps / dt - 1.0
-    return dt, float(np.max(np.abs(rel))), float(np.std(rel))
+    return reconstruct_clock(t, fs=fs, where=f"{path}: column {column!r}",
+                             row=lambda i: f"row {i + 1} (file line {i + 2})")
+
+
+def _on_clock(values: np.ndarray, clock: SampleClock) -> np.ndarray:
+    """A signal on every slot of the clock: the samples where logged, cubic interpolation between."""
+    if clock.dropped == 0:
+        return values
+    from scipy.interpolate import make_interp_spline
+
+    out = np.empty(clock.n_slots)
+    out[clock.slots] = values
+    empty = ~clock.present
+    k = min(3, values.size - 1)
+    out[empty] = make_interp_spline(clock.slots.astype(float), values, k=k)(np.flatnonzero(empty).astype(float))
+    return out
+
+
+def _check_fields(path: Path, n_header: int) -> None:
+    """Every data line has as many fields as the header; else name the first file line that does not.
+
+    pandas would drop a trailing extra field, shift the values of a row with one in the middle, or fill
+    a short row with NaN in columns not used: each a silent misreading.
+    """
+    opener = gzip.open if path.name.endswith(".gz") else open
+    try:
+        with opener(path, "rt", newline="", encoding="utf-8-sig") as fh:
+            text = fh.read()
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
+        raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+    lines = text.split("\n")
+    want = n_header - 1
+    for i, line in enumerate(lines[1:], start=2):
+        n = line.count(",")
+        if n == want:
+            continue
+        stripped = line.strip("\r")
+        if not stripped.strip():
+            continue  # blank lines (the last newline) are skipped as pandas skips them
+        if '"' in stripped:
+            n = len(next(csv.reader([stripped]))) - 1
+            if n == want:
+                continue
+        raise InputError(
+            f"{path}: file line {i} (row {i - 1}) has {n + 1} fields, expected {n_header} as in the header"
+        )
 
 
 def read_log(
@@ -396,6 +525,7 @@ def read_log(
     maps: Iterable[str] | None = None,
     meta: str | Path | None = None,
     min_samples: int = MIN_SAMPLES,
+    fs: float | None = None,
 ) -> Log:
     """Read a log into canonical SI signals.
 
@@ -409,6 +539,9 @@ def read_log(
         Sidecar TOML; default ``LOG.toml`` next to the log, if it exists.
     min_samples : int
         Fewest rows accepted.
+    fs : float, optional
+        The controller's sample rate [Hz] (``--fs``); it overrides the sidecar's ``[experiment] fs``.
+        Without either the rate is the one the stamps follow.
 
     Raises
     ------
@@ -438,6 +571,7 @@ def read_log(
             raise InputError(f"{path}: cannot read as Parquet ({exc})") from None
     else:
         header = _csv_header(path)
+        _check_fields(path, len(header))
     sources = _resolve_sources(path, header, mapping)
     names = [h.strip() for h in header]  # as _resolve_sources matched them
     columns = sorted({s.column for s in sources.values()}, key=names.index)
@@ -448,14 +582,24 @@ def read_log(
         frame = _read_frame(path, columns)
         if len(frame) < min_samples:
             raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
-        raw = {src.column: _numeric(path, frame[src.column], src.column) for src in sources.values()}
+        tcol = sources["t"].column
+        raw = {c: frame[c] if c == tcol else _numeric(path, frame[c], c) for c in columns}
 
     data = {}
     for signal, src in sources.items():
+        if signal == "t":
+            continue
         values = raw[src.column]
         factor = unit_factor(signal, src.unit, f"{path}: column {src.column!r}")
         data[signal] = values * factor if factor != 1.0 else values
-    dt, jitter, jitter_std = _time_checks(path, data["t"], sources["t"].column)
+    stamps, origin = _stamps(path, raw[sources["t"].column], sources["t"])
+    side_fs = meta_dict.get("experiment", {}).get("fs") if isinstance(meta_dict.get("experiment"), dict) else None
+    declared = (_declared_fs(fs, "--fs") if fs is not None
+                else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
+                else None)
+    clock = _time_checks(path, stamps, sources["t"].column, declared)
+    data = {k: _on_clock(v, clock) for k, v in data.items()}
+    data["t"] = origin + clock.offset + np.arange(clock.n_slots) * clock.period
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(
         path=path,
@@ -463,9 +607,11 @@ def read_log(
         sources=sources,
         meta=meta_dict,
         meta_path=meta_path,
-        dt=dt,
-        jitter=jitter,
-        jitter_std=jitter_std,
+        dt=clock.period,
+        jitter=clock.jitter_max,
+        jitter_std=clock.jitter_std,
         sha256=digest(),
         n_columns=len(header),
+        clock=clock,
+        stamps=origin + stamps,
     )

@@ -1,6 +1,6 @@
 """Unit parsing and conversion to SI for log columns.
 
-Units by kind: time ``s ms us ns``; angle ``rad deg rev counts:N`` (N counts
+Units by kind: time ``s ms us ns datetime`` (ISO 8601 text, read as integer nanoseconds); angle ``rad deg rev counts:N`` (N counts
 per revolution); torque ``Nm mNm``; angular velocity ``rad/s deg/s rev/s rpm``
 and ``counts:N/s``. Every factor multiplies a raw value into SI.
 """
@@ -27,7 +27,8 @@ SIGNAL_KIND = {
     "omega_l": "velocity",
 }
 
-_TIME = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: ``datetime`` stamps are parsed to integer nanoseconds (:func:`sysid.logs.read_log`), hence its factor.
+_TIME = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "datetime": 1e-9}
 _ANGLE = {"rad": 1.0, "deg": math.pi / 180.0, "rev": 2.0 * math.pi}
 _TORQUE = {"Nm": 1.0, "mNm": 1e-3}
 _VELOCITY = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "rev/s": 2.0 * math.pi, "rpm": 2.0 * math.pi / 60.0}

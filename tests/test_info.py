@@ -100,9 +100,9 @@ def test_info_vendor_log_with_jitter(tmp_path, bench_run):
     info = summarize_log(read_log(csv))
     assert info.columns == len(frame.columns) >= 100
     assert info.fs == pytest.approx(FS, rel=0.01)
-    # steps are dt (1 + e_i+1 - e_i) with e uniform in +-0.1: max near 0.2, std sqrt(2/3) * 0.1
-    assert 0.15 < info.jitter_max <= 0.2 + 1e-9
-    assert info.jitter_std == pytest.approx(math.sqrt(2 / 3) * 0.1, rel=0.05)
+    # stamps e uniform in +-0.1 of dt about the reconstructed clock: max near 0.1, std 0.1 / sqrt(3)
+    assert 0.09 < info.jitter_max <= 0.1 + 5e-3
+    assert info.jitter_std == pytest.approx(0.1 / math.sqrt(3), rel=0.05)
     by = {s.name: s for s in info.signals}
     assert by["theta_m"].column == "q[0]" and by["theta_m"].unit.startswith("counts:")
     assert by["tau_m"].unit == "mNm"

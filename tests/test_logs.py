@@ -53,12 +53,16 @@ def test_vendor_log_through_map(tmp_path):
     p = tmp_path / "vendor.csv"
     raw = _vendor(p)
     log = read_log(p, maps=VENDOR_MAP)
-    np.testing.assert_allclose(log.signal("t"), raw["time_ms"] * 1e-3)
+    np.testing.assert_allclose(log.stamps, raw["time_ms"] * 1e-3)  # the stamps as read
+    np.testing.assert_allclose(np.diff(log.signal("t")), log.dt, rtol=1e-9)  # t: the reconstructed clock
+    assert np.max(np.abs(log.signal("t") - log.stamps)) < 0.2 * DT
     np.testing.assert_allclose(log.signal("theta_m"), raw["q[0]"] * 2 * math.pi / 2**24)
     np.testing.assert_allclose(log.signal("theta_l"), np.deg2rad(raw["q[1]"]))
     np.testing.assert_allclose(log.signal("tau_s"), raw["jt[0]"] * 1e-3)
-    assert log.dt == pytest.approx(DT, rel=0.02)
-    assert 0.1 < log.jitter <= 0.31  # +-15 % jitter is reported, not refused
+    # the line fit's period: stamps +-0.15 DT uniform over 400 samples give a standard error of ~2e-5 DT
+    assert log.dt == pytest.approx(DT, rel=1e-4)
+    assert abs(log.clock.period_fit - DT) < 5 * log.clock.period_se
+    assert 0.1 < log.jitter <= 0.17  # stamps +-15 % about the clock are reported (plus the line's error at the ends), not refused
     assert log.n_columns == 101
     assert log.sources["theta_m"].unit == "counts:16777216"
 
@@ -156,15 +160,40 @@ def _case_inf(tmp_path):
     return _write(tmp_path, f), [], "column 'theta_l' row 10 \\(file line 11\\): inf is not"
 
 
-def _case_time_not_increasing(tmp_path):
+def _case_time_repeating(tmp_path):
     f = _canonical()
     f.loc[30, "t"] = f.loc[29, "t"]
-    return _write(tmp_path, f), [], "row 31 \\(file line 32\\): time 0.029 does not increase \\(previous 0.029\\)"
+    return _write(tmp_path, f), [], "column 't' row 31 \\(file line 32\\): time repeats the previous row's stamp"
+
+
+def _case_time_backwards(tmp_path):
+    f = _canonical()
+    f.loc[30, "t"] = f.loc[29, "t"] - 0.5 * DT
+    return _write(tmp_path, f), [], "column 't' row 31 \\(file line 32\\): time goes backwards by 0.0005 s"
 
 
 def _case_gap(tmp_path):
-    f = _canonical().drop(index=[50, 51]).reset_index(drop=True)
-    return _write(tmp_path, f), [], "row 51.*dropped"
+    """60 of 400 slots missing in one run: more than a tenth of the record, nothing can bridge it."""
+    f = _canonical().drop(index=range(100, 160)).reset_index(drop=True)
+    return _write(tmp_path, f), [], "60 empty slots \\(0.06 s\\) between row 100 \\(file line 101\\) and row 101.*cannot be bridged"
+
+
+def _case_row_with_a_field_more(tmp_path):
+    """A field more in the middle of a row would shift the values after it into the wrong columns."""
+    p = _write(tmp_path, _canonical())
+    lines = p.read_text().splitlines()
+    cells = lines[40].split(",")
+    lines[40] = ",".join(cells[:2] + ["7"] + cells[2:])
+    p.write_text("\n".join(lines) + "\n")
+    return p, [], "file line 41 \\(row 40\\) has 6 fields, expected 5 as in the header"
+
+
+def _case_row_with_a_field_less(tmp_path):
+    p = _write(tmp_path, _canonical())
+    lines = p.read_text().splitlines()
+    lines[12] = lines[12].rsplit(",", 1)[0]
+    p.write_text("\n".join(lines) + "\n")
+    return p, ["t=t", "tau_m=tau_m"], "file line 13 \\(row 12\\) has 4 fields, expected 5"
 
 
 def _case_too_few(tmp_path):
@@ -197,7 +226,7 @@ def _case_empty(tmp_path):
 
 BAD = [
     _case_missing_file, _case_missing_column, _case_duplicate_column, _case_non_numeric, _case_nan, _case_inf,
-    _case_time_not_increasing, _case_gap, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
+    _case_time_repeating, _case_time_backwards, _case_gap, _case_row_with_a_field_more, _case_row_with_a_field_less, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
     _case_bad_sidecar, _case_empty,
 ]
 

@@ -1,0 +1,239 @@
+"""The sample clock behind a log's time stamps: each sample's slot and the nominal period.
+
+A real logger stamps samples from a thread that runs beside a regular controller clock: the
+stamps jitter, a late stamp may be followed by an early one (two stamps near one clock slot and
+none in the slot before), and samples go missing (slots without a sample).
+:func:`reconstruct_clock` gives every sample an integer slot on the regular clock and fits the
+period as the slope of a robust straight line of time against slot. The median step would be
+biased by the jitter's and the drops' asymmetry; the line uses every stamp.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import isotonic_regression, least_squares
+
+from .errors import InputError
+
+__all__ = ["SampleClock", "reconstruct_clock", "MAX_GAP_FRACTION", "MAX_DROP_FRACTION", "PERIOD_TOLERANCE"]
+
+#: A run of empty slots longer than this fraction of the clock's slots is a gap nothing can bridge.
+MAX_GAP_FRACTION = 0.1
+#: More empty slots than this fraction of all slots: the stamps do not follow one clock.
+MAX_DROP_FRACTION = 0.25
+#: A declared rate whose period differs from the stamps' by more than this (relative) is refused.
+PERIOD_TOLERANCE = 0.02
+
+#: Huber threshold of the stamp residuals [periods]: a stamp further off than this from its slot
+#: counts as an outlier (a logging-thread stall) in the slot assignment and the line fit.
+_HUBER = 0.25
+
+
+@dataclass(frozen=True)
+class SampleClock:
+    """The regular clock reconstructed from a log's stamps.
+
+    Attributes
+    ----------
+    period : float
+        Nominal sample period [s] the analyses use: the declared ``1/fs`` when given, else the fitted
+        period.
+    period_fit : float
+        Slope of the robust straight-line fit of stamp time against slot [s].
+    period_se : float
+        Standard error of ``period_fit`` [s].
+    declared_fs : float or None
+        The controller rate declared (``--fs`` / ``[experiment] fs``) [Hz], or None.
+    offset : float
+        Clock time of slot 0 relative to the first stamp [s] (the line's intercept).
+    slots : numpy.ndarray of int64
+        Slot of each sample (strictly increasing, the first is 0).
+    residual : numpy.ndarray
+        Each stamp minus its slot's clock time, relative to ``period``.
+    double_stamps : int
+        Slots that hold two or more stamps when each stamp goes to its nearest slot (a late stamp
+        followed by an early one); the assignment moves the late one into the empty slot before.
+    dropped : int
+        Empty slots between the first and the last sample (dropped samples).
+    longest_gap : int
+        Longest run of consecutive empty slots.
+    longest_gap_slot : int
+        First empty slot of that run (-1 when nothing was dropped).
+    """
+
+    period: float
+    period_fit: float
+    period_se: float
+    declared_fs: float | None
+    offset: float
+    slots: np.ndarray
+    residual: np.ndarray
+    double_stamps: int
+    dropped: int
+    longest_gap: int
+    longest_gap_slot: int
+
+    @property
+    def n_slots(self) -> int:
+        """Slots from the first to the last sample."""
+        return int(self.slots[-1]) + 1
+
+    @property
+    def present(self) -> np.ndarray:
+        """Boolean mask over the slots: True where a sample was logged."""
+        mask = np.zeros(self.n_slots, dtype=bool)
+        mask[self.slots] = True
+        return mask
+
+    @property
+    def jitter_max(self) -> float:
+        """Largest distance of a stamp from its slot's clock time, relative to the period."""
+        return float(np.max(np.abs(self.residual)))
+
+    @property
+    def jitter_std(self) -> float:
+        """Standard deviation of the stamps about the clock, relative to the period."""
+        return float(np.std(self.residual))
+
+    def gap_runs(self) -> tuple[np.ndarray, np.ndarray]:
+        """First empty slot and length of each run of empty slots."""
+        steps = np.diff(self.slots)
+        at = np.flatnonzero(steps > 1)
+        return self.slots[at] + 1, steps[at] - 1
+
+
+def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
+    """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``."""
+    s = slots.astype(float)
+    sc = s - s.mean()
+    b0 = float(np.dot(sc, x - x.mean()) / np.dot(sc, sc)) if sc.any() else 1.0
+    a0 = float(np.mean(x - b0 * s))
+    fit = least_squares(
+        lambda p: p[0] + p[1] * s - x,
+        x0=[a0, b0],
+        jac=lambda p: np.column_stack([np.ones_like(s), s]),
+        loss="huber",
+        f_scale=_HUBER,
+        x_scale=[1.0, 1.0 / max(float(s[-1]), 1.0)],
+        method="trf",
+    )
+    a, b = (float(v) for v in fit.x)
+    res = a + b * s - x
+    # the Huber M-estimate's variance: scale^2 E[psi^2] / E[psi']^2 / Sxx
+    scale = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+    psi = np.clip(res, -_HUBER, _HUBER)
+    inside = np.mean(np.abs(res) <= _HUBER)
+    sxx = float(np.dot(sc, sc))
+    if sxx <= 0 or inside <= 0:
+        return a, b, float("nan")
+    var = float(np.mean(psi * psi)) / inside**2 / sxx if scale > 0 else 0.0
+    return a, b, math.sqrt(var)
+
+
+def _assign(x: np.ndarray) -> np.ndarray:
+    """Strictly increasing integer slots closest to ``x`` (stamps in periods from slot 0).
+
+    ``slot_i - i`` must not decrease, so it is the isotonic regression of ``x_i - i`` (Huber
+    weights: a stalled stamp does not pull its neighbours), rounded; a late stamp followed by an
+    early one pools to the two consecutive slots they belong to.
+    """
+    i = np.arange(x.size, dtype=float)
+    y = x - i
+    w = np.ones_like(y)
+    for _ in range(4):
+        fit = isotonic_regression(y, weights=w, increasing=True).x
+        r = np.abs(y - fit)
+        w_new = np.where(r > _HUBER, _HUBER / np.maximum(r, 1e-12), 1.0)
+        if np.allclose(w_new, w):
+            break
+        w = w_new
+    u = np.round(fit).astype(np.int64)
+    return (i.astype(np.int64) + u - u[0]).astype(np.int64)
+
+
+def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = "time", row=None) -> SampleClock:
+    """Slots and period of the regular clock behind a log's stamps.
+
+    Parameters
+    ----------
+    stamps : numpy.ndarray
+        Sample times relative to the first sample [s], strictly increasing.
+    fs : float, optional
+        The controller's rate [Hz] when known; it starts the slot assignment and is the period the
+        analyses use. Without it the period is the fitted slope.
+    where : str
+        Prefix of error messages (the file and the time column).
+    row : callable, optional
+        ``row(i)`` names sample ``i`` (0-based) in messages, e.g. with its file line.
+
+    Returns
+    -------
+    SampleClock
+
+    Raises
+    ------
+    InputError
+        When the declared rate disagrees with the stamps by more than :data:`PERIOD_TOLERANCE`, when
+        more than :data:`MAX_DROP_FRACTION` of the slots are empty, or when one run of empty slots is
+        longer than :data:`MAX_GAP_FRACTION` of the record (a gap nothing can bridge).
+    """
+    row = row if row is not None else (lambda i: f"sample {i}")
+    t = np.asarray(stamps, dtype=float)
+    steps = np.diff(t)
+    T0 = 1.0 / fs if fs is not None else float(np.median(steps))
+    x0 = t / T0
+    if np.all(np.abs(steps / T0 - 1.0) < 0.5):
+        # every step is one slot: nothing dropped, nothing to resolve
+        slots = np.arange(t.size, dtype=np.int64)
+        a, b, se = _line(slots, x0)
+    else:
+        # first slots from the steps alone (no drift of a rough period over a long log); a step that
+        # rounds to 0 (an early stamp after a late one) is resolved by the isotonic assignment below
+        slots = np.concatenate([[0], np.cumsum(np.maximum(np.round(steps / T0), 0.0))]).astype(np.int64)
+        for _ in range(12):
+            a, b, se = _line(slots, x0)
+            new = _assign((x0 - a) / b)
+            if np.array_equal(new, slots):
+                break
+            slots = new
+    period_fit, period_se = b * T0, se * T0
+    if fs is not None and abs(period_fit * fs - 1.0) > PERIOD_TOLERANCE:
+        raise InputError(
+            f"{where}: the stamps follow a clock of {1.0 / period_fit:.6g} Hz (period {period_fit:.6g} s), "
+            f"but --fs / [experiment] fs declares {fs:g} Hz; expected the two to agree within {100 * PERIOD_TOLERANCE:g} %"
+        )
+    period = 1.0 / fs if fs is not None else period_fit
+    offset = a * T0
+    clock_t = offset + slots * period
+    residual = (t - clock_t) / period
+    nearest = np.round((t - offset) / period).astype(np.int64)
+    double = int(np.count_nonzero(np.bincount(nearest - nearest.min()) > 1))
+    n_slots = int(slots[-1]) + 1
+    gaps = np.diff(slots) - 1
+    dropped = int(gaps.sum())
+    if gaps.size and gaps.max() > 0:
+        k = int(np.argmax(gaps))
+        longest, at = int(gaps[k]), int(slots[k] + 1)
+    else:
+        k, longest, at = -1, 0, -1
+    clock = SampleClock(
+        period=period, period_fit=period_fit, period_se=period_se, declared_fs=fs, offset=offset, slots=slots,
+        residual=residual, double_stamps=double, dropped=dropped, longest_gap=longest, longest_gap_slot=at,
+    )
+    if dropped > MAX_DROP_FRACTION * n_slots:
+        raise InputError(
+            f"{where}: {dropped} of {n_slots} clock slots of {period:.6g} s hold no sample "
+            f"({100 * dropped / n_slots:.3g} %); expected at most {100 * MAX_DROP_FRACTION:g} % dropped "
+            "(is --fs the logger's rate?)"
+        )
+    if longest > MAX_GAP_FRACTION * n_slots:
+        raise InputError(
+            f"{where}: {longest} empty slots ({longest * period:.6g} s) between {row(k)} and {row(k + 1)} "
+            f"in a record of {n_slots} slots; a gap longer than {100 * MAX_GAP_FRACTION:g} % of the record cannot be "
+            "bridged (split the log there)"
+        )
+    return clock
+
