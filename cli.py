@@ -36,6 +36,9 @@ OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file
 ReportOpt = Annotated[Optional[Path], typer.Option("--report", help="Also write a PDF report to this file.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or messages on stderr.")]
+LogFsOpt = Annotated[Optional[str], typer.Option(
+    "--fs", metavar="HZ", help="The controller's sample rate [Hz] behind the log's stamps (overrides \\[experiment] fs); "
+                               "default: the rate the stamps follow.")]
 
 
 def say(message: str, quiet: bool = False) -> None:
@@ -106,8 +109,14 @@ def _info_text(info) -> str:
         f"file        {info.file}",
         f"rows        {info.rows}  ({info.columns} columns in the file)",
         f"duration    {info.duration:.6g} s",
-        f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, median step)",
-        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt",
+        f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, "
+        + (f"declared; the stamps' line fit gives {info.dt_fit:.6g} +- {info.dt_se:.2g} s)" if info.fs_declared
+           else f"+- {info.dt_se:.2g} s, line fit of stamp time against clock slot)"),
+        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt (stamps about the clock)",
+        f"clock       {info.slots} slots, {info.dropped_samples} dropped samples"
+        + (f" (longest run {info.longest_dropped_run} at t = {info.longest_dropped_run_at:.6g} s)"
+           if info.dropped_samples else "")
+        + f", {info.double_stamps} double stamps resolved",
         f"sidecar     {info.sidecar or '(none)'}" + (f"  tables: {', '.join(info.tables)}" if info.tables else ""),
     ]
     if info.gear_ratio is not None:
@@ -141,13 +150,14 @@ def info_cmd(
     log: Annotated[Path, typer.Argument(help="Log file (CSV, CSV.gz or Parquet).")],
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    fs: LogFsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """What is in a log: duration, sample rate, jitter, signals and ranges, the multisine period and lines."""
     from sysid.info import summarize_log
     from sysid.logs import read_log
 
-    info = summarize_log(read_log(log, maps=map_, meta=meta))
+    info = summarize_log(read_log(log, maps=map_, meta=meta, fs=fs))
     if json_:
         emit_json(info.to_dict())
     else:
@@ -269,7 +279,13 @@ TorqueDecOpt = Annotated[str, typer.Option("--torque-decimals", metavar="N", hel
 AngleDecOpt = Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")]
 
 
-def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_):
+StampsOpt = Annotated[str, typer.Option("--stamps", help="Timestamp model: uniform (--jitter) | logger (a robot's "
+                                      "logging thread: late-early stamp pairs, heavy-tailed jitter, dropped samples).")]
+DropOpt = Annotated[Optional[str], typer.Option("--drop-rate", metavar="FRAC", help="--stamps logger: fraction of "
+                                                "the clock's slots without a sample (default 0.015).")]
+
+
+def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_, stamps="uniform", drop_rate=None):
     """BenchConfig from the common simulate options (parsing only; the library validates)."""
     from sysid import simulator as sim
 
@@ -282,6 +298,13 @@ def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter,
         base = base.replace(fs=fs_v)
     if ideal_:
         base = sim.ideal(base)
+    if stamps not in sim.STAMP_MODELS:
+        raise InputError(f"--stamps {stamps!r}: expected one of {', '.join(sim.STAMP_MODELS)}")
+    if drop_rate is not None and stamps != "logger":
+        raise InputError(f"--drop-rate {drop_rate}: needs --stamps logger")
+    if stamps == "logger":
+        # measured on a real cobot's logs: 1.5-2.7 % of the slots empty, 0.7-2.3 % late-early pairs
+        base = base.replace(stamps="logger", drop_rate=0.015, late_rate=0.007)
     values = {}
     for entry in set_ or []:
         name, eq, text = str(entry).partition("=")
@@ -293,6 +316,7 @@ def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter,
         ("--tau-s-noise", "tau_s_noise", ts_noise, float),
         ("--current-noise", "current_noise", cur_noise, float),
         ("--jitter", "jitter", jitter, float),
+        ("--drop-rate", "drop_rate", drop_rate, float),
     ):
         v = _flag_number(flag, text, kind)
         if v is not None:
@@ -394,6 +418,8 @@ def simulate_multisine_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = None,
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -407,9 +433,9 @@ def simulate_multisine_cmd(
     from sysid.simulator import multisine_run
 
     _check_sim_out(out)
-    if jitter is None and columns == "vendor":
+    if jitter is None and columns == "vendor" and stamps == "uniform":
         jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
     if excitation is not None and fs is None and ms.fs != cfg.fs:
         cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
@@ -450,6 +476,8 @@ def simulate_position_hold_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = None,
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -463,9 +491,9 @@ def simulate_position_hold_cmd(
     from sysid.simulator import multisine_run, position_hold_gains, position_hold_table
 
     _check_sim_out(out)
-    if jitter is None and columns == "vendor":
+    if jitter is None and columns == "vendor" and stamps == "uniform":
         jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
     if excitation is not None and fs is None and ms.fs != cfg.fs:
         cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
@@ -502,6 +530,8 @@ def simulate_stiffness_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = None,
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -515,9 +545,9 @@ def simulate_stiffness_cmd(
     from sysid.simulator import default_sweep_amplitude, stiffness_sweep
 
     _check_sim_out(out)
-    if jitter is None and columns == "vendor":
+    if jitter is None and columns == "vendor" and stamps == "uniform":
         jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     amp = _flag_number("--amplitude", amplitude, float, " [N m]")
     with progress("simulating", quiet=quiet):
         simlog = stiffness_sweep(
@@ -573,6 +603,8 @@ def simulate_disturbance_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = "0",
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -586,7 +618,7 @@ def simulate_disturbance_cmd(
     from experiments.closedloop import disturbance_experiment
 
     _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
     simlog = disturbance_experiment(
         cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"),
@@ -619,6 +651,8 @@ def simulate_reference_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = "0",
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -632,7 +666,7 @@ def simulate_reference_cmd(
     from experiments.closedloop import reference_experiment
 
     _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
     simlog = reference_experiment(
         cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"), kind=kind,
@@ -646,7 +680,7 @@ def simulate_reference_cmd(
 
 # ---------------------------------------------------------------- frf (identification)
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
-                 map_=None, meta=None, quiet: bool = False):
+                 map_=None, meta=None, quiet: bool = False, fs=None):
     """Read logs and estimate one FRF; returns ``(FRFData, files used)`` (also for --report hooks)."""
     from sysid.frf import frf_from_logs
     from sysid.logs import read_log
@@ -657,7 +691,7 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
     read = []
     with progress("reading logs", total=len(logs), quiet=quiet) as advance:
         for p in logs:
-            read.append(read_log(p, maps=map_, meta=meta))
+            read.append(read_log(p, maps=map_, meta=meta, fs=fs))
             advance()
     options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
     frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
@@ -713,6 +747,7 @@ def frf_cmd(
     report: ReportOpt = None,
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    fs: LogFsOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -726,7 +761,7 @@ def frf_cmd(
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
-    frf, used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet)
+    frf, used = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet, fs=fs)
     write_frf_csv(out, frf)
     _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
     summary = frf_summary(frf)
@@ -820,6 +855,7 @@ def fit_cmd(
     json_: JsonOpt = False,
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
@@ -849,8 +885,8 @@ def fit_cmd(
 
         if len(inputs) > 1:
             raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if map_ or meta:
-            raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
+        if map_ or meta or fs is not None:
+            raise InputError(f"{inputs[0]}: --map, --meta and --fs apply to logs, not to an FRF CSV")
         frf = read_frf_csv(inputs[0])
         R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
@@ -860,7 +896,7 @@ def fit_cmd(
         logs = []
         with progress("reading logs", total=len(inputs), quiet=quiet) as advance:
             for p in inputs:
-                logs.append(read_log(p, maps=map_, meta=meta))
+                logs.append(read_log(p, maps=map_, meta=meta, fs=fs))
                 advance()
         used += [lg.meta_path for lg in logs if getattr(lg, "meta_path", None) is not None]
         R = gear_ratio if gear_ratio is not None else logs[0].gear_ratio
@@ -931,6 +967,7 @@ def stiffness_cmd(
     json_: JsonOpt = False,
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """K(dtheta) curve, hysteresis, lost motion and stiffness models -> \\[stiffness] table of a parameter file."""
@@ -952,7 +989,7 @@ def stiffness_cmd(
     with progress("stiffness", total=len(logs) + 1, quiet=quiet or json_) as advance:
         read = []
         for path in logs:
-            read.append(read_log(path, maps=map_, meta=meta))
+            read.append(read_log(path, maps=map_, meta=meta, fs=fs))
             advance()
         R = gear_ratio
         r_note = ""
@@ -1029,7 +1066,7 @@ def stiffness_cmd(
 # ---------------------------------------------------------------- evaluate
 def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5", scenario=None,
                       dl_cutoff="30", diagnose=True, duration="3", amplitude="0.5", freq="1",
-                      map_=None, meta=None, quiet=False):
+                      map_=None, meta=None, quiet=False, fs=None):
     """Read inputs and run the evaluation; returns ``(Evaluation, files read)`` (also for --report hooks)."""
     from experiments.evaluate import curve_from_stiffness_table, evaluate_logs, evaluate_paper, parse_kn_ratios
     from sysid.logs import read_log
@@ -1072,7 +1109,7 @@ def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5
     read = []
     with progress("reading logs", total=len(logs), quiet=quiet) as advance:
         for p in logs:
-            read.append(read_log(p, maps=map_, meta=meta))
+            read.append(read_log(p, maps=map_, meta=meta, fs=fs))
             advance()
     files = list(logs) + files
     n_work = len(read) + 2 * 2 + len(ratios)
@@ -1097,13 +1134,14 @@ def evaluate_cmd(
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="--scenario paper: load disturbance frequency [Hz].")] = "1",
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    fs: LogFsOpt = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
     ev, files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
-                                  duration, amplitude, freq, map_, meta, quiet)
+                                  duration, amplitude, freq, map_, meta, quiet, fs=fs)
     if report is not None and params is not None:
         from sysid.params import read_params
 
@@ -1169,6 +1207,7 @@ def report_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="The PDF to write.")] = Path("report.pdf"),
     map_: MapOpt = None,
     meta: MetaOpt = None,
+    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """PDF report from files already produced: FRF CSV, parameter files, logs (and evaluations run now)."""
@@ -1201,7 +1240,7 @@ def report_cmd(
     read = []
     with progress("reading logs", total=len(logs or []), quiet=quiet) as advance:
         for p in logs or []:
-            read.append(read_log(p, maps=map_, meta=meta))
+            read.append(read_log(p, maps=map_, meta=meta, fs=fs))
             advance()
     path = write_report(out, logs=read, frf=frf_data, params=pf, stiffness_params=sf, pages=pages, inputs=inputs,
                         title=title)

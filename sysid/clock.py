@@ -133,25 +133,47 @@ def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
     return a, b, math.sqrt(var)
 
 
-def _assign(x: np.ndarray) -> np.ndarray:
-    """Strictly increasing integer slots closest to ``x`` (stamps in periods from slot 0).
+#: How early [periods] a stamp may be and still belong to its slot; anything later than 1 - _EARLY
+#: goes to the next slot unless that is taken. A logging thread stamps a sample when it gets it:
+#: late, seldom early (a real cobot's log: stamps up to 1.26 periods late, none more than 0.05 early),
+#: so a stamp 0.6 periods late next to an empty slot is more likely late than early.
+_EARLY = 0.25
+#: Weight of a new on-time stamp in the running estimate of the stamps' phase against the clock.
+_PHASE_GAIN = 0.1
 
-    ``slot_i - i`` must not decrease, so it is the isotonic regression of ``x_i - i`` (Huber
-    weights: a stalled stamp does not pull its neighbours), rounded; a late stamp followed by an
-    early one pools to the two consecutive slots they belong to.
+
+def _assign(x: np.ndarray) -> np.ndarray:
+    """Strictly increasing integer slots for stamps ``x`` [periods from the first stamp].
+
+    A sequential tracker: each stamp goes to the slot nearest to it after the running phase of the
+    stamps against the clock is removed (followed from on-time stamps only, so it neither drifts with
+    a rough period nor jumps at a late stamp). When a stamp's slot is already taken by the sample
+    before, that sample was stamped late: it moves back into the free slot before it; otherwise (no
+    free slot) the new sample takes the next slot. Written as a loop because each slot depends on the
+    one before; it runs only for logs whose steps are not all one slot.
     """
-    i = np.arange(x.size, dtype=float)
-    y = x - i
-    w = np.ones_like(y)
-    for _ in range(4):
-        fit = isotonic_regression(y, weights=w, increasing=True).x
-        r = np.abs(y - fit)
-        w_new = np.where(r > _HUBER, _HUBER / np.maximum(r, 1e-12), 1.0)
-        if np.allclose(w_new, w):
-            break
-        w = w_new
-    u = np.round(fit).astype(np.int64)
-    return (i.astype(np.int64) + u - u[0]).astype(np.int64)
+    n = x.size
+    slots = np.empty(n, dtype=np.int64)
+    xs = x.tolist()
+    phase = 0.0
+    prev2, prev = -(1 << 62), 0
+    slots[0] = 0
+    for i in range(1, n):
+        xi = xs[i]
+        s = int(math.floor(xi - phase + _EARLY))
+        if s <= prev:
+            late = xs[i - 1] - phase - (prev - 1)
+            if prev - 1 > prev2 and late < 1.0 + _HUBER:
+                slots[i - 1] = prev - 1  # the sample before was stamped late
+                prev = prev - 1
+            if s <= prev:
+                s = prev + 1
+        r = xi - s - phase
+        if -_HUBER < r < _HUBER:
+            phase += _PHASE_GAIN * r
+        slots[i] = s
+        prev2, prev = prev, s
+    return slots
 
 
 def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = "time", row=None) -> SampleClock:
@@ -186,19 +208,12 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     T0 = 1.0 / fs if fs is not None else float(np.median(steps))
     x0 = t / T0
     if np.all(np.abs(steps / T0 - 1.0) < 0.5):
-        # every step is one slot: nothing dropped, nothing to resolve
-        slots = np.arange(t.size, dtype=np.int64)
-        a, b, se = _line(slots, x0)
+        slots = np.arange(t.size, dtype=np.int64)  # every step is one slot: nothing dropped or to resolve
     else:
-        # first slots from the steps alone (no drift of a rough period over a long log); a step that
-        # rounds to 0 (an early stamp after a late one) is resolved by the isotonic assignment below
-        slots = np.concatenate([[0], np.cumsum(np.maximum(np.round(steps / T0), 0.0))]).astype(np.int64)
-        for _ in range(12):
-            a, b, se = _line(slots, x0)
-            new = _assign((x0 - a) / b)
-            if np.array_equal(new, slots):
-                break
-            slots = new
+        slots = _assign(x0)
+        a, b, se = _line(slots, x0)
+        slots = _assign(x0 / b)  # once more with the fitted period (a declared or median one may be rough)
+    a, b, se = _line(slots, x0)
     period_fit, period_se = b * T0, se * T0
     if fs is not None and abs(period_fit * fs - 1.0) > PERIOD_TOLERANCE:
         raise InputError(

@@ -83,16 +83,33 @@ class LogInfo:
     ----------
     file : str
     rows : int
+        Samples in the file.
     columns : int
         Columns in the file (mapped or not).
     duration : float
         [s], first to last sample plus one period.
     fs : float
-        Nominal sample rate [Hz] (median step).
+        Nominal sample rate [Hz]: declared, else from the line fit of stamp time against clock slot.
     dt : float
         Nominal sample period [s].
+    dt_fit, dt_se : float
+        The line fit's period and its standard error [s].
+    fs_declared : float or None
+        The rate declared by ``--fs`` or ``[experiment] fs`` [Hz].
     jitter_max, jitter_std : float
-        Largest and standard deviation of the time-step deviation, relative to ``dt``.
+        Largest and standard deviation of the stamps' distance from the reconstructed clock, relative
+        to ``dt``.
+    slots : int
+        Slots of the clock from the first to the last sample.
+    dropped_samples : int
+        Empty slots (samples the logger dropped).
+    longest_dropped_run : int
+        Longest run of consecutive empty slots.
+    longest_dropped_run_at : float or None
+        Clock time of that run's first empty slot [s] (None when nothing was dropped).
+    double_stamps : int
+        Slots that hold two stamps when each stamp goes to its nearest slot (a late stamp followed by
+        an early one; the late one is given the empty slot before).
     signals : tuple of SignalSummary
     tables : tuple of str
         Sidecar tables present.
@@ -117,6 +134,14 @@ class LogInfo:
     gear_ratio: float | None
     multisine: MultisineSummary | None
     notes: tuple = field(default_factory=tuple)
+    dt_fit: float | None = None
+    dt_se: float | None = None
+    fs_declared: float | None = None
+    slots: int = 0
+    dropped_samples: int = 0
+    longest_dropped_run: int = 0
+    longest_dropped_run_at: float | None = None
+    double_stamps: int = 0
 
     def to_dict(self) -> dict:
         """Plain dict (lists, floats, None) for JSON."""
@@ -250,9 +275,20 @@ def summarize_log(log: Log, detect: bool = True) -> LogInfo:
         raise InputError(f"{log.meta_path}: [excitation] must be a table")
     elif detect:
         multisine = _detected(log)
+    clock = log.clock
+    timing = {}
+    if clock is not None:
+        timing = dict(
+            dt_fit=float(clock.period_fit), dt_se=float(clock.period_se), fs_declared=clock.declared_fs,
+            slots=int(clock.n_slots), dropped_samples=int(clock.dropped), longest_dropped_run=int(clock.longest_gap),
+            longest_dropped_run_at=(float(log.data["t"].iloc[clock.longest_gap_slot]) if clock.longest_gap else None),
+            double_stamps=int(clock.double_stamps),
+        )
+    else:
+        timing = dict(dt_fit=float(log.dt), dt_se=0.0, slots=int(len(log.data)))
     return LogInfo(
         file=str(log.path),
-        rows=int(len(log.data)),
+        rows=int(log.samples),
         columns=int(log.n_columns),
         duration=float(log.duration),
         fs=float(log.fs),
@@ -265,4 +301,5 @@ def summarize_log(log: Log, detect: bool = True) -> LogInfo:
         gear_ratio=log.gear_ratio,
         multisine=multisine,
         notes=tuple(notes),
+        **timing,
     )

@@ -71,6 +71,8 @@ COBOT_PLANT = TwoMassParams(J_M=1.2e-4, J_L=2.1, D_M=5.0e-4, D_L=3.0, K=2.4e4, R
 
 #: Plants by name (``sysid simulate --plant``).
 PLANTS = {"paper": PAPER_TABLE1, "cobot": COBOT_PLANT}
+#: Stamp models of :class:`BenchConfig`: a uniform jitter, or a real robot's logging thread.
+STAMP_MODELS = ("uniform", "logger")
 
 #: Counts per revolution of the vendor log's raw encoder columns (24-bit, multi-turn).
 VENDOR_COUNTS = 2**24
@@ -263,6 +265,15 @@ class BenchConfig:
     jitter : float
         Logging-thread timestamp jitter: each time step deviates by up to ``jitter``
         (relative, e.g. 0.15) from ``1/fs``; the physics stays on the regular grid.
+    stamps : str
+        ``"uniform"`` (the ``jitter`` above) or ``"logger"``: a real robot's non-real-time logging
+        thread, measured on a cobot's logs: stamps about 1 % of the period off their slot with a
+        heavy (Student t) tail, a fraction ``late_rate`` of the samples stamped 0.55-0.85 periods
+        late (a late stamp followed by an on-time one: two stamps nearest one slot, none in the slot
+        before), and a fraction ``drop_rate`` of the slots without a sample (runs of one to a few).
+        The physics stays on the regular grid; the first and last slot are always logged.
+    drop_rate, late_rate : float
+        Fractions of dropped slots and of late stamps of the ``"logger"`` model (0 to 0.2).
     torque_limit : float
         Drive torque limit [N m]: the applied command is clipped to +-torque_limit
         (the logged tau_m is the command before the limit); 0 means no limit.
@@ -291,6 +302,9 @@ class BenchConfig:
     load_lock: bool = False
     jitter: float = 0.0
     torque_limit: float = 0.0
+    stamps: str = "uniform"
+    drop_rate: float = 0.0
+    late_rate: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TwoMassParams):
@@ -309,6 +323,15 @@ class BenchConfig:
         if j >= 0.5:
             raise InputError(f"parameter jitter: {j!r} must be < 0.5 (relative deviation of a time step)")
         object.__setattr__(self, "jitter", j)
+        if self.stamps not in STAMP_MODELS:
+            raise InputError(f"parameter stamps: {self.stamps!r}; expected one of {', '.join(STAMP_MODELS)}")
+        for name in ("drop_rate", "late_rate"):
+            v = _finite(name, getattr(self, name))
+            if v > 0.2:
+                raise InputError(f"parameter {name}: {v!r} must be at most 0.2 (a fraction of the samples)")
+            if v and self.stamps != "logger":
+                raise InputError(f"parameter {name}: {v!r} needs stamps = 'logger' (the uniform model drops nothing)")
+            object.__setattr__(self, name, v)
         object.__setattr__(self, "load_lock", bool(self.load_lock))
         if self.seed is not None:
             if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -363,6 +386,8 @@ class BenchConfig:
             "motor_friction": self.motor_friction.as_dict(),
             "load_friction": self.load_friction.as_dict(),
         }
+        if self.stamps != "uniform":
+            t.update(stamps=self.stamps, drop_rate=self.drop_rate, late_rate=self.late_rate)
         if self.seed is not None:
             t["seed"] = self.seed
         return t
@@ -444,6 +469,7 @@ _INT_KEYS = ("delay_samples", "counts_m", "counts_l", "substeps", "seed")
 _CONFIG_KEYS = (
     "gear_damping", "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
     "encoder_offset_m", "encoder_offset_l", "tau_s_noise", "tau_s_offset", "fs", "jitter", "torque_limit",
+    "drop_rate", "late_rate",
 ) + _INT_KEYS
 _FRICTION_KEYS = ("coulomb", "static", "stribeck_velocity", "smoothing_velocity")
 _CURVE_KEYS = ("K1", "K2", "K3", "T1", "T2", "k1", "k3", "hysteresis", "hysteresis_width", "lost_motion")
@@ -667,13 +693,42 @@ def _controller_arrays(controller: DiscreteLTI | None, fs: float):
 
 
 def _streams(seed: int, n: int, cfg: BenchConfig):
-    """Independent random streams (current noise, sensor noise, jitter) from one seed."""
-    gens = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)]
+    """Independent random streams (current noise, sensor noise, jitter, logger) from one seed.
+
+    Returns the noises, each slot's stamp offset [s] and the mask of slots logged.
+    """
+    gens = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)]
     i_noise = gens[0].standard_normal(n) * cfg.current_noise if cfg.current_noise else np.zeros(n)
     s_noise = gens[1].standard_normal(n) * cfg.tau_s_noise if cfg.tau_s_noise else np.zeros(n)
+    if cfg.stamps == "logger":
+        stamp, kept = _logger_stamps(gens[3], n, cfg.drop_rate, cfg.late_rate)
+        return i_noise, s_noise, stamp / cfg.fs, kept
     # +-jitter/2 on each stamp keeps every step within +-jitter of 1/fs
     stamp = gens[2].uniform(-0.5, 0.5, n) * cfg.jitter / cfg.fs if cfg.jitter else np.zeros(n)
-    return i_noise, s_noise, stamp
+    return i_noise, s_noise, stamp, np.ones(n, dtype=bool)
+
+
+#: Runs of dropped slots: a run continues with this probability (mean run 1 / (1 - p) slots).
+_DROP_RUN_CONTINUE = 0.3
+
+
+def _logger_stamps(rng: np.random.Generator, n: int, drop_rate: float, late_rate: float):
+    """Stamp offsets [periods] and logged-slot mask of the ``"logger"`` stamp model."""
+    core = 0.01 * rng.standard_t(3, n)
+    offset = np.clip(core, -0.1, 0.1)
+    late = rng.random(n) < late_rate
+    late[-1] = False
+    offset[late] = rng.uniform(0.55, 0.85, int(late.sum()))
+    offset[np.flatnonzero(late) + 1] = np.clip(offset[np.flatnonzero(late) + 1], -0.1, 0.1)  # on time after a late one
+    kept = np.ones(n, dtype=bool)
+    if drop_rate > 0:
+        mean_run = 1.0 / (1.0 - _DROP_RUN_CONTINUE)
+        starts = np.flatnonzero(rng.random(n) < drop_rate / mean_run)
+        lengths = rng.geometric(1.0 - _DROP_RUN_CONTINUE, starts.size)
+        for a, m in zip(starts, lengths):
+            kept[a : a + m] = False
+        kept[0] = kept[-1] = True
+    return offset, kept
 
 
 def simulate(
@@ -732,7 +787,7 @@ def simulate(
         if name in signals and signals[name] is not None:
             ext[:, j] = signals[name]
     seed = cfg.seed if cfg.seed is not None else int(np.random.SeedSequence().entropy % (2**63))
-    i_noise, s_noise, stamp = _streams(seed, n, cfg)
+    i_noise, s_noise, stamp, kept = _streams(seed, n, cfg)
     out = np.empty((n, 4))
     states = np.empty((n, 7))
     _k.run_kernel(
@@ -761,7 +816,14 @@ def simulate(
     truth = cfg.truth()
     truth["seed"] = seed
     st = pd.DataFrame(states, columns=["theta_m", "omega_m", "theta_l", "omega_l", "tau_s", "tau_act", "h"])
-    return SimResult(frame=pd.DataFrame(frame), truth=truth, states=st)
+    frame = pd.DataFrame(frame)
+    if not kept.all():
+        # the logger dropped these slots: their rows are not in the log (the physics ran through them)
+        truth["dropped_samples"] = int(n - kept.sum())
+        truth["dropped_slots"] = [int(k) for k in np.flatnonzero(~kept)]
+        frame = frame[kept].reset_index(drop=True)
+        st = st[kept].reset_index(drop=True)
+    return SimResult(frame=frame, truth=truth, states=st)
 
 
 # ---------------------------------------------------------------- controllers

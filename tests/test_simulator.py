@@ -494,8 +494,10 @@ def test_vendor_frame_reads_back_through_the_map(tmp_path):
     # 2^14 counts divide the 2^24 raw counts: the angles come back exactly (to float rounding)
     for name in ("theta_m", "theta_l"):
         np.testing.assert_allclose(log.data[name], res.frame[name], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(log.data["t"], res.frame["t"], rtol=0, atol=1e-9)  # ms with 10 digits
-    assert 0.12 < log.jitter <= 0.15 + 1e-9
+    np.testing.assert_allclose(log.stamps, res.frame["t"], rtol=0, atol=1e-9)  # ms with 10 digits
+    # t is the reconstructed clock: the simulator's regular grid, to the line fit's error
+    np.testing.assert_allclose(log.data["t"], np.arange(n) / cfg.fs, rtol=0, atol=0.01 / cfg.fs)
+    assert 0.06 < log.jitter <= 0.075 + 0.01  # stamps +-jitter/2 about the clock
 
 
 def _cli(args, cwd):
@@ -549,7 +551,7 @@ def test_cli_position_hold_vendor_columns_and_excitation_file(tmp_path):
     maps = ["t=timestamp:ms", "tau_m=tau_cmd[0]:mNm", "tau_s=tau_J[0]:mNm", "theta_m=q[0]:deg",
             "theta_l=q[1]:deg", "r=tau_exc[0]:mNm"]
     log = read_log(tmp_path / "ph.csv", maps=maps)
-    assert log.n_columns > 90 and 0.1 < log.jitter <= 0.150001
+    assert log.n_columns > 90 and 0.06 < log.jitter <= 0.085  # stamps +-0.075 about the clock
     # closed loop: the total command differs from the injected multisine, the joint stays held
     r_, tau = log.signal("r"), log.signal("tau_m")
     assert np.std(tau - r_) > 0.01 * np.std(r_)
