@@ -17,8 +17,14 @@ Three studies, each printing its figures and PASS/FAIL against the issue's targe
    plants, random seeds) plus the bench simulator at every fs and delay: the fit must converge from
    its automatic start; failures are counted and listed, never hidden.
 
+   ``--stamps jitter`` stamps the bench logs with +-15 % uniform step jitter (the simulator's
+   ``jitter = 0.15``), ``--stamps logger`` with a robot logger's stamps (late-early pairs, heavy-tailed
+   jitter, 2 % of the slots dropped): the sample clock is reconstructed from the stamps and the
+   targets are those of clean logs. ``--period median`` takes the period as the median step, as the
+   reader did before the clock was reconstructed (the issue's "before" figure).
     .venv/bin/python bench/bench_fit_mc.py [synthetic|bench|grid|all] [--runs 50] [--plant paper|cobot]
-        [--cogging N] [--variant default|nofric|noripple|noripple-nofric]
+        [--cogging N] [--variant default|nofric|noripple|noripple-nofric] [--stamps clean|jitter|logger]
+        [--period clock|median] [--fs HZ]
 """
 
 from __future__ import annotations
@@ -93,8 +99,14 @@ def synthetic(runs: int, seed: int = 1) -> bool:
     return ok
 
 
+def _undeclare_fs(meta: dict) -> None:
+    """A sidecar without the sample rate, as a real logger's: the period comes from the stamps."""
+    for table in ("experiment", "excitation"):
+        meta.get(table, {}).pop("fs", None)
+
+
 def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, delay_samples: int = 1, period_s: float = 1.0,
-               **bench_changes):
+               declare_fs: bool = True, **bench_changes):
     from sysid.excitation import design_multisine
     from sysid.fileio import write_csv, write_toml
     from sysid.logs import read_log
@@ -107,13 +119,15 @@ def _paper_log(folder: Path, seed: int, rms: float = 0.5, fs: float = 10000.0, d
     kw = {"current_bandwidth": min(1500.0, fs / 4), **bench_changes}
     cfg = paper_bench(fs=fs, seed=seed, delay_samples=delay_samples, **kw)
     sl = multisine_run(cfg, ms, periods=8, transient_periods=1, realizations=2)
+    if not declare_fs:
+        _undeclare_fs(sl.meta)
     path = folder / f"paper_{seed}.csv"
     write_csv(path, sl.frame)
     write_toml(folder / f"paper_{seed}.toml", sl.meta)
     return read_log(path)
 
 
-def _cobot_log(folder: Path, seed: int, rms: float = 0.3, **bench_changes):
+def _cobot_log(folder: Path, seed: int, rms: float = 0.3, declare_fs: bool = True, **bench_changes):
     """The R = 100 cobot joint at 2 kHz (linear spring: the small-signal K is then the truth)."""
     from sysid.excitation import design_multisine
     from sysid.fileio import write_csv, write_toml
@@ -127,20 +141,45 @@ def _cobot_log(folder: Path, seed: int, rms: float = 0.3, **bench_changes):
     # estimator drops 3-4 itself, and what remains of the resonance's transient left J_L and K
     # covering 84 %)
     sl = multisine_run(cfg, ms, periods=12, transient_periods=4, realizations=2)
+    if not declare_fs:
+        _undeclare_fs(sl.meta)
     path = folder / f"cobot_{seed}.csv"
     write_csv(path, sl.frame)
     write_toml(folder / f"cobot_{seed}.toml", sl.meta)
     return read_log(path)
 
 
-def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "paper", cogging=()) -> bool:
+#: Stamp models of the bench study: simulator settings.
+STAMPS = {
+    "clean": {},
+    "jitter": {"jitter": 0.15},
+    "logger": {"stamps": "logger", "drop_rate": 0.02, "late_rate": 0.007},
+}
+
+
+def _median_step_period(lg):
+    """The log as the reader saw it before the clock was reconstructed: period = median step."""
+    from dataclasses import replace
+
+    return replace(lg, dt=float(np.median(np.diff(lg.stamps))))
+
+
+def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "paper", cogging=(),
+          stamps: str = "clean", period: str = "clock", fs: float | None = None) -> bool:
     """Full pipeline on bench-simulator logs. Diagnostic variants switch bench effects off:
     "nofric" the friction, "noripple" the cogging ripple (a position-dependent torque that acts
     as a spring to ground on the motor, outside the two-mass model), "noripple-nofric" both
-    (what is left is noise, quantization, ZOH, delay and current loop)."""
+    (what is left is noise, quantization, ZOH, delay and current loop). ``stamps`` and ``period``
+    (see the module docstring) set the time stamps and how the period is read; ``fs`` the paper
+    bench's rate [Hz]."""
     from sysid.simulator import Friction, cobot_bench
 
-    changes = {}
+    # with stamps to reconstruct, the sidecar does not declare the rate: the period comes from the stamps
+    changes = dict(STAMPS[stamps], declare_fs=stamps == "clean" and period == "clock")
+    if fs is not None:
+        if plant != "paper":
+            raise SystemExit("--fs applies to the paper bench")
+        changes["fs"] = fs
     if "nofric" in variant:
         changes.update(motor_friction=Friction(), load_friction=Friction())
     if "noripple" in variant:
@@ -149,8 +188,15 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     est, sds, covs, lags, grounds, fric, found, stribeck = [], [], [], [], [], [], [], []
     t = time.perf_counter()
     truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
+    dropped, doubles, period_err = [], [], []
     for seed in range(runs):
         lg = make(folder, seed + 100, **changes)
+        true_fs = float(lg.meta["truth"]["fs"])
+        if period == "median":
+            lg = _median_step_period(lg)
+        dropped.append(lg.dropped)
+        doubles.append(lg.clock.double_stamps)
+        period_err.append(lg.dt * true_fs - 1.0)
         r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant, cogging_orders=cogging)
         lags.append(r.lag)
         grounds.append(r.k_ground)
@@ -164,6 +210,10 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         f, outs = r.frf.f, r.frf.outputs
         lg.path.unlink()
     print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
+    pe = np.abs(period_err)
+    print(f"  stamps {stamps}, period {period}: dropped samples per log {np.mean(dropped):.0f} "
+          f"(max {max(dropped)}), double stamps {np.mean(doubles):.0f}; |period error| median {np.median(pe):.2g}, "
+          f"max {np.max(pe):.2g} of the period")
     est, sds = np.array(est), np.array(sds)
     # the delay of the bench is ZOH + actuation + current-loop lag: no exact truth; use the mean
     truth = np.array([getattr(truth_p, n) for n in FIT_NAMES[:5]] + [est[:, 5].mean()])
@@ -192,10 +242,16 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     counts = {k: found.count(k) for k in sorted(set(found))}
     print("  cogging orders found by the scan (runs): " + ", ".join(f"{list(k) or 'none'}: {v}" for k, v in counts.items())
           + f"; a Stribeck term kept in {np.mean(stribeck):.0%} of the runs")
+    for k in (0, 1):  # the inertias: what a biased period shows in first
+        z = (est[:, k] - truth[k]) / sds[:, k]
+        err = 100 * (est[:, k] / truth[k] - 1)
+        print(f"  {FIT_NAMES[k]}: error {err.min():+.3f} .. {err.max():+.3f} %, z = (estimate - truth) / reported sd "
+              f"{z.min():+.2f} .. {z.max():+.2f} (median |z| {np.median(np.abs(z)):.2f})")
     spread = est.std(axis=0, ddof=1)
     print("  spread / bound with the torques known: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))
     given = f", --cogging {' '.join(str(n) for n in cogging)}" if cogging else ""
-    label = f"bench simulator, {plant} ({variant}{given}), full pipeline, lag {'estimated' if lag else 'not modelled'}"
+    label = (f"bench simulator, {plant} ({variant}{given}, stamps {stamps}, period {period}), full pipeline, "
+             f"lag {'estimated' if lag else 'not modelled'}")
     return _summary(label, est, sds, truth, np.sqrt(crb_var), FIT_NAMES, bound_label="spread/CRB")
 
 
@@ -265,13 +321,18 @@ def main() -> None:
                     help="bench: the paper bench (R = 1, 10 kHz) or the cobot joint (R = 100, 2 kHz)")
     ap.add_argument("--variant", default="default", choices=("default", "nofric", "noripple", "noripple-nofric"),
                     help="bench: switch friction and/or cogging ripple off (diagnostics)")
+    ap.add_argument("--stamps", default="clean", choices=tuple(STAMPS),
+                    help="bench: time stamps of the logs (clean, +-15 %% uniform step jitter, a robot logger's)")
+    ap.add_argument("--period", default="clock", choices=("clock", "median"),
+                    help="bench: the reconstructed clock's period, or the median step (the old reader)")
+    ap.add_argument("--fs", type=float, default=None, help="bench, paper plant: sample rate [Hz] (default 10000)")
     args = ap.parse_args()
     results = []
     if args.study in ("synthetic", "all"):
         results.append(synthetic(args.runs))
     if args.study in ("bench", "all"):
         results.append(bench(args.runs, lag=not args.no_lag, variant=args.variant, plant=args.plant,
-                             cogging=tuple(args.cogging)))
+                             cogging=tuple(args.cogging), stamps=args.stamps, period=args.period, fs=args.fs))
     if args.study in ("grid", "all"):
         results.append(grid())
     sys.exit(0 if all(results) else 1)

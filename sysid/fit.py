@@ -112,7 +112,7 @@ from functools import cached_property
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, frf_from_logs, leakage_apply, leakage_rows
+from .frf import FRFData, fill_dropped_periodic, frf_from_logs, leakage_apply, leakage_rows, steady_records
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -2053,6 +2053,8 @@ def fit_logs(
     if any(n < 1 for n in orders):
         raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
     frf = frf_from_logs(logs, **frf_options)
+    # the time-domain signals below (friction, cogging) see the dropped samples as the FRF filled them
+    logs = fill_dropped_periodic(logs, frf)
     # with torques to model, the first fit's cost carries them: it is improbable for every log with
     # friction, and a multi-start would screen starts for nothing (on the logs of the benchmarks
     # it found the local optimum again, at 4-5 times the cost); the multi-start is decided once
@@ -2569,12 +2571,10 @@ def _realization_rows(logs, m: dict, counts: list) -> list:
     """Per realization of a periodic FRF (``m`` its meta): its log, its record and the estimator's
     rows (:func:`sysid.frf.leakage_rows`), shared by every basis signal."""
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
-    owner = [k for k, c in enumerate(counts) for _ in range(c)]  # the log of each realization
     out = []
-    for j, k in enumerate(owner):
-        a = m["start_samples"][j] + m["periods_dropped"][j] * n_per
-        b = a + m["periods_used"][j] * n_per
-        out.append((k, slice(a, b), leakage_rows(logs[k].signal("tau_m")[a:b], n_per, lines)))
+    for k, a, _steady, rows in steady_records(m, len(logs)):
+        rec = slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
+        out.append((k, rec, leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)))
     return out
 
 

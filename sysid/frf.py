@@ -70,6 +70,7 @@ from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
+import pandas as pd
 
 from .errors import InputError
 
@@ -78,6 +79,8 @@ __all__ = [
     "ESTIMATION_METHODS",
     "frf_periodic",
     "frf_h1",
+    "fill_dropped_periodic",
+    "steady_records",
     "frf_lpm",
     "frf_from_log",
     "frf_from_logs",
@@ -281,14 +284,61 @@ class _Realization:
     input_snr: np.ndarray  # (nk,) dB, |U|^2 over the input noise at each line
     exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
     suggested: int = 0  # transient periods the detector sees where a count was given
+    filled: int = 0  # dropped samples filled from the same phase of the other periods
+    left_out: tuple = ()  # steady periods (0-based in the realization) left out for their gaps
+
+
+#: A steady period with more of its samples dropped than this fraction is left out of the record.
+MAX_FILLED_FRACTION = 0.05
+
+
+def _fill_from_periods(seg: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Dropped samples of steady periods filled from the same phase of the other periods.
+
+    ``seg`` (P, n_per, ns) steady periods, ``have`` (P, n_per) True where a sample was logged. A
+    period with more than :data:`MAX_FILLED_FRACTION` of its samples dropped is left out. An empty
+    slot gets the mean over the periods at its phase plus this period's deviation from that mean,
+    interpolated linearly between the logged samples on either side, so drift and a slow transient
+    carry through while the excitation's fast content comes from the other periods. Returns the periods kept, their mask in the input and the number of
+    samples filled.
+    """
+    keep = (~have).mean(axis=1) <= MAX_FILLED_FRACTION
+    if keep.sum() < 2:
+        raise InputError(
+            f"{int((~keep).sum())} of {len(keep)} steady-state periods have more than "
+            f"{100 * MAX_FILLED_FRACTION:g} % of their samples dropped; need at least 2 periods to bridge the gaps"
+        )
+    seg, have = seg[keep].copy(), have[keep]
+    count = have.sum(axis=0)  # periods holding each phase
+    if np.any(count == 0):
+        k = int(np.argmax(count == 0))
+        raise InputError(f"the sample at phase {k} of the period was dropped in every steady-state period; "
+                         "nothing can bridge that gap")
+    # the template is the mean over all periods, the filled samples included, so that one baseline
+    # serves every phase; iterated to its fixed point, so filling filled data changes nothing
+    out = seg.reshape(-1, seg.shape[2])
+    flat_have = have.reshape(-1)
+    at, empty = np.flatnonzero(flat_have), np.flatnonzero(~flat_have)
+    phase = empty % seg.shape[1]
+    for _ in range(50):
+        mean = out.reshape(seg.shape).mean(axis=0)
+        dev_at = out[at] - mean[at % seg.shape[1]]
+        new = np.column_stack([np.interp(empty, at, dev_at[:, j]) for j in range(out.shape[1])]) + mean[phase]
+        change = np.max(np.abs(new - out[empty]), axis=0)
+        out[empty] = new
+        if np.all(change <= 1e-13 * (np.max(np.abs(out), axis=0) + 1e-300)):
+            break
+    return out.reshape(seg.shape), keep, int(empty.size)
 
 
 def _one_realization(
     x: np.ndarray, n_per: int, P: int, lines: np.ndarray, n_in: int, transient: int | None, detrend: bool,
-    det_bins: dict, degree: int = 2, check: bool = False,
+    det_bins: dict, degree: int = 2, check: bool = False, present: np.ndarray | None = None,
 ) -> _Realization:
     """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r). ``transient``
-    periods are dropped (None: detected); with ``check``, the detector's count is recorded too."""
+    periods are dropped (None: detected); with ``check``, the detector's count is recorded too.
+    ``present`` (P * n_per,) marks the samples logged (None: all); the others are filled from the
+    same phase of the other steady periods, or their period is left out."""
     ns = x.shape[1]
     seg = x[: P * n_per].reshape(P, n_per, ns)
     suggested = 0
@@ -305,7 +355,14 @@ def _one_realization(
             f"only {Pu} steady-state period(s) after dropping {dropped} transient period(s); "
             "need at least 2 to estimate the noise"
         )
-    used = seg[dropped:].reshape(Pu * n_per, ns)
+    steady = seg[dropped:]
+    filled, left_out, frac = 0, (), 0.0
+    if present is not None and not present[dropped * n_per : P * n_per].all():
+        steady, keep, filled = _fill_from_periods(steady, present[: P * n_per].reshape(P, n_per)[dropped:])
+        left_out = tuple(int(k) + dropped for k in np.flatnonzero(~keep))
+        Pu = steady.shape[0]
+        frac = filled / (Pu * n_per)
+    used = steady.reshape(Pu * n_per, ns)
     used, drift = _without_drift(used, Pu, n_per) if detrend else (used, np.zeros(ns, bool))
     # DFT of the whole steady-state record: the excited lines sit at bins Pu*k; the bins between
     # them hold only noise and leakage (drift, transient remainder), which is smooth in frequency:
@@ -315,6 +372,11 @@ def _one_realization(
     det_list = [(name, np.asarray(bins, dtype=int)) for name, bins in det_bins.items() if len(bins)]
     centers = np.concatenate([lines] + [bins for _, bins in det_list]) * Pu
     Zc, Sig, q0, dof = _local_leakage(Xf, centers, Pu, degree)
+    if frac:
+        # a filled sample carries no noise of its own: the free bins hold the noise of the logged
+        # samples only, and fewer independent noise samples stand behind the covariance
+        Sig = Sig / (1.0 - frac)
+        dof = max(int(round(dof * (1.0 - frac))), 1)
     nl = len(lines)
     U = Zc[:nl, 0]
     Y = Zc[:nl, n_in:]
@@ -341,7 +403,7 @@ def _one_realization(
     return _Realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
-        suggested=suggested,
+        suggested=suggested, filled=filled, left_out=left_out,
     )
 
 
@@ -631,7 +693,7 @@ class _PeriodicParts:
 
 def _periodic_parts(
     u, y, *, samples_per_period, lines, periods, start_samples, transient_periods, reference, detrend,
-    check_transient: bool = False,
+    check_transient: bool = False, present=None,
 ) -> _PeriodicParts:
     u = np.asarray(u, dtype=float)
     N = len(u)
@@ -691,7 +753,8 @@ def _periodic_parts(
         )
     det_bins = _detection_bins(lines, n_per)
     reals = [
-        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, check=check_transient)
+        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, check=check_transient,
+                         present=None if present is None else np.asarray(present, bool)[s : s + P * n_per])
         for s, P, t in zip(starts, counts, trans)
     ]
     tsrc = "detected" if all(t is None for t in trans) else "given"
@@ -757,6 +820,8 @@ def _periodic_result(
             "start_samples": parts.starts,
             "periods_used": [r.periods for r in reals],
             "periods_dropped": [r.dropped for r in reals],
+            **({"filled_samples": [r.filled for r in reals], "periods_left_out": [list(r.left_out) for r in reals]}
+               if any(r.filled or r.left_out for r in reals) else {}),
             **({"transient_suggested": [max(r.dropped, r.suggested) for r in reals]}
                if any(r.suggested > r.dropped for r in reals) else {}),
             "transient_source": parts.transient_source,
@@ -816,6 +881,7 @@ def frf_h1(
     outputs: Sequence[str] | None = None,
     sources: Sequence[str] = (),
     meta: dict | None = None,
+    present: np.ndarray | None = None,
 ) -> FRFData:
     """H1 estimate from Welch-averaged cross spectra, with coherence.
 
@@ -840,6 +906,10 @@ def frf_h1(
         Injected excitation ``r`` (closed-loop logs).
     f_range : (float, float), optional
         Keep lines in this band [Hz]; DC and Nyquist are always excluded.
+    present : ndarray of bool, shape (N,), optional
+        Samples logged (False: a dropped sample, filled). Only segments without a dropped sample
+        are averaged when at least two are; otherwise all, filled, and ``meta["filled_samples"]``
+        says how many samples were filled.
 
     Returns
     -------
@@ -869,6 +939,15 @@ def frf_h1(
     nseg = segs.shape[0]
     if nseg < 2:
         raise InputError(f"nperseg: {nperseg} leaves {nseg} segment in {N} samples, expected at least 2")
+    gap_info = {}
+    if present is not None and not np.all(present):
+        whole = np.lib.stride_tricks.sliding_window_view(np.asarray(present, bool), nperseg)[::step].all(axis=1)
+        if whole.sum() >= 2:
+            segs = segs[whole]
+            gap_info = {"segments_with_gaps_left_out": int(nseg - whole.sum())}
+            nseg = segs.shape[0]
+        else:
+            gap_info = {"filled_samples": int(np.count_nonzero(~np.asarray(present, bool)))}
     w = get_window(window, nperseg)
     X = np.fft.rfft(detrend(segs, axis=-1, type="linear") * w, axis=-1)  # (nseg, ns, nf)
     X = np.moveaxis(X, -1, 1)  # (nseg, nf, ns)
@@ -903,6 +982,7 @@ def frf_h1(
             "noverlap": noverlap,
             "window": window,
             "segments": nseg,
+            **gap_info,
             "n_eff": float(n_eff),
             "snr_db": _snr_db(G, noise_var, outputs),
             "excitation_signal": "r" if reference is not None else "tau_m",
@@ -1241,7 +1321,7 @@ def _log_parts(log, outputs, transient_periods, method, options):
             parts = _periodic_parts(
                 u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
                 start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
-                check_transient=plan.check_transient,
+                check_transient=plan.check_transient, present=log.present if log.dropped else None,
             )
             parts = replace(parts, transient_source=plan.transient_source)
             meta["_options"] = {"include_distortion": include}
@@ -1252,7 +1332,17 @@ def _log_parts(log, outputs, transient_periods, method, options):
             keys = ("nperseg", "noverlap", "window", "f_range")
             kw = {k: options.pop(k) for k in keys if k in options}
             _no_more(options, log)
-            return frf_h1(u, y, fs=plan.fs, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta
+            return frf_h1(u, y, fs=plan.fs, outputs=outputs, sources=src, meta=meta,
+                          present=log.present if log.dropped else None, **kw), plan, outputs, meta
+        if log.dropped:
+            # the LPM takes one DFT of the record: the longest stretch without a dropped sample when it
+            # holds at least half the log, else the whole record with the dropped samples filled
+            a, b = max(log.gap_free_segments(), key=lambda ab: ab[1] - ab[0])
+            if 2 * (b - a) >= len(u):
+                u, y, r = u[a:b], y[a:b], (r[a:b] if r is not None else None)
+                meta["gap_free_segment"] = [a, b]
+            else:
+                meta["filled_samples"] = int(log.dropped)
         keys = ("degree", "half_width", "step", "f_range")
         kw = {k: options.pop(k) for k in keys if k in options}
         _no_more(options, log)
@@ -1337,6 +1427,65 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
         f=f0, outputs=outs, G=G, cov=cov, dof=int(sum(fr.dof for fr in frfs)), noise_var=noise_var,
         coherence=coh, input="tau_m", method=frfs[0].method, sources=sources, meta=meta,
     )
+
+
+def steady_records(meta: dict, n_logs: int) -> list | None:
+    """Per realization of a periodic FRF (``meta`` its :attr:`FRFData.meta`) of ``n_logs`` logs:
+    ``(log index, first sample of its steady periods, steady periods, rows used)``; the rows leave
+    out the periods the estimator left out for their gaps. None when it is not a periodic estimate
+    of these logs."""
+    m = meta if isinstance(meta, dict) else {}
+    if m.get("estimator") != "periodic" or "start_samples" not in m:
+        return None
+    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(m["start_samples"])]
+    if len(counts) != n_logs or sum(counts) != len(m["start_samples"]):
+        return None
+    n_per = int(m["samples_per_period"])
+    left = m.get("periods_left_out", [[] for _ in m["start_samples"]])
+    out = []
+    owner = [k for k, c in enumerate(counts) for _ in range(c)]
+    for j, k in enumerate(owner):
+        first = int(m["periods_dropped"][j])
+        a = int(m["start_samples"][j]) + first * n_per
+        steady = int(m["periods_used"][j]) + len(left[j])
+        kept = [p for p in range(first, first + steady) if p not in left[j]]
+        rows = np.concatenate([np.arange(n_per) + int(m["start_samples"][j]) + p * n_per for p in kept])
+        out.append((k, a, steady, rows))
+    return out
+
+
+def fill_dropped_periodic(logs, frf: FRFData) -> list:
+    """The logs with their dropped samples filled as the periodic ``frf`` filled them.
+
+    Each realization's steady periods get :func:`_fill_from_periods` (the same phase of the other
+    periods), so an analysis of the time signals (the fit's friction and cogging signals) sees the
+    data the FRF saw. Logs without dropped samples, or a non-periodic ``frf``, come back unchanged.
+    """
+    logs = list(logs)
+    recs = steady_records(frf.meta, len(logs))
+    if recs is None or not any(lg.dropped for lg in logs):
+        return logs
+    n_per = int(frf.meta["samples_per_period"])
+    values = {k: logs[k].data.to_numpy(dtype=float, copy=True) for k in {r[0] for r in recs} if logs[k].dropped}
+    for k, a, steady, _rows in recs:
+        if k not in values:
+            continue
+        b = a + steady * n_per
+        have = logs[k].present[a:b].reshape(steady, n_per)
+        if have.all():
+            continue
+        seg = values[k][a:b].reshape(steady, n_per, -1)
+        filled, keep, _n = _fill_from_periods(seg, have)
+        seg[keep] = filled
+        values[k][a:b] = seg.reshape(steady * n_per, -1)
+    out = []
+    for k, lg in enumerate(logs):
+        if k in values:
+            data = pd.DataFrame(values[k], columns=lg.data.columns)
+            data["t"] = lg.data["t"].to_numpy()
+            lg = replace(lg, data=data)
+        out.append(lg)
+    return out
 
 
 def frf_summary(frf: FRFData) -> dict:
