@@ -758,7 +758,7 @@ def evaluate_logs(
         spec = ControllerSpec.from_table(table, where=f"{name} sidecar")
         if first is None:
             first = (log, spec)
-        x = replay_inputs(log.data, log.dt, name)
+        x = replay_inputs(log.data, log.dt, name, present=log.present)
         resolution = log.table("experiment").get("log_resolution")
         rep = replay(spec, x, name, diagnose_mismatch=diagnose, resolution=resolution)
         est = None
@@ -785,11 +785,11 @@ def evaluate_logs(
         logged = x.tau_s
         pred = resp.tau_s
         err = pred - logged
-        ok = np.isfinite(err)
+        ok = np.isfinite(err) & log.present  # dropped samples' slots hold interpolated values: not compared
         rms_err = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.inf
         centered = (pred[ok] - pred[ok].mean()) - (logged[ok] - logged[ok].mean())
         rms_c = float(np.sqrt(np.mean(centered**2))) if ok.any() else math.inf
-        if not ok.all():
+        if not np.isfinite(err).all():
             rms_err = rms_c = math.inf
         rms_logged = float(np.std(logged))
         rms_f, rms_lf = _filtered_error(pred, logged, 1.0 / log.dt, dl_cutoff_hz)

@@ -91,6 +91,9 @@ class ReplayInputs:
         Logged motor torque command [N m].
     dt : float
         Sample period of the log [s].
+    present : ndarray of bool or None
+        Samples the logger wrote (False: a dropped sample's slot, filled by interpolation); the
+        residuals are taken over these only. None: all.
     """
 
     tau_ref: np.ndarray
@@ -99,6 +102,7 @@ class ReplayInputs:
     theta_l: np.ndarray
     tau_m: np.ndarray
     dt: float
+    present: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.tau_m)
@@ -106,14 +110,16 @@ class ReplayInputs:
     def head(self, n: int) -> "ReplayInputs":
         """The first ``n`` samples."""
         return ReplayInputs(
-            self.tau_ref[:n], self.tau_s[:n], self.theta_m[:n], self.theta_l[:n], self.tau_m[:n], self.dt
+            self.tau_ref[:n], self.tau_s[:n], self.theta_m[:n], self.theta_l[:n], self.tau_m[:n], self.dt,
+            None if self.present is None else self.present[:n],
         )
 
 
-def replay_inputs(frame: pd.DataFrame, dt: float, name: str = "log") -> ReplayInputs:
+def replay_inputs(frame: pd.DataFrame, dt: float, name: str = "log", present=None) -> ReplayInputs:
     """Collect the replay signals from a log's canonical DataFrame.
 
-    ``tau_ref`` is taken as 0 when absent. Raises :class:`InputError` naming the
+    ``tau_ref`` is taken as 0 when absent. ``present`` marks the rows the logger wrote (the
+    log's :attr:`sysid.logs.Log.present`; None: all). Raises :class:`InputError` naming the
     log and the missing signal.
     """
     need = ("tau_m", "tau_s", "theta_m", "theta_l")
@@ -132,6 +138,7 @@ def replay_inputs(frame: pd.DataFrame, dt: float, name: str = "log") -> ReplayIn
         theta_l=frame["theta_l"].to_numpy(dtype=float),
         tau_m=frame["tau_m"].to_numpy(dtype=float),
         dt=float(dt),
+        present=None if present is None or np.all(present) else np.asarray(present, dtype=bool),
     )
 
 
@@ -140,9 +147,12 @@ def reconstruct(spec: ControllerSpec, x: ReplayInputs) -> np.ndarray:
     return build_controller(spec).run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
 
 
-def residual_stats(logged: np.ndarray, command: np.ndarray) -> tuple[float, float]:
-    """RMS and maximum absolute residual ``logged - command`` [N m]; inf when non-finite."""
+def residual_stats(logged: np.ndarray, command: np.ndarray, present=None) -> tuple[float, float]:
+    """RMS and maximum absolute residual ``logged - command`` [N m] over the ``present`` samples
+    (None: all); inf when non-finite."""
     r = np.asarray(logged, dtype=float) - np.asarray(command, dtype=float)
+    if present is not None:
+        r = r[np.asarray(present, dtype=bool)]
     if r.size == 0 or not np.all(np.isfinite(r)):
         return math.inf, math.inf
     return float(np.sqrt(np.mean(r * r))), float(np.max(np.abs(r)))
@@ -522,12 +532,12 @@ def _evaluate(cand: Candidate, value, x: ReplayInputs) -> tuple[float, float]:
     except (InputError, ValueError, ZeroDivisionError, np.linalg.LinAlgError, FloatingPointError):
         return math.inf, math.inf
     cmd = sout * np.asarray(cmd, dtype=float)
-    logged = x.tau_m
+    logged, have = x.tau_m, x.present
     if shift > 0:  # logged[k] = cmd[k - shift]
-        return residual_stats(logged[shift:], cmd[:-shift])
+        return residual_stats(logged[shift:], cmd[:-shift], None if have is None else have[shift:])
     if shift < 0:
-        return residual_stats(logged[:shift], cmd[-shift:])
-    return residual_stats(logged, cmd)
+        return residual_stats(logged[:shift], cmd[-shift:], None if have is None else have[:shift])
+    return residual_stats(logged, cmd, have)
 
 
 def _fit_factor(cand: Candidate, x: ReplayInputs) -> tuple[float, float, float]:
@@ -747,7 +757,7 @@ def replay(
             "the controller is discretized at the sidecar's"
         )
     command = np.asarray(reconstruct(spec, x), dtype=float)
-    rms, mx = residual_stats(x.tau_m, command)
+    rms, mx = residual_stats(x.tau_m, command, x.present)
     scale = _scale(x.tau_m)
     floor_format, digits = rounding_floor(spec, x, resolution)
     floor = math.hypot(floor_format, implementation_floor(spec, x, command))

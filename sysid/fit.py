@@ -2200,16 +2200,11 @@ def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     if counts is None:
         return None
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
-    H, k = [], 0
-    for lg, sig, c in zip(logs, signals, counts):
-        u = lg.signal("tau_m")
-        for j in range(k, k + c):
-            s0, first = m["start_samples"][j], m["periods_dropped"][j]
-            last = first + m["periods_used"][j]
-            U = np.fft.rfft(_periodic_average(u, s0, n_per, first, last))[lines]
-            X = np.fft.rfft(_periodic_average(sig, s0, n_per, first, last), axis=-1)[:, lines]
-            H.append((X / U).T)
-        k += c
+    H = []
+    for k, _a, _steady, rows in steady_records(m, len(logs)):
+        u = logs[k].signal("tau_m")[rows].reshape(-1, n_per).mean(axis=0)
+        x = signals[k][:, rows].reshape(signals[k].shape[0], -1, n_per).mean(axis=1)
+        H.append((np.fft.rfft(x, axis=-1)[:, lines] / np.fft.rfft(u)[lines]).T)
     return np.mean(H, axis=0)
 
 

@@ -296,17 +296,27 @@ def _fill_from_periods(seg: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, n
     """Dropped samples of steady periods filled from the same phase of the other periods.
 
     ``seg`` (P, n_per, ns) steady periods, ``have`` (P, n_per) True where a sample was logged. A
-    period with more than :data:`MAX_FILLED_FRACTION` of its samples dropped is left out. An empty
+    period with more than :data:`MAX_FILLED_FRACTION` of its samples dropped is left out, and so
+    are the periods on the shorter side of it (the record stays contiguous). An empty
     slot gets the mean over the periods at its phase plus this period's deviation from that mean,
     interpolated linearly between the logged samples on either side, so drift and a slow transient
     carry through while the excitation's fast content comes from the other periods. Returns the periods kept, their mask in the input and the number of
     samples filled.
     """
-    keep = (~have).mean(axis=1) <= MAX_FILLED_FRACTION
+    good = (~have).mean(axis=1) <= MAX_FILLED_FRACTION
+    # the longest run of consecutive good periods: joining periods across a left-out one would put
+    # the drift over the period left out as a step into the record
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], good.astype(np.int8), [0]])))
+    runs = list(zip(edges[::2], edges[1::2]))
+    keep = np.zeros_like(good)
+    if runs:
+        a, b = max(runs, key=lambda ab: ab[1] - ab[0])
+        keep[a:b] = True
     if keep.sum() < 2:
         raise InputError(
-            f"{int((~keep).sum())} of {len(keep)} steady-state periods have more than "
-            f"{100 * MAX_FILLED_FRACTION:g} % of their samples dropped; need at least 2 periods to bridge the gaps"
+            f"{int((~good).sum())} of {len(good)} steady-state periods have more than "
+            f"{100 * MAX_FILLED_FRACTION:g} % of their samples dropped, leaving no 2 consecutive periods; "
+            "nothing can bridge these gaps"
         )
     seg, have = seg[keep].copy(), have[keep]
     count = have.sum(axis=0)  # periods holding each phase

@@ -443,7 +443,7 @@ def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
             i = int(np.argmax(bad))
             raise InputError(f"{path}: {_where(column, i)}: {_cell(series.iloc[i])} is not an ISO 8601 date and time "
                              "(e.g. '2024-11-30 20:53:20.000000')")
-        ns = parsed.to_numpy().astype("datetime64[ns]").astype(np.int64)
+        ns = parsed.dt.tz_localize(None).to_numpy(dtype="datetime64[ns]").astype(np.int64)
         return (ns - ns[0]).astype(float) * 1e-9, 0.0
     factor = unit_factor("t", src.unit, where)
     if values.dtype.kind in "iu":

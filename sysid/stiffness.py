@@ -1305,8 +1305,10 @@ def stiffness_from_logs(logs: Sequence, R: float | None = None, model: str = "au
     for log in logs:
         r = _log_gear_ratio(log, R)
         ratios.append(r)
-        x = torsion(log.signal("theta_m"), log.signal("theta_l"), r)
-        segs.append((x, log.signal("tau_s"), log.dt))
+        # the samples the logger wrote (a dropped sample's slot holds an interpolated value)
+        keep = log.present
+        x = torsion(log.signal("theta_m"), log.signal("theta_l"), r)[keep]
+        segs.append((x, log.signal("tau_s")[keep], log.dt))
     if len(set(ratios)) > 1:
         raise InputError(f"the logs have different gear ratios {sorted(set(ratios))}; give --gear-ratio or analyse them apart")
     try:
