@@ -98,12 +98,6 @@ class SampleClock:
         """Standard deviation of the stamps about the clock, relative to the period."""
         return float(np.std(self.residual))
 
-    def gap_runs(self) -> tuple[np.ndarray, np.ndarray]:
-        """First empty slot and length of each run of empty slots."""
-        steps = np.diff(self.slots)
-        at = np.flatnonzero(steps > 1)
-        return self.slots[at] + 1, steps[at] - 1
-
 
 def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
     """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``."""
@@ -122,21 +116,20 @@ def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
     )
     a, b = (float(v) for v in fit.x)
     res = a + b * s - x
-    # the Huber M-estimate's variance: scale^2 E[psi^2] / E[psi']^2 / Sxx
-    scale = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+    # the Huber M-estimate's variance: E[psi^2] / E[psi']^2 / Sxx
     psi = np.clip(res, -_HUBER, _HUBER)
     inside = np.mean(np.abs(res) <= _HUBER)
     sxx = float(np.dot(sc, sc))
     if sxx <= 0 or inside <= 0:
         return a, b, float("nan")
-    var = float(np.mean(psi * psi)) / inside**2 / sxx if scale > 0 else 0.0
-    return a, b, math.sqrt(var)
+    return a, b, math.sqrt(float(np.mean(psi * psi)) / inside**2 / sxx)
 
 
 #: How early [periods] a stamp may be and still belong to its slot; anything later than 1 - _EARLY
 #: goes to the next slot unless that is taken. A logging thread stamps a sample when it gets it:
-#: late, seldom early (a real cobot's log: stamps up to 1.26 periods late, none more than 0.05 early),
-#: so a stamp 0.6 periods late next to an empty slot is more likely late than early.
+#: late, seldom early (a real cobot's logs: most stamps within 0.04 periods of their slot, the
+#: others up to 1.2 periods late), so a stamp 0.6 periods late next to an empty slot is more
+#: likely late than early.
 _EARLY = 0.25
 #: Weight of a new on-time stamp in the running estimate of the stamps' phase against the clock.
 _PHASE_GAIN = 0.1

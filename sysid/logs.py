@@ -258,13 +258,18 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _csv_header(path: Path) -> list[str]:
+def _csv_text(path: Path, whole: bool) -> str:
+    """The CSV file's first line, or all of it, as text (gzip-compressed or plain)."""
     opener = gzip.open if path.name.endswith(".gz") else open
     try:
         with opener(path, "rt", newline="", encoding="utf-8-sig") as fh:
-            line = fh.readline()
+            return fh.read() if whole else fh.readline()
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+
+
+def _csv_header(path: Path) -> list[str]:
+    line = _csv_text(path, whole=False)
     if not line.strip():
         raise InputError(f"{path}: empty file, expected a CSV header line")
     return next(csv.reader(io.StringIO(line)))
@@ -496,13 +501,7 @@ def _check_fields(path: Path, n_header: int) -> None:
     pandas would drop a trailing extra field, shift the values of a row with one in the middle, or fill
     a short row with NaN in columns not used: each a silent misreading.
     """
-    opener = gzip.open if path.name.endswith(".gz") else open
-    try:
-        with opener(path, "rt", newline="", encoding="utf-8-sig") as fh:
-            text = fh.read()
-    except (OSError, UnicodeDecodeError, EOFError) as exc:
-        raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
-    lines = text.split("\n")
+    lines = _csv_text(path, whole=True).split("\n")
     want = n_header - 1
     for i, line in enumerate(lines[1:], start=2):
         n = line.count(",")
