@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import isotonic_regression, least_squares
 
 from .errors import InputError
 
@@ -100,26 +99,32 @@ class SampleClock:
 
 
 def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
-    """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``."""
+    """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``.
+
+    Iteratively reweighted least squares: two parameters over up to a million stamps, where
+    :func:`scipy.optimize.least_squares` with a Huber loss took most of a log's read time.
+    """
     s = slots.astype(float)
-    sc = s - s.mean()
-    b0 = float(np.dot(sc, x - x.mean()) / np.dot(sc, sc)) if sc.any() else 1.0
-    a0 = float(np.mean(x - b0 * s))
-    fit = least_squares(
-        lambda p: p[0] + p[1] * s - x,
-        x0=[a0, b0],
-        jac=lambda p: np.column_stack([np.ones_like(s), s]),
-        loss="huber",
-        f_scale=_HUBER,
-        x_scale=[1.0, 1.0 / max(float(s[-1]), 1.0)],
-        method="trf",
-    )
-    a, b = (float(v) for v in fit.x)
-    res = a + b * s - x
+    s = s - s.mean()
+    w = np.ones_like(x)
+    a = b = 0.0
+    for _ in range(50):
+        sw = w.sum()
+        ms, mx = np.dot(w, s) / sw, np.dot(w, x) / sw
+        sc = s - ms
+        b_new = float(np.dot(w * sc, x - mx) / np.dot(w * sc, sc))
+        a_new = float(mx - b_new * ms)
+        res = x - a_new - b_new * s
+        w = np.minimum(1.0, _HUBER / np.maximum(np.abs(res), 1e-300))
+        done = abs(b_new - b) <= 1e-15 * abs(b_new) and abs(a_new - a) <= 1e-12
+        a, b = a_new, b_new
+        if done:
+            break
     # the Huber M-estimate's variance: E[psi^2] / E[psi']^2 / Sxx
     psi = np.clip(res, -_HUBER, _HUBER)
     inside = np.mean(np.abs(res) <= _HUBER)
-    sxx = float(np.dot(sc, sc))
+    sxx = float(np.dot(s, s))
+    a -= b * float(slots.astype(float).mean())  # intercept at slot 0
     if sxx <= 0 or inside <= 0:
         return a, b, float("nan")
     return a, b, math.sqrt(float(np.mean(psi * psi)) / inside**2 / sxx)

@@ -499,23 +499,32 @@ def _check_fields(path: Path, n_header: int) -> None:
     """Every data line has as many fields as the header; else name the first file line that does not.
 
     pandas would drop a trailing extra field, shift the values of a row with one in the middle, or fill
-    a short row with NaN in columns not used: each a silent misreading.
+    a short row with NaN in columns not used: each a silent misreading. The commas of every line are
+    counted on the bytes at once; only lines with a quote go through the csv module.
     """
-    lines = _csv_text(path, whole=True).split("\n")
-    want = n_header - 1
-    for i, line in enumerate(lines[1:], start=2):
-        n = line.count(",")
-        if n == want:
-            continue
-        stripped = line.strip("\r")
-        if not stripped.strip():
-            continue  # blank lines (the last newline) are skipped as pandas skips them
-        if '"' in stripped:
-            n = len(next(csv.reader([stripped]))) - 1
-            if n == want:
+    try:
+        raw = gzip.open(path, "rb").read() if path.name.endswith(".gz") else path.read_bytes()
+    except (OSError, EOFError) as exc:
+        raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+    b = np.frombuffer(raw, dtype=np.uint8)
+    nl = np.flatnonzero(b == 10)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [b.size]])
+    ends = ends - ((ends > starts) & (b[np.maximum(ends - 1, 0)] == 13))  # a CR before the LF
+    fields = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 44)), minlength=starts.size) + 1
+    quoted = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 34)), minlength=starts.size) > 0
+    blank = ends == starts
+    for k in np.flatnonzero((fields != n_header) & ~blank):
+        if k == 0:
+            continue  # the header, read by the csv module already (quoted names may hold commas)
+        n = int(fields[k])
+        if quoted[k]:
+            line = raw[starts[k] : ends[k]].decode("utf-8", errors="replace")
+            n = len(next(csv.reader([line])))
+            if n == n_header:
                 continue
         raise InputError(
-            f"{path}: file line {i} (row {i - 1}) has {n + 1} fields, expected {n_header} as in the header"
+            f"{path}: file line {k + 1} (row {k}) has {n} fields, expected {n_header} as in the header"
         )
 
 
