@@ -699,6 +699,23 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
     return frf, list(dict.fromkeys(used))
 
 
+def _dropped_text(summary: dict) -> list:
+    """How the FRF dealt with the log's dropped samples (docs/log-timing.md), as summary lines."""
+    out = []
+    filled, left = summary.get("filled_samples"), summary.get("periods_left_out")
+    if "segments_with_gaps_left_out" in summary:
+        out.append(f"  dropped samples: {summary['segments_with_gaps_left_out']} Welch segments with a gap left out")
+    elif "gap_free_segment" in summary:
+        a, b = summary["gap_free_segment"]
+        out.append(f"  dropped samples: the longest stretch without one used, rows {a}-{b - 1}")
+    elif isinstance(filled, int):
+        out.append(f"  dropped samples: {filled} filled by interpolation (no long stretch without one)")
+    elif filled:
+        out.append(f"  dropped samples: {sum(filled)} filled from the same phase of the other periods"
+                   + (f"; periods left out for their gaps: {left}" if left and any(left) else ""))
+    return out
+
+
 def _frf_text(summary: dict) -> str:
     """A few lines for stderr from :func:`sysid.frf.frf_summary`."""
     est = summary.get("estimator") or summary["method"]
@@ -715,6 +732,7 @@ def _frf_text(summary: dict) -> str:
                          f"declare more ([excitation] transient_periods in the sidecar, or --transient-periods)")
     if "segments" in summary:
         lines.append(f"  {summary['segments']} Welch segments")
+    lines += _dropped_text(summary)
     snr = summary.get("snr_db", {})
     if snr:
         lines.append("  line SNR [dB]: " + ", ".join(

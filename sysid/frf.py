@@ -297,11 +297,12 @@ def _fill_from_periods(seg: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, n
 
     ``seg`` (P, n_per, ns) steady periods, ``have`` (P, n_per) True where a sample was logged. A
     period with more than :data:`MAX_FILLED_FRACTION` of its samples dropped is left out, and so
-    are the periods on the shorter side of it (the record stays contiguous). An empty
-    slot gets the mean over the periods at its phase plus this period's deviation from that mean,
-    interpolated linearly between the logged samples on either side, so drift and a slow transient
-    carry through while the excitation's fast content comes from the other periods. Returns the periods kept, their mask in the input and the number of
-    samples filled.
+    are the periods on the shorter side of it (the record stays contiguous). An empty slot gets the
+    linear interpolation between its logged neighbours plus the mean error of that interpolation at
+    the same phase of the other periods, so the excitation's fast content comes from the other
+    periods and drift, noise and a slow transient from the neighbours (a phase dropped in every
+    period gets the interpolation alone). Returns the periods kept, their mask in the input and
+    the number of samples filled.
     """
     good = (~have).mean(axis=1) <= MAX_FILLED_FRACTION
     # the longest run of consecutive good periods: joining periods across a left-out one would put
@@ -319,25 +320,34 @@ def _fill_from_periods(seg: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, n
             "nothing can bridge these gaps"
         )
     seg, have = seg[keep].copy(), have[keep]
-    count = have.sum(axis=0)  # periods holding each phase
-    if np.any(count == 0):
-        k = int(np.argmax(count == 0))
-        raise InputError(f"the sample at phase {k} of the period was dropped in every steady-state period; "
-                         "nothing can bridge that gap")
-    # the template is the mean over all periods, the filled samples included, so that one baseline
-    # serves every phase; iterated to its fixed point, so filling filled data changes nothing
-    out = seg.reshape(-1, seg.shape[2])
+    # linear interpolation between the logged neighbours, plus the error that interpolation makes
+    # at the same phase of the other periods (where the sample and the same neighbours were logged):
+    # exact for the periodic part (the excitation's fast content that interpolation misses near
+    # Nyquist), while drift and noise come from the neighbours. Only logged samples enter, so
+    # filling filled data changes nothing.
+    P, n_per, ns = seg.shape
+    out = seg.reshape(-1, ns)
     flat_have = have.reshape(-1)
     at, empty = np.flatnonzero(flat_have), np.flatnonzero(~flat_have)
-    phase = empty % seg.shape[1]
-    for _ in range(50):
-        mean = out.reshape(seg.shape).mean(axis=0)
-        dev_at = out[at] - mean[at % seg.shape[1]]
-        new = np.column_stack([np.interp(empty, at, dev_at[:, j]) for j in range(out.shape[1])]) + mean[phase]
-        change = np.max(np.abs(new - out[empty]), axis=0)
-        out[empty] = new
-        if np.all(change <= 1e-13 * (np.max(np.abs(out), axis=0) + 1e-300)):
-            break
+    j = np.searchsorted(at, empty)
+    R = at[np.minimum(j, at.size - 1)]
+    L = at[np.maximum(j - 1, 0)]
+    L = np.where(j == 0, R, L)
+    R = np.where(j == at.size, L, R)
+    w = np.where(R > L, (empty - L) / np.maximum(R - L, 1), 0.0)[:, None]
+    fill = (1.0 - w) * out[L] + w * out[R]
+    corr = np.zeros_like(fill)
+    count = np.zeros(empty.size)
+    p_of = empty // n_per
+    for q in range(P):
+        shift = (q - p_of) * n_per
+        eq, lq, rq = empty + shift, L + shift, R + shift
+        ok = (q != p_of) & (lq >= 0) & (rq < out.shape[0])
+        ok[ok] &= flat_have[eq[ok]] & flat_have[lq[ok]] & flat_have[rq[ok]]
+        idx = np.flatnonzero(ok)
+        corr[idx] += out[eq[idx]] - ((1.0 - w[idx]) * out[lq[idx]] + w[idx] * out[rq[idx]])
+        count[idx] += 1
+    out[empty] = fill + corr / np.maximum(count, 1)[:, None]
     return out.reshape(seg.shape), keep, int(empty.size)
 
 
@@ -1513,7 +1523,8 @@ def frf_summary(frf: FRFData) -> dict:
     }
     for key in ("R", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
                 "periods_dropped", "transient_source", "transient_suggested", "segments", "records", "snr_db",
-                "distortion_levels"):
+                "distortion_levels", "filled_samples", "periods_left_out", "segments_with_gaps_left_out",
+                "gap_free_segment"):
         if key in m:
             out[key] = m[key]
     if frf.dist_var is not None:
