@@ -116,7 +116,8 @@ def _info_text(info) -> str:
         f"clock       {info.slots} slots, {info.dropped_samples} dropped samples"
         + (f" (longest run {info.longest_dropped_run} at t = {info.longest_dropped_run_at:.6g} s)"
            if info.dropped_samples else "")
-        + f", {info.double_stamps} double stamps resolved",
+        + f", {info.double_stamps} double stamps resolved"
+        + (f", {info.ambiguous_stamps} left out (their stamps cannot tell their slot)" if info.ambiguous_stamps else ""),
         f"sidecar     {info.sidecar or '(none)'}" + (f"  tables: {', '.join(info.tables)}" if info.tables else ""),
     ]
     if info.gear_ratio is not None:

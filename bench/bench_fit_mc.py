@@ -188,7 +188,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     est, sds, covs, lags, grounds, fric, found, stribeck = [], [], [], [], [], [], [], []
     t = time.perf_counter()
     truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
-    dropped, doubles, period_err = [], [], []
+    dropped, doubles, period_err, failures = [], [], [], []
     for seed in range(runs):
         lg = make(folder, seed + 100, **changes)
         true_fs = float(lg.meta["truth"]["fs"])
@@ -197,7 +197,12 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         dropped.append(lg.dropped)
         doubles.append(lg.clock.double_stamps)
         period_err.append(lg.dt * true_fs - 1.0)
-        r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant, cogging_orders=cogging)
+        try:
+            r = fit_logs([lg], truth_p.R, estimate_lag=lag, friction="nofric" not in variant, cogging_orders=cogging)
+        except ConvergenceError as exc:  # counted and listed, never hidden: the study then fails
+            failures.append(f"seed {seed + 100} ({lg.dropped} dropped samples): {exc}")
+            print(f"  FAILED {failures[-1]}", flush=True)
+            continue
         lags.append(r.lag)
         grounds.append(r.k_ground)
         found.append(tuple(r.cogging_scan.get("found", ())))
@@ -252,7 +257,10 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     given = f", --cogging {' '.join(str(n) for n in cogging)}" if cogging else ""
     label = (f"bench simulator, {plant} ({variant}{given}, stamps {stamps}, period {period}), full pipeline, "
              f"lag {'estimated' if lag else 'not modelled'}")
-    return _summary(label, est, sds, truth, np.sqrt(crb_var), FIT_NAMES, bound_label="spread/CRB")
+    ok = _summary(label, est, sds, truth, np.sqrt(crb_var), FIT_NAMES, bound_label="spread/CRB")
+    if failures:
+        print(f"  {len(failures)} of {runs} runs failed to fit: FAIL")
+    return ok and not failures
 
 
 def grid(seed: int = 3) -> bool:

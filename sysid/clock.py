@@ -49,9 +49,13 @@ class SampleClock:
     offset : float
         Clock time of slot 0 relative to the first stamp [s] (the line's intercept).
     slots : numpy.ndarray of int64
-        Slot of each sample (strictly increasing, the first is 0).
+        Slot of each sample kept (strictly increasing, the first is 0).
     residual : numpy.ndarray
-        Each stamp minus its slot's clock time, relative to ``period``.
+        Each kept stamp minus its slot's clock time, relative to ``period``.
+    kept : numpy.ndarray of bool
+        One per stamp given: False for a stamp that cannot tell its slot (between a slot it would be
+        early for and an empty slot before it that it would be late for); its sample is left out and
+        its slot counts as dropped, rather than risk a sample at the wrong time.
     double_stamps : int
         Slots that hold two or more stamps when each stamp goes to its nearest slot (a late stamp
         followed by an early one); the assignment moves the late one into the empty slot before.
@@ -70,10 +74,16 @@ class SampleClock:
     offset: float
     slots: np.ndarray
     residual: np.ndarray
+    kept: np.ndarray
     double_stamps: int
     dropped: int
     longest_gap: int
     longest_gap_slot: int
+
+    @property
+    def ambiguous(self) -> int:
+        """Samples left out because their stamps could not tell their slot."""
+        return int(np.count_nonzero(~self.kept))
 
     @property
     def n_slots(self) -> int:
@@ -136,6 +146,8 @@ def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
 #: others up to 1.2 periods late), so a stamp 0.6 periods late next to an empty slot is more
 #: likely late than early.
 _EARLY = 0.25
+#: A stamp this much early [periods] or more, next to an empty slot before it, cannot tell its slot.
+_AMBIGUOUS = 0.1
 #: Weight of a new on-time stamp in the running estimate of the stamps' phase against the clock.
 _PHASE_GAIN = 0.1
 
@@ -220,10 +232,15 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         )
     period = 1.0 / fs if fs is not None else period_fit
     offset = a * T0
-    clock_t = offset + slots * period
-    residual = (t - clock_t) / period
+    residual = (t - offset - slots * period) / period
     nearest = np.round((t - offset) / period).astype(np.int64)
     double = int(np.count_nonzero(np.bincount(nearest - nearest.min()) > 1))
+    # a stamp more than _AMBIGUOUS early for its slot, with the slot before it empty, may as well be
+    # a late stamp of that slot: its sample is left out (its slot then counts as dropped)
+    kept = np.ones(t.size, dtype=bool)
+    kept[1:-1] = ~((residual[1:-1] < -_AMBIGUOUS) & (slots[1:-1] - 1 > slots[:-2]))
+    slots, residual = slots[kept], residual[kept]
+    rows = np.flatnonzero(kept)
     n_slots = int(slots[-1]) + 1
     gaps = np.diff(slots) - 1
     dropped = int(gaps.sum())
@@ -234,7 +251,7 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         k, longest, at = -1, 0, -1
     clock = SampleClock(
         period=period, period_fit=period_fit, period_se=period_se, declared_fs=fs, offset=offset, slots=slots,
-        residual=residual, double_stamps=double, dropped=dropped, longest_gap=longest, longest_gap_slot=at,
+        residual=residual, kept=kept, double_stamps=double, dropped=dropped, longest_gap=longest, longest_gap_slot=at,
     )
     if dropped > MAX_DROP_FRACTION * n_slots:
         raise InputError(
@@ -244,7 +261,7 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         )
     if longest > MAX_GAP_FRACTION * n_slots:
         raise InputError(
-            f"{where}: {longest} empty slots ({longest * period:.6g} s) between {row(k)} and {row(k + 1)} "
+            f"{where}: {longest} empty slots ({longest * period:.6g} s) between {row(rows[k])} and {row(rows[k + 1])} "
             f"in a record of {n_slots} slots; a gap longer than {100 * MAX_GAP_FRACTION:g} % of the record cannot be "
             "bridged (split the log there)"
         )

@@ -110,6 +110,9 @@ class LogInfo:
     double_stamps : int
         Slots that hold two stamps when each stamp goes to its nearest slot (a late stamp followed by
         an early one; the late one is given the empty slot before).
+    ambiguous_stamps : int
+        Samples left out because their stamps could not tell their slot (counted in
+        ``dropped_samples``).
     signals : tuple of SignalSummary
     tables : tuple of str
         Sidecar tables present.
@@ -142,6 +145,7 @@ class LogInfo:
     longest_dropped_run: int = 0
     longest_dropped_run_at: float | None = None
     double_stamps: int = 0
+    ambiguous_stamps: int = 0
 
     def to_dict(self) -> dict:
         """Plain dict (lists, floats, None) for JSON."""
@@ -282,7 +286,7 @@ def summarize_log(log: Log, detect: bool = True) -> LogInfo:
             dt_fit=float(clock.period_fit), dt_se=float(clock.period_se), fs_declared=clock.declared_fs,
             slots=int(clock.n_slots), dropped_samples=int(clock.dropped), longest_dropped_run=int(clock.longest_gap),
             longest_dropped_run_at=(float(log.data["t"].iloc[clock.longest_gap_slot]) if clock.longest_gap else None),
-            double_stamps=int(clock.double_stamps),
+            double_stamps=int(clock.double_stamps), ambiguous_stamps=clock.ambiguous,
         )
     else:
         timing = dict(dt_fit=float(log.dt), dt_se=0.0, slots=int(len(log.data)))

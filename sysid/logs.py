@@ -88,7 +88,7 @@ class Log:
         The reconstructed clock (slots, fitted period and its standard error, dropped samples,
         double stamps); None for a log built in memory on a regular grid.
     stamps : numpy.ndarray or None
-        The time stamps as read [s], one per sample (``t`` of the rows where ``present``).
+        The time stamps as read [s], one per sample kept (``t`` of the rows where ``present``).
     """
 
     path: Path
@@ -120,7 +120,7 @@ class Log:
     @property
     def samples(self) -> int:
         """Samples the file holds (rows read)."""
-        return len(self.data) - self.dropped
+        return len(self.data) - self.dropped + (0 if self.clock is None else self.clock.ambiguous)
 
     def gap_free_segments(self, min_length: int = 1) -> list[tuple[int, int]]:
         """Row ranges ``(start, stop)`` without a dropped sample, at least ``min_length`` rows long."""
@@ -606,7 +606,8 @@ def read_log(
                 else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
                 else None)
     clock = _time_checks(path, stamps, sources["t"].column, declared)
-    data = {k: _on_clock(v, clock) for k, v in data.items()}
+    data = {k: _on_clock(v[clock.kept], clock) for k, v in data.items()}
+    stamps = stamps[clock.kept]
     data["t"] = origin + clock.offset + np.arange(clock.n_slots) * clock.period
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(

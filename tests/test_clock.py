@@ -57,13 +57,15 @@ def _logger_stamps(n, seed, drop_rate=0.02, late_rate=0.007):
 
 def test_logger_stamps_get_their_slots_back():
     """Late-early pairs, heavy-tailed jitter and 2 % dropped: every sample back in its slot except
-    the few that are inherently ambiguous (a stamp more than 0.75 periods late next to an empty slot)."""
+    the few whose stamps cannot tell their slot, which are left out."""
     t, truth = _logger_stamps(40000, seed=1)
     for fs in (None, 1.0):
         c = reconstruct_clock(t - t[0], fs=fs)
-        wrong = np.count_nonzero(c.slots != truth)
-        assert wrong <= 5, wrong
-        assert c.n_slots == 40000 and c.dropped == 40000 - t.size
+        wrong = np.count_nonzero(c.slots != truth[c.kept])
+        assert wrong <= 2, wrong
+        # a stamp late by more than 0.75 periods next to an empty slot cannot tell its slot: left out
+        assert c.ambiguous <= 10
+        assert c.n_slots == 40000 and c.dropped == 40000 - t.size + c.ambiguous
         assert abs(c.period_fit - 1) < 5 * c.period_se + 1e-9
         assert c.double_stamps == pytest.approx(0.007 * 40000, rel=0.25)
 
@@ -157,9 +159,10 @@ def test_lara8_jogging_log_250_hz_with_its_empty_slots(cli_run):
     assert code == 0, err
     info = json.loads(out)
     assert info["fs"] == pytest.approx(250.0, rel=1e-3)
-    assert info["rows"] == 1239 and info["slots"] == info["rows"] + info["dropped_samples"]
+    assert info["rows"] == 1239
+    assert info["slots"] == info["rows"] + info["dropped_samples"] - info["ambiguous_stamps"]
     assert abs(info["double_stamps"] - 8) <= 1
-    assert abs(info["dropped_samples"] + info["double_stamps"] - 19) <= 1
+    assert abs(info["dropped_samples"] - info["ambiguous_stamps"] + info["double_stamps"] - 19) <= 1
     assert 1 <= info["longest_dropped_run"] <= 3 and info["longest_dropped_run_at"] is not None
     code, text, err = cli_run(["info", DATA / "lara8_jogging.csv.gz"] + [x for m in LARA8_J1 for x in ("--map", m)])
     assert code == 0 and f"{info['dropped_samples']} dropped samples" in text and "double stamps" in text
@@ -192,9 +195,10 @@ def test_simulated_logger_log_reads_back_its_dropped_slots(tmp_path, cli_run):
     log = read_log(tmp_path / "sim.csv")
     truth = log.table("truth")
     assert truth["stamps"] == "logger" and truth["drop_rate"] == 0.02
-    assert log.dropped == truth["dropped_samples"] == len(truth["dropped_slots"])
+    assert log.dropped - log.clock.ambiguous == truth["dropped_samples"] == len(truth["dropped_slots"])
     empty = np.flatnonzero(~log.present)
-    assert len(set(empty.tolist()) ^ set(truth["dropped_slots"])) <= 2  # at most one ambiguous late stamp
+    assert set(truth["dropped_slots"]) <= set(empty.tolist())
+    assert len(empty) - len(truth["dropped_slots"]) == log.clock.ambiguous <= 2  # stamps that cannot tell their slot
     assert 0.01 < log.dropped / len(log.data) < 0.03
     code, out, err = cli_run(["simulate", "multisine", "--drop-rate", "0.02", "--out", tmp_path / "x.csv"])
     assert code == 2 and "--drop-rate 0.02: needs --stamps logger" in err
