@@ -177,7 +177,7 @@ def test_lara8_application_log_2_ms(cli_run):
 
 def test_kul_bench_log_2500_hz_from_integer_microseconds(cli_run):
     maps = ["t=time_us:us", "tau_m=iq_A", "theta_m=theta_motor_rad", "theta_l=theta_load_rad", "r=iq_ref_A"]
-    code, out, err = cli_run(["info", DATA / "kul_motorbench_oddodd_2s.csv.gz", "--json"] + [x for m in maps for x in ("--map", m)])
+    code, out, err = cli_run(["info", DATA / "kul_motorbench_oddodd.csv.gz", "--json"] + [x for m in maps for x in ("--map", m)])
     assert code == 0, err
     info = json.loads(out)
     assert info["fs"] == pytest.approx(2500.0, rel=1e-12) and info["dropped_samples"] == 0
