@@ -499,6 +499,8 @@ def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
     """
     column = src.column
     where = f"{path}: column {column!r}"
+    if src.negate:
+        raise InputError(f"{where}: the time column cannot be negated (t=-{column}); map it as t={column}")
     series = raw if isinstance(raw, pd.Series) else None
     values = raw.to_numpy() if series is not None else np.asarray(raw)
     text = values.dtype.kind in "OUS" or (series is not None and pd.api.types.is_string_dtype(series.dtype))

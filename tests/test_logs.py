@@ -188,6 +188,10 @@ def _case_row_with_a_field_more(tmp_path):
     return p, [], "file line 41 \\(row 40\\) has 6 fields, expected 5 as in the header"
 
 
+def _case_time_negated(tmp_path):
+    return _write(tmp_path, _canonical()), ["t=-t"], "column 't': the time column cannot be negated"
+
+
 def _case_row_with_a_field_less(tmp_path):
     p = _write(tmp_path, _canonical())
     lines = p.read_text().splitlines()
@@ -226,7 +230,8 @@ def _case_empty(tmp_path):
 
 BAD = [
     _case_missing_file, _case_missing_column, _case_duplicate_column, _case_non_numeric, _case_nan, _case_inf,
-    _case_time_repeating, _case_time_backwards, _case_gap, _case_row_with_a_field_more, _case_row_with_a_field_less, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
+    _case_time_repeating, _case_time_backwards, _case_gap, _case_row_with_a_field_more, _case_row_with_a_field_less,
+    _case_time_negated, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
     _case_bad_sidecar, _case_empty,
 ]
 
