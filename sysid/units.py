@@ -1,6 +1,7 @@
 """Unit parsing and conversion to SI for log columns.
 
-Units by kind: time ``s ms us ns``; angle ``rad deg rev counts:N`` (N counts
+Units by kind: time ``s ms us ns datetime`` (ISO 8601
+text, read as integer nanoseconds); angle ``rad deg rev counts:N`` (N counts
 per revolution); torque ``Nm mNm``, and ``A`` for a motor current standing for a
 torque (``tau_m``, ``r``, ``tau_ref``: :data:`CURRENT_SIGNALS`); angular velocity
 ``rad/s deg/s rev/s rpm`` and ``counts:N/s``. Every factor multiplies a raw value
@@ -30,7 +31,8 @@ SIGNAL_KIND = {
     "omega_l": "velocity",
 }
 
-_TIME = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: ``datetime`` stamps (ISO 8601 text) have no scale: :func:`sysid.logs.read_log` parses them.
+_TIME = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "datetime": None}
 _ANGLE = {"rad": 1.0, "deg": math.pi / 180.0, "rev": 2.0 * math.pi}
 _TORQUE = {"Nm": 1.0, "mNm": 1e-3}
 _VELOCITY = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "rev/s": 2.0 * math.pi, "rpm": 2.0 * math.pi / 60.0}
@@ -77,7 +79,8 @@ def _counts(spec: str, where: str) -> float:
 
 
 def unit_factor(signal: str, unit: str | None, where: str = "") -> float:
-    """Factor that turns a value in ``unit`` into SI for ``signal``.
+    """Factor that turns a value in ``unit`` into SI for ``signal`` (None for ``datetime``: ISO 8601
+    stamps have no scale, the log reader parses them).
 
     ``where`` prefixes the error message (e.g. the file and the map entry).
     """
@@ -108,11 +111,18 @@ def unit_factor(signal: str, unit: str | None, where: str = "") -> float:
     raise InputError(f"{where}: unknown {kind} unit {unit!r}; expected one of {choices}")
 
 
+def _scale(signal: str, unit: str | None) -> float:
+    factor = unit_factor(signal, unit)
+    if factor is None:
+        raise InputError(f"signal {signal}: unit {unit!r} has no scale (ISO 8601 stamps are parsed by the log reader)")
+    return factor
+
+
 def to_si(signal: str, unit: str | None, values):
     """Convert raw ``values`` in ``unit`` into SI."""
-    return values * unit_factor(signal, unit)
+    return values * _scale(signal, unit)
 
 
 def from_si(signal: str, unit: str | None, values):
     """Convert SI ``values`` into ``unit`` (inverse of :func:`to_si`)."""
-    return values / unit_factor(signal, unit)
+    return values / _scale(signal, unit)
