@@ -43,10 +43,14 @@ ExcludeOpt = Annotated[Optional[list[str]], typer.Option("--exclude", metavar="F
                                                          help="Leave out the lines from FMIN to FMAX [Hz], repeatable.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or messages on stderr.")]
+LogFsOpt = Annotated[Optional[str], typer.Option(
+    "--fs", metavar="HZ", help="The controller's sample rate [Hz] behind the log's stamps (overrides \\[experiment] fs); "
+                               "default: the rate the stamps follow.")]
 
 
-def _read_logs(paths, map_=None, meta=None, joint=None, torque_constant=None, quiet=False, what="reading logs"):
-    """Read logs with the common mapping flags (``--map``, ``--meta``, ``--joint``, ``--torque-constant``)."""
+def _read_logs(paths, map_=None, meta=None, joint=None, torque_constant=None, quiet=False, what="reading logs", fs=None):
+    """Read logs with the common mapping flags (``--map``, ``--meta``, ``--joint``, ``--torque-constant``,
+    ``--fs``)."""
     from sysid.logs import read_log
 
     joint = _flag_number("--joint", joint, int)
@@ -54,7 +58,7 @@ def _read_logs(paths, map_=None, meta=None, joint=None, torque_constant=None, qu
     read = []
     with progress(what, total=len(paths), quiet=quiet) as advance:
         for p in paths:
-            read.append(read_log(p, maps=map_, meta=meta, joint=joint, torque_constant=kt))
+            read.append(read_log(p, maps=map_, meta=meta, joint=joint, torque_constant=kt, fs=fs))
             advance()
     return read
 
@@ -137,8 +141,15 @@ def _info_text(info) -> str:
         f"file        {info.file}",
         f"rows        {info.rows}  ({info.columns} columns in the file)",
         f"duration    {info.duration:.6g} s",
-        f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, median step)",
-        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt",
+        f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, "
+        + (f"declared; the stamps' line fit gives {info.dt_fit:.6g} +- {info.dt_se:.2g} s)" if info.fs_declared
+           else f"+- {info.dt_se:.2g} s, line fit of stamp time against clock slot)"),
+        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt (stamps about the clock)",
+        f"clock       {info.slots} slots, {info.dropped_samples} dropped samples"
+        + (f" (longest run {info.longest_dropped_run} at t = {info.longest_dropped_run_at:.6g} s)"
+           if info.dropped_samples else "")
+        + f", {info.double_stamps} double stamps resolved"
+        + (f", {info.ambiguous_stamps} left out (their stamps cannot tell their slot)" if info.ambiguous_stamps else ""),
         f"sidecar     {info.sidecar or '(none)'}" + (f"  tables: {', '.join(info.tables)}" if info.tables else ""),
     ]
     if info.torque_unit:
@@ -185,13 +196,14 @@ def info_cmd(
     gear_ratio: GearOpt = None,
     joint: JointOpt = None,
     torque_constant: KtOpt = None,
+    fs: LogFsOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """What is in a log: duration, sample rate, jitter, signals and ranges, the multisine period and lines,
     the motor/load travel ratio and the sign conventions."""
     from sysid.info import summarize_log
 
-    (read,) = _read_logs([log], map_, meta, joint, torque_constant, quiet=True)
+    (read,) = _read_logs([log], map_, meta, joint, torque_constant, quiet=True, fs=fs)
     info = summarize_log(read, R=gear_ratio)
     if json_:
         emit_json(info.to_dict())
@@ -314,7 +326,13 @@ TorqueDecOpt = Annotated[str, typer.Option("--torque-decimals", metavar="N", hel
 AngleDecOpt = Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")]
 
 
-def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_):
+StampsOpt = Annotated[str, typer.Option("--stamps", help="Timestamp model: uniform (--jitter) | logger (a robot's "
+                                      "logging thread: late-early stamp pairs, heavy-tailed jitter, dropped samples).")]
+DropOpt = Annotated[Optional[str], typer.Option("--drop-rate", metavar="FRAC", help="--stamps logger: fraction of "
+                                                "the clock's slots without a sample (default 0.015).")]
+
+
+def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_, stamps="uniform", drop_rate=None):
     """BenchConfig from the common simulate options (parsing only; the library validates)."""
     from sysid import simulator as sim
 
@@ -327,6 +345,13 @@ def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter,
         base = base.replace(fs=fs_v)
     if ideal_:
         base = sim.ideal(base)
+    if stamps not in sim.STAMP_MODELS:
+        raise InputError(f"--stamps {stamps!r}: expected one of {', '.join(sim.STAMP_MODELS)}")
+    if drop_rate is not None and stamps != "logger":
+        raise InputError(f"--drop-rate {drop_rate}: needs --stamps logger")
+    if stamps == "logger":
+        # measured on a real cobot's logs: 1.5-2.7 % of the slots empty, 0.7-2.3 % late-early pairs
+        base = base.replace(stamps="logger", drop_rate=0.015, late_rate=0.007)
     values = {}
     for entry in set_ or []:
         name, eq, text = str(entry).partition("=")
@@ -338,6 +363,7 @@ def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter,
         ("--tau-s-noise", "tau_s_noise", ts_noise, float),
         ("--current-noise", "current_noise", cur_noise, float),
         ("--jitter", "jitter", jitter, float),
+        ("--drop-rate", "drop_rate", drop_rate, float),
     ):
         v = _flag_number(flag, text, kind)
         if v is not None:
@@ -439,6 +465,8 @@ def simulate_multisine_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = None,
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -452,9 +480,9 @@ def simulate_multisine_cmd(
     from sysid.simulator import multisine_run
 
     _check_sim_out(out)
-    if jitter is None and columns == "vendor":
+    if jitter is None and columns == "vendor" and stamps == "uniform":
         jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
     if excitation is not None and fs is None and ms.fs != cfg.fs:
         cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
@@ -495,6 +523,8 @@ def simulate_position_hold_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = None,
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -508,9 +538,9 @@ def simulate_position_hold_cmd(
     from sysid.simulator import multisine_run, position_hold_gains, position_hold_table
 
     _check_sim_out(out)
-    if jitter is None and columns == "vendor":
+    if jitter is None and columns == "vendor" and stamps == "uniform":
         jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
     if excitation is not None and fs is None and ms.fs != cfg.fs:
         cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
@@ -547,6 +577,8 @@ def simulate_stiffness_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = None,
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -560,9 +592,9 @@ def simulate_stiffness_cmd(
     from sysid.simulator import default_sweep_amplitude, stiffness_sweep
 
     _check_sim_out(out)
-    if jitter is None and columns == "vendor":
+    if jitter is None and columns == "vendor" and stamps == "uniform":
         jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     amp = _flag_number("--amplitude", amplitude, float, " [N m]")
     with progress("simulating", quiet=quiet):
         simlog = stiffness_sweep(
@@ -618,6 +650,8 @@ def simulate_disturbance_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = "0",
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -631,7 +665,7 @@ def simulate_disturbance_cmd(
     from experiments.closedloop import disturbance_experiment
 
     _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
     simlog = disturbance_experiment(
         cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"),
@@ -664,6 +698,8 @@ def simulate_reference_cmd(
     tau_s_noise: TsNoiseOpt = None,
     current_noise: CurNoiseOpt = None,
     jitter: JitterOpt = "0",
+    stamps: StampsOpt = "uniform",
+    drop_rate: DropOpt = None,
     ideal_: IdealOpt = False,
     columns: ColumnsOpt = "canonical",
     angle_unit: AngleUnitOpt = "counts",
@@ -677,7 +713,7 @@ def simulate_reference_cmd(
     from experiments.closedloop import reference_experiment
 
     _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_)
+    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
     spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
     simlog = reference_experiment(
         cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"), kind=kind,
@@ -703,7 +739,8 @@ def _band_options(band, exclude) -> dict:
 
 
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
-                 map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None, band=None, exclude=None):
+                 map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None, fs=None, band=None,
+                 exclude=None):
     """Read logs and estimate one FRF; returns ``(FRFData, files used, convention notes)``."""
     from sysid.conventions import logs_notes, reference_candidates, reference_hint
     from sysid.frf import frf_from_logs
@@ -712,7 +749,7 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
     outs = None
     if outputs:
         outs = [o.strip() for entry in outputs for o in str(entry).split(",") if o.strip()]
-    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet)
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
     options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
     options.update(_band_options(band, exclude))
     frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
@@ -724,6 +761,23 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
     if hint:
         notes.append(hint)
     return frf, list(dict.fromkeys(used)), notes
+
+
+def _dropped_text(summary: dict) -> list:
+    """How the FRF dealt with the log's dropped samples (docs/log-timing.md), as summary lines."""
+    out = []
+    filled, left = summary.get("filled_samples"), summary.get("periods_left_out")
+    if "segments_with_gaps_left_out" in summary:
+        out.append(f"  dropped samples: {summary['segments_with_gaps_left_out']} Welch segments with a gap left out")
+    elif "gap_free_segment" in summary:
+        a, b = summary["gap_free_segment"]
+        out.append(f"  dropped samples: the longest stretch without one used, rows {a}-{b - 1}")
+    elif isinstance(filled, int):
+        out.append(f"  dropped samples: {filled} filled by interpolation (no long stretch without one)")
+    elif filled:
+        out.append(f"  dropped samples: {sum(filled)} filled from the same phase of the other periods"
+                   + (f"; periods left out for their gaps: {left}" if left and any(left) else ""))
+    return out
 
 
 def _frf_text(summary: dict) -> str:
@@ -742,6 +796,7 @@ def _frf_text(summary: dict) -> str:
                          f"declare more ([excitation] transient_periods in the sidecar, or --transient-periods)")
     if "segments" in summary:
         lines.append(f"  {summary['segments']} Welch segments")
+    lines += _dropped_text(summary)
     snr = summary.get("snr_db", {})
     if snr:
         lines.append("  line SNR [dB]: " + ", ".join(
@@ -779,6 +834,7 @@ def frf_cmd(
     meta: MetaOpt = None,
     joint: JointOpt = None,
     torque_constant: KtOpt = None,
+    fs: LogFsOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -794,7 +850,7 @@ def frf_cmd(
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
     _band_options(band, exclude)  # a bad flag fails before the logs are read
     frf, used, notes = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet,
-                                    joint, torque_constant, band, exclude)
+                                    joint, torque_constant, fs=fs, band=band, exclude=exclude)
     write_frf_csv(out, frf)
     _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
     summary = {**frf_summary(frf), "notes": notes}
@@ -897,6 +953,7 @@ def fit_cmd(
     meta: MetaOpt = None,
     joint: JointOpt = None,
     torque_constant: KtOpt = None,
+    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
@@ -927,15 +984,15 @@ def fit_cmd(
 
         if len(inputs) > 1:
             raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if map_ or meta or joint is not None or torque_constant is not None:
-            raise InputError(f"{inputs[0]}: --map, --meta, --joint and --torque-constant apply to logs, not to an FRF CSV")
+        if map_ or meta or joint is not None or torque_constant is not None or fs is not None:
+            raise InputError(f"{inputs[0]}: --map, --meta, --joint, --torque-constant and --fs apply to logs, not to an FRF CSV")
         from sysid.frf import select_lines
 
         frf = select_lines(read_frf_csv(inputs[0]), selection.get("band"), selection.get("exclude", ()))
         R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
     else:
-        logs = _read_logs(inputs, map_, meta, joint, torque_constant, quiet)
+        logs = _read_logs(inputs, map_, meta, joint, torque_constant, quiet, fs=fs)
         used += [lg.meta_path for lg in logs if getattr(lg, "meta_path", None) is not None]
         R = gear_ratio if gear_ratio is not None else logs[0].gear_ratio
         where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
@@ -1007,6 +1064,7 @@ def stiffness_cmd(
     meta: MetaOpt = None,
     joint: JointOpt = None,
     torque_constant: KtOpt = None,
+    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """K(dtheta) curve, hysteresis, lost motion and stiffness models -> \\[stiffness] table of a parameter file."""
@@ -1025,7 +1083,7 @@ def stiffness_cmd(
     inputs = list(logs) + [p for p in (params, range_log) if p is not None]
     check_outputs_differ(inputs, [out, report])
     fitfile = read_params(params) if params is not None else None
-    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet or json_)
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet or json_, fs=fs)
     with progress("stiffness", total=1, quiet=quiet or json_) as advance:
         R = gear_ratio
         r_note = ""
@@ -1103,7 +1161,7 @@ def stiffness_cmd(
 # ---------------------------------------------------------------- evaluate
 def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5", scenario=None,
                       dl_cutoff="30", diagnose=True, duration="3", amplitude="0.5", freq="1",
-                      map_=None, meta=None, quiet=False, joint=None, torque_constant=None):
+                      map_=None, meta=None, quiet=False, joint=None, torque_constant=None, fs=None):
     """Read inputs and run the evaluation; returns ``(Evaluation, files read)`` (also for --report hooks)."""
     from experiments.evaluate import curve_from_stiffness_table, evaluate_logs, evaluate_paper, parse_kn_ratios
     from sysid.params import read_params
@@ -1142,7 +1200,7 @@ def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5
         curve = curve_from_stiffness_table(table, where=f"{stiffness} [stiffness]")
         curve_name = f"{table.get('model', '?')} from {Path(stiffness).name}"
         files.append(stiffness)
-    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet)
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
     _warn_conventions(read, plant.R, quiet)
     files = list(logs) + files
     n_work = len(read) + 2 * 2 + len(ratios)
@@ -1169,13 +1227,14 @@ def evaluate_cmd(
     meta: MetaOpt = None,
     joint: JointOpt = None,
     torque_constant: KtOpt = None,
+    fs: LogFsOpt = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
     ev, files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
-                                  duration, amplitude, freq, map_, meta, quiet, joint, torque_constant)
+                                  duration, amplitude, freq, map_, meta, quiet, joint, torque_constant, fs=fs)
     if report is not None and params is not None:
         from sysid.params import read_params
 
@@ -1243,6 +1302,7 @@ def report_cmd(
     meta: MetaOpt = None,
     joint: JointOpt = None,
     torque_constant: KtOpt = None,
+    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
     """PDF report from files already produced: FRF CSV, parameter files, logs (and evaluations run now)."""
@@ -1271,7 +1331,7 @@ def report_cmd(
     sf = read_params(stiffness, require_model=False) if stiffness is not None else None
     if sf is not None and not isinstance(sf.tables.get("stiffness"), dict):
         raise InputError(f"{stiffness}: no [stiffness] table; expected a parameter file written by `sysid stiffness`")
-    read = _read_logs(logs or [], map_, meta, joint, torque_constant, quiet)
+    read = _read_logs(logs or [], map_, meta, joint, torque_constant, quiet, fs=fs)
     path = write_report(out, logs=read, frf=frf_data, params=pf, stiffness_params=sf, pages=pages, inputs=inputs,
                         title=title)
     say(f"wrote {path}", quiet)

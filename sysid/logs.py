@@ -26,6 +26,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from .clock import SampleClock, reconstruct_clock
 from .errors import InputError
 from .units import CURRENT_UNIT, SIGNAL_KIND, unit_factor
 
@@ -39,13 +40,10 @@ __all__ = [
     "read_columns",
     "sha256_file",
     "MIN_SAMPLES",
-    "GAP_FACTOR",
 ]
 
 #: Fewest rows a log may have.
 MIN_SAMPLES = 16
-#: A step longer than this many nominal periods is a gap of dropped samples.
-GAP_FACTOR = 1.5
 
 _LOG_SUFFIXES = (".csv.gz", ".csv", ".parquet", ".pq")
 
@@ -80,7 +78,9 @@ class Log:
     path : Path
         The file read.
     data : pandas.DataFrame
-        Canonical signals in SI (``t`` in s, angles in rad, torques in N m).
+        Canonical signals in SI (``t`` in s, angles in rad, torques in N m), one row per slot of the
+        reconstructed sample clock: ``t`` is the slot's clock time, and a slot without a sample
+        (a dropped sample, ``present`` False) holds values interpolated from its neighbours.
     sources : dict
         Signal name -> :class:`SignalSource` it was read from.
     meta : dict
@@ -88,11 +88,12 @@ class Log:
     meta_path : Path or None
         The sidecar read, if any.
     dt : float
-        Nominal sample period [s]: the median time step.
+        Nominal sample period [s]: the declared ``1/fs``, else the slope of the robust line of
+        stamp time against clock slot (:func:`sysid.clock.reconstruct_clock`).
     jitter : float
-        Largest deviation of a time step from ``dt``, relative to ``dt``.
+        Largest distance of a stamp from its slot's clock time, relative to ``dt``.
     jitter_std : float
-        Standard deviation of the time steps relative to ``dt``.
+        Standard deviation of the stamps about the clock, relative to ``dt``.
     sha256 : str
         SHA-256 of the file's bytes.
     n_columns : int
@@ -104,6 +105,11 @@ class Log:
         The joint number filled into ``{joint}`` of the mapped column names.
     columns : tuple of str
         The file's column names (mapped or not).
+    clock : SampleClock or None
+        The reconstructed clock (slots, fitted period and its standard error, dropped samples,
+        double stamps); None for a log built in memory on a regular grid.
+    stamps : numpy.ndarray or None
+        The time stamps as read [s], one per sample kept (``t`` of the rows where ``present``).
     """
 
     path: Path
@@ -131,6 +137,32 @@ class Log:
         inertias, damping and stiffness are then per N m/A (``r`` in A alone does not scale them:
         it cancels in the closed-loop FRF)."""
         return "tau_m" in self.current_signals and self.torque_constant is None
+    clock: SampleClock | None = None
+    stamps: np.ndarray | None = None
+
+    @property
+    def present(self) -> np.ndarray:
+        """Boolean mask over the rows: True where the logger wrote a sample (False: a dropped
+        sample's slot, filled by interpolation)."""
+        if self.clock is None:
+            return np.ones(len(self.data), dtype=bool)
+        return self.clock.present
+
+    @property
+    def dropped(self) -> int:
+        """Empty slots of the clock (dropped samples)."""
+        return 0 if self.clock is None else self.clock.dropped
+
+    @property
+    def samples(self) -> int:
+        """Samples the file holds (rows read)."""
+        return len(self.data) - self.dropped + (0 if self.clock is None else self.clock.ambiguous)
+
+    def gap_free_segments(self, min_length: int = 1) -> list[tuple[int, int]]:
+        """Row ranges ``(start, stop)`` without a dropped sample, at least ``min_length`` rows long."""
+        present = self.present
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], present.astype(np.int8), [0]])))
+        return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2]) if b - a >= min_length]
 
     @property
     def fs(self) -> float:
@@ -278,13 +310,18 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _csv_header(path: Path) -> list[str]:
+def _csv_text(path: Path, whole: bool) -> str:
+    """The CSV file's first line, or all of it, as text (gzip-compressed or plain)."""
     opener = gzip.open if path.name.endswith(".gz") else open
     try:
         with opener(path, "rt", newline="", encoding="utf-8-sig") as fh:
-            line = fh.readline()
+            return fh.read() if whole else fh.readline()
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+
+
+def _csv_header(path: Path) -> list[str]:
+    line = _csv_text(path, whole=False)
     if not line.strip():
         raise InputError(f"{path}: empty file, expected a CSV header line")
     return next(csv.reader(io.StringIO(line)))
@@ -438,25 +475,125 @@ def _hash_in_background(path: Path):
     return digest
 
 
-def _time_checks(path: Path, t: np.ndarray, column: str) -> tuple[float, float, float]:
+def _declared_fs(value, where: str) -> float:
+    """A declared controller rate [Hz] (``--fs`` or ``[experiment] fs``), checked."""
+    try:
+        fs = float(value)
+    except (TypeError, ValueError):
+        fs = float("nan")
+    if isinstance(value, bool) or not np.isfinite(fs) or fs <= 0:
+        raise InputError(f"{where}: fs = {value!r}; expected a positive sample rate [Hz]")
+    return fs
+
+
+#: An ISO 8601 date and time at the start of a cell ("2024-11-30 20:53:20.000000", "2024-11-30T20:53:20Z").
+_ISO = r"^\s*\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}"
+
+
+def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
+    """Time stamps as seconds since the first one, and the first stamp [s] (0 for epoch-like stamps).
+
+    Integer stamps (e.g. nanoseconds since 1970) are differenced in integers before scaling, and ISO
+    8601 text is parsed to integer nanoseconds, so no precision is lost to a large epoch offset;
+    their ``t`` then starts at 0. Float stamps keep their origin.
+    """
+    column = src.column
+    where = f"{path}: column {column!r}"
+    if src.negate:
+        raise InputError(f"{where}: the time column cannot be negated (t=-{column}); map it as t={column}")
+    series = raw if isinstance(raw, pd.Series) else None
+    values = raw.to_numpy() if series is not None else np.asarray(raw)
+    text = values.dtype.kind in "OUS" or (series is not None and pd.api.types.is_string_dtype(series.dtype))
+    if src.unit == "datetime" or (text and src.unit is None and series.astype(str).str.match(_ISO).iloc[0]):
+        if series is None:
+            series = pd.Series(values)
+        try:
+            parsed = pd.to_datetime(series, format="ISO8601", utc=True)
+        except (ValueError, TypeError):
+            parsed = pd.to_datetime(series, format="ISO8601", utc=True, errors="coerce")
+        bad = parsed.isna().to_numpy()
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InputError(f"{path}: {_where(column, i)}: {_cell(series.iloc[i])} is not an ISO 8601 date and time "
+                             "(e.g. '2024-11-30 20:53:20.000000')")
+        ns = parsed.dt.tz_localize(None).to_numpy(dtype="datetime64[ns]").astype(np.int64)
+        return (ns - ns[0]).astype(float) * 1e-9, 0.0
+    factor = unit_factor("t", src.unit, where)
+    if values.dtype.kind in "iu":
+        ints = values.astype(np.int64)
+        return (ints - ints[0]).astype(float) * factor, 0.0
+    t = _numeric(path, series, column) if series is not None else values
+    if np.all(t == np.round(t)) and np.max(np.abs(t)) < 2.0**53:
+        return (t - t[0]) * factor, 0.0  # whole numbers (an integer column read as floats): as integers
+    return (t - t[0]) * factor, float(t[0]) * factor
+
+
+def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
+    """The sample clock behind strictly increasing stamps ``t`` [s]; bad time as InputError."""
     steps = np.diff(t)
-    nonpos = steps <= 0
-    if nonpos.any():
-        i = int(np.argmax(nonpos)) + 1
+    back = steps < 0
+    if back.any():
+        i = int(np.argmax(back)) + 1
         raise InputError(
-            f"{path}: {_where(column, i)}: time {float(t[i])!r} does not increase (previous {float(t[i - 1])!r}); "
-            "expected strictly increasing time"
+            f"{path}: {_where(column, i)}: time goes backwards by {-steps[i - 1]:.6g} s "
+            f"(previous row {i} (file line {i + 1})); expected increasing time"
         )
-    dt = float(np.median(steps))
-    gap = steps > GAP_FACTOR * dt
-    if gap.any():
-        i = int(np.argmax(gap)) + 1
+    same = steps == 0
+    if same.any():
+        i = int(np.argmax(same)) + 1
         raise InputError(
-            f"{path}: {_where(column, i)}: a step of {steps[i - 1]:.6g} s after {dt:.6g} s nominal "
-            f"(more than {GAP_FACTOR} periods): samples were dropped"
+            f"{path}: {_where(column, i)}: time repeats the previous row's stamp "
+            f"(row {i}, file line {i + 1}); expected strictly increasing time"
         )
-    rel = steps / dt - 1.0
-    return dt, float(np.max(np.abs(rel))), float(np.std(rel))
+    return reconstruct_clock(t, fs=fs, where=f"{path}: column {column!r}",
+                             row=lambda i: f"row {i + 1} (file line {i + 2})")
+
+
+def _on_clock(values: np.ndarray, clock: SampleClock) -> np.ndarray:
+    """A signal on every slot of the clock: the samples where logged, cubic interpolation between."""
+    if clock.dropped == 0:
+        return values
+    from scipy.interpolate import make_interp_spline
+
+    out = np.empty(clock.n_slots)
+    out[clock.slots] = values
+    empty = ~clock.present
+    k = min(3, values.size - 1)
+    out[empty] = make_interp_spline(clock.slots.astype(float), values, k=k)(np.flatnonzero(empty).astype(float))
+    return out
+
+
+def _check_fields(path: Path, n_header: int) -> None:
+    """Every data line has as many fields as the header; else name the first file line that does not.
+
+    pandas would drop a trailing extra field, shift the values of a row with one in the middle, or fill
+    a short row with NaN in columns not used: each a silent misreading. The commas of every line are
+    counted on the bytes at once; only lines with a quote go through the csv module.
+    """
+    try:
+        raw = gzip.open(path, "rb").read() if path.name.endswith(".gz") else path.read_bytes()
+    except (OSError, EOFError) as exc:
+        raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+    b = np.frombuffer(raw, dtype=np.uint8)
+    nl = np.flatnonzero(b == 10)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [b.size]])
+    ends = ends - ((ends > starts) & (b[np.maximum(ends - 1, 0)] == 13))  # a CR before the LF
+    fields = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 44)), minlength=starts.size) + 1
+    quoted = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 34)), minlength=starts.size) > 0
+    blank = ends == starts
+    for k in np.flatnonzero((fields != n_header) & ~blank):
+        if k == 0:
+            continue  # the header, read by the csv module already (quoted names may hold commas)
+        n = int(fields[k])
+        if quoted[k]:
+            line = raw[starts[k] : ends[k]].decode("utf-8", errors="replace")
+            n = len(next(csv.reader([line])))
+            if n == n_header:
+                continue
+        raise InputError(
+            f"{path}: file line {k + 1} (row {k}) has {n} fields, expected {n_header} as in the header"
+        )
 
 
 def _joint_number(value, where: str) -> int | None:
@@ -491,6 +628,7 @@ def read_log(
     min_samples: int = MIN_SAMPLES,
     joint: int | None = None,
     torque_constant: float | None = None,
+    fs: float | None = None,
 ) -> Log:
     """Read a log into canonical SI signals.
 
@@ -509,6 +647,9 @@ def read_log(
     torque_constant : float, optional
         K_t [N m/A] for signals logged as a motor current (unit ``A``); default the sidecar's
         ``[experiment] torque_constant``, else K_t = 1 (the parameters are then per N m/A).
+    fs : float, optional
+        The controller's sample rate [Hz] (``--fs``); it overrides the sidecar's ``[experiment] fs``.
+        Without either the rate is the one the stamps follow.
 
     Raises
     ------
@@ -548,6 +689,7 @@ def read_log(
             raise InputError(f"{path}: cannot read as Parquet ({exc})") from None
     else:
         header = _csv_header(path)
+        _check_fields(path, len(header))
     sources = _resolve_sources(path, header, mapping)
     names = [h.strip() for h in header]  # as _resolve_sources matched them
     columns = sorted({s.column for s in sources.values()}, key=names.index)
@@ -558,10 +700,13 @@ def read_log(
         frame = _read_frame(path, columns)
         if len(frame) < min_samples:
             raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
-        raw = {src.column: _numeric(path, frame[src.column], src.column) for src in sources.values()}
+        tcol = sources["t"].column
+        raw = {c: frame[c] if c == tcol else _numeric(path, frame[c], c) for c in columns}
 
     data = {}
     for signal, src in sources.items():
+        if signal == "t":
+            continue
         values = raw[src.column]
         factor = unit_factor(signal, src.unit, f"{path}: column {src.column!r}")
         if src.unit == CURRENT_UNIT and kt is not None:
@@ -569,7 +714,15 @@ def read_log(
         if src.negate:
             factor = -factor
         data[signal] = values * factor if factor != 1.0 else values
-    dt, jitter, jitter_std = _time_checks(path, data["t"], sources["t"].column)
+    stamps, origin = _stamps(path, raw[sources["t"].column], sources["t"])
+    side_fs = meta_dict.get("experiment", {}).get("fs") if isinstance(meta_dict.get("experiment"), dict) else None
+    declared = (_declared_fs(fs, "--fs") if fs is not None
+                else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
+                else None)
+    clock = _time_checks(path, stamps, sources["t"].column, declared)
+    data = {k: _on_clock(v[clock.kept], clock) for k, v in data.items()}
+    stamps = stamps[clock.kept]
+    data["t"] = origin + clock.offset + np.arange(clock.n_slots) * clock.period
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(
         path=path,
@@ -577,14 +730,16 @@ def read_log(
         sources=sources,
         meta=meta_dict,
         meta_path=meta_path,
-        dt=dt,
-        jitter=jitter,
-        jitter_std=jitter_std,
+        dt=clock.period,
+        jitter=clock.jitter_max,
+        jitter_std=clock.jitter_std,
         sha256=digest(),
         n_columns=len(header),
         torque_constant=kt if any(src.unit == CURRENT_UNIT for src in sources.values()) else None,
         joint=joint if isinstance(joint, int) and not isinstance(joint, bool) else None,
         columns=tuple(names),
+        clock=clock,
+        stamps=origin + stamps,
     )
 
 
@@ -601,6 +756,8 @@ def read_columns(log: Log, columns: Sequence[str]) -> dict[str, np.ndarray]:
     out = {}
     for c in columns:
         values = pd.to_numeric(frame[c], errors="coerce").to_numpy(dtype=float)
+        if log.clock is not None and values.size == log.clock.kept.size:
+            values = _on_clock(values[log.clock.kept], log.clock)  # one value per slot, as the log's signals
         if values.size == len(log.data) and np.all(np.isfinite(values)):
             out[c] = values
     return out
