@@ -14,6 +14,11 @@ per controller sample (a substep in which a friction switches is redone in
 command), ``h`` in [-1, 1] the hysteresis branch state (Dahl-type: it moves
 with the torsion, not with time, so the band is rate independent).
 
+A kinematic (transmission) error ``e(theta_M, theta_L)`` [rad, load side] is a sum
+of sines in either angle; the spring sees ``theta_M / R - theta_L - e`` and, the
+gear being lossless apart from it, passes ``T_S (1/R - de/dtheta_M)`` back to the
+motor and ``T_S (1 + de/dtheta_L)`` to the load.
+
 Parameter vector ``p`` (all SI, float64), indices ``P_*`` below.
 """
 
@@ -61,8 +66,13 @@ __all__ = ["N_PARAMS", "run_kernel", "curve_torque_array"]
     P_OFFL,
     P_TSOFF,  # torque-sensor offset [N m]
     P_TLIM,  # drive torque limit on the command [N m], 0 = none
-) = range(34)
-N_PARAMS = 34
+    P_GRAV,  # gravity torque amplitude on the load [N m]: G sin(theta_L + phase)
+    P_GPHASE,  # its phase [rad]
+) = range(36)
+#: Kinematic-error terms: KE_TERMS slots of (side 0 motor / 1 load, order, amplitude [rad], phase [rad]).
+KE_TERMS = 4
+P_KE = 36
+N_PARAMS = P_KE + 4 * KE_TERMS
 
 TWO_PI = 2.0 * math.pi
 
@@ -107,11 +117,40 @@ def _dead(p, d):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _kinematic_error(p, thm, thl):
+    """Kinematic error [rad] and its derivatives in theta_M and theta_L."""
+    e = 0.0
+    em = 0.0
+    el = 0.0
+    for i in range(KE_TERMS):
+        j = P_KE + 4 * i
+        a = p[j + 2]
+        if a == 0.0:
+            continue
+        n = p[j + 1]
+        if p[j] == 0.0:
+            arg = n * thm + p[j + 3]
+            e += a * math.sin(arg)
+            em += a * n * math.cos(arg)
+        else:
+            arg = n * thl + p[j + 3]
+            e += a * math.sin(arg)
+            el += a * n * math.cos(arg)
+    return e, em, el
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _elastic(p, thm, wm, thl, wl):
+    """Elastic torsion and its rate (kinematic error removed), and de/dtheta_M, de/dtheta_L."""
+    R = p[P_R]
+    e, em, el = _kinematic_error(p, thm, thl)
+    return thm / R - thl - e, wm / R - wl - em * wm - el * wl, em, el
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _joint_torque(p, thm, wm, thl, wl, h):
     """Torque transmitted by the gear (what the torque sensor sees) [N m]."""
-    R = p[P_R]
-    d = thm / R - thl
-    dd = wm / R - wl
+    d, dd, _, _ = _elastic(p, thm, wm, thl, wl)
     de, contact = _dead(p, d)
     return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + p[P_CGEAR] * dd)
 
@@ -140,26 +179,27 @@ def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
     if lock:
         x2 = 0.0
         x3 = 0.0
-    ts = _joint_torque(p, x0, x1, x2, x3, x5)
+    d, dd, em, el = _elastic(p, x0, x1, x2, x3)
+    de, contact = _dead(p, d)
+    ts = contact * (_curve(p, de) + 0.5 * p[P_HYST] * x5 + p[P_CGEAR] * dd)
     rip = 0.0
     if p[P_RIPA] != 0.0:
         rip = -p[P_RIPA] * math.sin(p[P_RIPN] * x0 + p[P_RIPP])
     fm = _friction(x1, p[P_FCM], p[P_FSM], p[P_VSM], p[P_VCM])
-    dw_m = (x4 + rip - ts / R - p[P_DM] * x1 - fm) / p[P_JM]
+    dw_m = (x4 + rip - (ts / R - ts * em) - p[P_DM] * x1 - fm) / p[P_JM]
     if lock:
         dth_l = 0.0
         dw_l = 0.0
     else:
         fl = _friction(x3, p[P_FCL], p[P_FSL], p[P_VSL], p[P_VCL])
+        grav = p[P_GRAV] * math.sin(x2 + p[P_GPHASE]) if p[P_GRAV] != 0.0 else 0.0
         dth_l = x3
-        dw_l = (ts - p[P_DL] * x3 - dl - fl) / p[P_JL]
+        dw_l = (ts * (1.0 + el) - p[P_DL] * x3 - dl - grav - fl) / p[P_JL]
     wc = p[P_WCUR]
     di = wc * (u - x4) if wc > 0.0 else 0.0
     dh = 0.0
     if p[P_HYST] != 0.0:
-        d = x0 / R - x2
-        _, contact = _dead(p, d)
-        dd = contact * (x1 / R - x3)
+        dd = contact * dd
         dh = (dd - x5 * abs(dd)) / p[P_HWIDTH]
     return x1, dw_m, dth_l, dw_l, di, dh
 
@@ -244,7 +284,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     states : (n, 7) float64
         Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
     """
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33])  # parameters as a tuple: constants in registers for the inner loop
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33], p[34], p[35], p[36], p[37], p[38], p[39], p[40], p[41], p[42], p[43], p[44], p[45], p[46], p[47], p[48], p[49], p[50], p[51])  # parameters as a tuple: constants in registers for the inner loop
     dt = 1.0 / fs / nsub
     nc = Ac.shape[0]
     xc = np.zeros(nc)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -38,6 +38,10 @@ from .model import PAPER_TABLE1, TwoMassParams
 __all__ = [
     "StiffnessCurve",
     "Friction",
+    "KinematicErrorTerm",
+    "kinematic_error",
+    "moving_joint_sweep",
+    "lara8_like_bench",
     "BenchConfig",
     "SimResult",
     "SimLog",
@@ -221,6 +225,31 @@ class Friction:
 
 
 @dataclass(frozen=True)
+class KinematicErrorTerm:
+    """One sine of the gear's kinematic (transmission) error, load side [rad].
+
+    ``amplitude * sin(order * theta + phase)`` with ``theta`` the motor angle
+    (``side = "motor"``: a harmonic drive's wave generator gives order 2 and its
+    harmonics) or the load angle (``side = "load"``: order 1 once per output turn).
+    """
+
+    side: str
+    order: float
+    amplitude: float
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.side not in ("motor", "load"):
+            raise InputError(f"kinematic error side {self.side!r}: expected 'motor' or 'load'")
+        object.__setattr__(self, "order", _finite("kinematic error order", self.order, strict=True))
+        object.__setattr__(self, "amplitude", _finite("kinematic error amplitude", self.amplitude))
+        object.__setattr__(self, "phase", _finite("kinematic error phase", self.phase, minimum=None))
+
+    def as_dict(self) -> dict:
+        return {"side": self.side, "order": self.order, "amplitude": self.amplitude, "phase": self.phase}
+
+
+@dataclass(frozen=True)
 class BenchConfig:
     """Everything the simulated bench is made of.
 
@@ -266,6 +295,11 @@ class BenchConfig:
     torque_limit : float
         Drive torque limit [N m]: the applied command is clipped to +-torque_limit
         (the logged tau_m is the command before the limit); 0 means no limit.
+    gravity, gravity_phase : float
+        Gravity torque on the load ``gravity * sin(theta_L + gravity_phase)`` [N m, rad].
+    kinematic_error : tuple of KinematicErrorTerm
+        The gear's kinematic error (at most four terms); the spring sees the
+        torsion without it, the encoders see it.
     """
 
     plant: TwoMassParams = PAPER_TABLE1
@@ -291,6 +325,9 @@ class BenchConfig:
     load_lock: bool = False
     jitter: float = 0.0
     torque_limit: float = 0.0
+    gravity: float = 0.0
+    gravity_phase: float = 0.0
+    kinematic_error: tuple = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TwoMassParams):
@@ -310,6 +347,12 @@ class BenchConfig:
             raise InputError(f"parameter jitter: {j!r} must be < 0.5 (relative deviation of a time step)")
         object.__setattr__(self, "jitter", j)
         object.__setattr__(self, "load_lock", bool(self.load_lock))
+        object.__setattr__(self, "gravity", _finite("gravity", self.gravity, minimum=None))
+        object.__setattr__(self, "gravity_phase", _finite("gravity_phase", self.gravity_phase, minimum=None))
+        ke = tuple(self.kinematic_error)
+        if len(ke) > _k.KE_TERMS or not all(isinstance(t, KinematicErrorTerm) for t in ke):
+            raise InputError(f"parameter kinematic_error: expected at most {_k.KE_TERMS} KinematicErrorTerm")
+        object.__setattr__(self, "kinematic_error", ke)
         if self.seed is not None:
             if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
                 raise InputError(f"parameter seed: {self.seed!r} must be a non-negative integer or None")
@@ -363,6 +406,10 @@ class BenchConfig:
             "motor_friction": self.motor_friction.as_dict(),
             "load_friction": self.load_friction.as_dict(),
         }
+        if self.gravity:
+            t["gravity"] = {"amplitude": self.gravity, "phase": self.gravity_phase}
+        if self.kinematic_error:
+            t["kinematic_error"] = [term.as_dict() for term in self.kinematic_error]
         if self.seed is not None:
             t["seed"] = self.seed
         return t
@@ -549,6 +596,10 @@ def _param_vector(cfg: BenchConfig) -> np.ndarray:
     p[_k.P_OFFM], p[_k.P_OFFL] = cfg.encoder_offset_m, cfg.encoder_offset_l
     p[_k.P_TSOFF] = cfg.tau_s_offset
     p[_k.P_TLIM] = cfg.torque_limit
+    p[_k.P_GRAV], p[_k.P_GPHASE] = cfg.gravity, cfg.gravity_phase
+    for i, term in enumerate(cfg.kinematic_error):
+        j = _k.P_KE + 4 * i
+        p[j : j + 4] = (0.0 if term.side == "motor" else 1.0, term.order, term.amplitude, term.phase)
     return p
 
 
@@ -1013,6 +1064,143 @@ def stiffness_sweep(
     meta = sidecar(res, "stiffness")
     meta["experiment"].update({"sweep": "triangular", "amplitude": amplitude, "cycles": int(cycles), "period": period})
     return SimLog(frame=res.frame, meta=meta, result=res)
+
+
+def kinematic_error(terms: Sequence[KinematicErrorTerm], theta_m, theta_l) -> np.ndarray:
+    """The kinematic error [rad, load side] of ``terms`` at motor and load angles [rad]."""
+    thm = np.asarray(theta_m, dtype=float)
+    thl = np.asarray(theta_l, dtype=float)
+    e = np.zeros(np.broadcast(thm, thl).shape)
+    for t in terms:
+        e = e + t.amplitude * np.sin(t.order * (thm if t.side == "motor" else thl) + t.phase)
+    return e
+
+
+#: Rated torque [N m] of the CSF-25-like gear of :func:`lara8_like_bench` (ratio 100 class).
+RATED_TORQUE = 67.0
+
+
+def lara8_like_bench(fs: float = 1000.0, seed: int | None = 0, **changes) -> BenchConfig:
+    """A cobot joint like a LARA8 joint 3, moving under gravity.
+
+    R = 101, the CSF-25 catalog three-segment curve (K1 31000, K2 50000, K3 57000 N m/rad,
+    T1 14, T2 48 N m) with a 2 N m hysteresis band, 24-bit encoders on both sides, a
+    Stribeck motor friction of 8 N m at the joint (0.08 N m at the motor), gravity 65 N m,
+    and a kinematic error (twice and four times per wave-generator turn, once per output
+    turn) whose amplitudes add up to the torsion at 10 % of the rated torque (0.22 mrad).
+    """
+    scale = 0.1 * RATED_TORQUE / 3.1e4
+    base = dict(
+        plant=COBOT_PLANT,
+        curve=catalog_curve(hysteresis=2.0),
+        delay_samples=1,
+        current_bandwidth=300.0,
+        current_noise=0.002,
+        ripple_amplitude=0.002,
+        ripple_order=8.0,
+        motor_friction=Friction(coulomb=0.08, static=0.1, stribeck_velocity=0.5, smoothing_velocity=0.05),
+        load_friction=Friction(coulomb=1.0, smoothing_velocity=0.002),
+        counts_m=VENDOR_COUNTS,
+        counts_l=VENDOR_COUNTS,
+        tau_s_noise=0.3,
+        tau_s_offset=0.8,
+        gravity=65.0,
+        kinematic_error=(
+            KinematicErrorTerm("motor", 2.0, 0.45 * scale, 0.3),
+            KinematicErrorTerm("motor", 4.0, 0.12 * scale, 1.1),
+            KinematicErrorTerm("load", 1.0, 0.43 * scale, 0.7),
+        ),
+        fs=fs,
+        seed=seed,
+    )
+    base.update(changes)
+    return BenchConfig(**base)
+
+
+def _sweep_path(lo: float, hi: float, speeds: Sequence[float], fs: float, turn: float, settle: float):
+    """Joint angle, rate and acceleration of a sweep 0 -> hi -> lo -> hi ... -> 0 [rad, rad/s, rad/s^2]:
+    one up-and-down cycle per speed, corners rounded over ``turn`` s (raised-cosine speed change)."""
+    legs = [(hi, speeds[0])]
+    for v in speeds:
+        legs += [(lo, v), (hi, v)]
+    legs.append((0.0, speeds[-1]))
+    v_parts = [np.zeros(int(round(settle * fs)))]
+    pos = 0.0
+    nt = max(2, int(round(turn * fs)))
+    ramp = 0.5 - 0.5 * np.cos(np.pi * (np.arange(nt) + 0.5) / nt)
+    for target, v in legs:
+        dist = target - pos
+        sgn = 1.0 if dist > 0 else -1.0
+        n_const = max(0, int(round((abs(dist) - v * turn) / v * fs)))  # the two half ramps cover v * turn
+        prof = np.concatenate([ramp, np.ones(n_const), ramp[::-1]]) * sgn * v
+        # scale so that the leg ends exactly at its target
+        prof *= abs(dist) / max(abs(prof.sum()) / fs, 1e-300)
+        v_parts.append(prof)
+        pos = target
+    v_parts.append(np.zeros(int(round(settle * fs))))
+    w = np.concatenate(v_parts)
+    q = np.concatenate([[0.0], np.cumsum(w)[:-1]]) / fs
+    a = np.gradient(w) * fs
+    return q, w, a
+
+
+def moving_joint_sweep(
+    config: BenchConfig,
+    lo: float = -2.6,
+    hi: float = 2.6,
+    speeds: Sequence[float] = (0.2, 0.4),
+    tau_s: str = "current",
+    bandwidth_hz: float = 5.0,
+    turn: float = 0.4,
+    settle: float = 1.0,
+) -> SimLog:
+    """The joint sweeps slowly through its range under gravity (``config.gravity``), position controlled.
+
+    The motor follows ``R q(t)``, ``q`` going 0 -> hi -> lo -> hi -> ... -> 0 [rad], one
+    up-and-down cycle per speed in ``speeds`` [rad/s], with a PD loop on theta_M at
+    ``bandwidth_hz`` and the gravity torque of the reference as feedforward. ``tau_s =
+    "current"`` logs the joint torque a drive computes from its motor current, ``R T_act``
+    plus the current measurement's noise (``tau_s_noise``) and offset (``tau_s_offset``),
+    which carries the motor's friction and inertia; ``"sensor"`` logs the torque sensor at
+    the gear's output. The sidecar's truth adds the friction the current carries at the
+    joint (``friction_in_current``: Coulomb level at the sweep speeds [N m], viscous
+    ``R^2 D_M`` [N m s/rad]).
+    """
+    if tau_s not in ("current", "sensor"):
+        raise InputError(f"parameter tau_s: {tau_s!r}; expected 'current' or 'sensor'")
+    lo = _finite("lo", lo, minimum=None)
+    hi = _finite("hi", hi, minimum=None)
+    if not lo < 0.0 < hi:
+        raise InputError(f"sweep range {lo:g} .. {hi:g} rad: expected lo < 0 < hi (the sweep starts at 0)")
+    speeds = tuple(_finite("speed", v, strict=True) for v in speeds)
+    if not speeds:
+        raise InputError("parameter speeds: expected at least one sweep speed [rad/s]")
+    cfg = config.replace(load_lock=False)
+    R = cfg.plant.R
+    seed = cfg.seed if cfg.seed is not None else int(np.random.SeedSequence().entropy % (2**63))
+    cfg = cfg.replace(seed=seed)
+    q, w, _ = _sweep_path(lo, hi, speeds, cfg.fs, turn, settle)
+    n = len(q)
+    gains = position_hold_gains(cfg.plant, bandwidth_hz)
+    ctrl, table = position_hold_table(cfg, gains["kp"], gains["kd"], tau_d=gains["tau_d"])
+    ff = cfg.gravity * np.sin(q + cfg.gravity_phase) / R
+    res = simulate(cfg, n, controller=ctrl, tau_ff=ff, r=np.zeros(n), theta_ref=R * q)
+    frame = res.frame.drop(columns=["r"])
+    if tau_s == "current":
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0x637572]))
+        frame["tau_s"] = R * res.states["tau_act"].to_numpy() + cfg.tau_s_offset + cfg.tau_s_noise * rng.standard_normal(n)
+    res = replace(res, frame=frame)
+    meta = sidecar(res, "moving-joint", controller={**table, "theta_ref": "sweep"})
+    meta["experiment"].update({
+        "tau_s": tau_s, "sweep": "moving-joint", "range": [lo, hi], "speeds": list(speeds),
+    })
+    fm = cfg.motor_friction
+    levels = [float(friction_torque(fm, np.array([R * v]))[0]) * R for v in speeds]
+    meta["truth"]["friction_in_current"] = {
+        "coulomb": levels, "viscous": R * R * cfg.plant.D_M, "speeds": list(speeds),
+        "note": "Coulomb level at each sweep speed and viscous R^2 D_M, joint side",
+    }
+    return SimLog(frame=frame, meta=meta, result=res)
 
 
 # ---------------------------------------------------------------- writing resolution
