@@ -51,7 +51,12 @@ import pandas as pd
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize, minimize_scalar, nnls
 
+from .branches import TRANSITION_FRACTION, Branches, _settled, detect_branches
+from .current_friction import CurrentFriction
 from .errors import InputError
+from .kinematic_error import KinematicError
+from .log_kind import LOCKED, MOVING, NEITHER, LogKind, classify
+from .moving_joint import MotionLog, fit_moving_joint, joint_motion
 
 __all__ = [
     "MODEL_NAMES",
@@ -83,8 +88,6 @@ MODEL_NAMES = ("linear", "cubic", "three-segment", "spline")
 
 #: Number of torsion bins of the mid-line.
 DEFAULT_BINS = 160
-#: Fraction of the torsion span after a turning point treated as branch transition.
-TRANSITION_FRACTION = 0.03
 #: Fewest samples in a (bin, branch) cell for it to count.
 MIN_CELL = 3
 #: Monte Carlo draws for the confidence bands.
@@ -324,10 +327,17 @@ def _ts_k(x, th):
     return np.where(a < b1, K1, np.where(a < b2, K2, K3)) * np.ones_like(a)
 
 
-def fit_three_segment(u, y) -> StiffnessModel:
-    """Fit the catalog three-segment model (K1, K2, K3 >= 0; T1, T2) to mid-line points.
+#: Slopes in terms of non-negative increments: K = _STIFFEN @ d, d >= 0 gives 0 <= K1 <= K2 <= K3.
+_STIFFEN = np.tril(np.ones((3, 3)))
 
-    The odd curve is fitted to the folded points ``(|u|, sign(u) y)``. For given
+
+def fit_three_segment(u, y, stiffening: bool = True) -> StiffnessModel:
+    """Fit the catalog three-segment model (T1, T2; 0 <= K1 <= K2 <= K3) to mid-line points.
+
+    A harmonic drive stiffens with the load, so by default the slopes are
+    constrained to rise: they are the cumulative sums of non-negative increments
+    (``stiffening=False`` only keeps them non-negative, to see what the data
+    would choose). The odd curve is fitted to the folded points ``(|u|, sign(u) y)``. For given
     breakpoints ``th1 < th2`` [rad] the slopes follow from NNLS; the breakpoints
     minimise the profiled residual (grid, then Nelder-Mead). Covariance from the
     analytic Jacobian in (K1, K2, K3, th1, th2), mapped to (T1, T2) by the delta
@@ -345,6 +355,9 @@ def fit_three_segment(u, y) -> StiffnessModel:
         if not (0.0 < b1 < b2 < U):
             return np.inf, None
         A = _ts_basis(a, b1, b2)
+        if stiffening:
+            d, rn = nnls(A @ _STIFFEN, yf)
+            return rn * rn, _STIFFEN @ d
         k, rn = nnls(A, yf)
         return rn * rn, k
 
@@ -509,18 +522,49 @@ def fit_models(u, y, names: Sequence[str] = MODEL_NAMES) -> tuple[StiffnessModel
     order = np.argsort(u)
     u, y = u[order], y[order]
     fitted = {name: _FITTERS[name](u, y) for name in names}
-    ref = fitted.get("spline") or fit_spline(u, y)
+    score = _scorer(u, y, fitted.get("spline"))
+    return tuple(score(fitted[name]) for name in names)
+
+
+def _scorer(u: np.ndarray, y: np.ndarray, ref: StiffnessModel | None = None) -> Callable:
+    """A function giving a model fitted to sorted points (u, y) its AIC and BIC (see :func:`fit_models`)."""
+    ref = ref or fit_spline(u, y)
     r_ref = y - ref.torque(u)
     n = len(u)
     s2 = max(ref.rss / max(n - ref.n_params, 1.0), 1e-300)
     rho = _lag1(r_ref)
     n_eff = max(n * (1.0 - rho) / (1.0 + rho), 2.0)
-    out = []
-    for name in names:
-        m = fitted[name]
+
+    def score(m: StiffnessModel) -> StiffnessModel:
         chi = (n_eff / n) * m.rss / s2
-        out.append(m.with_scores(chi + 2.0 * m.n_params, chi + m.n_params * math.log(n_eff)))
-    return tuple(out)
+        return m.with_scores(chi + 2.0 * m.n_params, chi + m.n_params * math.log(n_eff))
+
+    return score
+
+
+#: BIC advantage above which a refused (unphysical) model is said to be what the data call for.
+REFUSAL_MARGIN = 10.0
+
+
+def softening_refusal(u, y, chosen: StiffnessModel) -> str:
+    """Why the unconstrained three-segment fit is refused, when the data favour a softening segment.
+
+    Empty when the free fit already stiffens or is not better than the constrained one by
+    :data:`REFUSAL_MARGIN` in BIC. ``chosen`` is the constrained three-segment model (scored).
+    """
+    u = np.asarray(u, float)
+    y = np.asarray(y, float)
+    order = np.argsort(u)
+    u, y = u[order], y[order]
+    free = _scorer(u, y)(fit_three_segment(u, y, stiffening=False))
+    c = free.coefficients
+    soft = [f"{b} {c[b]:.4g} < {a} {c[a]:.4g}" for a, b in (("K1", "K2"), ("K2", "K3")) if c[b] < 0.98 * c[a]]
+    if not soft or not free.bic < chosen.bic - REFUSAL_MARGIN:
+        return ""
+    return (f"a three-segment curve with {', '.join(soft)} N m/rad fits better (BIC {free.bic:.1f} against "
+            f"{chosen.bic:.1f}) but is refused: a harmonic drive stiffens with the load (K1 <= K2 <= K3); the "
+            "constrained fit is used. A softening segment in the data points to friction or a kinematic error "
+            "left in the branches, or a torque and torsion that do not belong together")
 
 
 def _dead_band(g: np.ndarray, m: np.ndarray) -> tuple[float, float]:
@@ -610,167 +654,6 @@ def torsion(theta_m, theta_l, R: float) -> np.ndarray:
     return np.asarray(theta_m, float) / R - np.asarray(theta_l, float)
 
 
-@dataclass(frozen=True)
-class Branches:
-    """Branch labels of a torsion signal.
-
-    Attributes
-    ----------
-    label : ndarray of int8
-        +1 loading (torsion increasing), -1 unloading, 0 transition / unused.
-    rate : ndarray
-        Smoothed ``d(dtheta)/dt`` [rad/s].
-    turns : ndarray of int
-        Sample indices of the turning points.
-    threshold : float
-        Reversal threshold used [rad].
-    rate_noise_var : float
-        Variance of the noise of ``rate`` [rad^2/s^2]: robust variance of the
-        rate minus a four times smoother rate, on labelled samples.
-    """
-
-    label: np.ndarray
-    rate: np.ndarray
-    turns: np.ndarray
-    threshold: float
-    rate_noise_var: float = 0.0
-
-
-def _robust_sigma(x: np.ndarray) -> float:
-    d2 = np.diff(x, 2)
-    if len(d2) == 0:
-        return 0.0
-    return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
-
-
-def _quantum(x: np.ndarray) -> float:
-    """Quantization step of a slowly moving quantized signal (0 when most samples change).
-
-    The 90th percentile of the non-zero steps when at least half of the steps are zero:
-    then nearly every non-zero step is one count of the coarser encoder or less.
-    """
-    d = np.abs(np.diff(x))
-    nz = d[d > 0]
-    if len(nz) == 0 or len(nz) > 0.5 * len(d):
-        return 0.0
-    return float(np.percentile(nz, 90))
-
-
-def _zigzag(x: list, delta: float) -> list:
-    """Indices of turning points: extremes followed by a reversal of at least ``delta``."""
-    n = len(x)
-    turns = [0]
-    hi = lo = x[0]
-    hi_i = lo_i = 0
-    direction = 0
-    ext = x[0]
-    ext_i = 0
-    for i in range(1, n):
-        v = x[i]
-        if direction == 0:
-            if v > hi:
-                hi, hi_i = v, i
-            elif v < lo:
-                lo, lo_i = v, i
-            if hi - lo >= delta:
-                if hi_i > lo_i:
-                    direction, ext, ext_i = 1, hi, hi_i
-                    if lo_i > 0:
-                        turns.append(lo_i)
-                else:
-                    direction, ext, ext_i = -1, lo, lo_i
-                    if hi_i > 0:
-                        turns.append(hi_i)
-        elif direction > 0:
-            if v > ext:
-                ext, ext_i = v, i
-            elif ext - v >= delta:
-                turns.append(ext_i)
-                direction, ext, ext_i = -1, v, i
-        else:
-            if v < ext:
-                ext, ext_i = v, i
-            elif v - ext >= delta:
-                turns.append(ext_i)
-                direction, ext, ext_i = 1, v, i
-    if turns[-1] != n - 1:
-        turns.append(n - 1)
-    return turns
-
-
-def _smoothed_rate(x: np.ndarray, h: int, dt: float) -> np.ndarray:
-    """Difference of the means of the next and the previous ``h`` samples over ``h dt``."""
-    n = len(x)
-    h = int(max(1, min(h, n // 4)))
-    xp = np.empty(n + 2 * h + 1)
-    xp[0] = 0.0
-    xp[1 : h + 1] = 0.0
-    xp[h + 1 : n + h + 1] = x - x[0]
-    xp[n + h + 1 :] = x[-1] - x[0]
-    cs = np.cumsum(xp)  # cs[j] = sum of the first j padded samples
-    # (mean of the next h samples - mean of the previous h samples, this one included) / (h dt)
-    return (cs[2 * h + 1 : n + 2 * h + 1] - 2.0 * cs[h + 1 : n + h + 1] + cs[1 : n + 1]) / (h * h * dt)
-
-
-def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) -> Branches:
-    """Loading / unloading labels from the turning points of ``dtheta`` [rad].
-
-    Parameters
-    ----------
-    dtheta : array
-        Torsion [rad], one value per sample.
-    dt : float
-        Sample period [s].
-    transition : float
-        Samples within this fraction of the torsion span of the last turning
-        point are the change-over between branches and get label 0.
-    """
-    x = np.asarray(dtheta, float)
-    n = len(x)
-    lo, hi = np.percentile(x, [0.1, 99.9])
-    span = float(hi - lo)
-    if not span > 0:
-        raise InputError("the torsion dtheta does not change; a stiffness curve needs a torsion sweep")
-    m = max(1, n // 20000)
-    nd = n // m
-    xd = x[: nd * m].reshape(nd, m).mean(axis=1)
-    delta = max(6.0 * _robust_sigma(xd), 0.01 * span, 2.5 * _quantum(x))
-    turns_d = _zigzag(xd.tolist(), delta)
-    turns = np.minimum(np.asarray(turns_d) * m + m // 2, n - 1)
-    turns[0] = 0
-    turns[-1] = n - 1
-    seg = np.searchsorted(turns, np.arange(n), side="right") - 1
-    seg = np.clip(seg, 0, len(turns) - 2)
-    xt = xd[np.asarray(turns_d)]
-    direction = np.sign(np.diff(xt))
-    label = direction[seg].astype(np.int8)
-    start_level = xt[:-1][seg]
-    near = np.abs(x - start_level) < transition * span
-    near &= seg > 0  # the log's first sample is not a reversal
-    label[near] = 0
-    seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
-    rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
-    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
-
-
-def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarray) -> tuple[np.ndarray, float]:
-    """Smoothed rate with the shortest window (from ``h0``, doubling up to ``hmax``) whose
-    noise variance (robust variance of the rate minus the rate over twice the window)
-    is below 5 % of the rate's variance; returns the rate and that noise variance."""
-    h = max(1, h0)
-    rate = _smoothed_rate(x, h, dt)
-    while True:
-        r2 = _smoothed_rate(x, 2 * h, dt)
-        dr = (rate - r2)[use]
-        if len(dr) == 0:
-            return rate, 0.0
-        noise = (1.4826 * float(np.median(np.abs(dr - np.median(dr))))) ** 2
-        spread = float(np.var(rate[use]))
-        if noise <= 0.05 * spread or 2 * h > hmax:
-            return rate, noise
-        h, rate = 2 * h, r2
-
-
 def _cell_stats(x, y, r, label, edges, full: bool = True):
     """Per (bin, branch) sums over uniform ``edges``; branch index 0 = unloading, 1 = loading.
 
@@ -796,24 +679,6 @@ def _cell_stats(x, y, r, label, edges, full: bool = True):
 
 def _add_stats(a, b):
     return {k: a[k] + b[k] for k in a}
-
-
-def _settled(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
-    """Branch labels kept only where the torsion has travelled ``fraction`` of its span since the
-    smoothed rate last changed sign.
-
-    Path-dependent (Dahl-type) hysteresis responds to every small reversal (ringing, stick-slip)
-    by sliding toward the other branch, which within a cell correlates with the rate and would
-    pass for a rate-proportional torque; a viscous term acts everywhere, also far from reversals.
-    """
-    lo, hi = np.percentile(x, [0.1, 99.9])
-    sgn = np.sign(br.rate)
-    change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
-    last = np.zeros(len(x), dtype=np.int64)
-    last[change] = change
-    last = np.maximum.accumulate(last)
-    far = np.abs(x - x[last]) >= fraction * (hi - lo)
-    return np.where(far, br.label, 0).astype(np.int8)
 
 
 def _rate_coefficient(S, rate_noise_var: float = 0.0) -> tuple[float, float, bool]:
@@ -994,6 +859,23 @@ class StiffnessResult:
         What limits the result (e.g. a segment the sweep hardly reaches).
     cross_check : CrossCheck or None
         Set by :meth:`with_cross_check`.
+    log_kinds : tuple of LogKind
+        Per log, what kind of stiffness log it is and what follows for the result.
+    tau_s_kind : str
+        ``"sensor"`` (torque sensor at the output) or ``"current"`` (from the motor current).
+    width : str
+        What the width between the branches is: ``"hysteresis"`` or, for a current-based
+        torque on a held load, ``"hysteresis and friction"``.
+    kinematic_error : KinematicError or None
+        The kinematic error estimated and removed (moving joint) or why not.
+    friction : CurrentFriction or None
+        Friction fitted in a current-based torque on a moving joint and removed.
+    refused : tuple of str
+        Physically impossible results the data seemed to call for, and why each was refused.
+    hysteresis_measured : float
+        The loop's width as measured before the ``>= 0`` rule [N m].
+    notes : tuple of str
+        What the data could not separate (e.g. part of a load-side kinematic error).
     """
 
     model: StiffnessModel
@@ -1015,6 +897,14 @@ class StiffnessResult:
     n_samples: int
     warnings: tuple = ()
     cross_check: "CrossCheck | None" = None
+    log_kinds: tuple = ()
+    tau_s_kind: str = "sensor"
+    width: str = "hysteresis"
+    kinematic_error: "KinematicError | None" = None
+    friction: "CurrentFriction | None" = None
+    refused: tuple = ()
+    hysteresis_measured: float = float("nan")
+    notes: tuple = ()
 
     def with_cross_check(self, check: "CrossCheck") -> "StiffnessResult":
         """The same result carrying a cross-check with the FRF fit (written into :meth:`to_table`)."""
@@ -1067,6 +957,18 @@ class StiffnessResult:
         }
         if self.model.name == "spline":
             table["spline"] = {"degree": 3, **self.model.extra}
+        table["tau_s"] = self.tau_s_kind
+        table["width"] = self.width
+        table["hysteresis_measured"] = _finite(self.hysteresis_measured)
+        if self.log_kinds:
+            table["log_kind"] = self.log_kinds[0].kind
+            table["log_kinds"] = [k.to_dict() for k in self.log_kinds]
+        if self.kinematic_error is not None:
+            table["kinematic_error"] = self.kinematic_error.to_dict()
+        if self.friction is not None:
+            table["friction"] = self.friction.to_dict()
+        table["refused"] = list(self.refused)
+        table["notes"] = list(self.notes)
         table["warnings"] = list(self.warnings)
         if self.cross_check is not None:
             table["cross_check"] = self.cross_check.to_dict()
@@ -1185,6 +1087,15 @@ def stiffness_from_arrays(
     else:
         chosen = next(a for a in alts if a.name == model)
         selection = "requested"
+    refused = []
+    ts_model = next((a for a in alts if a.name == "three-segment"), None)
+    if ts_model is not None:
+        if bdb > 0:
+            why = softening_refusal(ug, mline[keep], ts_model)
+        else:
+            why = softening_refusal(g, mline, ts_model)
+        if why:
+            refused.append(why)
 
     # hysteresis (torque width at dtheta = 0), lost motion (torsion width at zero torque), from the
     # branches as measured: path-dependent hysteresis (a Dahl-type branch state switched partly by
@@ -1218,6 +1129,16 @@ def stiffness_from_arrays(
         lm.append((a, a_sd))
     L = lm[1][0] - lm[0][0]
     L_sd = math.hypot(lm[0][1], lm[1][1])
+    H_measured = H
+    if H < 0:  # the loading branch below the unloading one: no passive gear does that
+        if H < -3.0 * H_sd:
+            refused.append(
+                f"a hysteresis of {H:.4g} +- {H_sd:.2g} N m (the loading branch below the unloading one) is refused: "
+                "a passive gear's loop has a width >= 0; reported as 0. Likely causes: a moving joint read as a "
+                "locked sweep, a lag between the torque and the encoders, or friction the branches do not follow"
+            )
+        H = 0.0
+        L = max(L, 0.0)
 
     u = np.linspace(g.min(), g.max(), 201)
     klo, khi, slo, shi = _bands(chosen, u)
@@ -1259,6 +1180,8 @@ def stiffness_from_arrays(
         curve=curve,
         n_samples=int(S["n"].sum()),
         warnings=tuple(_warnings(chosen, g, c_ident, offsets)),
+        refused=tuple(refused),
+        hysteresis_measured=float(H_measured),
     )
 
 
@@ -1294,32 +1217,91 @@ def _log_gear_ratio(log, R: float | None) -> float:
     return r if r is not None else 1.0
 
 
-def stiffness_from_logs(logs: Sequence, R: float | None = None, model: str = "auto", bins: int = DEFAULT_BINS) -> StiffnessResult:
+def stiffness_from_logs(
+    logs: Sequence,
+    R: float | None = None,
+    model: str = "auto",
+    bins: int = DEFAULT_BINS,
+    kinematic_error: bool = True,
+    tau_s: str | None = None,
+) -> StiffnessResult:
     """Analyse one or more logs (:class:`sysid.logs.Log`) with ``theta_m``, ``theta_l``, ``tau_s``.
 
-    ``R`` overrides the sidecar's gear ratio; without either, R = 1.
-    Each log gets its own encoder and sensor offsets.
+    ``R`` overrides the sidecar's gear ratio; without either, R = 1. Each log gets its own
+    encoder and sensor offsets. Each log's kind (:func:`sysid.log_kind.classify`) decides
+    the analysis: a locked-load sweep goes straight to the branches; on a moving joint the
+    kinematic error (unless ``kinematic_error`` is False) and, for a current-based torque,
+    the friction are fitted jointly with the curve (:func:`sysid.moving_joint.fit_moving_joint`)
+    and removed first. ``tau_s`` (``"sensor"`` or ``"current"``) overrides the sidecar's
+    ``[experiment] tau_s``.
+
+    Raises
+    ------
+    InputError
+        A log that is neither kind, logs of different kinds or torque sources, or a sweep
+        that does not cover enough torsion on both branches.
     """
-    segs = []
-    ratios = []
+    if tau_s is not None and tau_s not in ("sensor", "current"):
+        raise InputError(f"--tau-s {tau_s!r}: expected sensor or current")
+    segs, ratios, kinds, raw = [], [], [], []
     for log in logs:
         r = _log_gear_ratio(log, R)
         ratios.append(r)
-        x = torsion(log.signal("theta_m"), log.signal("theta_l"), r)
-        segs.append((x, log.signal("tau_s"), log.dt))
+        thm, thl = log.signal("theta_m"), log.signal("theta_l")
+        x = torsion(thm, thl, r)
+        y = log.signal("tau_s")
+        kind = classify(x, y, thm, thl, tau_s or log.tau_s_kind)
+        if kind.kind == NEITHER:
+            raise InputError(
+                f"{log.path.name}: not a stiffness log: {kind.consequence}; expected a locked-load sweep (load held, "
+                "torque up and back down) or a joint moved through its range under gravity or a load"
+            )
+        kinds.append(kind)
+        segs.append((x, y, log.dt))
+        raw.append((thm, thl))
     if len(set(ratios)) > 1:
         raise InputError(f"the logs have different gear ratios {sorted(set(ratios))}; give --gear-ratio or analyse them apart")
+    for name, values in (("kinds", {k.kind for k in kinds}), ("torque sources (tau_s)", {k.tau_s for k in kinds})):
+        if len(values) > 1:
+            raise InputError(f"the logs are of different {name} ({', '.join(sorted(values))}); analyse them apart")
+    current = kinds[0].tau_s == "current"
+    extra = {"log_kinds": tuple(kinds), "tau_s_kind": kinds[0].tau_s}
     try:
-        return stiffness_from_arrays(segs, R=ratios[0], model=model, bins=bins)
+        if kinds[0].kind == MOVING:
+            mlogs = []
+            for (x, y, dt), (thm, thl) in zip(segs, raw):
+                w, acc = joint_motion(thm, ratios[0], dt)
+                mlogs.append(MotionLog(x=x, y=y, theta_m=thm, theta_l=thl, dt=dt, omega=w, alpha=acc, R=ratios[0]))
+            fit = fit_moving_joint(mlogs, current=current, kinematic=kinematic_error)
+            res = stiffness_from_arrays(fit.corrected, R=ratios[0], model=model, bins=bins)
+            extra.update(kinematic_error=fit.kinematic_error, friction=fit.friction, notes=fit.notes)
+            warn = list(res.warnings)
+            if not any(np.ptp(np.sign(c[1] - o["tau0"])) > 0 for c, o in zip(fit.corrected, res.offsets)):
+                warn.append("the joint torque does not change sign over the sweep: the curve's centre lies outside "
+                            "the data and the thresholds T1, T2 count from a centre found by symmetry")
+            extra["warnings"] = tuple(warn)
+        else:
+            res = stiffness_from_arrays(segs, R=ratios[0], model=model, bins=bins)
+            extra["kinematic_error"] = KinematicError(
+                estimated=False, reason="the load is held: the kinematic error is a constant, part of the encoder offset")
+            if current:
+                extra["width"] = "hysteresis and friction"
+                extra["warnings"] = tuple(res.warnings) + (
+                    "the joint torque comes from the motor current and the load is held: the width between the "
+                    "branches holds the motor's friction as well as the gear's hysteresis",)
     except InputError as exc:
         if len(logs) == 1:
-            raise InputError(f"{logs[0].path.name}: {exc}") from None
-        raise
+            raise InputError(f"{logs[0].path.name}: {kinds[0].kind}: {exc}") from None
+        raise InputError(f"{kinds[0].kind}: {exc}") from None
+    from dataclasses import replace
+
+    return replace(res, **extra)
 
 
-def stiffness_from_log(log, R: float | None = None, model: str = "auto", bins: int = DEFAULT_BINS) -> StiffnessResult:
+def stiffness_from_log(log, R: float | None = None, model: str = "auto", bins: int = DEFAULT_BINS,
+                       kinematic_error: bool = True, tau_s: str | None = None) -> StiffnessResult:
     """Analyse one log; see :func:`stiffness_from_logs`."""
-    return stiffness_from_logs([log], R=R, model=model, bins=bins)
+    return stiffness_from_logs([log], R=R, model=model, bins=bins, kinematic_error=kinematic_error, tau_s=tau_s)
 
 
 # ---------------------------------------------------------------- cross-check with the FRF fit

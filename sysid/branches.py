@@ -1,0 +1,201 @@
+"""Loading and unloading branches of a torsion signal, from its turning points.
+
+A zig-zag detector with a noise-scaled threshold finds the turning points of the torsion
+(or of any slowly swept signal); samples between two turning points belong to the branch
+of that direction, those just after a reversal are the change-over and belong to neither.
+
+Units: torsion [rad], time [s], rates [rad/s].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["TRANSITION_FRACTION", "Branches", "detect_branches"]
+
+#: Fraction of the torsion span after a turning point treated as branch transition.
+TRANSITION_FRACTION = 0.03
+
+
+@dataclass(frozen=True)
+class Branches:
+    """Branch labels of a torsion signal.
+
+    Attributes
+    ----------
+    label : ndarray of int8
+        +1 loading (torsion increasing), -1 unloading, 0 transition / unused.
+    rate : ndarray
+        Smoothed ``d(dtheta)/dt`` [rad/s].
+    turns : ndarray of int
+        Sample indices of the turning points.
+    threshold : float
+        Reversal threshold used [rad].
+    rate_noise_var : float
+        Variance of the noise of ``rate`` [rad^2/s^2]: robust variance of the
+        rate minus a four times smoother rate, on labelled samples.
+    """
+
+    label: np.ndarray
+    rate: np.ndarray
+    turns: np.ndarray
+    threshold: float
+    rate_noise_var: float = 0.0
+
+
+def _robust_sigma(x: np.ndarray) -> float:
+    d2 = np.diff(x, 2)
+    if len(d2) == 0:
+        return 0.0
+    return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+
+
+def _quantum(x: np.ndarray) -> float:
+    """Quantization step of a slowly moving quantized signal (0 when most samples change).
+
+    The 90th percentile of the non-zero steps when at least half of the steps are zero:
+    then nearly every non-zero step is one count of the coarser encoder or less.
+    """
+    d = np.abs(np.diff(x))
+    nz = d[d > 0]
+    if len(nz) == 0 or len(nz) > 0.5 * len(d):
+        return 0.0
+    return float(np.percentile(nz, 90))
+
+
+def _zigzag(x: list, delta: float) -> list:
+    """Indices of turning points: extremes followed by a reversal of at least ``delta``."""
+    n = len(x)
+    turns = [0]
+    hi = lo = x[0]
+    hi_i = lo_i = 0
+    direction = 0
+    ext = x[0]
+    ext_i = 0
+    for i in range(1, n):
+        v = x[i]
+        if direction == 0:
+            if v > hi:
+                hi, hi_i = v, i
+            elif v < lo:
+                lo, lo_i = v, i
+            if hi - lo >= delta:
+                if hi_i > lo_i:
+                    direction, ext, ext_i = 1, hi, hi_i
+                    if lo_i > 0:
+                        turns.append(lo_i)
+                else:
+                    direction, ext, ext_i = -1, lo, lo_i
+                    if hi_i > 0:
+                        turns.append(hi_i)
+        elif direction > 0:
+            if v > ext:
+                ext, ext_i = v, i
+            elif ext - v >= delta:
+                turns.append(ext_i)
+                direction, ext, ext_i = -1, v, i
+        else:
+            if v < ext:
+                ext, ext_i = v, i
+            elif v - ext >= delta:
+                turns.append(ext_i)
+                direction, ext, ext_i = 1, v, i
+    if turns[-1] != n - 1:
+        turns.append(n - 1)
+    return turns
+
+
+def _smoothed_rate(x: np.ndarray, h: int, dt: float) -> np.ndarray:
+    """Difference of the means of the next and the previous ``h`` samples over ``h dt``."""
+    n = len(x)
+    h = int(max(1, min(h, n // 4)))
+    xp = np.empty(n + 2 * h + 1)
+    xp[0] = 0.0
+    xp[1 : h + 1] = 0.0
+    xp[h + 1 : n + h + 1] = x - x[0]
+    xp[n + h + 1 :] = x[-1] - x[0]
+    cs = np.cumsum(xp)  # cs[j] = sum of the first j padded samples
+    # (mean of the next h samples - mean of the previous h samples, this one included) / (h dt)
+    return (cs[2 * h + 1 : n + 2 * h + 1] - 2.0 * cs[h + 1 : n + h + 1] + cs[1 : n + 1]) / (h * h * dt)
+
+
+def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) -> Branches:
+    """Loading / unloading labels from the turning points of ``dtheta`` [rad].
+
+    Parameters
+    ----------
+    dtheta : array
+        Torsion [rad], one value per sample.
+    dt : float
+        Sample period [s].
+    transition : float
+        Samples within this fraction of the torsion span of the last turning
+        point are the change-over between branches and get label 0.
+    """
+    x = np.asarray(dtheta, float)
+    n = len(x)
+    lo, hi = np.percentile(x, [0.1, 99.9])
+    span = float(hi - lo)
+    if not span > 0:
+        raise InputError("the torsion dtheta does not change; a stiffness curve needs a torsion sweep")
+    m = max(1, n // 20000)
+    nd = n // m
+    xd = x[: nd * m].reshape(nd, m).mean(axis=1)
+    delta = max(6.0 * _robust_sigma(xd), 0.01 * span, 2.5 * _quantum(x))
+    turns_d = _zigzag(xd.tolist(), delta)
+    turns = np.minimum(np.asarray(turns_d) * m + m // 2, n - 1)
+    turns[0] = 0
+    turns[-1] = n - 1
+    seg = np.searchsorted(turns, np.arange(n), side="right") - 1
+    seg = np.clip(seg, 0, len(turns) - 2)
+    xt = xd[np.asarray(turns_d)]
+    direction = np.sign(np.diff(xt))
+    label = direction[seg].astype(np.int8)
+    start_level = xt[:-1][seg]
+    near = np.abs(x - start_level) < transition * span
+    near &= seg > 0  # the log's first sample is not a reversal
+    label[near] = 0
+    seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
+    rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
+    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
+
+
+def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarray) -> tuple[np.ndarray, float]:
+    """Smoothed rate with the shortest window (from ``h0``, doubling up to ``hmax``) whose
+    noise variance (robust variance of the rate minus the rate over twice the window)
+    is below 5 % of the rate's variance; returns the rate and that noise variance."""
+    h = max(1, h0)
+    rate = _smoothed_rate(x, h, dt)
+    while True:
+        r2 = _smoothed_rate(x, 2 * h, dt)
+        dr = (rate - r2)[use]
+        if len(dr) == 0:
+            return rate, 0.0
+        noise = (1.4826 * float(np.median(np.abs(dr - np.median(dr))))) ** 2
+        spread = float(np.var(rate[use]))
+        if noise <= 0.05 * spread or 2 * h > hmax:
+            return rate, noise
+        h, rate = 2 * h, r2
+
+
+def _settled(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
+    """Branch labels kept only where the torsion has travelled ``fraction`` of its span since the
+    smoothed rate last changed sign.
+
+    Path-dependent (Dahl-type) hysteresis responds to every small reversal (ringing, stick-slip)
+    by sliding toward the other branch, which within a cell correlates with the rate and would
+    pass for a rate-proportional torque; a viscous term acts everywhere, also far from reversals.
+    """
+    lo, hi = np.percentile(x, [0.1, 99.9])
+    sgn = np.sign(br.rate)
+    change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
+    last = np.zeros(len(x), dtype=np.int64)
+    last[change] = change
+    last = np.maximum.accumulate(last)
+    far = np.abs(x - x[last]) >= fraction * (hi - lo)
+    return np.where(far, br.label, 0).astype(np.int8)
