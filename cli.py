@@ -269,15 +269,19 @@ TorqueDecOpt = Annotated[str, typer.Option("--torque-decimals", metavar="N", hel
 AngleDecOpt = Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")]
 
 
-def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_):
-    """BenchConfig from the common simulate options (parsing only; the library validates)."""
+def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_, bench=None):
+    """BenchConfig from the common simulate options (parsing only; the library validates).
+    ``bench(seed)`` builds the base bench instead of ``--plant``'s."""
     from sysid import simulator as sim
 
     if plant not in sim.PLANTS:
         raise InputError(f"--plant {plant!r}: expected one of {', '.join(sim.PLANTS)}")
     seed_v = _flag_number("--seed", seed, int)
     fs_v = _flag_number("--fs", fs, float, " [Hz]")
-    base = sim.paper_bench(seed=seed_v) if plant == "paper" else sim.cobot_bench(seed=seed_v)
+    if bench is not None:
+        base = bench(seed_v)
+    else:
+        base = sim.paper_bench(seed=seed_v) if plant == "paper" else sim.cobot_bench(seed=seed_v)
     if fs_v is not None:
         base = base.replace(fs=fs_v)
     if ideal_:
@@ -524,6 +528,58 @@ def simulate_stiffness_cmd(
             cfg, amp if amp is not None else default_sweep_amplitude(cfg), cycles=_flag_number("--cycles", cycles, int),
             period=_flag_number("--period", period, float, " [s]"), ramp=_flag_number("--ramp", ramp, float, " [s]"),
         )
+    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
+                  torque_decimals, angle_decimals)
+
+
+@simulate_app.command("moving-joint")
+def simulate_moving_joint_cmd(
+    out: SimOut,
+    range_: Annotated[str, typer.Option("--range", metavar="LO:HI", help="Joint angles the sweep goes between \\[rad] (LO < 0 < HI).")] = "-2.6:2.6",
+    speeds: Annotated[str, typer.Option("--speeds", metavar="V,...", help="One up-and-down cycle per joint speed \\[rad/s].")] = "0.2,0.4",
+    gravity: Annotated[str, typer.Option("--gravity", metavar="NM", help="Gravity torque amplitude on the load \\[N m].")] = "65",
+    gravity_phase: Annotated[str, typer.Option("--gravity-phase", metavar="RAD", help="Gravity torque G sin(theta_L + phase): the pose of the proximal joints.")] = "0",
+    tau_s: Annotated[str, typer.Option("--tau-s", help="current (joint torque from the motor current) | sensor (torque sensor at the output).")] = "current",
+    no_kinematic_error: Annotated[bool, typer.Option("--no-kinematic-error", help="A gear without kinematic error.")] = False,
+    set_: SetOpt = None,
+    fs: FsOpt = None,
+    seed: SeedOpt = "0",
+    tau_s_noise: TsNoiseOpt = None,
+    current_noise: CurNoiseOpt = None,
+    jitter: JitterOpt = None,
+    columns: ColumnsOpt = "canonical",
+    angle_unit: AngleUnitOpt = "counts",
+    no_signals_table: NoSignalsOpt = False,
+    torque_decimals: TorqueDecOpt = "6",
+    angle_decimals: AngleDecOpt = "9",
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """A LARA8-like joint (R 101, CSF-25 curve, kinematic error, motor friction) swept slowly through its range under gravity."""
+    from sysid import simulator as sim
+
+    _check_sim_out(out)
+    lo, sep, hi = range_.partition(":")
+    lo_v = _flag_number("--range", lo, float, " [rad]") if sep else None
+    hi_v = _flag_number("--range", hi, float, " [rad]") if sep else None
+    if lo_v is None or hi_v is None:
+        raise InputError(f"--range {range_!r}: expected LO:HI in rad")
+    try:
+        speed_v = tuple(float(v) for v in speeds.split(","))
+    except ValueError:
+        raise InputError(f"--speeds {speeds!r}: expected joint speeds in rad/s separated by commas") from None
+    if jitter is None and columns == "vendor":
+        jitter = "0.15"
+    g = _flag_number("--gravity", gravity, float, " [N m]")
+    ph = _flag_number("--gravity-phase", gravity_phase, float, " [rad]")
+
+    def bench(seed_v):
+        cfg = sim.lara8_like_bench(seed=seed_v, gravity=g, gravity_phase=ph)
+        return cfg.replace(kinematic_error=()) if no_kinematic_error else cfg
+
+    cfg = _sim_bench("cobot", set_, None, fs, seed, None, tau_s_noise, current_noise, jitter, False, bench=bench)
+    with progress("simulating", quiet=quiet):
+        simlog = sim.moving_joint_sweep(cfg, lo=lo_v, hi=hi_v, speeds=speed_v, tau_s=tau_s)
     _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
                   torque_decimals, angle_decimals)
 
@@ -926,6 +982,12 @@ def stiffness_cmd(
         Optional[Path], typer.Option("--range-log", help="Multisine log whose sensor torque gives the excited torsion range (its own sidecar).")
     ] = None,
     points: Annotated[int, typer.Option("--points", help="Points of the dtheta/tau/k lookup table (11-1001).")] = 61,
+    no_kinematic_error: Annotated[
+        bool, typer.Option("--no-kinematic-error", help="Moving joint: leave the gear's kinematic error in the torsion.")
+    ] = False,
+    tau_s: Annotated[
+        Optional[str], typer.Option("--tau-s", help="sensor (torque sensor at the output) | current (from the motor current); overrides [experiment] tau_s.")
+    ] = None,
     out: OutOpt = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
@@ -943,6 +1005,8 @@ def stiffness_cmd(
         raise InputError(f"--model {model!r}: expected auto or one of {', '.join(st.MODEL_NAMES)}")
     if not 11 <= points <= 1001:
         raise InputError(f"--points {points}: expected 11 to 1001")
+    if tau_s is not None and tau_s not in ("sensor", "current"):
+        raise InputError(f"--tau-s {tau_s!r}: expected sensor or current")
     if meta is not None and len(logs) > 1:
         raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
     rng = _parse_range(range_) if range_ is not None else None
@@ -959,7 +1023,7 @@ def stiffness_cmd(
         if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
             R = fitfile.R if fitfile is not None else 1.0
             r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
-        result = st.stiffness_from_logs(read, R=R, model=model)
+        result = st.stiffness_from_logs(read, R=R, model=model, kinematic_error=not no_kinematic_error, tau_s=tau_s)
         advance()
     check = None
     if fitfile is not None and abs(fitfile.R - result.R) > 1e-9 * result.R:
@@ -996,21 +1060,49 @@ def stiffness_cmd(
     if json_:
         emit_json(result.to_json(points))
         return result
+    say(_stiffness_text(result, len(logs), r_note, check, out), quiet)
+    return result  # for callers such as demo; the console ignores it
+
+
+def _stiffness_text(result, n_logs: int, r_note: str, check, out) -> str:
+    """The terminal summary of `sysid stiffness`."""
     m = result.model
     coef = ", ".join(f"{k} = {v:.5g}" + (f" +- {m.stddev[k]:.2g}" if k in m.stddev else "") for k, v in m.coefficients.items())
     lo, hi = result.dtheta_range
+    kind = result.log_kinds[0] if result.log_kinds else None
     lines = [
-        f"stiffness: {len(logs)} log(s), R = {result.R:g}{r_note}, {result.n_samples} samples on the branches, "
+        f"stiffness: {n_logs} log(s), R = {result.R:g}{r_note}, {result.n_samples} samples on the branches, "
         f"torsion range {lo:.4g} .. {hi:.4g} rad",
+    ]
+    if kind is not None:
+        lines.append(f"  log kind: {kind.kind} (load travel {kind.load_span:.3g} rad, {kind.motor_turns:.3g} motor turns, "
+                     f"joint torque from the {'motor current' if result.tau_s_kind == 'current' else 'torque sensor'}): "
+                     f"{kind.consequence}")
+    ke_ = result.kinematic_error
+    if ke_ is not None and ke_.estimated:
+        terms = ", ".join(f"{t.side} {t.order:g}/turn {t.amplitude * 1e6:.3g} urad" for t in ke_.terms) or "none"
+        lines.append(f"  kinematic error removed: peak {ke_.peak * 1e6:.3g} urad, rms {ke_.rms * 1e6:.3g} urad ({terms}; "
+                     f"noise floor of an order {ke_.decoy_rms * 1e6:.2g} urad)")
+    elif ke_ is not None:
+        lines.append(f"  kinematic error: not estimated ({ke_.reason})")
+    if result.friction is not None:
+        f = result.friction
+        visc = (f"viscous {f.viscous:.4g} +- {f.viscous_stddev:.2g} N m s/rad" if f.viscous_identified
+                else "viscous not separable (one speed)")
+        lines.append(f"  friction in the current-based torque (removed): Coulomb {f.coulomb:.4g} +- {f.coulomb_stddev:.2g} N m, "
+                     f"{visc}; {f.level_at_speed:.4g} N m at the median speed")
+    lines += [
         f"  model {m.name} ({result.selection}): {coef}",
         "  alternatives: " + ", ".join(f"{a.name} BIC {a.bic:.1f}" for a in result.alternatives),
-        f"  hysteresis {result.hysteresis_torque:.4g} +- {result.hysteresis_torque_stddev:.2g} N m, "
+        f"  {result.width} {result.hysteresis_torque:.4g} +- {result.hysteresis_torque_stddev:.2g} N m, "
         f"lost motion {result.lost_motion:.4g} +- {result.lost_motion_stddev:.2g} rad",
         "  offsets: " + "; ".join(
             f"dtheta0 {o['dtheta0']:.6g} rad, tau0 {o['tau0']:.4g} N m" + ("" if o["identified"] else " (centre taken at mid-span)")
             for o in result.offsets),
         f"  rate term c = {result.rate_coefficient:.4g} N m s/rad"
         + (" (removed)" if result.rate_removed else " (not significant or not identifiable: kept at 0)"),
+        *(f"  refused: {w}" for w in result.refused),
+        *(f"  note: {w}" for w in result.notes),
         *(f"  warning: {w}" for w in result.warnings),
     ]
     if check is not None:
@@ -1022,8 +1114,7 @@ def stiffness_cmd(
         )
     if out is not None:
         lines.append(f"  wrote {out}")
-    say("\n".join(lines), quiet)
-    return result  # for callers such as demo; the console ignores it
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------- evaluate
