@@ -372,16 +372,27 @@ def stiffness_curve(
         Small-signal stiffness of the grey-box fit and its standard deviation [N m/rad], drawn
         on the stiffness panel with its 95 % band for comparison.
 
+    When a moving joint's kinematic error was estimated, a third panel below shows it over
+    one motor turn and over the load angle [urad], each order's amplitude in the legend.
+
     Returns
     -------
     fig : Figure
-    axes : ndarray of Axes, shape (2,)
+    axes : ndarray of Axes, shape (2,), or (3,) with the kinematic-error panel
     """
     fig = new_figure(figsize, title)
     mrad = 1e3
     palette = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
+    ke = stiffness.get("kinematic_error") if isinstance(stiffness, Mapping) else (
+        stiffness.kinematic_error.to_dict() if getattr(stiffness, "kinematic_error", None) is not None else None)
+    has_ke = isinstance(ke, Mapping) and bool(ke.get("terms"))
     with mpl.rc_context(RC):
-        at, ak = np.atleast_1d(fig.subplots(1, 2, squeeze=False)[0])
+        if has_ke:
+            gs = fig.add_gridspec(2, 2, height_ratios=(3, 2))
+            at, ak = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[0, 1])
+            ae = fig.add_subplot(gs[1, :])
+        else:
+            at, ak = np.atleast_1d(fig.subplots(1, 2, squeeze=False)[0])
         if isinstance(stiffness, Mapping):
             table = stiffness.get("table") or {}
             chosen = stiffness.get("model")
@@ -437,7 +448,31 @@ def stiffness_curve(
                 ax.legend(loc="best")
             else:
                 ax.text(0.5, 0.5, "no curve data in the input", transform=ax.transAxes, ha="center", va="center")
+        if has_ke:
+            _kinematic_error_panel(ae, ke)
+            return fig, np.array([at, ak, ae])
     return fig, np.array([at, ak])
+
+
+def _kinematic_error_panel(ax, ke: Mapping) -> None:
+    """The kinematic error's motor-side part over one motor turn and its load-side part over the
+    load angle (as a fraction of one output turn), in urad."""
+    phase = np.linspace(0.0, 2 * np.pi, 721)
+    urad = 1e6
+    for side, label, color in (("motor", "motor-side part over one motor turn", "tab:blue"),
+                               ("load", "load-side part over one output turn", "tab:green")):
+        terms = [t for t in ke.get("terms", []) if t.get("side") == side]
+        if not terms:
+            continue
+        e = sum(float(t["sin"]) * np.sin(float(t["order"]) * phase) + float(t["cos"]) * np.cos(float(t["order"]) * phase)
+                for t in terms)
+        orders = ", ".join(f"{float(t['order']):g}/turn {float(t['amplitude']) * urad:.3g}" for t in terms)
+        ax.plot(phase / (2 * np.pi), e * urad, color=color, label=f"{label} (amplitudes [urad]: {orders})")
+    ax.set_xlabel("angle [turns of that side's shaft]")
+    ax.set_ylabel("kinematic error [urad]")
+    ax.set_title(f"Kinematic error removed from the torsion: peak {float(ke.get('peak', 0.0)) * urad:.3g} urad, "
+                 f"rms {float(ke.get('rms', 0.0)) * urad:.3g} urad over the log")
+    ax.legend(loc="best")
 
 
 # --------------------------------------------------------------------------- logs

@@ -355,6 +355,8 @@ def _warnings(fit, params, stiffness, stiffness_params, frf, pages, notes) -> li
         if pf is not None and isinstance(pf.tables.get("stiffness"), dict)]
     for t in tables[:1]:
         add("stiffness", t.get("warnings", ()))
+        add("stiffness", [f"refused: {w}" for w in t.get("refused", ())])
+        add("stiffness", t.get("notes", ()))
         cc = t.get("cross_check")
         if isinstance(cc, dict) and not cc.get("agree", True):
             add("stiffness", [f"the FRF fit's K {_fmt(cc.get('K_fit'))} and the K(dtheta) curve's mean "
@@ -393,6 +395,25 @@ def _stiffness_lines(stiffness, table) -> list[str]:
     get = src.get
 
     lines = []
+    kinds = get("log_kinds") or []
+    if kinds and isinstance(kinds[0], dict):
+        k = kinds[0]
+        lines.append(f"log kind: {k.get('kind')} (load travel {_fmt(k.get('load_span'), 3)} rad, joint torque from the "
+                     f"{'motor current' if k.get('tau_s') == 'current' else 'torque sensor'}): {k.get('consequence')}")
+    ke = get("kinematic_error")
+    if isinstance(ke, dict) and ke.get("estimated"):
+        terms = ", ".join(f"{t.get('side')} {_fmt(t.get('order'), 3)}/turn {_fmt(float(t.get('amplitude')) * 1e6, 3)}"
+                          for t in ke.get("terms", []))
+        lines.append(f"kinematic error removed: peak {_fmt(float(ke.get('peak')) * 1e6, 3)} urad, rms "
+                     f"{_fmt(float(ke.get('rms')) * 1e6, 3)} urad ({terms or 'no order above the noise'} [urad])")
+    elif isinstance(ke, dict):
+        lines.append(f"kinematic error not estimated: {ke.get('reason')}")
+    fr = get("friction")
+    if isinstance(fr, dict):
+        lines.append(f"friction in the current-based torque (removed): Coulomb {_fmt(fr.get('coulomb'), 4)} +- "
+                     f"{_fmt(fr.get('coulomb_stddev'), 2)} N m, viscous "
+                     + (f"{_fmt(fr.get('viscous'), 4)} +- {_fmt(fr.get('viscous_stddev'), 2)} N m s/rad"
+                        if fr.get("viscous_identified") else "not separable (one speed)"))
     model = get("model")
     if model is not None and not isinstance(model, str):
         model = getattr(model, "name", str(model))
