@@ -38,6 +38,9 @@ class CurrentFriction:
         10th and 90th percentile of |w| over the samples used [rad/s].
     level_at_speed : float
         ``F_c + F_v w`` at the median speed [N m] (what the log determines in any case).
+    inertia, inertia_stddev : float
+        The motor's inertia seen at the joint, ``R^2 J_M`` [kg m^2]: the current also
+        accelerates the rotor.
     """
 
     coulomb: float
@@ -47,6 +50,8 @@ class CurrentFriction:
     viscous_identified: bool
     speeds: tuple
     level_at_speed: float
+    inertia: float = 0.0
+    inertia_stddev: float = float("inf")
 
     def torque(self, omega) -> np.ndarray:
         """Friction torque [N m] at joint velocity ``omega`` [rad/s]."""
@@ -57,7 +62,8 @@ class CurrentFriction:
         return {"coulomb": self.coulomb, "coulomb_stddev": _finite(self.coulomb_stddev),
                 "viscous": self.viscous, "viscous_stddev": _finite(self.viscous_stddev),
                 "viscous_identified": self.viscous_identified, "speeds": [float(v) for v in self.speeds],
-                "level_at_speed": self.level_at_speed}
+                "level_at_speed": self.level_at_speed, "inertia": self.inertia,
+                "inertia_stddev": _finite(self.inertia_stddev)}
 
 
 def _finite(v: float) -> float:

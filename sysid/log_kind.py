@@ -48,6 +48,9 @@ class LogKind:
         ``"sensor"`` or ``"current"``: where the joint torque comes from.
     consequence : str
         What the kind means for the result.
+    ratio_seen : float
+        Motor angle over load angle as the log shows it (least squares), nan when the load
+        hardly moved.
     """
 
     kind: str
@@ -57,11 +60,13 @@ class LogKind:
     torque_span: float
     tau_s: str
     consequence: str
+    ratio_seen: float = float("nan")
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "load_span": self.load_span, "motor_turns": self.motor_turns,
                 "torsion_span": self.torsion_span, "torque_span": self.torque_span, "tau_s": self.tau_s,
-                "consequence": self.consequence}
+                "consequence": self.consequence,
+                "ratio_seen": self.ratio_seen if math.isfinite(self.ratio_seen) else float("nan")}
 
 
 def _span(v) -> float:
@@ -69,12 +74,23 @@ def _span(v) -> float:
     return float(hi - lo)
 
 
-def classify(dtheta, tau, theta_m, theta_l, tau_s: str = "sensor") -> LogKind:
-    """Tell a log's kind from its torsion [rad], torque [N m] and angles [rad]."""
+def classify(dtheta, tau, theta_m, theta_l, tau_s: str = "sensor", R: float = 1.0) -> LogKind:
+    """Tell a log's kind from its torsion [rad], torque [N m] and angles [rad].
+
+    Held: the load travels no more than twice the torsion, or the motor no more than twice
+    its share of the torsion (a held motor with the load flexing). Moving: the load travels at
+    least :data:`MOVING_RATIO` times the torsion and the motor at least one turn.
+    """
     ls, ts, qs = _span(theta_l), _span(dtheta), _span(tau)
-    turns = _span(theta_m) / (2 * math.pi)
+    ms = _span(theta_m)
+    turns = ms / (2 * math.pi)
     current = tau_s == "current"
-    if ls <= ts:
+    ratio = float("nan")
+    if ls > 0:
+        thl = np.asarray(theta_l, float) - np.mean(theta_l)
+        thm = np.asarray(theta_m, float) - np.mean(theta_m)
+        ratio = float(thm @ thl / (thl @ thl))
+    if ls <= 2.0 * ts or ms <= 2.0 * R * ts:
         kind = LOCKED
         what = ("the kinematic error is a constant (in the encoder offset); the branches follow the torque's rise "
                 "and fall")
@@ -94,4 +110,4 @@ def classify(dtheta, tau, theta_m, theta_l, tau_s: str = "sensor") -> LogKind:
                 "held (a locked-load sweep) nor moved through its range (a moving joint whose kinematic error can be "
                 "learned)")
     return LogKind(kind=kind, load_span=ls, motor_turns=turns, torsion_span=ts, torque_span=qs, tau_s=tau_s,
-                   consequence=what)
+                   consequence=what, ratio_seen=ratio)

@@ -2,14 +2,15 @@
 
 On a joint that moves under gravity or a load, the measured torque and encoder torsion are
 
-    y = tau0 + f(x - x0 - e(theta_M, theta_L)) + F_c sign(w) + F_v w + (H / 2) b
+    y = tau0 + f(x - x0 - e(theta_M, theta_L)) + F_c sign(w) + F_v w + J a + (H / 2) b
 
 with ``f`` the elastic curve (here a cubic B-spline, a stand-in for the models the stiffness
 stage fits afterwards), ``e`` the kinematic error (:mod:`sysid.kinematic_error`), the
 friction terms only when the torque comes from the motor current
-(:mod:`sysid.current_friction`), ``b`` the branch of the torsion (+1 loading, -1
+(:mod:`sysid.current_friction`) with the motor's inertia ``J`` seen at the joint times the
+joint acceleration ``a`` (the kinematic error makes the drive vibrate), ``b`` the branch of the torsion (+1 loading, -1
 unloading) and ``H`` the hysteresis band. All are fitted together by nonlinear least
-squares (Levenberg-Marquardt, ``F_c, F_v, H >= 0``); every log has its
+squares (Levenberg-Marquardt, ``F_c, F_v, J, H >= 0``); every log has its
 own offsets. A load-side order of the kinematic error in phase with the torque a single
 gravity pose produces is a function of the torsion itself and cannot be told from the
 curve: only the part the data separate is fitted, and the result says so.
@@ -60,6 +61,9 @@ class MotionLog:
         Joint velocity [rad/s] and acceleration [rad/s^2] (Savitzky-Golay from theta_M / R).
     R : float
         Gear ratio.
+    accel : ndarray or None
+        Joint acceleration over a few samples [rad/s^2], resolving the vibration the kinematic
+        error excites (for the motor's inertia in a current-based torque); None: ``alpha``.
     """
 
     x: np.ndarray
@@ -70,20 +74,26 @@ class MotionLog:
     omega: np.ndarray
     alpha: np.ndarray
     R: float
+    accel: np.ndarray | None = None
 
 
-def joint_motion(theta_m, R: float, dt: float, window: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
-    """Joint velocity and acceleration [rad/s, rad/s^2] from the motor angle [rad] (quadratic
-    Savitzky-Golay over ``window`` seconds; the motor encoder resolves the joint R times finer)."""
+def joint_motion(theta_m, R: float, dt: float, window: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint velocity, smoothed and fast acceleration [rad/s, rad/s^2] from the motor angle [rad].
+
+    Quadratic Savitzky-Golay over ``window`` seconds for the velocity and the smoothed
+    acceleration, over 5 samples for the fast one (the motor encoder resolves the joint R
+    times finer than the load encoder).
+    """
     q = np.asarray(theta_m, float) / R
     n = len(q)
     w = int(max(7, round(window / dt))) | 1
     w = min(w, n - 1 if n % 2 == 0 else n)
     if w < 5:
         g = np.gradient(q, dt)
-        return g, np.gradient(g, dt)
-    return (savgol_filter(q, w, 2, deriv=1, delta=dt),
-            savgol_filter(q, w, 2, deriv=2, delta=dt))
+        a = np.gradient(g, dt)
+        return g, a, a
+    return (savgol_filter(q, w, 2, deriv=1, delta=dt), savgol_filter(q, w, 2, deriv=2, delta=dt),
+            savgol_filter(q, 5, 2, deriv=2, delta=dt))
 
 
 @dataclass(frozen=True)
@@ -170,6 +180,7 @@ class _Problem:
         thl = np.concatenate([lg.theta_l[u] for lg, u in zip(logs, used)])
         self.theta_l = thl
         w = np.concatenate([lg.omega[u] for lg, u in zip(logs, used)])
+        acc = np.concatenate([(lg.accel if lg.accel is not None else lg.alpha)[u] for lg, u in zip(logs, used)])
         self.b = np.concatenate([bb[u] for bb, u in zip(branch, used)])
         Phi = ke.fourier_columns(thm, thl, orders)
         maps = []
@@ -178,7 +189,8 @@ class _Problem:
         self.maps = maps
         blocks = [Phi[:, 2 * i : 2 * i + 2] @ M for i, M in enumerate(maps)]
         self.Phi = np.column_stack(blocks) if blocks else np.zeros((len(self.x), 0))
-        self.F = friction_columns(w, friction_kind == "coulomb+viscous") if friction_kind else np.zeros((len(self.x), 0))
+        self.F = (np.column_stack([friction_columns(w, friction_kind == "coulomb+viscous"), acc]) if friction_kind
+                  else np.zeros((len(self.x), 0)))
         lo, hi = np.percentile(self.x, [0.0, 100.0])
         pad = 0.05 * (hi - lo) + 1e-12
         self.knots, self.nb, self.dbasis = _spline(lo - pad, hi + pad)
@@ -194,7 +206,7 @@ class _Problem:
             "x0": slice(self.nb + nk + nf + self.nlog, self.nb + nk + nf + 2 * self.nlog - 1),
         }
         self.n_par = self.nb + nk + nf + 2 * self.nlog - 1
-        self.lo_u, self.hi_u = lo - pad, hi + pad
+        self.lo_u, self.hi_u = float(self.knots[3]), float(self.knots[self.nb])  # the spline's base interval
 
     def u(self, p):
         x0 = np.concatenate([[0.0], p[self.sl["x0"]]])[self.which]
@@ -267,6 +279,9 @@ def _solve(prob: _Problem, p0: np.ndarray, iterations: int = 40):
         for _ in range(12):
             M = A + lam * np.diag(np.diag(A)) + 1e-12 * np.eye(len(g))
             step = -np.linalg.solve(M, g) / d
+            if not np.all(np.isfinite(step)):
+                lam *= 4.0
+                continue
             p_new = p + step
             p_new[bounded] = np.maximum(p_new[bounded], 0.0)
             r_new = prob.residual(p_new)
@@ -474,17 +489,20 @@ def fit_moving_joint(
         f = p[prob.sl["f"]]
         fsd = np.sqrt(np.clip(np.diag(cov)[prob.sl["f"]], 0, None))
         visc = fkind == "coulomb+viscous"
+        inertia, inertia_sd = float(f[-1]), float(fsd[-1])
         med = float(np.median(np.abs(np.concatenate([m.omega[u] for m, u in zip(logs, used)]))))
         fr = CurrentFriction(coulomb=float(f[0]), coulomb_stddev=float(fsd[0]),
                              viscous=float(f[1]) if visc else 0.0, viscous_stddev=float(fsd[1]) if visc else float("inf"),
                              viscous_identified=visc, speeds=speeds,
-                             level_at_speed=float(f[0] + (f[1] * med if visc else 0.0)))
+                             level_at_speed=float(f[0] + (f[1] * med if visc else 0.0)),
+                             inertia=inertia, inertia_stddev=inertia_sd)
     H = float(p[prob.sl["h"]][0])
     H_sd = float(math.sqrt(max(cov[prob.sl["h"], prob.sl["h"]][0, 0], 0.0)))
     corrected = []
     for m, u in zip(logs, used_all):
         e = kerr.evaluate(m.theta_m, m.theta_l) if kerr.terms else 0.0
-        yc = m.y - (fr.torque(m.omega) if fr is not None else 0.0)
+        yc = m.y - (fr.torque(m.omega) + fr.inertia * (m.accel if m.accel is not None else m.alpha)
+                    if fr is not None else 0.0)
         corrected.append(((m.x - e)[u], yc[u], m.dt))
     return MovingJointFit(kinematic_error=kerr, friction=fr, hysteresis=H, hysteresis_stddev=H_sd,
                           corrected=corrected, used=used_all, residual_rms=float(np.sqrt(np.mean(r * r))),

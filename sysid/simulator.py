@@ -1088,6 +1088,8 @@ def lara8_like_bench(fs: float = 1000.0, seed: int | None = 0, **changes) -> Ben
     Stribeck motor friction of 8 N m at the joint (0.08 N m at the motor), gravity 65 N m,
     and a kinematic error (twice and four times per wave-generator turn, once per output
     turn) whose amplitudes add up to the torsion at 10 % of the rated torque (0.22 mrad).
+    The controller runs at the log's rate ``fs``: below about 500 Hz its PD loop, with one
+    sample of delay, rings at the joint's resonance.
     """
     scale = 0.1 * RATED_TORQUE / 3.1e4
     base = dict(

@@ -1188,6 +1188,11 @@ def stiffness_from_arrays(
 def _warnings(m: StiffnessModel, g: np.ndarray, c_ident: bool, offsets: list) -> list[str]:
     out = []
     U = float(np.max(np.abs(g)))
+    first = next((k for k in ("k", "k1", "K1") if k in m.stddev), None)
+    if first is not None and m.coefficients[first] > 0 and m.stddev[first] > 0.2 * m.coefficients[first]:
+        out.append(f"the data determine the stiffness only to +-{100 * m.stddev[first] / m.coefficients[first]:.0f} % "
+                   f"({first} = {m.coefficients[first]:.4g} +- {m.stddev[first]:.2g} N m/rad): the torsion swept "
+                   f"{2 * U:.3g} rad, too little for a curve")
     if m.name == "three-segment":
         b1, b2 = m.theta[3], m.theta[4]
         if b2 > 0.9 * U:
@@ -1250,7 +1255,14 @@ def stiffness_from_logs(
         thm, thl = log.signal("theta_m"), log.signal("theta_l")
         x = torsion(thm, thl, r)
         y = log.signal("tau_s")
-        kind = classify(x, y, thm, thl, tau_s or log.tau_s_kind)
+        kind = classify(x, y, thm, thl, tau_s or log.tau_s_kind, R=r)
+        seen = kind.ratio_seen
+        if kind.kind != LOCKED and abs(seen / r - 1.0) > 0.02 and kind.load_span > 20.0 * float(np.ptp(thm / seen - thl)):
+            raise InputError(
+                f"{log.path.name}: the motor and load angles advance at a ratio of {seen:.4g}, not the gear ratio "
+                f"R = {r:g}: the torsion theta_m/R - theta_l then grows with the joint angle; check the joint's "
+                f"ratio (--gear-ratio {seen:.4g}?) or the encoders' columns"
+            )
         if kind.kind == NEITHER:
             raise InputError(
                 f"{log.path.name}: not a stiffness log: {kind.consequence}; expected a locked-load sweep (load held, "
@@ -1270,12 +1282,18 @@ def stiffness_from_logs(
         if kinds[0].kind == MOVING:
             mlogs = []
             for (x, y, dt), (thm, thl) in zip(segs, raw):
-                w, acc = joint_motion(thm, ratios[0], dt)
-                mlogs.append(MotionLog(x=x, y=y, theta_m=thm, theta_l=thl, dt=dt, omega=w, alpha=acc, R=ratios[0]))
+                w, acc, fast = joint_motion(thm, ratios[0], dt)
+                mlogs.append(MotionLog(x=x, y=y, theta_m=thm, theta_l=thl, dt=dt, omega=w, alpha=acc, R=ratios[0],
+                                       accel=fast))
             fit = fit_moving_joint(mlogs, current=current, kinematic=kinematic_error)
             res = stiffness_from_arrays(fit.corrected, R=ratios[0], model=model, bins=bins)
             extra.update(kinematic_error=fit.kinematic_error, friction=fit.friction, notes=fit.notes)
             warn = list(res.warnings)
+            span = float(np.ptp(res.midline["dtheta"]))
+            if fit.kinematic_error.peak > 0.5 * span:
+                warn.append(f"the kinematic error found (peak {fit.kinematic_error.peak:.3g} rad) is as large as the "
+                            f"torsion swept ({span:.3g} rad): the joint regression is not to be trusted (a resonating "
+                            "drive, a torque that does not belong to this joint?)")
             if not any(np.ptp(np.sign(c[1] - o["tau0"])) > 0 for c, o in zip(fit.corrected, res.offsets)):
                 warn.append("the joint torque does not change sign over the sweep: the curve's centre lies outside "
                             "the data and the thresholds T1, T2 count from a centre found by symmetry")
