@@ -16,6 +16,7 @@ from sysid import stiffness as st
 from sysid.fileio import write_csv, write_toml
 from sysid.log_kind import LOCKED, MOVING, NEITHER, classify
 from sysid.logs import read_log
+from sysid.params import read_params
 from sysid.plots import stiffness_curve
 
 CSF25 = dict(K1=3.1e4, K2=5.0e4, K3=5.7e4, T1=14.0, T2=48.0)
@@ -102,7 +103,7 @@ def test_moving_joint_curve_kinematic_error_and_friction(two_poses, seed):
     for t in truth["kinematic_error"]:
         assert found[(t["side"], t["order"])] == pytest.approx(t["amplitude"], rel=0.2, abs=3e-6)
     others = [a for k, a in found.items() if k not in {(t["side"], t["order"]) for t in truth["kinematic_error"]}]
-    assert all(a < 0.1 * 1e-4 for a in others)
+    assert all(a < 1e-5 for a in others)
     assert c["K1"] <= c["K2"] <= c["K3"] and res.hysteresis_torque >= 0
 
 
@@ -111,14 +112,6 @@ def test_one_pose_says_what_it_cannot_separate(two_poses):
     assert any("in phase with the torque" in n for n in res.notes)
     load = [t for t in res.kinematic_error.terms if t.side == "load" and t.order == 1.0]
     assert not load or load[0].partial
-
-
-def test_without_the_kinematic_error_the_curve_is_worse(two_poses):
-    logs = [read_log(p) for p, _ in two_poses[1]]
-    res = st.stiffness_from_logs(logs, kinematic_error=False)
-    assert not res.kinematic_error.estimated and "--no-kinematic-error" in res.kinematic_error.reason
-    with_ke = st.stiffness_from_logs(logs)
-    assert with_ke.alternatives[2].rss < res.alternatives[2].rss
 
 
 def test_sensor_torque_on_a_moving_joint(tmp_path):
@@ -204,12 +197,23 @@ def test_fourier_columns_and_evaluation_agree():
 
 
 # ---------------------------------------------------------------- command line and report
-def test_cli_moving_joint(tmp_path, cli_run):
-    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    for path, seed, ph in ((a, 5, "0"), (b, 6, "1.3")):
-        code, _, stderr = cli_run(["simulate", "moving-joint", "--out", path, "--seed", seed, "--gravity-phase", ph,
-                                   "--speeds", "0.3,0.6", "--fs", "500", "--quiet"])
-        assert code == 0, stderr
+def test_cli_simulate_moving_joint(tmp_path, cli_run):
+    path = tmp_path / "m.csv"
+    code, stdout, stderr = cli_run(["simulate", "moving-joint", "--out", path, "--range", "-0.5:0.5", "--speeds", "0.5",
+                                    "--fs", "500", "--gravity", "40", "--json"])
+    assert code == 0, stderr
+    assert json.loads(stdout)["scenario"] == "moving-joint"
+    log = read_log(path)
+    assert log.tau_s_kind == "current"
+    truth = log.table("truth")
+    assert truth["gravity"]["amplitude"] == 40.0 and len(truth["kinematic_error"]) == 3
+    assert truth["friction_in_current"]["viscous"] == pytest.approx(101.0**2 * 5e-4)
+    code, _, stderr = cli_run(["simulate", "moving-joint", "--out", tmp_path / "x.csv", "--range", "0.5:1"])
+    assert code == 2 and "lo < 0 < hi" in stderr
+
+
+def test_cli_stiffness_of_a_moving_joint(two_poses, tmp_path, cli_run):
+    a, b = (p for p, _ in two_poses[1])
     out = tmp_path / "p.toml"
     code, stdout, stderr = cli_run(["stiffness", a, b, "--json", "--out", out])
     assert code == 0, stderr
@@ -217,17 +221,22 @@ def test_cli_moving_joint(tmp_path, cli_run):
     assert doc["log_kind"] == MOVING and doc["tau_s"] == "current"
     assert doc["kinematic_error"]["estimated"] and doc["kinematic_error"]["peak"] > 1e-4
     assert doc["friction"]["coulomb"] == pytest.approx(8.08, rel=0.10)
-    assert out.exists()
-    # the flag overrides the sidecar: read as a torque sensor, no friction is fitted
+    assert read_params(out, require_model=False).tables["stiffness"]["log_kind"] == MOVING
+    # the flag overrides the sidecar: read as a torque sensor, no friction is fitted; the error is left in
     code, stdout, stderr = cli_run(["stiffness", a, b, "--json", "--tau-s", "sensor", "--no-kinematic-error"])
     assert code == 0, stderr
-    doc = json.loads(stdout)
-    assert doc["tau_s"] == "sensor" and "friction" not in doc and not doc["kinematic_error"]["estimated"]
+    plain = json.loads(stdout)
+    assert plain["tau_s"] == "sensor" and "friction" not in plain and not plain["kinematic_error"]["estimated"]
+    rss = {d["model"]: d for d in doc["alternatives"]}, {d["model"]: d for d in plain["alternatives"]}
+    assert rss[0]["three-segment"]["bic"] < rss[1]["three-segment"]["bic"]
     code, _, stderr = cli_run(["stiffness", a, "--tau-s", "torque"])
     assert code == 2 and "--tau-s" in stderr
-    code, _, stderr = cli_run(["stiffness", a, b, "--quiet", "--report", tmp_path / "r.pdf"])
-    assert code == 0, stderr
-    res = st.stiffness_from_logs([read_log(a), read_log(b)])
+
+
+def test_the_stiffness_page_shows_the_kinematic_error(two_poses):
+    res = st.stiffness_from_log(read_log(two_poses[2][0][0]))
     fig, axes = stiffness_curve(res)
     assert len(axes) == 3 and "Kinematic error" in axes[2].get_title()
     assert any("2/turn" in ln.get_label() for ln in axes[2].get_lines())
+    fig2, axes2 = stiffness_curve(res.to_table())  # from a parameter file's table
+    assert len(axes2) == 3
