@@ -986,7 +986,7 @@ def stiffness_cmd(
         bool, typer.Option("--no-kinematic-error", help="Moving joint: leave the gear's kinematic error in the torsion.")
     ] = False,
     tau_s: Annotated[
-        Optional[str], typer.Option("--tau-s", help="sensor (torque sensor at the output) | current (from the motor current); overrides [experiment] tau_s.")
+        Optional[str], typer.Option("--tau-s", help="sensor (torque sensor at the output) | current (from the motor current); overrides \\[experiment] tau_s.")
     ] = None,
     out: OutOpt = None,
     report: ReportOpt = None,
