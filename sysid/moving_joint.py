@@ -432,13 +432,7 @@ def fit_moving_joint(
     final_orders: list = []
     if cand:
         prob = build(cand, maps, branch)
-        p0 = np.zeros(prob.n_par)
-        p0[prob.sl["c"]] = p_base[base.sl["c"]]
-        p0[prob.sl["f"]] = p_base[base.sl["f"]]
-        p0[prob.sl["h"]] = p_base[base.sl["h"]]
-        p0[prob.sl["t0"]] = p_base[base.sl["t0"]]
-        p0[prob.sl["x0"]] = p_base[base.sl["x0"]]
-        p, _, cov = _solve(prob, p0)
+        p, _, cov = _solve(prob, _carry(prob, base, p_base))
         amps, sds = _amplitudes(prob, p, cov)
         cands = {k: amps[k] for k in orders}
         dec = {k: amps[k] for k in decoys}
@@ -448,16 +442,11 @@ def fit_moving_joint(
                 keep.append(k)
         final_orders = [k for k in cand if k in keep]
         candidates = {f"{s} {n:g}": float(a) for (s, n), a in amps.items() if (s, n) not in decoys}
-        notes += [n for n in sep_notes]
+        notes += sep_notes
         kerr = ke.KinematicError(estimated=True, decoy_rms=level, candidates=candidates)
     # the final fit: kept orders, branches from the torsion without the kinematic error
     prob = build(final_orders, maps, branch)
-    p0 = np.zeros(prob.n_par)
-    p0[prob.sl["c"]] = p_base[base.sl["c"]]
-    p0[prob.sl["f"]] = p_base[base.sl["f"]]
-    p0[prob.sl["t0"]] = p_base[base.sl["t0"]]
-    p0[prob.sl["x0"]] = p_base[base.sl["x0"]]
-    p, r, cov = _solve(prob, p0)
+    p, r, cov = _solve(prob, _carry(prob, base, p_base))
     for _ in range(2):
         e_all = [_evaluate(prob, p, m.theta_m, m.theta_l) for m in logs]
         branch = [_branch_sign(m.x - e, m.dt) for m, e in zip(logs, e_all)]
@@ -507,6 +496,14 @@ def fit_moving_joint(
     return MovingJointFit(kinematic_error=kerr, friction=fr, hysteresis=H, hysteresis_stddev=H_sd,
                           corrected=corrected, used=used_all, residual_rms=float(np.sqrt(np.mean(r * r))),
                           notes=tuple(notes))
+
+
+def _carry(prob: _Problem, base: _Problem, p_base: np.ndarray) -> np.ndarray:
+    """Start values for ``prob`` from a fit of ``base`` without kinematic error (its error terms 0)."""
+    p0 = np.zeros(prob.n_par)
+    for key in ("c", "f", "h", "t0", "x0"):
+        p0[prob.sl[key]] = p_base[base.sl[key]]
+    return p0
 
 
 def _amplitudes(prob: _Problem, p, cov):

@@ -1093,13 +1093,9 @@ def lara8_like_bench(fs: float = 1000.0, seed: int | None = 0, **changes) -> Ben
     """
     scale = 0.1 * RATED_TORQUE / 3.1e4
     base = dict(
-        plant=COBOT_PLANT,
         curve=catalog_curve(hysteresis=2.0),
-        delay_samples=1,
         current_bandwidth=300.0,
         current_noise=0.002,
-        ripple_amplitude=0.002,
-        ripple_order=8.0,
         motor_friction=Friction(coulomb=0.08, static=0.1, stribeck_velocity=0.5, smoothing_velocity=0.05),
         load_friction=Friction(coulomb=1.0, smoothing_velocity=0.002),
         counts_m=VENDOR_COUNTS,
@@ -1112,11 +1108,9 @@ def lara8_like_bench(fs: float = 1000.0, seed: int | None = 0, **changes) -> Ben
             KinematicErrorTerm("motor", 4.0, 0.12 * scale, 1.1),
             KinematicErrorTerm("load", 1.0, 0.43 * scale, 0.7),
         ),
-        fs=fs,
-        seed=seed,
     )
     base.update(changes)
-    return BenchConfig(**base)
+    return cobot_bench(fs=fs, seed=seed, **base)
 
 
 def _sweep_path(lo: float, hi: float, speeds: Sequence[float], fs: float, turn: float, settle: float):

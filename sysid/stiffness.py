@@ -1,9 +1,13 @@
-"""Torsion-angle-dependent stiffness K(dtheta) from encoders and the joint torque sensor.
+"""Torsion-angle-dependent stiffness K(dtheta) from encoders and the joint torque.
 
-The torsion is ``dtheta = theta_M / R - theta_L`` [rad] and the joint torque the
-sensor's ``tau_s`` [N m]. The analysis (pure computation, no I/O):
+The torsion is ``dtheta = theta_M / R - theta_L`` [rad] and the joint torque
+``tau_s`` [N m], from a torque sensor or from the motor current. Each log's kind
+(:mod:`sysid.log_kind`) decides the analysis: on a moving joint the gear's
+kinematic error and a current-based torque's friction are fitted with the curve
+and removed first (:mod:`sysid.moving_joint`); a locked-load sweep goes straight
+to the steps below. The analysis (pure computation, no I/O):
 
-1. Branches. Turning points of ``dtheta`` are found with a noise-scaled
+1. Branches (:mod:`sysid.branches`). Turning points of ``dtheta`` are found with a noise-scaled
    threshold (a zig-zag detector on a block-averaged copy); samples between
    turning points belong to the loading (``d(dtheta)/dt > 0``) or unloading
    branch. Samples just after a reversal (within a few per cent of the torsion
@@ -28,9 +32,10 @@ sensor's ``tau_s`` [N m]. The analysis (pure computation, no I/O):
    torque (each branch extrapolated from its own side; a dead band of width L
    with a band H gives about ``L + H / K1``), from local linear fits.
 5. Models fitted to the mid-line: ``linear``, ``cubic`` (k1 u + k3 u^3),
-   ``three-segment`` (catalog K1, K2, K3, T1, T2, odd symmetric) and an odd,
+   ``three-segment`` (catalog K1 <= K2 <= K3, T1, T2, odd symmetric) and an odd,
    monotone penalised B-spline (``spline``). All are constrained monotone
-   (a non-negative tangent stiffness). ``auto`` picks the smallest BIC with
+   (a non-negative tangent stiffness). A softening three-segment fit the data
+   would prefer, and a negative hysteresis, are refused with the reason. ``auto`` picks the smallest BIC with
    the noise level taken from the spline's residuals and the number of points
    reduced for their lag-1 correlation; AIC is reported as well.
 6. Tangent stiffness ``df/d(dtheta)`` and secant stiffness ``f / dtheta`` with
@@ -51,7 +56,7 @@ import pandas as pd
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize, minimize_scalar, nnls
 
-from .branches import TRANSITION_FRACTION, Branches, _settled, detect_branches
+from .branches import Branches, _settled, detect_branches
 from .current_friction import CurrentFriction
 from .errors import InputError
 from .kinematic_error import KinematicError
@@ -81,6 +86,7 @@ __all__ = [
     "log_gear_ratio",
     "excited_range",
     "cross_check",
+    "softening_refusal",
 ]
 
 #: Model names accepted by ``model=`` (plus ``"auto"``).
