@@ -72,6 +72,7 @@ def main() -> None:
             took = time.perf_counter() - t0
             c = res.model.coefficients
             err = {k: c.get(k, np.nan) / v - 1.0 for k, v in TRUTH.items()}
+            err.update({f"sd_{k}": res.model.stddev.get(k, np.nan) / v for k, v in TRUTH.items()})
             line = f"seed {seed:2d} {res.model.name}: " + ", ".join(f"{k} {c.get(k, np.nan):.5g}" for k in TRUTH)
             if res.friction is not None:
                 err["coulomb"] = res.friction.coulomb / ftruth["coulomb"][0] - 1.0
@@ -92,6 +93,11 @@ def main() -> None:
         print(f"  {k:8s} max {100 * worst:5.2f} %  mean {100 * np.nanmean(v):+5.2f} %  sd {100 * np.nanstd(v):4.2f} %"
               f"  (limit {100 * lim:.0f} %) {'ok' if worst <= lim else 'EXCEEDED'}")
     print("all within the limits" if ok else "SOME LIMIT EXCEEDED")
+    print("reported standard deviation against the spread over the seeds (relative to the truth):")
+    for k in TRUTH:
+        v = np.array([r[k] for r in rows], float)
+        sd = np.array([r[f"sd_{k}"] for r in rows], float)
+        print(f"  {k:8s} reported {100 * np.nanmean(sd):.3f} %, spread {100 * np.nanstd(v, ddof=1):.3f} %")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["TRANSITION_FRACTION", "Branches", "detect_branches"]
+__all__ = ["TRANSITION_FRACTION", "Branches", "detect_branches", "settled_labels"]
 
 #: Fraction of the torsion span after a turning point treated as branch transition.
 TRANSITION_FRACTION = 0.03
@@ -183,7 +183,7 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
         h, rate = 2 * h, r2
 
 
-def _settled(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
+def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
     """Branch labels kept only where the torsion has travelled ``fraction`` of its span since the
     smoothed rate last changed sign.
 

@@ -30,6 +30,7 @@ from scipy.signal import savgol_filter
 from . import kinematic_error as ke
 from .branches import detect_branches
 from .current_friction import MIN_SPEED_RATIO, CurrentFriction, friction_columns, speed_spread
+from .errors import InputError
 
 __all__ = ["MotionLog", "MovingJointFit", "joint_motion", "fit_moving_joint"]
 
@@ -152,7 +153,7 @@ def _branch_sign(x: np.ndarray, dt: float) -> np.ndarray:
     """+1 / -1 / 0 branch of the torsion (zig-zag turning points of ``x``)."""
     try:
         return detect_branches(x, dt).label.astype(float)
-    except Exception:  # a torsion that does not change: no branches
+    except InputError:  # a torsion that does not change: no branches
         return np.zeros(len(x))
 
 
@@ -385,6 +386,9 @@ def fit_moving_joint(
     """
     used = [_select(m) for m in logs]
     notes = []
+    if sum(int(u.sum()) for u in used) < 500:
+        raise InputError(f"only {sum(int(u.sum()) for u in used)} samples of steady motion; expected a slow sweep "
+                         "through the joint's range (at least 500 samples faster than a quarter of the top speed)")
     # work on every k-th sample: the highest candidate order stays below 0.4 times the rate
     n_used = sum(int(u.sum()) for u in used)
     top = max((float(np.percentile(np.abs(m.omega[u]), 99)) * m.R * max(motor_orders) / (2 * math.pi) * m.dt
@@ -399,8 +403,12 @@ def fit_moving_joint(
     # friction: Coulomb always, viscous when the speeds vary enough
     fkind = None
     speeds = (float("nan"), float("nan"))
+    w_all = np.concatenate([m.omega[u] for m, u in zip(logs, used)])
+    if current and min(np.mean(w_all > 0), np.mean(w_all < 0)) < 0.05:
+        current = False
+        notes.append("the joint moved one way only: the friction in the current-based torque cannot be told from "
+                     "the torque's offset and stays in it (sweep back and forth to separate it)")
     if current:
-        w_all = np.concatenate([m.omega[u] for m, u in zip(logs, used)])
         speeds = speed_spread(w_all)
         fkind = "coulomb+viscous" if speeds[1] > MIN_SPEED_RATIO * speeds[0] else "coulomb"
         if fkind == "coulomb":

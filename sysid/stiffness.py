@@ -56,7 +56,7 @@ import pandas as pd
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize, minimize_scalar, nnls
 
-from .branches import Branches, _settled, detect_branches
+from .branches import Branches, settled_labels, detect_branches
 from .current_friction import CurrentFriction
 from .errors import InputError
 from .kinematic_error import KinematicError
@@ -1067,7 +1067,7 @@ def stiffness_from_arrays(
     for x, y, br in prepared:
         s = _cell_stats(x, y, br.rate, br.label, edges)
         S = s if S is None else _add_stats(S, s)
-        sc = _cell_stats(x, y, br.rate, _settled(x, br), edges)
+        sc = _cell_stats(x, y, br.rate, settled_labels(x, br), edges)
         Sc = sc if Sc is None else _add_stats(Sc, sc)
         nvar = max(nvar, br.rate_noise_var)
     c, c_sd, c_ident = _rate_coefficient(Sc, nvar)
