@@ -115,7 +115,10 @@ def test_one_pose_says_what_it_cannot_separate(two_poses):
 
 
 def test_sensor_torque_on_a_moving_joint(tmp_path):
-    logs = poses(tmp_path, 3, tau_s="sensor")
+    """A torque sensor at the output carries no motor friction; a gear whose error is all on the motor
+    side needs one pose only."""
+    motor_only = tuple(t for t in sim.lara8_like_bench().kinematic_error if t.side == "motor")
+    logs = poses(tmp_path, 3, phases=(0.0,), tau_s="sensor", kinematic_error=motor_only)
     res = st.stiffness_from_logs([read_log(p) for p, _ in logs])
     assert res.friction is None and res.tau_s_kind == "sensor" and res.kinematic_error.estimated
     for k in ("K1", "K2", "K3"):
