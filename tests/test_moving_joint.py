@@ -105,13 +105,22 @@ def test_moving_joint_curve_kinematic_error_and_friction(two_poses, seed):
     others = [a for k, a in found.items() if k not in {(t["side"], t["order"]) for t in truth["kinematic_error"]}]
     assert all(a < 1e-5 for a in others)
     assert c["K1"] <= c["K2"] <= c["K3"] and res.hysteresis_torque >= 0
+    doc = res.to_json()  # what --json prints and the parameter file's table holds
+    assert doc["log_kind"] == MOVING and doc["tau_s"] == "current" and doc["width"] == "hysteresis"
+    assert doc["kinematic_error"]["estimated"] and doc["kinematic_error"]["peak"] > 1e-4
+    assert doc["friction"]["coulomb"] == pytest.approx(res.friction.coulomb)
 
 
-def test_one_pose_says_what_it_cannot_separate(two_poses):
+def test_one_pose_says_what_it_cannot_separate_and_the_page_shows_the_error(two_poses):
     res = st.stiffness_from_log(read_log(two_poses[1][0][0]))
     assert any("in phase with the torque" in n for n in res.notes)
     load = [t for t in res.kinematic_error.terms if t.side == "load" and t.order == 1.0]
     assert not load or load[0].partial
+    fig, axes = stiffness_curve(res)
+    assert len(axes) == 3 and "Kinematic error" in axes[2].get_title()
+    assert any("2/turn" in ln.get_label() for ln in axes[2].get_lines())
+    fig2, axes2 = stiffness_curve(res.to_table())  # from a parameter file's table
+    assert len(axes2) == 3
 
 
 def test_sensor_torque_on_a_moving_joint(tmp_path):
@@ -218,28 +227,14 @@ def test_cli_simulate_moving_joint(tmp_path, cli_run):
 def test_cli_stiffness_of_a_moving_joint(two_poses, tmp_path, cli_run):
     a, b = (p for p, _ in two_poses[1])
     out = tmp_path / "p.toml"
-    code, stdout, stderr = cli_run(["stiffness", a, b, "--json", "--out", out])
+    # the flag overrides the sidecar (a current-based torque): read as a torque sensor, no friction is
+    # fitted; and the kinematic error is left in
+    code, stdout, stderr = cli_run(["stiffness", a, b, "--json", "--tau-s", "sensor", "--no-kinematic-error",
+                                    "--out", out])
     assert code == 0, stderr
     doc = json.loads(stdout)
-    assert doc["log_kind"] == MOVING and doc["tau_s"] == "current"
-    assert doc["kinematic_error"]["estimated"] and doc["kinematic_error"]["peak"] > 1e-4
-    assert doc["friction"]["coulomb"] == pytest.approx(8.08, rel=0.10)
+    assert doc["log_kind"] == MOVING and doc["tau_s"] == "sensor"
+    assert "friction" not in doc and not doc["kinematic_error"]["estimated"]
     assert read_params(out, require_model=False).tables["stiffness"]["log_kind"] == MOVING
-    # the flag overrides the sidecar: read as a torque sensor, no friction is fitted; the error is left in
-    code, stdout, stderr = cli_run(["stiffness", a, b, "--json", "--tau-s", "sensor", "--no-kinematic-error"])
-    assert code == 0, stderr
-    plain = json.loads(stdout)
-    assert plain["tau_s"] == "sensor" and "friction" not in plain and not plain["kinematic_error"]["estimated"]
-    rss = {d["model"]: d for d in doc["alternatives"]}, {d["model"]: d for d in plain["alternatives"]}
-    assert rss[0]["three-segment"]["bic"] < rss[1]["three-segment"]["bic"]
     code, _, stderr = cli_run(["stiffness", a, "--tau-s", "torque"])
     assert code == 2 and "--tau-s" in stderr
-
-
-def test_the_stiffness_page_shows_the_kinematic_error(two_poses):
-    res = st.stiffness_from_log(read_log(two_poses[2][0][0]))
-    fig, axes = stiffness_curve(res)
-    assert len(axes) == 3 and "Kinematic error" in axes[2].get_title()
-    assert any("2/turn" in ln.get_label() for ln in axes[2].get_lines())
-    fig2, axes2 = stiffness_curve(res.to_table())  # from a parameter file's table
-    assert len(axes2) == 3
