@@ -113,7 +113,7 @@ import numpy as np
 
 from .conventions import logs_notes
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, frf_from_logs, leakage_apply, leakage_rows
+from .frf import FRFData, fill_dropped_periodic, frf_from_logs, leakage_apply, leakage_rows, steady_records
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -2133,6 +2133,8 @@ def fit_logs(
 def _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders, scan_cogging,
               frf_options) -> FitResult:
     """:func:`fit_logs` after the FRF: the first fit, the torque terms and the final fit."""
+    # the time-domain signals below (friction, cogging) see the dropped samples as the FRF filled them
+    logs = fill_dropped_periodic(logs, frf)
     # with torques to model, the first fit's cost carries them: it is improbable for every log with
     # friction, and a multi-start would screen starts for nothing (on the logs of the benchmarks
     # it found the local optimum again, at 4-5 times the cost); the multi-start is decided once
@@ -2278,16 +2280,11 @@ def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     if counts is None:
         return None
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
-    H, k = [], 0
-    for lg, sig, c in zip(logs, signals, counts):
-        u = lg.signal("tau_m")
-        for j in range(k, k + c):
-            s0, first = m["start_samples"][j], m["periods_dropped"][j]
-            last = first + m["periods_used"][j]
-            U = np.fft.rfft(_periodic_average(u, s0, n_per, first, last))[lines]
-            X = np.fft.rfft(_periodic_average(sig, s0, n_per, first, last), axis=-1)[:, lines]
-            H.append((X / U).T)
-        k += c
+    H = []
+    for k, _a, _steady, rows in steady_records(m, len(logs)):
+        u = logs[k].signal("tau_m")[rows].reshape(-1, n_per).mean(axis=0)
+        x = signals[k][:, rows].reshape(signals[k].shape[0], -1, n_per).mean(axis=1)
+        H.append((np.fft.rfft(x, axis=-1)[:, lines] / np.fft.rfft(u)[lines]).T)
     return np.mean(H, axis=0)
 
 
@@ -2649,12 +2646,10 @@ def _realization_rows(logs, m: dict, counts: list) -> list:
     """Per realization of a periodic FRF (``m`` its meta): its log, its record and the estimator's
     rows (:func:`sysid.frf.leakage_rows`), shared by every basis signal."""
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
-    owner = [k for k, c in enumerate(counts) for _ in range(c)]  # the log of each realization
     out = []
-    for j, k in enumerate(owner):
-        a = m["start_samples"][j] + m["periods_dropped"][j] * n_per
-        b = a + m["periods_used"][j] * n_per
-        out.append((k, slice(a, b), leakage_rows(logs[k].signal("tau_m")[a:b], n_per, lines)))
+    for k, a, _steady, rows in steady_records(m, len(logs)):
+        rec = slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
+        out.append((k, rec, leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)))
     return out
 
 

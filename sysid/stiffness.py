@@ -1258,9 +1258,12 @@ def stiffness_from_logs(
     for log in logs:
         r = _log_gear_ratio(log, R)
         ratios.append(r)
-        thm, thl = log.signal("theta_m"), log.signal("theta_l")
+        # the samples the logger wrote (a dropped sample's slot holds an interpolated value)
+        keep = log.present
+        thm_all, thl_all = log.signal("theta_m"), log.signal("theta_l")
+        thm, thl = thm_all[keep], thl_all[keep]
         x = torsion(thm, thl, r)
-        y = log.signal("tau_s")
+        y = log.signal("tau_s")[keep]
         kind = classify(x, y, thm, thl, tau_s or log.tau_s_kind, R=r)
         seen = kind.ratio_seen
         if kind.kind != LOCKED and abs(seen / r - 1.0) > 0.02 and kind.load_span > 20.0 * float(np.ptp(thm / seen - thl)):
@@ -1276,7 +1279,7 @@ def stiffness_from_logs(
             )
         kinds.append(kind)
         segs.append((x, y, log.dt))
-        raw.append((thm, thl))
+        raw.append((thm_all, keep))
     if len(set(ratios)) > 1:
         raise InputError(f"the logs have different gear ratios {sorted(set(ratios))}; give --gear-ratio or analyse them apart")
     for name, values in (("kinds", {k.kind for k in kinds}), ("torque sources (tau_s)", {k.tau_s for k in kinds})):
@@ -1287,10 +1290,12 @@ def stiffness_from_logs(
     try:
         if kinds[0].kind == MOVING:
             mlogs = []
-            for (x, y, dt), (thm, thl) in zip(segs, raw):
-                w, acc, fast = joint_motion(thm, ratios[0], dt)
-                mlogs.append(MotionLog(x=x, y=y, theta_m=thm, theta_l=thl, dt=dt, omega=w, alpha=acc, R=ratios[0],
-                                       accel=fast))
+            for (x, y, dt), (thm_all, keep), log in zip(segs, raw, logs):
+                # rates on the full clock (the slots of dropped samples interpolated), then the samples logged
+                w, acc, fast = (v[keep] for v in joint_motion(thm_all, ratios[0], dt))
+                thl = log.signal("theta_l")[keep]
+                mlogs.append(MotionLog(x=x, y=y, theta_m=thm_all[keep], theta_l=thl, dt=dt, omega=w, alpha=acc,
+                                       R=ratios[0], accel=fast))
             fit = fit_moving_joint(mlogs, current=current, kinematic=kinematic_error)
             res = stiffness_from_arrays(fit.corrected, R=ratios[0], model=model, bins=bins)
             extra.update(kinematic_error=fit.kinematic_error, friction=fit.friction, notes=fit.notes)
