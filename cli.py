@@ -1263,9 +1263,6 @@ def export_cmd(
 
 
 # ---------------------------------------------------------------- demo
-SAMPLE_LOGS = Path(__file__).resolve().parent / "sample_logs"
-
-
 @app.command("demo")
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for everything the demo writes.")] = Path("demo_out"),
@@ -1284,12 +1281,15 @@ def demo_cmd(
     from sysid.params import read_params
     from sysid.report import write_report
 
-    src = samples if samples is not None else SAMPLE_LOGS
+    from sysid.resources import sample_logs_dir
+
+    src = samples if samples is not None else sample_logs_dir()
     multisine, sweep = src / "paper_multisine.csv.gz", src / "stiffness_sweep.csv.gz"
     closed = sorted(src.glob("disturbance_*.csv.gz"))
     for need in (multisine, sweep):
         if not need.is_file():
-            raise InputError(f"{need}: sample log not found (regenerate with `bash sample_logs/regenerate.sh`)")
+            raise InputError(f"{need}: sample log not found (regenerate it with `bash sample_logs/regenerate.sh` "
+                             "in a checkout, or give --samples FOLDER)")
     if not closed:
         raise InputError(f"{src}: no disturbance_*.csv.gz closed-loop sample logs")
     if out.exists() and not out.is_dir():
