@@ -7,6 +7,8 @@ ends in one line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import math
 import sys
@@ -737,13 +739,6 @@ def frf_cmd(
 
 
 # ---------------------------------------------------------------- fit (identification)
-def _is_frf_csv(path: Path) -> bool:
-    """An FRF CSV (``sysid frf`` output or a foreign FRF) rather than a log: decided by its header."""
-    from sysid.frfio import is_frf_csv
-
-    return is_frf_csv(path)
-
-
 def _fit_text(res, interval) -> str:
     """Human-readable table of a :class:`sysid.fit.FitResult`."""
     from sysid.fit import FIT_NAMES
@@ -792,99 +787,94 @@ def _fit_text(res, interval) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------- the fit's flags (fit and batch)
+#: The flags of ``sysid fit`` that decide one log's fit, declared once: ``sysid fit`` and ``sysid
+#: batch`` (where they apply to every log) both take them through :func:`with_fit_flags`, and they
+#: reach :func:`sysid.fitjob.fit_files` as one :class:`sysid.fitjob.FitOptions`. A new fit flag is
+#: one entry here, a field of FitOptions and its use in fit_files.
+FIT_FLAGS = (
+    ("gear_ratio", GearOpt, None),
+    ("no_delay", Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")], False),
+    ("no_friction", Annotated[bool, typer.Option("--no-friction",
+                                                 help="Logs: do not estimate and model the motor and load friction.")], False),
+    ("lag", Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
+                                                   "lag 1/(1 + s lag) or not; default: kept when the data call for it "
+                                                   "(likelihood ratio); or give it with --fix lag=SECONDS.")], None),
+    ("ground", Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
+                                                      "k_ground (the linear part of cogging torque) or not; default: kept "
+                                                      "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")], None),
+    ("cogging", Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
+                                                            help="Logs: model a cogging torque of this order per motor "
+                                                            "revolution (data sheet: slots and poles), repeatable.")], None),
+    ("scan_cogging", Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
+                                                  help="Logs: look for cogging orders up to 24 per motor revolution "
+                                                  "(those of which the motor travels 3 periods) and model those the "
+                                                  "data call for.")], True),
+    ("fix", Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
+                                                        help="Hold a parameter (SI units, delay in s), repeatable.")], None),
+    ("map_", MapOpt, None),
+    ("meta", MetaOpt, None),
+)
+
+
+def _fit_options(flags: dict):
+    """The :class:`sysid.fitjob.FitOptions` of the parsed FIT_FLAGS values."""
+    from sysid.fitjob import FitOptions
+
+    return FitOptions(
+        gear_ratio=flags["gear_ratio"], no_delay=bool(flags["no_delay"]), no_friction=bool(flags["no_friction"]),
+        lag=flags["lag"], ground=flags["ground"], cogging=tuple(flags["cogging"] or ()),
+        scan_cogging=bool(flags["scan_cogging"]), fix=tuple(flags["fix"] or ()), maps=tuple(flags["map_"] or ()),
+        meta=flags["meta"],
+    )
+
+
+def with_fit_flags(command):
+    """Give a command the fit's flags (:data:`FIT_FLAGS`) after its own; it receives them as ``options``.
+
+    The wrapper's signature is what typer reads; called from Python (as ``demo`` does), the fit
+    flags left out take their defaults.
+    """
+    sig = inspect.signature(command, eval_str=True)
+    own = [p for p in sig.parameters.values() if p.name != "options"]
+    extra = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=ann)
+             for name, ann, default in FIT_FLAGS]
+
+    @functools.wraps(command)
+    def wrapper(**kwargs):
+        flags = {name: kwargs.pop(name, default) for name, _ann, default in FIT_FLAGS}
+        return command(options=_fit_options(flags), **kwargs)
+
+    params = own + extra
+    wrapper.__signature__ = sig.replace(parameters=params)
+    wrapper.__annotations__ = {p.name: p.annotation for p in params}
+    return wrapper
+
+
 @app.command("fit")
+@with_fit_flags
 def fit_cmd(
     inputs: Annotated[list[Path], typer.Argument(help="Multisine logs (several combine into one FRF) or one FRF CSV.")],
-    gear_ratio: GearOpt = None,
-    no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
-    no_friction: Annotated[bool, typer.Option("--no-friction",
-                                              help="Logs: do not estimate and model the motor and load friction.")] = False,
-    lag: Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
-                                                "lag 1/(1 + s lag) or not; default: kept when the data call for it "
-                                                "(likelihood ratio); or give it with --fix lag=SECONDS.")] = None,
-    ground: Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
-                                                   "k_ground (the linear part of cogging torque) or not; default: kept "
-                                                   "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")] = None,
-    cogging: Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
-                                                         help="Logs: model a cogging torque of this order per motor "
-                                                         "revolution (data sheet: slots and poles), repeatable.")] = None,
-    scan_cogging: Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
-                                               help="Logs: look for cogging orders up to 24 per motor revolution "
-                                               "(those of which the motor travels 3 periods) and model those the "
-                                               "data call for.")] = True,
-    fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
-                                                     help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
                                                 help="Parameter file (default: FIRST_INPUT.params.toml here).")] = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
-    map_: MapOpt = None,
-    meta: MetaOpt = None,
     quiet: QuietOpt = False,
+    *,
+    options,
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
-    from sysid.fileio import provenance
-    from sysid.fit import fit_logs, fit_two_mass, parse_fix
+    from sysid.fitjob import fit_files
     from sysid.params import write_params
 
-    fixed = parse_fix(fix)
-    if no_delay and "delay" in fixed and fixed["delay"] != 0:
-        raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
-    if lag is not None and "lag" in fixed:
-        raise InputError(f"--lag with --fix lag={fixed['lag']:g}: estimate the lag or fix it, not both")
-    if ground is not None and "k_ground" in fixed:
-        raise InputError(f"--ground with --fix k_ground={fixed['k_ground']:g}: estimate it or fix it, not both")
-    kinds = [_is_frf_csv(p) for p in inputs]
-    if cogging and all(kinds):
-        raise InputError(f"{inputs[0]}: --cogging needs logs (the motor angle), not an FRF CSV")
-    if any(n < 1 for n in cogging or ()):
-        raise InputError(f"--cogging {min(cogging)}: expected a positive order per motor revolution")
-    if any(kinds) and not all(kinds):
-        raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
+    options.check()
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
     check_outputs_differ(inputs, [out, report])
-    used = list(inputs)
-    if all(kinds):
-        from sysid.frfio import read_frf_csv
-
-        if len(inputs) > 1:
-            raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if map_ or meta:
-            raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
-        frf = read_frf_csv(inputs[0])
-        R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
-        where = f"{inputs[0]} has no R"
-    else:
-        from sysid.logs import read_log
-
-        logs = []
-        with progress("reading logs", total=len(inputs), quiet=quiet) as advance:
-            for p in inputs:
-                logs.append(read_log(p, maps=map_, meta=meta))
-                advance()
-        used += [lg.meta_path for lg in logs if getattr(lg, "meta_path", None) is not None]
-        R = gear_ratio if gear_ratio is not None else logs[0].gear_ratio
-        where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
-        if gear_ratio is None:
-            for lg in logs[1:]:
-                if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
-                    raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {inputs[0]}")
-    if R is None:
-        raise InputError(f"{where}; give --gear-ratio R")
-    if not R > 0:
-        raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
-    if all(kinds):
-        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag,
-                           estimate_ground=ground)
-    else:
-        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
-                       estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()),
-                       scan_cogging=scan_cogging)
-    known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
-    pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
+    with progress("reading and fitting", total=len(inputs), quiet=quiet) as advance:
+        run = fit_files(inputs, options, on_read=advance)
+    res, pf = run.result, run.paramfile
     write_params(out, pf)
-    _report_hook(report, inputs=used, quiet=quiet or json_, logs=logs if not all(kinds) else (), fit=res, params=pf,
-                 title="Two-mass fit")
+    _report_hook(report, inputs=run.used, quiet=quiet or json_, logs=run.logs, fit=res, params=pf, title="Two-mass fit")
     if json_:
         doc = pf.to_doc()
         emit_json({
@@ -895,6 +885,151 @@ def fit_cmd(
     say(_fit_text(res, res.interval95()), quiet)
     say(f"wrote {out}", quiet)
     return res  # for callers such as demo; the console ignores it
+
+
+# ---------------------------------------------------------------- batch (fleets)
+class _BatchProgress:
+    """Progress of a batch on stderr: done, failed, rate and time left.
+
+    A rich bar on a terminal; otherwise (a log file, CI) one line every ``every`` seconds.
+    """
+
+    def __init__(self, total: int, quiet: bool, every: float = 10.0):
+        import time
+
+        self.total, self.quiet, self.every = total, quiet, every
+        self.done = self.failed = 0
+        self.start = self.last = time.perf_counter()
+        self._bar = self._task = None
+
+    def __enter__(self):
+        if not self.quiet and sys.stderr.isatty() and self.total:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._bar = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[failed]} failed, {task.fields[rate]}"), TextColumn("left"),
+                                 TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+            self._bar.__enter__()
+            self._task = self._bar.add_task("batch", total=self.total, failed=0, rate="-")
+        return self
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+        return False
+
+    def rate(self) -> float:
+        import time
+
+        elapsed = time.perf_counter() - self.start
+        return self.done / elapsed if elapsed > 0 else 0.0
+
+    def line(self) -> str:
+        rate = self.rate()
+        left = (self.total - self.done) / rate if rate > 0 else float("nan")
+        left_txt = f"about {left:.0f} s left" if math.isfinite(left) else "time left unknown"
+        return f"batch: {self.done}/{self.total} done, {self.failed} failed, {rate:.3g} logs/s, {left_txt}"
+
+    def advance(self, ok: bool) -> None:
+        import time
+
+        self.done += 1
+        self.failed += 0 if ok else 1
+        if self._bar is not None:
+            self._bar.update(self._task, advance=1, failed=self.failed, rate=f"{self.rate():.3g} logs/s")
+        elif not self.quiet and time.perf_counter() - self.last >= self.every:
+            self.last = time.perf_counter()
+            say(self.line())
+
+
+@app.command("batch")
+@with_fit_flags
+def batch_cmd(
+    inputs: Annotated[list[Path], typer.Argument(help="Logs, or folders searched for logs (*.csv, *.csv.gz, *.parquet).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder: results.csv, results.parquet, params/NAME.params.toml.")],
+    jobs: Annotated[Optional[str], typer.Option("--jobs", "-j", metavar="N",
+                                                help="Worker processes (default: the CPU count).")] = None,
+    dask: Annotated[Optional[str], typer.Option("--dask", metavar="local|ADDRESS",
+                                                help="Run on Dask distributed: a local cluster of --jobs workers, or "
+                                                "the scheduler at ADDRESS (its workers must see the logs' paths). "
+                                                "Needs the [dask] extra.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Skip logs whose SHA-256 has an ok row in --out's results; "
+                                         "keep those rows.")] = False,
+    report: Annotated[Optional[Path], typer.Option("--report", help="Also write the fleet report (PDF): parameters "
+                                                   "per joint over the dates, the fleet's distribution, outliers.")] = None,
+    quiet: QuietOpt = False,
+    *,
+    options,
+) -> None:
+    """The fit of every log (a fleet of joints), in parallel or on Dask -> one results table and parameter files.
+
+    The fit's flags apply to every log; each log's sidecar still applies. A bad log is a row with status error and its message; the batch goes on. Exit code 1 when some log failed.
+    """
+    import time
+
+    from sysid import batch as B
+
+    options.check()
+    n_jobs = _flag_number("--jobs", jobs, int) if jobs is not None else B.default_jobs()
+    if n_jobs < 1:
+        raise InputError(f"--jobs {jobs}: expected an integer >= 1")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    if report is not None and report.suffix.lower() != ".pdf":
+        raise InputError(f"--report {report}: expected a file name ending in .pdf")
+    tasks = B.find_logs(inputs, exclude=out)
+    check_outputs_differ([t.path for t in tasks], [out / "results.csv", out / "results.parquet", report])
+    previous = B.read_results(out) if resume else None
+    hashes = [None] * len(tasks)
+    if previous is not None:
+        from sysid.logs import sha256_file
+
+        hashes = [sha256_file(t.path) for t in tasks]
+    todo, kept = B.resume_split(tasks, hashes, previous)
+    if resume and previous is not None:
+        say(f"resume: {len(tasks) - len(todo)} of {len(tasks)} logs already have an ok row, {len(todo)} to fit", quiet)
+    run = [tasks[i] for i in todo]
+    command = ["sysid", *sys.argv[1:]]
+    engine = (B.run_dask(run, options, dask, n_jobs, command) if dask is not None
+              else B.run_pool(run, options, n_jobs, command))
+    rows: dict = {}
+    start = saved = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    with _BatchProgress(len(run), quiet) as bar:
+        try:
+            for i, item in engine:
+                rows[i] = item.row
+                B.write_params_text(out, item)
+                if item.detail is not None:
+                    say(f"{item.row['file']}: {item.row['error']}\n{item.detail}")
+                bar.advance(item.row["status"] == "ok")
+                if time.perf_counter() - saved > 10.0:  # a stopped batch keeps what it did (--resume)
+                    B.write_results(out, B.merge(kept, rows))
+                    saved = time.perf_counter()
+        except KeyboardInterrupt:
+            B.write_results(out, B.merge(kept, rows))
+            say(f"batch: stopped after {len(rows)} of {len(run)} logs; their rows are in {out}/results.csv "
+                "(continue with --resume)")
+            raise typer.Exit(130)
+    table = B.merge(kept, rows)
+    csv_path, _pq = B.write_results(out, table)
+    elapsed = time.perf_counter() - start
+    failed = int((table["status"] != "ok").sum())
+    engine_txt = f"Dask {dask}" if dask is not None else f"{n_jobs} worker process{'es' if n_jobs > 1 else ''}"
+    say(f"batch: {len(run)} logs fitted in {elapsed:.1f} s ({len(run) / elapsed if elapsed > 0 else 0:.3g} logs/s, "
+        f"{engine_txt}); table: {len(table)} rows, {len(table) - failed} ok, {failed} error", quiet)
+    for r in table[table["status"] != "ok"].itertuples():
+        say(f"  error: {r.error}", quiet)
+    if report is not None:
+        from sysid.fleet import analyse_fleet
+        from sysid.report import write_fleet_report
+
+        path = write_fleet_report(report, analyse_fleet(table), inputs=[csv_path])
+        say(f"wrote {path}", quiet)
+    say(f"wrote {csv_path}, {out / 'results.parquet'} and {out / 'params'}/", quiet)
+    if failed:
+        raise typer.Exit(1)
 
 
 # ---------------------------------------------------------------- stiffness

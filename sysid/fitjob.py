@@ -1,0 +1,176 @@
+"""One identification as ``sysid fit`` runs it: the options, the reading, the fit, the parameter file.
+
+:class:`FitOptions` holds every option of ``sysid fit`` (log reading and fit alike) and
+:func:`fit_files` runs one fit of one set of inputs with them. ``sysid fit`` calls it once;
+``sysid batch`` calls it once per log in its workers, which is what makes a batch row equal a
+single fit. An option added to the fit goes into :class:`FitOptions` (and its use into
+:func:`fit_files`); the command line declares its flag once for both commands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from .errors import InputError
+
+__all__ = ["FitOptions", "FitRun", "fit_files", "is_frf_input"]
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """The options of one fit (``sysid fit`` flags), plain values so that they pickle to workers.
+
+    Attributes
+    ----------
+    gear_ratio : float or None
+        R; None: the sidecar's.
+    no_delay, no_friction : bool
+        Fix the input delay at 0; leave the friction out.
+    lag, ground : bool or None
+        Estimate the actuator lag / motor stiffness to ground (True), not (False), or decide from
+        the data (None).
+    cogging : tuple of int
+        Cogging orders per motor revolution to model.
+    scan_cogging : bool
+        Look for further cogging orders in the data.
+    fix : tuple of str
+        ``NAME=VALUE`` entries (SI units, delay in s).
+    maps : tuple of str
+        ``SIGNAL=COLUMN[:UNIT]`` entries, over each log's sidecar ``[signals]``.
+    meta : Path or None
+        A sidecar for every log instead of each log's own.
+    """
+
+    gear_ratio: float | None = None
+    no_delay: bool = False
+    no_friction: bool = False
+    lag: bool | None = None
+    ground: bool | None = None
+    cogging: tuple = ()
+    scan_cogging: bool = True
+    fix: tuple = ()
+    maps: tuple = ()
+    meta: Path | None = None
+
+    def fixed(self) -> dict:
+        """The ``--fix`` values, checked against the other options (one InputError line on a conflict)."""
+        from .fit import parse_fix
+
+        fixed = parse_fix(list(self.fix))
+        if self.no_delay and "delay" in fixed and fixed["delay"] != 0:
+            raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
+        if self.lag is not None and "lag" in fixed:
+            raise InputError(f"--lag with --fix lag={fixed['lag']:g}: estimate the lag or fix it, not both")
+        if self.ground is not None and "k_ground" in fixed:
+            raise InputError(f"--ground with --fix k_ground={fixed['k_ground']:g}: estimate it or fix it, not both")
+        if any(n < 1 for n in self.cogging):
+            raise InputError(f"--cogging {min(self.cogging)}: expected a positive order per motor revolution")
+        if self.gear_ratio is not None and not self.gear_ratio > 0:
+            raise InputError(f"--gear-ratio {self.gear_ratio!r}: expected a number > 0")
+        return fixed
+
+    def check(self) -> None:
+        """Validate the options alone (before any input is read)."""
+        self.fixed()
+
+
+@dataclass(frozen=True)
+class FitRun:
+    """One fit of :func:`fit_files`.
+
+    Attributes
+    ----------
+    result : sysid.fit.FitResult
+    paramfile : sysid.params.ParamFile
+        The parameter file ``sysid fit --out`` writes (provenance included).
+    logs : tuple of sysid.logs.Log
+        The logs read (empty for an FRF CSV).
+    used : tuple of Path
+        Every file read (inputs and sidecars), for provenance and reports.
+    """
+
+    result: object
+    paramfile: object
+    logs: tuple = ()
+    used: tuple = field(default=())
+
+
+def is_frf_input(path: Path) -> bool:
+    """An FRF CSV (``sysid frf`` output or a foreign FRF) rather than a log: decided by its header."""
+    from .frfio import is_frf_csv
+
+    return is_frf_csv(Path(path))
+
+
+def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
+              on_read: Callable[[], None] | None = None, command: Sequence[str] | None = None) -> FitRun:
+    """Read the inputs and fit the two-mass model, as ``sysid fit INPUTS...`` does.
+
+    Parameters
+    ----------
+    inputs : sequence of Path
+        Multisine logs (several combine into one FRF) or one FRF CSV.
+    options : FitOptions
+    on_read : callable, optional
+        Called after each log is read (progress).
+    command : sequence of str, optional
+        Command line recorded in the provenance (default: this process's).
+
+    Raises
+    ------
+    InputError
+        Bad inputs or options, one line naming the file or flag.
+    """
+    from .fileio import provenance
+    from .fit import fit_logs, fit_two_mass
+
+    inputs = [Path(p) for p in inputs]
+    fixed = options.fixed()
+    kinds = [is_frf_input(p) for p in inputs]
+    if options.cogging and all(kinds):
+        raise InputError(f"{inputs[0]}: --cogging needs logs (the motor angle), not an FRF CSV")
+    if any(kinds) and not all(kinds):
+        raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
+    used = list(inputs)
+    logs = []
+    if all(kinds):
+        from .frfio import read_frf_csv
+
+        if len(inputs) > 1:
+            raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
+        if options.maps or options.meta:
+            raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
+        frf = read_frf_csv(inputs[0])
+        R = options.gear_ratio if options.gear_ratio is not None else frf.meta.get("R")
+        where = f"{inputs[0]} has no R"
+    else:
+        from .logs import read_log
+
+        for p in inputs:
+            logs.append(read_log(p, maps=list(options.maps), meta=options.meta))
+            if on_read is not None:
+                on_read()
+        used += [lg.meta_path for lg in logs if lg.meta_path is not None]
+        R = options.gear_ratio if options.gear_ratio is not None else logs[0].gear_ratio
+        where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
+        if options.gear_ratio is None:
+            for lg in logs[1:]:
+                if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
+                    raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {inputs[0]}")
+    if R is None:
+        raise InputError(f"{where}; give --gear-ratio R")
+    if not R > 0:
+        raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
+    if all(kinds):
+        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not options.no_delay, estimate_lag=options.lag,
+                           estimate_ground=options.ground)
+    else:
+        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not options.no_delay, friction=not options.no_friction,
+                       estimate_lag=options.lag, estimate_ground=options.ground,
+                       cogging_orders=tuple(options.cogging), scan_cogging=options.scan_cogging)
+    known = {str(lg.path): lg.sha256 for lg in logs}
+    used = list(dict.fromkeys(used))
+    pf = res.to_paramfile(provenance(used, command=list(command) if command is not None else None, hashes=known))
+    return FitRun(result=res, paramfile=pf, logs=tuple(logs), used=tuple(used))
