@@ -646,6 +646,74 @@ def simulate_reference_cmd(
                   torque_decimals, angle_decimals)
 
 
+@simulate_app.command("fleet")
+def simulate_fleet_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder: ROBOT/jJOINT_DATE.csv.gz with their sidecars.")],
+    robots: Annotated[str, typer.Option("--robots", metavar="N", help="Robots (R01, R02, ...).")] = "6",
+    joints: Annotated[str, typer.Option("--joints", metavar="N", help="Joint types per robot (1-3).")] = "3",
+    dates: Annotated[str, typer.Option("--dates", metavar="N", help="Dates every joint is logged at.")] = "4",
+    start: Annotated[str, typer.Option("--start", metavar="YYYY-MM-DD", help="The first date.")] = "2024-01-15",
+    every: Annotated[str, typer.Option("--every-months", metavar="N", help="Months between dates.")] = "6",
+    spread: Annotated[str, typer.Option("--spread", metavar="REL", help="Relative spread of each parameter between joints of a type.")] = "0.03",
+    k_drift: Annotated[str, typer.Option("--k-drift", metavar="REL", help="Relative change of K per year.")] = "-0.01",
+    friction_drift: Annotated[str, typer.Option("--friction-drift", metavar="REL", help="Relative change of the motor Coulomb friction per year.")] = "0.10",
+    damping_drift: Annotated[str, typer.Option("--damping-drift", metavar="REL", help="Relative change of D_M and D_L per year.")] = "0.05",
+    outlier: Annotated[Optional[list[str]], typer.Option("--outlier", metavar="ROBOT:JOINT:PARAM=FACTOR",
+                                                         help="Plant an outlier (PARAM: K, D_M, D_L, coulomb_m), repeatable; "
+                                                         "default: R02:1:K=0.8 and the last robot's last joint coulomb_m=2.")] = None,
+    no_outliers: Annotated[bool, typer.Option("--no-outliers", help="Plant no outlier.")] = False,
+    periods: Annotated[str, typer.Option("--periods", metavar="N", help="Multisine periods per log (the first transient).")] = "5",
+    fmt: Annotated[str, typer.Option("--format", help="csv.gz | csv | parquet.")] = "csv.gz",
+    seed: SeedOpt = "0",
+    quiet: QuietOpt = False,
+) -> None:
+    """A fleet of robot joints logged at several dates: per-joint spread, stiffness and friction drifting, planted outliers."""
+    import datetime as dt
+    import time
+
+    from sysid.fleetsim import FleetSpec, fleet_multisine, fleet_plan, parse_outlier, simulate_fleet_log
+
+    if fmt not in ("csv.gz", "csv", "parquet"):
+        raise InputError(f"--format {fmt!r}: expected csv.gz, csv or parquet")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    try:
+        first = dt.date.fromisoformat(start)
+    except ValueError:
+        raise InputError(f"--start {start!r}: expected a date YYYY-MM-DD") from None
+    n_dates, months = _flag_number("--dates", dates, int), _flag_number("--every-months", every, int)
+    if n_dates < 1 or months < 1:
+        raise InputError(f"--dates {dates} --every-months {every}: expected integers >= 1")
+    when = []
+    for i in range(n_dates):
+        m = first.month - 1 + i * months
+        when.append(dt.date(first.year + m // 12, m % 12 + 1, min(first.day, 28)))
+    if no_outliers and outlier:
+        raise InputError("--outlier with --no-outliers: give one of them")
+    spec = FleetSpec(
+        robots=_flag_number("--robots", robots, int), joints=_flag_number("--joints", joints, int), dates=tuple(when),
+        spread=_flag_number("--spread", spread, float), k_drift=_flag_number("--k-drift", k_drift, float),
+        friction_drift=_flag_number("--friction-drift", friction_drift, float),
+        damping_drift=_flag_number("--damping-drift", damping_drift, float),
+        outliers=tuple(parse_outlier(o) for o in outlier or ()), seed=_flag_number("--seed", seed, int),
+    )
+    if not no_outliers:
+        spec = spec.default_outliers()
+    n_periods = _flag_number("--periods", periods, int)
+    plan = fleet_plan(spec)
+    ms = fleet_multisine()
+    t0 = time.perf_counter()
+    with progress("simulating the fleet", total=len(plan), quiet=quiet) as advance:
+        for entry in plan:
+            simlog = simulate_fleet_log(entry, ms, periods=n_periods)
+            _write_simlog(simlog, out / entry.robot / f"{entry.name}.{fmt}", quiet=True, torque_decimals="5",
+                          angle_decimals="8")
+            advance()
+    planted = ", ".join(f"{o.robot} joint {o.joint} {o.parameter} x {o.factor:g}" for o in spec.outliers) or "none"
+    say(f"wrote {len(plan)} logs ({spec.robots} robots x {spec.joints} joints x {len(when)} dates) into {out}/ "
+        f"in {time.perf_counter() - t0:.1f} s; outliers planted: {planted}", quiet)
+
+
 # ---------------------------------------------------------------- frf (identification)
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
                  map_=None, meta=None, quiet: bool = False):
