@@ -1054,20 +1054,26 @@ def batch_cmd(
         from sysid.logs import sha256_file
 
         hashes = [sha256_file(t.path) for t in tasks]
-    todo, kept = B.resume_split(tasks, hashes, previous)
+    todo, reused, kept = B.resume_split(tasks, hashes, previous)
     if resume and previous is not None:
-        say(f"resume: {len(tasks) - len(todo)} of {len(tasks)} logs already have an ok row, {len(todo)} to fit", quiet)
+        say(f"resume: {len(reused)} of {len(tasks)} logs already have an ok row, {len(todo)} to fit", quiet)
+    rows: dict = {}
+    for i, row in reused.items():
+        old_params = out / str(row.pop("previous_params") or "")
+        if row["params"] and old_params.is_file() and old_params != out / row["params"]:
+            from sysid.fileio import write_bytes
+
+            write_bytes(out / row["params"], old_params.read_bytes())
+        rows[i] = row
     run = [tasks[i] for i in todo]
     command = ["sysid", *sys.argv[1:]]
     engine = (B.run_dask(run, options, dask, n_jobs, command) if dask is not None
               else B.run_pool(run, options, n_jobs, command))
-    rows: dict = {}
     start = saved = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
     with _BatchProgress(len(run), quiet) as bar:
         try:
-            for i, item in engine:
-                rows[i] = item.row
+            for k, item in engine:
+                rows[todo[k]] = item.row
                 B.write_params_text(out, item)
                 if item.detail is not None:
                     say(f"{item.row['file']}: {item.row['error']}\n{item.detail}")
@@ -1077,23 +1083,24 @@ def batch_cmd(
                     saved = time.perf_counter()
         except KeyboardInterrupt:
             B.write_results(out, B.merge(kept, rows))
-            say(f"batch: stopped after {len(rows)} of {len(run)} logs; their rows are in {out}/results.csv "
+            say(f"batch: stopped after {len(rows) - len(reused)} of {len(run)} logs; their rows are in {out}/results.csv "
                 "(continue with --resume)")
             raise typer.Exit(130)
     table = B.merge(kept, rows)
     csv_path, _pq = B.write_results(out, table)
     elapsed = time.perf_counter() - start
-    failed = int((table["status"] != "ok").sum())
+    failed = sum(r["status"] != "ok" for r in rows.values())
     engine_txt = f"Dask {dask}" if dask is not None else f"{n_jobs} worker process{'es' if n_jobs > 1 else ''}"
     say(f"batch: {len(run)} logs fitted in {elapsed:.1f} s ({len(run) / elapsed if elapsed > 0 else 0:.3g} logs/s, "
-        f"{engine_txt}); table: {len(table)} rows, {len(table) - failed} ok, {failed} error", quiet)
-    for r in table[table["status"] != "ok"].itertuples():
-        say(f"  error: {r.error}", quiet)
+        f"{engine_txt}); {len(rows)} logs, {len(rows) - failed} ok, {failed} error; the table has {len(table)} rows", quiet)
+    for i in sorted(rows):
+        if rows[i]["status"] != "ok":
+            say(f"  error: {rows[i]['error']}", quiet)
     if report is not None:
         from sysid.fleet import analyse_fleet
         from sysid.report import write_fleet_report
 
-        path = write_fleet_report(report, analyse_fleet(table), inputs=[csv_path])
+        path = write_fleet_report(report, analyse_fleet(table), inputs=[csv_path], command=command)
         say(f"wrote {path}", quiet)
     say(f"wrote {csv_path}, {out / 'results.parquet'} and {out / 'params'}/", quiet)
     if failed:

@@ -312,11 +312,12 @@ def run_dask(tasks: Sequence[BatchTask], options: FitOptions, address: str, jobs
 
 # --------------------------------------------------------------------------- the table
 def results_frame(rows: Iterable[dict]) -> pd.DataFrame:
-    """The results table from rows: the columns of :data:`COLUMNS`, text as str/None, numbers as float."""
+    """The results table from rows: the columns of :data:`COLUMNS`, text as str or None, numbers as float."""
     frame = pd.DataFrame(list(rows), columns=list(COLUMNS))
     for c in COLUMNS:
         if c in _TEXT:
-            frame[c] = frame[c].astype(object).where(frame[c].notna(), None)
+            col = frame[c].astype(object)
+            frame[c] = col.where(col.notna() & (col != ""), None)  # empty text is None (a CSV cannot tell them apart)
         else:
             frame[c] = pd.to_numeric(frame[c], errors="coerce").astype(float)
     return frame
@@ -344,27 +345,43 @@ def read_results(folder: Path) -> pd.DataFrame | None:
 
 
 def resume_split(tasks: Sequence[BatchTask], hashes: Sequence[str | None], previous: pd.DataFrame | None):
-    """Which tasks ``--resume`` skips: those whose SHA-256 has an ok row in ``previous``.
+    """What ``--resume`` does with the previous table: the tasks to fit and the rows to keep.
+
+    A task whose SHA-256 has an ok row is not fitted again: that row is reused under the task's
+    path and parameter-file name (a folder moved or renamed since is still recognised by content).
+    Every other task is fitted: a new log, a log whose bytes changed, a log whose row was an error.
+    Previous rows of logs that are not in this batch stay in the table (several folders can be
+    batched into one table in turn), unless their row was reused.
 
     Returns
     -------
     todo : list of int
-        Indices of the tasks to run.
+        Indices of the tasks to fit.
+    reused : dict
+        Task index -> its row taken from ``previous`` (``file`` and ``params`` set to this task's).
     kept : pandas.DataFrame
-        The previous rows that stay in the table: the ok rows, and the error rows of logs not in
-        this batch (an error row of a log run again is replaced by its new row).
+        The previous rows of logs not in this batch.
     """
     if previous is None or previous.empty:
-        return list(range(len(tasks))), results_frame([])
-    ok = previous[previous["status"] == "ok"]
-    done = set(ok["sha256"].dropna())
-    todo = [i for i, h in enumerate(hashes) if h is None or h not in done]
-    rerun = {str(tasks[i].path) for i in todo}
-    keep = (previous["status"] == "ok") | ~previous["file"].isin(rerun)
-    # an ok row of a log that changed since (a new SHA-256) gives way to the new fit
-    keep &= ~((previous["status"] == "ok") & previous["file"].isin(rerun) & ~previous["sha256"].isin(
-        {hashes[i] for i in todo}))
-    return todo, previous[keep].reset_index(drop=True)
+        return list(range(len(tasks))), {}, results_frame([])
+    records = previous.to_dict("records")
+    by_sha: dict = {}
+    for k, r in enumerate(records):
+        if r["status"] == "ok" and r["sha256"]:
+            by_sha.setdefault(r["sha256"], []).append(k)
+    todo, reused, consumed = [], {}, set()
+    for i, (task, digest) in enumerate(zip(tasks, hashes)):
+        found = by_sha.get(digest, []) if digest else []
+        if not found:
+            todo.append(i)
+            continue
+        k = next((k for k in found if records[k]["file"] == str(task.path)), found[0])
+        consumed.add(k)
+        reused[i] = {**records[k], "file": str(task.path), "params": f"params/{task.name}.params.toml",
+                     "previous_params": records[k]["params"]}
+    current = {str(t.path) for t in tasks}
+    kept = [r for k, r in enumerate(records) if k not in consumed and r["file"] not in current]
+    return todo, reused, results_frame(kept)
 
 
 def write_results(folder: Path, frame: pd.DataFrame) -> tuple[Path, Path]:

@@ -1,4 +1,4 @@
-"""Figures of the identification stage: FRF Bode plots, fit residuals, stiffness curve.
+"""Figures of the identification stage: FRF Bode plots, fit residuals, stiffness curve, fleet trends.
 
 Every function takes result objects (:class:`~sysid.frf.FRFData`, a fit result or a
 :class:`~sysid.model.TwoMassParams`, a stiffness result or a ``[stiffness]`` table) and
@@ -41,6 +41,7 @@ __all__ = [
     "stiffness_curve",
     "envelope",
     "log_overview",
+    "fleet_joint_type",
 ]
 
 #: Page size of report figures [in]: A4 landscape.
@@ -522,4 +523,89 @@ def log_overview(
                 if not ax.get_legend_handles_labels()[0]:
                     ax.plot([], [], label="no such signals in the log")
                 ax.legend(loc="upper right")
+    return fig, axes
+
+
+# --------------------------------------------------------------------------- fleet
+#: Display names and units of the fleet's parameters.
+FLEET_LABELS = {
+    "K": ("K", "N m/rad"),
+    "D_M": ("D_M", "N m s/rad"),
+    "D_L": ("D_L", "N m s/rad"),
+    "coulomb_m": ("Coulomb F_c,M", "N m"),
+    "coulomb_l": ("Coulomb F_c,L", "N m"),
+}
+
+_Z95 = 1.959963984540054
+
+
+def fleet_joint_type(analysis, joint: str, parameters: Sequence[str] | None = None, figsize=PAGE_SIZE):
+    """One joint type of a fleet: each parameter over the dates, and the fleet's distribution.
+
+    Left column: every joint's values against the date with 95 % intervals (grey; flagged joints
+    red and labelled), the fleet's trend (blue: centre plus drift) and its outlier band (dashed).
+    Right column: the joints' levels at the reference date as a histogram, the band and the
+    flagged joints marked.
+
+    Parameters
+    ----------
+    analysis : sysid.fleet.FleetAnalysis
+    joint : str
+        The joint type.
+    parameters : sequence of str, optional
+        Default: the analysis's parameters.
+
+    Returns
+    -------
+    (Figure, ndarray of Axes (n_parameters, 2))
+    """
+    params = [p for p in (parameters or analysis.parameters) if analysis.drift(joint, p) is not None]
+    rows = analysis.rows[analysis.rows["joint"] == joint]
+    fig = new_figure(figsize, title=f"Fleet: joint {joint} ({rows['robot'].nunique()} joints, {len(rows)} logs)")
+    with mpl.rc_context(RC):
+        axes = np.atleast_2d(fig.subplots(max(len(params), 1), 2, squeeze=False, width_ratios=(2.2, 1.0)))
+        ref = analysis.reference_year
+        for ax_t, ax_d, p in zip(axes[:, 0], axes[:, 1], params):
+            name, unit = FLEET_LABELS.get(p, (p, ""))
+            checks = {c.robot: c for c in analysis.checks if c.joint == joint and c.parameter == p}
+            flagged = {r for r, c in checks.items() if c.flagged}
+            d = analysis.drift(joint, p)
+            for robot, g in rows.groupby("robot", sort=True):
+                g = g.sort_values("year")
+                y, sd = g[p].to_numpy(dtype=float), g[f"{p}_sd"].to_numpy(dtype=float)
+                t = g["year"].to_numpy(dtype=float)
+                style = ({"color": "tab:red", "zorder": 3} if robot in flagged else {"color": "0.55", "zorder": 2})
+                ax_t.errorbar(t, y, yerr=_Z95 * sd, marker="o", markersize=3, capsize=2, linewidth=0.8, **style)
+                if robot in flagged and len(t):
+                    ax_t.annotate(str(robot), (t[-1], y[-1]), xytext=(4, 0), textcoords="offset points",
+                                  color="tab:red", fontsize=8, va="center")
+            c0 = next(iter(checks.values()), None)
+            years = rows["year"].to_numpy(dtype=float)
+            if c0 is not None and np.isfinite(years).any():
+                tt = np.array([np.nanmin(years), np.nanmax(years)])
+                slope = d.slope if np.isfinite(d.slope) else 0.0
+                centre = c0.centre + slope * (tt - ref)
+                ax_t.plot(tt, centre, color="tab:blue", linewidth=1.4,
+                          label=f"fleet trend {100 * d.relative:+.2f} +- {100 * d.relative_sd:.2f} %/year"
+                          if np.isfinite(d.relative) else "fleet centre")
+                if np.isfinite(c0.band) and np.isfinite(c0.spread):
+                    for sign in (-1, 1):
+                        ax_t.plot(tt, centre + sign * c0.band * c0.spread, color="tab:blue", linestyle="--", linewidth=0.9)
+                ax_t.legend(loc="best")
+            ax_t.set_ylabel(f"{name} [{unit}]" if unit else name)
+            levels = np.array([c.level for c in checks.values()])
+            if len(levels):
+                ax_d.hist(levels, bins=min(max(len(levels) // 2, 5), 30), color="0.6", edgecolor="0.3")
+                for c in checks.values():
+                    if c.flagged:
+                        ax_d.axvline(c.level, color="tab:red", linewidth=1.2)
+                        ax_d.annotate(c.robot, (c.level, 0.9), xycoords=("data", "axes fraction"), color="tab:red",
+                                      fontsize=8, rotation=90, va="top", ha="right")
+                if c0 is not None and np.isfinite(c0.band) and np.isfinite(c0.spread):
+                    for sign in (-1, 1):
+                        ax_d.axvline(c0.centre + sign * c0.band * c0.spread, color="tab:blue", linestyle="--", linewidth=0.9)
+            ax_d.set_xlabel(f"level at the first date [{unit}]" if unit else "level at the first date")
+            ax_d.set_ylabel("joints")
+        if len(params):
+            axes[-1, 0].set_xlabel("date [year]")
     return fig, axes

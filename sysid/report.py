@@ -43,7 +43,7 @@ from .logs import sha256_file
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
 from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
 
-__all__ = ["Page", "TextBlock", "write_report", "report_pages", "text_pages", "parameter_rows", "PARAMETER_UNITS"]
+__all__ = ["Page", "TextBlock", "write_report", "write_pages", "write_fleet_report", "fleet_pages", "report_pages", "text_pages", "parameter_rows", "PARAMETER_UNITS"]
 
 #: Units of the parameters as printed in the tables.
 PARAMETER_UNITS = {
@@ -638,14 +638,20 @@ def write_report(
         logs=logs, frf=frf, fit=fit, stiffness=stiffness, params=params, stiffness_params=stiffness_params,
         pages=pages, inputs=inputs, title=title, command=command, notes=notes, figsize=figsize,
     )
-    meta = _metadata(title, subject, "system identification; two-mass model; elastic joint; FRF; stiffness; "
-                                     "disturbance observer; joint torque control")
+    return write_pages(path, all_pages, title, subject,
+                       "system identification; two-mass model; elastic joint; FRF; stiffness; "
+                       "disturbance observer; joint torque control")
+
+
+def write_pages(path: str | Path, pages: Sequence[Page], title: str, subject: str, keywords: str) -> Path:
+    """Write pages as one PDF atomically, with metadata, a footer and page numbers on every page."""
+    meta = _metadata(title, subject, keywords)
     footer = f"{title} | twomass-sysid {tool_version()} | {now_iso()}"
     path = Path(path)
     with atomic_path(path, suffix=".pdf") as tmp:
         with mpl.rc_context(RC), PdfPages(tmp, metadata=meta) as pdf:
-            n = len(all_pages)
-            for i, page in enumerate(all_pages, start=1):
+            n = len(pages)
+            for i, page in enumerate(pages, start=1):
                 fig = page.build()
                 if not isinstance(fig, Figure):
                     raise TypeError(f"page {page.title!r}: build() returned {type(fig).__name__}, expected a Figure")
@@ -659,3 +665,90 @@ def write_report(
                 fig.text(0.99, 0.008, f"page {i} of {n}", fontsize=8, color="0.35", ha="right", va="bottom")
                 pdf.savefig(fig)
     return path
+
+
+# --------------------------------------------------------------------------- fleet report
+def _pm(value: float, sd: float, digits: int = 5) -> str:
+    return f"{_fmt(value, digits)} +- {_fmt(sd, 2)}"
+
+
+def fleet_pages(analysis, inputs: Sequence[str | Path] = (), command: Sequence[str] | None = None,
+                figsize=PAGE_SIZE) -> list[Page]:
+    """The pages of the fleet report (:func:`write_fleet_report`)."""
+    from .fleet import OUTLIER_ALPHA, OUTLIER_Z
+    from .plots import FLEET_LABELS, fleet_joint_type
+
+    a = analysis
+    rows = a.rows
+    when = sorted({str(d) for d in rows["date"] if isinstance(d, str) and d})
+    blocks = [TextBlock("Fleet", (
+        f"logs          {len(rows) + len(a.errors)}: {len(rows)} ok, {len(a.errors)} error",
+        f"joints        {rows.groupby(['robot', 'joint']).ngroups} ({rows['robot'].nunique()} robots, joint types "
+        f"{', '.join(a.joint_types())})",
+        f"dates         {len(when)}" + (f": {when[0]} to {when[-1]}" if when else " (no [experiment] date in the sidecars)"),
+    ))]
+    drift = [f"{'joint':<6} {'parameter':<22} {'fleet level':>14} {'drift per year':>26} {'relative':>20} "
+             f"{'joints':>6} {'logs':>5}"]
+    for d in a.drifts:
+        name, unit = FLEET_LABELS.get(d.parameter, (d.parameter, ""))
+        rel = f"{100 * d.relative:+.3f} +- {100 * d.relative_sd:.3f} %" if np.isfinite(d.relative) else "-"
+        slope = _pm(d.slope, d.slope_sd, 4) if np.isfinite(d.slope) else "- (one date)"
+        drift.append(f"{d.joint:<6} {name:<22} {_fmt(d.level):>14} {slope:>26} {rel:>20} {d.joints:>6} {d.logs:>5}")
+    blocks.append(TextBlock("Drift over the dates (one slope per joint type, each joint its own level)", tuple(drift)))
+    out = a.outliers
+    lines = [f"{'robot':<10} {'joint':<6} {'parameter':<22} {'level':>24} {'fleet':>26} {'deviation':>10} "
+             f"{'excess':>8} {'logs':>5}"]
+    for c in out:
+        name, _unit = FLEET_LABELS.get(c.parameter, (c.parameter, ""))
+        lines.append(f"{c.robot:<10} {c.joint:<6} {name:<22} {_pm(c.level, c.level_sd):>24} "
+                     f"{_pm(c.centre, c.spread):>26} {c.deviation:>+7.1f} sd {c.excess:>8.1f} {c.logs:>5}")
+    if not out:
+        lines.append("none")
+    blocks.append(TextBlock(f"Outliers ({len(out)})", tuple(lines)))
+    blocks.append(TextBlock("How outliers are found", (
+        "Each joint's level (its mean over its logs after removing the fleet's drift, at the first date) is compared "
+        "with the other joints of its type by the generalized extreme Studentized deviate test (false-alarm "
+        f"probability {OUTLIER_ALPHA:g} per joint type and parameter). 'fleet' is the mean +- standard deviation of "
+        "the joints the test did not single out, 'deviation' the joint's distance in those standard deviations. "
+        f"A singled-out joint is flagged when it lies outside the fleet's band by more than {OUTLIER_Z:g} times its "
+        "own standard uncertainty ('excess', in those uncertainties): a distance its own measurement noise could "
+        "explain is not flagged. Joint types of fewer than 5 joints get no flags.",), wrap=True))
+    if len(a.errors):
+        blocks.append(TextBlock(f"Logs that failed ({len(a.errors)})",
+                                tuple(f"{r.file}: {r.error}" for r in a.errors.itertuples())))
+    prov = _provenance(inputs, command=list(command) if command is not None else None)
+    blocks.append(TextBlock("Provenance", (f"tool        {prov['tool']} {prov['version']}", f"date        {prov['date']}",
+                                           f"command     {prov['command']}",
+                                           *[f"input       {i['file']}  sha256 {i['sha256']}" for i in prov["inputs"]])))
+    pages = text_pages("Fleet report", blocks, figsize)
+    for jt in a.joint_types():
+        pages.append(Page(f"Joint {jt}: parameters over the dates and the fleet's distribution",
+                          lambda jt=jt: fleet_joint_type(a, jt, figsize=figsize)[0]))
+    flags = {(c.robot, c.joint, c.parameter) for c in out}
+    params = [p for p in ("K", "D_M", "D_L", "coulomb_m") if p in a.parameters]
+    table = [f"{'robot':<8} {'joint':<6} {'date':<11} " + " ".join(f"{p + ' (95 % interval)':>34}" for p in params)
+             + f" {'norm. cost':>10}"]
+    for r in rows.sort_values(["joint", "robot", "year"], key=lambda col: col.astype(str)).itertuples():
+        cells = []
+        for p in params:
+            v, sd = getattr(r, p), getattr(r, f"{p}_sd")
+            mark = " *" if (r.robot, r.joint, p) in flags else "  "
+            cells.append(f"{_fmt(v)} [{_fmt(v - _Z95 * sd)}, {_fmt(v + _Z95 * sd)}]{mark}".rjust(34))
+        table.append(f"{str(r.robot):<8} {str(r.joint):<6} {str(r.date or '-'):<11} " + " ".join(cells)
+                     + f" {_fmt(r.normalized_cost, 3):>10}")
+    pages += text_pages("Per joint: the parameters at each date (* flagged outlier)",
+                        [TextBlock("Joints", tuple(table))], figsize)
+    return pages
+
+
+def write_fleet_report(path: str | Path, analysis, inputs: Sequence[str | Path] = (), command: Sequence[str] | None = None,
+                       title: str = "Fleet report", figsize=PAGE_SIZE) -> Path:
+    """Write the fleet report of a batch (:func:`sysid.fleet.analyse_fleet`) as a PDF, atomically.
+
+    Pages: a summary (the fleet, the drift per joint type and parameter, the outliers, the logs
+    that failed, provenance), one page per joint type (:func:`sysid.plots.fleet_joint_type`), and
+    the per-joint table of the parameters with their 95 % intervals at each date.
+    """
+    pages = fleet_pages(analysis, inputs=inputs, command=command, figsize=figsize)
+    return write_pages(path, pages, title, "Fleet of elastic joints: parameters over the dates, drift and outliers",
+                       "system identification; two-mass model; fleet; drift; outliers")
