@@ -188,7 +188,7 @@ def test_fleet_report_shows_the_drift_and_flags_the_planted_outliers(tmp_path, c
     import pypdf
 
     code, _o, err = cli_run(["simulate", "fleet", "--out", tmp_path / "fleet", "--robots", "8", "--joints", "2",
-                             "--dates", "2", "--every-months", "12", "--periods", "4", "--quiet"])
+                             "--dates", "2", "--every-months", "12", "--periods", "4", "--format", "csv", "--quiet"])
     assert code == 0, err
     code, _o, err = cli_run(["batch", tmp_path / "fleet", "--out", tmp_path / "out", "--jobs", "2",
                              "--report", tmp_path / "fleet.pdf", "--quiet"])
