@@ -671,7 +671,7 @@ def simulate_fleet_cmd(
     import datetime as dt
     import time
 
-    from sysid.fleetsim import FleetSpec, fleet_multisine, fleet_plan, parse_outlier, simulate_fleet_log
+    from sysid.fleetsim import FleetSpec, fleet_dates, fleet_multisine, fleet_plan, parse_outlier, simulate_fleet_log
 
     if fmt not in ("csv.gz", "csv", "parquet"):
         raise InputError(f"--format {fmt!r}: expected csv.gz, csv or parquet")
@@ -681,13 +681,7 @@ def simulate_fleet_cmd(
         first = dt.date.fromisoformat(start)
     except ValueError:
         raise InputError(f"--start {start!r}: expected a date YYYY-MM-DD") from None
-    n_dates, months = _flag_number("--dates", dates, int), _flag_number("--every-months", every, int)
-    if n_dates < 1 or months < 1:
-        raise InputError(f"--dates {dates} --every-months {every}: expected integers >= 1")
-    when = []
-    for i in range(n_dates):
-        m = first.month - 1 + i * months
-        when.append(dt.date(first.year + m // 12, m % 12 + 1, min(first.day, 28)))
+    when = fleet_dates(first, _flag_number("--dates", dates, int), _flag_number("--every-months", every, int))
     if no_outliers and outlier:
         raise InputError("--outlier with --no-outliers: give one of them")
     spec = FleetSpec(
@@ -858,30 +852,31 @@ def _fit_text(res, interval) -> str:
 # ---------------------------------------------------------------- the fit's flags (fit and batch)
 #: The flags of ``sysid fit`` that decide one log's fit, declared once: ``sysid fit`` and ``sysid
 #: batch`` (where they apply to every log) both take them through :func:`with_fit_flags`, and they
-#: reach :func:`sysid.fitjob.fit_files` as one :class:`sysid.fitjob.FitOptions`. A new fit flag is
-#: one entry here, a field of FitOptions and its use in fit_files.
+#: reach :func:`sysid.fitjob.fit_files` as one :class:`sysid.fitjob.FitOptions`. Entries: (parameter
+#: name, typer annotation, default, FitOptions field). A new fit flag is one entry here, a field of
+#: FitOptions and its use in fit_files.
 FIT_FLAGS = (
-    ("gear_ratio", GearOpt, None),
-    ("no_delay", Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")], False),
+    ("gear_ratio", GearOpt, None, "gear_ratio"),
+    ("no_delay", Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")], False, "no_delay"),
     ("no_friction", Annotated[bool, typer.Option("--no-friction",
-                                                 help="Logs: do not estimate and model the motor and load friction.")], False),
+                                                 help="Logs: do not estimate and model the motor and load friction.")], False, "no_friction"),
     ("lag", Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
                                                    "lag 1/(1 + s lag) or not; default: kept when the data call for it "
-                                                   "(likelihood ratio); or give it with --fix lag=SECONDS.")], None),
+                                                   "(likelihood ratio); or give it with --fix lag=SECONDS.")], None, "lag"),
     ("ground", Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
                                                       "k_ground (the linear part of cogging torque) or not; default: kept "
-                                                      "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")], None),
+                                                      "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")], None, "ground"),
     ("cogging", Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
                                                             help="Logs: model a cogging torque of this order per motor "
-                                                            "revolution (data sheet: slots and poles), repeatable.")], None),
+                                                            "revolution (data sheet: slots and poles), repeatable.")], None, "cogging"),
     ("scan_cogging", Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
                                                   help="Logs: look for cogging orders up to 24 per motor revolution "
                                                   "(those of which the motor travels 3 periods) and model those the "
-                                                  "data call for.")], True),
+                                                  "data call for.")], True, "scan_cogging"),
     ("fix", Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
-                                                        help="Hold a parameter (SI units, delay in s), repeatable.")], None),
-    ("map_", MapOpt, None),
-    ("meta", MetaOpt, None),
+                                                        help="Hold a parameter (SI units, delay in s), repeatable.")], None, "fix"),
+    ("map_", MapOpt, None, "maps"),
+    ("meta", MetaOpt, None, "meta"),
 )
 
 
@@ -889,12 +884,7 @@ def _fit_options(flags: dict):
     """The :class:`sysid.fitjob.FitOptions` of the parsed FIT_FLAGS values."""
     from sysid.fitjob import FitOptions
 
-    return FitOptions(
-        gear_ratio=flags["gear_ratio"], no_delay=bool(flags["no_delay"]), no_friction=bool(flags["no_friction"]),
-        lag=flags["lag"], ground=flags["ground"], cogging=tuple(flags["cogging"] or ()),
-        scan_cogging=bool(flags["scan_cogging"]), fix=tuple(flags["fix"] or ()), maps=tuple(flags["map_"] or ()),
-        meta=flags["meta"],
-    )
+    return FitOptions(**{field: flags[name] for name, _ann, _default, field in FIT_FLAGS})
 
 
 def with_fit_flags(command):
@@ -906,11 +896,11 @@ def with_fit_flags(command):
     sig = inspect.signature(command, eval_str=True)
     own = [p for p in sig.parameters.values() if p.name != "options"]
     extra = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=ann)
-             for name, ann, default in FIT_FLAGS]
+             for name, ann, default, _field in FIT_FLAGS]
 
     @functools.wraps(command)
     def wrapper(**kwargs):
-        flags = {name: kwargs.pop(name, default) for name, _ann, default in FIT_FLAGS}
+        flags = {name: kwargs.pop(name, default) for name, _ann, default, _field in FIT_FLAGS}
         return command(options=_fit_options(flags), **kwargs)
 
     params = own + extra
@@ -1021,7 +1011,7 @@ def batch_cmd(
     dask: Annotated[Optional[str], typer.Option("--dask", metavar="local|ADDRESS",
                                                 help="Run on Dask distributed: a local cluster of --jobs workers, or "
                                                 "the scheduler at ADDRESS (its workers must see the logs' paths). "
-                                                "Needs the [dask] extra.")] = None,
+                                                "Needs the \\[dask] extra.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Skip logs whose SHA-256 has an ok row in --out's results; "
                                          "keep those rows.")] = False,
     report: Annotated[Optional[Path], typer.Option("--report", help="Also write the fleet report (PDF): parameters "

@@ -54,6 +54,13 @@ class FitOptions:
     maps: tuple = ()
     meta: Path | None = None
 
+    def __post_init__(self) -> None:
+        # repeatable flags arrive as lists or None: tuples, so that options pickle and compare by value
+        for name in ("cogging", "fix", "maps"):
+            object.__setattr__(self, name, tuple(getattr(self, name) or ()))
+        for name in ("no_delay", "no_friction", "scan_cogging"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+
     def fixed(self) -> dict:
         """The ``--fix`` values, checked against the other options (one InputError line on a conflict)."""
         from .fit import parse_fix

@@ -21,7 +21,7 @@ from .model import TwoMassParams
 from .simulator import BenchConfig, Friction, SimLog, cobot_bench, multisine_run
 
 __all__ = ["JOINT_TYPES", "JOINT_FRICTION", "FleetOutlier", "FleetSpec", "FleetLog", "fleet_plan", "simulate_fleet_log",
-           "fleet_multisine", "parse_outlier"]
+           "fleet_multisine", "parse_outlier", "fleet_dates"]
 
 #: Joint types of every robot (joint number -> plant at the first date), SI units.
 JOINT_TYPES = {
@@ -140,6 +140,17 @@ class FleetLog:
     def name(self) -> str:
         """File name stem (``j1_2024-01-15``; the robot is the folder)."""
         return f"j{self.joint}_{self.date.isoformat()}"
+
+
+def fleet_dates(first: _dt.date, count: int, months: int) -> tuple:
+    """``count`` dates ``months`` apart from ``first`` (days past the 28th are taken as the 28th)."""
+    if count < 1 or months < 1:
+        raise InputError(f"--dates {count} --every-months {months}: expected integers >= 1")
+    out = []
+    for i in range(count):
+        m = first.month - 1 + i * months
+        out.append(_dt.date(first.year + m // 12, m % 12 + 1, min(first.day, 28)))
+    return tuple(out)
 
 
 def _years(d: _dt.date, first: _dt.date) -> float:
