@@ -1024,76 +1024,53 @@ def batch_cmd(
 
     The fit's flags apply to every log; each log's sidecar still applies. A bad log is a row with status error and its message; the batch goes on. Exit code 1 when some log failed.
     """
-    import time
-
-    from sysid import batch as B
+    from sysid.batch import default_jobs, run_batch
 
     options.check()
-    n_jobs = _flag_number("--jobs", jobs, int) if jobs is not None else B.default_jobs()
-    if n_jobs < 1:
+    n_jobs = _flag_number("--jobs", jobs, int) if jobs is not None else None
+    if n_jobs is not None and n_jobs < 1:
         raise InputError(f"--jobs {jobs}: expected an integer >= 1")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
     if report is not None and report.suffix.lower() != ".pdf":
         raise InputError(f"--report {report}: expected a file name ending in .pdf")
-    tasks = B.find_logs(inputs, exclude=out)
-    check_outputs_differ([t.path for t in tasks], [out / "results.csv", out / "results.parquet", report])
-    previous = B.read_results(out) if resume else None
-    hashes = [None] * len(tasks)
-    if previous is not None:
-        from sysid.logs import sha256_file
-
-        hashes = [sha256_file(t.path) for t in tasks]
-    todo, reused, kept = B.resume_split(tasks, hashes, previous)
-    if resume and previous is not None:
-        say(f"resume: {len(reused)} of {len(tasks)} logs already have an ok row, {len(todo)} to fit", quiet)
-    rows: dict = {}
-    for i, row in reused.items():
-        old_params = out / str(row.pop("previous_params") or "")
-        if row["params"] and old_params.is_file() and old_params != out / row["params"]:
-            from sysid.fileio import write_bytes
-
-            write_bytes(out / row["params"], old_params.read_bytes())
-        rows[i] = row
-    run = [tasks[i] for i in todo]
+    check_outputs_differ([p for p in inputs if p.is_file()], [out / "results.csv", out / "results.parquet", report])
     command = ["sysid", *sys.argv[1:]]
-    engine = (B.run_dask(run, options, dask, n_jobs, command) if dask is not None
-              else B.run_pool(run, options, n_jobs, command))
-    start = saved = time.perf_counter()
-    with _BatchProgress(len(run), quiet) as bar:
-        try:
-            for k, item in engine:
-                rows[todo[k]] = item.row
-                B.write_params_text(out, item)
-                if item.detail is not None:
-                    say(f"{item.row['file']}: {item.row['error']}\n{item.detail}")
-                bar.advance(item.row["status"] == "ok")
-                if time.perf_counter() - saved > 10.0:  # a stopped batch keeps what it did (--resume)
-                    B.write_results(out, B.merge(kept, rows))
-                    saved = time.perf_counter()
-        except KeyboardInterrupt:
-            B.write_results(out, B.merge(kept, rows))
-            say(f"batch: stopped after {len(rows) - len(reused)} of {len(run)} logs; their rows are in {out}/results.csv "
-                "(continue with --resume)")
-            raise typer.Exit(130)
-    table = B.merge(kept, rows)
-    csv_path, _pq = B.write_results(out, table)
-    elapsed = time.perf_counter() - start
-    failed = sum(r["status"] != "ok" for r in rows.values())
-    engine_txt = f"Dask {dask}" if dask is not None else f"{n_jobs} worker process{'es' if n_jobs > 1 else ''}"
-    say(f"batch: {len(run)} logs fitted in {elapsed:.1f} s ({len(run) / elapsed if elapsed > 0 else 0:.3g} logs/s, "
-        f"{engine_txt}); {len(rows)} logs, {len(rows) - failed} ok, {failed} error; the table has {len(table)} rows", quiet)
-    for i in sorted(rows):
-        if rows[i]["status"] != "ok":
-            say(f"  error: {rows[i]['error']}", quiet)
+    bars: list = []
+
+    def started(to_fit: int, reused: int) -> None:
+        if resume:
+            say(f"resume: {reused} of {to_fit + reused} logs already have an ok row, {to_fit} to fit", quiet)
+        bars.append(_BatchProgress(to_fit, quiet).__enter__())
+
+    def fitted(item) -> None:
+        if item.detail is not None:
+            say(f"{item.row['file']}: {item.row['error']}\n{item.detail}")
+        bars[0].advance(item.row["status"] == "ok")
+
+    try:
+        summary = run_batch(inputs, out, options, jobs=n_jobs, dask=dask, resume=resume, command=command,
+                            on_start=started, on_item=fitted)
+    except KeyboardInterrupt:
+        done = bars[0].done if bars else 0
+        say(f"batch: stopped after {done} logs; their rows are in {out}/results.csv (continue with --resume)")
+        raise typer.Exit(130)
+    finally:
+        if bars:
+            bars[0].__exit__(None, None, None)
+    rate = summary.fitted / summary.elapsed if summary.elapsed > 0 else 0.0
+    engine = f"Dask {dask}" if dask is not None else f"{n_jobs or default_jobs()} worker processes"
+    say(f"batch: {summary.fitted} logs fitted in {summary.elapsed:.1f} s ({rate:.3g} logs/s, {engine}), {summary.reused} "
+        f"kept from the previous table; {summary.logs - summary.failed} ok, {summary.failed} error; the table has "
+        f"{len(summary.table)} rows", quiet)
+    for _file, message in summary.errors:
+        say(f"  error: {message}", quiet)
     if report is not None:
         from sysid.fleet import analyse_fleet
         from sysid.report import write_fleet_report
 
-        path = write_fleet_report(report, analyse_fleet(table), inputs=[csv_path], command=command)
+        path = write_fleet_report(report, analyse_fleet(summary.table), inputs=[summary.csv], command=command)
         say(f"wrote {path}", quiet)
-    say(f"wrote {csv_path}, {out / 'results.parquet'} and {out / 'params'}/", quiet)
-    if failed:
+    say(f"wrote {summary.csv}, {summary.parquet} and {out / 'params'}/", quiet)
+    if summary.failed:
         raise typer.Exit(1)
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import os
+import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ from .fitjob import FitOptions, fit_files
 __all__ = [
     "COLUMNS", "PARAMETERS", "BatchItem", "BatchTask", "find_logs", "fit_task", "row_from_params", "results_frame",
     "read_results", "write_results", "resume_split", "run_pool", "run_dask", "write_params_text", "default_jobs",
-    "merge", "equal_tables",
+    "merge", "equal_tables", "run_batch", "BatchSummary",
 ]
 
 #: Parameters of the table, each with a ``_sd`` column: the model's, the input delay [s], the
@@ -428,3 +429,112 @@ def equal_tables(a: pd.DataFrame, b: pd.DataFrame) -> bool:
         elif not np.array_equal(x.astype(float), y.astype(float), equal_nan=True):
             return False
     return True
+
+
+# --------------------------------------------------------------------------- the whole batch
+@dataclass(frozen=True)
+class BatchSummary:
+    """Result of :func:`run_batch`.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        The table written (previous rows kept by ``resume`` first, then this batch's logs in order).
+    logs, fitted, reused, failed : int
+        This batch's logs; how many were fitted now, taken from the previous table, and have an error row.
+    errors : tuple of (str, str)
+        ``(file, message)`` of this batch's error rows.
+    elapsed : float
+        Wall time of the fits [s].
+    csv, parquet : Path
+        The table's files.
+    """
+
+    table: pd.DataFrame
+    logs: int
+    fitted: int
+    reused: int
+    failed: int
+    errors: tuple
+    elapsed: float
+    csv: Path
+    parquet: Path
+
+
+def run_batch(inputs: Sequence[Path], out: Path, options: FitOptions = FitOptions(), jobs: int | None = None,
+              dask: str | None = None, resume: bool = False, command: Sequence[str] | None = None,
+              on_start=None, on_item=None, checkpoint: float = 10.0) -> BatchSummary:
+    """Fit every log of ``inputs`` and write the table and the parameter files into ``out``.
+
+    Parameters
+    ----------
+    inputs : sequence of Path
+        Logs and folders (:func:`find_logs`).
+    out : Path
+        Output folder: ``results.csv``, ``results.parquet``, ``params/``.
+    options : FitOptions
+        The fit's options, for every log.
+    jobs : int, optional
+        Worker processes (pool) or Dask workers of ``dask="local"``; default :func:`default_jobs`.
+    dask : str, optional
+        ``"local"`` or a scheduler address: run on Dask (:func:`run_dask`); None: the local pool.
+    resume : bool
+        Keep the ok rows of the table in ``out`` and fit only the other logs (:func:`resume_split`).
+    command : sequence of str, optional
+        The command line recorded in the parameter files.
+    on_start : callable, optional
+        ``on_start(to_fit, reused)`` once the logs are known.
+    on_item : callable, optional
+        ``on_item(item)`` after each log is fitted (progress).
+    checkpoint : float
+        The table is rewritten every this many seconds while the batch runs [s], so a stopped
+        batch keeps its rows (``resume``). On KeyboardInterrupt it is written, then re-raised.
+
+    Raises
+    ------
+    InputError
+        Bad inputs (missing path, clashing names, an unreadable previous table), before any fit.
+    """
+    from .fileio import write_bytes
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    tasks = find_logs(inputs, exclude=out)
+    previous = read_results(out) if resume else None
+    hashes = [None] * len(tasks)
+    if previous is not None:
+        from .logs import sha256_file
+
+        hashes = [sha256_file(t.path) for t in tasks]
+    todo, reused, kept = resume_split(tasks, hashes, previous)
+    if on_start is not None:
+        on_start(len(todo), len(reused))
+    rows: dict = {}
+    for i, row in reused.items():
+        old = out / str(row.pop("previous_params") or "")
+        if row["params"] and old.is_file() and old != out / row["params"]:
+            write_bytes(out / row["params"], old.read_bytes())
+        rows[i] = row
+    run = [tasks[i] for i in todo]
+    n_jobs = default_jobs() if jobs is None else int(jobs)
+    engine = run_dask(run, options, dask, n_jobs, command) if dask is not None else run_pool(run, options, n_jobs, command)
+    start = saved = time.perf_counter()
+    try:
+        for k, item in engine:
+            rows[todo[k]] = item.row
+            write_params_text(out, item)
+            if on_item is not None:
+                on_item(item)
+            if time.perf_counter() - saved > checkpoint:
+                write_results(out, merge(kept, rows))
+                saved = time.perf_counter()
+    except KeyboardInterrupt:
+        write_results(out, merge(kept, rows))
+        raise
+    elapsed = time.perf_counter() - start
+    table = merge(kept, rows)
+    csv, pq = write_results(out, table)
+    errors = tuple((rows[i]["file"], rows[i]["error"]) for i in sorted(rows) if rows[i]["status"] != "ok")
+    return BatchSummary(table=table, logs=len(tasks), fitted=len(run), reused=len(reused), failed=len(errors),
+                        errors=errors, elapsed=elapsed, csv=csv, parquet=pq)
