@@ -275,6 +275,14 @@ def run_pool(tasks: Sequence[BatchTask], options: FitOptions, jobs: int,
             raise
 
 
+def _need_dask() -> None:
+    """A clear error when Dask distributed (the ``[dask]`` extra) is not installed."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise InputError("--dask: Dask distributed is not installed; install the extra: pip install \".[dask]\"") from None
+
+
 def run_dask(tasks: Sequence[BatchTask], options: FitOptions, address: str, jobs: int,
              command: Sequence[str] | None = None) -> Iterator[tuple[int, BatchItem]]:
     """Fit the tasks on Dask distributed; yields ``(index, item)`` as they finish.
@@ -283,10 +291,9 @@ def run_dask(tasks: Sequence[BatchTask], options: FitOptions, address: str, jobs
     the batch's duration; any other value is the address of a running scheduler
     (``tcp://host:8786``), whose workers must be able to read the logs' paths.
     """
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise InputError("--dask: Dask distributed is not installed; install the extra: pip install \".[dask]\"") from None
+    _need_dask()
+    from distributed import Client, LocalCluster, as_completed
+
     cluster = None
     try:
         if address == "local":
@@ -498,6 +505,8 @@ def run_batch(inputs: Sequence[Path], out: Path, options: FitOptions = FitOption
     from .fileio import write_bytes
 
     out = Path(out)
+    if dask is not None:
+        _need_dask()
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
     tasks = find_logs(inputs, exclude=out)
