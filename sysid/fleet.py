@@ -6,7 +6,7 @@ same axis of every robot). For each joint type and parameter:
 - **drift**: the common linear trend over the dates, fitted within joints (each joint its own
   level, one slope for the type: ordinary least squares on the values minus their joint's means,
   so that the spread between joints does not enter the slope), in units per year and relative
-  to the fleet's median level;
+  to the fleet's level (the mean level of the joints that are not outliers);
 - **outliers**: each joint's level (its mean after removing the trend, at the reference date, the
   first date) against the other joints of its type, by the generalized extreme Studentized
   deviate test (Rosner 1983; family-wise false-alarm rate ``OUTLIER_ALPHA`` per joint type and
@@ -69,7 +69,8 @@ class Drift:
         Joint type.
     parameter : str
     level : float
-        Fleet median level at the reference date (parameter units).
+        The fleet's level at the reference date (parameter units): the mean of the joints the
+        outlier test did not single out (the median when the type has too few joints for the test).
     slope, slope_sd : float
         Change per year and its standard deviation (parameter units per year); NaN without dates.
     relative, relative_sd : float
