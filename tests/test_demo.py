@@ -29,3 +29,18 @@ def test_demo_runs_the_pipeline_and_prints_the_report(tmp_path, cli_run):
     assert "paper_multisine.csv.gz" in text and "J_M" in text and "95 % interval" in text
     stiff = read_params(out / "stiffness.toml", require_model=False).tables["stiffness"]
     assert stiff["model"] == "three-segment"
+
+
+def test_sample_logs_are_package_data():
+    """The sample logs are found through importlib.resources as the package sysid.sample_logs (the
+    top-level sample_logs/ folder mapped by pyproject.toml), not next to cli.py; CI checks the same
+    from a wheel installed outside the checkout."""
+    from importlib import resources
+
+    from sysid.resources import sample_logs_dir
+
+    folder = sample_logs_dir()
+    assert str(folder) == str(resources.files("sysid.sample_logs"))
+    names = {p.name for p in folder.iterdir()}
+    for stem in ("paper_multisine", "stiffness_sweep", "disturbance_conv1", "disturbance_prop_mdob"):
+        assert {f"{stem}.csv.gz", f"{stem}.toml"} <= names, stem
