@@ -726,17 +726,17 @@ def fleet_pages(analysis, inputs: Sequence[str | Path] = (), command: Sequence[s
                           lambda jt=jt: fleet_joint_type(a, jt, figsize=figsize)[0]))
     flags = {(c.robot, c.joint, c.parameter) for c in out}
     params = [p for p in ("K", "D_M", "D_L", "coulomb_m") if p in a.parameters]
-    table = [f"{'robot':<8} {'joint':<6} {'date':<11} " + " ".join(f"{p + ' (95 % interval)':>34}" for p in params)
+    table = [f"{'robot':<8} {'joint':<6} {'date':<11} " + " ".join(f"{p + ' +- 95 %':>25}" for p in params)
              + f" {'norm. cost':>10}"]
     for r in rows.sort_values(["joint", "robot", "year"], key=lambda col: col.astype(str)).itertuples():
         cells = []
         for p in params:
             v, sd = getattr(r, p), getattr(r, f"{p}_sd")
             mark = " *" if (r.robot, r.joint, p) in flags else "  "
-            cells.append(f"{_fmt(v)} [{_fmt(v - _Z95 * sd)}, {_fmt(v + _Z95 * sd)}]{mark}".rjust(34))
+            cells.append(f"{_fmt(v)} +- {_fmt(_Z95 * sd, 2)}{mark}".rjust(25))
         table.append(f"{str(r.robot):<8} {str(r.joint):<6} {str(r.date or '-'):<11} " + " ".join(cells)
                      + f" {_fmt(r.normalized_cost, 3):>10}")
-    pages += text_pages("Per joint: the parameters at each date (* flagged outlier)",
+    pages += text_pages("Per joint: the parameters at each date with their 95 % intervals (* flagged outlier)",
                         [TextBlock("Joints", tuple(table))], figsize)
     return pages
 
