@@ -5,7 +5,8 @@ Each log is fitted by :func:`sysid.fitjob.fit_files` with the same :class:`~sysi
 distributed workers (:func:`run_dask`). A worker returns a :class:`BatchItem` (the table row and
 the parameter file's text) and never raises for a bad log: the row says ``status = "error"`` and
 carries the one-line message. The parent process writes every output (atomically), so Dask
-workers need to read the logs (a shared file system) but not to write anywhere.
+workers need to read the logs (a shared file system) but not to write anywhere. This module is
+the batch's I/O edge: it finds the logs, and reads and writes the tables and parameter files.
 
 Table (``results.csv`` / ``results.parquet``), one row per log: :data:`COLUMNS`.
 """
@@ -79,6 +80,9 @@ class BatchItem:
     row: dict
     params_text: str | None = None
     detail: str | None = None
+
+    def to_dict(self) -> dict:
+        return {"row": dict(self.row), "params_text": self.params_text, "detail": self.detail}
 
 
 def default_jobs() -> int:
@@ -466,6 +470,12 @@ class BatchSummary:
     elapsed: float
     csv: Path
     parquet: Path
+
+    def to_dict(self) -> dict:
+        return {"logs": self.logs, "fitted": self.fitted, "reused": self.reused, "failed": self.failed,
+                "errors": [{"file": f, "error": e} for f, e in self.errors], "elapsed_s": self.elapsed,
+                "csv": str(self.csv), "parquet": str(self.parquet),
+                "rows": self.table.astype(object).where(self.table.notna(), None).to_dict("records")}
 
 
 def run_batch(inputs: Sequence[Path], out: Path, options: FitOptions = FitOptions(), jobs: int | None = None,

@@ -103,6 +103,10 @@ class FitRun:
     logs: tuple = ()
     used: tuple = field(default=())
 
+    def to_dict(self) -> dict:
+        """The parameter file's document (what ``sysid fit --out`` writes) and the files read."""
+        return {"params": self.paramfile.to_doc(), "used": [str(p) for p in self.used]}
+
 
 def is_frf_input(path: Path) -> bool:
     """An FRF CSV (``sysid frf`` output or a foreign FRF) rather than a log: decided by its header."""
