@@ -126,7 +126,9 @@ def test_dask_local_and_a_running_scheduler_give_the_pool_s_table(small_fleet, p
     code, _o, err = cli_run(["batch", small_fleet, "--out", tmp_path / "local", "--jobs", "2", "--dask", "local", "--quiet"])
     assert code == 1, err
     assert equal_tables(read_results(tmp_path / "local"), pool)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         code, _o, err = cli_run(["batch", small_fleet, "--out", tmp_path / "remote", "--dask", cluster.scheduler_address,
                                  "--quiet"])
     assert code == 1, err
