@@ -1016,6 +1016,7 @@ def batch_cmd(
                                          "keep those rows.")] = False,
     report: Annotated[Optional[Path], typer.Option("--report", help="Also write the fleet report (PDF): parameters "
                                                    "per joint over the dates, the fleet's distribution, outliers.")] = None,
+    json_: JsonOpt = False,
     quiet: QuietOpt = False,
     *,
     options,
@@ -1067,9 +1068,16 @@ def batch_cmd(
         from sysid.fleet import analyse_fleet
         from sysid.report import write_fleet_report
 
-        path = write_fleet_report(report, analyse_fleet(summary.table), inputs=[summary.csv], command=command)
+        analysis = analyse_fleet(summary.table)
+        path = write_fleet_report(report, analysis, inputs=[summary.csv], command=command)
         say(f"wrote {path}", quiet)
     say(f"wrote {summary.csv}, {summary.parquet} and {out / 'params'}/", quiet)
+    if json_:
+        doc = summary.to_dict()
+        if report is not None:
+            doc.update(report=str(report), drifts=[d.to_dict() for d in analysis.drifts],
+                       outliers=[c.to_dict() for c in analysis.outliers])
+        emit_json(doc)
     if summary.failed:
         raise typer.Exit(1)
 

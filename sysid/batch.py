@@ -472,10 +472,10 @@ class BatchSummary:
     parquet: Path
 
     def to_dict(self) -> dict:
+        """The counts, errors and files (the rows are in the table's files)."""
         return {"logs": self.logs, "fitted": self.fitted, "reused": self.reused, "failed": self.failed,
                 "errors": [{"file": f, "error": e} for f, e in self.errors], "elapsed_s": self.elapsed,
-                "csv": str(self.csv), "parquet": str(self.parquet),
-                "rows": self.table.astype(object).where(self.table.notna(), None).to_dict("records")}
+                "rows": int(len(self.table)), "csv": str(self.csv), "parquet": str(self.parquet)}
 
 
 def run_batch(inputs: Sequence[Path], out: Path, options: FitOptions = FitOptions(), jobs: int | None = None,

@@ -4,6 +4,7 @@ Dask, and the fleet analysis and report on a simulated fleet with drift and plan
 from __future__ import annotations
 
 import gzip
+import json
 import shutil
 import tomllib
 
@@ -111,9 +112,11 @@ def test_resume_skips_logs_with_an_ok_row_and_refits_the_failed_one(small_fleet,
     snapshot = read_results(out)
     moved = tmp_path / "moved"
     logs.rename(moved)
-    code, _o, err = cli_run(["batch", moved, "--out", out, "--resume"])
+    code, stdout, err = cli_run(["batch", moved, "--out", out, "--resume", "--json"])
     assert code == 0, err
     assert "3 of 3 logs already have an ok row, 0 to fit" in err
+    doc = json.loads(stdout)
+    assert (doc["logs"], doc["fitted"], doc["reused"], doc["failed"], doc["rows"]) == (3, 0, 3, 0, 3)
     now = read_results(out)
     assert list(now["file"]) == [f.replace(str(logs), str(moved)) for f in snapshot["file"]]
     assert equal_tables(now.drop(columns="file"), snapshot.drop(columns="file"))
