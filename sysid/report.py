@@ -16,6 +16,8 @@ result, a stiffness result, parameter files, evaluation pages) and it writes, at
    provenance recorded in the parameter files read.
 
 Where a page needs data the inputs do not carry, the page says so instead of inventing it.
+:func:`write_fleet_report` writes the fleet report of ``sysid batch --report`` on the same pages
+machinery (:func:`write_pages`).
 The PDF carries Title, Author, Creator, Subject, Keywords and CreationDate metadata; under
 ``SOURCE_DATE_EPOCH`` the same inputs give the same bytes (fixed dates, TrueType fonts whose
 subset names hash integer glyph ids only, no timestamps in the pages).
@@ -43,7 +45,8 @@ from .logs import sha256_file
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
 from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
 
-__all__ = ["Page", "TextBlock", "write_report", "write_pages", "write_fleet_report", "fleet_pages", "report_pages", "text_pages", "parameter_rows", "PARAMETER_UNITS"]
+__all__ = ["Page", "TextBlock", "write_report", "write_pages", "write_fleet_report", "fleet_pages", "report_pages",
+           "text_pages", "parameter_rows", "PARAMETER_UNITS"]
 
 #: Units of the parameters as printed in the tables.
 PARAMETER_UNITS = {
