@@ -1062,8 +1062,8 @@ def batch_cmd(
     say(f"batch: {summary.fitted} logs fitted in {summary.elapsed:.1f} s ({rate:.3g} logs/s, {engine}), {summary.reused} "
         f"kept from the previous table; {summary.logs - summary.failed} ok, {summary.failed} error; the table has "
         f"{len(summary.table)} rows", quiet)
-    for _file, message in summary.errors:
-        say(f"  error: {message}", quiet)
+    for file, message in summary.errors:
+        say(f"  error: {message}" if file in message else f"  error: {file}: {message}", quiet)
     if report is not None:
         from sysid.fleet import analyse_fleet
         from sysid.report import write_fleet_report
