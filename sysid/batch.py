@@ -165,7 +165,8 @@ def _text(value) -> str | None:
 
 
 def _experiment(path: Path, options: FitOptions, meta: dict | None = None) -> dict:
-    """``robot``, ``joint``, ``date`` of the sidecar (also for a log that could not be read)."""
+    """``robot``, ``joint``, ``date`` of the sidecar (also for a log that could not be read); ``--joint`` over
+    the sidecar's joint."""
     if meta is None:
         from .logs import read_sidecar, sidecar_path
 
@@ -175,7 +176,10 @@ def _experiment(path: Path, options: FitOptions, meta: dict | None = None) -> di
         except InputError:
             meta = {}
     exp = meta.get("experiment", {}) if isinstance(meta.get("experiment", {}), dict) else {}
-    return {k: _text(exp.get(k)) for k in EXPERIMENT_KEYS}
+    found = {k: _text(exp.get(k)) for k in EXPERIMENT_KEYS}
+    if options.joint is not None:  # --joint picks the joint of a multi-joint log
+        found["joint"] = str(options.joint)
+    return found
 
 
 def row_from_params(doc: dict) -> dict:

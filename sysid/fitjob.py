@@ -41,6 +41,10 @@ class FitOptions:
         ``SIGNAL=COLUMN[:UNIT]`` entries, over each log's sidecar ``[signals]``.
     meta : Path or None
         A sidecar for every log instead of each log's own.
+    joint : int or None
+        Joint number filled into ``{joint}`` of mapped column names (over ``[experiment] joint``).
+    torque_constant : float or None
+        K_t [N m/A] for signals mapped in A (over ``[experiment] torque_constant``).
     """
 
     gear_ratio: float | None = None
@@ -53,6 +57,8 @@ class FitOptions:
     fix: tuple = ()
     maps: tuple = ()
     meta: Path | None = None
+    joint: int | None = None
+    torque_constant: float | None = None
 
     def __post_init__(self) -> None:
         # repeatable flags arrive as lists or None: tuples, so that options pickle and compare by value
@@ -151,8 +157,8 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
 
         if len(inputs) > 1:
             raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if options.maps or options.meta:
-            raise InputError(f"{inputs[0]}: --map and --meta apply to logs, not to an FRF CSV")
+        if options.maps or options.meta or options.joint is not None or options.torque_constant is not None:
+            raise InputError(f"{inputs[0]}: --map, --meta, --joint and --torque-constant apply to logs, not to an FRF CSV")
         frf = read_frf_csv(inputs[0])
         R = options.gear_ratio if options.gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
@@ -160,7 +166,8 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
         from .logs import read_log
 
         for p in inputs:
-            logs.append(read_log(p, maps=list(options.maps), meta=options.meta))
+            logs.append(read_log(p, maps=list(options.maps), meta=options.meta, joint=options.joint,
+                                 torque_constant=options.torque_constant))
             if on_read is not None:
                 on_read()
         used += [lg.meta_path for lg in logs if lg.meta_path is not None]
