@@ -167,6 +167,8 @@ def test_batch_bad_invocations_are_one_line_and_exit_2(fleet, tmp_path, cli_run)
         (["batch", tmp_path / "nothing", "--out", tmp_path / "o"], "file or folder not found"),
         (["batch", small_fleet, "--out", tmp_path / "o", "--jobs", "0"], "--jobs 0"),
         (["batch", small_fleet, "--out", tmp_path / "o", "--fix", "K"], "K"),
+        (["batch", small_fleet, "--out", tmp_path / "o", "--torque-constant", "0.1Nm/A"], "--torque-constant"),
+        (["batch", small_fleet, "--out", tmp_path / "o", "--joint", "x"], "--joint"),
         (["batch", small_fleet, "--out", small_fleet / "j1_2024-01-15.csv"], "not a folder"),
         (["batch", small_fleet, "--out", tmp_path / "o", "--report", tmp_path / "r.txt"], ".pdf"),
     ):
