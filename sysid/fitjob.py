@@ -45,6 +45,8 @@ class FitOptions:
         Joint number filled into ``{joint}`` of mapped column names (over ``[experiment] joint``).
     torque_constant : float or None
         K_t [N m/A] for signals mapped in A (over ``[experiment] torque_constant``).
+    fs : float or None
+        The controller's sample rate [Hz] behind the logs' stamps (over ``[experiment] fs``).
     """
 
     gear_ratio: float | None = None
@@ -59,8 +61,13 @@ class FitOptions:
     meta: Path | None = None
     joint: int | None = None
     torque_constant: float | None = None
+    fs: float | None = None
 
     def __post_init__(self) -> None:
+        if self.fs is not None:  # checked as the log reader checks it, before any log is read
+            from .logs import _declared_fs
+
+            object.__setattr__(self, "fs", _declared_fs(self.fs, "--fs"))
         # repeatable flags arrive as lists or None: tuples, so that options pickle and compare by value
         for name in ("cogging", "fix", "maps"):
             object.__setattr__(self, name, tuple(getattr(self, name) or ()))
@@ -157,8 +164,10 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
 
         if len(inputs) > 1:
             raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if options.maps or options.meta or options.joint is not None or options.torque_constant is not None:
-            raise InputError(f"{inputs[0]}: --map, --meta, --joint and --torque-constant apply to logs, not to an FRF CSV")
+        if (options.maps or options.meta or options.joint is not None or options.torque_constant is not None
+                or options.fs is not None):
+            raise InputError(f"{inputs[0]}: --map, --meta, --joint, --torque-constant and --fs apply to logs, "
+                             "not to an FRF CSV")
         frf = read_frf_csv(inputs[0])
         R = options.gear_ratio if options.gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
@@ -167,7 +176,7 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
 
         for p in inputs:
             logs.append(read_log(p, maps=list(options.maps), meta=options.meta, joint=options.joint,
-                                 torque_constant=options.torque_constant))
+                                 torque_constant=options.torque_constant, fs=options.fs))
             if on_read is not None:
                 on_read()
         used += [lg.meta_path for lg in logs if lg.meta_path is not None]

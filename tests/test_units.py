@@ -7,7 +7,8 @@ from hypothesis import given, strategies as st
 from sysid.errors import InputError
 from sysid.units import SIGNAL_KIND, UNITS, from_si, to_si, unit_factor
 
-_CASES = [(sig, unit) for sig, kind in SIGNAL_KIND.items() for unit in UNITS[kind]]
+#: Units with a scale (ISO 8601 stamps, ``datetime``, have none: the log reader parses them).
+_CASES = [(sig, unit) for sig, kind in SIGNAL_KIND.items() for unit, f in UNITS[kind].items() if f is not None]
 
 
 @given(
@@ -23,6 +24,12 @@ def test_round_trip(case, value):
 @given(n=st.integers(min_value=1, max_value=2**30), counts=st.integers(min_value=-(2**40), max_value=2**40))
 def test_counts_are_fractions_of_a_revolution(n, counts):
     assert to_si("theta_l", f"counts:{n}", counts) == pytest.approx(2 * math.pi * counts / n, rel=1e-12, abs=1e-300)
+
+
+def test_datetime_has_no_scale():
+    assert unit_factor("t", "datetime") is None
+    with pytest.raises(InputError, match="unit 'datetime' has no scale"):
+        to_si("t", "datetime", 1.0)
 
 
 def test_known_factors():
