@@ -7,6 +7,8 @@ ends in one line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import math
 import sys
@@ -781,6 +783,68 @@ def simulate_reference_cmd(
                   torque_decimals, angle_decimals)
 
 
+@simulate_app.command("fleet")
+def simulate_fleet_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder: ROBOT/jJOINT_DATE.csv.gz with their sidecars.")],
+    robots: Annotated[str, typer.Option("--robots", metavar="N", help="Robots (R01, R02, ...).")] = "6",
+    joints: Annotated[str, typer.Option("--joints", metavar="N", help="Joint types per robot (1-3).")] = "3",
+    dates: Annotated[str, typer.Option("--dates", metavar="N", help="Dates every joint is logged at.")] = "4",
+    start: Annotated[str, typer.Option("--start", metavar="YYYY-MM-DD", help="The first date.")] = "2024-01-15",
+    every: Annotated[str, typer.Option("--every-months", metavar="N", help="Months between dates.")] = "6",
+    spread: Annotated[str, typer.Option("--spread", metavar="REL", help="Relative spread of each parameter between joints of a type.")] = "0.03",
+    k_drift: Annotated[str, typer.Option("--k-drift", metavar="REL", help="Relative change of K per year.")] = "-0.01",
+    friction_drift: Annotated[str, typer.Option("--friction-drift", metavar="REL", help="Relative change of the motor Coulomb friction per year.")] = "0.10",
+    damping_drift: Annotated[str, typer.Option("--damping-drift", metavar="REL", help="Relative change of D_M and D_L per year.")] = "0.05",
+    outlier: Annotated[Optional[list[str]], typer.Option("--outlier", metavar="ROBOT:JOINT:PARAM=FACTOR",
+                                                         help="Plant an outlier (PARAM: K, D_M, D_L, coulomb_m), repeatable; "
+                                                         "default: R02:1:K=0.8 and the last robot's last joint coulomb_m=2.")] = None,
+    no_outliers: Annotated[bool, typer.Option("--no-outliers", help="Plant no outlier.")] = False,
+    periods: Annotated[str, typer.Option("--periods", metavar="N", help="Multisine periods per log (the first transient).")] = "5",
+    fmt: Annotated[str, typer.Option("--format", help="csv.gz | csv | parquet.")] = "csv.gz",
+    seed: SeedOpt = "0",
+    quiet: QuietOpt = False,
+) -> None:
+    """A fleet of robot joints logged at several dates: per-joint spread, stiffness and friction drifting, planted outliers."""
+    import datetime as dt
+    import time
+
+    from sysid.fleetsim import FleetSpec, fleet_dates, fleet_multisine, fleet_plan, parse_outlier, simulate_fleet_log
+
+    if fmt not in ("csv.gz", "csv", "parquet"):
+        raise InputError(f"--format {fmt!r}: expected csv.gz, csv or parquet")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    try:
+        first = dt.date.fromisoformat(start)
+    except ValueError:
+        raise InputError(f"--start {start!r}: expected a date YYYY-MM-DD") from None
+    when = fleet_dates(first, _flag_number("--dates", dates, int), _flag_number("--every-months", every, int))
+    if no_outliers and outlier:
+        raise InputError("--outlier with --no-outliers: give one of them")
+    spec = FleetSpec(
+        robots=_flag_number("--robots", robots, int), joints=_flag_number("--joints", joints, int), dates=tuple(when),
+        spread=_flag_number("--spread", spread, float), k_drift=_flag_number("--k-drift", k_drift, float),
+        friction_drift=_flag_number("--friction-drift", friction_drift, float),
+        damping_drift=_flag_number("--damping-drift", damping_drift, float),
+        outliers=tuple(parse_outlier(o) for o in outlier or ()), seed=_flag_number("--seed", seed, int),
+    )
+    if not no_outliers:
+        spec = spec.default_outliers()
+    n_periods = _flag_number("--periods", periods, int)
+    plan = fleet_plan(spec)
+    ms = fleet_multisine()
+    t0 = time.perf_counter()
+    with progress("simulating the fleet", total=len(plan), quiet=quiet) as advance:
+        for entry in plan:
+            simlog = simulate_fleet_log(entry, ms, periods=n_periods)
+            _write_simlog(simlog, out / entry.robot / f"{entry.name}.{fmt}", quiet=True, torque_decimals="5",
+                          angle_decimals="8")
+            advance()
+    planted = ", ".join(f"{o.robot} joint {o.joint} {o.parameter} x {o.factor:g}" for o in spec.outliers) or "none"
+    say(f"wrote {len(plan)} logs ({spec.robots} robots x {spec.joints} joints x {len(when)} dates) into {out}/ "
+        f"in {time.perf_counter() - t0:.1f} s; outliers planted: {planted}", quiet)
+
+
 # ---------------------------------------------------------------- frf (identification)
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
                  map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None, fs=None):
@@ -900,13 +964,6 @@ def frf_cmd(
 
 
 # ---------------------------------------------------------------- fit (identification)
-def _is_frf_csv(path: Path) -> bool:
-    """An FRF CSV (``sysid frf`` output or a foreign FRF) rather than a log: decided by its header."""
-    from sysid.frfio import is_frf_csv
-
-    return is_frf_csv(path)
-
-
 def _fit_text(res, interval) -> str:
     """Human-readable table of a :class:`sysid.fit.FitResult`."""
     from sysid.fit import FIT_NAMES
@@ -958,96 +1015,95 @@ def _fit_text(res, interval) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------- the fit's flags (fit and batch)
+#: The flags of ``sysid fit`` that decide one log's fit, declared once: ``sysid fit`` and ``sysid
+#: batch`` (where they apply to every log) both take them through :func:`with_fit_flags`, and they
+#: reach :func:`sysid.fitjob.fit_files` as one :class:`sysid.fitjob.FitOptions`. Entries: (parameter
+#: name, typer annotation, default, FitOptions field). A new fit flag is one entry here, a field of
+#: FitOptions and its use in fit_files.
+FIT_FLAGS = (
+    ("gear_ratio", GearOpt, None, "gear_ratio"),
+    ("no_delay", Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")], False, "no_delay"),
+    ("no_friction", Annotated[bool, typer.Option("--no-friction",
+                                                 help="Logs: do not estimate and model the motor and load friction.")], False, "no_friction"),
+    ("lag", Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
+                                                   "lag 1/(1 + s lag) or not; default: kept when the data call for it "
+                                                   "(likelihood ratio); or give it with --fix lag=SECONDS.")], None, "lag"),
+    ("ground", Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
+                                                      "k_ground (the linear part of cogging torque) or not; default: kept "
+                                                      "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")], None, "ground"),
+    ("cogging", Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
+                                                            help="Logs: model a cogging torque of this order per motor "
+                                                            "revolution (data sheet: slots and poles), repeatable.")], None, "cogging"),
+    ("scan_cogging", Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
+                                                  help="Logs: look for cogging orders up to 24 per motor revolution "
+                                                  "(those of which the motor travels 3 periods) and model those the "
+                                                  "data call for.")], True, "scan_cogging"),
+    ("fix", Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
+                                                        help="Hold a parameter (SI units, delay in s), repeatable.")], None, "fix"),
+    ("map_", MapOpt, None, "maps"),
+    ("meta", MetaOpt, None, "meta"),
+    ("joint", JointOpt, None, "joint"),
+    ("torque_constant", KtOpt, None, "torque_constant"),
+    ("fs", LogFsOpt, None, "fs"),
+)
+
+
+def _fit_options(flags: dict):
+    """The :class:`sysid.fitjob.FitOptions` of the parsed FIT_FLAGS values (numbers given as text parsed here)."""
+    from sysid.fitjob import FitOptions
+
+    flags = dict(flags, joint=_flag_number("--joint", flags["joint"], int),
+                 torque_constant=_flag_number("--torque-constant", flags["torque_constant"], float, " [N m/A]"))
+    return FitOptions(**{field: flags[name] for name, _ann, _default, field in FIT_FLAGS})
+
+
+def with_fit_flags(command):
+    """Give a command the fit's flags (:data:`FIT_FLAGS`) after its own; it receives them as ``options``.
+
+    The wrapper's signature is what typer reads; called from Python (as ``demo`` does), the fit
+    flags left out take their defaults.
+    """
+    sig = inspect.signature(command, eval_str=True)
+    own = [p for p in sig.parameters.values() if p.name != "options"]
+    extra = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=ann)
+             for name, ann, default, _field in FIT_FLAGS]
+
+    @functools.wraps(command)
+    def wrapper(**kwargs):
+        flags = {name: kwargs.pop(name, default) for name, _ann, default, _field in FIT_FLAGS}
+        return command(options=_fit_options(flags), **kwargs)
+
+    params = own + extra
+    wrapper.__signature__ = sig.replace(parameters=params)
+    wrapper.__annotations__ = {p.name: p.annotation for p in params}
+    return wrapper
+
+
 @app.command("fit")
+@with_fit_flags
 def fit_cmd(
     inputs: Annotated[list[Path], typer.Argument(help="Multisine logs (several combine into one FRF) or one FRF CSV.")],
-    gear_ratio: GearOpt = None,
-    no_delay: Annotated[bool, typer.Option("--no-delay", help="Do not estimate the input delay (fix it at 0).")] = False,
-    no_friction: Annotated[bool, typer.Option("--no-friction",
-                                              help="Logs: do not estimate and model the motor and load friction.")] = False,
-    lag: Annotated[Optional[bool], typer.Option("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
-                                                "lag 1/(1 + s lag) or not; default: kept when the data call for it "
-                                                "(likelihood ratio); or give it with --fix lag=SECONDS.")] = None,
-    ground: Annotated[Optional[bool], typer.Option("--ground/--no-ground", help="Estimate a motor stiffness to ground "
-                                                   "k_ground (the linear part of cogging torque) or not; default: kept "
-                                                   "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")] = None,
-    cogging: Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
-                                                         help="Logs: model a cogging torque of this order per motor "
-                                                         "revolution (data sheet: slots and poles), repeatable.")] = None,
-    scan_cogging: Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
-                                               help="Logs: look for cogging orders up to 24 per motor revolution "
-                                               "(those of which the motor travels 3 periods) and model those the "
-                                               "data call for.")] = True,
-    fix: Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
-                                                     help="Hold a parameter (SI units, delay in s), repeatable.")] = None,
     out: Annotated[Optional[Path], typer.Option("--out", "-o",
                                                 help="Parameter file (default: FIRST_INPUT.params.toml here).")] = None,
     report: ReportOpt = None,
     json_: JsonOpt = False,
-    map_: MapOpt = None,
-    meta: MetaOpt = None,
-    joint: JointOpt = None,
-    torque_constant: KtOpt = None,
-    fs: LogFsOpt = None,
     quiet: QuietOpt = False,
+    *,
+    options,
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
-    from sysid.fileio import provenance
-    from sysid.fit import fit_logs, fit_two_mass, parse_fix
+    from sysid.fitjob import fit_files
     from sysid.params import write_params
 
-    fixed = parse_fix(fix)
-    if no_delay and "delay" in fixed and fixed["delay"] != 0:
-        raise InputError(f"--no-delay with --fix delay={fixed['delay']:g}: give one of them")
-    if lag is not None and "lag" in fixed:
-        raise InputError(f"--lag with --fix lag={fixed['lag']:g}: estimate the lag or fix it, not both")
-    if ground is not None and "k_ground" in fixed:
-        raise InputError(f"--ground with --fix k_ground={fixed['k_ground']:g}: estimate it or fix it, not both")
-    kinds = [_is_frf_csv(p) for p in inputs]
-    if cogging and all(kinds):
-        raise InputError(f"{inputs[0]}: --cogging needs logs (the motor angle), not an FRF CSV")
-    if any(n < 1 for n in cogging or ()):
-        raise InputError(f"--cogging {min(cogging)}: expected a positive order per motor revolution")
-    if any(kinds) and not all(kinds):
-        raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
+    options.check()
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
     check_outputs_differ(inputs, [out, report])
-    used = list(inputs)
-    if all(kinds):
-        from sysid.frfio import read_frf_csv
-
-        if len(inputs) > 1:
-            raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if map_ or meta or joint is not None or torque_constant is not None or fs is not None:
-            raise InputError(f"{inputs[0]}: --map, --meta, --joint, --torque-constant and --fs apply to logs, not to an FRF CSV")
-        frf = read_frf_csv(inputs[0])
-        R = gear_ratio if gear_ratio is not None else frf.meta.get("R")
-        where = f"{inputs[0]} has no R"
-    else:
-        logs = _read_logs(inputs, map_, meta, joint, torque_constant, quiet, fs=fs)
-        used += [lg.meta_path for lg in logs if getattr(lg, "meta_path", None) is not None]
-        R = gear_ratio if gear_ratio is not None else logs[0].gear_ratio
-        where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
-        if gear_ratio is None:
-            for lg in logs[1:]:
-                if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
-                    raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {inputs[0]}")
-    if R is None:
-        raise InputError(f"{where}; give --gear-ratio R")
-    if not R > 0:
-        raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
-    if all(kinds):
-        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not no_delay, estimate_lag=lag,
-                           estimate_ground=ground)
-    else:
-        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not no_delay, friction=not no_friction,
-                       estimate_lag=lag, estimate_ground=ground, cogging_orders=tuple(cogging or ()),
-                       scan_cogging=scan_cogging)
-    known = {str(lg.path): lg.sha256 for lg in logs} if not all(kinds) else {}
-    pf = res.to_paramfile(provenance(dict.fromkeys(used), hashes=known))
+    with progress("reading and fitting", total=len(inputs), quiet=quiet) as advance:
+        run = fit_files(inputs, options, on_read=advance)
+    res, pf = run.result, run.paramfile
     write_params(out, pf)
-    _report_hook(report, inputs=used, quiet=quiet or json_, logs=logs if not all(kinds) else (), fit=res, params=pf,
-                 title="Two-mass fit")
+    _report_hook(report, inputs=run.used, quiet=quiet or json_, logs=run.logs, fit=res, params=pf, title="Two-mass fit")
     if json_:
         doc = pf.to_doc()
         emit_json({
@@ -1058,6 +1114,143 @@ def fit_cmd(
     say(_fit_text(res, res.interval95()), quiet)
     say(f"wrote {out}", quiet)
     return res  # for callers such as demo; the console ignores it
+
+
+# ---------------------------------------------------------------- batch (fleets)
+class _BatchProgress:
+    """Progress of a batch on stderr: done, failed, rate and time left.
+
+    A rich bar on a terminal; otherwise (a log file, CI) one line every ``every`` seconds.
+    """
+
+    def __init__(self, total: int, quiet: bool, every: float = 10.0):
+        import time
+
+        self.total, self.quiet, self.every = total, quiet, every
+        self.done = self.failed = 0
+        self.start = self.last = time.perf_counter()
+        self._bar = self._task = None
+
+    def __enter__(self):
+        if not self.quiet and sys.stderr.isatty() and self.total:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._bar = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[failed]} failed, {task.fields[rate]}"), TextColumn("left"),
+                                 TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+            self._bar.__enter__()
+            self._task = self._bar.add_task("batch", total=self.total, failed=0, rate="-")
+        return self
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+        return False
+
+    def rate(self) -> float:
+        import time
+
+        elapsed = time.perf_counter() - self.start
+        return self.done / elapsed if elapsed > 0 else 0.0
+
+    def line(self) -> str:
+        rate = self.rate()
+        left = (self.total - self.done) / rate if rate > 0 else float("nan")
+        left_txt = f"about {left:.0f} s left" if math.isfinite(left) else "time left unknown"
+        return f"batch: {self.done}/{self.total} done, {self.failed} failed, {rate:.3g} logs/s, {left_txt}"
+
+    def advance(self, ok: bool) -> None:
+        import time
+
+        self.done += 1
+        self.failed += 0 if ok else 1
+        if self._bar is not None:
+            self._bar.update(self._task, advance=1, failed=self.failed, rate=f"{self.rate():.3g} logs/s")
+        elif not self.quiet and time.perf_counter() - self.last >= self.every:
+            self.last = time.perf_counter()
+            say(self.line())
+
+
+@app.command("batch")
+@with_fit_flags
+def batch_cmd(
+    inputs: Annotated[list[Path], typer.Argument(help="Logs, or folders searched for logs (*.csv, *.csv.gz, *.parquet).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder: results.csv, results.parquet, params/NAME.params.toml.")],
+    jobs: Annotated[Optional[str], typer.Option("--jobs", "-j", metavar="N",
+                                                help="Worker processes (default: the CPU count).")] = None,
+    dask: Annotated[Optional[str], typer.Option("--dask", metavar="local|ADDRESS",
+                                                help="Run on Dask distributed: a local cluster of --jobs workers, or "
+                                                "the scheduler at ADDRESS (its workers must see the logs' paths). "
+                                                "Needs the \\[dask] extra.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Skip logs whose SHA-256 has an ok row in --out's results; "
+                                         "keep those rows.")] = False,
+    report: Annotated[Optional[Path], typer.Option("--report", help="Also write the fleet report (PDF): parameters "
+                                                   "per joint over the dates, the fleet's distribution, outliers.")] = None,
+    json_: JsonOpt = False,
+    quiet: QuietOpt = False,
+    *,
+    options,
+) -> None:
+    """The fit of every log (a fleet of joints), in parallel or on Dask -> one results table and parameter files.
+
+    The fit's flags apply to every log; each log's sidecar still applies. A bad log is a row with status error and its message; the batch goes on. Exit code 1 when some log failed.
+    """
+    from sysid.batch import default_jobs, run_batch
+
+    options.check()
+    n_jobs = _flag_number("--jobs", jobs, int) if jobs is not None else None
+    if n_jobs is not None and n_jobs < 1:
+        raise InputError(f"--jobs {jobs}: expected an integer >= 1")
+    if report is not None and report.suffix.lower() != ".pdf":
+        raise InputError(f"--report {report}: expected a file name ending in .pdf")
+    check_outputs_differ([p for p in inputs if p.is_file()], [out / "results.csv", out / "results.parquet", report])
+    command = ["sysid", *sys.argv[1:]]
+    bars: list = []
+
+    def started(to_fit: int, reused: int) -> None:
+        if resume:
+            say(f"resume: {reused} of {to_fit + reused} logs already have an ok row, {to_fit} to fit", quiet)
+        bars.append(_BatchProgress(to_fit, quiet).__enter__())
+
+    def fitted(item) -> None:
+        if item.detail is not None:
+            say(f"{item.row['file']}: {item.row['error']}\n{item.detail}")
+        bars[0].advance(item.row["status"] == "ok")
+
+    try:
+        summary = run_batch(inputs, out, options, jobs=n_jobs, dask=dask, resume=resume, command=command,
+                            on_start=started, on_item=fitted)
+    except KeyboardInterrupt:
+        done = bars[0].done if bars else 0
+        say(f"batch: stopped after {done} logs; their rows are in {out}/results.csv (continue with --resume)")
+        raise typer.Exit(130)
+    finally:
+        if bars:
+            bars[0].__exit__(None, None, None)
+    rate = summary.fitted / summary.elapsed if summary.elapsed > 0 else 0.0
+    engine = f"Dask {dask}" if dask is not None else f"{n_jobs or default_jobs()} worker processes"
+    say(f"batch: {summary.fitted} logs fitted in {summary.elapsed:.1f} s ({rate:.3g} logs/s, {engine}), {summary.reused} "
+        f"kept from the previous table; {summary.logs - summary.failed} ok, {summary.failed} error; the table has "
+        f"{len(summary.table)} rows", quiet)
+    for file, message in summary.errors:
+        say(f"  error: {message}" if file in message else f"  error: {file}: {message}", quiet)
+    if report is not None:
+        from sysid.fleet import analyse_fleet
+        from sysid.report import write_fleet_report
+
+        analysis = analyse_fleet(summary.table)
+        path = write_fleet_report(report, analysis, inputs=[summary.csv], command=command)
+        say(f"wrote {path}", quiet)
+    say(f"wrote {summary.csv}, {summary.parquet} and {out / 'params'}/", quiet)
+    if json_:
+        doc = summary.to_dict()
+        if report is not None:
+            doc.update(report=str(report), drifts=[d.to_dict() for d in analysis.drifts],
+                       outliers=[c.to_dict() for c in analysis.outliers])
+        emit_json(doc)
+    if summary.failed:
+        raise typer.Exit(1)
 
 
 # ---------------------------------------------------------------- stiffness
@@ -1459,9 +1652,6 @@ def export_cmd(
 
 
 # ---------------------------------------------------------------- demo
-SAMPLE_LOGS = Path(__file__).resolve().parent / "sample_logs"
-
-
 @app.command("demo")
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for everything the demo writes.")] = Path("demo_out"),
@@ -1480,12 +1670,15 @@ def demo_cmd(
     from sysid.params import read_params
     from sysid.report import write_report
 
-    src = samples if samples is not None else SAMPLE_LOGS
+    from sysid.resources import sample_logs_dir
+
+    src = samples if samples is not None else sample_logs_dir()
     multisine, sweep = src / "paper_multisine.csv.gz", src / "stiffness_sweep.csv.gz"
     closed = sorted(src.glob("disturbance_*.csv.gz"))
     for need in (multisine, sweep):
         if not need.is_file():
-            raise InputError(f"{need}: sample log not found (regenerate with `bash sample_logs/regenerate.sh`)")
+            raise InputError(f"{need}: sample log not found (regenerate it with `bash sample_logs/regenerate.sh` "
+                             "in a checkout, or give --samples FOLDER)")
     if not closed:
         raise InputError(f"{src}: no disturbance_*.csv.gz closed-loop sample logs")
     if out.exists() and not out.is_dir():
