@@ -11,7 +11,7 @@ The discrete loop, at the controller's sample time T [s]:
 * the controller realization :meth:`experiments.controllers.Controller.lti`.
 
 The plant's own ``delay`` field is not used: the sampled loop's delay is ``delay_samples``
-(plus the zero-order hold), as in DESIGN 6.
+(plus the zero-order hold), as docs/controllers.md describes.
 
 Stability: the closed loop is stable when every pole that the joint torque or the command can
 see lies inside the unit circle. Every controller here reads the angles only through the

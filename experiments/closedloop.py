@@ -7,7 +7,7 @@ Two kinds of closed-loop runs:
   loop, quantization, sensor noise) with a controller's state-space realization
   (:meth:`experiments.controllers.Controller.lti`) stepped inside the simulator kernel.
   They return a :class:`sysid.simulator.SimLog` whose sidecar carries the ``[controller]``
-  table of DESIGN 6, a ``[disturbance]`` (and ``[reference]``) table and ``[truth]``.
+  table (docs/controllers.md), a ``[disturbance]`` (and ``[reference]``) table and ``[truth]``.
   The paper's experiment is joint torque 0 N m control under a 1 Hz sinusoidal load
   disturbance d_L.
 * **Counterfactual runs** (:func:`linear_response`, :func:`bench_response`): a controller

@@ -1,4 +1,4 @@
-"""Joint-torque controllers of the evaluation stage (DESIGN 6): Conv1, Conv2, Prop, motor-side DOB.
+"""Joint-torque controllers of the evaluation stage (docs/controllers.md): Conv1, Conv2, Prop, motor-side DOB.
 
 All controllers map the measured signals of sample k, ``(tau_ref, tau_s, theta_m, theta_l)``
 (joint torque reference and sensor [N m], motor and load angles [rad]), to the motor torque
@@ -175,7 +175,7 @@ _DOB_KEYS = ("tau_q", "order", "K_n")
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """Everything that defines a controller: the sidecar's ``[controller]`` table (DESIGN 6).
+    """Everything that defines a controller: the sidecar's ``[controller]`` table (docs/controllers.md).
 
     Attributes
     ----------

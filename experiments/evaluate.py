@@ -728,7 +728,7 @@ def evaluate_logs(
     Parameters
     ----------
     logs : sequence of sysid.logs.Log
-        Closed-loop logs whose sidecars have a ``[controller]`` table (DESIGN 6).
+        Closed-loop logs whose sidecars have a ``[controller]`` table (docs/controllers.md).
     plant : TwoMassParams
         The identified plant (``--params``).
     kn_ratios : sequence of float
@@ -754,7 +754,7 @@ def evaluate_logs(
         name = _log_name(log)
         table = log.table("controller")
         if not table:
-            raise InputError(f"{name}: the sidecar has no [controller] table (DESIGN 6); the replay needs it")
+            raise InputError(f"{name}: the sidecar has no [controller] table (docs/controllers.md); the replay needs it")
         spec = ControllerSpec.from_table(table, where=f"{name} sidecar")
         if first is None:
             first = (log, spec)

@@ -167,7 +167,7 @@ def export_document(spec: ControllerSpec, parameters: dict | None = None, proven
     ----------
     spec : ControllerSpec
     parameters : dict, optional
-        The source parameter file's values (SI, keys of DESIGN 4.2), recorded with units.
+        The source parameter file's values (SI, keys of docs/file-formats.md), recorded with units.
     provenance : dict, optional
         Tool, inputs with SHA-256, date and command (see :func:`sysid.fileio.provenance`).
     """

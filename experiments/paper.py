@@ -127,7 +127,7 @@ class Check:
 
 
 def qualitative_checks(results: tuple[LoopAnalysis, ...] | None = None, far_better: float = 3.0) -> tuple[Check, ...]:
-    """Check the claims at the end of DESIGN 6 on a paper sweep (without the motor-side DOB).
+    """Check the paper's claims (docs/controllers.md) on a paper sweep (without the motor-side DOB).
 
     ``far_better`` is the factor by which |T_S/d_L| at 1 Hz must be smaller than Conv1's
     (the ideal with Q's time constant 0.02 s is |1 - Q(j 2 pi)| = 0.25, a factor 4).

@@ -2,7 +2,7 @@
 
 A closed-loop log holds, row by row, the sensors sampled at k (``tau_s``,
 ``theta_m``, ``theta_l``, optionally ``tau_ref``) and the motor torque command
-``tau_m`` computed from them (DESIGN 6). Replaying the sensors through the
+``tau_m`` computed from them (docs/controllers.md). Replaying the sensors through the
 controller the sidecar's ``[controller]`` table names must give back the logged
 command: on logs of our own simulator the residual is at the level of the
 log's number format (10 significant digits in CSV), far below any real
@@ -788,7 +788,7 @@ def replay(
 class DisturbanceEstimate:
     """The load disturbance recovered from a log with the load-side model.
 
-    ``d_L = T_S - (J_L s^2 + D_L s) theta_L`` (DESIGN 3, eq. 2), every signal
+    ``d_L = T_S - (J_L s^2 + D_L s) theta_L`` (paper eq. 2), every signal
     low-passed by the same zero-phase Butterworth filter (offline, so no phase lag),
     the derivatives by central differences.
 

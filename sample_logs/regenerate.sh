@@ -43,7 +43,7 @@ if want stiffness_sweep; then
         --torque-decimals 4 --angle-decimals 9 --quiet --out stiffness_sweep.csv.gz
 fi
 
-# Closed-loop joint-torque control on the paper's bench (evaluation stage, DESIGN 6): joint torque
+# Closed-loop joint-torque control on the paper's bench (evaluation stage, docs/controllers.md): joint torque
 # 0 N m under a 1 Hz, 0.5 N m sinusoidal load disturbance d_L, 1.5 s at 10 kHz, tau_Q = 0.02 s, the
 # paper setting's PID (experiments.paper.PAPER_PID). Fig. 10 setting: Conv1, Conv2 with K_n = K, Prop;
 # Fig. 14 setting: Conv1 and Prop with the motor-side DOB, Conv2 with K_n = 5 K, which is unstable:

@@ -14,7 +14,7 @@ bins then detect even-order nonlinear distortion), ``"random-odd"`` odd bins
 with one random line left out of every group of consecutive odd lines (the
 omitted odd bins detect odd-order distortion).
 
-The sidecar ``[excitation]`` table (DESIGN 4.1 and the simulator) is written by
+The sidecar ``[excitation]`` table (docs/file-formats.md and the simulator) is written by
 :meth:`Multisine.to_table` and read by :meth:`Multisine.from_table`.
 
 The design and analysis functions are pure. The two I/O helpers at the end

@@ -643,7 +643,7 @@ class FitResult:
         return {"names": list(self.names), "matrix": [[float(x) for x in row] for row in self.correlation]}
 
     def to_paramfile(self, provenance: dict | None = None) -> ParamFile:
-        """The parameter file of DESIGN 4.2 with ``[fit]`` and ``[correlation]`` tables."""
+        """The parameter file (docs/file-formats.md) with ``[fit]`` and ``[correlation]`` tables."""
         values = self.params.as_dict()
         return ParamFile(
             R=self.params.R,

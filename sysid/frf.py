@@ -1195,7 +1195,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
     signal = exc.get("signal", "tau_m")
     if signal not in ("tau_m", "r"):
         raise InputError(f"{where} signal: {signal!r}, expected 'tau_m' (open loop) or 'r' (closed loop)")
-    # the injected excitation r, when logged, is the reference (DESIGN 4.1) unless the sidecar says tau_m
+    # the injected excitation r, when logged, is the reference (docs/file-formats.md) unless the sidecar says tau_m
     closed = method == "closed-loop" or (method == "auto" and (signal == "r" or ("signal" not in exc and log.has("r"))))
     if closed and not log.has("r"):
         raise InputError(

@@ -1,6 +1,6 @@
 """Parameter files (schema ``sysid.params/1``, TOML): build, validate, read, write.
 
-Layout (DESIGN 4.2)::
+Layout (docs/file-formats.md)::
 
     schema = "sysid.params/1"
     [model]        structure, R

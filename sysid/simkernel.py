@@ -3,7 +3,7 @@
 This module holds only the compiled inner loop; :mod:`sysid.simulator` builds
 its inputs from a :class:`sysid.simulator.BenchConfig` and is the public API.
 
-The plant (DESIGN section 3, with the non-ideal effects of the simulator) has
+The plant (the paper's eqs. 1-3, with the non-ideal effects of the simulator) has
 six continuous states, integrated with classic RK4 in ``nsub`` equal substeps
 per controller sample (a substep in which a friction switches is redone in
 :data:`SWITCH_REFINE` steps):

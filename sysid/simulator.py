@@ -1,6 +1,6 @@
 """Bench simulator: logs like a real elastic-joint bench, with known truth.
 
-The plant is the two-mass model of DESIGN section 3 made nonlinear and
+The plant is the two-mass model of the paper's eqs. 1-3 made nonlinear and
 non-ideal the way hardware is: a selectable torsion stiffness curve (linear,
 cubic, harmonic-drive three-segment) with optional rate-independent hysteresis
 and lost motion, gear damping, motor and load friction (Coulomb, Stribeck,
@@ -70,7 +70,7 @@ __all__ = [
     "VENDOR_COUNTS",
 ]
 
-#: A cobot joint (gear ratio 101, harmonic drive), the example of DESIGN 4.2.
+#: A cobot joint (gear ratio 101, harmonic drive), the example of docs/file-formats.md.
 COBOT_PLANT = TwoMassParams(J_M=1.2e-4, J_L=2.1, D_M=5.0e-4, D_L=3.0, K=2.4e4, R=101.0)
 
 #: Plants by name (``sysid simulate --plant``).
@@ -985,7 +985,7 @@ class SimLog:
 
 
 def sidecar(result: SimResult, scenario: str, excitation: dict | None = None, controller: dict | None = None) -> dict:
-    """Sidecar tables for a simulated log (DESIGN 4.1 and the ``[excitation]`` contract)."""
+    """Sidecar tables for a simulated log (docs/file-formats.md and the ``[excitation]`` contract)."""
     frame = result.frame
     truth = result.truth
     fs = float(truth["fs"])

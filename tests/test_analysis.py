@@ -26,7 +26,7 @@ def _tf(num, den):
 
 
 def continuous_loop(plant: TwoMassParams, spec: ControllerSpec):
-    """The DESIGN 6 block diagrams written with python-control, with the sampled loop's delay
+    """The block diagrams of docs/controllers.md written with python-control, with the sampled loop's delay
     as a Pade approximation: (delay_samples + 1/2) T on the command (the ZOH's half sample) and
     T/2 on the held disturbance."""
     A, B, C, D = state_space(plant)

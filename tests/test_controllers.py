@@ -123,7 +123,7 @@ def test_backward_euler_is_continuous_at_mapped_s(method, dob):
 
 
 def test_continuous_controller_matches_design_equations():
-    """Hand-written DESIGN 6 formulas (not the block network) at a few s."""
+    """Hand-written formulas of docs/controllers.md (not the block network) at a few s."""
     p = PAPER_TABLE1
     f = np.array([0.3, 4.0, 40.0, 400.0])
     s = 2j * np.pi * f
@@ -170,7 +170,7 @@ def test_long_log_run_stays_bounded():
     np.testing.assert_array_equal(y[:4000], ref)
 
 
-DESIGN_TABLE = """
+DOCUMENTED_TABLE = """
 [controller]
 method = "prop"            # conv1 | conv2 | prop
 motor_dob = false
@@ -196,7 +196,7 @@ R = 1.0
 
 
 def test_from_table_design_example_and_round_trip():
-    table = tomllib.loads(DESIGN_TABLE)["controller"]
+    table = tomllib.loads(DOCUMENTED_TABLE)["controller"]
     spec = ControllerSpec.from_table(table, "run.toml")
     assert spec.method == "prop" and spec.pid.kd == 0.002 and spec.K_n == 93.6137
     assert spec.nominal == Nominal(0.002, 0.0057, 0.006, 0.0859, 1.0)
@@ -228,7 +228,7 @@ def test_table_round_trip_property(method, dob, T, delay, kp, ki, tau_q, order):
 
 
 def _bad(table_change, path=None):
-    table = tomllib.loads(DESIGN_TABLE)["controller"]
+    table = tomllib.loads(DOCUMENTED_TABLE)["controller"]
     target = table if path is None else table[path]
     table_change(target)
     return table
@@ -268,7 +268,7 @@ def test_bad_tables_name_the_key(path, change, expect):
 
 
 def test_conv2_needs_kn_and_conv1_needs_no_nominal():
-    table = tomllib.loads(DESIGN_TABLE)["controller"]
+    table = tomllib.loads(DOCUMENTED_TABLE)["controller"]
     table["method"] = "conv2"
     del table["dob"]["K_n"]
     with pytest.raises(InputError, match=r"K_n is missing"):

@@ -1,6 +1,6 @@
 """sysid evaluate: the paper scenario's qualitative results, evaluation of logs, JSON shape, CLI.
 
-Truth: the paper's claims (DESIGN 6 end) where they hold with the documented gains, and the
+Truth: the paper's claims (docs/controllers.md, last section) where they hold with the documented gains, and the
 documented departures (experiments/paper.py) where they do not; on an ideal bench log the
 digital twin and the d_L recovery must reproduce the log.
 """
@@ -35,7 +35,7 @@ def paper_eval():
 
 
 def test_paper_scenario_qualitative_results(paper_eval):
-    """DESIGN 6's claims on the paper setting (experiments/paper.py gains), in the time domain."""
+    """The paper's claims (docs/controllers.md) on the paper setting (experiments/paper.py gains), in the time domain."""
     ev = paper_eval
     c1, pr = ev.variant("conv1"), ev.variant("prop")
     c2 = {r: ev.variant("conv2", kn_ratio=r) for r in (0.2, 1.0, 5.0)}

@@ -1,4 +1,4 @@
-"""Log ingestion: canonical and vendor logs, units, sidecars, and every bad-input case of DESIGN 4.1."""
+"""Log ingestion: canonical and vendor logs, units, sidecars, and every bad-input case of docs/file-formats.md."""
 
 import hashlib
 import math

@@ -1,4 +1,4 @@
-"""Parameter files: exact round trip and validation on read (DESIGN 4.2)."""
+"""Parameter files: exact round trip and validation on read (docs/file-formats.md)."""
 
 import math
 

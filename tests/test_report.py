@@ -219,7 +219,7 @@ def test_evaluation_report(tmp_path, paper_eval):
 
 
 def test_parameter_file_with_fit_and_stiffness_tables_round_trips(tmp_path, fitted, swept):
-    """DESIGN 4.2 round trip with the real [fit], [correlation] and [stiffness] tables: same bytes."""
+    """Parameter-file round trip with the real [fit], [correlation] and [stiffness] tables: same bytes."""
     pf = fitted.to_paramfile({"tool": "twomass-sysid", "inputs": [{"file": "a.csv", "sha256": "00" * 32}]})
     pf = ParamFile(R=pf.R, parameters=pf.parameters, stddev=pf.stddev, provenance=pf.provenance,
                    tables={**pf.tables, "stiffness": swept.to_table()})
