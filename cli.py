@@ -39,6 +39,10 @@ MetaOpt = Annotated[Optional[Path], typer.Option("--meta", help="Sidecar TOML (d
 GearOpt = Annotated[Optional[float], typer.Option("--gear-ratio", help="Gear ratio R (overrides the sidecar).")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file.")]
 ReportOpt = Annotated[Optional[Path], typer.Option("--report", help="Also write a PDF report to this file.")]
+BandOpt = Annotated[Optional[str], typer.Option("--band", metavar="FMIN:FMAX",
+                                                 help="Use only the lines from FMIN to FMAX [Hz] (either may be empty).")]
+ExcludeOpt = Annotated[Optional[list[str]], typer.Option("--exclude", metavar="FMIN:FMAX",
+                                                         help="Leave out the lines from FMIN to FMAX [Hz], repeatable.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or messages on stderr.")]
 LogFsOpt = Annotated[Optional[str], typer.Option(
@@ -846,8 +850,21 @@ def simulate_fleet_cmd(
 
 
 # ---------------------------------------------------------------- frf (identification)
+def _band_options(band, exclude) -> dict:
+    """``--band`` and ``--exclude`` as the ``band`` and ``exclude`` options of the FRF and the fit."""
+    from sysid.frf import parse_band
+
+    out = {}
+    if band is not None:
+        out["band"] = parse_band(band, "--band")
+    if exclude:
+        out["exclude"] = [parse_band(e, "--exclude") for e in exclude]
+    return out
+
+
 def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
-                 map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None, fs=None):
+                 map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None, fs=None, band=None,
+                 exclude=None):
     """Read logs and estimate one FRF; returns ``(FRFData, files used, convention notes)``."""
     from sysid.conventions import logs_notes, reference_candidates, reference_hint
     from sysid.frf import frf_from_logs
@@ -858,6 +875,7 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
         outs = [o.strip() for entry in outputs for o in str(entry).split(",") if o.strip()]
     read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
     options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
+    options.update(_band_options(band, exclude))
     frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
     used = list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]
     R = gear_ratio if gear_ratio is not None else read[0].gear_ratio
@@ -933,6 +951,8 @@ def frf_cmd(
     transient_periods: Annotated[Optional[int], typer.Option(
         "--transient-periods", help="Leading periods to drop per realization (default: sidecar, else detected).")] = None,
     gear_ratio: GearOpt = None,
+    band: BandOpt = None,
+    exclude: ExcludeOpt = None,
     report: ReportOpt = None,
     map_: MapOpt = None,
     meta: MetaOpt = None,
@@ -952,8 +972,9 @@ def frf_cmd(
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
+    _band_options(band, exclude)  # a bad flag fails before the logs are read
     frf, used, notes = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet,
-                                    joint, torque_constant, fs=fs)
+                                    joint, torque_constant, fs=fs, band=band, exclude=exclude)
     write_frf_csv(out, frf)
     _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
     summary = {**frf_summary(frf), "notes": notes}
@@ -988,6 +1009,8 @@ def _fit_text(res, interval) -> str:
                  f"normalized cost {res.normalized_cost:.4g} (about 1 when the model is adequate)")
     lines.append("  fit " + ", ".join(f"{k} {v:.2f} %" for k, v in res.fit_percent.items())
                  + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
+    if res.uncertainty is not None:
+        lines.append(f"  uncertainty: {res.uncertainty.verdict}")
     if "lag" in res.stddev:
         lines.append(f"  actuator lag {res.lag:.4g} s" + (" (fixed)" if "lag" in res.fixed else f" +- {res.stddev['lag']:.2g} s"))
     if "k_ground" in res.stddev:
@@ -1046,6 +1069,8 @@ FIT_FLAGS = (
     ("joint", JointOpt, None, "joint"),
     ("torque_constant", KtOpt, None, "torque_constant"),
     ("fs", LogFsOpt, None, "fs"),
+    ("band", BandOpt, None, "band"),
+    ("exclude", ExcludeOpt, None, "exclude"),
 )
 
 

@@ -113,12 +113,13 @@ import numpy as np
 
 from .conventions import logs_notes
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, fill_dropped_periodic, frf_from_logs, leakage_apply, leakage_rows, steady_records
+from .frf import FRFData, fill_dropped_periodic, frf_from_logs, leakage_apply, leakage_rows, steady_records, take_lines
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .params import ParamFile
 from .stats import NORMAL_975, chi2_sf_even, f_sf_even
+from .uncertainty import BAND_CUT, Uncertainty, assess
 from .units import parameter_units
 
 __all__ = [
@@ -143,6 +144,7 @@ __all__ = [
     "plant_frf",
     "friction_estimate",
     "fit_logs",
+    "with_model_error",
 ]
 
 #: Names a fit can estimate or fix, in order: the physical parameters and the delay [s].
@@ -564,6 +566,10 @@ class FitResult:
     torques: dict = field(default_factory=dict)
     torque_terms: tuple = ()
     covariance: str = "model"
+    #: the input is a measured signal (continuous model, delay of either sign)
+    measured_input: bool = False
+    #: which uncertainty ``stddev`` is and why (:func:`with_model_error`); None: the fit's own
+    uncertainty: "Uncertainty | None" = None
     #: the automatic cogging scan: ``{"tried": [orders], "found": [orders], "motor_range": rad}``
     #: (empty when not run)
     cogging_scan: dict = field(default_factory=dict)
@@ -606,6 +612,7 @@ class FitResult:
             "converged": bool(self.converged),
             "function_evaluations": int(self.n_iter),
             "model": "sampled-zoh" if self.fs else "continuous",
+            "input": "measured" if self.measured_input else "command",
             "covariance": self.covariance,
             "starts": int(self.starts),
             "fixed": {k: float(v) for k, v in self.fixed.items()},
@@ -627,6 +634,8 @@ class FitResult:
             table["friction_load"] = self.friction_load.as_table()
         if self.torques:
             table["torques"] = {n: {"value": v, "stddev": sd} for n, (v, sd) in self.torques.items()}
+        if self.uncertainty is not None:
+            table["uncertainty"] = self.uncertainty.to_dict()
         if self.cogging_scan:
             table["cogging_scan"] = {k: [int(n) for n in v] if isinstance(v, list) else float(v)
                                      for k, v in self.cogging_scan.items()}
@@ -738,6 +747,11 @@ class TorqueTerm:
             return self.groups
         return tuple((fu[idx[:, 0]], np.arange(len(idx))[:, None], A.sum(axis=2, keepdims=True))
                      for fu, idx, A in self.groups)
+
+    def take(self, keep: np.ndarray) -> "TorqueTerm":
+        """The term at the lines where the boolean ``keep`` (nf,) is True."""
+        keep = np.asarray(keep, dtype=bool)
+        return _replace(self, groups=tuple((fu, idx[keep], A[:, keep]) for fu, idx, A in self.groups))
 
     def head(self, nb: int) -> tuple:
         """The groups of the first ``nb`` basis signals."""
@@ -1031,6 +1045,7 @@ def fit_two_mass(
     sampled: bool | None = None,
     estimate_ground: bool | None = False,
     friction=(),
+    measured_input: bool | None = None,
 ) -> FitResult:
     """Fit J_M, J_L, D_M, D_L, K (and the input delay) to measured FRFs.
 
@@ -1074,6 +1089,10 @@ def fit_two_mass(
     friction : sequence of TorqueTerm
         Torques of known shape on the plant (friction, cogging) whose coefficients are fitted
         with the other parameters (reported in ``torques``).
+    measured_input : bool, optional
+        The input is the sample of a continuous signal (a measured current), not a held command:
+        the model is the continuous one (no hold) with a delay of either sign. Default: from
+        ``frf.meta["tau_m"]`` (``"measured"``, the log's ``[experiment] tau_m``).
 
     Returns
     -------
@@ -1088,7 +1107,8 @@ def fit_two_mass(
     """
     if estimate_lag is None or estimate_ground is None:
         return _select_extras(frf, R, start, estimate_lag, estimate_ground, fix=fix, estimate_delay=estimate_delay,
-                              max_nfev=max_nfev, multistart=multistart, sampled=sampled, friction=friction)
+                              max_nfev=max_nfev, multistart=multistart, sampled=sampled, friction=friction,
+                              measured_input=measured_input)
     try:
         R = float(R)
     except (TypeError, ValueError):
@@ -1097,9 +1117,16 @@ def fit_two_mass(
         raise InputError(f"gear ratio R = {R!r} must be finite and > 0")
     fixed = _check_fix(fix)
     fs_meta = frf.meta.get("fs") if isinstance(frf.meta, dict) else None
+    if measured_input is None:
+        measured_input = isinstance(frf.meta, dict) and frf.meta.get("tau_m") == "measured"
     if sampled and not fs_meta:
         raise InputError("sampled fit: the FRF has no sample rate (meta 'fs'); fit the continuous model")
-    fs_model = float(fs_meta) if (sampled is None or sampled) and fs_meta else None
+    if sampled and measured_input:
+        raise InputError("sampled fit: the input is measured ([experiment] tau_m = \"measured\"), not held between "
+                         "samples; fit the continuous model")
+    fs_model = float(fs_meta) if (sampled is None or sampled) and fs_meta and not measured_input else None
+    # a held command acts after it is computed; a measured input may lag the torque it samples
+    delay_floor = -math.inf if measured_input else 0.0
     half = 0.5 / fs_model if fs_model else 0.0  # the hold's half sample, inside the sampled model
     reported_fixed = dict(fixed)
     if "delay" in fixed:
@@ -1151,7 +1178,7 @@ def fit_two_mass(
     if start is not None:
         p_start = start.params if isinstance(start, FitResult) else start
         warm = {n: getattr(p_start, n) for n in FIT_NAMES}
-        warm["delay"] = max(warm["delay"] - half, 0.0)
+        warm["delay"] = max(warm["delay"] - half, delay_floor)
         if isinstance(start, FitResult):
             warm.update(lag=start.lag, k_ground=start.k_ground)
         if isinstance(start, FitResult):
@@ -1159,10 +1186,10 @@ def fit_two_mass(
         starts.append(_with_lag({**torque_start, **warm, **fixed}))
         first_sol = _run_lm(prob, starts[0], max_nfev)
         if multistart and (first_sol is None or first_sol.status <= 0 or first_sol.cost > threshold):
-            starts += [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, 0.0), **fixed})
+            starts += [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, delay_floor), **fixed})
                        for v in initial_guess(data, R)]
     else:
-        starts = [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, 0.0), **fixed})
+        starts = [_with_lag({**torque_start, **v, "delay": max(v["delay"] - half, delay_floor), **fixed})
                   for v in initial_guess(data, R)]
 
     # 1) the best data-driven start, fully; 2) if its cost is improbable for an adequate model, the
@@ -1203,9 +1230,11 @@ def fit_two_mass(
 
     warnings: list[str] = []
     values = prob.values(best.x)
-    for name, what in (("delay", "non-causal: check that input and outputs are aligned"),
-                       ("lag", "a lead, not a lag")):
-        if name not in free or values[name] >= 0:
+    held_msg = ("non-causal for a held command: if the logged torque is a measured signal (a current), declare "
+            "[experiment] tau_m = \"measured\" in the sidecar, and the continuous model is fitted with a delay of "
+            "either sign; otherwise check that input and outputs are aligned")
+    for name, what in (("delay", held_msg), ("lag", "a lead, not a lag")):
+        if name not in free or values[name] >= 0 or (name == "delay" and measured_input):
             continue
         Jd = prob.jac(best.x)
         k = free.index(name)
@@ -1268,7 +1297,7 @@ def fit_two_mass(
     stddev_t = {n: float(v) for n, v in zip(free, sd) if n in torque_start}
     stddev.update({n: float(v) for n, v in zip(free, sd) if n not in torque_start})
 
-    params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, 0.0))
+    params = TwoMassParams(**{n: values[n] for n in PARAMETER_NAMES}, R=R, delay=max(values["delay"] + half, delay_floor))
     cost = float(best.cost)  # the solver's cost = 0.5 sum r^2 = sum |w|^2 = V
     norm_cost = cost / e_mean
     Gm = prob.model(values)
@@ -1337,6 +1366,7 @@ def fit_two_mass(
         torques={n: (float(values[n]), float(stddev_t[n])) for n in torque_names},
         torque_terms=friction,
         covariance="sandwich" if robust else "model",
+        measured_input=bool(measured_input),
         problem=(prob, best.x),
     )
 
@@ -1368,6 +1398,16 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     per-line covariance (noise and stochastic distortion alike), and blind to error components
     the parameters absorb.
     """
+    A_inv, g = line_scores(prob, x, Jr)
+    meat = np.real(g.T @ g.conj())
+    cov_x = A_inv @ meat @ A_inv
+    return 0.5 * (cov_x + cov_x.T)
+
+
+def line_scores(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(A^-1, g)``: the inverse Gauss-Newton information ``(J^T J)^-1`` (in ``x``) and each
+    line's score ``g_k = J_k^H (I - H_kk / 2)^(-1/2) r_k`` (nf, n_x) complex, with the leverage
+    correction HC2 of :func:`_sandwich`; the real-stacked score of line ``k`` is ``sqrt(2) Re g_k``."""
     nf, ny = prob.WG.shape
     half = nf * ny
     n = Jr.shape[1]
@@ -1382,9 +1422,78 @@ def _sandwich(prob: _Problem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     lam, V = np.linalg.eigh(np.eye(ny)[None] - Hk)
     shrink = np.einsum("kij,kj,klj->kil", V, np.clip(lam, 1e-6, None) ** -0.5, V.conj())
     g = np.einsum("kip,ki->kp", Jc.conj(), np.einsum("kij,kj->ki", shrink, rc))
-    meat = np.real(g.T @ g.conj())
-    cov_x = A_inv @ meat @ A_inv
-    return 0.5 * (cov_x + cov_x.T)
+    return A_inv, g
+
+
+def _free_values(res: FitResult) -> tuple[dict, dict]:
+    """Estimates and stddevs (SI, as reported) of every free parameter of ``res``, torques included."""
+    values = {**res.params.as_dict(), "lag": res.lag, "k_ground": res.k_ground}
+    values.update({n: v for n, (v, _) in res.torques.items()})
+    sd = dict(res.stddev)
+    sd.update({n: s for n, (_, s) in res.torques.items()})
+    return {n: values[n] for n in res.names}, {n: sd[n] for n in res.names}
+
+
+def _refit_lines(res: FitResult, keep: np.ndarray) -> FitResult:
+    """``res``'s model refitted at the lines where ``keep`` is True, from its optimum; the lag and
+    the ground stiffness decided again by the data of those lines (as an analysis of that band
+    alone would), unless fixed."""
+    fix = dict(res.fixed)
+    if "delay" in fix:  # the effective delay, the hold's half sample included
+        fix["delay"] = res.params.delay
+    return fit_two_mass(take_lines(res.frf, keep), res.params.R, fix=fix, start=res, multistart=False,
+                        estimate_lag=None, estimate_ground=None,
+                        friction=[t.take(keep) for t in res.torque_terms], measured_input=res.measured_input,
+                        sampled=res.fs is not None)
+
+
+def with_model_error(res: FitResult) -> FitResult:
+    """``res`` with the uncertainty that includes model error when its residual test fails
+    (:mod:`sysid.uncertainty`), and in any case the account of which uncertainty it reports.
+
+    For an adequate model the stddevs stay the fit's own. Otherwise they come from the
+    residuals with their correlation between neighbouring lines, plus the spread of refits
+    with the top and the bottom :data:`sysid.uncertainty.BAND_CUT` of the lines left out
+    beyond what the noise explains.
+    """
+    prob, x = res.problem
+    values, sd = _free_values(res)
+    Jr = prob.jac(x)
+    A_inv, g = line_scores(prob, x, Jr)
+    pv = prob.values(x)
+    to_si = np.array([prob.scales[n] if n in prob.linear else pv[n] for n in res.names])
+    a = sml_factors(res.dof, len(res.frf.outputs))[0]
+    excess = res.residual_check.q - a * len(res.frf.outputs)
+    nf = len(res.frf.f)
+    cut = max(1, int(round(BAND_CUT * nf)))
+
+    def refit(keep):
+        def run():
+            r = _refit_lines(res, keep)
+            v, s = _free_values(r)
+            return (float(r.frf.f[0]), float(r.frf.f[-1])), v, s
+        return run
+
+    # the band's ends, but never the lines that carry the modes (within 25 % of the anti-resonance
+    # and the resonance): a refit without them measures their identifiability, not model error
+    p = res.params
+    f_a = math.sqrt(p.K / p.J_L) / (2 * math.pi)
+    f_r = math.sqrt(p.K / p.J_L + p.K / (p.R**2 * p.J_M)) / (2 * math.pi)
+    f = res.frf.f
+    top = f <= max(f[nf - cut - 1], 1.25 * f_r)
+    bottom = f >= min(f[cut], 0.75 * f_a)
+    sd_new, cov, u = assess(values, res.names, sd, adequate=res.residual_check.adequate,
+                            normalized_cost=res.normalized_cost, f=res.frf.f, excess=excess, A_inv=A_inv,
+                            scores=math.sqrt(2.0) * g.real, to_si=to_si,
+                            refits=[(label, refit(keep)) for label, keep in (("top left out", top), ("bottom left out", bottom))
+                                    if 0 < np.sum(~keep) and np.sum(keep) > len(res.names)])
+    if cov is None:
+        return _replace(res, uncertainty=u)
+    stddev = {n: (sd_new[n] if n in sd_new else v) for n, v in res.stddev.items()}
+    torques = {n: (v, sd_new.get(n, s)) for n, (v, s) in res.torques.items()}
+    d = np.sqrt(np.diag(cov))
+    return _replace(res, stddev=stddev, torques=torques, cov=cov, correlation=cov / np.outer(d, d), uncertainty=u,
+                    covariance=res.covariance + "+model-error")
 
 
 def _select_extras(frf, R, start, estimate_lag, estimate_ground, *, fix, **kw) -> FitResult:
@@ -2079,6 +2188,7 @@ def fit_logs(
     estimate_ground: bool | None = None,
     cogging_orders=(),
     scan_cogging: bool = True,
+    model_error: bool = True,
     **frf_options,
 ) -> FitResult:
     """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
@@ -2109,6 +2219,9 @@ def fit_logs(
     friction : bool
     cogging_orders : sequence of int
     scan_cogging : bool
+    model_error : bool
+        Report the uncertainty with the model error included when the residual test fails
+        (:func:`with_model_error`).
     **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
     """
     logs = list(logs)
@@ -2127,6 +2240,8 @@ def fit_logs(
         if not signs:
             raise
         raise ConvergenceError(f"{exc}; {'; '.join(signs)}") from None
+    if model_error:
+        result = with_model_error(result)
     return _replace(result, warnings=notes + list(result.warnings))
 
 

@@ -47,6 +47,10 @@ class FitOptions:
         K_t [N m/A] for signals mapped in A (over ``[experiment] torque_constant``).
     fs : float or None
         The controller's sample rate [Hz] behind the logs' stamps (over ``[experiment] fs``).
+    band : str or (float, float) or None
+        ``FMIN:FMAX`` [Hz]: only the lines in this band are fitted (``--band``).
+    exclude : tuple
+        ``FMIN:FMAX`` ranges [Hz] whose lines are left out (``--exclude``, repeatable).
     """
 
     gear_ratio: float | None = None
@@ -62,8 +66,16 @@ class FitOptions:
     joint: int | None = None
     torque_constant: float | None = None
     fs: float | None = None
+    band: object = None
+    exclude: tuple = ()
 
     def __post_init__(self) -> None:
+        from .frf import parse_band
+
+        if isinstance(self.band, str):
+            object.__setattr__(self, "band", parse_band(self.band, "--band"))
+        object.__setattr__(self, "exclude", tuple(parse_band(e, "--exclude") if isinstance(e, str) else tuple(e)
+                                                  for e in (self.exclude or ())))
         if self.fs is not None:  # checked as the log reader checks it, before any log is read
             from .logs import _declared_fs
 
@@ -148,7 +160,8 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
         Bad inputs or options, one line naming the file or flag.
     """
     from .fileio import provenance
-    from .fit import fit_logs, fit_two_mass
+    from .fit import fit_logs, fit_two_mass, with_model_error
+    from .frf import select_lines
 
     inputs = [Path(p) for p in inputs]
     fixed = options.fixed()
@@ -168,7 +181,7 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
                 or options.fs is not None):
             raise InputError(f"{inputs[0]}: --map, --meta, --joint, --torque-constant and --fs apply to logs, "
                              "not to an FRF CSV")
-        frf = read_frf_csv(inputs[0])
+        frf = select_lines(read_frf_csv(inputs[0]), options.band, options.exclude)
         R = options.gear_ratio if options.gear_ratio is not None else frf.meta.get("R")
         where = f"{inputs[0]} has no R"
     else:
@@ -191,12 +204,14 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
     if not R > 0:
         raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
     if all(kinds):
-        res = fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not options.no_delay, estimate_lag=options.lag,
-                           estimate_ground=options.ground)
+        res = with_model_error(fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not options.no_delay,
+                                            estimate_lag=options.lag, estimate_ground=options.ground))
     else:
         res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not options.no_delay, friction=not options.no_friction,
                        estimate_lag=options.lag, estimate_ground=options.ground,
-                       cogging_orders=tuple(options.cogging), scan_cogging=options.scan_cogging)
+                       cogging_orders=tuple(options.cogging), scan_cogging=options.scan_cogging,
+                       **({"band": options.band} if options.band is not None else {}),
+                       **({"exclude": list(options.exclude)} if options.exclude else {}))
     known = {str(lg.path): lg.sha256 for lg in logs}
     used = list(dict.fromkeys(used))
     pf = res.to_paramfile(provenance(used, command=list(command) if command is not None else None, hashes=known))

@@ -33,7 +33,11 @@ Domain Approach*, 2nd ed., chapters 2, 3 and 7):
     it is significant over the band (``meta["distortion"]``). On an odd grid
     the output at the non-excited odd and even bins of the band, relative to
     the noise there, gives the odd and even distortion levels
-    (``meta["distortion_levels"]``, about 0 dB without distortion).
+    (``meta["distortion_levels"]``, about 0 dB without distortion). With one
+    realization of such a grid the odd detection lines' excess over the noise,
+    smoothed over neighbours and divided by ``|U|^2``, is the distortion
+    variance at the excited lines (``dist_var``); it enters ``cov`` when
+    significant (``meta["distortion"]["source"]``).
 ``closed-loop``
     The excitation is the injected signal ``r``: ``G = S_YR / S_UR`` (ratio of
     cross spectra with the reference), which feedback of the noise does not
@@ -88,6 +92,10 @@ __all__ = [
     "detect_transient_periods",
     "default_outputs",
     "frf_summary",
+    "parse_band",
+    "select_lines",
+    "take_lines",
+    "line_mask",
 ]
 
 #: Values of ``method`` accepted by :func:`frf_from_log` (``auto`` chooses).
@@ -285,6 +293,7 @@ class _Realization:
     dof: int  # noise bins behind cov
     input_snr: np.ndarray  # (nk,) dB, |U|^2 over the input noise at each line
     exc_level: np.ndarray  # (ny,) mean |Ybar|^2 at the excited lines
+    u2: np.ndarray | None = None  # (nk,) |U|^2 at the lines (record DFT, leakage removed)
     suggested: int = 0  # transient periods the detector sees where a count was given
     filled: int = 0  # dropped samples filled from the same phase of the other periods
     left_out: tuple = ()  # steady periods (0-based in the realization) left out for their gaps
@@ -425,7 +434,7 @@ def _one_realization(
     return _Realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
-        suggested=suggested, filled=filled, left_out=left_out,
+        suggested=suggested, filled=filled, left_out=left_out, u2=np.abs(U) ** 2,
     )
 
 
@@ -587,7 +596,36 @@ def _smoothed_distortion(excess: np.ndarray, G: np.ndarray, half: int = DIST_SMO
     return np.maximum(np.where(np.isfinite(level), level, 0.0), 0.0) * g2
 
 
-def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int):
+def _detection_distortion(real: _Realization, lines: np.ndarray, det_bins: dict, half: int = DIST_SMOOTH_LINES):
+    """Stochastic distortion variance of ``G`` (nl, ny) at the excited ``lines`` of one realization,
+    from the output at the odd detection lines, and its z-score (ny,) against noise alone.
+
+    An odd nonlinearity driven by an odd multisine puts its contributions at odd bins, excited or
+    not, at a level smooth in frequency: the power at the odd detection lines in excess of the
+    noise there, averaged over ``2 half + 1`` neighbouring detection lines and taken at the nearest
+    excited lines, estimates the distortion's variance at those (Pintelon and Schoukens, the BLA
+    from one realization); divided by ``|U|^2`` it is that of ``G``. None when the grid has no
+    odd detection lines.
+    """
+    if "odd" not in real.det_level or real.u2 is None or len(det_bins.get("odd", ())) < 3:
+        return None, None
+    y2, noise = real.det_level["odd"]  # (nd, ny)
+    bins = np.asarray(det_bins["odd"], dtype=float)
+    nd, ny = y2.shape
+    ratio = y2 / np.maximum(noise, 1e-300)
+    d = float(real.dof)
+    # |Z|^2 over the noise estimate (d dof) is F(2, 2d) without distortion
+    mean_f, sd_f = d / (d - 1.0), math.sqrt(d**3 / ((d - 1) ** 2 * (d - 2))) if d > 2 else math.inf
+    z = (ratio.mean(axis=0) - mean_f) / (sd_f / math.sqrt(nd))
+    excess = y2 - noise * mean_f
+    csum = np.concatenate([np.zeros((1, ny)), np.cumsum(excess, axis=0)])
+    lo, hi = np.clip(np.arange(nd) - half, 0, nd), np.clip(np.arange(nd) + half + 1, 0, nd)
+    smooth = np.maximum((csum[hi] - csum[lo]) / (hi - lo)[:, None], 0.0)
+    at_lines = np.stack([np.interp(lines, bins, smooth[:, j]) for j in range(ny)], axis=1)
+    return at_lines / real.u2[:, None], z
+
+
+def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int, lines=None, det_bins=None):
     """BLA over realizations: G, cov, dof, noise_var, dist_var, coherence, info, cov_noise."""
     M = len(reals)
     Gm = np.stack([r.G for r in reals])
@@ -628,6 +666,22 @@ def _combine(reals: list[_Realization], include_distortion: bool | None, ny: int
             "distortion_in_cov": include,
             "dist_dof": M - 1,
         }
+    elif lines is not None and det_bins:
+        dist, z = _detection_distortion(reals[0], np.asarray(lines), det_bins)
+        if dist is not None:
+            significant = bool(np.any(z > 4.0))
+            include = significant if include_distortion is None else bool(include_distortion)
+            dist_var = dist
+            if include:
+                # one realization: the distortion is part of the error the fit must weight with, and
+                # the residual test judges the model against noise and distortion together
+                cov = cov_n + np.einsum("ki,ij->kij", dist_var, np.eye(ny))
+            info = {
+                "source": "odd detection lines",
+                "distortion_z": [float(v) for v in z],
+                "distortion_significant": significant,
+                "distortion_in_cov": include,
+            }
     return G, cov, dof, noise_var, dist_var, coherence, info, cov_noise
 
 
@@ -825,7 +879,7 @@ def _periodic_result(
 ) -> FRFData:
     reals, lines, det_bins, n_per = parts.reals, parts.lines, parts.det_bins, parts.n_per
     ny = len(outputs)
-    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_noise = _combine(reals, include_distortion, ny)
+    G, cov, dof, noise_var, dist_var, coherence, dinfo, cov_noise = _combine(reals, include_distortion, ny, lines, det_bins)
     f = lines * (fs / n_per)
     M = len(reals)
     method = "closed-loop" if closed_loop else ("bla" if M > 1 else "periodic")
@@ -1265,7 +1319,7 @@ def _log_meta(log, plan: _Plan, options: dict) -> dict:
     R = options.pop("gear_ratio", None)
     if R is None:
         R = log.gear_ratio
-    meta = {"period_source": plan.period_source}
+    meta = {"period_source": plan.period_source, "tau_m": log.tau_m_kind}
     if R is not None:
         meta["R"] = float(R)
     if getattr(log, "per_amp", False):
@@ -1314,7 +1368,8 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
         ``detrend``, ``include_distortion`` (periodic); ``nperseg``,
         ``noverlap``, ``window`` (h1); ``degree``, ``half_width``, ``step``
         (lpm); ``f_range`` (h1, lpm); ``gear_ratio`` (recorded as ``meta["R"]``,
-        default the sidecar's).
+        default the sidecar's); ``band`` ``(fmin, fmax)`` [Hz] and ``exclude`` (a list of such
+        pairs): the lines kept (:func:`select_lines`), any estimator.
 
     Returns
     -------
@@ -1322,12 +1377,14 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
         ``meta`` holds ``R`` (when known), ``fs``, periods used and dropped,
         realizations, SNR and distortion levels.
     """
-    parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, dict(options))
+    options = dict(options)
+    band, exclude = options.pop("band", None), options.pop("exclude", ())
+    parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, options)
     if isinstance(parts, FRFData):
-        return parts
+        return select_lines(parts, band, exclude)
     opts = meta.pop("_options")
-    return _periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
-                            sources=(log.path.name,), meta=meta, **opts)
+    return select_lines(_periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
+                                         sources=(log.path.name,), meta=meta, **opts), band, exclude)
 
 
 def _log_parts(log, outputs, transient_periods, method, options):
@@ -1397,6 +1454,12 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
         raise InputError("no log given")
     if len(logs) == 1:
         return frf_from_log(logs[0], outputs, transient_periods, method, **options)
+    options = dict(options)
+    band, exclude = options.pop("band", None), options.pop("exclude", ())
+    return select_lines(_frf_of_logs(logs, outputs, transient_periods, method, options), band, exclude)
+
+
+def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
     # transient periods per log (a sequence of per-log values) or one value for all
     per_log_transient = (list(transient_periods) if isinstance(transient_periods, (list, tuple))
                          and len(transient_periods) == len(logs) and all(np.ndim(t) == 1 for t in transient_periods)
@@ -1412,6 +1475,9 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
     for (parts, plan, o, _m), lg in zip(results[1:], logs[1:]):
         if o != outs:
             raise InputError(f"{lg.path.name}: outputs {o} differ from {outs} of {logs[0].path.name}")
+        if _m.get("tau_m") != meta0.get("tau_m"):
+            raise InputError(f"{lg.path.name}: [experiment] tau_m = {_m.get('tau_m')!r} differs from "
+                             f"{meta0.get('tau_m')!r} of {logs[0].path.name}; expected one kind of input")
         if isinstance(parts, FRFData) != isinstance(first_parts, FRFData) or plan.method != first_plan.method:
             raise InputError(f"{lg.path.name}: estimator {plan.method} differs from {first_plan.method} of "
                              f"{logs[0].path.name}; pass --method to choose one")
@@ -1456,6 +1522,76 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
         f=f0, outputs=outs, G=G, cov=cov, dof=int(sum(fr.dof for fr in frfs)), noise_var=noise_var,
         coherence=coh, input="tau_m", method=frfs[0].method, sources=sources, meta=meta,
     )
+
+
+def parse_band(text: str, flag: str = "--band") -> tuple[float, float]:
+    """``"FMIN:FMAX"`` [Hz] as a pair of floats, ``0 <= FMIN < FMAX`` (either side may be empty:
+    open)."""
+    lo, sep, hi = str(text).partition(":")
+    try:
+        a = float(lo) if lo.strip() else 0.0
+        b = float(hi) if hi.strip() else math.inf
+    except ValueError:
+        a = b = math.nan
+    if not sep or not (a >= 0 and b > a) or math.isnan(b):
+        raise InputError(f"{flag} {text!r}: expected FMIN:FMAX in Hz with 0 <= FMIN < FMAX (e.g. 13:150)")
+    return a, b
+
+
+def line_mask(f: np.ndarray, band=None, exclude=()) -> np.ndarray:
+    """Lines of ``f`` [Hz] inside ``band`` ``(fmin, fmax)`` (inclusive, None: all) and outside every
+    ``exclude`` range (inclusive)."""
+    f = np.asarray(f, dtype=float)
+    keep = np.ones(len(f), dtype=bool)
+    if band is not None:
+        keep &= (f >= band[0]) & (f <= band[1])
+    for lo, hi in exclude or ():
+        keep &= ~((f >= lo) & (f <= hi))
+    return keep
+
+
+def select_lines(frf: FRFData, band=None, exclude=()) -> FRFData:
+    """``frf`` at the lines in ``band`` and outside ``exclude`` (``(fmin, fmax)`` pairs [Hz]).
+
+    Every per-line array is cut; a periodic estimate's ``meta["lines"]`` (the bins the FRFs of
+    other signals of the same logs are taken at) follows, while the noise and distortion
+    estimates stay those of the whole record (the free bins between the lines do not depend on
+    which lines are kept). ``meta["selection"]`` records the band, the exclusions and the lines
+    left out. Raises :class:`InputError` when no line remains.
+    """
+    exclude = [tuple(map(float, e)) for e in (exclude or ())]
+    if band is None and not exclude:
+        return frf
+    keep = line_mask(frf.f, band, exclude)
+    if keep.sum() < 1:
+        what = (f"band {band[0]:g}:{band[1]:g} Hz" if band is not None else "the band") + "".join(
+            f", excluding {lo:g}:{hi:g} Hz" for lo, hi in exclude)
+        raise InputError(f"{what}: none of the {len(frf.f)} lines ({frf.f[0]:.4g}-{frf.f[-1]:.4g} Hz) remains")
+    out = take_lines(frf, keep)
+    prev = frf.meta.get("selection", {})
+    sel = {"exclude_hz": prev.get("exclude_hz", []) + [[lo, hi] for lo, hi in exclude],
+           "lines_left_out": int(prev.get("lines_left_out", 0) + (~keep).sum())}
+    if band is not None or "band_hz" in prev:
+        sel["band_hz"] = [float(band[0]), float(band[1])] if band is not None else prev["band_hz"]
+    out.meta["selection"] = sel
+    return out
+
+
+def take_lines(frf: FRFData, keep: np.ndarray) -> FRFData:
+    """``frf`` at the lines where the boolean ``keep`` (nf,) is True (see :func:`select_lines`)."""
+    keep = np.asarray(keep, dtype=bool)
+
+    def cut(a):
+        return None if a is None else np.asarray(a)[keep]
+
+    meta = dict(frf.meta)
+    if "lines" in meta and len(meta["lines"]) == len(frf.f):
+        meta["lines"] = [int(k) for k, ok in zip(meta["lines"], keep) if ok]
+    noise_var = cut(frf.noise_var)
+    if noise_var is not None:
+        meta["snr_db"] = _snr_db(cut(frf.G), noise_var, tuple(frf.outputs))
+    return replace(frf, f=cut(frf.f), G=cut(frf.G), cov=cut(frf.cov), noise_var=noise_var, dist_var=cut(frf.dist_var),
+                   coherence=cut(frf.coherence), cov_noise=cut(frf.cov_noise), meta=meta)
 
 
 def steady_records(meta: dict, n_logs: int) -> list | None:
@@ -1533,7 +1669,7 @@ def frf_summary(frf: FRFData) -> dict:
     for key in ("R", "torque_unit", "fs", "samples_per_period", "period_source", "realizations", "periods_used",
                 "periods_dropped", "transient_source", "transient_suggested", "segments", "records", "snr_db",
                 "distortion_levels", "filled_samples", "periods_left_out", "segments_with_gaps_left_out",
-                "gap_free_segment"):
+                "gap_free_segment", "selection"):
         if key in m:
             out[key] = m[key]
     if frf.dist_var is not None:

@@ -72,7 +72,9 @@ __all__ = ["N_PARAMS", "run_kernel", "curve_torque_array"]
 #: Kinematic-error terms: KE_TERMS slots of (side 0 motor / 1 load, order, amplitude [rad], phase [rad]).
 KE_TERMS = 4
 P_KE = 36
-N_PARAMS = P_KE + 4 * KE_TERMS
+#: Quadratic gear damping [N m s^2/rad^2] on d(dtheta)/dt |d(dtheta)/dt|, after the kinematic-error slots.
+P_CQUAD = P_KE + 4 * KE_TERMS
+N_PARAMS = P_CQUAD + 1
 
 TWO_PI = 2.0 * math.pi
 
@@ -152,7 +154,7 @@ def _joint_torque(p, thm, wm, thl, wl, h):
     """Torque transmitted by the gear (what the torque sensor sees) [N m]."""
     d, dd, _, _ = _elastic(p, thm, wm, thl, wl)
     de, contact = _dead(p, d)
-    return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + p[P_CGEAR] * dd)
+    return contact * (_curve(p, de) + 0.5 * p[P_HYST] * h + (p[P_CGEAR] + p[P_CQUAD] * abs(dd)) * dd)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -284,7 +286,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     states : (n, 7) float64
         Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
     """
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33], p[34], p[35], p[36], p[37], p[38], p[39], p[40], p[41], p[42], p[43], p[44], p[45], p[46], p[47], p[48], p[49], p[50], p[51])  # parameters as a tuple: constants in registers for the inner loop
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33], p[34], p[35], p[36], p[37], p[38], p[39], p[40], p[41], p[42], p[43], p[44], p[45], p[46], p[47], p[48], p[49], p[50], p[51], p[52])  # parameters as a tuple: constants in registers for the inner loop
     dt = 1.0 / fs / nsub
     nc = Ac.shape[0]
     xc = np.zeros(nc)
