@@ -237,7 +237,7 @@ def test_paper_qualitative_results():
 
 
 def test_high_margin_pid_departs_as_documented():
-    """With 22 dB of gain margin Conv2 survives K_n = 5 K and its 0.2 K bandwidth falls (paper.py, README)."""
+    """With 22 dB of gain margin Conv2 survives K_n = 5 K and its 0.2 K bandwidth falls (paper.py, docs/paper.md)."""
     spec = lambda m, r: paper_spec(m, False, r).replace(pid=HIGH_MARGIN_PID)  # noqa: E731
     nominal = analyze(PAPER_PLANT, spec("conv2", 1.0))
     assert nominal.stable and nominal.gain_margin_db > 20
