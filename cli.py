@@ -852,7 +852,7 @@ def simulate_fleet_cmd(
 # ---------------------------------------------------------------- frf (identification)
 def _band_options(band, exclude) -> dict:
     """``--band`` and ``--exclude`` as the ``band`` and ``exclude`` options of the FRF and the fit."""
-    from sysid.frf import parse_band
+    from sysid.frf_data import parse_band
 
     out = {}
     if band is not None:
@@ -867,7 +867,7 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
                  exclude=None):
     """Read logs and estimate one FRF; returns ``(FRFData, files used, convention notes)``."""
     from sysid.conventions import logs_notes, reference_candidates, reference_hint
-    from sysid.frf import frf_from_logs
+    from sysid.log_frf import frf_from_logs
     from sysid.logs import read_columns
 
     outs = None
@@ -905,7 +905,7 @@ def _dropped_text(summary: dict) -> list:
 
 
 def _frf_text(summary: dict) -> str:
-    """A few lines for stderr from :func:`sysid.frf.frf_summary`."""
+    """A few lines for stderr from :func:`sysid.frf_data.frf_summary`."""
     est = summary.get("estimator") or summary["method"]
     lines = [f"FRF {summary['method']} ({est}) from {', '.join(summary['sources'])}: {summary['lines']} lines "
              f"{summary['f_min_hz']:.4g}-{summary['f_max_hz']:.4g} Hz, outputs {', '.join(summary['outputs'])}, "
@@ -963,7 +963,7 @@ def frf_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Nonparametric FRFs tau_m -> theta_m, theta_l, tau_s with noise and distortion levels -> CSV."""
-    from sysid.frf import frf_summary
+    from sysid.frf_data import frf_summary
     from sysid.frfio import write_frf_csv
 
     out = out if out is not None else Path(logs[0].name.split(".")[0] + ".frf.csv")

@@ -85,7 +85,7 @@ def main() -> None:
         cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-c", "import cli, sysid.fit, sysid.frf, sysid.logs, sysid.frfio"], check=True, env=env)
+    subprocess.run([sys.executable, "-c", "import cli, sysid.fit, sysid.log_frf, sysid.logs, sysid.frfio"], check=True, env=env)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     c_import = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     wall = min(walls)
@@ -102,7 +102,7 @@ def main() -> None:
 
     # in-process breakdown
     from sysid.fit import fit_logs, fit_two_mass
-    from sysid.frf import frf_from_logs
+    from sysid.log_frf import frf_from_logs
     from sysid.logs import read_log
 
     t = time.perf_counter()

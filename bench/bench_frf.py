@@ -25,7 +25,7 @@ import pandas as pd
 from sysid import simulator as sim
 from sysid.excitation import design_multisine
 from sysid.fileio import write_csv, write_toml
-from sysid.frf import frf_from_log
+from sysid.log_frf import frf_from_log
 from sysid.frfio import read_frf_csv, write_frf_csv
 from sysid.logs import read_log
 

@@ -37,7 +37,7 @@ def main() -> None:
     from experiments.evaluate import evaluate_paper
     from experiments.plots import pages_from_evaluation
     from sysid.fit import fit_two_mass
-    from sysid.frf import frf_from_logs
+    from sysid.log_frf import frf_from_logs
     from sysid.logs import read_log
     from sysid.report import report_pages, write_report
     from sysid.stiffness import stiffness_from_log

@@ -231,7 +231,7 @@ def sign_checks(log: Log, R: float | None = None, frf=None, travel: TravelRatio 
     log : Log
     R : float, optional
         Gear ratio (default the sidecar's; the sign tests need only its sign, > 0).
-    frf : sysid.frf.FRFData, optional
+    frf : sysid.frf_data.FRFData, optional
         The FRFs from ``tau_m`` of this log's experiment; they add the test against ``tau_m`` (at
         the lowest lines, where the joint moves as one body, the motor is a mass:
         ``theta_m / tau_m`` is near ``-1 / (J w^2)``), the torque sensor's test at every line and,

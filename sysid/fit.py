@@ -2,7 +2,7 @@
 
 The estimator
 -------------
-At every line ``k`` the measured FRF vector ``G_k`` (outputs of :class:`~sysid.frf.FRFData`)
+At every line ``k`` the measured FRF vector ``G_k`` (outputs of :class:`~sysid.frf_data.FRFData`)
 differs from the model by ``e_k(theta) = G_k - G(theta, s_k) exp(-s_k tau)``. With circular
 complex Gaussian errors of covariance ``C_k`` (correlated across outputs: torque ripple and
 friction enter every output), the negative log-likelihood is, up to constants, the cost
@@ -113,7 +113,9 @@ import numpy as np
 
 from .conventions import logs_notes
 from .errors import ConvergenceError, InputError
-from .frf import FRFData, fill_dropped_periodic, frf_from_logs, leakage_apply, leakage_rows, steady_records, take_lines
+from .frf_data import FRFData, take_lines
+from .leakage import leakage_apply, leakage_rows
+from .log_frf import fill_dropped_periodic, frf_from_logs, steady_records
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
@@ -711,7 +713,7 @@ class TorqueTerm:
     ``G + (G_dL h) @ coef`` for one on the load (:func:`plant_frf`; ``d_L`` opposes the load),
     where ``(P h)`` is the estimator's FRF from the motor torque to the basis signals as they
     reach each output through the plant ``P``. That is linear in ``P`` on the record's bins
-    (:func:`sysid.frf.leakage_map`): ``groups`` holds, per group of basis signals, the bin
+    (:func:`sysid.leakage.leakage_map`): ``groups`` holds, per group of basis signals, the bin
     frequencies ``fu`` [Hz] (nu,), per line the indices ``idx`` (nf, ne) into them and the
     weights ``A`` (nb_g, nf, ne), so that basis ``b`` reaches the outputs as
     ``sum_e A[b, :, e] P(fu[idx[:, e]])``. Terms measured at the lines alone
@@ -2191,7 +2193,7 @@ def fit_logs(
     model_error: bool = True,
     **frf_options,
 ) -> FitResult:
-    """FRFs from multisine logs (:func:`sysid.frf.frf_from_logs`) and the grey-box fit.
+    """FRFs from multisine logs (:func:`sysid.log_frf.frf_from_logs`) and the grey-box fit.
 
     With ``friction`` (default) and periodic logs with a torque sensor, the friction of each side
     (Coulomb, and Stribeck when the data call for it) is estimated after a first fit
@@ -2222,7 +2224,7 @@ def fit_logs(
     model_error : bool
         Report the uncertainty with the model error included when the residual test fails
         (:func:`with_model_error`).
-    **frf_options : passed to :func:`sysid.frf.frf_from_logs`.
+    **frf_options : passed to :func:`sysid.log_frf.frf_from_logs`.
     """
     logs = list(logs)
     orders = tuple(int(n) for n in cogging_orders)
@@ -2723,7 +2725,7 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     """:class:`TorqueTerm` of each spec, measured as the estimator of ``frf`` measures the outputs.
 
     A periodic ``frf``: each realization's record (its steady periods) through
-    :func:`sysid.frf.leakage_map`, the realizations averaged, so that the term is exact on the
+    :func:`sysid.leakage.leakage_map`, the realizations averaged, so that the term is exact on the
     record's bins. Where a basis signal is not periodic (cogging of a drifting motor, friction)
     its content in the bins around a line enters the estimator's leakage step there through the
     plant, which at the lowest lines changes steeply from bin to bin; evaluated at the line alone,
@@ -2759,7 +2761,7 @@ def _torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
 
 def _realization_rows(logs, m: dict, counts: list) -> list:
     """Per realization of a periodic FRF (``m`` its meta): its log, its record and the estimator's
-    rows (:func:`sysid.frf.leakage_rows`), shared by every basis signal."""
+    rows (:func:`sysid.leakage.leakage_rows`), shared by every basis signal."""
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
     out = []
     for k, a, _steady, rows in steady_records(m, len(logs)):

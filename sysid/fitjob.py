@@ -70,7 +70,7 @@ class FitOptions:
     exclude: tuple = ()
 
     def __post_init__(self) -> None:
-        from .frf import parse_band
+        from .frf_data import parse_band
 
         if isinstance(self.band, str):
             object.__setattr__(self, "band", parse_band(self.band, "--band"))
@@ -161,7 +161,7 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
     """
     from .fileio import provenance
     from .fit import fit_logs, fit_two_mass, with_model_error
-    from .frf import select_lines
+    from .frf_data import select_lines
 
     inputs = [Path(p) for p in inputs]
     fixed = options.fixed()

@@ -1,4 +1,4 @@
-"""FRF files: write and read :class:`sysid.frf.FRFData` as CSV (the I/O edge of the FRF stage).
+"""FRF files: write and read :class:`sysid.frf_data.FRFData` as CSV (the I/O edge of the FRF stage).
 
 Format ``sysid.frf/1``: a CSV file (gzip-compressed when the name ends in
 ``.gz``) whose first lines are a TOML header, each line prefixed by ``# ``::
@@ -49,7 +49,7 @@ import pandas as pd
 
 from .errors import InputError
 from .fileio import write_bytes
-from .frf import FRFData
+from .frf_data import FRFData
 
 __all__ = ["FRF_SCHEMA", "write_frf_csv", "read_frf_csv", "frf_frame", "is_frf_csv"]
 

@@ -1,6 +1,6 @@
 """Figures of the identification stage: FRF Bode plots, fit residuals, stiffness curve, fleet trends.
 
-Every function takes result objects (:class:`~sysid.frf.FRFData`, a fit result or a
+Every function takes result objects (:class:`~sysid.frf_data.FRFData`, a fit result or a
 :class:`~sysid.model.TwoMassParams`, a stiffness result or a ``[stiffness]`` table) and
 returns ``(fig, axes)``: a :class:`matplotlib.figure.Figure` built without pyplot (no
 global figure manager, nothing shown, nothing saved) and its axes, so that a caller can
@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from .frf import FRFData
+from .frf_data import FRFData
 from .model import TwoMassParams, antiresonance_hz, frf as model_frf, resonance_hz
 from .stiffness import cubic_torque, three_segment_tangent, three_segment_torque
 

@@ -40,7 +40,7 @@ from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
 from .fileio import atomic_path, now_iso, provenance as _provenance, tool_version
-from .frf import FRFData
+from .frf_data import FRFData
 from .logs import sha256_file
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
 from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
@@ -285,8 +285,8 @@ def _model_term_lines(fit, params) -> list[str]:
 
 
 def _frf_lines(frf: FRFData) -> list[str]:
-    """Key facts of the FRF estimate (:func:`sysid.frf.frf_summary`), one line each."""
-    from .frf import frf_summary
+    """Key facts of the FRF estimate (:func:`sysid.frf_data.frf_summary`), one line each."""
+    from .frf_data import frf_summary
 
     out = []
     for key, value in frf_summary(frf).items():

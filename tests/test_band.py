@@ -7,7 +7,8 @@ import pytest
 
 from sysid.errors import InputError
 from sysid.fit import fit_logs, fit_two_mass, synthetic_frf
-from sysid.frf import frf_from_logs, line_mask, parse_band, select_lines
+from sysid.frf_data import line_mask, parse_band, select_lines
+from sysid.log_frf import frf_from_logs
 from sysid.logs import read_log
 from sysid.model import PAPER_TABLE1
 

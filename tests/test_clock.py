@@ -225,7 +225,7 @@ def test_periodic_frf_fills_dropped_samples_from_the_other_periods(tmp_path):
     """The same run logged whole and with 2 % of the samples dropped: the FRFs differ by about the
     noise of the dropped samples (a small fraction of the FRF's own noise), the noise dof count the
     filled samples, and a period with a long gap is left out with those on its shorter side."""
-    from sysid.frf import frf_from_log
+    from sysid.log_frf import frf_from_log
 
     full_path, _ = _cobot_multisine(tmp_path, "full")
     drop_path, sl = _cobot_multisine(tmp_path, "drop", drop_rate=0.02)
@@ -254,7 +254,7 @@ def test_periodic_frf_fills_dropped_samples_from_the_other_periods(tmp_path):
 
 
 def test_stiffness_and_h1_use_only_logged_samples(tmp_path):
-    from sysid.frf import frf_from_log
+    from sysid.log_frf import frf_from_log
 
     path, _ = _cobot_multisine(tmp_path, "drop", drop_rate=0.02)
     log = read_log(path)

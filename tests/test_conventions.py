@@ -27,7 +27,8 @@ from sysid.errors import InputError
 from sysid.excitation import design_multisine, detect_period, excited_lines, far_above
 from sysid.fileio import write_csv, write_toml
 from sysid.fit import _unidentifiable, fit_two_mass, model_frf
-from sysid.frf import FRFData, frf_from_logs
+from sysid.frf_data import FRFData
+from sysid.log_frf import frf_from_logs
 from sysid.logs import parse_map, read_columns, read_log
 from sysid.model import TwoMassParams
 from sysid.simulator import multisine_run, paper_bench

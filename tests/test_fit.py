@@ -20,7 +20,7 @@ from sysid.fit import (
     sml_factors,
     synthetic_frf,
 )
-from sysid.frf import FRFData
+from sysid.frf_data import FRFData
 from sysid.model import PAPER_TABLE1, TwoMassParams, ss_frf, state_space
 from sysid.params import loads_params, dumps_params
 

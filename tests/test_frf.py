@@ -20,7 +20,8 @@ from scipy import stats
 from scipy.signal import cont2discrete, lfilter, ss2tf
 
 from sysid.errors import InputError
-from sysid.frf import detect_transient_periods, frf_h1, frf_lpm, frf_periodic
+from sysid.nonperiodic import frf_h1, frf_lpm
+from sysid.periodic import detect_transient_periods, frf_periodic
 from sysid.model import PAPER_TABLE1, state_space, ss_frf
 
 FS = 1000.0
@@ -206,7 +207,7 @@ def test_excited_lines_found_without_being_told():
 
 
 def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_signal():
-    """:func:`sysid.frf.leakage_map` against the estimator itself and against time-domain
+    """:func:`sysid.leakage.leakage_map` against the estimator itself and against time-domain
     filtering. x is a cogging-like signal of a drifting angle (not periodic: content in the bins
     between the lines). With P = 1 the map's sum is the estimator's FRF to x (the same algebra).
     Through a discrete plant (a pole and a resonance with 5 % damping, scipy's lfilter from rest,
@@ -216,7 +217,7 @@ def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_si
     memory of x before the record (a transient the leakage step does not remove where the plant's
     poles are sharper than the bins: with a pole at 0.99 the map's error is a tenth of the flat
     one's)."""
-    from sysid.frf import leakage_map
+    from sysid.leakage import leakage_map
 
     rng = np.random.default_rng(12)
     n_per, P, drop = 500, 10, 4
@@ -473,7 +474,7 @@ from pathlib import Path  # noqa: E402
 
 from sysid import simulator as sim  # noqa: E402
 from sysid.excitation import design_multisine  # noqa: E402
-from sysid.frf import frf_from_log, frf_from_logs  # noqa: E402
+from sysid.log_frf import frf_from_log, frf_from_logs  # noqa: E402
 from sysid.logs import Log, read_log  # noqa: E402
 
 SIM_FS = 2000.0

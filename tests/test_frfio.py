@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 from sysid.errors import InputError
-from sysid.frf import FRFData, frf_periodic
+from sysid.frf_data import FRFData
+from sysid.periodic import frf_periodic
 from sysid.frfio import FRF_SCHEMA, read_frf_csv, write_frf_csv
 
 

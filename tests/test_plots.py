@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from matplotlib.text import Text
 
 from sysid.fit import fit_two_mass
-from sysid.frf import FRFData
+from sysid.frf_data import FRFData
 from sysid.model import PAPER_TABLE1, frf as model_frf
 from sysid.params import ParamFile
 from sysid.plots import (

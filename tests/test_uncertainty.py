@@ -8,7 +8,7 @@ import pytest
 from scipy.signal import lfilter
 
 from sysid.fit import fit_logs, fit_two_mass, synthetic_frf, with_model_error
-from sysid.frf import FRFData
+from sysid.frf_data import FRFData
 from sysid.model import PAPER_TABLE1
 from sysid.uncertainty import hac_covariance, hac_lags, misfit_ranges
 
@@ -143,7 +143,7 @@ def test_distortion_from_the_detection_lines_of_one_realization_matches_the_spre
     the FRF over 10 realizations (the BLA estimate), and it enters the covariance."""
     from scipy.signal import lfilter
 
-    from sysid.frf import frf_periodic
+    from sysid.periodic import frf_periodic
 
     n, P, M = 1024, 4, 10
     lines = np.arange(5, 200, 4)  # 4k + 1: odd, every other odd line a detection line

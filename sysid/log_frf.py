@@ -1,0 +1,410 @@
+"""FRFs of logs: the estimation plan of each log and the FRF of one or several logs.
+
+Reads what a log's sidecar says (excitation, realizations, transient periods, dropped samples),
+picks the estimator (``method``), and combines the logs' realizations into one :class:`FRFData`;
+also the steady records of the logs and their dropped samples filled (used by the fit's
+time-domain signals).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .frf_data import ESTIMATION_METHODS, FRFData, KNOWN_OUTPUTS, diag_real, line_snr_db, select_lines
+from .nonperiodic import frf_h1, frf_lpm
+from .periodic import PeriodicParts, fill_from_periods, periodic_parts, periodic_result
+
+__all__ = [
+    "fill_dropped_periodic",
+    "steady_records",
+    "frf_from_log",
+    "frf_from_logs",
+    "default_outputs",
+]
+
+
+# ---------------------------------------------------------------------------- logs
+
+
+def default_outputs(log) -> tuple:
+    """theta_m, theta_l and tau_s, those the log has (in that order)."""
+    outs = tuple(o for o in KNOWN_OUTPUTS if log.has(o))
+    if not outs:
+        raise InputError(
+            f"{log.path.name}: none of the outputs {', '.join(KNOWN_OUTPUTS)} is in the log; "
+            "map a column with --map theta_m=COLUMN[:UNIT]"
+        )
+    return outs
+
+
+def _int_list(value, where: str) -> list[int]:
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return [int(value)]
+    if not isinstance(value, (list, tuple)) or not all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in value
+    ):
+        raise InputError(f"{where}: {value!r}, expected an integer or a list of integers")
+    return [int(v) for v in value]
+
+
+@dataclass(frozen=True)
+class _Plan:
+    method: str  # periodic | closed-loop | h1 | lpm
+    n_per: int | None
+    lines: list | None
+    periods: int | None
+    starts: list | None
+    transient: object
+    reference: bool
+    period_source: str
+    fs: float
+    grid: str | None
+    transient_source: str
+    check_transient: bool = False  # the sidecar's count: checked against the detector
+
+
+def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
+    if method not in ESTIMATION_METHODS:
+        raise InputError(f"method: {method!r}, expected one of {', '.join(ESTIMATION_METHODS)}")
+    name = log.path.name
+    where = f"{log.meta_path.name if log.meta_path else name} [excitation]"
+    exc = log.table("excitation")
+    signal = exc.get("signal", "tau_m")
+    if signal not in ("tau_m", "r"):
+        raise InputError(f"{where} signal: {signal!r}, expected 'tau_m' (open loop) or 'r' (closed loop)")
+    # the injected excitation r, when logged, is the reference (docs/file-formats.md) unless the sidecar says tau_m
+    closed = method == "closed-loop" or (method == "auto" and (signal == "r" or ("signal" not in exc and log.has("r"))))
+    if closed and not log.has("r"):
+        raise InputError(
+            f"{name}: closed-loop estimation needs the injected excitation 'r', which is not in the log; "
+            "map it with --map r=COLUMN[:UNIT]"
+        )
+    fs = float(log.fs)
+    n_per = options.pop("samples_per_period", None)
+    lines = options.pop("lines", None)
+    periods = options.pop("periods", None)
+    starts = options.pop("start_samples", None)
+    period_source = "given" if n_per is not None else None
+    transient_source = "given" if transient_periods is not None else "detected"
+    if n_per is None and "samples_per_period" in exc:
+        n_per = exc["samples_per_period"]
+        if isinstance(n_per, bool) or not isinstance(n_per, int) or n_per < 4:
+            raise InputError(f"{where} samples_per_period: {n_per!r}, expected an integer >= 4")
+        period_source = "sidecar"
+        if "fs" in exc:
+            fx = exc["fs"]
+            if isinstance(fx, bool) or not isinstance(fx, (int, float)) or not fx > 0:
+                raise InputError(f"{where} fs: {fx!r}, expected a positive number [Hz]")
+            if abs(fx / fs - 1.0) > 0.01:
+                raise InputError(
+                    f"{where} fs: {fx!r} Hz, but the log's time column gives {fs:.6g} Hz; expected the same"
+                )
+            fs = float(fx)
+        if lines is None and "lines" in exc:
+            lines = _int_list(exc["lines"], f"{where} lines")
+        if periods is None and "periods" in exc:
+            periods = _int_list(exc["periods"], f"{where} periods")[0]
+        if starts is None and "start_samples" in exc:
+            starts = _int_list(exc["start_samples"], f"{where} start_samples")
+        elif starts is None and "realizations" in exc and periods is not None:
+            # realizations back to back without a start list
+            m = _int_list(exc["realizations"], f"{where} realizations")[0]
+            starts = [i * periods * n_per for i in range(max(m, 1))]
+        if transient_periods is None and "transient_periods" in exc:
+            transient_source = "sidecar"
+            transient_periods = _int_list(exc["transient_periods"], f"{where} transient_periods")
+            if len(transient_periods) == 1:
+                transient_periods = transient_periods[0]
+    if n_per is None and method in ("auto", "periodic", "closed-loop"):
+        from .excitation import detect_period
+
+        x = log.signal("r" if closed else "tau_m")
+        n_det, lines_det = detect_period(x, log.dt)
+        if n_det is not None:
+            n_per, period_source = int(n_det), "detected"
+            if lines is None and len(lines_det):
+                lines = [int(k) for k in lines_det]
+    if method == "periodic" and n_per is None:
+        raise InputError(
+            f"{name}: no excitation period: the sidecar has no [excitation] samples_per_period and none was "
+            "detected in tau_m; use --method h1 or lpm for non-periodic logs"
+        )
+    if method == "auto":
+        method = "closed-loop" if closed else ("periodic" if n_per is not None else "lpm")
+    return _Plan(
+        method=method, n_per=n_per, lines=lines, periods=periods, starts=starts, transient=transient_periods,
+        reference=closed, period_source=period_source or "none", fs=fs, grid=exc.get("grid"),
+        transient_source=transient_source, check_transient=transient_source == "sidecar",
+    )
+
+
+def _log_meta(log, plan: _Plan, options: dict) -> dict:
+    R = options.pop("gear_ratio", None)
+    if R is None:
+        R = log.gear_ratio
+    meta = {"period_source": plan.period_source, "tau_m": log.tau_m_kind}
+    if R is not None:
+        meta["R"] = float(R)
+    if getattr(log, "per_amp", False):
+        meta["torque_unit"] = "A"  # a current without a torque constant: the FRFs and the fit's parameters per A
+    if plan.grid is not None:
+        meta["grid"] = str(plan.grid)
+    return meta
+
+
+def _arrays(log, outputs):
+    outputs = default_outputs(log) if outputs is None else tuple(outputs)
+    for o in outputs:
+        if o not in KNOWN_OUTPUTS:
+            raise InputError(f"outputs: {o!r}, expected some of {', '.join(KNOWN_OUTPUTS)}")
+    if len(set(outputs)) != len(outputs) or not outputs:
+        raise InputError(f"outputs: {outputs!r}, expected distinct names")
+    u = log.signal("tau_m")
+    y = np.column_stack([log.signal(o) for o in outputs])
+    return u, y, outputs
+
+
+def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto", **options) -> FRFData:
+    """FRFs from the motor torque ``tau_m`` to the outputs of one log.
+
+    Parameters
+    ----------
+    log : sysid.logs.Log
+        A log read with :func:`sysid.logs.read_log`.
+    outputs : sequence of str, optional
+        Default: ``theta_m``, ``theta_l`` and ``tau_s``, those logged.
+    transient_periods : int or list of int, optional
+        Leading periods to drop per realization; default the sidecar's
+        ``[excitation] transient_periods``, else detected. A sidecar's count is
+        checked: where the detector (:func:`detect_transient_periods`) sees the
+        response still settling after it (a joint with friction can take several
+        periods to reach its drift velocity), ``meta["transient_suggested"]``
+        has its counts; they are not applied, since on a quiet bench the
+        detector also flags remnants far below what matters, and every period
+        dropped costs the noise estimate dof.
+    method : str
+        ``auto`` (periodic/BLA when the log is periodic, by the sidecar's
+        ``[excitation]`` or detected; closed-loop when its excitation signal is
+        ``r``; else LPM), ``periodic``, ``h1``, ``lpm`` or ``closed-loop``.
+    **options
+        ``samples_per_period``, ``lines``, ``periods``, ``start_samples``,
+        ``detrend``, ``include_distortion`` (periodic); ``nperseg``,
+        ``noverlap``, ``window`` (h1); ``degree``, ``half_width``, ``step``
+        (lpm); ``f_range`` (h1, lpm); ``gear_ratio`` (recorded as ``meta["R"]``,
+        default the sidecar's); ``band`` ``(fmin, fmax)`` [Hz] and ``exclude`` (a list of such
+        pairs): the lines kept (:func:`select_lines`), any estimator.
+
+    Returns
+    -------
+    FRFData
+        ``meta`` holds ``R`` (when known), ``fs``, periods used and dropped,
+        realizations, SNR and distortion levels.
+    """
+    options = dict(options)
+    band, exclude = options.pop("band", None), options.pop("exclude", ())
+    parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, options)
+    if isinstance(parts, FRFData):
+        return select_lines(parts, band, exclude)
+    opts = meta.pop("_options")
+    return select_lines(periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
+                                         sources=(log.path.name,), meta=meta, **opts), band, exclude)
+
+
+def _log_parts(log, outputs, transient_periods, method, options):
+    plan = _plan(log, method, transient_periods, options)
+    meta = _log_meta(log, plan, options)
+    u, y, outputs = _arrays(log, outputs)
+    r = log.signal("r") if plan.reference else None
+    src = (log.path.name,)
+    periodic_keys = ("detrend", "include_distortion")
+    try:
+        if plan.method in ("periodic", "closed-loop") and plan.n_per is not None:
+            include = options.pop("include_distortion", None)
+            detrend = options.pop("detrend", True)
+            _no_more(options, log)
+            parts = periodic_parts(
+                u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
+                start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
+                check_transient=plan.check_transient, present=log.present if log.dropped else None,
+            )
+            parts = replace(parts, transient_source=plan.transient_source)
+            meta["_options"] = {"include_distortion": include}
+            return parts, plan, outputs, meta
+        for k in periodic_keys:
+            options.pop(k, None)
+        if plan.method == "h1":
+            keys = ("nperseg", "noverlap", "window", "f_range")
+            kw = {k: options.pop(k) for k in keys if k in options}
+            _no_more(options, log)
+            return frf_h1(u, y, fs=plan.fs, outputs=outputs, sources=src, meta=meta,
+                          present=log.present if log.dropped else None, **kw), plan, outputs, meta
+        if log.dropped:
+            # the LPM takes one DFT of the record: the longest stretch without a dropped sample when it
+            # holds at least half the log, else the whole record with the dropped samples filled
+            a, b = max(log.gap_free_segments(), key=lambda ab: ab[1] - ab[0])
+            if 2 * (b - a) >= len(u):
+                u, y, r = u[a:b], y[a:b], (r[a:b] if r is not None else None)
+                meta["gap_free_segment"] = [a, b]
+            else:
+                meta["filled_samples"] = int(log.dropped)
+        keys = ("degree", "half_width", "step", "f_range")
+        kw = {k: options.pop(k) for k in keys if k in options}
+        _no_more(options, log)
+        return frf_lpm(u, y, fs=plan.fs, reference=r, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta
+    except InputError as exc:
+        raise InputError(f"{log.path.name}: {exc}") from None
+
+
+def _no_more(options: dict, log) -> None:
+    if options:
+        raise InputError(f"option {next(iter(options))!r} does not apply to this estimator")
+
+
+def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "auto", **options) -> FRFData:
+    """One FRF from several logs of the same experiment design.
+
+    Periodic logs: every realization of every log enters one best linear
+    approximation (noise variance from the periods, total variance from the
+    realizations). They must share the period and the excited lines.
+    Non-periodic logs: the estimates on a common frequency grid are averaged
+    (``cov`` summed and divided by ``M**2``, ``dof`` summed).
+
+    Parameters are those of :func:`frf_from_log`; ``transient_periods`` may
+    also give one value (or list) per log.
+    """
+    logs = list(logs)
+    if not logs:
+        raise InputError("no log given")
+    if len(logs) == 1:
+        return frf_from_log(logs[0], outputs, transient_periods, method, **options)
+    options = dict(options)
+    band, exclude = options.pop("band", None), options.pop("exclude", ())
+    return select_lines(_frf_of_logs(logs, outputs, transient_periods, method, options), band, exclude)
+
+
+def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
+    # transient periods per log (a sequence of per-log values) or one value for all
+    per_log_transient = (list(transient_periods) if isinstance(transient_periods, (list, tuple))
+                         and len(transient_periods) == len(logs) and all(np.ndim(t) == 1 for t in transient_periods)
+                         else [transient_periods] * len(logs))
+    kinds = {bool(getattr(lg, "per_amp", False)) for lg in logs}
+    if len(kinds) > 1:
+        odd = next(lg for lg in logs if getattr(lg, "per_amp", False) != getattr(logs[0], "per_amp", False))
+        raise InputError(f"{odd.path.name}: its torque is {'a current in A without' if odd.per_amp else 'in N m, with'} "
+                         f"a torque constant, unlike {logs[0].path.name}; give --torque-constant for all of them")
+    results = [_log_parts(lg, outputs, t, method, dict(options)) for lg, t in zip(logs, per_log_transient)]
+    first_parts, first_plan, outs, meta0 = results[0]
+    sources = tuple(lg.path.name for lg in logs)
+    for (parts, plan, o, _m), lg in zip(results[1:], logs[1:]):
+        if o != outs:
+            raise InputError(f"{lg.path.name}: outputs {o} differ from {outs} of {logs[0].path.name}")
+        if _m.get("tau_m") != meta0.get("tau_m"):
+            raise InputError(f"{lg.path.name}: [experiment] tau_m = {_m.get('tau_m')!r} differs from "
+                             f"{meta0.get('tau_m')!r} of {logs[0].path.name}; expected one kind of input")
+        if isinstance(parts, FRFData) != isinstance(first_parts, FRFData) or plan.method != first_plan.method:
+            raise InputError(f"{lg.path.name}: estimator {plan.method} differs from {first_plan.method} of "
+                             f"{logs[0].path.name}; pass --method to choose one")
+    if not isinstance(first_parts, FRFData):
+        f0 = first_parts.lines * (first_plan.fs / first_parts.n_per)
+        reals = []
+        per_log = []
+        for (parts, plan, _o, _m), lg in zip(results, logs):
+            f = parts.lines * (plan.fs / parts.n_per)
+            if f.shape != f0.shape or not np.allclose(f, f0, rtol=1e-9, atol=0):
+                raise InputError(
+                    f"{lg.path.name}: excited lines differ from those of {logs[0].path.name}; "
+                    "only logs with the same multisine grid can be combined"
+                )
+            reals.extend(parts.reals)
+            per_log.append({"file": lg.path.name, "realizations": len(parts.reals),
+                            "periods_used": [r.periods for r in parts.reals],
+                            "periods_dropped": [r.dropped for r in parts.reals]})
+        merged = PeriodicParts(
+            reals, first_parts.lines, first_parts.det_bins, first_parts.n_per,
+            [s for (p, *_r) in results for s in p.starts], first_parts.lines_source, first_parts.transient_source,
+        )
+        opts = meta0.pop("_options")
+        meta0["logs"] = per_log
+        return periodic_result(merged, fs=first_plan.fs, outputs=outs, closed_loop=first_plan.method == "closed-loop",
+                                sources=sources, meta=meta0, **opts)
+    frfs = [r[0] for r in results]
+    f0 = frfs[0].f
+    for fr, lg in zip(frfs[1:], logs[1:]):
+        if fr.f.shape != f0.shape or not np.allclose(fr.f, f0, rtol=1e-9, atol=0):
+            raise InputError(f"{lg.path.name}: frequency grid differs from that of {logs[0].path.name} "
+                             "(same length and sample rate needed to combine non-periodic logs)")
+    M = len(frfs)
+    G = np.mean([fr.G for fr in frfs], axis=0)
+    cov = np.sum([fr.cov for fr in frfs], axis=0) / M**2
+    coh = np.mean([fr.coherence for fr in frfs], axis=0) if all(fr.coherence is not None for fr in frfs) else None
+    meta = dict(frfs[0].meta)
+    meta["records"] = M
+    noise_var = diag_real(cov)
+    meta["snr_db"] = line_snr_db(G, noise_var, outs)
+    return FRFData(
+        f=f0, outputs=outs, G=G, cov=cov, dof=int(sum(fr.dof for fr in frfs)), noise_var=noise_var,
+        coherence=coh, input="tau_m", method=frfs[0].method, sources=sources, meta=meta,
+    )
+
+
+def steady_records(meta: dict, n_logs: int) -> list | None:
+    """Per realization of a periodic FRF (``meta`` its :attr:`FRFData.meta`) of ``n_logs`` logs:
+    ``(log index, first sample of its steady periods, steady periods, rows used)``; the rows leave
+    out the periods the estimator left out for their gaps. None when it is not a periodic estimate
+    of these logs."""
+    m = meta if isinstance(meta, dict) else {}
+    if m.get("estimator") != "periodic" or "start_samples" not in m:
+        return None
+    counts = [e["realizations"] for e in m["logs"]] if "logs" in m else [len(m["start_samples"])]
+    if len(counts) != n_logs or sum(counts) != len(m["start_samples"]):
+        return None
+    n_per = int(m["samples_per_period"])
+    left = m.get("periods_left_out", [[] for _ in m["start_samples"]])
+    out = []
+    owner = [k for k, c in enumerate(counts) for _ in range(c)]
+    for j, k in enumerate(owner):
+        first = int(m["periods_dropped"][j])
+        a = int(m["start_samples"][j]) + first * n_per
+        steady = int(m["periods_used"][j]) + len(left[j])
+        kept = [p for p in range(first, first + steady) if p not in left[j]]
+        rows = np.concatenate([np.arange(n_per) + int(m["start_samples"][j]) + p * n_per for p in kept])
+        out.append((k, a, steady, rows))
+    return out
+
+
+def fill_dropped_periodic(logs, frf: FRFData) -> list:
+    """The logs with their dropped samples filled as the periodic ``frf`` filled them.
+
+    Each realization's steady periods get :func:`fill_from_periods` (the same phase of the other
+    periods), so an analysis of the time signals (the fit's friction and cogging signals) sees the
+    data the FRF saw. Logs without dropped samples, or a non-periodic ``frf``, come back unchanged.
+    """
+    logs = list(logs)
+    recs = steady_records(frf.meta, len(logs))
+    if recs is None or not any(lg.dropped for lg in logs):
+        return logs
+    n_per = int(frf.meta["samples_per_period"])
+    values = {k: logs[k].data.to_numpy(dtype=float, copy=True) for k in {r[0] for r in recs} if logs[k].dropped}
+    for k, a, steady, _rows in recs:
+        if k not in values:
+            continue
+        b = a + steady * n_per
+        have = logs[k].present[a:b].reshape(steady, n_per)
+        if have.all():
+            continue
+        seg = values[k][a:b].reshape(steady, n_per, -1)
+        filled, keep, _n = fill_from_periods(seg, have)
+        seg[keep] = filled
+        values[k][a:b] = seg.reshape(steady * n_per, -1)
+    out = []
+    for k, lg in enumerate(logs):
+        if k in values:
+            data = pd.DataFrame(values[k], columns=lg.data.columns)
+            data["t"] = lg.data["t"].to_numpy()
+            lg = replace(lg, data=data)
+        out.append(lg)
+    return out
