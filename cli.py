@@ -1327,10 +1327,12 @@ def stiffness_cmd(
     from sysid.fileio import provenance
     from sysid.logs import read_log
     from sysid.params import ParamFile, read_params, write_params
-    from sysid import stiffness as st
+    from sysid.stiffness_analysis import log_gear_ratio, stiffness_from_logs
+    from sysid.stiffness_check import cross_check, excited_range
+    from sysid.stiffness_models import MODEL_NAMES
 
-    if model != "auto" and model not in st.MODEL_NAMES:
-        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(st.MODEL_NAMES)}")
+    if model != "auto" and model not in MODEL_NAMES:
+        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(MODEL_NAMES)}")
     if not 11 <= points <= 1001:
         raise InputError(f"--points {points}: expected 11 to 1001")
     if tau_s is not None and tau_s not in ("sensor", "current"):
@@ -1345,10 +1347,10 @@ def stiffness_cmd(
     with progress("stiffness", total=1, quiet=quiet or json_) as advance:
         R = gear_ratio
         r_note = ""
-        if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
+        if R is None and all(log_gear_ratio(lg) is None for lg in read):
             R = fitfile.R if fitfile is not None else 1.0
             r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
-        result = st.stiffness_from_logs(read, R=R, model=model, kinematic_error=not no_kinematic_error, tau_s=tau_s)
+        result = stiffness_from_logs(read, R=R, model=model, kinematic_error=not no_kinematic_error, tau_s=tau_s)
         advance()
     _warn_conventions(read, result.R, quiet or json_)
     check = None
@@ -1362,12 +1364,12 @@ def stiffness_cmd(
         K_sd = fitfile.stddev.get("K", 0.0)
         if range_log is not None:
             rl = read_log(range_log)
-            samples = st.excited_range(result, rl.signal("tau_s"))
-            check = st.cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {range_log.name}")
+            samples = excited_range(result, rl.signal("tau_s"))
+            check = cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {range_log.name}")
         elif rng is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
+            check = cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
         elif recorded is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
+            check = cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
         else:
             say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
     if check is not None:

@@ -25,8 +25,8 @@ import pandas as pd
 from sysid import simulator as sim
 from sysid.excitation import design_multisine
 from sysid.fileio import write_csv, write_toml
-from sysid.log_frf import frf_from_log
 from sysid.frfio import read_frf_csv, write_frf_csv
+from sysid.log_frf import frf_from_log
 from sysid.logs import read_log
 
 

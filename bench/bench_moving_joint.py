@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sysid import simulator as sim  # noqa: E402
 from sysid.fileio import write_csv, write_toml  # noqa: E402
 from sysid.logs import read_log  # noqa: E402
-from sysid.stiffness import stiffness_from_logs  # noqa: E402
+from sysid.stiffness_analysis import stiffness_from_logs  # noqa: E402
 
 TRUTH = {"K1": 3.1e4, "K2": 5.0e4, "K3": 5.7e4, "T1": 14.0, "T2": 48.0}
 LIMITS = {"K1": 0.05, "K2": 0.05, "K3": 0.05, "T1": 0.10, "T2": 0.10, "coulomb": 0.10, "viscous": 0.10}

@@ -40,7 +40,7 @@ def main() -> None:
     from sysid.log_frf import frf_from_logs
     from sysid.logs import read_log
     from sysid.report import report_pages, write_report
-    from sysid.stiffness import stiffness_from_log
+    from sysid.stiffness_analysis import stiffness_from_log
 
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)

@@ -25,7 +25,7 @@ from sysid import simulator as sim  # noqa: E402
 from sysid.fileio import write_csv, write_toml  # noqa: E402
 from sysid.logs import read_log  # noqa: E402
 from sysid.model import TwoMassParams  # noqa: E402
-from sysid.stiffness import stiffness_from_log  # noqa: E402
+from sysid.stiffness_analysis import stiffness_from_log  # noqa: E402
 
 
 def make_log(folder: Path, rows: int, fmt: str) -> Path:

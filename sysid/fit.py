@@ -115,8 +115,8 @@ from .conventions import logs_notes
 from .errors import ConvergenceError, InputError
 from .frf_data import FRFData, take_lines
 from .leakage import leakage_apply, leakage_rows
-from .log_frf import fill_dropped_periodic, frf_from_logs, steady_records
 from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more than a fit
+from .log_frf import fill_dropped_periodic, frf_from_logs, steady_records
 
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .params import ParamFile

@@ -25,7 +25,7 @@ from scipy import stats
 
 from .frf_data import FRFData
 from .model import TwoMassParams, antiresonance_hz, frf as model_frf, resonance_hz
-from .stiffness import cubic_torque, three_segment_tangent, three_segment_torque
+from .stiffness_models import cubic_torque, three_segment_tangent, three_segment_torque
 
 __all__ = [
     "PAGE_SIZE",
@@ -366,7 +366,7 @@ def stiffness_curve(
     Parameters
     ----------
     stiffness : StiffnessResult or mapping
-        A result of :func:`sysid.stiffness.stiffness_from_log`, or the ``[stiffness]`` table of a
+        A result of :func:`sysid.stiffness_analysis.stiffness_from_log`, or the ``[stiffness]`` table of a
         parameter file; a table carries no branches, mid-line or bands, so the page then shows its
         lookup table and the models rebuilt from their coefficients, and says so.
     K_fit : (float, float), optional

@@ -52,7 +52,7 @@ __all__ = ["Page", "TextBlock", "write_report", "write_pages", "write_fleet_repo
 #: Units of the parameters as printed in the tables (SI; see :func:`sysid.units.parameter_units`).
 PARAMETER_UNITS = parameter_units()
 
-#: Units of the stiffness models' coefficients (sysid.stiffness).
+#: Units of the stiffness models' coefficients (sysid.stiffness_models).
 _STIFFNESS_UNITS = {"k": "N m/rad", "k1": "N m/rad", "k3": "N m/rad^3", "K1": "N m/rad", "K2": "N m/rad",
                     "K3": "N m/rad", "T1": "N m", "T2": "N m", "edf": "-", "lam": "-"}
 
@@ -642,7 +642,7 @@ def write_report(
     fit : fit result, optional
         A :class:`sysid.fit.FitResult`: parameters, stddev, correlation, adequacy, warnings.
     stiffness : stiffness result, optional
-        Result of :func:`sysid.stiffness.stiffness_from_log` (curve page).
+        Result of :func:`sysid.stiffness_analysis.stiffness_from_log` (curve page).
     params : ParamFile, optional
         A parameter file read from disk: used for the parameter table, model, ``[fit]`` and
         ``[stiffness]`` tables when no result object is given.

@@ -20,9 +20,9 @@ from scipy import stats
 from scipy.signal import cont2discrete, lfilter, ss2tf
 
 from sysid.errors import InputError
+from sysid.model import PAPER_TABLE1, state_space, ss_frf
 from sysid.nonperiodic import frf_h1, frf_lpm
 from sysid.periodic import detect_transient_periods, frf_periodic
-from sysid.model import PAPER_TABLE1, state_space, ss_frf
 
 FS = 1000.0
 SD = np.array([2e-6, 2e-6, 2e-4])  # white sensor noise per output (theta_m, theta_l, tau_s)

@@ -10,8 +10,8 @@ import pytest
 
 from sysid.errors import InputError
 from sysid.frf_data import FRFData
-from sysid.periodic import frf_periodic
 from sysid.frfio import FRF_SCHEMA, read_frf_csv, write_frf_csv
+from sysid.periodic import frf_periodic
 
 
 def _bla_frf() -> FRFData:

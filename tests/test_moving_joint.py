@@ -12,12 +12,14 @@ import pytest
 
 from sysid import kinematic_error as ke
 from sysid import simulator as sim
-from sysid import stiffness as st
+from sysid.errors import InputError
 from sysid.fileio import write_csv, write_toml
 from sysid.log_kind import LOCKED, MOVING, NEITHER, classify
 from sysid.logs import read_log
 from sysid.params import read_params
 from sysid.plots import stiffness_curve
+from sysid.stiffness_analysis import stiffness_from_arrays, stiffness_from_log, stiffness_from_logs, torsion
+from sysid.stiffness_models import fit_models, fit_three_segment, softening_refusal, three_segment_torque
 
 CSF25 = dict(K1=3.1e4, K2=5.0e4, K3=5.7e4, T1=14.0, T2=48.0)
 SLOW = dict(speeds=(0.2, 0.4))  # the sweep speeds of the bench [rad/s]
@@ -85,7 +87,7 @@ def two_poses(tmp_path_factory):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_moving_joint_curve_kinematic_error_and_friction(two_poses, seed):
     logs = two_poses[seed]
-    res = st.stiffness_from_logs([read_log(p) for p, _ in logs])
+    res = stiffness_from_logs([read_log(p) for p, _ in logs])
     assert res.log_kinds[0].kind == MOVING and res.tau_s_kind == "current"
     assert res.model.name == "three-segment"
     c = res.model.coefficients
@@ -112,7 +114,7 @@ def test_moving_joint_curve_kinematic_error_and_friction(two_poses, seed):
 
 
 def test_one_pose_says_what_it_cannot_separate_and_the_page_shows_the_error(two_poses):
-    res = st.stiffness_from_log(read_log(two_poses[1][0][0]))
+    res = stiffness_from_log(read_log(two_poses[1][0][0]))
     assert any("in phase with the torque" in n for n in res.notes)
     load = [t for t in res.kinematic_error.terms if t.side == "load" and t.order == 1.0]
     assert not load or load[0].partial
@@ -128,7 +130,7 @@ def test_sensor_torque_on_a_moving_joint(tmp_path):
     side needs one pose only."""
     motor_only = tuple(t for t in sim.lara8_like_bench().kinematic_error if t.side == "motor")
     logs = poses(tmp_path, 3, phases=(0.0,), tau_s="sensor", kinematic_error=motor_only)
-    res = st.stiffness_from_logs([read_log(p) for p, _ in logs])
+    res = stiffness_from_logs([read_log(p) for p, _ in logs])
     assert res.friction is None and res.tau_s_kind == "sensor" and res.kinematic_error.estimated
     for k in ("K1", "K2", "K3"):
         assert res.model.coefficients[k] == pytest.approx(CSF25[k], rel=0.05), k
@@ -139,9 +141,9 @@ def test_log_kinds(tmp_path):
     lock = sim.stiffness_sweep(sim.cobot_bench(fs=1000.0), amplitude=0.5, cycles=1, period=10.0)
     f = lock.frame
     R = 101.0
-    kind = classify(st.torsion(f.theta_m, f.theta_l, R), f.tau_s, f.theta_m, f.theta_l, R=R)
+    kind = classify(torsion(f.theta_m, f.theta_l, R), f.tau_s, f.theta_m, f.theta_l, R=R)
     assert kind.kind == LOCKED and "hysteresis" in kind.consequence
-    res = st.stiffness_from_log(read_log(write(tmp_path, lock, "lock")), tau_s="current")
+    res = stiffness_from_log(read_log(write(tmp_path, lock, "lock")), tau_s="current")
     assert res.width == "hysteresis and friction" and not res.kinematic_error.estimated
     # a joint that moves a little: neither held nor swept through its range
     n = 4000
@@ -154,11 +156,11 @@ def test_a_log_that_is_neither_kind_and_a_wrong_ratio_are_refused(tmp_path):
     cfg = sim.lara8_like_bench(fs=500.0, seed=4)
     slog = sim.moving_joint_sweep(cfg, lo=-0.004, hi=0.004, speeds=(0.01,), settle=0.2)
     path = write(tmp_path, slog, "wiggle")
-    with pytest.raises(st.InputError, match="not a stiffness log.*neither held"):
-        st.stiffness_from_log(read_log(path))
+    with pytest.raises(InputError, match="not a stiffness log.*neither held"):
+        stiffness_from_log(read_log(path))
     moving = write(tmp_path, sim.moving_joint_sweep(cfg, lo=-0.5, hi=0.5, speeds=(0.5,)), "moving")
-    with pytest.raises(st.InputError, match="ratio of 101.*--gear-ratio"):
-        st.stiffness_from_log(read_log(moving), R=121.0)
+    with pytest.raises(InputError, match="ratio of 101.*--gear-ratio"):
+        stiffness_from_log(read_log(moving), R=121.0)
 
 
 # ---------------------------------------------------------------- physically valid models
@@ -166,18 +168,18 @@ def test_a_softening_three_segment_fit_is_refused_and_says_why():
     soft = dict(K1=3.5e4, K2=1.6e4, K3=6.0e4, T1=14.0, T2=30.0)
     u = np.linspace(-2.5e-3, 2.5e-3, 161)
     rng = np.random.default_rng(0)
-    y = st.three_segment_torque(u, **soft) + rng.normal(0, 0.05, len(u))
-    m = next(a for a in st.fit_models(u, y) if a.name == "three-segment")
+    y = three_segment_torque(u, **soft) + rng.normal(0, 0.05, len(u))
+    m = next(a for a in fit_models(u, y) if a.name == "three-segment")
     c = m.coefficients
     assert c["K1"] <= c["K2"] <= c["K3"]
-    free = st.fit_three_segment(u, y, stiffening=False).coefficients
+    free = fit_three_segment(u, y, stiffening=False).coefficients
     assert free["K2"] == pytest.approx(soft["K2"], rel=0.05)  # the data do call for it
-    why = st.softening_refusal(u, y, m)
+    why = softening_refusal(u, y, m)
     assert "refused" in why and "K2" in why and "K1 <= K2 <= K3" in why
     # a stiffening curve gives no refusal
-    y2 = st.three_segment_torque(u, **CSF25) + rng.normal(0, 0.05, len(u))
-    m2 = next(a for a in st.fit_models(u, y2) if a.name == "three-segment")
-    assert st.softening_refusal(u, y2, m2) == ""
+    y2 = three_segment_torque(u, **CSF25) + rng.normal(0, 0.05, len(u))
+    m2 = next(a for a in fit_models(u, y2) if a.name == "three-segment")
+    assert softening_refusal(u, y2, m2) == ""
 
 
 def test_a_negative_hysteresis_is_refused():
@@ -188,9 +190,9 @@ def test_a_negative_hysteresis_is_refused():
     ph = (t / 20.0 + 0.25) % 1.0
     rising = ph < 0.5
     x = 1.5e-3 * np.where(rising, -1 + 4 * ph, 3 - 4 * ph)
-    y = st.three_segment_torque(x, **CSF25) + np.where(rising, -3.0, 3.0)
+    y = three_segment_torque(x, **CSF25) + np.where(rising, -3.0, 3.0)
     y = y + np.random.default_rng(1).normal(0, 0.05, n)
-    res = st.stiffness_from_arrays([(x, y, 1 / fs)])
+    res = stiffness_from_arrays([(x, y, 1 / fs)])
     assert res.hysteresis_torque == 0.0 and res.hysteresis_measured == pytest.approx(-6.0, rel=0.05)
     assert any("hysteresis" in r and "refused" in r for r in res.refused)
 

@@ -1,7 +1,7 @@
 """Figures of sysid.plots checked by structure (labels, lines, bands), not by pixels.
 
 The inputs are real results: FRFs of the two-mass model with complex Gaussian noise of known
-variance, fitted with sysid.fit; a stiffness sweep analysed with sysid.stiffness.
+variance, fitted with sysid.fit; a stiffness sweep analysed with sysid.stiffness_analysis.
 """
 
 import dataclasses
@@ -26,7 +26,8 @@ from sysid.plots import (
     residual_band,
     stiffness_curve,
 )
-from sysid.stiffness import stiffness_from_arrays, three_segment_torque
+from sysid.stiffness_analysis import stiffness_from_arrays
+from sysid.stiffness_models import three_segment_torque
 
 OUTS = ("theta_m", "theta_l", "tau_s")
 SMALL = (7.0, 5.0)

@@ -1,7 +1,7 @@
 """PDF reports checked by structure: page count, extracted text, metadata, reproducible bytes.
 
 Inputs are real results (FRFs of the model with known noise fitted by sysid.fit, a torsion
-sweep analysed by sysid.stiffness, a log read by sysid.logs) and the files the commands write.
+sweep analysed by sysid.stiffness_analysis, a log read by sysid.logs) and the files the commands write.
 """
 
 import hashlib

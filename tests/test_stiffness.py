@@ -13,10 +13,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as hs
 
 from sysid import simulator as sim
-from sysid import stiffness as st
+from sysid.branches import detect_branches
+from sysid.errors import InputError
 from sysid.fileio import write_csv, write_toml
 from sysid.model import TwoMassParams
 from sysid.params import ParamFile, read_params, write_params
+from sysid.stiffness_analysis import stiffness_from_arrays, stiffness_from_log, torsion
+from sysid.stiffness_check import cross_check, excited_range
+from sysid.stiffness_models import MODEL_NAMES, fit_models, three_segment_dtheta, three_segment_tangent, three_segment_torque
 
 SIZE20 = dict(K1=1.3e4, K2=1.8e4, K3=2.5e4, T1=7.0, T2=25.0)
 SIZE14 = dict(K1=4.7e3, K2=6.1e3, K3=7.1e3, T1=2.0, T2=6.9)
@@ -25,24 +29,24 @@ SIZE14 = dict(K1=4.7e3, K2=6.1e3, K3=7.1e3, T1=2.0, T2=6.9)
 # ---------------------------------------------------------------- model functions
 def test_three_segment_inverse_tangent_and_simulator_agree():
     T = np.linspace(-40, 40, 801)
-    d = st.three_segment_dtheta(T, **SIZE20)
-    assert np.allclose(st.three_segment_torque(d, **SIZE20), T, atol=1e-9)
+    d = three_segment_dtheta(T, **SIZE20)
+    assert np.allclose(three_segment_torque(d, **SIZE20), T, atol=1e-9)
     # catalog form: dtheta(T1) = T1/K1, dtheta(T2) = T1/K1 + (T2-T1)/K2
-    assert st.three_segment_dtheta(7.0, **SIZE20) == pytest.approx(7.0 / 1.3e4)
-    assert st.three_segment_dtheta(-25.0, **SIZE20) == pytest.approx(-(7.0 / 1.3e4 + 18.0 / 1.8e4))
+    assert three_segment_dtheta(7.0, **SIZE20) == pytest.approx(7.0 / 1.3e4)
+    assert three_segment_dtheta(-25.0, **SIZE20) == pytest.approx(-(7.0 / 1.3e4 + 18.0 / 1.8e4))
     # tangent against central differences away from the kinks
     u = np.linspace(-2e-3, 2e-3, 97)
     h = 1e-9
-    num = (st.three_segment_torque(u + h, **SIZE20) - st.three_segment_torque(u - h, **SIZE20)) / (2 * h)
-    assert np.allclose(st.three_segment_tangent(u, **SIZE20), num, rtol=1e-6)
+    num = (three_segment_torque(u + h, **SIZE20) - three_segment_torque(u - h, **SIZE20)) / (2 * h)
+    assert np.allclose(three_segment_tangent(u, **SIZE20), num, rtol=1e-6)
     # the simulator's independent implementation of the same catalog curve
     curve = sim.StiffnessCurve.three_segment(**SIZE20)
-    assert np.allclose(sim.curve_torque(curve, u), st.three_segment_torque(u, **SIZE20), rtol=1e-12, atol=1e-12)
+    assert np.allclose(sim.curve_torque(curve, u), three_segment_torque(u, **SIZE20), rtol=1e-12, atol=1e-12)
 
 
 def test_torsion_rejects_bad_gear_ratio():
-    with pytest.raises(st.InputError, match="gear ratio"):
-        st.torsion([0.0], [0.0], 0.0)
+    with pytest.raises(InputError, match="gear ratio"):
+        torsion([0.0], [0.0], 0.0)
 
 
 # ---------------------------------------------------------------- synthetic loops (own generator)
@@ -70,11 +74,11 @@ def play_loop(finv, tmax, H=0.0, R=1.0, fs=1000.0, period=20.0, cycles=2, noise=
 
 @pytest.mark.parametrize("R", [1.0, 100.0])
 def test_synthetic_three_segment_loop(R):
-    finv = lambda T: st.three_segment_dtheta(T, **SIZE20)  # noqa: E731
+    finv = lambda T: three_segment_dtheta(T, **SIZE20)  # noqa: E731
     H = 1.0
     counts_m = 2**20 if R == 1.0 else 2**17  # motor-side resolution at the load: 6e-6 and 5e-7 rad
     thm, thl, tau, _ = play_loop(finv, 35.0, H=H, R=R, counts_m=counts_m)
-    res = st.stiffness_from_arrays([(st.torsion(thm, thl, R), tau, 1e-3)], R=R)
+    res = stiffness_from_arrays([(torsion(thm, thl, R), tau, 1e-3)], R=R)
     assert res.model.name == "three-segment"
     c = res.model.coefficients
     for k in ("K1", "K2", "K3"):
@@ -93,17 +97,17 @@ def test_synthetic_three_segment_loop(R):
 
 def test_offsets_are_estimated_from_an_asymmetric_sweep():
     """A curved loop swept further one way than the other: the centre is found by symmetry."""
-    finv = lambda T: st.three_segment_dtheta(T, **SIZE20)  # noqa: E731
+    finv = lambda T: three_segment_dtheta(T, **SIZE20)  # noqa: E731
     thm, thl, tau, _ = play_loop(finv, 35.0, H=0.5)
     # keep only torques above -20 N m: the loop is no longer symmetric about the middle of its span
     keep = tau > -20.0 + 0.3
     # a clipped triangle keeps its order in time; drop the clipped parts (the log stays contiguous in
     # spirit: the analysis only uses the samples' values and order)
-    x = st.torsion(thm, thl, 1.0)
+    x = torsion(thm, thl, 1.0)
     x = np.where(keep, x, np.nan)
     y = np.where(keep, tau, np.nan)
     ok = np.isfinite(x)
-    res = st.stiffness_from_arrays([(x[ok], y[ok], 1e-3)])
+    res = stiffness_from_arrays([(x[ok], y[ok], 1e-3)])
     assert res.offsets[0]["identified"]
     assert res.offsets[0]["tau0"] == pytest.approx(0.3, abs=0.05)
     assert res.offsets[0]["dtheta0"] == pytest.approx(0.01, abs=2 * np.pi / 2**17 + 2 * np.pi / 2**20)
@@ -111,12 +115,12 @@ def test_offsets_are_estimated_from_an_asymmetric_sweep():
 
 
 def test_reported_stddev_matches_monte_carlo_spread():
-    finv = lambda T: st.three_segment_dtheta(T, **SIZE20)  # noqa: E731
+    finv = lambda T: three_segment_dtheta(T, **SIZE20)  # noqa: E731
     est, sds = [], []
     for seed in range(16):
         thm, thl, tau, _ = play_loop(finv, 35.0, H=0.6, period=10.0, cycles=2, noise=0.3,
                                      counts_l=2**24, counts_m=2**22, seed=seed)
-        res = st.stiffness_from_arrays([(st.torsion(thm, thl, 1.0), tau, 1e-3)], model="three-segment", bins=120)
+        res = stiffness_from_arrays([(torsion(thm, thl, 1.0), tau, 1e-3)], model="three-segment", bins=120)
         est.append([res.model.coefficients[k] for k in ("K1", "K2", "T1")] + [res.hysteresis_torque, res.lost_motion])
         sds.append([res.model.stddev[k] for k in ("K1", "K2", "T1")]
                    + [res.hysteresis_torque_stddev, res.lost_motion_stddev])
@@ -145,7 +149,7 @@ def test_fits_to_a_monotone_torque_are_monotone(incr, skew):
     u = np.sort(u)
     y = y - np.interp(0.0, u, y)
     grid = np.linspace(u.min(), u.max(), 401)
-    for m in st.fit_models(u, y):
+    for m in fit_models(u, y):
         tau = m.torque(grid)
         assert np.all(np.diff(tau) >= -1e-9 * (1 + np.max(np.abs(tau)))), m.name
         assert np.all(m.tangent(grid) >= -1e-9 * (1 + np.max(np.abs(m.tangent(grid))))), m.name
@@ -177,7 +181,7 @@ def write_vendor(tmp_path, slog, name="sweep"):
 
 def tangent_rms(res, truth):
     u = res.curve["dtheta"].to_numpy()
-    k = st.three_segment_tangent(u, **truth)
+    k = three_segment_tangent(u, **truth)
     return float(np.sqrt(np.mean((res.curve["k_tangent"].to_numpy() / k - 1.0) ** 2)))
 
 
@@ -189,7 +193,7 @@ def test_simulated_three_segment_sweep(tmp_path, R, truth, amp, H):
 
     log = read_log(write_vendor(tmp_path, slog))  # load encoder in counts via the sidecar's map
     assert log.sources["theta_l"].unit.startswith("counts:")
-    res = st.stiffness_from_log(log)
+    res = stiffness_from_log(log)
     assert res.R == R
     assert res.model.name == "three-segment"
     c = res.model.coefficients
@@ -199,10 +203,10 @@ def test_simulated_three_segment_sweep(tmp_path, R, truth, amp, H):
         assert c[k] == pytest.approx(truth[k], rel=0.10), k
     assert tangent_rms(res, truth) < 0.05
     lo, hi = res.dtheta_range
-    top = st.three_segment_dtheta(amp, **truth)
+    top = three_segment_dtheta(amp, **truth)
     assert lo < -0.8 * top and hi > 0.8 * top
     # the band contains the truth over most of the range
-    k_true = st.three_segment_tangent(res.curve["dtheta"], **truth)
+    k_true = three_segment_tangent(res.curve["dtheta"], **truth)
     inside = (res.curve["k_tangent_lo"] <= k_true * 1.01) & (k_true * 0.99 <= res.curve["k_tangent_hi"])
     assert inside.mean() > 0.9
     assert res.offsets[0]["tau0"] == pytest.approx(0.4, abs=0.05)
@@ -215,7 +219,7 @@ def test_hysteresis_put_into_the_simulator_is_measured():
     curve = sim.StiffnessCurve.three_segment(**SIZE20, hysteresis=1.5, hysteresis_width=2e-5)
     slog = sim_sweep(curve, 1.0, 35.0)
     f = slog.frame
-    res = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
+    res = stiffness_from_arrays([(torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
     assert res.hysteresis_torque == pytest.approx(1.5, rel=0.10)
     assert res.hysteresis_torque_stddev < 0.1
     # width at zero torque of a band H around the curve: about H / K1
@@ -229,11 +233,11 @@ def test_hysteresis_at_r100_equals_the_band_the_simulated_branch_state_realised(
     curve = sim.StiffnessCurve.linear(1.5e4, hysteresis=0.5, hysteresis_width=2e-5)
     slog = sim_sweep(curve, 100.0, 30.0, seed=3)
     f = slog.frame
-    x = st.torsion(f.theta_m, f.theta_l, 100.0)
-    res = st.stiffness_from_arrays([(x, f.tau_s.to_numpy(), 1e-3)], R=100.0)
+    x = torsion(f.theta_m, f.theta_l, 100.0)
+    res = stiffness_from_arrays([(x, f.tau_s.to_numpy(), 1e-3)], R=100.0)
     states = slog.result.states
     xt = states["theta_m"].to_numpy() / 100.0 - states["theta_l"].to_numpy()
-    br = st.detect_branches(x, 1e-3)
+    br = detect_branches(x, 1e-3)
     near = np.abs(xt - 0.0) < 1.5e-4
     h = states["h"].to_numpy()
     # torque width of the band the state produced: (H / 2) (mean h loading - mean h unloading)
@@ -249,14 +253,14 @@ def test_linear_joint_gets_linear_and_cubic_joint_gets_cubic(R):
     out = {}
     for name, slog in (("linear", lin), ("cubic", cub)):
         f = slog.frame
-        out[name] = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, R), f.tau_s.to_numpy(), 1e-3)], R=R)
+        out[name] = stiffness_from_arrays([(torsion(f.theta_m, f.theta_l, R), f.tau_s.to_numpy(), 1e-3)], R=R)
     assert out["linear"].model.name == "linear"
     assert out["linear"].model.coefficients["k"] == pytest.approx(1.5e4, rel=0.01)
     assert out["cubic"].model.name == "cubic"
     assert out["cubic"].model.coefficients["k1"] == pytest.approx(1.0e4, rel=0.02)
     assert out["cubic"].model.coefficients["k3"] == pytest.approx(2.0e9, rel=0.05)
     # the alternatives are reported with their scores
-    assert {a.name for a in out["cubic"].alternatives} == set(st.MODEL_NAMES)
+    assert {a.name for a in out["cubic"].alternatives} == set(MODEL_NAMES)
     assert all(math.isfinite(a.bic) and math.isfinite(a.aic) for a in out["cubic"].alternatives)
 
 
@@ -266,8 +270,8 @@ def test_several_logs_with_their_own_offsets():
     cfg = sim.cobot_bench(fs=1000.0, plant=_plant(1.0), curve=curve, encoder_offset_m=-0.7,
                           encoder_offset_l=0.2, tau_s_offset=-0.3, seed=4)
     b = sim.stiffness_sweep(cfg, amplitude=8.0, cycles=2, period=20.0)
-    segs = [(st.torsion(s.frame.theta_m, s.frame.theta_l, 1.0), s.frame.tau_s.to_numpy(), 1e-3) for s in (a, b)]
-    res = st.stiffness_from_arrays(segs)
+    segs = [(torsion(s.frame.theta_m, s.frame.theta_l, 1.0), s.frame.tau_s.to_numpy(), 1e-3) for s in (a, b)]
+    res = stiffness_from_arrays(segs)
     assert [round(o["tau0"], 1) for o in res.offsets] == [0.4, -0.3]
     assert res.model.name == "three-segment"
     assert res.model.coefficients["K1"] == pytest.approx(SIZE14["K1"], rel=0.05)
@@ -277,43 +281,43 @@ def test_cross_check_with_the_small_signal_k():
     curve = sim.StiffnessCurve.three_segment(**SIZE20, hysteresis=0.5, hysteresis_width=2e-5)
     slog = sim_sweep(curve, 1.0, 35.0)
     f = slog.frame
-    res = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
+    res = stiffness_from_arrays([(torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
     # a multisine within the first segment: the curve's K there is K1
-    ok = st.cross_check(res, 1.3e4, 200.0, dtheta_range=(-3e-4, 3e-4))
+    ok = cross_check(res, 1.3e4, 200.0, dtheta_range=(-3e-4, 3e-4))
     assert ok.agree and ok.K_curve == pytest.approx(1.3e4, rel=0.01)
     # spanning into the second segment the mean tangent is between K1 and K2 (chord slope)
-    wide = st.cross_check(res, 1.3e4, 200.0, dtheta_range=(-1e-3, 1e-3))
-    chord = st.three_segment_torque(1e-3, **SIZE20) / 1e-3
+    wide = cross_check(res, 1.3e4, 200.0, dtheta_range=(-1e-3, 1e-3))
+    chord = three_segment_torque(1e-3, **SIZE20) / 1e-3
     assert wide.K_curve == pytest.approx(chord, rel=0.01)
     assert not wide.agree and wide.z < -2
     # the range from a multisine log's torque, through the inverse curve
     tau = 0.4 + 5.0 * np.sin(np.linspace(0, 60, 5000))
-    samples = st.excited_range(res, tau)
+    samples = excited_range(res, tau)
     assert samples.max() == pytest.approx(5.0 / 1.3e4, rel=0.02)
-    from_log = st.cross_check(res, 1.3e4, 200.0, samples=samples)
+    from_log = cross_check(res, 1.3e4, 200.0, samples=samples)
     assert from_log.agree
-    with pytest.raises(st.InputError, match="outside"):
-        st.cross_check(res, 1.3e4, 200.0, dtheta_range=(-1e-2, 1e-2))
+    with pytest.raises(InputError, match="outside"):
+        cross_check(res, 1.3e4, 200.0, dtheta_range=(-1e-2, 1e-2))
 
 
 def test_not_a_sweep_is_refused():
     rng = np.random.default_rng(0)
     x = 1e-4 * np.linspace(0, 1, 5000) + 1e-7 * rng.standard_normal(5000)  # goes one way only
-    with pytest.raises(st.InputError, match="loading and unloading"):
-        st.stiffness_from_arrays([(x, 1e4 * x, 1e-3)])
-    with pytest.raises(st.InputError, match="does not change"):
-        st.stiffness_from_arrays([(np.zeros(100), np.zeros(100), 1e-3)])
-    with pytest.raises(st.InputError, match="--model"):
-        st.stiffness_from_arrays([(x, x, 1e-3)], model="quintic")
+    with pytest.raises(InputError, match="loading and unloading"):
+        stiffness_from_arrays([(x, 1e4 * x, 1e-3)])
+    with pytest.raises(InputError, match="does not change"):
+        stiffness_from_arrays([(np.zeros(100), np.zeros(100), 1e-3)])
+    with pytest.raises(InputError, match="--model"):
+        stiffness_from_arrays([(x, x, 1e-3)], model="quintic")
     # a sign slip (torque sensor or encoder the other way round) and a torque that is not the spring's
     s = 1e-3 * np.sin(np.linspace(0, 20 * np.pi, 5000))
-    with pytest.raises(st.InputError, match="falls as the torsion"):
-        st.stiffness_from_arrays([(s, -1e4 * s, 1e-3)])
-    with pytest.raises(st.InputError, match="does not follow"):
-        st.stiffness_from_arrays([(s, rng.normal(0, 1, 5000), 1e-3)])
+    with pytest.raises(InputError, match="falls as the torsion"):
+        stiffness_from_arrays([(s, -1e4 * s, 1e-3)])
+    with pytest.raises(InputError, match="does not follow"):
+        stiffness_from_arrays([(s, rng.normal(0, 1, 5000), 1e-3)])
     # a short but real sweep still works (fewer bins)
     s = 1e-3 * np.sin(np.linspace(0, 4 * np.pi, 200))
-    assert st.stiffness_from_arrays([(s, 1.3e4 * s, 1e-3)]).model.coefficients["k"] == pytest.approx(1.3e4)
+    assert stiffness_from_arrays([(s, 1.3e4 * s, 1e-3)]).model.coefficients["k"] == pytest.approx(1.3e4)
 
 
 # ---------------------------------------------------------------- command line
@@ -403,7 +407,7 @@ def test_lost_motion_dead_band_in_the_simulator(R):
     curve = sim.StiffnessCurve.three_segment(**SIZE20, hysteresis=H, hysteresis_width=2e-5, lost_motion=L)
     slog = sim_sweep(curve, R, 35.0)
     f = slog.frame
-    res = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, R), f.tau_s.to_numpy(), 1e-3)], R=R)
+    res = stiffness_from_arrays([(torsion(f.theta_m, f.theta_l, R), f.tau_s.to_numpy(), 1e-3)], R=R)
     c = res.model.coefficients
     assert res.model.name == "three-segment"
     assert c["dead_band"] == pytest.approx(L, rel=0.10)
@@ -415,7 +419,7 @@ def test_lost_motion_dead_band_in_the_simulator(R):
     # no torque inside the band, the catalog curve outside it
     assert res.model.torque(np.array([0.5 * L * 0.9]))[0] == 0.0
     u = 0.5 * L + 3e-4
-    assert res.model.torque(np.array([u]))[0] == pytest.approx(st.three_segment_torque(3e-4, **SIZE20), rel=0.05)
+    assert res.model.torque(np.array([u]))[0] == pytest.approx(three_segment_torque(3e-4, **SIZE20), rel=0.05)
 
 
 @pytest.mark.parametrize("c_true", [0.0, 30.0])
@@ -430,7 +434,7 @@ def test_rate_dependent_part_from_a_dithered_sweep(c_true):
     ph = (t / 20.0) % 1.0
     tri = np.where(ph < 0.25, 4 * ph, np.where(ph < 0.75, 2 - 4 * ph, 4 * ph - 4))
     f = sim.simulate(cfg, n, tau_ff=30.0 * tri + 4.0 * np.sin(2 * np.pi * 3.0 * t)).frame
-    res = st.stiffness_from_arrays([(st.torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
+    res = stiffness_from_arrays([(torsion(f.theta_m, f.theta_l, 1.0), f.tau_s.to_numpy(), 1e-3)])
     if c_true:
         assert res.rate_removed
         assert res.rate_coefficient == pytest.approx(c_true, rel=0.10)
@@ -458,7 +462,7 @@ def test_cli_log_without_torque_sensor_is_refused(tmp_path, cli_run):
 @given(
     slopes=hs.lists(hs.floats(2e3, 5e4), min_size=2, max_size=4),
     seed=hs.integers(0, 2**16),
-    model=hs.sampled_from(["auto", *st.MODEL_NAMES]),
+    model=hs.sampled_from(["auto", *MODEL_NAMES]),
 )
 def test_whole_analysis_of_a_monotone_loop_gives_a_monotone_table(slopes, seed, model):
     """Any odd piecewise-linear monotone spring swept through a hysteresis loop: every model's
@@ -475,7 +479,7 @@ def test_whole_analysis_of_a_monotone_loop_gives_a_monotone_table(slopes, seed, 
         return np.sign(T) * d
 
     thm, thl, tau, _ = play_loop(finv, float(kinks[-1]) + 5.0, H=0.4, period=10.0, cycles=1, seed=seed)
-    res = st.stiffness_from_arrays([(st.torsion(thm, thl, 1.0), tau, 1e-3)], model=model)
+    res = stiffness_from_arrays([(torsion(thm, thl, 1.0), tau, 1e-3)], model=model)
     t = res.lookup(101)
     assert np.all(np.diff(t["tau"]) >= -1e-9 * np.max(np.abs(t["tau"])))
     assert np.all(t["k"] >= -1e-9 * np.max(np.abs(t["k"])))  # zero at a constraint, up to rounding
@@ -484,10 +488,10 @@ def test_whole_analysis_of_a_monotone_loop_gives_a_monotone_table(slopes, seed, 
 def test_every_model_tangent_is_the_derivative_of_its_torque():
     rng = np.random.default_rng(3)
     u = np.linspace(-1.5e-3, 1.5e-3, 120)
-    y = st.three_segment_torque(u, **SIZE20) + rng.normal(0, 0.02, len(u))
+    y = three_segment_torque(u, **SIZE20) + rng.normal(0, 0.02, len(u))
     x = np.linspace(-1.2e-3, 1.2e-3, 37)
     h = 1e-9
-    for m in st.fit_models(u, y):
+    for m in fit_models(u, y):
         num = (m.torque(x + h) - m.torque(x - h)) / (2 * h)
         if m.name == "three-segment":  # skip points next to its kinks
             b = m.theta[3:5]

@@ -1,576 +1,50 @@
-"""Torsion-angle-dependent stiffness K(dtheta) from encoders and the joint torque.
+"""The stiffness curve K(dtheta) from torsion and joint torque: cells, branches, centre, dead band.
 
-The torsion is ``dtheta = theta_M / R - theta_L`` [rad] and the joint torque
-``tau_s`` [N m], from a torque sensor or from the motor current. Each log's kind
-(:mod:`sysid.log_kind`) decides the analysis: on a moving joint the gear's
-kinematic error and a current-based torque's friction are fitted with the curve
-and removed first (:mod:`sysid.moving_joint`); a locked-load sweep goes straight
-to the steps below. The analysis (pure computation, no I/O):
-
-1. Branches (:mod:`sysid.branches`). Turning points of ``dtheta`` are found with a noise-scaled
-   threshold (a zig-zag detector on a block-averaged copy); samples between
-   turning points belong to the loading (``d(dtheta)/dt > 0``) or unloading
-   branch. Samples just after a reversal (within a few per cent of the torsion
-   span of the turning point) are the transition between branches and are left
-   out of both.
-2. Offsets. Encoder offset ``dtheta0`` and sensor offset ``tau0`` at zero torque
-   are estimated, not assumed: the elastic mid-line of an odd curve is point
-   symmetric about ``(dtheta0, tau0)``, and the centre that best maps the curve
-   onto its reflection is taken. A straight line has no centre; the middle of
-   the swept span is then used (``offsets["identified"]`` is False).
-3. Sufficient statistics per (torsion bin, branch) cell. The rate-dependent
-   part ``T_S = f(dtheta) + c d(dtheta)/dt`` is fitted from the variation of the
-   rate within cells (the local slope in ``dtheta`` partialled out) and removed
-   from the branches before they form the mid-line when it is significant and
-   the rate varies within cells beyond its own estimation noise.
-4. Mid-line ``f`` = mean of the two branch curves at common torsion. A
-   lost-motion dead band (no torque for ``|dtheta| < dead_band / 2``) is found
-   by extrapolating the folded mid-line to zero torque and, when significant,
-   becomes the coefficient ``dead_band`` of every model. The hysteresis is the
-   torque width of the loop at dtheta = 0 (at the edges of a dead band, where
-   there is one) and the lost motion the torsion width of the loop at zero
-   torque (each branch extrapolated from its own side; a dead band of width L
-   with a band H gives about ``L + H / K1``), from local linear fits.
-5. Models fitted to the mid-line: ``linear``, ``cubic`` (k1 u + k3 u^3),
-   ``three-segment`` (catalog K1 <= K2 <= K3, T1, T2, odd symmetric) and an odd,
-   monotone penalised B-spline (``spline``). All are constrained monotone
-   (a non-negative tangent stiffness). A softening three-segment fit the data
-   would prefer, and a negative hysteresis, are refused with the reason. ``auto`` picks the smallest BIC with
-   the noise level taken from the spline's residuals and the number of points
-   reduced for their lag-1 correlation; AIC is reported as well.
-6. Tangent stiffness ``df/d(dtheta)`` and secant stiffness ``f / dtheta`` with
-   95 % bands from the fitted coefficients' covariance (parametric Monte
-   Carlo, fixed seed), over the torsion range both branches cover.
-
-Units: torsion [rad], torque [N m], stiffness [N m/rad], time [s].
+The torsion is ``dtheta = theta_M / R - theta_L`` [rad] and the joint torque ``tau_s`` [N m].
+From the loading and unloading branches (:mod:`sysid.branches`) per torsion cell, the offsets
+(centre of the odd curve), the rate-dependent part, the mid-line, a lost-motion dead band,
+hysteresis and lost motion; then the models of :mod:`sysid.stiffness_models` fitted to the
+mid-line, with tangent and secant stiffness bands (:class:`StiffnessResult`). The steps in
+detail: docs/stiffness.md. Units: torsion [rad], torque [N m], stiffness [N m/rad], time [s].
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy.interpolate import BSpline
-from scipy.optimize import minimize, minimize_scalar, nnls
+from scipy.optimize import minimize_scalar
 
-from .branches import Branches, settled_labels, detect_branches
+from .branches import settled_labels, detect_branches
 from .current_friction import CurrentFriction
 from .errors import InputError
 from .kinematic_error import KinematicError
-from .log_kind import LOCKED, MOVING, NEITHER, LogKind, classify
+from .log_kind import LOCKED, MOVING, NEITHER, classify
 from .moving_joint import MotionLog, fit_moving_joint, joint_motion
+from .stiffness_models import (
+    MODEL_NAMES, StiffnessModel, corr_inflation, fit_models, lag1, select_model, softening_refusal, with_dead_band,
+)
+
+if TYPE_CHECKING:  # annotations only
+    from .stiffness_check import CrossCheck
 
 __all__ = [
-    "MODEL_NAMES",
-    "StiffnessModel",
     "StiffnessResult",
-    "CrossCheck",
-    "Branches",
-    "three_segment_torque",
-    "three_segment_dtheta",
-    "three_segment_tangent",
-    "cubic_torque",
     "torsion",
-    "detect_branches",
-    "fit_linear",
-    "fit_cubic",
-    "fit_three_segment",
-    "fit_spline",
-    "fit_models",
     "stiffness_from_arrays",
     "stiffness_from_log",
     "stiffness_from_logs",
     "log_gear_ratio",
-    "excited_range",
-    "cross_check",
-    "softening_refusal",
 ]
 
-#: Model names accepted by ``model=`` (plus ``"auto"``).
-MODEL_NAMES = ("linear", "cubic", "three-segment", "spline")
 
 #: Number of torsion bins of the mid-line.
 DEFAULT_BINS = 160
 #: Fewest samples in a (bin, branch) cell for it to count.
 MIN_CELL = 3
-#: Monte Carlo draws for the confidence bands.
-BAND_DRAWS = 400
-
-
-# ---------------------------------------------------------------- model functions
-def three_segment_torque(u, K1: float, K2: float, K3: float, T1: float, T2: float) -> np.ndarray:
-    """Catalog three-segment curve: torque [N m] at torsion ``u`` [rad].
-
-    Odd symmetric; ``dtheta(T) = T/K1`` for ``|T| <= T1``, ``T1/K1 + (T-T1)/K2``
-    up to ``T2``, then ``+ (T-T2)/K3``. Slopes K [N m/rad], thresholds T [N m].
-    """
-    u = np.asarray(u, dtype=float)
-    th1 = T1 / K1
-    th2 = th1 + (T2 - T1) / K2
-    a = np.abs(u)
-    t = K1 * np.minimum(a, th1) + K2 * np.clip(a - th1, 0.0, th2 - th1) + K3 * np.maximum(a - th2, 0.0)
-    return np.sign(u) * t
-
-
-def three_segment_dtheta(T, K1: float, K2: float, K3: float, T1: float, T2: float) -> np.ndarray:
-    """Inverse of :func:`three_segment_torque`: torsion [rad] at torque ``T`` [N m]."""
-    T = np.asarray(T, dtype=float)
-    a = np.abs(T)
-    d = np.minimum(a, T1) / K1 + np.clip(a - T1, 0.0, T2 - T1) / K2 + np.maximum(a - T2, 0.0) / K3
-    return np.sign(T) * d
-
-
-def three_segment_tangent(u, K1: float, K2: float, K3: float, T1: float, T2: float) -> np.ndarray:
-    """Tangent stiffness [N m/rad] of the three-segment curve at torsion ``u`` [rad]."""
-    a = np.abs(np.asarray(u, dtype=float))
-    th1 = T1 / K1
-    th2 = th1 + (T2 - T1) / K2
-    return np.where(a < th1, K1, np.where(a < th2, K2, K3)).astype(float)
-
-
-def cubic_torque(u, k1: float, k3: float) -> np.ndarray:
-    """Cubic curve ``k1 u + k3 u^3`` [N m] at torsion ``u`` [rad]."""
-    u = np.asarray(u, dtype=float)
-    return k1 * u + k3 * u**3
-
-
-# ---------------------------------------------------------------- fitted models
-@dataclass(frozen=True)
-class StiffnessModel:
-    """A stiffness model fitted to the mid-line.
-
-    Attributes
-    ----------
-    name : str
-        One of :data:`MODEL_NAMES`.
-    coefficients, stddev : dict
-        Named coefficients in SI (slopes N m/rad, torques N m, ``k3`` N m/rad^3)
-        and one standard deviation each (the spline reports ``edf`` and ``lam``
-        and no stddev).
-    theta : ndarray
-        Internal parameter vector used by ``torque_fn`` / ``tangent_fn``.
-    cov : ndarray
-        Covariance of ``theta``.
-    n_params : float
-        Number of parameters (effective degrees of freedom for the spline).
-    rss : float
-        Residual sum of squares on the mid-line points [N^2 m^2].
-    n_points : int
-        Mid-line points fitted.
-    aic, bic : float
-        Information criteria (filled by :func:`fit_models`; nan before).
-    """
-
-    name: str
-    coefficients: dict
-    stddev: dict
-    theta: np.ndarray
-    cov: np.ndarray
-    n_params: float
-    rss: float
-    n_points: int
-    torque_fn: Callable = field(repr=False, compare=False)
-    tangent_fn: Callable = field(repr=False, compare=False)
-    aic: float = float("nan")
-    bic: float = float("nan")
-    extra: dict = field(default_factory=dict, compare=False)
-
-    def torque(self, u) -> np.ndarray:
-        """Mid-line torque [N m] at centred torsion ``u`` [rad]."""
-        return self.torque_fn(np.asarray(u, dtype=float), self.theta)
-
-    def tangent(self, u) -> np.ndarray:
-        """Tangent stiffness [N m/rad] at centred torsion ``u`` [rad]."""
-        return self.tangent_fn(np.asarray(u, dtype=float), self.theta)
-
-    def secant(self, u) -> np.ndarray:
-        """Secant stiffness ``f(u)/u`` [N m/rad]; the tangent at ``u = 0``."""
-        u = np.asarray(u, dtype=float)
-        return _secant(u, self.torque(u), self.tangent(np.zeros(1))[0])
-
-    def draws(self, n: int = BAND_DRAWS, seed: int = 0) -> np.ndarray:
-        """Parameter vectors drawn from N(theta, cov) (fixed seed: reproducible bands)."""
-        rng = np.random.default_rng(seed)
-        cov = np.asarray(self.cov, dtype=float)
-        if not np.all(np.isfinite(cov)):
-            return np.repeat(self.theta[None, :], n, axis=0)
-        w, V = np.linalg.eigh(0.5 * (cov + cov.T))
-        w = np.clip(w, 0.0, None)
-        z = rng.standard_normal((n, len(self.theta)))
-        return self.theta[None, :] + (z * np.sqrt(w)) @ V.T
-
-    def with_scores(self, aic: float, bic: float) -> "StiffnessModel":
-        from dataclasses import replace
-
-        return replace(self, aic=float(aic), bic=float(bic))
-
-
-def _secant(u: np.ndarray, tau: np.ndarray, k0: float) -> np.ndarray:
-    out = np.empty_like(np.asarray(tau, dtype=float))
-    small = np.abs(u) < 1e-12
-    out[~small] = tau[~small] / u[~small]
-    out[small] = k0
-    return out
-
-
-def _sigma2(rss: float, n: int, p: float) -> float:
-    return rss / max(n - p, 1.0)
-
-
-def _lag1(r: np.ndarray) -> float:
-    r = np.asarray(r, dtype=float) - np.mean(r)
-    den = float(np.dot(r, r))
-    if len(r) < 4 or den <= 0:
-        return 0.0
-    return float(np.clip(np.dot(r[1:], r[:-1]) / den, 0.0, 0.95))
-
-
-def _corr_inflation(r: np.ndarray) -> float:
-    """Variance inflation (1 + rho) / (1 - rho) for lag-1 correlated residuals."""
-    rho = _lag1(r)
-    return (1.0 + rho) / (1.0 - rho)
-
-
-def fit_linear(u, y) -> StiffnessModel:
-    """Fit ``tau = k u`` (k >= 0) to mid-line points ``u`` [rad], ``y`` [N m]."""
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    sxx = float(np.dot(u, u))
-    k = max(float(np.dot(u, y)) / sxx, 0.0)
-    r = y - k * u
-    rss = float(np.dot(r, r))
-    var = _sigma2(rss, len(u), 1) / sxx * _corr_inflation(r)
-    return StiffnessModel(
-        name="linear",
-        coefficients={"k": k},
-        stddev={"k": math.sqrt(var)},
-        theta=np.array([k]),
-        cov=np.array([[var]]),
-        n_params=1,
-        rss=rss,
-        n_points=len(u),
-        torque_fn=lambda x, th: th[..., 0:1] * x if np.ndim(th) > 1 else th[0] * x,
-        tangent_fn=lambda x, th: th[..., 0:1] * np.ones_like(x) if np.ndim(th) > 1 else th[0] * np.ones_like(x),
-    )
-
-
-def _cubic_tau(x, th):
-    th = np.asarray(th)
-    if th.ndim > 1:
-        return th[:, 0:1] * x + th[:, 1:2] * x**3
-    return th[0] * x + th[1] * x**3
-
-
-def _cubic_k(x, th):
-    th = np.asarray(th)
-    if th.ndim > 1:
-        return th[:, 0:1] + 3.0 * th[:, 1:2] * x**2
-    return th[0] + 3.0 * th[1] * x**2
-
-
-def fit_cubic(u, y) -> StiffnessModel:
-    """Fit ``tau = k1 u + k3 u^3`` monotone over the data: k1 >= 0 and k1 + 3 k3 U^2 >= 0.
-
-    The tangent ``k1 + 3 k3 u^2`` is monotone in ``u^2``, so non-negative at
-    ``u = 0`` and at ``U = max |u|`` means non-negative over the range; fitted
-    by NNLS on those two end-point tangents.
-    """
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    U = float(np.max(np.abs(u)))
-    phi2 = u**3 / (3.0 * U * U)
-    A = np.column_stack([u - phi2, phi2])
-    (alpha, beta), _ = nnls(A, y)
-    k1 = alpha
-    k3 = (beta - alpha) / (3.0 * U * U)
-    r = y - (k1 * u + k3 * u**3)
-    rss = float(np.dot(r, r))
-    X = np.column_stack([u, u**3])
-    cov = _sigma2(rss, len(u), 2) * np.linalg.inv(X.T @ X) * _corr_inflation(r)
-    sd = np.sqrt(np.diag(cov))
-    return StiffnessModel(
-        name="cubic",
-        coefficients={"k1": float(k1), "k3": float(k3)},
-        stddev={"k1": float(sd[0]), "k3": float(sd[1])},
-        theta=np.array([k1, k3], float),
-        cov=cov,
-        n_params=2,
-        rss=rss,
-        n_points=len(u),
-        torque_fn=_cubic_tau,
-        tangent_fn=_cubic_k,
-    )
-
-
-def _ts_basis(a: np.ndarray, th1: float, th2: float) -> np.ndarray:
-    return np.column_stack([np.minimum(a, th1), np.clip(a - th1, 0.0, th2 - th1), np.maximum(a - th2, 0.0)])
-
-
-def _ts_unpack(th):
-    """(K1, K2, K3, th1, th2) from one internal theta or a stack of them (one per row)."""
-    th = np.asarray(th, float)
-    if th.ndim > 1:
-        return tuple(th[:, i : i + 1] for i in range(5))
-    return tuple(th)
-
-
-def _ts_tau(x, th):
-    """Three-segment torque from internal theta = (K1, K2, K3, th1, th2) (breakpoints in rad)."""
-    K1, K2, K3, b1, b2 = _ts_unpack(th)
-    a = np.abs(x)
-    b1 = np.maximum(b1, 0.0)
-    b2 = np.maximum(b2, b1)
-    t = K1 * np.minimum(a, b1) + K2 * np.clip(a - b1, 0.0, b2 - b1) + K3 * np.maximum(a - b2, 0.0)
-    return np.sign(x) * t
-
-
-def _ts_k(x, th):
-    K1, K2, K3, b1, b2 = _ts_unpack(th)
-    a = np.abs(x)
-    return np.where(a < b1, K1, np.where(a < b2, K2, K3)) * np.ones_like(a)
-
-
-#: Slopes in terms of non-negative increments: K = _STIFFEN @ d, d >= 0 gives 0 <= K1 <= K2 <= K3.
-_STIFFEN = np.tril(np.ones((3, 3)))
-
-
-def fit_three_segment(u, y, stiffening: bool = True) -> StiffnessModel:
-    """Fit the catalog three-segment model (T1, T2; 0 <= K1 <= K2 <= K3) to mid-line points.
-
-    A harmonic drive stiffens with the load, so by default the slopes are
-    constrained to rise: they are the cumulative sums of non-negative increments
-    (``stiffening=False`` only keeps them non-negative, to see what the data
-    would choose). The odd curve is fitted to the folded points ``(|u|, sign(u) y)``. For given
-    breakpoints ``th1 < th2`` [rad] the slopes follow from NNLS; the breakpoints
-    minimise the profiled residual (grid, then Nelder-Mead). Covariance from the
-    analytic Jacobian in (K1, K2, K3, th1, th2), mapped to (T1, T2) by the delta
-    method.
-    """
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    a = np.abs(u)
-    s = np.where(u < 0, -1.0, 1.0)
-    yf = s * y
-    U = float(np.max(a))
-
-    def profile(b):
-        b1, b2 = float(b[0]), float(b[1])
-        if not (0.0 < b1 < b2 < U):
-            return np.inf, None
-        A = _ts_basis(a, b1, b2)
-        if stiffening:
-            d, rn = nnls(A @ _STIFFEN, yf)
-            return rn * rn, _STIFFEN @ d
-        k, rn = nnls(A, yf)
-        return rn * rn, k
-
-    grid = np.linspace(0.04, 0.96, 24) * U
-    best = (np.inf, None)
-    for i, b1 in enumerate(grid):
-        for b2 in grid[i + 1 :]:
-            val, _ = profile((b1, b2))
-            if val < best[0]:
-                best = (val, (b1, b2))
-    res = minimize(
-        lambda b: profile(b)[0],
-        np.array(best[1]),
-        method="Nelder-Mead",
-        options={"xatol": U * 1e-5, "fatol": 0.0, "maxiter": 400},
-    )
-    b = res.x if np.isfinite(res.fun) and res.fun <= best[0] else np.array(best[1])
-    rss, k = profile(b)
-    K1, K2, K3 = (float(v) for v in k)
-    b1, b2 = float(b[0]), float(b[1])
-    theta = np.array([K1, K2, K3, b1, b2])
-    r = yf - _ts_basis(a, b1, b2) @ k
-    # Jacobian in (K1, K2, K3, b1, b2)
-    J = np.column_stack([_ts_basis(a, b1, b2), (K1 - K2) * (a > b1), (K2 - K3) * (a > b2)])
-    s2 = _sigma2(rss, len(u), 5) * _corr_inflation(r[np.argsort(a)])
-    try:
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            cov = s2 * np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        cov = np.full((5, 5), np.inf)
-    # catalog parameters T1 = K1 b1, T2 = T1 + K2 (b2 - b1)
-    G = np.array(
-        [
-            [1, 0, 0, 0, 0],
-            [0, 1, 0, 0, 0],
-            [0, 0, 1, 0, 0],
-            [b1, 0, 0, K1, 0],
-            [b1, b2 - b1, 0, K1 - K2, K2],
-        ],
-        float,
-    )
-    names = ("K1", "K2", "K3", "T1", "T2")
-    vals = (K1, K2, K3, K1 * b1, K1 * b1 + K2 * (b2 - b1))
-    if np.all(np.isfinite(cov)):
-        with np.errstate(over="ignore", invalid="ignore"):
-            cc = G @ cov @ G.T
-        sd = np.sqrt(np.clip(np.nan_to_num(np.diag(cc), nan=np.inf), 0.0, None))
-    else:  # breakpoints not identifiable (e.g. equal slopes): no finite uncertainty
-        sd = np.full(5, np.inf)
-    return StiffnessModel(
-        name="three-segment",
-        coefficients={n: float(v) for n, v in zip(names, vals)},
-        stddev={n: float(v) for n, v in zip(names, sd)},
-        theta=theta,
-        cov=cov,
-        n_params=5,
-        rss=float(rss),
-        n_points=len(u),
-        torque_fn=_ts_tau,
-        tangent_fn=_ts_k,
-    )
-
-
-def _spline_parts(U: float, nseg: int):
-    """Odd B-spline basis on [-U, U]: knots and the map from free increments to coefficients."""
-    deg = 3
-    h = 2.0 * U / nseg
-    knots = -U + h * np.arange(-deg, nseg + deg + 1)
-    nb = nseg + deg  # odd when nseg is even
-    mid = nb // 2
-    m = nb - mid - 1
-    M = np.zeros((nb, m))
-    for j in range(m):
-        M[mid + 1 + j :, j] = 1.0
-        M[: mid - j, j] = -1.0  # mirror: c[mid - 1 - i] = -c[mid + 1 + i]
-    return knots, M
-
-
-def fit_spline(u, y, nseg: int = 24) -> StiffnessModel:
-    """Odd, monotone penalised cubic B-spline (P-spline) fitted to mid-line points.
-
-    Coefficients are antisymmetric about the centre (odd curve) and
-    non-decreasing (monotone curve: a B-spline with non-decreasing coefficients
-    is non-decreasing), parametrised by non-negative increments and fitted by
-    NNLS with a second-difference penalty. The penalty weight minimises GCV; the
-    effective degrees of freedom ``edf`` count as parameters in AIC/BIC.
-    """
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    U = float(np.max(np.abs(u))) * (1.0 + 1e-9)
-    nseg = int(nseg) + (int(nseg) % 2)
-    knots, M = _spline_parts(U, nseg)
-    B = BSpline.design_matrix(np.clip(u, -U, U), knots, 3).toarray()
-    A = B @ M
-    nb = M.shape[0]
-    D = np.diff(np.eye(nb), 2, axis=0) @ M
-    AtA, Aty, DtD = A.T @ A, A.T @ y, D.T @ D
-    n = len(u)
-    scale = np.trace(AtA) / max(np.trace(DtD), 1e-300)
-    best = None
-    for lg in np.linspace(-8, 4, 37):
-        lam = scale * 10.0**lg
-        H = np.linalg.solve(AtA + lam * DtD, np.eye(len(Aty)))
-        d = H @ Aty
-        r = y - A @ d
-        edf = float(np.trace(H @ AtA))
-        gcv = n * float(r @ r) / max(n - edf, 1e-9) ** 2
-        if best is None or gcv < best[0]:
-            best = (gcv, lam, edf, H)
-    _, lam, edf, H = best
-    d, _ = nnls(np.vstack([A, math.sqrt(lam) * D]), np.concatenate([y, np.zeros(D.shape[0])]))
-    r = y - A @ d
-    rss = float(r @ r)
-    s2 = _sigma2(rss, n, edf) * _corr_inflation(r)
-    cov = s2 * H @ AtA @ H
-
-    def tau_fn(x, th):
-        th = np.asarray(th, float)
-        Bx = BSpline.design_matrix(np.clip(np.ravel(x), -U, U), knots, 3).toarray() @ M
-        if th.ndim > 1:
-            return th @ Bx.T
-        return (Bx @ th).reshape(np.shape(x))
-
-    dbasis = BSpline(knots, np.eye(M.shape[0]), 3).derivative()
-
-    def k_fn(x, th):
-        th = np.asarray(th, float)
-        Dx = dbasis(np.clip(np.ravel(x), -U, U)) @ M  # (nx, free increments)
-        if th.ndim > 1:
-            return th @ Dx.T
-        return (Dx @ th).reshape(np.shape(x))
-
-    return StiffnessModel(
-        name="spline",
-        coefficients={"edf": edf, "lam": float(lam)},
-        stddev={},
-        theta=d,
-        cov=cov,
-        n_params=edf,
-        rss=rss,
-        n_points=n,
-        torque_fn=tau_fn,
-        tangent_fn=k_fn,
-        extra={"knots": knots.tolist(), "bspline_coefficients": (M @ d).tolist()},
-    )
-
-
-_FITTERS = {"linear": fit_linear, "cubic": fit_cubic, "three-segment": fit_three_segment, "spline": fit_spline}
-
-
-def fit_models(u, y, names: Sequence[str] = MODEL_NAMES) -> tuple[StiffnessModel, ...]:
-    """Fit the named models to mid-line points and score them.
-
-    The noise variance is taken from the most flexible model (the spline's
-    residuals over its residual degrees of freedom); the number of points is
-    reduced to ``n_eff = n (1 - rho) / (1 + rho)`` for the lag-1 correlation
-    ``rho`` of those residuals. Then ``AIC = (n_eff/n) RSS/s2 + 2 p`` and
-    ``BIC = (n_eff/n) RSS/s2 + p ln n_eff``.
-    """
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    order = np.argsort(u)
-    u, y = u[order], y[order]
-    fitted = {name: _FITTERS[name](u, y) for name in names}
-    score = _scorer(u, y, fitted.get("spline"))
-    return tuple(score(fitted[name]) for name in names)
-
-
-def _scorer(u: np.ndarray, y: np.ndarray, ref: StiffnessModel | None = None) -> Callable:
-    """A function giving a model fitted to sorted points (u, y) its AIC and BIC (see :func:`fit_models`)."""
-    ref = ref or fit_spline(u, y)
-    r_ref = y - ref.torque(u)
-    n = len(u)
-    s2 = max(ref.rss / max(n - ref.n_params, 1.0), 1e-300)
-    rho = _lag1(r_ref)
-    n_eff = max(n * (1.0 - rho) / (1.0 + rho), 2.0)
-
-    def score(m: StiffnessModel) -> StiffnessModel:
-        chi = (n_eff / n) * m.rss / s2
-        return m.with_scores(chi + 2.0 * m.n_params, chi + m.n_params * math.log(n_eff))
-
-    return score
-
-
-#: BIC advantage above which a refused (unphysical) model is said to be what the data call for.
-REFUSAL_MARGIN = 10.0
-
-
-def softening_refusal(u, y, chosen: StiffnessModel) -> str:
-    """Why the unconstrained three-segment fit is refused, when the data favour a softening segment.
-
-    Empty when the free fit already stiffens or is not better than the constrained one by
-    :data:`REFUSAL_MARGIN` in BIC. ``chosen`` is the constrained three-segment model (scored).
-    """
-    u = np.asarray(u, float)
-    y = np.asarray(y, float)
-    order = np.argsort(u)
-    u, y = u[order], y[order]
-    free = _scorer(u, y)(fit_three_segment(u, y, stiffening=False))
-    c = free.coefficients
-    soft = [f"{b} {c[b]:.4g} < {a} {c[a]:.4g}" for a, b in (("K1", "K2"), ("K2", "K3")) if c[b] < 0.98 * c[a]]
-    if not soft or not free.bic < chosen.bic - REFUSAL_MARGIN:
-        return ""
-    return (f"a three-segment curve with {', '.join(soft)} N m/rad fits better (BIC {free.bic:.1f} against "
-            f"{chosen.bic:.1f}) but is refused: a harmonic drive stiffens with the load (K1 <= K2 <= K3); the "
-            "constrained fit is used. A softening segment in the data points to friction or a kinematic error "
-            "left in the branches, or a torque and torsion that do not belong together")
 
 
 def _dead_band(g: np.ndarray, m: np.ndarray) -> tuple[float, float]:
@@ -588,7 +62,7 @@ def _dead_band(g: np.ndarray, m: np.ndarray) -> tuple[float, float]:
     X = np.column_stack([np.ones(sel.sum()), a[sel], a[sel] ** 2])
     coef, *_ = np.linalg.lstsq(X, yf[sel], rcond=None)
     r = yf[sel] - X @ coef
-    cov = float(r @ r) / max(sel.sum() - 3, 1) * np.linalg.pinv(X.T @ X) * _corr_inflation(r[np.argsort(a[sel])])
+    cov = float(r @ r) / max(sel.sum() - 3, 1) * np.linalg.pinv(X.T @ X) * corr_inflation(r[np.argsort(a[sel])])
     c0, c1, c2 = coef
     if not c1 > 0:
         return 0.0, float("inf")
@@ -600,25 +74,6 @@ def _dead_band(g: np.ndarray, m: np.ndarray) -> tuple[float, float]:
         b -= (c0 + c1 * b + c2 * b * b) / d
     grad = -np.array([1.0, b, b * b]) / (c1 + 2.0 * c2 * b)
     return float(b), float(math.sqrt(max(grad @ cov @ grad, 0.0)))
-
-
-def _with_dead_band(m: StiffnessModel, b: float, b_sd: float) -> StiffnessModel:
-    """The model with a dead band of half-width ``b`` [rad] at the origin (coefficient ``dead_band`` = 2 b)."""
-    from dataclasses import replace
-
-    def shift(x):
-        x = np.asarray(x, float)
-        return np.sign(x) * np.maximum(np.abs(x) - b, 0.0)
-
-    tau_fn, k_fn = m.torque_fn, m.tangent_fn
-    return replace(
-        m,
-        coefficients={**m.coefficients, "dead_band": 2.0 * b},
-        stddev={**m.stddev, "dead_band": 2.0 * b_sd} if m.stddev or m.name != "spline" else {"dead_band": 2.0 * b_sd},
-        torque_fn=lambda x, th: tau_fn(shift(x), th),
-        tangent_fn=lambda x, th: k_fn(shift(x), th) * (np.abs(np.asarray(x, float)) > b),
-        extra={**m.extra, "dead_band": 2.0 * b},
-    )
 
 
 def _check_spring(g: np.ndarray, m: np.ndarray) -> None:
@@ -640,16 +95,6 @@ def _check_spring(g: np.ndarray, m: np.ndarray) -> None:
             f"the joint torque tau_s does not follow the torsion dtheta = theta_m/R - theta_l (R^2 = {r2:.2f} of a "
             "straight line); expected a torsion sweep with the torque sensor on the same joint"
         )
-
-
-def _select(alts: Sequence[StiffnessModel], margin: float = 2.0) -> StiffnessModel:
-    """Smallest BIC; the spline only when it beats every parametric model by ``margin``."""
-    param = [a for a in alts if a.name != "spline"]
-    best = min(param, key=lambda a: a.bic) if param else None
-    spl = [a for a in alts if a.name == "spline"]
-    if best is None or (spl and spl[0].bic < best.bic - margin):
-        return spl[0]
-    return best
 
 
 # ---------------------------------------------------------------- branches and offsets
@@ -796,7 +241,7 @@ def _is_curved(g: np.ndarray, m: np.ndarray) -> bool:
         r = m - V @ coef
         rss.append(float(r @ r))
     s2 = max(rss[1] / max(n - 6, 1), 1e-300)
-    rho = _lag1(r)
+    rho = lag1(r)
     n_eff = max(n * (1.0 - rho) / (1.0 + rho), 8.0)
     bic1 = (n_eff / n) * rss[0] / s2 + 2 * math.log(n_eff)
     bic5 = (n_eff / n) * rss[1] / s2 + 6 * math.log(n_eff)
@@ -816,7 +261,7 @@ def _local_value(x, y, at: float, half: float, lo: float | None = None, hi: floa
     coef, *_ = np.linalg.lstsq(X, y[sel], rcond=None)
     r = y[sel] - X @ coef
     dof = max(sel.sum() - 2, 1)
-    cov = float(r @ r) / dof * np.linalg.pinv(X.T @ X) * _corr_inflation(r)
+    cov = float(r @ r) / dof * np.linalg.pinv(X.T @ X) * corr_inflation(r)
     return float(coef[0]), math.sqrt(max(cov[0, 0], 0.0)), float(coef[1]), cov
 
 
@@ -1084,11 +529,11 @@ def stiffness_from_arrays(
     if bdb > 0:
         keep = np.abs(g) > bdb
         ug = np.sign(g[keep]) * (np.abs(g[keep]) - bdb)
-        alts = tuple(_with_dead_band(m, bdb, bdb_sd) for m in fit_models(ug, mline[keep]))
+        alts = tuple(with_dead_band(m, bdb, bdb_sd) for m in fit_models(ug, mline[keep]))
     else:
         alts = fit_models(g, mline)
     if model == "auto":
-        chosen = _select(alts)
+        chosen = select_model(alts)
         selection = "auto (BIC)"
     else:
         chosen = next(a for a in alts if a.name == model)
@@ -1331,118 +776,3 @@ def stiffness_from_log(log, R: float | None = None, model: str = "auto", bins: i
                        kinematic_error: bool = True, tau_s: str | None = None) -> StiffnessResult:
     """Analyse one log; see :func:`stiffness_from_logs`."""
     return stiffness_from_logs([log], R=R, model=model, bins=bins, kinematic_error=kinematic_error, tau_s=tau_s)
-
-
-# ---------------------------------------------------------------- cross-check with the FRF fit
-@dataclass(frozen=True)
-class CrossCheck:
-    """Small-signal K of the grey-box fit against the K(dtheta) curve.
-
-    Attributes
-    ----------
-    K_fit, K_fit_stddev : float
-        From the parameter file [N m/rad].
-    K_curve, K_curve_stddev : float
-        Tangent stiffness averaged over ``dtheta_range`` [N m/rad].
-    dtheta_range : tuple
-        Centred torsion range averaged over [rad].
-    range_source : str
-        Where the range came from.
-    z : float
-        ``(K_fit - K_curve) / sqrt(sd_fit^2 + sd_curve^2)``.
-    agree : bool
-        ``|z| <= 2``.
-    """
-
-    K_fit: float
-    K_fit_stddev: float
-    K_curve: float
-    K_curve_stddev: float
-    dtheta_range: tuple
-    range_source: str
-    z: float
-    agree: bool
-
-    def to_dict(self) -> dict:
-        return {
-            "K_fit": self.K_fit,
-            "K_fit_stddev": self.K_fit_stddev,
-            "K_curve": self.K_curve,
-            "K_curve_stddev": self.K_curve_stddev,
-            "dtheta_range": list(self.dtheta_range),
-            "range_source": self.range_source,
-            "z": self.z,
-            "agree": self.agree,
-        }
-
-
-def _inverse(result: StiffnessResult, tau: np.ndarray) -> np.ndarray:
-    lo, hi = result.dtheta_range
-    u = np.linspace(lo, hi, 2001)
-    t = result.model.torque(u)
-    t = np.maximum.accumulate(t)
-    k_lo, k_hi = (max(float(v), 1e-300) for v in result.model.tangent(np.array([lo, hi])))
-    out = np.interp(tau, t, u)
-    out = np.where(tau < t[0], lo + (tau - t[0]) / k_lo, out)
-    return np.where(tau > t[-1], hi + (tau - t[-1]) / k_hi, out)
-
-
-def excited_range(result: StiffnessResult, tau_s: np.ndarray, tau0: float | None = None) -> np.ndarray:
-    """Centred torsion [rad] a log visited, from its sensor torque [N m] through the inverse curve.
-
-    The sensor offset ``tau0`` defaults to the one estimated from the (first)
-    sweep; encoder offsets of the other log are not needed.
-    """
-    t0 = result.offsets[0]["tau0"] if tau0 is None else tau0
-    return _inverse(result, np.asarray(tau_s, float) - t0)
-
-
-def cross_check(
-    result: StiffnessResult,
-    K_fit: float,
-    K_fit_stddev: float,
-    dtheta_range: tuple[float, float] | None = None,
-    samples: np.ndarray | None = None,
-    range_source: str = "given",
-) -> CrossCheck:
-    """Compare a small-signal K [N m/rad] with the tangent stiffness averaged over a torsion range.
-
-    Either ``dtheta_range`` (uniform average over [lo, hi], the chord slope) or
-    ``samples`` (centred torsion values a multisine visited; the average of the
-    tangent over their distribution) is given. The curve's uncertainty is the
-    spread of that average over the coefficients' covariance.
-    """
-    if samples is not None:
-        samples = np.asarray(samples, float)
-        lo, hi = float(np.percentile(samples, 0.5)), float(np.percentile(samples, 99.5))
-        hist, edges = np.histogram(np.clip(samples, lo, hi), bins=64, range=(lo, hi) if hi > lo else None)
-        u = 0.5 * (edges[1:] + edges[:-1])
-        w = hist / hist.sum()
-    elif dtheta_range is not None:
-        lo, hi = sorted(float(v) for v in dtheta_range)
-        u = np.linspace(lo, hi, 201) if hi > lo else np.array([lo])
-        w = np.full(len(u), 1.0 / len(u))
-    else:
-        raise InputError("cross-check: give the torsion range (--range LO:HI) or a multisine log")
-    rlo, rhi = result.dtheta_range
-    if lo < rlo - 0.05 * (rhi - rlo) or hi > rhi + 0.05 * (rhi - rlo):
-        raise InputError(
-            f"cross-check range [{lo:.4g}, {hi:.4g}] rad lies outside the torsion range the sweep supports "
-            f"[{rlo:.4g}, {rhi:.4g}] rad"
-        )
-    m = result.model
-    K_curve = float(np.dot(w, m.tangent(u)))
-    draws = np.atleast_2d(m.tangent_fn(u, m.draws()))
-    sd_curve = float(np.std(draws @ w))
-    den = math.hypot(float(K_fit_stddev), sd_curve)
-    z = (float(K_fit) - K_curve) / den if den > 0 else float("inf")
-    return CrossCheck(
-        K_fit=float(K_fit),
-        K_fit_stddev=float(K_fit_stddev),
-        K_curve=K_curve,
-        K_curve_stddev=sd_curve,
-        dtheta_range=(lo, hi),
-        range_source=range_source,
-        z=float(z),
-        agree=bool(abs(z) <= 2.0),
-    )
