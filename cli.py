@@ -986,8 +986,8 @@ def frf_cmd(
 
 # ---------------------------------------------------------------- fit (identification)
 def _fit_text(res, interval) -> str:
-    """Human-readable table of a :class:`sysid.fit.FitResult`."""
-    from sysid.fit import FIT_NAMES
+    """Human-readable table of a :class:`sysid.fit_result.FitResult`."""
+    from sysid.twomass import FIT_NAMES
 
     units = res.units
     values = res.params.as_dict()
@@ -1031,7 +1031,7 @@ def _fit_text(res, interval) -> str:
         lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
                      f"(amplitude {math.hypot(a, b):.3g} N m)")
     if res.cogging_scan:
-        from sysid.fit import cogging_scan_text
+        from sysid.scans import cogging_scan_text
 
         lines.append("  " + cogging_scan_text(res.cogging_scan))
     lines.extend(f"warning: {w}" for w in res.warnings)

@@ -22,7 +22,7 @@ import pandas as pd
 
 from sysid.conventions import log_notes, sign_checks, travel_ratio
 from sysid.excitation import detect_period
-from sysid.fit import fit_logs
+from sysid.log_fit import fit_logs
 from sysid.log_frf import frf_from_logs
 from sysid.logs import read_log
 

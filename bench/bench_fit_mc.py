@@ -40,8 +40,11 @@ import numpy as np
 from scipy import stats
 
 from sysid.errors import ConvergenceError
-from sysid.fit import FIT_NAMES, cramer_rao, fit_logs, fit_two_mass, sml_factors, synthetic_frf
+from sysid.frf_fit import fit_two_mass, synthetic_frf
+from sysid.likelihood import cramer_rao, sml_factors
+from sysid.log_fit import fit_logs
 from sysid.model import PAPER_TABLE1, TwoMassParams
+from sysid.twomass import FIT_NAMES
 
 COBOT = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
 

@@ -85,7 +85,7 @@ def main() -> None:
         cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-c", "import cli, sysid.fit, sysid.log_frf, sysid.logs, sysid.frfio"], check=True, env=env)
+    subprocess.run([sys.executable, "-c", "import cli, sysid.log_fit, sysid.log_frf, sysid.logs, sysid.frfio"], check=True, env=env)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     c_import = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     wall = min(walls)
@@ -101,7 +101,8 @@ def main() -> None:
           f"(run by run {pairs[0]:.2f}-{pairs[-1]:.2f}x, median {pairs[len(pairs) // 2]:.2f}x)")
 
     # in-process breakdown
-    from sysid.fit import fit_logs, fit_two_mass
+    from sysid.frf_fit import fit_two_mass
+    from sysid.log_fit import fit_logs
     from sysid.log_frf import frf_from_logs
     from sysid.logs import read_log
 

@@ -1,11 +1,11 @@
 """Speed of the numpy-only Levenberg-Marquardt (sysid.lm) against scipy's MINPACK LM.
 
-For the two-mass fit problem sysid.fit solves (synthetic FRF, 299 lines, two outputs, 30 dB,
+For the two-mass fit problem sysid.frf_fit solves (synthetic FRF, 299 lines, two outputs, 30 dB,
 six free parameters, from the automatic first start) and five noise seeds, prints the wall time
 (best of N runs) and the residual / Jacobian evaluations of ``levenberg_marquardt`` and of
 ``scipy.optimize.least_squares(method="lm", x_scale="jac")``, and the import time of
 ``sysid.lm`` and of ``scipy.optimize`` in a fresh process (best of N; total and on top of numpy,
-which sysid.fit imports anyway).
+which sysid.frf_fit imports anyway).
 
     .venv/bin/python bench/bench_lm.py [--repeat 5]
 """
@@ -21,15 +21,18 @@ import numpy as np
 
 
 def fit_problem(seed: int):
-    from sysid.fit import FIT_NAMES, _Problem, initial_guess, synthetic_frf
+    from sysid.frf_fit import synthetic_frf
+    from sysid.likelihood import FitProblem
     from sysid.model import PAPER_TABLE1
+    from sysid.start_values import initial_guess
+    from sysid.twomass import FIT_NAMES
 
     p = PAPER_TABLE1.replace(delay=1.5e-4)
     data, _ = synthetic_frf(
         p, np.arange(1.0, 300.0, 1.0), ("theta_m", "theta_l"), snr_db=30, periods=10, rng=np.random.default_rng(seed)
     )
     fixed = {"lag": 0.0}
-    prob = _Problem(data, 1.0, tuple(FIT_NAMES), fixed)
+    prob = FitProblem(data, 1.0, tuple(FIT_NAMES), fixed)
     return prob, prob.to_x({**initial_guess(data, 1.0)[0], **fixed})
 
 

@@ -39,7 +39,7 @@ from scipy import stats
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit_mc import _paper_log, _summary  # noqa: E402
 
-from sysid.fit import fit_logs  # noqa: E402
+from sysid.log_fit import fit_logs  # noqa: E402
 from sysid.logs import read_log  # noqa: E402
 from sysid.model import PAPER_TABLE1  # noqa: E402
 
@@ -110,8 +110,9 @@ PAPER = {n: getattr(PAPER_TABLE1, n) for n in NAMES}
 def bound(runs: int) -> bool:
     """Spread of the fit against the bound from the estimator's noise estimate and from the FRF's
     actual error over runs of one excitation (see the module notes)."""
-    from sysid.fit import FIT_NAMES, cramer_rao
+    from sysid.likelihood import cramer_rao
     from sysid.model import TwoMassParams
+    from sysid.twomass import FIT_NAMES
 
     folder = Path(tempfile.mkdtemp(prefix="bench_bound_"))
     G, own, est = [], [], []

@@ -247,7 +247,7 @@ def fit_task(task: BatchTask, options: FitOptions, command: Sequence[str] | None
 
 def _warm_worker() -> None:
     """Import the fit's modules once per worker process (not once per log)."""
-    import sysid.fit  # noqa: F401
+    import sysid.log_fit  # noqa: F401
     import sysid.log_frf  # noqa: F401
     import sysid.logs  # noqa: F401
     import sysid.params  # noqa: F401

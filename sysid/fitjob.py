@@ -88,7 +88,7 @@ class FitOptions:
 
     def fixed(self) -> dict:
         """The ``--fix`` values, checked against the other options (one InputError line on a conflict)."""
-        from .fit import parse_fix
+        from .fit_result import parse_fix
 
         fixed = parse_fix(list(self.fix))
         if self.no_delay and "delay" in fixed and fixed["delay"] != 0:
@@ -114,7 +114,7 @@ class FitRun:
 
     Attributes
     ----------
-    result : sysid.fit.FitResult
+    result : sysid.fit_result.FitResult
     paramfile : sysid.params.ParamFile
         The parameter file ``sysid fit --out`` writes (provenance included).
     logs : tuple of sysid.logs.Log
@@ -160,8 +160,9 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
         Bad inputs or options, one line naming the file or flag.
     """
     from .fileio import provenance
-    from .fit import fit_logs, fit_two_mass, with_model_error
     from .frf_data import select_lines
+    from .frf_fit import fit_two_mass, with_model_error
+    from .log_fit import fit_logs
 
     inputs = [Path(p) for p in inputs]
     fixed = options.fixed()

@@ -115,7 +115,7 @@ def model_response(source):
     ``motor_ground_stiffness``); a bare
     :class:`TwoMassParams` gives the continuous model with its delay.
     """
-    from .fit import fitted_frf
+    from .twomass import fitted_frf
 
     p = model_params(source)
     if p is None:

@@ -277,7 +277,7 @@ def _model_term_lines(fit, params) -> list[str]:
                          f"{_fmt(entry.get('stddev'), 2)} N m")
     scan = table.get("cogging_scan")
     if isinstance(scan, dict) and "tried" in scan:
-        from .fit import cogging_scan_text
+        from .scans import cogging_scan_text
 
         lines.append(cogging_scan_text(scan))
     return lines
@@ -640,7 +640,7 @@ def write_report(
     frf : FRFData, optional
         Measured FRFs (Bode and residual pages). Taken from ``fit.frf`` when omitted.
     fit : fit result, optional
-        A :class:`sysid.fit.FitResult`: parameters, stddev, correlation, adequacy, warnings.
+        A :class:`sysid.fit_result.FitResult`: parameters, stddev, correlation, adequacy, warnings.
     stiffness : stiffness result, optional
         Result of :func:`sysid.stiffness_analysis.stiffness_from_log` (curve page).
     params : ParamFile, optional

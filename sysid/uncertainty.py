@@ -1,6 +1,6 @@
 """Uncertainty of a fit whose model is not the whole truth, and the adequacy verdict in words.
 
-When the residual test of a fit (:class:`sysid.fit.ResidualCheck`) finds the model adequate, the
+When the residual test of a fit (:class:`sysid.likelihood.ResidualCheck`) finds the model adequate, the
 covariance the fit reports (from the noise, or from the residuals line by line) holds. When it
 fails, the misfit is model error: a smooth function of frequency that the estimate follows
 wherever the band puts it. Two things then enter the reported uncertainty:

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from sysid.errors import InputError
-from sysid.fit import fit_logs, fit_two_mass, synthetic_frf
 from sysid.frf_data import line_mask, parse_band, select_lines
+from sysid.frf_fit import fit_two_mass, synthetic_frf
+from sysid.log_fit import fit_logs
 from sysid.log_frf import frf_from_logs
 from sysid.logs import read_log
 from sysid.model import PAPER_TABLE1

@@ -17,8 +17,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sysid.fit import FIT_NAMES, cramer_rao, fit_two_mass, model_frf, model_jacobian, synthetic_frf
+from sysid.frf_fit import fit_two_mass, synthetic_frf
+from sysid.likelihood import cramer_rao
 from sysid.model import PAPER_TABLE1
+from sysid.twomass import FIT_NAMES, model_frf, model_jacobian
 
 TRUTH = PAPER_TABLE1.replace(delay=1.0e-4)
 F = np.geomspace(3.0, 200.0, 60)

@@ -30,7 +30,7 @@ def test_every_command_has_help(cli_run):
 
 def test_fit_help_states_the_cogging_scan_limits():
     """The --scan-cogging help quotes the scan's limits; they must be the fit's."""
-    from sysid.fit import COGGING_SCAN_MAX, COGGING_SCAN_PERIODS
+    from sysid.scans import COGGING_SCAN_MAX, COGGING_SCAN_PERIODS
 
     fit = typer.main.get_command(cli.app).commands["fit"]
     text = next(p.help for p in fit.params if p.name == "scan_cogging")

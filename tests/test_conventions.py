@@ -26,12 +26,14 @@ from sysid.conventions import (
 from sysid.errors import InputError
 from sysid.excitation import design_multisine, detect_period, excited_lines, far_above
 from sysid.fileio import write_csv, write_toml
-from sysid.fit import _unidentifiable, fit_two_mass, model_frf
 from sysid.frf_data import FRFData
+from sysid.frf_fit import fit_two_mass
+from sysid.likelihood import unidentifiable
 from sysid.log_frf import frf_from_logs
 from sysid.logs import parse_map, read_columns, read_log
 from sysid.model import TwoMassParams
 from sysid.simulator import multisine_run, paper_bench
+from sysid.twomass import model_frf
 from sysid.units import parameter_units, unit_factor
 
 DATA = Path(__file__).parent / "data"
@@ -302,10 +304,10 @@ def test_unidentifiable_names_the_parameter():
     rng = np.random.default_rng(0)
     J = rng.standard_normal((40, 4))
     J[:, 2] = 0.0  # the model does not depend on the third
-    assert _unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay")) == ("K",)
+    assert unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay")) == ("K",)
     J = rng.standard_normal((40, 4))
     J[:, 1] = 1e3 * J[:, 3]  # two parameters move the model alike, whatever their scales: both are named
-    assert set(_unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay"))) == {"J_L", "delay"}
+    assert set(unidentifiable(J.T @ J, ("J_M", "J_L", "K", "delay"))) == {"J_L", "delay"}
 
 
 def test_delay_below_the_hold_is_reported_one_way():

@@ -9,20 +9,13 @@ import numpy as np
 import pytest
 
 from sysid.errors import ConvergenceError, InputError
-from sysid.fit import (
-    FIT_NAMES,
-    cramer_rao,
-    expected_cost,
-    fit_two_mass,
-    model_frf,
-    model_jacobian,
-    parse_fix,
-    sml_factors,
-    synthetic_frf,
-)
+from sysid.fit_result import parse_fix
 from sysid.frf_data import FRFData
+from sysid.frf_fit import fit_two_mass, synthetic_frf
+from sysid.likelihood import cramer_rao, expected_cost, sml_factors
 from sysid.model import PAPER_TABLE1, TwoMassParams, ss_frf, state_space
 from sysid.params import loads_params, dumps_params
+from sysid.twomass import FIT_NAMES, model_frf, model_jacobian
 
 PAPER = PAPER_TABLE1.replace(delay=1.5e-4)
 COBOT = TwoMassParams(J_M=1.2e-4, J_L=1.1, D_M=4e-4, D_L=2.0, K=1.2e4, R=100.0, delay=7.5e-4)
@@ -488,7 +481,7 @@ def test_coulomb_friction_is_the_damping_bias_and_is_compensated(tmp_path):
     multisine of many lines gives a nearly Gaussian velocity (a log-spaced one does not: its few large
     low lines make the excess about 25 % larger)."""
     from sysid.excitation import design_multisine
-    from sysid.fit import fit_logs
+    from sysid.log_fit import fit_logs
     from sysid.logs import read_log
     from sysid.simulator import Friction, cobot_bench, multisine_run
 
@@ -573,7 +566,7 @@ def test_load_friction_is_compensated_in_the_frf(paper_log):
     """The paper bench has load-side Coulomb friction too (1 mN m): it shows as D_L excess of about
     F_c sqrt(2/pi) / sigma_omega_L (log-spaced multisine: not Gaussian, up to ~25 % more); it is taken
     out of the FRF as F_c G_dL H (H the FRF of sign(omega_L))."""
-    from sysid.fit import fit_logs
+    from sysid.log_fit import fit_logs
     from sysid.logs import read_log
 
     lg = read_log(paper_log)
@@ -600,7 +593,7 @@ def test_sampled_frf_is_the_zoh_discretization(p, fs):
     d = 2  # whole samples of delay before the hold
     z = np.exp(2j * np.pi * f / fs)
     H = ss_frf(Ad, Bd, Cd, Dd, z)[:, :, 0] * (z ** -d)[:, None]
-    from sysid.fit import sampled_frf
+    from sysid.twomass import sampled_frf
 
     G = sampled_frf({**p.as_dict(), "delay": d / fs}, p.R, f, fs, OUT3)
     # the neglected aliases (|k| > 6) fall off as 1/k^3
@@ -611,8 +604,8 @@ def test_sampled_frf_is_the_zoh_discretization(p, fs):
 def test_plant_frf_from_the_load_matches_the_disturbance_transfer_functions():
     """plant_frf(source="load") against eqs. 6, 7, 13 of the model module and, with a spring to
     ground, against the impedance matrix solved directly; its Jacobian against finite differences."""
-    from sysid.fit import plant_frf
     from sysid.model import g_thl_dl, g_thm_dl, g_ts_dl
+    from sysid.twomass import plant_frf
 
     f = np.array([0.5, 3.0, 20.0, 40.0, 150.0])
     s = 2j * np.pi * f
@@ -647,7 +640,8 @@ def test_torque_coefficients_are_fitted_with_calibrated_uncertainty():
     the fit recovers c and the plant without bias, and the reported stddevs match the spread."""
     from dataclasses import replace
 
-    from sysid.fit import TorqueTerm, plant_frf
+    from sysid.torque_terms import TorqueTerm
+    from sysid.twomass import plant_frf
 
     rng = np.random.default_rng(51)
     H = _friction_like_H(rng, F_PAPER)
@@ -676,8 +670,9 @@ def test_cogging_is_recovered_from_a_cobot_log_and_bad_orders_are_refused(tmp_pa
     """The cobot bench's 8th-order cogging (2 mN m, -A sin(8 theta_M) on the drive, i.e. a resisting
     +A sin) comes back within its stddev when the order is given, and the scan finds it."""
     from sysid.excitation import design_multisine
-    from sysid.fit import COGGING_SCAN_MAX, fit_logs
+    from sysid.log_fit import fit_logs
     from sysid.logs import read_log
+    from sysid.scans import COGGING_SCAN_MAX
     from sysid.simulator import cobot_bench, multisine_run
 
     ms = design_multisine(2000.0, 2000, 1.0, 150.0, spacing="log", n_lines=120, rms=0.3, seed=4)
@@ -726,9 +721,9 @@ def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench
     a line reaches the outputs through the plant, which at the lowest lines changes steeply from
     bin to bin. With the torques' FRFs taken at the lines alone J_M came out 1.5 stddev high; on
     the record's bins (the last fit) it is within half a stddev, the other parameters too."""
-    from sysid import fit as fit_module
+    from sysid import log_fit
     from sysid.excitation import design_multisine
-    from sysid.fit import fit_logs
+    from sysid.log_fit import fit_logs
     from sysid.logs import read_log
     from sysid.simulator import Friction, cobot_bench, multisine_run
 
@@ -744,7 +739,7 @@ def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench
     z = {n: (getattr(r.params, n) - getattr(COBOT_SIM, n)) / r.stddev[n] for n in ("J_M", "J_L", "D_M", "D_L")}
     assert all(abs(v) < 0.75 for v in z.values()), z
     assert abs(z["J_M"]) < 0.5, z
-    monkeypatch.setattr(fit_module, "_exact_terms", lambda res: list(res.torque_terms))
+    monkeypatch.setattr(log_fit, "exact_terms", lambda res: list(res.torque_terms))
     flat = fit_logs([log], 100.0)
     assert (flat.params.J_M - COBOT_SIM.J_M) / flat.stddev["J_M"] > 1.0
 
@@ -761,7 +756,7 @@ def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_the
     nearly sticks), which no function of the velocity models; at 0.3 N m rms 4 % are, and v_s
     came out up to 8 standard deviations low."""
     from sysid.excitation import design_multisine
-    from sysid.fit import fit_logs
+    from sysid.log_fit import fit_logs
     from sysid.logs import read_log
     from sysid.simulator import Friction, cobot_bench, multisine_run
 
@@ -785,7 +780,7 @@ def test_cogging_scan_finds_nothing_without_cogging_and_a_stribeck_bump_when_the
 def test_velocity_stencil_of_the_friction_signals():
     """The fourth-order velocity of a sampled sine is within 0.5 % at 150 Hz, 2 kHz (the central
     difference: 3.7 %); a coarsely quantized angle keeps the central difference."""
-    from sysid.fit import angle_quantum, sample_velocity
+    from sysid.friction import angle_quantum, sample_velocity
 
     fs, f = 2000.0, 150.0
     t = np.arange(400) / fs
@@ -803,11 +798,11 @@ def test_velocity_stencil_of_the_friction_signals():
 def test_stribeck_velocity_derivative_basis():
     """The basis the Stribeck velocity is fitted with is d/d ln v of the shape (central
     difference in ln v), zero at zero velocity and negligible far above v."""
-    from sysid.fit import _stribeck_dlnv, _stribeck_shapes
+    from sysid.friction import _stribeck_dlnv, stribeck_shapes
 
     om = np.linspace(-5.0, 5.0, 1001)
     v, h = 0.7, 1e-5
-    fd = (_stribeck_shapes(om, [v * math.exp(h)])[0] - _stribeck_shapes(om, [v * math.exp(-h)])[0]) / (2 * h)
+    fd = (stribeck_shapes(om, [v * math.exp(h)])[0] - stribeck_shapes(om, [v * math.exp(-h)])[0]) / (2 * h)
     np.testing.assert_allclose(_stribeck_dlnv(om, v), fd, atol=1e-8)
     assert _stribeck_dlnv(np.array([0.0]), v)[0] == 0.0 and abs(_stribeck_dlnv(np.array([100.0]), v)[0]) < 1e-15
 
@@ -818,7 +813,7 @@ def test_triangle_means_and_friction_kinks():
     theta_(k+1) - 2 theta_k + theta_(k-1) = dt^2 s_k for a velocity that is linear between samples,
     finds a kinked crossing exactly where the linear interpolation is late, and the stencil
     correction at the kink recovers the velocity of a kinked trajectory."""
-    from sysid.fit import Kink, _crossings, friction_velocity, sample_velocity, sign_triangle_mean, triangle_mean
+    from sysid.friction import Kink, _crossings, friction_velocity, sample_velocity, sign_triangle_mean, triangle_mean
 
     t = np.arange(400) * 0.01
     w = np.sin(3 * t) + 0.3 * np.sin(11 * t + 1)
@@ -866,7 +861,7 @@ def test_degenerate_stribeck_candidate_is_rejected_not_a_crash(tmp_path, seed):
     velocity the motion hardly reaches: its refinement steps are singular or drive the lag to 0.
     The candidate is dropped and the fit completes (it used to raise a math domain error)."""
     from sysid.excitation import design_multisine
-    from sysid.fit import fit_logs
+    from sysid.log_fit import fit_logs
     from sysid.logs import read_log
     from sysid.simulator import multisine_run, paper_bench
 

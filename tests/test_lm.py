@@ -21,7 +21,7 @@ def rosen_jac(x):
 
 
 def scipy_lm(fun, x0, jac, max_nfev=400):
-    """The call sysid.fit makes."""
+    """The call sysid.frf_fit makes."""
     return optimize.least_squares(
         fun, x0, jac=jac, method="lm", x_scale="jac", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10
     )
@@ -90,7 +90,7 @@ def test_max_nfev_bounds_the_residual_evaluations(max_nfev):
 
 def test_overflow_sentinel_is_a_rejected_step():
     # fitting y = a exp(-b t) from b = 30: the Gauss-Newton step goes to b ~ -4000 where exp
-    # overflows; the residual then returns 1e100, as sysid.fit's does
+    # overflows; the residual then returns 1e100, as sysid.likelihood's does
     t = np.linspace(0.0, 10.0, 50)
     y = 2.0 * np.exp(-0.3 * t)
     hits = []
@@ -248,15 +248,18 @@ def test_imports_only_numpy():
 
 # ----------------------------------------------------------------------------- the real use
 def fit_problem(seed):
-    from sysid.fit import FIT_NAMES, _Problem, initial_guess, synthetic_frf
+    from sysid.frf_fit import synthetic_frf
+    from sysid.likelihood import FitProblem
     from sysid.model import PAPER_TABLE1
+    from sysid.start_values import initial_guess
+    from sysid.twomass import FIT_NAMES
 
     p = PAPER_TABLE1.replace(delay=1.5e-4)
     data, _ = synthetic_frf(
         p, np.arange(1.0, 300.0, 1.0), ("theta_m", "theta_l"), snr_db=30, periods=10, rng=np.random.default_rng(seed)
     )
     fixed = {"lag": 0.0}
-    prob = _Problem(data, 1.0, tuple(FIT_NAMES), fixed)
+    prob = FitProblem(data, 1.0, tuple(FIT_NAMES), fixed)
     starts = [prob.to_x({**start, **fixed}) for start in initial_guess(data, 1.0)]
     return prob, starts
 
@@ -275,7 +278,7 @@ def test_two_mass_fit_matches_scipy(seed):
 
 
 def test_two_mass_fit_from_every_start_with_the_screening_budget():
-    # sysid.fit screens up to six starts with max_nfev=25: converge where scipy does, to its cost
+    # sysid.frf_fit screens up to six starts with max_nfev=25: converge where scipy does, to its cost
     prob, starts = fit_problem(4)
     assert len(starts) > 1
     for x0 in starts:

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from sysid.fit import fit_two_mass, synthetic_frf
+from sysid.frf_fit import fit_two_mass, synthetic_frf
 from sysid.model import PAPER_TABLE1
 
 F = np.geomspace(2.0, 400.0, 120)

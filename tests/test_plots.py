@@ -1,21 +1,21 @@
 """Figures of sysid.plots checked by structure (labels, lines, bands), not by pixels.
 
 The inputs are real results: FRFs of the two-mass model with complex Gaussian noise of known
-variance, fitted with sysid.fit; a stiffness sweep analysed with sysid.stiffness_analysis.
+variance, fitted with sysid.frf_fit; a stiffness sweep analysed with sysid.stiffness_analysis.
 """
 
 import dataclasses
 
 import numpy as np
 
-from sysid.fit import fitted_frf
 from sysid.params import dumps_params, loads_params
+from sysid.twomass import fitted_frf
 import pytest
 from matplotlib.figure import Figure
 from matplotlib.text import Text
 
-from sysid.fit import fit_two_mass
 from sysid.frf_data import FRFData
+from sysid.frf_fit import fit_two_mass
 from sysid.model import PAPER_TABLE1, frf as model_frf
 from sysid.params import ParamFile
 from sysid.plots import (

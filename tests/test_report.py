@@ -1,6 +1,6 @@
 """PDF reports checked by structure: page count, extracted text, metadata, reproducible bytes.
 
-Inputs are real results (FRFs of the model with known noise fitted by sysid.fit, a torsion
+Inputs are real results (FRFs of the model with known noise fitted by sysid.frf_fit, a torsion
 sweep analysed by sysid.stiffness_analysis, a log read by sysid.logs) and the files the commands write.
 """
 
@@ -17,7 +17,7 @@ import pypdf
 import pytest
 
 from sysid.fileio import tool_version
-from sysid.fit import fit_two_mass
+from sysid.frf_fit import fit_two_mass
 from sysid.logs import read_log
 from sysid.params import ParamFile, read_params, write_params
 from sysid.plots import new_figure
