@@ -1,8 +1,8 @@
 """The result of a grey-box fit (:class:`FitResult`) and the parsing of fixed parameters.
 
-A :class:`FitResult` holds the estimates, their covariance, the residual test, the model's
-warnings and the torque terms; ``to_dict()`` is the ``--json`` object of ``sysid fit`` and
-``to_params()`` the ``[fit]`` of the parameter file.
+A :class:`FitResult` holds the estimates, their covariance, the residual test, the warnings
+and the torque terms; ``fit_table()`` is the ``[fit]`` table of the parameter file,
+``to_paramfile()`` the parameter file.
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 
 :func:`fit_two_mass` runs Levenberg-Marquardt from the start values (multi-start when the local
 fit is poor), keeps the lag and the spring to ground when the likelihood ratio calls for them,
-and reports the covariance; :func:`with_model_error` refits on the lines the model explains and
-widens the covariance by the lack of fit; :func:`synthetic_frf` makes FRF data of the model with
+and reports the covariance; :func:`with_model_error` gives the uncertainty with model error
+when the residual test fails (residual-based, plus the spread of refits with the band's edges
+left out); :func:`synthetic_frf` makes FRF data of the model with
 known correlated noise (tests and benches).
 """
 

@@ -1,7 +1,9 @@
 """The fit of multisine logs: FRF, friction, torque terms, scans and the final fit in order.
 
-:func:`fit_logs` estimates the FRF of the logs, the motor and load friction, runs the cogging and
-Stribeck scans, fits the model with the torque terms and attaches the friction to the result.
+:func:`fit_logs` estimates the FRF of the logs and the motor and load friction, fits the model with
+the friction and cogging torques, runs the Stribeck and cogging scans, refits with the exact torque
+terms, attaches the friction to the result and reports the uncertainty with model error where the
+residual test fails (:func:`sysid.frf_fit.with_model_error`).
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The cogging and Stribeck scans of a fit of logs: which torque terms the data call for.
 
-The cogging scan tries the orders the motor travels several periods of and keeps those a score
-test calls for; the Stribeck scan tries a Stribeck term on a grid of velocities in the FRF fit
-and refines the velocity of a term it keeps.
+The cogging scan ranks the orders the motor travels several periods of by a robust score test
+and keeps those whose refit clears the threshold; the Stribeck scan ranks a Stribeck term on a
+grid of velocities the same way, refines the velocity in the FRF fit and keeps the term when its
+t-value calls for it.
 """
 
 from __future__ import annotations

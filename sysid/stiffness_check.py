@@ -1,8 +1,9 @@
 """Cross-check of the stiffness curve with the stiffness K of the FRF fit.
 
-The fit's K is a small-signal stiffness about the operating point of the identification log;
-:func:`cross_check` compares it with the curve's tangent stiffness averaged over the torsion range
-that log excited (:func:`excited_range`). Units: torsion [rad], torque [N m], stiffness [N m/rad].
+The fit's K is a small-signal stiffness; :func:`cross_check` compares it with the curve's tangent
+stiffness averaged over a torsion range, given or visited by the identification log (its torque
+through the inverse curve, :func:`excited_range`). Units: torsion [rad], torque [N m],
+stiffness [N m/rad].
 """
 
 from __future__ import annotations

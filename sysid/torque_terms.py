@@ -2,8 +2,9 @@
 
 A torque of known shape (friction ``F(omega)``, cogging ``sin``/``cos(n theta_M)``) enters the
 model through its FRF from the motor torque, measured with the same estimator, periods and
-leakage as the log's FRF (:class:`TorqueTerm`); this module builds those terms from the logs
-(binned on the records, or exact on the model once the fit has converged).
+leakage as the log's FRF (:class:`TorqueTerm`). This module builds those terms from the logs, on
+the record bins of each realization, and, once the fit has converged, keeps apart only the bins
+that matter at the fitted plant (:func:`exact_terms`).
 """
 
 from __future__ import annotations
