@@ -852,7 +852,7 @@ def simulate_fleet_cmd(
 # ---------------------------------------------------------------- frf (identification)
 def _band_options(band, exclude) -> dict:
     """``--band`` and ``--exclude`` as the ``band`` and ``exclude`` options of the FRF and the fit."""
-    from sysid.frf import parse_band
+    from sysid.frf_data import parse_band
 
     out = {}
     if band is not None:
@@ -867,7 +867,7 @@ def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient
                  exclude=None):
     """Read logs and estimate one FRF; returns ``(FRFData, files used, convention notes)``."""
     from sysid.conventions import logs_notes, reference_candidates, reference_hint
-    from sysid.frf import frf_from_logs
+    from sysid.log_frf import frf_from_logs
     from sysid.logs import read_columns
 
     outs = None
@@ -905,7 +905,7 @@ def _dropped_text(summary: dict) -> list:
 
 
 def _frf_text(summary: dict) -> str:
-    """A few lines for stderr from :func:`sysid.frf.frf_summary`."""
+    """A few lines for stderr from :func:`sysid.frf_data.frf_summary`."""
     est = summary.get("estimator") or summary["method"]
     lines = [f"FRF {summary['method']} ({est}) from {', '.join(summary['sources'])}: {summary['lines']} lines "
              f"{summary['f_min_hz']:.4g}-{summary['f_max_hz']:.4g} Hz, outputs {', '.join(summary['outputs'])}, "
@@ -963,7 +963,7 @@ def frf_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Nonparametric FRFs tau_m -> theta_m, theta_l, tau_s with noise and distortion levels -> CSV."""
-    from sysid.frf import frf_summary
+    from sysid.frf_data import frf_summary
     from sysid.frfio import write_frf_csv
 
     out = out if out is not None else Path(logs[0].name.split(".")[0] + ".frf.csv")
@@ -986,8 +986,8 @@ def frf_cmd(
 
 # ---------------------------------------------------------------- fit (identification)
 def _fit_text(res, interval) -> str:
-    """Human-readable table of a :class:`sysid.fit.FitResult`."""
-    from sysid.fit import FIT_NAMES
+    """Human-readable table of a :class:`sysid.fit_result.FitResult`."""
+    from sysid.twomass import FIT_NAMES
 
     units = res.units
     values = res.params.as_dict()
@@ -1031,7 +1031,7 @@ def _fit_text(res, interval) -> str:
         lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
                      f"(amplitude {math.hypot(a, b):.3g} N m)")
     if res.cogging_scan:
-        from sysid.fit import cogging_scan_text
+        from sysid.scans import cogging_scan_text
 
         lines.append("  " + cogging_scan_text(res.cogging_scan))
     lines.extend(f"warning: {w}" for w in res.warnings)
@@ -1327,10 +1327,12 @@ def stiffness_cmd(
     from sysid.fileio import provenance
     from sysid.logs import read_log
     from sysid.params import ParamFile, read_params, write_params
-    from sysid import stiffness as st
+    from sysid.stiffness_analysis import log_gear_ratio, stiffness_from_logs
+    from sysid.stiffness_check import cross_check, excited_range
+    from sysid.stiffness_models import MODEL_NAMES
 
-    if model != "auto" and model not in st.MODEL_NAMES:
-        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(st.MODEL_NAMES)}")
+    if model != "auto" and model not in MODEL_NAMES:
+        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(MODEL_NAMES)}")
     if not 11 <= points <= 1001:
         raise InputError(f"--points {points}: expected 11 to 1001")
     if tau_s is not None and tau_s not in ("sensor", "current"):
@@ -1345,10 +1347,10 @@ def stiffness_cmd(
     with progress("stiffness", total=1, quiet=quiet or json_) as advance:
         R = gear_ratio
         r_note = ""
-        if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
+        if R is None and all(log_gear_ratio(lg) is None for lg in read):
             R = fitfile.R if fitfile is not None else 1.0
             r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
-        result = st.stiffness_from_logs(read, R=R, model=model, kinematic_error=not no_kinematic_error, tau_s=tau_s)
+        result = stiffness_from_logs(read, R=R, model=model, kinematic_error=not no_kinematic_error, tau_s=tau_s)
         advance()
     _warn_conventions(read, result.R, quiet or json_)
     check = None
@@ -1362,12 +1364,12 @@ def stiffness_cmd(
         K_sd = fitfile.stddev.get("K", 0.0)
         if range_log is not None:
             rl = read_log(range_log)
-            samples = st.excited_range(result, rl.signal("tau_s"))
-            check = st.cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {range_log.name}")
+            samples = excited_range(result, rl.signal("tau_s"))
+            check = cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {range_log.name}")
         elif rng is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
+            check = cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
         elif recorded is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
+            check = cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
         else:
             say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
     if check is not None:
