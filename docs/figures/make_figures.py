@@ -105,7 +105,7 @@ def lara8_clock(tmp: Path) -> None:
 
 def stiffness_sweep(tmp: Path) -> None:
     """K(dtheta) of the sample stiffness sweep (sample_logs/stiffness_sweep.csv.gz)."""
-    from sysid import stiffness as st
+    from sysid import stiffness_analysis as st
     from sysid.logs import read_log
     from sysid.plots import stiffness_curve
 
