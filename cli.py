@@ -1,8 +1,10 @@
-"""The ``sysid`` command line: argument parsing, progress and errors; no math.
+"""The ``sysid`` command line: argument parsing, progress, messages and output files; no math.
 
-Each command reads its inputs through ``sysid``/``experiments``, calls pure
-functions and writes outputs atomically. Bad input (:class:`sysid.errors.InputError`)
-ends in one line on stderr and exit code 2.
+Each command calls the Python API (:mod:`sysid.api`: ``sysid.read_log``, ``sysid.info``,
+``sysid.frf``, ``sysid.fit``, ``sysid.stiffness``, ``sysid.simulate``; :mod:`experiments.api`:
+``experiments.evaluate``, ``experiments.simulate``), prints the result's ``.to_dict()`` for
+``--json`` or its text summary (:mod:`sysid.text`), and writes outputs atomically. Bad input
+(:class:`sysid.errors.InputError`) ends in one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from sysid.api import parse_number as _flag_number
 from sysid.errors import ConvergenceError, InputError
 
 app = typer.Typer(
@@ -52,15 +55,13 @@ LogFsOpt = Annotated[Optional[str], typer.Option(
 
 def _read_logs(paths, map_=None, meta=None, joint=None, torque_constant=None, quiet=False, what="reading logs", fs=None):
     """Read logs with the common mapping flags (``--map``, ``--meta``, ``--joint``, ``--torque-constant``,
-    ``--fs``)."""
-    from sysid.logs import read_log
+    ``--fs``) through :func:`sysid.read_log`."""
+    from sysid.api import read_log
 
-    joint = _flag_number("--joint", joint, int)
-    kt = _flag_number("--torque-constant", torque_constant, float, " [N m/A]")
     read = []
     with progress(what, total=len(paths), quiet=quiet) as advance:
         for p in paths:
-            read.append(read_log(p, maps=map_, meta=meta, joint=joint, torque_constant=kt, fs=fs))
+            read.append(read_log(p, map=map_, meta=meta, joint=joint, torque_constant=torque_constant, fs=fs))
             advance()
     return read
 
@@ -136,60 +137,40 @@ def check_outputs_differ(inputs, outputs) -> None:
             raise InputError(f"{out}: output would overwrite an input file; choose another --out")
 
 
+def _with_flags(table, into: str, build, defaults=None, omit=()):
+    """A decorator giving a command the flags of ``table`` after its own; it receives
+    ``build(values, rows)`` as its ``into`` argument.
+
+    ``table`` rows are (parameter name, typer annotation, default, key); ``defaults`` changes some
+    defaults and ``omit`` leaves rows out. The wrapper's signature is what typer reads; called from
+    Python (as ``demo`` does), the flags left out take their defaults.
+    """
+    rows = [(name, ann, (defaults or {}).get(name, default), key) for name, ann, default, key in table
+            if name not in omit]
+    unknown = set(defaults or {}).union(omit) - {row[0] for row in table}
+    if unknown:
+        raise ValueError(f"{into}: no flags {sorted(unknown)}")
+
+    def decorate(command):
+        sig = inspect.signature(command, eval_str=True)
+        own = [p for p in sig.parameters.values() if p.name != into]
+        extra = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=ann)
+                 for name, ann, default, _key in rows]
+
+        @functools.wraps(command)
+        def wrapper(**kwargs):
+            values = {name: kwargs.pop(name, default) for name, _ann, default, _key in rows}
+            return command(**{into: build(values, rows)}, **kwargs)
+
+        params = own + extra
+        wrapper.__signature__ = sig.replace(parameters=params)
+        wrapper.__annotations__ = {p.name: p.annotation for p in params}
+        return wrapper
+
+    return decorate
+
+
 # ---------------------------------------------------------------- info (foundation)
-def _info_text(info) -> str:
-    """Human-readable form of a :class:`sysid.info.LogInfo`."""
-    out = [
-        f"file        {info.file}",
-        f"rows        {info.rows}  ({info.columns} columns in the file)",
-        f"duration    {info.duration:.6g} s",
-        f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, "
-        + (f"declared; the stamps' line fit gives {info.dt_fit:.6g} +- {info.dt_se:.2g} s)" if info.fs_declared
-           else f"+- {info.dt_se:.2g} s, line fit of stamp time against clock slot)"),
-        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt (stamps about the clock)",
-        f"clock       {info.slots} slots, {info.dropped_samples} dropped samples"
-        + (f" (longest run {info.longest_dropped_run} at t = {info.longest_dropped_run_at:.6g} s)"
-           if info.dropped_samples else "")
-        + f", {info.double_stamps} double stamps resolved"
-        + (f", {info.ambiguous_stamps} left out (their stamps cannot tell their slot)" if info.ambiguous_stamps else ""),
-        f"sidecar     {info.sidecar or '(none)'}" + (f"  tables: {', '.join(info.tables)}" if info.tables else ""),
-    ]
-    if info.torque_unit:
-        out.append(f"torque      {info.torque_unit}")
-    if info.gear_ratio is not None:
-        out.append(f"gear ratio  {info.gear_ratio:g}")
-    tr = info.travel
-    if tr is not None:
-        if tr["moving"]:
-            out.append(f"travel      motor/load {tr['ratio']:.5g} below {tr['band_hz']:g} Hz (motor {tr['motor_travel']:.4g} rad, "
-                       f"load {tr['load_travel']:.4g} rad, correlation {tr['correlation']:.4f})")
-        else:
-            out.append(f"travel      the joint hardly moves below {tr['band_hz']:g} Hz (load {tr['load_travel']:.3g} rad, "
-                       f"correlation {tr['correlation']:.2f}): no travel ratio")
-    out.append("signals")
-    width = max(len(s.name) for s in info.signals)
-    for s in info.signals:
-        src = s.column + (f" [{s.unit}]" if s.unit else "")
-        out.append(
-            f"  {s.name:<{width}}  min {s.min:<12.6g} max {s.max:<12.6g} mean {s.mean:<12.6g} rms {s.rms:<12.6g} <- {src}"
-        )
-    ms = info.multisine
-    if ms is None:
-        out.append("multisine   none found (no [excitation] in the sidecar; r and tau_m are not periodic)")
-    else:
-        how = "from the sidecar" if ms.source == "sidecar" else "detected"
-        out.append(f"multisine   {how}, in {ms.signal}")
-        out.append(f"  period    {ms.period:.6g} s = {ms.samples_per_period} samples; {ms.periods_in_log:.4g} periods in the log")
-        extra = [f"{k} {v}" for k, v in (("periods", ms.periods), ("transient", ms.transient_periods),
-                                           ("realizations", ms.realizations)) if v is not None]
-        if extra:
-            out.append(f"  sidecar   {', '.join(extra)}")
-        out.append(f"  lines     {ms.n_lines} from {ms.f_min:.6g} to {ms.f_max:.6g} Hz, {ms.grid} grid, {ms.spacing} spacing")
-    for note in info.notes:
-        out.append(f"note: {note}")
-    return "\n".join(out)
-
-
 @app.command("info")
 def info_cmd(
     log: Annotated[Path, typer.Argument(help="Log file (CSV, CSV.gz or Parquet).")],
@@ -203,29 +184,17 @@ def info_cmd(
 ) -> None:
     """What is in a log: duration, sample rate, jitter, signals and ranges, the multisine period and lines,
     the motor/load travel ratio and the sign conventions."""
-    from sysid.info import summarize_log
+    from sysid.api import info
+    from sysid.text import info_text
 
-    (read,) = _read_logs([log], map_, meta, joint, torque_constant, quiet=True, fs=fs)
-    info = summarize_log(read, R=gear_ratio)
+    summary = info(log, R=gear_ratio, map=map_, meta=meta, joint=joint, torque_constant=torque_constant, fs=fs)
     if json_:
-        emit_json(info.to_dict())
+        emit_json(summary.to_dict())
     else:
-        typer.echo(_info_text(info))
+        typer.echo(info_text(summary))
 
 
 # ---------------------------------------------------------------- excite (foundation)
-def _flag_number(flag: str, text, kind=float, unit: str = ""):
-    """Parse a numeric flag ourselves so a bad value is one InputError line naming the flag."""
-    if text is None:
-        return None
-    try:
-        value = kind(text)
-    except (TypeError, ValueError):
-        what = "an integer" if kind is int else "a number"
-        raise InputError(f"{flag} {text!r}: expected {what}{unit}") from None
-    return value
-
-
 @app.command("excite")
 def excite_cmd(
     fs: Annotated[str, typer.Option("--fs", metavar="HZ", help="Sample rate [Hz].")] = "10000",
@@ -292,9 +261,11 @@ def excite_cmd(
 
 
 # ---------------------------------------------------------------- simulate (foundation, evaluation)
-# `sysid simulate SCENARIO`: one sub-command per scenario. A new scenario is one
-# `@simulate_app.command(NAME)` function that takes `BenchOpts`-style options, builds its
-# `sysid.simulator.SimLog` through the library and hands it to `_write_simlog`.
+# `sysid simulate SCENARIO`: one sub-command per scenario over `sysid.simulate` (open loop) and
+# `experiments.simulate` (the joint-torque controllers). The bench options every scenario shares are
+# declared once (SIM_FLAGS, given by `with_sim_flags`), the built-in multisine's once
+# (MULTISINE_FLAGS); a new scenario is one `@simulate_app.command(NAME)` function that hands its
+# simulation to `_simulate`.
 simulate_app = typer.Typer(
     no_args_is_help=True,
     help="Bench simulator: write a log and its sidecar (with a truth table of every setting used) like a real bench would.",
@@ -302,209 +273,99 @@ simulate_app = typer.Typer(
 app.add_typer(simulate_app, name="simulate")
 
 SimOut = Annotated[Path, typer.Option("--out", "-o", help="Log file: .csv, .csv.gz or .parquet; sidecar LOG.toml next to it.")]
-PlantOpt = Annotated[str, typer.Option("--plant", help="paper (Table 1, R = 1) | cobot (R = 101, harmonic drive).")]
-SetOpt = Annotated[Optional[list[str]], typer.Option("--set", metavar="NAME=VALUE", help="Override a plant or bench setting (repeatable), e.g. K=80, delay_samples=2, motor_coulomb=0.02, hysteresis=1.5.")]
-CurveOpt = Annotated[Optional[str], typer.Option("--curve", help="Stiffness curve: linear | cubic | three-segment (default: the plant's).")]
-FsOpt = Annotated[Optional[str], typer.Option("--fs", metavar="HZ", help="Sample rate [Hz] (default: paper 10000, cobot 4000).")]
 SeedOpt = Annotated[str, typer.Option("--seed", metavar="INT", help="Seed of every random stream (bit-reproducible output).")]
-DelayOpt = Annotated[Optional[str], typer.Option("--delay-samples", metavar="N", help="Actuation delay in samples (default 1).")]
-TsNoiseOpt = Annotated[Optional[str], typer.Option("--tau-s-noise", metavar="NM", help="Torque-sensor noise std [N m].")]
-CurNoiseOpt = Annotated[Optional[str], typer.Option("--current-noise", metavar="NM", help="Current-loop torque noise std [N m].")]
-JitterOpt = Annotated[Optional[str], typer.Option("--jitter", metavar="REL", help="Timestamp jitter: max relative deviation of a time step (default 0.15 with --columns vendor, else 0).")]
-IdealOpt = Annotated[bool, typer.Option("--ideal", help="Every non-ideal effect off: the model's equations only.")]
-ColumnsOpt = Annotated[str, typer.Option("--columns", help="canonical (SI, canonical names) | vendor (q[0] counts, ms, mNm, 100 columns).")]
-AngleUnitOpt = Annotated[str, typer.Option("--angle-unit", help="vendor columns: counts (24-bit multi-turn) | deg.")]
-NoSignalsOpt = Annotated[bool, typer.Option("--no-signals-table", help="vendor columns: leave the signals table out of the sidecar (read with --map).")]
-ExcFileOpt = Annotated[Optional[Path], typer.Option("--excitation", help="Multisine from `sysid excite` (CSV with sidecar) instead of the built-in design.")]
-PeriodsOpt = Annotated[str, typer.Option("--periods", metavar="N", help="Periods per realization, transient ones included.")]
-TransientOpt = Annotated[str, typer.Option("--transient-periods", metavar="N", help="Transient periods at the start of each realization.")]
-RealOpt = Annotated[str, typer.Option("--realizations", metavar="N", help="Realizations (new random phases each).")]
-MsSamplesOpt = Annotated[str, typer.Option("--samples", metavar="N", help="Built-in multisine: period in samples.")]
-FminOpt = Annotated[str, typer.Option("--fmin", metavar="HZ", help="Built-in multisine: lowest line [Hz].")]
-FmaxOpt = Annotated[str, typer.Option("--fmax", metavar="HZ", help="Built-in multisine: highest line [Hz].")]
-GridOpt = Annotated[str, typer.Option("--grid", help="Built-in multisine: full | odd | random-odd.")]
-RmsOpt = Annotated[str, typer.Option("--rms", metavar="NM", help="Built-in multisine: rms [N m].")]
-TorqueDecOpt = Annotated[str, typer.Option("--torque-decimals", metavar="N", help="Logger resolution of torques: decimals in N m.")]
-AngleDecOpt = Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")]
+
+#: The bench options of every ``sysid simulate`` scenario, declared once: (parameter name, typer
+#: annotation, default, keyword of :func:`sysid.simulate`). A scenario takes them through
+#: :func:`with_sim_flags` (which may change a default or leave some out).
+SIM_FLAGS = (
+    ("plant", Annotated[str, typer.Option("--plant", help="paper (Table 1, R = 1) | cobot (R = 101, harmonic drive).")], "paper", "plant"),
+    ("set_", Annotated[Optional[list[str]], typer.Option("--set", metavar="NAME=VALUE", help="Override a plant or bench setting (repeatable), e.g. K=80, delay_samples=2, motor_coulomb=0.02, hysteresis=1.5.")], None, "set"),
+    ("curve", Annotated[Optional[str], typer.Option("--curve", help="Stiffness curve: linear | cubic | three-segment (default: the plant's).")], None, "curve"),
+    ("fs", Annotated[Optional[str], typer.Option("--fs", metavar="HZ", help="Sample rate [Hz] (default: paper 10000, cobot 4000).")], None, "fs"),
+    ("seed", SeedOpt, "0", "seed"),
+    ("delay_samples", Annotated[Optional[str], typer.Option("--delay-samples", metavar="N", help="Actuation delay in samples (default 1).")], None, "delay_samples"),
+    ("tau_s_noise", Annotated[Optional[str], typer.Option("--tau-s-noise", metavar="NM", help="Torque-sensor noise std [N m].")], None, "tau_s_noise"),
+    ("current_noise", Annotated[Optional[str], typer.Option("--current-noise", metavar="NM", help="Current-loop torque noise std [N m].")], None, "current_noise"),
+    ("jitter", Annotated[Optional[str], typer.Option("--jitter", metavar="REL", help="Timestamp jitter: max relative deviation of a time step (default 0.15 with --columns vendor, else 0).")], None, "jitter"),
+    ("stamps", Annotated[str, typer.Option("--stamps", help="Timestamp model: uniform (--jitter) | logger (a robot's "
+                                           "logging thread: late-early stamp pairs, heavy-tailed jitter, dropped samples).")], "uniform", "stamps"),
+    ("drop_rate", Annotated[Optional[str], typer.Option("--drop-rate", metavar="FRAC", help="--stamps logger: fraction of "
+                                                         "the clock's slots without a sample (default 0.015).")], None, "drop_rate"),
+    ("ideal_", Annotated[bool, typer.Option("--ideal", help="Every non-ideal effect off: the model's equations only.")], False, "ideal"),
+    ("columns", Annotated[str, typer.Option("--columns", help="canonical (SI, canonical names) | vendor (q[0] counts, ms, mNm, 100 columns).")], "canonical", "columns"),
+    ("angle_unit", Annotated[str, typer.Option("--angle-unit", help="vendor columns: counts (24-bit multi-turn) | deg.")], "counts", "angle_unit"),
+    ("no_signals_table", Annotated[bool, typer.Option("--no-signals-table", help="vendor columns: leave the signals table out of the sidecar (read with --map).")], False, "no_signals_table"),
+    ("torque_decimals", Annotated[str, typer.Option("--torque-decimals", metavar="N", help="Logger resolution of torques: decimals in N m.")], "6", "torque_decimals"),
+    ("angle_decimals", Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")], "9", "angle_decimals"),
+)
+
+#: The built-in multisine's options (multisine and position-hold), entries as in SIM_FLAGS.
+MULTISINE_FLAGS = (
+    ("excitation", Annotated[Optional[Path], typer.Option("--excitation", help="Multisine from `sysid excite` (CSV with sidecar) instead of the built-in design.")], None, "excitation"),
+    ("periods", Annotated[str, typer.Option("--periods", metavar="N", help="Periods per realization, transient ones included.")], "4", "periods"),
+    ("transient_periods", Annotated[str, typer.Option("--transient-periods", metavar="N", help="Transient periods at the start of each realization.")], "1", "transient_periods"),
+    ("realizations", Annotated[str, typer.Option("--realizations", metavar="N", help="Realizations (new random phases each).")], "2", "realizations"),
+    ("samples", Annotated[str, typer.Option("--samples", metavar="N", help="Built-in multisine: period in samples.")], "20000", "samples"),
+    ("fmin", Annotated[str, typer.Option("--fmin", metavar="HZ", help="Built-in multisine: lowest line [Hz].")], "1", "fmin"),
+    ("fmax", Annotated[str, typer.Option("--fmax", metavar="HZ", help="Built-in multisine: highest line [Hz].")], "500", "fmax"),
+    ("grid", Annotated[str, typer.Option("--grid", help="Built-in multisine: full | odd | random-odd.")], "random-odd", "grid"),
+    ("rms", Annotated[str, typer.Option("--rms", metavar="NM", help="Built-in multisine: rms [N m].")], "0.2", "rms"),
+)
 
 
-StampsOpt = Annotated[str, typer.Option("--stamps", help="Timestamp model: uniform (--jitter) | logger (a robot's "
-                                      "logging thread: late-early stamp pairs, heavy-tailed jitter, dropped samples).")]
-DropOpt = Annotated[Optional[str], typer.Option("--drop-rate", metavar="FRAC", help="--stamps logger: fraction of "
-                                                "the clock's slots without a sample (default 0.015).")]
+def _sim_keywords(flags: dict, rows) -> dict:
+    """The parsed flag values as keywords of :func:`sysid.simulate` (``--no-signals-table`` as ``signals_table``)."""
+    out = {key: flags[name] for name, _ann, _default, key in rows}
+    if "no_signals_table" in out:
+        out["signals_table"] = not out.pop("no_signals_table")
+    return out
 
 
-def _sim_bench(plant, set_, curve, fs, seed, delay, ts_noise, cur_noise, jitter, ideal_, stamps="uniform", drop_rate=None,
-               bench=None):
-    """BenchConfig from the common simulate options (parsing only; the library validates).
-    ``bench(seed)`` builds the base bench instead of ``--plant``'s."""
-    from sysid import simulator as sim
-
-    if plant not in sim.PLANTS:
-        raise InputError(f"--plant {plant!r}: expected one of {', '.join(sim.PLANTS)}")
-    seed_v = _flag_number("--seed", seed, int)
-    fs_v = _flag_number("--fs", fs, float, " [Hz]")
-    if bench is not None:
-        base = bench(seed_v)
-    else:
-        base = sim.paper_bench(seed=seed_v) if plant == "paper" else sim.cobot_bench(seed=seed_v)
-    if fs_v is not None:
-        base = base.replace(fs=fs_v)
-    if ideal_:
-        base = sim.ideal(base)
-    if stamps not in sim.STAMP_MODELS:
-        raise InputError(f"--stamps {stamps!r}: expected one of {', '.join(sim.STAMP_MODELS)}")
-    if drop_rate is not None and stamps != "logger":
-        raise InputError(f"--drop-rate {drop_rate}: needs --stamps logger")
-    if stamps == "logger":
-        # measured on a real cobot's logs: 1.5-2.7 % of the slots empty, 0.7-2.3 % late-early pairs
-        base = base.replace(stamps="logger", drop_rate=0.015, late_rate=0.007)
-    values = {}
-    for entry in set_ or []:
-        name, eq, text = str(entry).partition("=")
-        if not eq or not name.strip():
-            raise InputError(f"--set {entry!r}: expected NAME=VALUE")
-        values[name.strip()] = _flag_number(f"--set {name.strip()}", text.strip(), float)
-    for flag, key, text, kind in (
-        ("--delay-samples", "delay_samples", delay, int),
-        ("--tau-s-noise", "tau_s_noise", ts_noise, float),
-        ("--current-noise", "current_noise", cur_noise, float),
-        ("--jitter", "jitter", jitter, float),
-        ("--drop-rate", "drop_rate", drop_rate, float),
-    ):
-        v = _flag_number(flag, text, kind)
-        if v is not None:
-            values[key] = v
-    return sim.with_overrides(base, values, curve_kind=curve)
+def with_sim_flags(omit=(), **defaults):
+    """Give a simulate command the bench options (:data:`SIM_FLAGS`) after its own, with other
+    ``defaults`` or some left out (``omit``); it receives them as ``bench`` (keywords of
+    :func:`sysid.simulate`)."""
+    return _with_flags(SIM_FLAGS, "bench", _sim_keywords, defaults, omit)
 
 
-def _check_sim_out(out: Path) -> None:
-    if out.is_dir():
-        raise InputError(f"--out {out}: is a folder, expected a log file name")
-    if not out.name.endswith((".csv", ".csv.gz", ".parquet")):
-        raise InputError(f"--out {out}: expected a file name ending in .csv, .csv.gz or .parquet")
+def with_multisine_flags(command):
+    """Give a simulate command the built-in multisine's options (:data:`MULTISINE_FLAGS`), received as
+    ``multisine`` (keywords of :func:`sysid.simulate`)."""
+    return _with_flags(MULTISINE_FLAGS, "multisine", _sim_keywords)(command)
 
 
-def _write_simlog(simlog, out: Path, columns: str = "canonical", angle_unit: str = "counts",
-                  signals_table: bool = True, inputs=(), json_: bool = False, quiet: bool = False,
-                  torque_decimals: str = "6", angle_decimals: str = "9") -> None:
-    """Write a simulated log and its sidecar atomically, then report (shared by all scenarios)."""
-    from sysid.fileio import atomic_path, provenance, write_csv, write_toml
-    from sysid.logs import sidecar_path
-    from sysid.simulator import round_log, vendor_frame
+def _simulate(make, out: Path, json_: bool, quiet: bool, inputs=()) -> None:
+    """Run ``make()`` (a simulation returning a SimLog), write the log and its sidecar, report."""
+    from sysid.simio import check_log_name
 
-    if columns not in ("canonical", "vendor"):
-        raise InputError(f"--columns {columns!r}: expected canonical or vendor")
-    meta = dict(simlog.meta)
-    tdec = _flag_number("--torque-decimals", torque_decimals, int)
-    adec = _flag_number("--angle-decimals", angle_decimals, int)
-    frame = round_log(simlog.frame, angle_decimals=adec, torque_decimals=tdec)
-    meta["experiment"] = {**meta["experiment"], "log_resolution": {"t": 1e-9, "angle": 10.0**-adec, "torque": 10.0**-tdec}}
-    if columns == "vendor":
-        frame, signals = vendor_frame(frame, angle_unit=angle_unit, seed=int(meta["experiment"]["seed"]))
-        meta["experiment"] = {**meta["experiment"], "columns": "vendor"}
-        meta["signals"] = signals
-    if columns == "vendor" and not signals_table:
-        meta.pop("signals")
-    ordered = {k: meta[k] for k in ("experiment", "signals", "excitation", "controller", "truth") if k in meta}
-    ordered.update({k: v for k, v in meta.items() if k not in ordered})
-    ordered["provenance"] = provenance(inputs)
+    check_log_name(out)
+    check_outputs_differ([p for p in inputs if p is not None], [out])
+    with progress("simulating", quiet=quiet):
+        simlog = make()
     with progress(f"writing {out.name}", quiet=quiet):
-        if out.name.endswith(".parquet"):
-            with atomic_path(out) as tmp:
-                frame.to_parquet(tmp, index=False)
-        elif out.name.endswith(".gz"):
-            # own gzip stream: no file name or time in the header, so reruns are byte-identical
-            # (fileio.write_csv stores the random temporary name in the gzip header)
-            import gzip
-            import io
-
-            with atomic_path(out) as tmp, open(tmp, "wb") as raw:
-                with gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
-                    with io.TextIOWrapper(gz, encoding="utf-8", newline="") as text:
-                        frame.to_csv(text, index=False, float_format="%.10g")
-        else:
-            write_csv(out, frame)
-    side = sidecar_path(out)
-    write_toml(side, ordered)
-    exp = ordered["experiment"]
-    summary = {"log": str(out), "sidecar": str(side), "scenario": exp["scenario"], "samples": len(frame),
-               "fs": exp["fs"], "duration": exp["duration"], "columns": list(map(str, frame.columns))[:12]}
+        path, side = simlog.write(out)
+    summary = {"log": str(path), "sidecar": str(side), **simlog.to_dict()}
     if json_:
         emit_json(summary)
     else:
-        say(f"wrote {out} ({len(frame)} samples, {exp['duration']:.6g} s at {exp['fs']:g} Hz, "
-            f"scenario {exp['scenario']}) and {side}", quiet)
-
-
-def _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms):
-    """The multisine of a run: from ``--excitation`` (its fs must be the bench's) or designed here."""
-    from sysid.excitation import design_multisine, read_excitation_csv
-
-    if excitation is not None:
-        return read_excitation_csv(excitation), [excitation]
-    ms = design_multisine(
-        cfg.fs, _flag_number("--samples", samples, int), _flag_number("--fmin", fmin, float, " [Hz]"),
-        _flag_number("--fmax", fmax, float, " [Hz]"), grid=grid, rms=_flag_number("--rms", rms, float, " [N m]"),
-        seed=cfg.seed,
-    )
-    return ms, []
+        say(f"wrote {path} ({summary['samples']} samples, {summary['duration']:.6g} s at {summary['fs']:g} Hz, "
+            f"scenario {summary['scenario']}) and {side}", quiet)
 
 
 @simulate_app.command("multisine")
-def simulate_multisine_cmd(
-    out: SimOut,
-    excitation: ExcFileOpt = None,
-    periods: PeriodsOpt = "4",
-    transient_periods: TransientOpt = "1",
-    realizations: RealOpt = "2",
-    samples: MsSamplesOpt = "20000",
-    fmin: FminOpt = "1",
-    fmax: FmaxOpt = "500",
-    grid: GridOpt = "random-odd",
-    rms: RmsOpt = "0.2",
-    plant: PlantOpt = "paper",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: FsOpt = None,
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = None,
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
-    json_: JsonOpt = False,
-    quiet: QuietOpt = False,
-) -> None:
+@with_sim_flags()
+@with_multisine_flags
+def simulate_multisine_cmd(out: SimOut, json_: JsonOpt = False, quiet: QuietOpt = False, *, multisine, bench) -> None:
     """Open-loop multisine torque excitation (identification log)."""
-    from sysid.simulator import multisine_run
+    from sysid.api import simulate
 
-    _check_sim_out(out)
-    if jitter is None and columns == "vendor" and stamps == "uniform":
-        jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
-    if excitation is not None and fs is None and ms.fs != cfg.fs:
-        cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
-    check_outputs_differ(inputs, [out])
-    with progress("simulating", quiet=quiet):
-        simlog = multisine_run(
-            cfg, ms, periods=_flag_number("--periods", periods, int),
-            transient_periods=_flag_number("--transient-periods", transient_periods, int),
-            realizations=_flag_number("--realizations", realizations, int),
-        )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet,
-                  torque_decimals, angle_decimals)
+    _simulate(lambda: simulate("multisine", **multisine, **bench), out, json_, quiet, [multisine["excitation"]])
 
 
 @simulate_app.command("position-hold")
+@with_sim_flags()
+@with_multisine_flags
 def simulate_position_hold_cmd(
     out: SimOut,
     bandwidth: Annotated[str, typer.Option("--bandwidth", metavar="HZ", help="Position-loop bandwidth [Hz] (sets kp, kd).")] = "5",
@@ -512,107 +373,42 @@ def simulate_position_hold_cmd(
     kd: Annotated[Optional[str], typer.Option("--kd", metavar="NMS/RAD", help="Derivative gain (overrides --bandwidth).")] = None,
     ki: Annotated[str, typer.Option("--ki", metavar="NM/RAD/S", help="Integral gain (0: PD).")] = "0",
     tau_d: Annotated[Optional[str], typer.Option("--tau-d", metavar="S", help="Derivative filter time constant in s.")] = None,
-    excitation: ExcFileOpt = None,
-    periods: PeriodsOpt = "4",
-    transient_periods: TransientOpt = "1",
-    realizations: RealOpt = "2",
-    samples: MsSamplesOpt = "20000",
-    fmin: FminOpt = "1",
-    fmax: FmaxOpt = "500",
-    grid: GridOpt = "random-odd",
-    rms: RmsOpt = "0.2",
-    plant: PlantOpt = "paper",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: FsOpt = None,
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = None,
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    multisine,
+    bench,
 ) -> None:
     """Closed-loop identification: a PD/PID loop on theta_M holds the joint, the multisine is added as r."""
-    from sysid.simulator import multisine_run, position_hold_gains, position_hold_table
+    from sysid.api import simulate
 
-    _check_sim_out(out)
-    if jitter is None and columns == "vendor" and stamps == "uniform":
-        jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    ms, inputs = _sim_multisine_design(cfg, excitation, samples, fmin, fmax, grid, rms)
-    if excitation is not None and fs is None and ms.fs != cfg.fs:
-        cfg = cfg.replace(fs=ms.fs)  # the bench runs at the excitation file's rate unless --fs says otherwise
-    check_outputs_differ(inputs, [out])
-    gains = position_hold_gains(cfg.plant, _flag_number("--bandwidth", bandwidth, float, " [Hz]"))
-    for flag, key, text in (("--kp", "kp", kp), ("--kd", "kd", kd), ("--ki", "ki", ki), ("--tau-d", "tau_d", tau_d)):
-        v = _flag_number(flag, text, float)
-        if v is not None:
-            gains[key] = v
-    ctrl, table = position_hold_table(cfg, **gains)
-    with progress("simulating", quiet=quiet):
-        simlog = multisine_run(
-            cfg, ms, periods=_flag_number("--periods", periods, int),
-            transient_periods=_flag_number("--transient-periods", transient_periods, int),
-            realizations=_flag_number("--realizations", realizations, int), controller=ctrl, controller_table=table,
-        )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, inputs, json_, quiet,
-                  torque_decimals, angle_decimals)
+    gains = dict(bandwidth=bandwidth, kp=kp, kd=kd, ki=ki, tau_d=tau_d)
+    _simulate(lambda: simulate("position-hold", **gains, **multisine, **bench), out, json_, quiet,
+              [multisine["excitation"]])
 
 
 @simulate_app.command("stiffness")
+@with_sim_flags(plant="cobot")
 def simulate_stiffness_cmd(
     out: SimOut,
     amplitude: Annotated[Optional[str], typer.Option("--amplitude", metavar="NM", help="Peak motor torque [N m] (default: reaches about 1.5 T2 or 0.05 rad).")] = None,
     cycles: Annotated[str, typer.Option("--cycles", metavar="N", help="Triangular sweep cycles.")] = "3",
     period: Annotated[str, typer.Option("--period", metavar="S", help="Duration of one cycle in s.")] = "10",
     ramp: Annotated[str, typer.Option("--ramp", metavar="S", help="Corner rounding of the sweep in s.")] = "0.2",
-    plant: PlantOpt = "cobot",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: FsOpt = None,
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = None,
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    bench,
 ) -> None:
     """Load side held, slow triangular motor-torque sweep (loading and unloading branches)."""
-    from sysid.simulator import default_sweep_amplitude, stiffness_sweep
+    from sysid.api import simulate
 
-    _check_sim_out(out)
-    if jitter is None and columns == "vendor" and stamps == "uniform":
-        jitter = "0.15"  # a vendor logger's timestamps jitter
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    amp = _flag_number("--amplitude", amplitude, float, " [N m]")
-    with progress("simulating", quiet=quiet):
-        simlog = stiffness_sweep(
-            cfg, amp if amp is not None else default_sweep_amplitude(cfg), cycles=_flag_number("--cycles", cycles, int),
-            period=_flag_number("--period", period, float, " [s]"), ramp=_flag_number("--ramp", ramp, float, " [s]"),
-        )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
-                  torque_decimals, angle_decimals)
+    _simulate(lambda: simulate("stiffness", amplitude=amplitude, cycles=cycles, period=period, ramp=ramp, **bench),
+              out, json_, quiet)
 
 
 @simulate_app.command("moving-joint")
+@with_sim_flags(omit=("plant", "curve", "delay_samples", "ideal_"))
 def simulate_moving_joint_cmd(
     out: SimOut,
     range_: Annotated[str, typer.Option("--range", metavar="LO:HI", help="Joint angles the sweep goes between \\[rad] (LO < 0 < HI).")] = "-2.6:2.6",
@@ -621,50 +417,17 @@ def simulate_moving_joint_cmd(
     gravity_phase: Annotated[str, typer.Option("--gravity-phase", metavar="RAD", help="Gravity torque G sin(theta_L + phase): the pose of the proximal joints.")] = "0",
     tau_s: Annotated[str, typer.Option("--tau-s", help="current (joint torque from the motor current) | sensor (torque sensor at the output).")] = "current",
     no_kinematic_error: Annotated[bool, typer.Option("--no-kinematic-error", help="A gear without kinematic error.")] = False,
-    set_: SetOpt = None,
-    fs: FsOpt = None,
-    seed: SeedOpt = "0",
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = None,
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    bench,
 ) -> None:
     """A LARA8-like joint (R 101, CSF-25 curve, kinematic error, motor friction) swept slowly through its range under gravity."""
-    from sysid import simulator as sim
+    from sysid.api import simulate
 
-    _check_sim_out(out)
-    lo, sep, hi = range_.partition(":")
-    lo_v = _flag_number("--range", lo, float, " [rad]") if sep else None
-    hi_v = _flag_number("--range", hi, float, " [rad]") if sep else None
-    if lo_v is None or hi_v is None:
-        raise InputError(f"--range {range_!r}: expected LO:HI in rad")
-    try:
-        speed_v = tuple(float(v) for v in speeds.split(","))
-    except ValueError:
-        raise InputError(f"--speeds {speeds!r}: expected joint speeds in rad/s separated by commas") from None
-    if jitter is None and columns == "vendor":
-        jitter = "0.15"
-    g = _flag_number("--gravity", gravity, float, " [N m]")
-    ph = _flag_number("--gravity-phase", gravity_phase, float, " [rad]")
-
-    def bench(seed_v):
-        cfg = sim.lara8_like_bench(seed=seed_v, gravity=g, gravity_phase=ph)
-        return cfg.replace(kinematic_error=()) if no_kinematic_error else cfg
-
-    cfg = _sim_bench("cobot", set_, None, fs, seed, None, tau_s_noise, current_noise, jitter, False, stamps, drop_rate,
-                     bench=bench)
-    with progress("simulating", quiet=quiet):
-        simlog = sim.moving_joint_sweep(cfg, lo=lo_v, hi=hi_v, speeds=speed_v, tau_s=tau_s)
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
-                  torque_decimals, angle_decimals)
+    _simulate(lambda: simulate("moving-joint", range=range_, speeds=speeds, gravity=gravity, gravity_phase=gravity_phase,
+                               tau_s=tau_s, kinematic_error=not no_kinematic_error, plant=None, **bench),
+              out, json_, quiet)
 
 
 # simulate disturbance / reference (evaluation): closed loop with the joint-torque controllers
@@ -676,23 +439,8 @@ PidOpt = Annotated[Optional[str], typer.Option("--pid", metavar="KP,KI,KD,TAU_D"
 TauQOpt = Annotated[str, typer.Option("--tau-q", metavar="S", help="DOB time constant of Q(s) \\[s].")]
 
 
-def _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q):
-    from experiments.closedloop import bench_spec
-    from experiments.controllers import PIDGains
-
-    gains = None
-    if pid is not None:
-        parts = [p.strip() for p in str(pid).split(",")]
-        if len(parts) != 4:
-            raise InputError(f"--pid {pid!r}: expected four numbers KP,KI,KD,TAU_D")
-        gains = PIDGains(*(_flag_number("--pid", p, float) for p in parts))
-    if controller not in ("conv1", "conv2", "prop"):
-        raise InputError(f"--controller {controller!r}: expected conv1, conv2 or prop")
-    return bench_spec(cfg, controller, motor_dob, _flag_number("--kn-ratio", kn_ratio, float),
-                      pid=gains, tau_q=_flag_number("--tau-q", tau_q, float, " [s]"))
-
-
 @simulate_app.command("disturbance")
+@with_sim_flags(jitter="0")
 def simulate_disturbance_cmd(
     out: SimOut,
     controller: CtrlOpt = "prop",
@@ -703,41 +451,21 @@ def simulate_disturbance_cmd(
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="Load disturbance frequency [Hz].")] = "1",
     pid: PidOpt = None,
     tau_q: TauQOpt = "0.02",
-    plant: PlantOpt = "paper",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: FsOpt = None,
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = "0",
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    bench,
 ) -> None:
     """The paper's experiment: joint torque 0 N m control under a sinusoidal load disturbance d_L."""
-    from experiments.closedloop import disturbance_experiment
+    import experiments
 
-    _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
-    simlog = disturbance_experiment(
-        cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"),
-        amplitude=_flag_number("--amplitude", amplitude, float, " [N m]"), freq_hz=_flag_number("--freq", freq, float, " [Hz]"),
-    )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
-                  torque_decimals, angle_decimals)
+    _simulate(lambda: experiments.simulate("disturbance", controller=controller, motor_dob=motor_dob, kn_ratio=kn_ratio,
+                                           duration=duration, amplitude=amplitude, freq=freq, pid=pid, tau_q=tau_q,
+                                           **bench), out, json_, quiet)
 
 
 @simulate_app.command("reference")
+@with_sim_flags(jitter="0")
 def simulate_reference_cmd(
     out: SimOut,
     controller: CtrlOpt = "prop",
@@ -751,40 +479,18 @@ def simulate_reference_cmd(
     disturbance: Annotated[str, typer.Option("--disturbance", metavar="NM", help="Also a 1 Hz load disturbance of this amplitude [N m].")] = "0",
     pid: PidOpt = None,
     tau_q: TauQOpt = "0.02",
-    plant: PlantOpt = "paper",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: FsOpt = None,
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = "0",
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    bench,
 ) -> None:
     """Reference following: joint torque reference step, sine or square wave in closed loop."""
-    from experiments.closedloop import reference_experiment
+    import experiments
 
-    _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    spec = _sim_controller(cfg, controller, motor_dob, kn_ratio, pid, tau_q)
-    simlog = reference_experiment(
-        cfg, spec, duration=_flag_number("--duration", duration, float, " [s]"), kind=kind,
-        amplitude=_flag_number("--amplitude", amplitude, float, " [N m]"), freq_hz=_flag_number("--freq", freq, float, " [Hz]"),
-        start=_flag_number("--start", start, float, " [s]"),
-        disturbance_amplitude=_flag_number("--disturbance", disturbance, float, " [N m]"),
-    )
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet,
-                  torque_decimals, angle_decimals)
+    _simulate(lambda: experiments.simulate("reference", controller=controller, motor_dob=motor_dob, kn_ratio=kn_ratio,
+                                           duration=duration, kind=kind, amplitude=amplitude, freq=freq, start=start,
+                                           disturbance=disturbance, pid=pid, tau_q=tau_q, **bench),
+              out, json_, quiet)
 
 
 @simulate_app.command("fleet")
@@ -809,138 +515,25 @@ def simulate_fleet_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """A fleet of robot joints logged at several dates: per-joint spread, stiffness and friction drifting, planted outliers."""
-    import datetime as dt
     import time
 
-    from sysid.fleetsim import FleetSpec, fleet_dates, fleet_multisine, fleet_plan, parse_outlier, simulate_fleet_log
+    from sysid.api import simulate
 
-    if fmt not in ("csv.gz", "csv", "parquet"):
-        raise InputError(f"--format {fmt!r}: expected csv.gz, csv or parquet")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
-    try:
-        first = dt.date.fromisoformat(start)
-    except ValueError:
-        raise InputError(f"--start {start!r}: expected a date YYYY-MM-DD") from None
-    when = fleet_dates(first, _flag_number("--dates", dates, int), _flag_number("--every-months", every, int))
     if no_outliers and outlier:
         raise InputError("--outlier with --no-outliers: give one of them")
-    spec = FleetSpec(
-        robots=_flag_number("--robots", robots, int), joints=_flag_number("--joints", joints, int), dates=tuple(when),
-        spread=_flag_number("--spread", spread, float), k_drift=_flag_number("--k-drift", k_drift, float),
-        friction_drift=_flag_number("--friction-drift", friction_drift, float),
-        damping_drift=_flag_number("--damping-drift", damping_drift, float),
-        outliers=tuple(parse_outlier(o) for o in outlier or ()), seed=_flag_number("--seed", seed, int),
-    )
-    if not no_outliers:
-        spec = spec.default_outliers()
-    n_periods = _flag_number("--periods", periods, int)
-    plan = fleet_plan(spec)
-    ms = fleet_multisine()
+    fleet = simulate("fleet", robots=robots, joints=joints, dates=dates, start=start, every_months=every, spread=spread,
+                     k_drift=k_drift, friction_drift=friction_drift, damping_drift=damping_drift,
+                     outliers=() if no_outliers else (outlier or None), periods=periods, seed=seed)
+    spec = fleet.spec
     t0 = time.perf_counter()
-    with progress("simulating the fleet", total=len(plan), quiet=quiet) as advance:
-        for entry in plan:
-            simlog = simulate_fleet_log(entry, ms, periods=n_periods)
-            _write_simlog(simlog, out / entry.robot / f"{entry.name}.{fmt}", quiet=True, torque_decimals="5",
-                          angle_decimals="8")
-            advance()
+    with progress("simulating the fleet", total=len(fleet.plan()), quiet=quiet) as advance:
+        written = fleet.write(out, fmt, progress=advance)
     planted = ", ".join(f"{o.robot} joint {o.joint} {o.parameter} x {o.factor:g}" for o in spec.outliers) or "none"
-    say(f"wrote {len(plan)} logs ({spec.robots} robots x {spec.joints} joints x {len(when)} dates) into {out}/ "
+    say(f"wrote {len(written)} logs ({spec.robots} robots x {spec.joints} joints x {len(spec.dates)} dates) into {out}/ "
         f"in {time.perf_counter() - t0:.1f} s; outliers planted: {planted}", quiet)
 
 
 # ---------------------------------------------------------------- frf (identification)
-def _band_options(band, exclude) -> dict:
-    """``--band`` and ``--exclude`` as the ``band`` and ``exclude`` options of the FRF and the fit."""
-    from sysid.frf import parse_band
-
-    out = {}
-    if band is not None:
-        out["band"] = parse_band(band, "--band")
-    if exclude:
-        out["exclude"] = [parse_band(e, "--exclude") for e in exclude]
-    return out
-
-
-def _frf_compute(logs: list[Path], outputs=None, method: str = "auto", transient_periods=None, gear_ratio=None,
-                 map_=None, meta=None, quiet: bool = False, joint=None, torque_constant=None, fs=None, band=None,
-                 exclude=None):
-    """Read logs and estimate one FRF; returns ``(FRFData, files used, convention notes)``."""
-    from sysid.conventions import logs_notes, reference_candidates, reference_hint
-    from sysid.frf import frf_from_logs
-    from sysid.logs import read_columns
-
-    outs = None
-    if outputs:
-        outs = [o.strip() for entry in outputs for o in str(entry).split(",") if o.strip()]
-    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
-    options = {} if gear_ratio is None else {"gear_ratio": float(gear_ratio)}
-    options.update(_band_options(band, exclude))
-    frf = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
-    used = list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]
-    R = gear_ratio if gear_ratio is not None else read[0].gear_ratio
-    notes = list(logs_notes(read, R, frf))
-    wanted = reference_candidates(read[0], frf)
-    hint = reference_hint(read[0], frf, read_columns(read[0], wanted)) if wanted else None
-    if hint:
-        notes.append(hint)
-    return frf, list(dict.fromkeys(used)), notes
-
-
-def _dropped_text(summary: dict) -> list:
-    """How the FRF dealt with the log's dropped samples (docs/log-timing.md), as summary lines."""
-    out = []
-    filled, left = summary.get("filled_samples"), summary.get("periods_left_out")
-    if "segments_with_gaps_left_out" in summary:
-        out.append(f"  dropped samples: {summary['segments_with_gaps_left_out']} Welch segments with a gap left out")
-    elif "gap_free_segment" in summary:
-        a, b = summary["gap_free_segment"]
-        out.append(f"  dropped samples: the longest stretch without one used, rows {a}-{b - 1}")
-    elif isinstance(filled, int):
-        out.append(f"  dropped samples: {filled} filled by interpolation (no long stretch without one)")
-    elif filled:
-        out.append(f"  dropped samples: {sum(filled)} filled from the same phase of the other periods"
-                   + (f"; periods left out for their gaps: {left}" if left and any(left) else ""))
-    return out
-
-
-def _frf_text(summary: dict) -> str:
-    """A few lines for stderr from :func:`sysid.frf.frf_summary`."""
-    est = summary.get("estimator") or summary["method"]
-    lines = [f"FRF {summary['method']} ({est}) from {', '.join(summary['sources'])}: {summary['lines']} lines "
-             f"{summary['f_min_hz']:.4g}-{summary['f_max_hz']:.4g} Hz, outputs {', '.join(summary['outputs'])}, "
-             f"dof {summary['dof'] if summary['dof'] is not None else 'exact'}"]
-    if "periods_used" in summary:
-        lines.append(f"  period {summary['samples_per_period']} samples ({summary.get('period_source', '?')}); "
-                     f"{summary['realizations']} realization(s); periods used {summary['periods_used']}, "
-                     f"transient periods dropped {summary['periods_dropped']} ({summary.get('transient_source')})")
-        if summary.get("transient_suggested"):
-            lines.append(f"  the periods after the declared transient still differ from the steady state beyond the noise "
-                         f"(detector: {summary['transient_suggested']} transient); if the response is slow to settle, "
-                         f"declare more ([excitation] transient_periods in the sidecar, or --transient-periods)")
-    if "segments" in summary:
-        lines.append(f"  {summary['segments']} Welch segments")
-    lines += _dropped_text(summary)
-    snr = summary.get("snr_db", {})
-    if snr:
-        lines.append("  line SNR [dB]: " + ", ".join(
-            f"{o} {v['min']:.1f}..{v['max']:.1f} (median {v['median']:.1f})" for o, v in snr.items() if v))
-    levels = summary.get("distortion_levels", {})
-    if levels:
-        parts = []
-        for o, v in levels.items():
-            bits = [f"{k} {v[k + '_to_noise_db']:+.1f} dB" for k in ("odd", "even") if k + "_to_noise_db" in v]
-            parts.append(f"{o} " + " / ".join(bits))
-        lines.append("  detection lines over noise: " + "; ".join(parts))
-    d2n = summary.get("distortion_to_noise_db")
-    if d2n:
-        txt = ", ".join(f"{o} {v:+.1f} dB" if v is not None else f"{o} none" for o, v in d2n.items())
-        lines.append(f"  nonlinear distortion / noise variance: {txt}; "
-                     f"{'included in' if summary.get('distortion_in_cov') else 'not significant, not in'} the covariance")
-    lines.extend(f"warning: {n}" for n in summary.get("notes", ()))
-    return "\n".join(lines)
-
-
 @app.command("frf")
 def frf_cmd(
     logs: Annotated[list[Path], typer.Argument(help="Logs; several are realizations combined into one BLA.")],
@@ -963,8 +556,10 @@ def frf_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Nonparametric FRFs tau_m -> theta_m, theta_l, tau_s with noise and distortion levels -> CSV."""
-    from sysid.frf import frf_summary
+    from sysid.api import band_options
+    from sysid.api import frf as estimate_frf
     from sysid.frfio import write_frf_csv
+    from sysid.text import frf_text
 
     out = out if out is not None else Path(logs[0].name.split(".")[0] + ".frf.csv")
     if out.is_dir():
@@ -972,72 +567,21 @@ def frf_cmd(
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
-    _band_options(band, exclude)  # a bad flag fails before the logs are read
-    frf, used, notes = _frf_compute(logs, outputs, method, transient_periods, gear_ratio, map_, meta, quiet,
-                                    joint, torque_constant, fs=fs, band=band, exclude=exclude)
+    band_options(band, exclude)  # a bad flag fails before the logs are read
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
+    frf = estimate_frf(read, band=band, exclude=exclude, method=method, outputs=outputs,
+                       transient_periods=transient_periods, R=gear_ratio)
     write_frf_csv(out, frf)
+    used = list(dict.fromkeys(list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]))
     _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
-    summary = {**frf_summary(frf), "notes": notes}
+    summary = frf.to_dict()
     if json_:
         emit_json({**summary, "out": str(out)})
-    say(_frf_text(summary), quiet)
+    say(frf_text(summary), quiet)
     say(f"wrote {out}", quiet)
 
 
 # ---------------------------------------------------------------- fit (identification)
-def _fit_text(res, interval) -> str:
-    """Human-readable table of a :class:`sysid.fit.FitResult`."""
-    from sysid.fit import FIT_NAMES
-
-    units = res.units
-    values = res.params.as_dict()
-    lines = [f"two-mass fit, R = {res.params.R:g}, {len(res.frf.f)} lines {res.frf.f[0]:.4g}-{res.frf.f[-1]:.4g} Hz, "
-             f"outputs {', '.join(res.frf.outputs)}, {res.method.upper()} (dof {res.dof if res.dof is not None else 'exact'})"]
-    if res.per_amp:
-        lines.append("  torque logged as a current [A] without a torque constant (K_t = 1): J_M, J_L, D_M, D_L, K "
-                     "are per N m/A; multiply by K_t [N m/A] for SI (or refit with --torque-constant KT)")
-    lines.append(f"  {'name':<6} {'value':>12} {'stddev':>11} {'rel %':>7}   {'95 % interval':<27} unit")
-    for n in FIT_NAMES:
-        v, sd = values[n], res.stddev[n]
-        if n in res.fixed:
-            lines.append(f"  {n:<6} {v:>12.6g} {'fixed':>11} {'':>7}   {'':<27} {units[n]}")
-            continue
-        rel = 100 * sd / abs(v) if v else float("inf")
-        lo, hi = interval[n]
-        lines.append(f"  {n:<6} {v:>12.6g} {sd:>11.3g} {rel:>7.3g}   [{lo:.6g}, {hi:.6g}]".ljust(60) + f" {units[n]}")
-    lines.append(f"  cost {res.cost:.6g}, expected {res.expected_cost:.6g} +- {res.cost_std:.3g}: "
-                 f"normalized cost {res.normalized_cost:.4g} (about 1 when the model is adequate)")
-    lines.append("  fit " + ", ".join(f"{k} {v:.2f} %" for k, v in res.fit_percent.items())
-                 + f"; residual check {'passed' if res.residual_check.adequate else 'FAILED'}")
-    if res.uncertainty is not None:
-        lines.append(f"  uncertainty: {res.uncertainty.verdict}")
-    if "lag" in res.stddev:
-        lines.append(f"  actuator lag {res.lag:.4g} s" + (" (fixed)" if "lag" in res.fixed else f" +- {res.stddev['lag']:.2g} s"))
-    if "k_ground" in res.stddev:
-        lines.append(f"  motor stiffness to ground {res.k_ground:.4g} {units['K']}"
-                     + (" (fixed)" if "k_ground" in res.fixed else f" +- {res.stddev['k_ground']:.2g} {units['K']}"))
-    for side, fr in (("motor", res.friction), ("load", getattr(res, "friction_load", None))):
-        if fr is None:
-            continue
-        v_sd = f" +- {fr.stribeck_velocity_stddev:.2g}" if fr.stribeck_velocity_stddev > 0 else ""
-        stribeck = (f", Stribeck +{fr.stribeck:.3g} +- {fr.stribeck_stddev:.2g} N m below {fr.stribeck_velocity:.3g}{v_sd} rad/s"
-                    if fr.stribeck_velocity > 0 else "")
-        lines.append(f"  {side} Coulomb friction {fr.coulomb:.4g} +- {fr.stddev:.2g} N m{stribeck} (velocity rms "
-                     f"{fr.sigma_omega:.3g} rad/s, worth {fr.d_equivalent:.3g} N m s/rad of damping): "
-                     + ("modelled in the fit" if fr.compensated else "not significant, left out"))
-    cog = sorted({int(n[len("cogging"):].split("_")[0]) for n in res.torques if n.startswith("cogging")})
-    for n in cog:
-        (a, sa), (b, sb) = res.torques[f"cogging{n}_sin"], res.torques[f"cogging{n}_cos"]
-        lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
-                     f"(amplitude {math.hypot(a, b):.3g} N m)")
-    if res.cogging_scan:
-        from sysid.fit import cogging_scan_text
-
-        lines.append("  " + cogging_scan_text(res.cogging_scan))
-    lines.extend(f"warning: {w}" for w in res.warnings)
-    return "\n".join(lines)
-
-
 # ---------------------------------------------------------------- the fit's flags (fit and batch)
 #: The flags of ``sysid fit`` that decide one log's fit, declared once: ``sysid fit`` and ``sysid
 #: batch`` (where they apply to every log) both take them through :func:`with_fit_flags`, and they
@@ -1084,25 +628,9 @@ def _fit_options(flags: dict):
 
 
 def with_fit_flags(command):
-    """Give a command the fit's flags (:data:`FIT_FLAGS`) after its own; it receives them as ``options``.
-
-    The wrapper's signature is what typer reads; called from Python (as ``demo`` does), the fit
-    flags left out take their defaults.
-    """
-    sig = inspect.signature(command, eval_str=True)
-    own = [p for p in sig.parameters.values() if p.name != "options"]
-    extra = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=ann)
-             for name, ann, default, _field in FIT_FLAGS]
-
-    @functools.wraps(command)
-    def wrapper(**kwargs):
-        flags = {name: kwargs.pop(name, default) for name, _ann, default, _field in FIT_FLAGS}
-        return command(options=_fit_options(flags), **kwargs)
-
-    params = own + extra
-    wrapper.__signature__ = sig.replace(parameters=params)
-    wrapper.__annotations__ = {p.name: p.annotation for p in params}
-    return wrapper
+    """Give a command the fit's flags (:data:`FIT_FLAGS`) after its own; it receives them as ``options``
+    (a :class:`sysid.fitjob.FitOptions`)."""
+    return _with_flags(FIT_FLAGS, "options", lambda values, rows: _fit_options(values))(command)
 
 
 @app.command("fit")
@@ -1118,25 +646,21 @@ def fit_cmd(
     options,
 ) -> None:
     """Grey-box fit of J_M, J_L, D_M, D_L, K (and the delay) to FRFs -> parameter file (schema sysid.params/1)."""
-    from sysid.fitjob import fit_files
+    from sysid.api import fit
     from sysid.params import write_params
+    from sysid.text import fit_text
 
     options.check()
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
     check_outputs_differ(inputs, [out, report])
     with progress("reading and fitting", total=len(inputs), quiet=quiet) as advance:
-        run = fit_files(inputs, options, on_read=advance)
+        run = fit(inputs, options=options, progress=advance)
     res, pf = run.result, run.paramfile
     write_params(out, pf)
     _report_hook(report, inputs=run.used, quiet=quiet or json_, logs=run.logs, fit=res, params=pf, title="Two-mass fit")
     if json_:
-        doc = pf.to_doc()
-        emit_json({
-            "parameters": doc["parameters"], "stddev": doc["stddev"], "R": doc["model"]["R"], "fit": doc["fit"],
-            "correlation": doc["correlation"], "interval95": {k: list(v) for k, v in res.interval95().items()},
-            "units": doc["units"], "out": str(out),
-        })
-    say(_fit_text(res, res.interval95()), quiet)
+        emit_json({**run.to_dict(), "out": str(out)})
+    say(fit_text(res, res.interval95()), quiet)
     say(f"wrote {out}", quiet)
     return res  # for callers such as demo; the console ignores it
 
@@ -1279,17 +803,6 @@ def batch_cmd(
 
 
 # ---------------------------------------------------------------- stiffness
-def _parse_range(text: str) -> tuple[float, float]:
-    lo, sep, hi = text.partition(":")
-    try:
-        a, b = float(lo), float(hi)
-    except ValueError:
-        a = b = float("nan")
-    if not sep or not (a == a and b == b) or abs(a) == float("inf") or abs(b) == float("inf") or not a < b:
-        raise InputError(f"--range {text!r}: expected LO:HI in rad with LO < HI (centred torsion, e.g. -5e-4:5e-4)")
-    return a, b
-
-
 @app.command("stiffness")
 def stiffness_cmd(
     logs: Annotated[list[Path], typer.Argument(help="Torsion sweep logs (theta_m, theta_l, tau_s).")],
@@ -1324,56 +837,35 @@ def stiffness_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """K(dtheta) curve, hysteresis, lost motion and stiffness models -> \\[stiffness] table of a parameter file."""
+    from sysid.api import stiffness as analyse
+    from sysid.api import stiffness_options
     from sysid.fileio import provenance
-    from sysid.logs import read_log
     from sysid.params import ParamFile, read_params, write_params
-    from sysid import stiffness as st
+    from sysid.stiffness import log_gear_ratio
+    from sysid.text import stiffness_text
 
-    if model != "auto" and model not in st.MODEL_NAMES:
-        raise InputError(f"--model {model!r}: expected auto or one of {', '.join(st.MODEL_NAMES)}")
-    if not 11 <= points <= 1001:
-        raise InputError(f"--points {points}: expected 11 to 1001")
-    if tau_s is not None and tau_s not in ("sensor", "current"):
-        raise InputError(f"--tau-s {tau_s!r}: expected sensor or current")
+    stiffness_options(model, points, tau_s, range_)  # bad flags fail before anything is read
     if meta is not None and len(logs) > 1:
         raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
-    rng = _parse_range(range_) if range_ is not None else None
     inputs = list(logs) + [p for p in (params, range_log) if p is not None]
     check_outputs_differ(inputs, [out, report])
     fitfile = read_params(params) if params is not None else None
     read = _read_logs(logs, map_, meta, joint, torque_constant, quiet or json_, fs=fs)
     with progress("stiffness", total=1, quiet=quiet or json_) as advance:
-        R = gear_ratio
-        r_note = ""
-        if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
-            R = fitfile.R if fitfile is not None else 1.0
-            r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
-        result = st.stiffness_from_logs(read, R=R, model=model, kinematic_error=not no_kinematic_error, tau_s=tau_s)
+        result = analyse(read, R=gear_ratio, model=model, params=params, dtheta_range=range_, range_log=range_log,
+                         points=points, kinematic_error=not no_kinematic_error, tau_s=tau_s)
         advance()
+    r_note = ""
+    if gear_ratio is None and all(log_gear_ratio(lg) is None for lg in read):
+        r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
     _warn_conventions(read, result.R, quiet or json_)
-    check = None
+    check = result.cross_check
     if fitfile is not None and abs(fitfile.R - result.R) > 1e-9 * result.R:
         say(f"stiffness: warning: {params.name} has R = {fitfile.R:g}, the sweep R = {result.R:g}", quiet or json_)
-    if fitfile is not None:
-        K_fit = fitfile.parameters.get("K")
-        if K_fit is None:
-            raise InputError(f"{params}: [parameters] K is missing; the cross-check needs the fitted K")
-        recorded = fitfile.tables.get("fit", {}).get("dtheta_range") if isinstance(fitfile.tables.get("fit"), dict) else None
-        K_sd = fitfile.stddev.get("K", 0.0)
-        if range_log is not None:
-            rl = read_log(range_log)
-            samples = st.excited_range(result, rl.signal("tau_s"))
-            check = st.cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {range_log.name}")
-        elif rng is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
-        elif recorded is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{params.name} [fit]")
-        else:
-            say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
-    if check is not None:
-        result = result.with_cross_check(check)
-    table = result.to_table(points)
+    if fitfile is not None and check is None:
+        say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
     if out is not None:
+        table = result.to_table(points)
         prov = provenance(inputs, hashes={str(lg.path): lg.sha256 for lg in read})
         if fitfile is not None:
             pf = ParamFile(R=fitfile.R, parameters=dict(fitfile.parameters), stddev=dict(fitfile.stddev),
@@ -1384,115 +876,31 @@ def stiffness_cmd(
         write_params(out, pf)
     _report_hook(report, inputs=inputs, quiet=quiet or json_, logs=read, stiffness=result, params=fitfile)
     if json_:
-        emit_json(result.to_json(points))
+        emit_json(result.to_dict())
         return result
-    say(_stiffness_text(result, len(logs), r_note, check, out), quiet)
+    say(stiffness_text(result, len(logs), r_note, check, out), quiet)
     return result  # for callers such as demo; the console ignores it
 
 
-def _stiffness_text(result, n_logs: int, r_note: str, check, out) -> str:
-    """The terminal summary of `sysid stiffness`."""
-    m = result.model
-    coef = ", ".join(f"{k} = {v:.5g}" + (f" +- {m.stddev[k]:.2g}" if k in m.stddev else "") for k, v in m.coefficients.items())
-    lo, hi = result.dtheta_range
-    kind = result.log_kinds[0] if result.log_kinds else None
-    lines = [
-        f"stiffness: {n_logs} log(s), R = {result.R:g}{r_note}, {result.n_samples} samples on the branches, "
-        f"torsion range {lo:.4g} .. {hi:.4g} rad",
-    ]
-    if kind is not None:
-        lines.append(f"  log kind: {kind.kind} (load travel {kind.load_span:.3g} rad, {kind.motor_turns:.3g} motor turns, "
-                     f"joint torque from the {'motor current' if result.tau_s_kind == 'current' else 'torque sensor'}): "
-                     f"{kind.consequence}")
-    ke_ = result.kinematic_error
-    if ke_ is not None and ke_.estimated:
-        terms = ", ".join(f"{t.side} {t.order:g}/turn {t.amplitude * 1e6:.3g} urad" for t in ke_.terms) or "none"
-        lines.append(f"  kinematic error removed: peak {ke_.peak * 1e6:.3g} urad, rms {ke_.rms * 1e6:.3g} urad ({terms}; "
-                     f"noise floor of an order {ke_.decoy_rms * 1e6:.2g} urad)")
-    elif ke_ is not None:
-        lines.append(f"  kinematic error: not estimated ({ke_.reason})")
-    if result.friction is not None:
-        f = result.friction
-        visc = (f"viscous {f.viscous:.4g} +- {f.viscous_stddev:.2g} N m s/rad" if f.viscous_identified
-                else "viscous not separable (one speed)")
-        lines.append(f"  friction in the current-based torque (removed): Coulomb {f.coulomb:.4g} +- {f.coulomb_stddev:.2g} N m, "
-                     f"{visc}; {f.level_at_speed:.4g} N m at the median speed")
-    lines += [
-        f"  model {m.name} ({result.selection}): {coef}",
-        "  alternatives: " + ", ".join(f"{a.name} BIC {a.bic:.1f}" for a in result.alternatives),
-        f"  {result.width} {result.hysteresis_torque:.4g} +- {result.hysteresis_torque_stddev:.2g} N m, "
-        f"lost motion {result.lost_motion:.4g} +- {result.lost_motion_stddev:.2g} rad",
-        "  offsets: " + "; ".join(
-            f"dtheta0 {o['dtheta0']:.6g} rad, tau0 {o['tau0']:.4g} N m" + ("" if o["identified"] else " (centre taken at mid-span)")
-            for o in result.offsets),
-        f"  rate term c = {result.rate_coefficient:.4g} N m s/rad"
-        + (" (removed)" if result.rate_removed else " (not significant or not identifiable: kept at 0)"),
-        *(f"  refused: {w}" for w in result.refused),
-        *(f"  note: {w}" for w in result.notes),
-        *(f"  warning: {w}" for w in result.warnings),
-    ]
-    if check is not None:
-        lines.append(
-            f"  cross-check: fitted K {check.K_fit:.5g} +- {check.K_fit_stddev:.2g}, curve over "
-            f"[{check.dtheta_range[0]:.3g}, {check.dtheta_range[1]:.3g}] rad ({check.range_source}) "
-            f"{check.K_curve:.5g} +- {check.K_curve_stddev:.2g} N m/rad: z = {check.z:.2f}, "
-            + ("agree" if check.agree else "DISAGREE") + " within 2 sigma"
-        )
-    if out is not None:
-        lines.append(f"  wrote {out}")
-    return "\n".join(lines)
-
-
 # ---------------------------------------------------------------- evaluate
-def _evaluate_compute(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5", scenario=None,
-                      dl_cutoff="30", diagnose=True, duration="3", amplitude="0.5", freq="1",
-                      map_=None, meta=None, quiet=False, joint=None, torque_constant=None, fs=None):
-    """Read inputs and run the evaluation; returns ``(Evaluation, files read)`` (also for --report hooks)."""
-    from experiments.evaluate import curve_from_stiffness_table, evaluate_logs, evaluate_paper, parse_kn_ratios
-    from sysid.params import read_params
+def _evaluate(logs=None, params=None, stiffness=None, kn_ratios="0.2,1,5", scenario=None, dl_cutoff="30",
+              diagnose=True, duration="3", amplitude="0.5", freq="1", map_=None, meta=None, quiet=False, joint=None,
+              torque_constant=None, fs=None):
+    """:func:`experiments.evaluate` with a progress bar and the logs' convention warnings; returns
+    ``(Evaluation, files read)`` (the files for --report hooks)."""
+    import experiments
+    from experiments.evaluation import parse_kn_ratios
 
     ratios = parse_kn_ratios(kn_ratios)
-    if scenario is not None:
-        if scenario != "paper":
-            raise InputError(f"--scenario {scenario!r}: expected 'paper'")
-        if logs:
-            raise InputError("--scenario paper runs without logs; give either LOG... or --scenario paper")
-        with progress("paper scenario", quiet=quiet):
-            ev = evaluate_paper(ratios, duration=_flag_number("--duration", duration, float, " [s]"),
-                                amplitude=_flag_number("--amplitude", amplitude, float, " [N m]"),
-                                freq_hz=_flag_number("--freq", freq, float, " [Hz]"))
-        return ev, []
-    if not logs:
-        raise InputError("evaluate: give one or more LOG files (with a [controller] sidecar), or --scenario paper")
-    if params is None:
-        raise InputError("evaluate: --params PARAMS (the identified plant, a sysid.params/1 file) is required with logs")
-    if meta is not None and len(logs) > 1:
-        raise InputError("--meta applies to one log; give each log its LOG.toml sidecar instead")
-    pf = read_params(params)
-    plant = pf.two_mass()
-    files = [params]
-    curve, curve_name = None, None
-    if stiffness is not None:
-        sf = read_params(stiffness, require_model=False)
-        table = sf.tables.get("stiffness")
-        if not isinstance(table, dict):
-            raise InputError(f"{stiffness}: no [stiffness] table (expected the output of `sysid stiffness`)")
-        if not math.isclose(sf.R, plant.R, rel_tol=1e-9):
-            raise InputError(
-                f"{stiffness}: [model] R = {sf.R:g} but the plant of {params} has R = {plant.R:g}; "
-                "the K(dtheta) curve must come from the same joint"
-            )
-        curve = curve_from_stiffness_table(table, where=f"{stiffness} [stiffness]")
-        curve_name = f"{table.get('model', '?')} from {Path(stiffness).name}"
-        files.append(stiffness)
-    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
-    _warn_conventions(read, plant.R, quiet)
-    files = list(logs) + files
-    n_work = len(read) + 2 * 2 + len(ratios)
-    with progress("evaluating", total=n_work, quiet=quiet) as advance:
-        ev = evaluate_logs(read, plant, ratios, curve=curve, curve_name=curve_name,
-                           dl_cutoff_hz=_flag_number("--dl-cutoff", dl_cutoff, float, " [Hz]"),
-                           diagnose=diagnose, progress=advance)
+    total = None if scenario is not None else len(logs or ()) + 2 * 2 + len(ratios)
+    with progress("paper scenario" if scenario is not None else "evaluating", total=total, quiet=quiet) as advance:
+        ev = experiments.evaluate(logs, params, stiffness=stiffness, kn_ratios=ratios, scenario=scenario,
+                                  dl_cutoff=dl_cutoff, diagnose=diagnose, duration=duration, amplitude=amplitude,
+                                  freq=freq, map=map_, meta=meta, joint=joint, torque_constant=torque_constant, fs=fs,
+                                  progress=advance)
+    for note in ev.conventions:
+        say(f"warning: {note}", quiet)
+    files = [] if scenario is not None else list(logs) + [p for p in (params, stiffness) if p is not None]
     return ev, files
 
 
@@ -1518,8 +926,8 @@ def evaluate_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
-    ev, files = _evaluate_compute(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
-                                  duration, amplitude, freq, map_, meta, quiet, joint, torque_constant, fs=fs)
+    ev, files = _evaluate(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
+                          duration, amplitude, freq, map_, meta, quiet, joint, torque_constant, fs=fs)
     if report is not None and params is not None:
         from sysid.params import read_params
 
@@ -1530,7 +938,7 @@ def evaluate_cmd(
         extra = {}
     _report_hook(report, inputs=files, quiet=quiet or json_, evaluation=ev, **extra)
     if json_:
-        emit_json(ev.to_json())
+        emit_json(ev.to_dict())
     say(ev.table(), quiet)
 
 
@@ -1540,7 +948,7 @@ def _report_hook(report: Optional[Path], inputs=(), quiet: bool = False, evaluat
 
     ``objects`` go to :func:`sysid.report.write_report` (``logs``, ``frf``, ``fit``, ``stiffness``,
     ``params``, ``stiffness_params``, ``pages``, ``title``); ``evaluation`` (an
-    :class:`experiments.evaluate.Evaluation`) adds its pages. ``inputs`` are the files read (listed
+    :class:`experiments.evaluation.Evaluation`) adds its pages. ``inputs`` are the files read (listed
     with their SHA-256). Does nothing when ``report`` is None.
     """
     if report is None:
@@ -1604,7 +1012,7 @@ def report_cmd(
     if evaluation or scenario is not None:
         from experiments.plots import pages_from_evaluation
 
-        ev, files = _evaluate_compute(evaluation, params, stiffness, scenario=scenario, quiet=quiet)
+        ev, files = _evaluate(evaluation, params, stiffness, scenario=scenario, quiet=quiet)
         pages = pages_from_evaluation(ev)
         inputs += [p for p in files if p not in inputs]
     frf_data = None
@@ -1718,9 +1126,10 @@ def demo_cmd(
 
     step(1, f"sysid info {multisine.name}")
     if not quiet:
-        from sysid.info import summarize_log
+        from sysid.api import info
+        from sysid.text import info_text
 
-        say(_info_text(summarize_log(read_log(multisine))))
+        say(info_text(info(multisine)))
     step(2, f"sysid frf {multisine.name} --out {frf_csv}")
     frf_cmd(logs=[multisine], out=frf_csv, quiet=quiet)
     step(3, f"sysid fit {multisine.name} --out {params}")
@@ -1728,8 +1137,8 @@ def demo_cmd(
     step(4, f"sysid stiffness {sweep.name} --out {stiff}")
     stiffness = stiffness_cmd(logs=[sweep], out=stiff, quiet=quiet)
     step(5, f"sysid evaluate disturbance_*.csv.gz ({len(closed)} logs) --params {params}")
-    ev, _files = _evaluate_compute(closed, params, quiet=quiet)
-    write_text(out / "evaluation.json", json.dumps(_json_safe(ev.to_json()), indent=2) + "\n")
+    ev, _files = _evaluate(closed, params, quiet=quiet)
+    write_text(out / "evaluation.json", json.dumps(_json_safe(ev.to_dict()), indent=2) + "\n")
     say(ev.table(), quiet)
     step(6, "sysid report")
     report = write_report(

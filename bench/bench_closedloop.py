@@ -19,7 +19,7 @@ import numpy as np
 
 from experiments.closedloop import bench_spec, disturbance_experiment, spec_for_bench
 from experiments.controllers import build_controller
-from experiments.evaluate import evaluate_logs
+from experiments.evaluation import evaluate_logs
 from sysid import simulator as sim
 from sysid.logs import Log
 

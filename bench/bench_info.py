@@ -69,7 +69,7 @@ def main() -> None:
         _run(_sysid() + ["--help"])
         print(f"  (process start-up alone, sysid --help: {time.perf_counter() - t0:.2f} s)")
 
-        from sysid.info import summarize_log
+        from sysid.loginfo import summarize_log
         from sysid.logs import read_log
 
         t0 = time.perf_counter()

@@ -34,7 +34,7 @@ def run(args):
 def main() -> None:
     quick = "--quick" in sys.argv
     os.environ.setdefault("SOURCE_DATE_EPOCH", "1700000000")
-    from experiments.evaluate import evaluate_paper
+    from experiments.evaluation import evaluate_paper
     from experiments.plots import pages_from_evaluation
     from sysid.fit import fit_two_mass
     from sysid.frf import frf_from_logs

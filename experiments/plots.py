@@ -462,7 +462,7 @@ def evaluation_pages(
 
 
 def pages_from_evaluation(evaluation, *, figsize=PAGE_SIZE) -> list[Page]:
-    """Report pages of an :class:`experiments.evaluate.Evaluation` (``sysid evaluate --report``).
+    """Report pages of an :class:`experiments.evaluation.Evaluation` (``sysid evaluate --report``).
 
     Figs. 10-12 pages for each K_n ratio (linear discrete loop with the evaluation's plant), the
     Fig. 14 page from the bench runs (paper scenario) or else from the linear responses at

@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 from .errors import InputError
 
-__all__ = ["FitOptions", "FitRun", "fit_files", "is_frf_input"]
+__all__ = ["FitOptions", "FitRun", "fit_files", "fit_data", "read_inputs", "is_frf_input"]
 
 
 @dataclass(frozen=True)
@@ -110,15 +110,16 @@ class FitOptions:
 
 @dataclass(frozen=True)
 class FitRun:
-    """One fit of :func:`fit_files`.
+    """One fit as ``sysid fit`` runs it (:func:`fit_files`, :func:`fit_data`, :func:`sysid.fit`).
 
     Attributes
     ----------
     result : sysid.fit.FitResult
+        The fit: estimates, covariance, residual check, the FRF fitted.
     paramfile : sysid.params.ParamFile
         The parameter file ``sysid fit --out`` writes (provenance included).
     logs : tuple of sysid.logs.Log
-        The logs read (empty for an FRF CSV).
+        The logs read (empty for an FRF).
     used : tuple of Path
         Every file read (inputs and sidecars), for provenance and reports.
     """
@@ -128,9 +129,48 @@ class FitRun:
     logs: tuple = ()
     used: tuple = field(default=())
 
+    @property
+    def params(self):
+        """The estimates as :class:`sysid.model.TwoMassParams` (SI units; delay [s])."""
+        return self.result.params
+
+    @property
+    def stddev(self) -> dict:
+        """One standard deviation of each parameter, SI units (0 for a fixed one)."""
+        return self.result.stddev
+
+    @property
+    def frf(self):
+        """The :class:`~sysid.frf.FRFData` fitted (after the band and exclusions)."""
+        return self.result.frf
+
     def to_dict(self) -> dict:
-        """The parameter file's document (what ``sysid fit --out`` writes) and the files read."""
-        return {"params": self.paramfile.to_doc(), "used": [str(p) for p in self.used]}
+        """The object ``sysid fit --json`` prints, without ``out`` (the file the command wrote).
+
+        Keys ``parameters``, ``stddev`` (SI units, delay [s]), ``R``, ``fit`` (the parameter
+        file's ``[fit]`` table), ``correlation``, ``interval95`` and ``units``.
+        """
+        doc = self.paramfile.to_doc()
+        return {
+            "parameters": doc["parameters"], "stddev": doc["stddev"], "R": doc["model"]["R"], "fit": doc["fit"],
+            "correlation": doc["correlation"],
+            "interval95": {k: list(v) for k, v in self.result.interval95().items()}, "units": doc["units"],
+        }
+
+    def plot(self, kind: str = "bode", **kwargs):
+        """The measured FRFs with the fitted model (``kind="bode"``, :func:`sysid.plots.bode_frf`) or
+        the normalized residuals (``kind="residuals"``, :func:`sysid.plots.fit_residuals`).
+
+        Returns ``(fig, axes)``.
+        """
+        from . import plots
+
+        if kind == "bode":
+            return plots.bode_frf(self.result.frf, self.result, **kwargs)
+        if kind == "residuals":
+            return plots.fit_residuals(self.result.frf, self.result, residual_check=self.result.residual_check,
+                                       **kwargs)
+        raise InputError(f"kind {kind!r}: expected bode or residuals")
 
 
 def is_frf_input(path: Path) -> bool:
@@ -138,6 +178,120 @@ def is_frf_input(path: Path) -> bool:
     from .frfio import is_frf_csv
 
     return is_frf_csv(Path(path))
+
+
+def _log_options(options: FitOptions) -> bool:
+    return bool(options.maps or options.meta or options.joint is not None or options.torque_constant is not None
+                or options.fs is not None)
+
+
+def read_inputs(inputs: Sequence[Path], options: FitOptions = FitOptions(),
+                on_read: Callable[[], None] | None = None):
+    """Read the inputs of a fit: ``(data, used)``, ``data`` a tuple of logs or one FRFData.
+
+    Parameters
+    ----------
+    inputs : sequence of Path
+        Multisine logs (several combine into one FRF) or one FRF CSV.
+    options : FitOptions
+        Its log-reading options apply to each log.
+    on_read : callable, optional
+        Called after each log is read (progress).
+
+    Returns
+    -------
+    data : tuple of sysid.logs.Log or sysid.frf.FRFData
+    used : list of Path
+        The files read (inputs and sidecars).
+    """
+    inputs = [Path(p) for p in inputs]
+    kinds = [is_frf_input(p) for p in inputs]
+    if options.cogging and all(kinds):
+        raise InputError(f"{inputs[0]}: --cogging needs logs (the motor angle), not an FRF CSV")
+    if any(kinds) and not all(kinds):
+        raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
+    if all(kinds):
+        from .frfio import read_frf_csv
+
+        if len(inputs) > 1:
+            raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
+        if _log_options(options):
+            raise InputError(f"{inputs[0]}: --map, --meta, --joint, --torque-constant and --fs apply to logs, "
+                             "not to an FRF CSV")
+        return read_frf_csv(inputs[0]), inputs
+    from .logs import read_log
+
+    logs = []
+    for p in inputs:
+        logs.append(read_log(p, maps=list(options.maps), meta=options.meta, joint=options.joint,
+                             torque_constant=options.torque_constant, fs=options.fs))
+        if on_read is not None:
+            on_read()
+    return tuple(logs), inputs + [lg.meta_path for lg in logs if lg.meta_path is not None]
+
+
+def fit_data(data, options: FitOptions = FitOptions(), used: Sequence[Path] = (),
+             command: Sequence[str] | None = None, where: str | None = None) -> FitRun:
+    """Fit the two-mass model to logs already read or to an FRF, as ``sysid fit`` does.
+
+    Parameters
+    ----------
+    data : sequence of sysid.logs.Log, or sysid.frf.FRFData
+        Multisine logs (combined into one FRF; their friction and cogging modelled) or an FRF.
+    options : FitOptions
+        The fit's options (its log-reading ones were applied when the logs were read).
+    used : sequence of Path
+        The files the data came from (recorded in the provenance).
+    command : sequence of str, optional
+        Command line recorded in the provenance (default: this process's).
+    where : str, optional
+        How to name an FRF without R in the message (default: its first source).
+
+    Raises
+    ------
+    InputError
+        Bad options, no gear ratio, or logs of different gear ratios (one line).
+    """
+    from .fileio import provenance
+    from .fit import fit_logs, fit_two_mass, with_model_error
+    from .frf import FRFData, select_lines
+
+    fixed = options.fixed()
+    if isinstance(data, FRFData):
+        logs = ()
+        name = where or (data.sources[0] if data.sources else "the FRF")
+        if options.cogging:
+            raise InputError(f"{name}: --cogging needs logs (the motor angle), not an FRF")
+        frf = select_lines(data, options.band, options.exclude)
+        R = options.gear_ratio if options.gear_ratio is not None else frf.meta.get("R")
+        missing = f"{name} has no R"
+    else:
+        logs = tuple(data)
+        if not logs:
+            raise InputError("no log given")
+        R = options.gear_ratio if options.gear_ratio is not None else logs[0].gear_ratio
+        missing = f"{logs[0].path}: no gear ratio in the sidecar ([experiment] R)"
+        if options.gear_ratio is None:
+            for lg in logs[1:]:
+                if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
+                    raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {logs[0].path}")
+    if R is None:
+        raise InputError(f"{missing}; give --gear-ratio R")
+    if not R > 0:
+        raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
+    if not logs:
+        res = with_model_error(fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not options.no_delay,
+                                            estimate_lag=options.lag, estimate_ground=options.ground))
+    else:
+        res = fit_logs(list(logs), float(R), fix=fixed, estimate_delay=not options.no_delay,
+                       friction=not options.no_friction, estimate_lag=options.lag, estimate_ground=options.ground,
+                       cogging_orders=tuple(options.cogging), scan_cogging=options.scan_cogging,
+                       **({"band": options.band} if options.band is not None else {}),
+                       **({"exclude": list(options.exclude)} if options.exclude else {}))
+    known = {str(lg.path): lg.sha256 for lg in logs}
+    used = list(dict.fromkeys(Path(p) for p in used))
+    pf = res.to_paramfile(provenance(used, command=list(command) if command is not None else None, hashes=known))
+    return FitRun(result=res, paramfile=pf, logs=logs, used=tuple(used))
 
 
 def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
@@ -159,60 +313,7 @@ def fit_files(inputs: Sequence[Path], options: FitOptions = FitOptions(),
     InputError
         Bad inputs or options, one line naming the file or flag.
     """
-    from .fileio import provenance
-    from .fit import fit_logs, fit_two_mass, with_model_error
-    from .frf import select_lines
-
     inputs = [Path(p) for p in inputs]
-    fixed = options.fixed()
-    kinds = [is_frf_input(p) for p in inputs]
-    if options.cogging and all(kinds):
-        raise InputError(f"{inputs[0]}: --cogging needs logs (the motor angle), not an FRF CSV")
-    if any(kinds) and not all(kinds):
-        raise InputError(f"{inputs[kinds.index(True)]}: an FRF CSV cannot be combined with logs; fit one or the other")
-    used = list(inputs)
-    logs = []
-    if all(kinds):
-        from .frfio import read_frf_csv
-
-        if len(inputs) > 1:
-            raise InputError(f"{inputs[1]}: give one FRF CSV (combine logs with `sysid frf` first)")
-        if (options.maps or options.meta or options.joint is not None or options.torque_constant is not None
-                or options.fs is not None):
-            raise InputError(f"{inputs[0]}: --map, --meta, --joint, --torque-constant and --fs apply to logs, "
-                             "not to an FRF CSV")
-        frf = select_lines(read_frf_csv(inputs[0]), options.band, options.exclude)
-        R = options.gear_ratio if options.gear_ratio is not None else frf.meta.get("R")
-        where = f"{inputs[0]} has no R"
-    else:
-        from .logs import read_log
-
-        for p in inputs:
-            logs.append(read_log(p, maps=list(options.maps), meta=options.meta, joint=options.joint,
-                                 torque_constant=options.torque_constant, fs=options.fs))
-            if on_read is not None:
-                on_read()
-        used += [lg.meta_path for lg in logs if lg.meta_path is not None]
-        R = options.gear_ratio if options.gear_ratio is not None else logs[0].gear_ratio
-        where = f"{inputs[0]}: no gear ratio in the sidecar ([experiment] R)"
-        if options.gear_ratio is None:
-            for lg in logs[1:]:
-                if lg.gear_ratio is not None and R is not None and lg.gear_ratio != R:
-                    raise InputError(f"{lg.path}: gear ratio {lg.gear_ratio:g} differs from {R:g} of {inputs[0]}")
-    if R is None:
-        raise InputError(f"{where}; give --gear-ratio R")
-    if not R > 0:
-        raise InputError(f"--gear-ratio {R!r}: expected a number > 0")
-    if all(kinds):
-        res = with_model_error(fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not options.no_delay,
-                                            estimate_lag=options.lag, estimate_ground=options.ground))
-    else:
-        res = fit_logs(logs, float(R), fix=fixed, estimate_delay=not options.no_delay, friction=not options.no_friction,
-                       estimate_lag=options.lag, estimate_ground=options.ground,
-                       cogging_orders=tuple(options.cogging), scan_cogging=options.scan_cogging,
-                       **({"band": options.band} if options.band is not None else {}),
-                       **({"exclude": list(options.exclude)} if options.exclude else {}))
-    known = {str(lg.path): lg.sha256 for lg in logs}
-    used = list(dict.fromkeys(used))
-    pf = res.to_paramfile(provenance(used, command=list(command) if command is not None else None, hashes=known))
-    return FitRun(result=res, paramfile=pf, logs=tuple(logs), used=tuple(used))
+    options.fixed()
+    data, used = read_inputs(inputs, options, on_read)
+    return fit_data(data, options, used, command=command, where=str(inputs[0]))

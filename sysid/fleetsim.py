@@ -20,7 +20,7 @@ from .errors import InputError
 from .model import TwoMassParams
 from .simulator import BenchConfig, Friction, SimLog, cobot_bench, multisine_run
 
-__all__ = ["JOINT_TYPES", "JOINT_FRICTION", "FleetOutlier", "FleetSpec", "FleetLog", "fleet_plan", "simulate_fleet_log",
+__all__ = ["JOINT_TYPES", "JOINT_FRICTION", "FleetOutlier", "FleetSpec", "FleetLog", "SimFleet", "fleet_plan", "simulate_fleet_log",
            "fleet_multisine", "parse_outlier", "fleet_dates"]
 
 #: Joint types of every robot (joint number -> plant at the first date), SI units.
@@ -210,3 +210,53 @@ def simulate_fleet_log(entry: FleetLog, multisine, periods: int = 5, transient_p
     meta["experiment"] = {**meta["experiment"], "robot": entry.robot, "joint": entry.joint, "date": entry.date}
     meta["truth"] = {**meta["truth"], "fleet": dict(entry.truth)}
     return replace(sl, meta=meta)
+
+
+@dataclass(frozen=True)
+class SimFleet:
+    """A simulated fleet (``sysid simulate fleet``, :func:`sysid.simulate` ``("fleet")``): its plan,
+    simulated log by log when asked (a fleet does not fit in memory at once).
+
+    Attributes
+    ----------
+    spec : FleetSpec
+    periods : int
+        Multisine periods per log (the first transient).
+    """
+
+    spec: FleetSpec
+    periods: int = 5
+
+    def plan(self) -> list[FleetLog]:
+        """Every log of the fleet (:func:`fleet_plan`)."""
+        return fleet_plan(self.spec)
+
+    def logs(self):
+        """``(relative path stem ROBOT/jJOINT_DATE, SimLog)`` for each log, simulated one at a time and
+        rounded as the fleet's logger writes them (1e-5 N m, 1e-8 rad)."""
+        from .simulator import as_logged
+
+        ms = fleet_multisine()
+        for entry in self.plan():
+            sl = simulate_fleet_log(entry, ms, periods=self.periods)
+            yield f"{entry.robot}/{entry.name}", as_logged(sl, torque_decimals=5, angle_decimals=8)
+
+    def write(self, folder, fmt: str = "csv.gz", progress=None) -> list:
+        """Write every log as ``FOLDER/ROBOT/jJOINT_DATE.FMT`` with its sidecar; returns the log paths.
+
+        ``fmt`` is ``csv.gz``, ``csv`` or ``parquet``; ``progress()`` is called after each log.
+        """
+        from pathlib import Path
+
+        if fmt not in ("csv.gz", "csv", "parquet"):
+            raise InputError(f"--format {fmt!r}: expected csv.gz, csv or parquet")
+        folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"--out {folder}: exists and is not a folder")
+        written = []
+        for stem, sl in self.logs():
+            path, _side = sl.write(folder / f"{stem}.{fmt}")
+            written.append(path)
+            if progress is not None:
+                progress()
+        return written

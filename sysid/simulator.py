@@ -45,6 +45,7 @@ __all__ = [
     "BenchConfig",
     "SimResult",
     "SimLog",
+    "as_logged",
     "COBOT_PLANT",
     "PLANTS",
     "ideal_bench",
@@ -985,11 +986,28 @@ class SimLog:
         runs), ``controller`` (closed loop), ``truth``.
     result : SimResult
         The underlying simulation (true states included).
+    inputs : tuple of Path
+        Files the simulation read (an excitation CSV), for the sidecar's provenance.
     """
 
     frame: pd.DataFrame
     meta: dict
     result: SimResult
+    inputs: tuple = ()
+
+    def to_dict(self) -> dict:
+        """What ``sysid simulate SCENARIO --json`` prints without ``log`` and ``sidecar`` (the paths
+        written): ``scenario``, ``samples``, ``fs`` [Hz], ``duration`` [s] and the first 12 ``columns``."""
+        exp = self.meta["experiment"]
+        return {"scenario": exp["scenario"], "samples": len(self.frame), "fs": exp["fs"], "duration": exp["duration"],
+                "columns": list(map(str, self.frame.columns))[:12]}
+
+    def write(self, path):
+        """Write the log and its sidecar ``LOG.toml`` atomically (:func:`sysid.simio.write_simlog`);
+        returns ``(log path, sidecar path)``."""
+        from .simio import write_simlog
+
+        return write_simlog(path, self)
 
 
 def sidecar(result: SimResult, scenario: str, excitation: dict | None = None, controller: dict | None = None) -> dict:
@@ -1273,6 +1291,28 @@ def moving_joint_sweep(
 # ---------------------------------------------------------------- writing resolution
 
 _KIND_OF = {"t": "time", "theta_m": "angle", "theta_l": "angle"}
+
+
+def as_logged(simlog: SimLog, columns: str = "canonical", angle_unit: str = "counts", signals_table: bool = True,
+              torque_decimals: int = 6, angle_decimals: int = 9) -> SimLog:
+    """A simulated log as its logger writes it: rounded (:func:`round_log`; the resolution goes into
+    ``[experiment] log_resolution``), in ``canonical`` or ``vendor`` columns (:func:`vendor_frame`;
+    ``signals_table=False`` leaves the vendor mapping out of the sidecar), sidecar tables ordered."""
+    if columns not in ("canonical", "vendor"):
+        raise InputError(f"--columns {columns!r}: expected canonical or vendor")
+    meta = dict(simlog.meta)
+    frame = round_log(simlog.frame, angle_decimals=angle_decimals, torque_decimals=torque_decimals)
+    meta["experiment"] = {**meta["experiment"], "log_resolution": {"t": 1e-9, "angle": 10.0**-angle_decimals,
+                                                                   "torque": 10.0**-torque_decimals}}
+    if columns == "vendor":
+        frame, signals = vendor_frame(frame, angle_unit=angle_unit, seed=int(meta["experiment"]["seed"]))
+        meta["experiment"] = {**meta["experiment"], "columns": "vendor"}
+        meta["signals"] = signals
+    if columns == "vendor" and not signals_table:
+        meta.pop("signals")
+    ordered = {k: meta[k] for k in ("experiment", "signals", "excitation", "controller", "truth") if k in meta}
+    ordered.update({k: v for k, v in meta.items() if k not in ordered})
+    return replace(simlog, frame=frame, meta=ordered)
 
 
 def round_log(frame: pd.DataFrame, time_decimals: int = 9, angle_decimals: int = 9, torque_decimals: int = 6) -> pd.DataFrame:

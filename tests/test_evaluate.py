@@ -13,7 +13,7 @@ import pytest
 
 from experiments.closedloop import bench_spec, disturbance_experiment
 from experiments.paper import HIGH_MARGIN_PID
-from experiments.evaluate import (
+from experiments.evaluation import (
     curve_from_stiffness_table,
     evaluate_logs,
     evaluate_paper,

@@ -12,7 +12,7 @@ import pytest
 from sysid.errors import InputError
 from sysid.excitation import design_multisine
 from sysid.fileio import write_csv, write_toml
-from sysid.info import guess_spacing, summarize_log
+from sysid.loginfo import guess_spacing, summarize_log
 from sysid.logs import read_log
 from sysid.simulator import multisine_run, paper_bench, vendor_frame
 

@@ -301,6 +301,8 @@ class Evaluation:
     stiffness : str or None
         The K(dtheta) curve the time responses used, if any.
     notes : tuple of str
+    conventions : tuple of str
+        The logs' convention remarks.
     """
 
     scenario: str
@@ -315,6 +317,9 @@ class Evaluation:
     claims: tuple = ()
     stiffness: str | None = None
     notes: tuple = ()
+    #: the logs' convention remarks (signs, gear ratio, units; :func:`sysid.conventions.logs_notes`),
+    #: which the command prints as warnings (not part of :meth:`to_dict`)
+    conventions: tuple = ()
 
     @property
     def replays(self) -> tuple:
@@ -356,6 +361,23 @@ class Evaluation:
         if self.bench:
             out["bench"] = [v.to_json() for v in self.bench]
         return out
+
+    def to_dict(self) -> dict:
+        """The object ``sysid evaluate --json`` prints (the same as :meth:`to_json`)."""
+        return self.to_json()
+
+    def plot(self, kn_ratio: float | None = None, motor_dob: bool = False, **kwargs):
+        """The paper's Figs. 10-12 for one K_n / K ratio (default: the first evaluated).
+
+        Delegates to :func:`experiments.plots.kn_figure`; returns ``(fig, axes)``.
+        """
+        from experiments.plots import kn_figure, variant_key
+
+        if kn_ratio is None:
+            kn_ratio = self.kn_ratios[0]
+        responses = {variant_key(v.analysis): v.response for v in self.variants}
+        return kn_figure([v.analysis for v in self.variants], kn_ratio, responses, motor_dob=motor_dob,
+                         disturbance_hz=self.disturbance_hz, **kwargs)
 
     def table(self) -> str:
         """A human-readable summary (for stderr)."""
