@@ -841,7 +841,7 @@ def stiffness_cmd(
     from sysid.api import stiffness_options
     from sysid.fileio import provenance
     from sysid.params import ParamFile, read_params, write_params
-    from sysid.stiffness import log_gear_ratio
+    from sysid.stiffness_analysis import log_gear_ratio
     from sysid.text import stiffness_text
 
     stiffness_options(model, points, tau_s, range_)  # bad flags fail before anything is read

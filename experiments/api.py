@@ -35,7 +35,7 @@ def _plant(params):
 def _curve(stiffness, plant, params=None):
     """``(K(dtheta) curve, its name)`` of a parameter file with ``[stiffness]`` or a StiffnessResult."""
     from experiments.evaluation import curve_from_stiffness_table
-    from sysid.stiffness import StiffnessResult
+    from sysid.stiffness_analysis import StiffnessResult
 
     if isinstance(stiffness, StiffnessResult):
         table, R, where, name = stiffness.to_table(), stiffness.R, "the stiffness result", "the stiffness result"

@@ -28,8 +28,8 @@ __all__ = [
 
 #: The result and data types, by the module that defines them (imported on first use).
 _LAZY = {
-    "Log": "logs", "LogInfo": "loginfo", "FRFData": "frf", "FitRun": "fitjob", "FitOptions": "fitjob",
-    "FitResult": "fit", "StiffnessResult": "stiffness", "SimLog": "simulator", "SimFleet": "fleetsim",
+    "Log": "logs", "LogInfo": "loginfo", "FRFData": "frf_data", "FitRun": "fitjob", "FitOptions": "fitjob",
+    "FitResult": "fit_result", "StiffnessResult": "stiffness_analysis", "SimLog": "simulator", "SimFleet": "fleetsim",
     "TwoMassParams": "model", "ParamFile": "params", "sample_logs_dir": "resources",
 }
 

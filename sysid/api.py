@@ -144,7 +144,7 @@ def info(log, R: float | None = None, map=None, meta=None, joint=None, fs=None, 
 # ---------------------------------------------------------------- frf
 def _band(band, flag: str = "--band"):
     """A band ``"FMIN:FMAX"`` or ``(fmin, fmax)`` [Hz] as a checked pair; None stays None."""
-    from .frf import parse_band
+    from .frf_data import parse_band
 
     if band is None:
         return None
@@ -203,13 +203,13 @@ def frf(logs, band=None, exclude=(), method: str = "auto", outputs=None, transie
 
     Returns
     -------
-    sysid.frf.FRFData
+    sysid.frf_data.FRFData
         ``G`` [rad/(N m)] for angles and [-] for ``tau_s``, its covariance, noise and distortion
         levels; ``notes`` holds the convention remarks. ``.to_dict()`` is what ``sysid frf --json``
         prints (without ``out``), ``.plot()`` the Bode plot.
     """
     from .conventions import logs_notes, reference_candidates, reference_hint
-    from .frf import frf_from_logs
+    from .log_frf import frf_from_logs
     from .logs import read_columns
 
     options = band_options(band, exclude)
@@ -269,7 +269,7 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
     ----------
     logs_or_frf : path, Log, FRFData, or sequence of paths or logs
         Multisine logs (several combine into one FRF), one FRF CSV (``sysid frf`` output or a
-        foreign FRF), or an :class:`~sysid.frf.FRFData`.
+        foreign FRF), or an :class:`~sysid.frf_data.FRFData`.
     R : float, optional
         Gear ratio (``--gear-ratio``; default the sidecar's, or an FRF's ``meta["R"]``).
     band, exclude : optional
@@ -300,7 +300,7 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
     -------
     sysid.fitjob.FitRun
         ``.params`` (:class:`~sysid.model.TwoMassParams`, SI), ``.stddev``, ``.result`` (the full
-        :class:`~sysid.fit.FitResult`), ``.paramfile`` (what ``sysid fit --out`` writes). Its
+        :class:`~sysid.fit_result.FitResult`), ``.paramfile`` (what ``sysid fit --out`` writes). Its
         ``.to_dict()`` is what ``sysid fit --json`` prints (without ``out``).
 
     Raises
@@ -309,7 +309,7 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
         Bad input or options (one line naming the file or the flag), no gear ratio.
     """
     from .fitjob import FitOptions, fit_data, read_inputs
-    from .frf import FRFData
+    from .frf_data import FRFData
 
     keywords = dict(R=R, band=band, exclude=exclude, delay=delay, friction=friction, lag=lag, ground=ground,
                     cogging=cogging, scan_cogging=scan_cogging, fix=fix, map=map, meta=meta, joint=joint, fs=fs,
@@ -339,7 +339,7 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
     logs = _read_logs(items, {k: v for k, v in zip(_READ_OPTIONS, (options.maps, options.meta, options.joint,
                                                                    options.torque_constant, options.fs))},
                       progress)
-    used = [p for lg in logs for p in (lg.path, lg.meta_path) if p is not None]
+    used = [lg.path for lg in logs] + [lg.meta_path for lg in logs if lg.meta_path is not None]
     return fit_data(logs, options, used, command=command)
 
 
@@ -379,7 +379,7 @@ def _paramfile(obj, require_model: bool = True):
 
 def stiffness_options(model: str = "auto", points: int = 61, tau_s: str | None = None, dtheta_range=None):
     """Check the options of :func:`stiffness` before anything is read; returns ``(points, dtheta_range)``."""
-    from .stiffness import MODEL_NAMES
+    from .stiffness_models import MODEL_NAMES
 
     if model != "auto" and model not in MODEL_NAMES:
         raise InputError(f"--model {model!r}: expected auto or one of {', '.join(MODEL_NAMES)}")
@@ -422,11 +422,12 @@ def stiffness(logs, R: float | None = None, model: str = "auto", *, params=None,
 
     Returns
     -------
-    sysid.stiffness.StiffnessResult
+    sysid.stiffness_analysis.StiffnessResult
         ``.to_dict()`` is what ``sysid stiffness --json`` prints; ``.to_table()`` the parameter
         file's ``[stiffness]`` table; ``.plot()`` the curve.
     """
-    from . import stiffness as st
+    from . import stiffness_analysis as sa
+    from . import stiffness_check as sc
 
     points, rng = stiffness_options(model, points, tau_s, dtheta_range)
     items = [logs] if isinstance(logs, (str, Path)) or _is_log(logs) else list(logs)
@@ -436,9 +437,9 @@ def stiffness(logs, R: float | None = None, model: str = "auto", *, params=None,
     logs = items
     read = _read_logs(logs, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant), progress)
     R = parse_number("--gear-ratio", R, float)
-    if R is None and all(st.log_gear_ratio(lg) is None for lg in read):
+    if R is None and all(sa.log_gear_ratio(lg) is None for lg in read):
         R = fitfile.R if fitfile is not None else 1.0
-    result = st.stiffness_from_logs(read, R=R, model=model, kinematic_error=kinematic_error, tau_s=tau_s)
+    result = sa.stiffness_from_logs(read, R=R, model=model, kinematic_error=kinematic_error, tau_s=tau_s)
     if fitfile is not None:
         K_fit = fitfile.parameters.get("K")
         if K_fit is None:
@@ -450,12 +451,12 @@ def stiffness(logs, R: float | None = None, model: str = "auto", *, params=None,
         check = None
         if range_log is not None:
             rl = range_log if _is_log(range_log) else read_log(range_log)
-            samples = st.excited_range(result, rl.signal("tau_s"))
-            check = st.cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {Path(rl.path).name}")
+            samples = sc.excited_range(result, rl.signal("tau_s"))
+            check = sc.cross_check(result, K_fit, K_sd, samples=samples, range_source=f"torque of {Path(rl.path).name}")
         elif rng is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
+            check = sc.cross_check(result, K_fit, K_sd, dtheta_range=rng, range_source="--range")
         elif recorded is not None:
-            check = st.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{name} [fit]")
+            check = sc.cross_check(result, K_fit, K_sd, dtheta_range=tuple(recorded), range_source=f"{name} [fit]")
         if check is not None:
             result = result.with_cross_check(check)
     return replace(result, points=points)

@@ -70,7 +70,7 @@ class FitOptions:
     exclude: tuple = ()
 
     def __post_init__(self) -> None:
-        from .frf import parse_band
+        from .frf_data import parse_band
 
         if isinstance(self.band, str):
             object.__setattr__(self, "band", parse_band(self.band, "--band"))
@@ -88,7 +88,7 @@ class FitOptions:
 
     def fixed(self) -> dict:
         """The ``--fix`` values, checked against the other options (one InputError line on a conflict)."""
-        from .fit import parse_fix
+        from .fit_result import parse_fix
 
         fixed = parse_fix(list(self.fix))
         if self.no_delay and "delay" in fixed and fixed["delay"] != 0:
@@ -114,7 +114,7 @@ class FitRun:
 
     Attributes
     ----------
-    result : sysid.fit.FitResult
+    result : sysid.fit_result.FitResult
         The fit: estimates, covariance, residual check, the FRF fitted.
     paramfile : sysid.params.ParamFile
         The parameter file ``sysid fit --out`` writes (provenance included).
@@ -141,7 +141,7 @@ class FitRun:
 
     @property
     def frf(self):
-        """The :class:`~sysid.frf.FRFData` fitted (after the band and exclusions)."""
+        """The :class:`~sysid.frf_data.FRFData` fitted (after the band and exclusions)."""
         return self.result.frf
 
     def to_dict(self) -> dict:
@@ -200,7 +200,7 @@ def read_inputs(inputs: Sequence[Path], options: FitOptions = FitOptions(),
 
     Returns
     -------
-    data : tuple of sysid.logs.Log or sysid.frf.FRFData
+    data : tuple of sysid.logs.Log or sysid.frf_data.FRFData
     used : list of Path
         The files read (inputs and sidecars).
     """
@@ -236,7 +236,7 @@ def fit_data(data, options: FitOptions = FitOptions(), used: Sequence[Path] = ()
 
     Parameters
     ----------
-    data : sequence of sysid.logs.Log, or sysid.frf.FRFData
+    data : sequence of sysid.logs.Log, or sysid.frf_data.FRFData
         Multisine logs (combined into one FRF; their friction and cogging modelled) or an FRF.
     options : FitOptions
         The fit's options (its log-reading ones were applied when the logs were read).
@@ -253,8 +253,9 @@ def fit_data(data, options: FitOptions = FitOptions(), used: Sequence[Path] = ()
         Bad options, no gear ratio, or logs of different gear ratios (one line).
     """
     from .fileio import provenance
-    from .fit import fit_logs, fit_two_mass, with_model_error
-    from .frf import FRFData, select_lines
+    from .frf_data import FRFData, select_lines
+    from .frf_fit import fit_two_mass, with_model_error
+    from .log_fit import fit_logs
 
     fixed = options.fixed()
     if isinstance(data, FRFData):

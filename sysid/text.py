@@ -82,7 +82,7 @@ def _dropped_text(summary: dict) -> list:
 
 
 def frf_text(summary: dict) -> str:
-    """A few lines for stderr from :func:`sysid.frf.frf_summary`."""
+    """A few lines for stderr from :func:`sysid.frf_data.frf_summary`."""
     est = summary.get("estimator") or summary["method"]
     lines = [f"FRF {summary['method']} ({est}) from {', '.join(summary['sources'])}: {summary['lines']} lines "
              f"{summary['f_min_hz']:.4g}-{summary['f_max_hz']:.4g} Hz, outputs {', '.join(summary['outputs'])}, "
@@ -119,8 +119,8 @@ def frf_text(summary: dict) -> str:
 
 
 def fit_text(res, interval) -> str:
-    """Human-readable table of a :class:`sysid.fit.FitResult`."""
-    from .fit import FIT_NAMES
+    """Human-readable table of a :class:`sysid.fit_result.FitResult`."""
+    from .twomass import FIT_NAMES
 
     units = res.units
     values = res.params.as_dict()
@@ -164,7 +164,7 @@ def fit_text(res, interval) -> str:
         lines.append(f"  cogging order {n}: {a:.3g} +- {sa:.2g} sin + {b:.3g} +- {sb:.2g} cos N m "
                      f"(amplitude {math.hypot(a, b):.3g} N m)")
     if res.cogging_scan:
-        from .fit import cogging_scan_text
+        from .scans import cogging_scan_text
 
         lines.append("  " + cogging_scan_text(res.cogging_scan))
     lines.extend(f"warning: {w}" for w in res.warnings)
