@@ -71,6 +71,9 @@ class FRFData:
         File names the FRF came from.
     meta : dict
         Anything else worth keeping: ``R``, ``fs``, periods used and dropped, ...
+    notes : tuple of str
+        Remarks on the logs' conventions (signs, units, gear ratio, the reference ``r``) that
+        :func:`sysid.frf` found; not written to an FRF file.
     """
 
     f: np.ndarray
@@ -86,6 +89,7 @@ class FRFData:
     method: str = "periodic"
     sources: tuple = ()
     meta: dict = field(default_factory=dict)
+    notes: tuple = ()
 
     def __post_init__(self) -> None:
         nf, ny = len(self.f), len(self.outputs)
@@ -96,6 +100,17 @@ class FRFData:
 
     def column(self, output: str) -> int:
         return self.outputs.index(output)
+
+    def to_dict(self) -> dict:
+        """What ``sysid frf --json`` prints without ``out``: :func:`frf_summary` and the ``notes``."""
+        return {**frf_summary(self), "notes": list(self.notes)}
+
+    def plot(self, model=None, **kwargs):
+        """Bode plot with the noise and distortion levels (and a model, e.g. a fit result):
+        :func:`sysid.plots.bode_frf`; returns ``(fig, axes)``."""
+        from .plots import bode_frf
+
+        return bode_frf(self, model, **kwargs)
 
 
 # ---------------------------------------------------------------------------- helpers

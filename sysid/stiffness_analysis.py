@@ -356,6 +356,8 @@ class StiffnessResult:
     refused: tuple = ()
     hysteresis_measured: float = float("nan")
     notes: tuple = ()
+    #: points of the lookup table that :meth:`to_table` and :meth:`to_dict` write by default
+    points: int = 61
 
     def with_cross_check(self, check: "CrossCheck") -> "StiffnessResult":
         """The same result carrying a cross-check with the FRF fit (written into :meth:`to_table`)."""
@@ -381,8 +383,10 @@ class StiffnessResult:
         return {"model": m.name, "coefficients": dict(m.coefficients), "stddev": dict(m.stddev),
                 "n_params": float(m.n_params), "rss": m.rss, "aic": m.aic, "bic": m.bic}
 
-    def to_table(self, points: int = 61) -> dict:
-        """The ``[stiffness]`` table of the parameter file (TOML-ready)."""
+    def to_table(self, points: int | None = None) -> dict:
+        """The ``[stiffness]`` table of the parameter file (TOML-ready), its lookup table on ``points``
+        points (default :attr:`points`)."""
+        points = self.points if points is None else points
         t = self.lookup(points)
         table = {
             "model": self.model.name,
@@ -425,9 +429,10 @@ class StiffnessResult:
             table["cross_check"] = self.cross_check.to_dict()
         return table
 
-    def to_json(self, points: int = 61) -> dict:
+    def to_json(self, points: int | None = None) -> dict:
         """Keys ``model``, ``coefficients``, ``stddev``, ``hysteresis_torque``, ``lost_motion``,
         ``table`` and more (``alternatives``, ``offsets``, ``dtheta_range``, ``rate_coefficient``, ...)."""
+        points = self.points if points is None else points
         doc = self.to_table(points)
         doc["alternatives"] = [self.model_summary(m) for m in self.alternatives]
         t = self.lookup(points)
@@ -435,6 +440,17 @@ class StiffnessResult:
         doc["R"] = self.R
         doc["n_samples"] = self.n_samples
         return doc
+
+    def to_dict(self) -> dict:
+        """What ``sysid stiffness --json`` prints (:meth:`to_json` on :attr:`points` points)."""
+        return self.to_json()
+
+    def plot(self, **kwargs):
+        """Joint torque against torsion and K(dtheta) (:func:`sysid.plots.stiffness_curve`);
+        returns ``(fig, axes)``."""
+        from .plots import stiffness_curve
+
+        return stiffness_curve(self, **kwargs)
 
 
 def _finite(v: float) -> float:

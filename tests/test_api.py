@@ -31,8 +31,8 @@ def _cli(args, cwd):
     return subprocess.run([str(SYSID), *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=600)
 
 
-def _cli_json(args, cwd) -> dict:
-    r = _cli([*args, "--json", "--quiet"], cwd)
+def _cli_json(args, cwd, quiet=True) -> dict:
+    r = _cli([*args, "--json", *(["--quiet"] if quiet else [])], cwd)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
@@ -44,20 +44,20 @@ def _as_printed(obj):
     return json.loads(json.dumps(_json_safe(obj)))
 
 
-def _compare(api, printed, path="") -> int:
-    """Assert ``api`` (a to_dict() after _as_printed) equals ``printed``; numbers to 1e-9 relative.
+def _compare(api, printed, path="", rtol=1e-9) -> int:
+    """Assert ``api`` (a to_dict() after _as_printed) equals ``printed``; numbers to ``rtol`` relative.
     Returns how many numbers were compared."""
     if isinstance(printed, dict):
         assert isinstance(api, dict) and set(api) == set(printed), (path, set(api) ^ set(printed))
-        return sum(_compare(api[k], printed[k], f"{path}.{k}") for k in printed)
+        return sum(_compare(api[k], printed[k], f"{path}.{k}", rtol) for k in printed)
     if isinstance(printed, list):
         assert isinstance(api, list) and len(api) == len(printed), path
-        return sum(_compare(a, b, f"{path}[{i}]") for i, (a, b) in enumerate(zip(api, printed)))
+        return sum(_compare(a, b, f"{path}[{i}]", rtol) for i, (a, b) in enumerate(zip(api, printed)))
     if isinstance(printed, bool) or printed is None or isinstance(printed, str):
         assert api == printed, (path, api, printed)
         return 0
     assert isinstance(api, (int, float)) and not isinstance(api, bool), (path, api)
-    assert math.isclose(api, printed, rel_tol=1e-9, abs_tol=1e-300), (path, api, printed)
+    assert math.isclose(api, printed, rel_tol=rtol, abs_tol=1e-300), (path, api, printed)
     return 1
 
 
@@ -102,12 +102,20 @@ def test_a_fit_of_a_path_is_the_fit_of_the_log_read(log_fit):
 def test_a_fit_from_an_frfdata_object(folder):
     from sysid.frfio import write_frf_csv
 
+    from sysid.frfio import read_frf_csv
+
     frf = sysid.frf(MULTISINE)
     fit = sysid.fit(frf)
     assert fit.frf.f.size == frf.f.size and fit.result.converged and not fit.logs
-    # the same fit as `sysid fit FRF.csv` of the same FRF written out
+    # the same fit as `sysid fit FRF.csv` of that FRF written out and read back
     csv = write_frf_csv(folder / "sample.frf.csv", frf)
-    _compare(_as_printed(fit.to_dict()), _without_out(_cli_json(["fit", csv, "--out", folder / "f.toml"], folder)))
+    printed = _without_out(_cli_json(["fit", csv, "--out", folder / "f.toml"], folder))
+    assert _compare(_as_printed(sysid.fit(read_frf_csv(csv)).to_dict()), printed) > 50
+    _compare(_as_printed(sysid.fit(csv).to_dict()), printed)
+    # in memory the covariance is Hermitian to rounding (1e-22 of 0.1), the file keeps one triangle:
+    # the estimates agree to 1e-9, the band refits of a barely identified k_ground to about 1e-9
+    _compare(_as_printed(fit.to_dict())["parameters"], printed["parameters"])
+    _compare(_as_printed(fit.to_dict()), printed, rtol=1e-7)
     band = sysid.fit(frf, band=(2, 200), exclude=["40:60"])
     kept = ((frf.f >= 2) & (frf.f <= 200) & ~((frf.f >= 40) & (frf.f <= 60))).sum()
     assert band.to_dict()["fit"]["lines"] == kept < frf.f.size
@@ -124,7 +132,7 @@ def test_frf_to_dict_is_sysid_frf_json(folder):
 
 def test_info_to_dict_is_sysid_info_json(folder):
     summary = sysid.info(MULTISINE)
-    _compare(_as_printed(summary.to_dict()), _cli_json(["info", MULTISINE], folder))
+    _compare(_as_printed(summary.to_dict()), _cli_json(["info", MULTISINE], folder, quiet=False))
 
 
 def test_stiffness_to_dict_is_sysid_stiffness_json(folder, params_file):
