@@ -229,6 +229,13 @@ class Log:
         ``[experiment] tau_s``."""
         return self._experiment_choice("tau_s", ("sensor", "current"))
 
+    def plot(self, **kwargs):
+        """Torques [N m] and angles [rad] against time (:func:`sysid.plots.log_overview`); returns
+        ``(fig, axes)``."""
+        from .plots import log_overview
+
+        return log_overview([self], **kwargs)
+
 
 def _fill_joint(column: str, joint, where: str) -> str:
     if "{" not in column and "}" not in column:

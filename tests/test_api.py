@@ -189,7 +189,9 @@ def test_figure_functions_return_fig_and_axes(log_fit):
     before = plt.get_fignums()
     st = sysid.stiffness(SWEEP)
     ev = experiments.evaluate(scenario=None, logs=CLOSED[:1], params=log_fit, kn_ratios=(5,))
-    for fig, axes in (log_fit.plot(), log_fit.plot("residuals"), log_fit.frf.plot(), st.plot(), ev.plot(5.0)):
+    figures = (log_fit.plot(), log_fit.plot("residuals"), log_fit.frf.plot(), log_fit.logs[0].plot(), st.plot(),
+               ev.plot(5.0))
+    for fig, axes in figures:
         assert isinstance(fig, Figure)
         flat = list(axes.values()) if isinstance(axes, dict) else list(getattr(axes, "flat", axes))
         assert flat and all(ax.figure is fig for ax in flat)
