@@ -1,7 +1,8 @@
 """Regenerate the user guide's figures (docs/figures/*.png) from the sysid library.
 
 Every figure is computed here from the logs the repository holds (tests/data/, sample_logs/) or
-from the paper's setting, with the library's own functions and figure functions; nothing is
+from the paper's setting, through the Python API (sysid.fit, sysid.read_log, sysid.stiffness,
+experiments.evaluate) and the results' .plot(); nothing is
 drawn by hand. Run from the repository's root:
 
     .venv/bin/python docs/figures/make_figures.py            # all figures
@@ -48,20 +49,17 @@ def _save(fig, name: str) -> Path:
 
 def _kul_fit(tmp: Path):
     """The fit of docs/walkthrough.md: the KU Leuven log, input declared measured, full band."""
-    from sysid.fitjob import FitOptions, fit_files
+    import sysid
 
     meta = tmp / "kul.toml"
     meta.write_text('[experiment]\nR = 1.0\ntau_m = "measured"\n')
-    return fit_files([DATA / "kul_motorbench_oddodd.csv.gz"], FitOptions(maps=KUL_MAP, meta=meta)).result
+    return sysid.fit(DATA / "kul_motorbench_oddodd.csv.gz", map=list(KUL_MAP), meta=meta)
 
 
 def kul_bode(tmp: Path) -> None:
     """Measured FRFs of the KU Leuven bench with noise and distortion levels, and the fitted model."""
-    from sysid.plots import bode_frf
-
-    res = _kul_fit(tmp)
-    fig, axes = bode_frf(res.frf, res, figsize=(8.0, 5.6),
-                         title="KU Leuven bench: measured FRFs (per A) and the fitted model")
+    fig, axes = _kul_fit(tmp).plot("bode", figsize=(8.0, 5.6),
+                                   title="KU Leuven bench: measured FRFs (per A) and the fitted model")
     for ax in axes.ravel():
         ax.legend(loc="lower left", fontsize=6)
     _save(fig, "kul_bode")
@@ -69,20 +67,17 @@ def kul_bode(tmp: Path) -> None:
 
 def kul_residuals(tmp: Path) -> None:
     """Normalized residuals of that fit per line, with the band an adequate model stays in."""
-    from sysid.plots import fit_residuals
-
-    res = _kul_fit(tmp)
-    fig, _ = fit_residuals(res.frf, res, residual_check=res.residual_check, figsize=(8.0, 5.6),
-                           title="KU Leuven bench: fit residuals over the noise and distortion")
+    fig, _ = _kul_fit(tmp).plot("residuals", figsize=(8.0, 5.6),
+                                title="KU Leuven bench: fit residuals over the noise and distortion")
     _save(fig, "kul_residuals")
 
 
 def lara8_clock(tmp: Path) -> None:
     """LARA8 jogging log: each stamp's distance from its slot on the reconstructed clock."""
-    from sysid.logs import read_log
+    import sysid
     from sysid.plots import new_figure
 
-    log = read_log(DATA / "lara8_jogging.csv.gz", maps=list(LARA8_MAP), joint=1)
+    log = sysid.read_log(DATA / "lara8_jogging.csv.gz", map=list(LARA8_MAP), joint=1)
     c = log.clock
     step = np.diff(log.stamps) / c.period
     empty = np.flatnonzero(~np.asarray(log.present))  # rows = clock slots
@@ -105,27 +100,21 @@ def lara8_clock(tmp: Path) -> None:
 
 def stiffness_sweep(tmp: Path) -> None:
     """K(dtheta) of the sample stiffness sweep (sample_logs/stiffness_sweep.csv.gz)."""
-    from sysid import stiffness_analysis as st
-    from sysid.logs import read_log
-    from sysid.plots import stiffness_curve
+    import sysid
 
-    log = read_log(SAMPLES / "stiffness_sweep.csv.gz")
-    result = st.stiffness_from_logs([log], R=st.log_gear_ratio(log))
-    fig, _ = stiffness_curve(result, figsize=SIZE, title="Sample stiffness sweep: K(dtheta) and its models")
+    result = sysid.stiffness(SAMPLES / "stiffness_sweep.csv.gz")
+    fig, _ = result.plot(figsize=SIZE, title="Sample stiffness sweep: K(dtheta) and its models")
     _save(fig, "stiffness_sweep")
 
 
 def paper_kn(tmp: Path) -> None:
     """The paper's Figs. 10 and 12 (K_n = K and 5 K) in the project's paper setting."""
-    from experiments.evaluate import evaluate_paper
-    from experiments.plots import kn_figure, variant_key
+    import experiments
 
-    ev = evaluate_paper(with_bench=False)
-    variants = [v.analysis for v in ev.variants]
-    responses = {variant_key(v.analysis): v.response for v in ev.variants}
+    ev = experiments.evaluate(scenario="paper")
     for ratio, name in ((1.0, "paper_kn1"), (5.0, "paper_kn5")):
-        fig, _ = kn_figure(variants, ratio, responses, figsize=(8.0, 5.6),
-                           title=f"Paper setting, K_n = {ratio:g} K (sysid evaluate --scenario paper)")
+        fig, _ = ev.plot(kn_ratio=ratio, figsize=(8.0, 5.6),
+                         title=f"Paper setting, K_n = {ratio:g} K (sysid evaluate --scenario paper)")
         _save(fig, name)
 
 
