@@ -2,8 +2,8 @@
 
 Every figure is computed here from the logs the repository holds (tests/data/, sample_logs/) or
 from the paper's setting, through the Python API (sysid.fit, sysid.read_log, sysid.stiffness,
-experiments.evaluate) and the results' .plot(); nothing is
-drawn by hand. Run from the repository's root:
+experiments.evaluate) and the results' .plot(); nothing is drawn by hand. Run from the
+repository's root:
 
     .venv/bin/python docs/figures/make_figures.py            # all figures
     .venv/bin/python docs/figures/make_figures.py kul_bode   # one of them
