@@ -429,7 +429,7 @@ def _read_csv_fast(path: Path, header: Sequence[str], columns: list[str], min_sa
             )
     except Exception:  # any parse failure: the general path names it
         return None
-    if len(frame) < min_samples or not isinstance(frame.index, pd.RangeIndex) or list(frame.columns) != columns:
+    if len(frame) < min_samples or not frame.index.equals(pd.RangeIndex(len(frame))) or list(frame.columns) != columns:
         return None  # too short, or pandas took a first column as the index (rows with extra fields)
     out = {}
     for col in columns:
@@ -563,37 +563,72 @@ def _on_clock(values: np.ndarray, clock: SampleClock) -> np.ndarray:
     return out
 
 
-def _check_fields(path: Path, n_header: int) -> None:
+#: Bytes of a CSV file the field check looks at in one piece (whole lines; a line longer is read whole).
+FIELD_CHECK_CHUNK = 1 << 22
+
+
+def _check_fields(path: Path, n_header: int, chunk: int = FIELD_CHECK_CHUNK) -> None:
     """Every data line has as many fields as the header; else name the first file line that does not.
 
     pandas would drop a trailing extra field, shift the values of a row with one in the middle, or fill
     a short row with NaN in columns not used: each a silent misreading. The commas of every line are
-    counted on the bytes at once; only lines with a quote go through the csv module.
+    counted on the bytes, ``chunk`` bytes of whole lines at a time (the memory stays that of a chunk
+    however long the log); only lines with a quote go through the csv module.
     """
+    opener = gzip.open if path.name.endswith(".gz") else open
     try:
-        raw = gzip.open(path, "rb").read() if path.name.endswith(".gz") else path.read_bytes()
+        with opener(path, "rb") as fh:
+            carry, first = b"", 0  # the part line after the last newline; file line index of carry's line
+            while True:
+                data = fh.read(chunk)
+                buf = carry + data if carry else data
+                cut = buf.rfind(b"\n") + 1 if data else len(buf)
+                if data and cut == 0:  # no newline yet: a line longer than a chunk
+                    carry = buf
+                    continue
+                first += _check_piece(path, buf[:cut], first, n_header, final=not data)
+                carry = buf[cut:]
+                if not data:
+                    return
     except (OSError, EOFError) as exc:
         raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+
+
+def _check_piece(path: Path, raw: bytes, first: int, n_header: int, final: bool) -> int:
+    """:func:`_check_fields` on ``raw``, whole lines from file line index ``first`` (0: the header);
+    the last piece (``final``) may end without a newline. Returns the lines it held."""
+    if not raw:
+        return 0
     b = np.frombuffer(raw, dtype=np.uint8)
     nl = np.flatnonzero(b == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [b.size]])
+    if final:
+        starts = np.concatenate([[0], nl + 1])
+        ends = np.concatenate([nl, [b.size]])
+    else:  # every line ends with its newline
+        starts = np.concatenate([[0], nl[:-1] + 1])
+        ends = nl
     ends = ends - ((ends > starts) & (b[np.maximum(ends - 1, 0)] == 13))  # a CR before the LF
-    fields = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 44)), minlength=starts.size) + 1
-    quoted = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 34)), minlength=starts.size) > 0
+    # commas per line: the commas before each line's end, differenced (a look-up per line, not per comma)
+    before = np.searchsorted(np.flatnonzero(b == 44), ends)
+    fields = np.diff(before, prepend=0) + 1
+    quoted = np.zeros(starts.size, dtype=bool)
+    if 34 in b:
+        quoted = np.diff(np.searchsorted(np.flatnonzero(b == 34), ends), prepend=0) > 0
     blank = ends == starts
-    for k in np.flatnonzero((fields != n_header) & ~blank):
+    for i in np.flatnonzero((fields != n_header) & ~blank):
+        k = first + int(i)
         if k == 0:
             continue  # the header, read by the csv module already (quoted names may hold commas)
-        n = int(fields[k])
-        if quoted[k]:
-            line = raw[starts[k] : ends[k]].decode("utf-8", errors="replace")
+        n = int(fields[i])
+        if quoted[i]:
+            line = raw[starts[i] : ends[i]].decode("utf-8", errors="replace")
             n = len(next(csv.reader([line])))
             if n == n_header:
                 continue
         raise InputError(
             f"{path}: file line {k + 1} (row {k}) has {n} fields, expected {n_header} as in the header"
         )
+    return int(starts.size)
 
 
 def _joint_number(value, where: str) -> int | None:
@@ -689,13 +724,16 @@ def read_log(
             raise InputError(f"{path}: cannot read as Parquet ({exc})") from None
     else:
         header = _csv_header(path)
-        _check_fields(path, len(header))
     sources = _resolve_sources(path, header, mapping)
     names = [h.strip() for h in header]  # as _resolve_sources matched them
     columns = sorted({s.column for s in sources.values()}, key=names.index)
 
     digest = _hash_in_background(path)
     raw = None if _is_parquet(path) else _read_csv_fast(path, header, columns, min_samples)
+    if not _is_parquet(path) and (raw is None or list(header) != columns):
+        # the fast path reading every column has had pandas count the fields of every line (a
+        # line with more is a parser error, one with fewer a NaN): otherwise count them here
+        _check_fields(path, len(header))
     if raw is None:
         frame = _read_frame(path, columns)
         if len(frame) < min_samples:

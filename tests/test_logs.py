@@ -200,6 +200,24 @@ def _case_row_with_a_field_less(tmp_path):
     return p, ["t=t", "tau_m=tau_m"], "file line 13 \\(row 12\\) has 4 fields, expected 5"
 
 
+def _case_row_with_a_field_less_every_column_used(tmp_path):
+    """Every column mapped: pandas reads the file whole and the short row is caught all the same."""
+    p = _write(tmp_path, _canonical())
+    lines = p.read_text().splitlines()
+    lines[300] = lines[300].rsplit(",", 1)[0]
+    p.write_text("\n".join(lines) + "\n")
+    return p, [], "file line 301 \\(row 300\\) has 4 fields, expected 5"
+
+
+def _case_first_row_with_a_trailing_comma(tmp_path):
+    """pandas would take the first column as the index (a RangeIndex from 1 in steps of the row)."""
+    p = _write(tmp_path, _canonical())
+    lines = p.read_text().splitlines()
+    lines[1] += ","
+    p.write_text("\n".join(lines) + "\n")
+    return p, [], "file line 2 \\(row 1\\) has 6 fields, expected 5"
+
+
 def _case_too_few(tmp_path):
     return _write(tmp_path, _canonical(5)), [], "5 samples, expected at least"
 
@@ -231,6 +249,7 @@ def _case_empty(tmp_path):
 BAD = [
     _case_missing_file, _case_missing_column, _case_duplicate_column, _case_non_numeric, _case_nan, _case_inf,
     _case_time_repeating, _case_time_backwards, _case_gap, _case_row_with_a_field_more, _case_row_with_a_field_less,
+    _case_row_with_a_field_less_every_column_used, _case_first_row_with_a_trailing_comma,
     _case_time_negated, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
     _case_bad_sidecar, _case_empty,
 ]
@@ -386,3 +405,68 @@ def test_experiment_kinds_default_and_validated(tmp_path):
     (tmp_path / "a.toml").write_text('[experiment]\ntau_m = "held"\n')
     with pytest.raises(InputError, match=r"\[experiment\] tau_m = 'held'; expected one of 'command', 'measured'"):
         read_log(tmp_path / "a.csv").tau_m_kind
+
+
+# ---------------------------------------------------------------- long logs: pieces and mapped columns
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 1000, 1 << 26])
+@pytest.mark.parametrize("gz", [False, True])
+def test_field_check_in_pieces_names_the_same_line(tmp_path, chunk, gz):
+    """The field count is checked a piece of whole lines at a time: whatever the piece size (a
+    piece boundary inside a line, on a newline, one line longer than a piece), the same first bad
+    line is named, and a clean file (CRLF, no newline at the end, a quoted comma) passes."""
+    import gzip
+
+    import sysid.logs as logs
+
+    lines = _canonical(60).to_csv(index=False, lineterminator="\r\n").splitlines(keepends=True)
+    lines[20] = '"' + lines[20].replace(",", '","', 1).rstrip("\r\n") + '"\r\n'  # quoted cells, 5 fields
+    clean = "".join(lines).rstrip("\r\n")  # no newline after the last line
+    bad = lines[:]
+    bad[33] = bad[33].rstrip("\r\n") + ",9\r\n"
+    bad[45] = bad[45].rsplit(",", 1)[0] + "\r\n"
+    for text, expected in ((clean, None), ("".join(bad), "file line 34 \\(row 33\\) has 6 fields")):
+        path = tmp_path / ("run.csv.gz" if gz else "run.csv")
+        path.write_bytes(gzip.compress(text.encode()) if gz else text.encode())
+        if expected is None:
+            logs._check_fields(path, 5, chunk=chunk)
+        else:
+            with pytest.raises(InputError, match=expected):
+                logs._check_fields(path, 5, chunk=chunk)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_only_the_mapped_columns_are_read_and_give_the_same_log(tmp_path, monkeypatch, suffix):
+    """A log with 100 columns, 5 of them mapped: the reader asks pandas for the mapped ones only,
+    and the Log equals that of a file holding only those columns (the sidecar the same)."""
+    import sysid.logs as logs
+
+    frame = _vendor(tmp_path / "scratch.csv")
+    wide, narrow = tmp_path / f"wide{suffix}", tmp_path / f"narrow{suffix}"
+    used = ["time_ms", "q[0]", "q[1]", "jt[0]", "cmd"]
+    if suffix == ".csv":
+        frame.to_csv(wide, index=False)
+        frame[used].to_csv(narrow, index=False)
+    else:
+        frame.to_parquet(wide, index=False)
+        frame[used].to_parquet(narrow, index=False)
+    asked = []
+    real_csv, real_pq = pd.read_csv, pd.read_parquet
+
+    def spy_csv(path, *args, usecols=None, **kw):
+        asked.append(list(usecols) if usecols is not None else None)
+        return real_csv(path, *args, usecols=usecols, **kw)
+
+    def spy_pq(path, *args, columns=None, **kw):
+        asked.append(list(columns) if columns is not None else None)
+        return real_pq(path, *args, columns=columns, **kw)
+
+    monkeypatch.setattr(logs.pd, "read_csv", spy_csv)
+    monkeypatch.setattr(logs.pd, "read_parquet", spy_pq)
+    a = read_log(wide, maps=VENDOR_MAP)
+    assert asked and all(sorted(cols) == sorted(used) for cols in asked), asked
+    b = read_log(narrow, maps=VENDOR_MAP)
+    pd.testing.assert_frame_equal(a.data, b.data, check_exact=True)
+    assert (a.dt, a.jitter, a.jitter_std, a.sources) == (b.dt, b.jitter, b.jitter_std, b.sources)
+    assert a.n_columns == 100 and b.n_columns == 5
