@@ -112,32 +112,53 @@ def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
     """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``.
 
     Iteratively reweighted least squares: two parameters over up to a million stamps, where
-    :func:`scipy.optimize.least_squares` with a Huber loss took most of a log's read time.
+    :func:`scipy.optimize.least_squares` with a Huber loss took most of a log's read time. While
+    every residual is inside the Huber threshold the weights stay 1, the next iteration would give
+    the same line, and the unit-weight sums are used (no weight array: a log of millions of
+    regular stamps takes one pass of a few arrays).
     """
     s = slots.astype(float)
-    s = s - s.mean()
-    w = np.ones_like(x)
+    s_mean = float(s.mean())
+    s -= s_mean
+    sxx = float(np.dot(s, s))
+    res = np.empty_like(x)
+    w = None  # unit weights
     a = b = 0.0
     for _ in range(50):
-        sw = w.sum()
-        ms, mx = np.dot(w, s) / sw, np.dot(w, x) / sw
-        sc = s - ms
-        b_new = float(np.dot(w * sc, x - mx) / np.dot(w * sc, sc))
+        if w is None:
+            n = float(x.size)
+            ms, mx = float(s.sum()) / n, float(x.sum()) / n
+            sc = s - ms
+            np.subtract(x, mx, out=res)  # centred first: the sum of sc * x alone loses 1e-13
+            b_new = float(np.dot(sc, res) / np.dot(sc, sc))
+        else:
+            sw = w.sum()
+            ms, mx = np.dot(w, s) / sw, np.dot(w, x) / sw
+            sc = s - ms
+            b_new = float(np.dot(w * sc, x - mx) / np.dot(w * sc, sc))
+        del sc
         a_new = float(mx - b_new * ms)
-        res = x - a_new - b_new * s
-        w = np.minimum(1.0, _HUBER / np.maximum(np.abs(res), 1e-300))
+        np.multiply(s, -b_new, out=res)
+        res += x
+        res -= a_new
         done = abs(b_new - b) <= 1e-15 * abs(b_new) and abs(a_new - a) <= 1e-12
         a, b = a_new, b_new
+        if float(np.max(np.abs(res))) <= _HUBER:
+            w = None  # all weights 1: the next iteration would return this line
+            break
+        w = np.minimum(1.0, _HUBER / np.maximum(np.abs(res), 1e-300))
         if done:
             break
     # the Huber M-estimate's variance: E[psi^2] / E[psi']^2 / Sxx
-    psi = np.clip(res, -_HUBER, _HUBER)
-    inside = np.mean(np.abs(res) <= _HUBER)
-    sxx = float(np.dot(s, s))
-    a -= b * float(slots.astype(float).mean())  # intercept at slot 0
+    if w is None:  # every residual inside: psi = res
+        inside, psi2 = 1.0, float(np.dot(res, res)) / res.size
+    else:
+        psi = np.clip(res, -_HUBER, _HUBER)
+        inside, psi2 = float(np.mean(np.abs(res) <= _HUBER)), float(np.mean(psi * psi))
+    a -= b * s_mean  # intercept at slot 0
     if sxx <= 0 or inside <= 0:
         return a, b, float("nan")
-    return a, b, math.sqrt(float(np.mean(psi * psi)) / inside**2 / sxx)
+    return a, b, math.sqrt(psi2 / inside**2 / sxx)
 
 
 #: How early [periods] a stamp may be and still belong to its slot; anything later than 1 - _EARLY
@@ -217,7 +238,8 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     steps = np.diff(t)
     T0 = 1.0 / fs if fs is not None else float(np.median(steps))
     x0 = t / T0
-    if np.all(np.abs(steps / T0 - 1.0) < 0.5):
+    # every |step / T0 - 1| < 0.5, from the extreme steps (division and subtraction are monotonic)
+    if steps.size == 0 or (float(steps.max()) / T0 - 1.0 < 0.5 and -(float(steps.min()) / T0 - 1.0) < 0.5):
         slots = np.arange(t.size, dtype=np.int64)  # every step is one slot: nothing dropped or to resolve
     else:
         slots = _assign(x0)
@@ -233,16 +255,20 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     period = 1.0 / fs if fs is not None else period_fit
     offset = a * T0
     residual = (t - offset - slots * period) / period
-    nearest = np.round((t - offset) / period).astype(np.int64)
-    double = int(np.count_nonzero(np.bincount(nearest - nearest.min()) > 1))
+    regular = slots[-1] == slots.size - 1  # one slot per stamp (slots strictly increase): no gap
+    if regular and float(np.max(np.abs(residual))) < 0.49:
+        double = 0  # each stamp nearest its own slot
+    else:
+        nearest = np.round((t - offset) / period).astype(np.int64)
+        double = int(np.count_nonzero(np.bincount(nearest - nearest.min()) > 1))
     # a stamp more than _AMBIGUOUS early for its slot, with the slot before it empty, may as well be
     # a late stamp of that slot: its sample is left out (its slot then counts as dropped)
     kept = np.ones(t.size, dtype=bool)
-    kept[1:-1] = ~((residual[1:-1] < -_AMBIGUOUS) & (slots[1:-1] - 1 > slots[:-2]))
-    slots, residual = slots[kept], residual[kept]
-    rows = np.flatnonzero(kept)
+    if not regular:
+        kept[1:-1] = ~((residual[1:-1] < -_AMBIGUOUS) & (slots[1:-1] - 1 > slots[:-2]))
+        slots, residual = slots[kept], residual[kept]
     n_slots = int(slots[-1]) + 1
-    gaps = np.diff(slots) - 1
+    gaps = np.diff(slots) - 1 if not regular else np.zeros(0, dtype=np.int64)
     dropped = int(gaps.sum())
     if gaps.size and gaps.max() > 0:
         k = int(np.argmax(gaps))
@@ -260,6 +286,7 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
             "(is --fs the logger's rate?)"
         )
     if longest > MAX_GAP_FRACTION * n_slots:
+        rows = np.flatnonzero(kept)
         raise InputError(
             f"{where}: {longest} empty slots ({longest * period:.6g} s) between {row(rows[k])} and {row(rows[k + 1])} "
             f"in a record of {n_slots} slots; a gap longer than {100 * MAX_GAP_FRACTION:g} % of the record cannot be "

@@ -531,16 +531,15 @@ def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
 def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
     """The sample clock behind strictly increasing stamps ``t`` [s]; bad time as InputError."""
     steps = np.diff(t)
-    back = steps < 0
-    if back.any():
-        i = int(np.argmax(back)) + 1
-        raise InputError(
-            f"{path}: {_where(column, i)}: time goes backwards by {-steps[i - 1]:.6g} s "
-            f"(previous row {i} (file line {i + 1})); expected increasing time"
-        )
-    same = steps == 0
-    if same.any():
-        i = int(np.argmax(same)) + 1
+    if steps.size and not float(steps.min()) > 0:  # a step back or none: name the first
+        back = steps < 0
+        if back.any():
+            i = int(np.argmax(back)) + 1
+            raise InputError(
+                f"{path}: {_where(column, i)}: time goes backwards by {-steps[i - 1]:.6g} s "
+                f"(previous row {i} (file line {i + 1})); expected increasing time"
+            )
+        i = int(np.argmax(steps == 0)) + 1
         raise InputError(
             f"{path}: {_where(column, i)}: time repeats the previous row's stamp "
             f"(row {i}, file line {i + 1}); expected strictly increasing time"
@@ -758,8 +757,9 @@ def read_log(
                 else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
                 else None)
     clock = _time_checks(path, stamps, sources["t"].column, declared)
-    data = {k: _on_clock(v[clock.kept], clock) for k, v in data.items()}
-    stamps = stamps[clock.kept]
+    every = clock.slots.size == stamps.size  # every sample kept: no copies
+    data = {k: _on_clock(v if every else v[clock.kept], clock) for k, v in data.items()}
+    stamps = stamps if every else stamps[clock.kept]
     data["t"] = origin + clock.offset + np.arange(clock.n_slots) * clock.period
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(
