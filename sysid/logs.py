@@ -441,6 +441,57 @@ def _read_csv_fast(path: Path, header: Sequence[str], columns: list[str], min_sa
     return out
 
 
+def _read_parquet_fast(pf, columns: list[str], tcol: str, min_samples: int) -> dict | None:
+    """The used Parquet columns as arrays, a row group at a time into one array per column, or None
+    for the general path (pandas) to decide.
+
+    The common case: every used column a number column without nulls and with finite values. The
+    signals become float64 (as the general path casts them), an integer time column stays int64
+    (the stamps are differenced as integers). The memory is that of the arrays and one row group,
+    where the general path holds the Arrow table, pandas' frame and the arrays at once. Anything
+    else (text or date stamps, nulls, NaN or inf, unsigned 64-bit integers, too few rows) returns
+    None; when this returns arrays they are equal to the general path's.
+    """
+    import pyarrow as pa
+
+    try:
+        schema = pf.schema_arrow
+        n = pf.metadata.num_rows
+        kinds = {}
+        for c in columns:
+            typ = schema.field(c).type
+            if pa.types.is_floating(typ) or (pa.types.is_integer(typ) and c != tcol):
+                kinds[c] = np.float64
+            elif pa.types.is_integer(typ) and not pa.types.is_uint64(typ):
+                kinds[c] = np.int64
+            else:
+                return None
+        if n < min_samples:
+            return None
+        out = {c: np.empty(n, dtype=kinds[c]) for c in columns}
+        pos = 0
+        for g in range(pf.num_row_groups):
+            table = pf.read_row_group(g, columns=columns)
+            rows = table.num_rows
+            for c in columns:
+                col = table.column(c)
+                if col.null_count:
+                    return None
+                at = pos
+                for chunk in col.chunks:
+                    values = chunk.to_numpy(zero_copy_only=False)
+                    # min and max are NaN when a NaN is present: this also rejects NaN and inf
+                    if values.size and kinds[c] is np.float64 and not (np.isfinite(values.min()) and np.isfinite(values.max())):
+                        return None
+                    out[c][at : at + values.size] = values
+                    at += values.size
+            pos += rows
+            del table
+        return out if pos == n else None
+    except Exception:  # any read failure: the general path names it
+        return None
+
+
 def _read_frame(path: Path, columns: list[str]) -> pd.DataFrame:
     """The used columns as pandas reads them (Parquet or CSV), types inferred; bad files as InputError."""
     try:
@@ -728,7 +779,11 @@ def read_log(
     columns = sorted({s.column for s in sources.values()}, key=names.index)
 
     digest = _hash_in_background(path)
-    raw = None if _is_parquet(path) else _read_csv_fast(path, header, columns, min_samples)
+    tcol = sources["t"].column
+    if _is_parquet(path):
+        raw = _read_parquet_fast(pf, columns, tcol, min_samples)
+    else:
+        raw = _read_csv_fast(path, header, columns, min_samples)
     if not _is_parquet(path) and (raw is None or list(header) != columns):
         # the fast path reading every column has had pandas count the fields of every line (a
         # line with more is a parser error, one with fewer a NaN): otherwise count them here
@@ -737,7 +792,6 @@ def read_log(
         frame = _read_frame(path, columns)
         if len(frame) < min_samples:
             raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
-        tcol = sources["t"].column
         raw = {c: frame[c] if c == tcol else _numeric(path, frame[c], c) for c in columns}
 
     data = {}
@@ -764,7 +818,7 @@ def read_log(
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(
         path=path,
-        data=pd.DataFrame(ordered),
+        data=pd.DataFrame(ordered, copy=False),  # the arrays as read or scaled: no second copy
         sources=sources,
         meta=meta_dict,
         meta_path=meta_path,

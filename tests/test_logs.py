@@ -462,11 +462,70 @@ def test_only_the_mapped_columns_are_read_and_give_the_same_log(tmp_path, monkey
         asked.append(list(columns) if columns is not None else None)
         return real_pq(path, *args, columns=columns, **kw)
 
+    import pyarrow.parquet as pq
+
+    real_group = pq.ParquetFile.read_row_group
+
+    def spy_group(self, i, columns=None, **kw):
+        asked.append(list(columns) if columns is not None else None)
+        return real_group(self, i, columns=columns, **kw)
+
     monkeypatch.setattr(logs.pd, "read_csv", spy_csv)
     monkeypatch.setattr(logs.pd, "read_parquet", spy_pq)
+    monkeypatch.setattr(pq.ParquetFile, "read_row_group", spy_group)
     a = read_log(wide, maps=VENDOR_MAP)
     assert asked and all(sorted(cols) == sorted(used) for cols in asked), asked
     b = read_log(narrow, maps=VENDOR_MAP)
     pd.testing.assert_frame_equal(a.data, b.data, check_exact=True)
     assert (a.dt, a.jitter, a.jitter_std, a.sources) == (b.dt, b.jitter, b.jitter_std, b.sources)
     assert a.n_columns == 100 and b.n_columns == 5
+
+
+def _parquet_frames():
+    n = 3000
+    rng = np.random.default_rng(5)
+    base = _canonical(n)
+    ns = (np.arange(n) * 1_000_000 + 1_700_000_000_000_000_000).astype(np.int64)  # epoch nanoseconds
+    return {
+        "floats": (base, []),
+        "int_stamps_and_counts": (base.assign(t=ns, theta_m=rng.integers(0, 2**24, n)),
+                                  ["t=t:ns", "theta_m=theta_m:counts:16777216"]),
+        "float32_and_negated": (base.astype({"tau_s": np.float32}), ["tau_s=-tau_s"]),
+    }
+
+
+@pytest.mark.parametrize("name", list(_parquet_frames()))
+def test_parquet_by_row_groups_gives_the_general_paths_log_bit_for_bit(tmp_path, monkeypatch, name):
+    """Parquet read a row group at a time into one array per column: the same Log as pandas'
+    read_parquet gives, bit for bit, over several row groups of uneven size."""
+    import sysid.logs as logs
+
+    frame, maps = _parquet_frames()[name]
+    path = tmp_path / "run.parquet"
+    frame.to_parquet(path, index=False, row_group_size=700)
+    import pyarrow.parquet as pq
+
+    pf = pq.ParquetFile(path)
+    assert pf.num_row_groups > 1
+    assert logs._read_parquet_fast(pf, list(frame.columns), "t", logs.MIN_SAMPLES) is not None
+    fast = read_log(path, maps=maps)
+    monkeypatch.setattr(logs, "_read_parquet_fast", lambda *args: None)
+    general = read_log(path, maps=maps)
+    for col in general.data.columns:
+        assert np.array_equal(fast.data[col].to_numpy().view(np.int64), general.data[col].to_numpy().view(np.int64)), col
+    assert np.array_equal(fast.stamps, general.stamps)
+    assert (fast.dt, fast.jitter, fast.jitter_std, fast.sources) == (general.dt, general.jitter, general.jitter_std,
+                                                                      general.sources)
+
+
+def test_parquet_with_a_null_or_nan_is_named_by_the_general_path(tmp_path):
+    import sysid.logs as logs
+    import pyarrow.parquet as pq
+
+    frame = _canonical()
+    frame.loc[123, "tau_s"] = np.nan
+    path = tmp_path / "run.parquet"
+    frame.to_parquet(path, index=False, row_group_size=100)
+    assert logs._read_parquet_fast(pq.ParquetFile(path), list(frame.columns), "t", logs.MIN_SAMPLES) is None
+    with pytest.raises(InputError, match="column 'tau_s' row 124 \\(file line 125\\).* is not a finite number"):
+        read_log(path)
