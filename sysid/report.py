@@ -40,7 +40,7 @@ from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.figure import Figure
 
 from .fileio import atomic_path, now_iso, provenance as _provenance, tool_version
-from .frf import FRFData
+from .frf_data import FRFData
 from .logs import sha256_file
 from .model import PARAMETER_NAMES, TwoMassParams, antiresonance_hz, resonance_hz
 from .plots import PAGE_SIZE, RC, bode_frf, fit_residuals, log_overview, model_params, stiffness_curve
@@ -52,7 +52,7 @@ __all__ = ["Page", "TextBlock", "write_report", "write_pages", "write_fleet_repo
 #: Units of the parameters as printed in the tables (SI; see :func:`sysid.units.parameter_units`).
 PARAMETER_UNITS = parameter_units()
 
-#: Units of the stiffness models' coefficients (sysid.stiffness).
+#: Units of the stiffness models' coefficients (sysid.stiffness_models).
 _STIFFNESS_UNITS = {"k": "N m/rad", "k1": "N m/rad", "k3": "N m/rad^3", "K1": "N m/rad", "K2": "N m/rad",
                     "K3": "N m/rad", "T1": "N m", "T2": "N m", "edf": "-", "lam": "-"}
 
@@ -277,7 +277,7 @@ def _model_term_lines(fit, params) -> list[str]:
                          f"{_fmt(entry.get('stddev'), 2)} N m")
     scan = table.get("cogging_scan")
     if isinstance(scan, dict) and "tried" in scan:
-        from .fit import cogging_scan_text
+        from .scans import cogging_scan_text
 
         lines.append(cogging_scan_text(scan))
     return lines
@@ -285,8 +285,8 @@ def _model_term_lines(fit, params) -> list[str]:
 
 
 def _frf_lines(frf: FRFData) -> list[str]:
-    """Key facts of the FRF estimate (:func:`sysid.frf.frf_summary`), one line each."""
-    from .frf import frf_summary
+    """Key facts of the FRF estimate (:func:`sysid.frf_data.frf_summary`), one line each."""
+    from .frf_data import frf_summary
 
     out = []
     for key, value in frf_summary(frf).items():
@@ -640,9 +640,9 @@ def write_report(
     frf : FRFData, optional
         Measured FRFs (Bode and residual pages). Taken from ``fit.frf`` when omitted.
     fit : fit result, optional
-        A :class:`sysid.fit.FitResult`: parameters, stddev, correlation, adequacy, warnings.
+        A :class:`sysid.fit_result.FitResult`: parameters, stddev, correlation, adequacy, warnings.
     stiffness : stiffness result, optional
-        Result of :func:`sysid.stiffness.stiffness_from_log` (curve page).
+        Result of :func:`sysid.stiffness_analysis.stiffness_from_log` (curve page).
     params : ParamFile, optional
         A parameter file read from disk: used for the parameter table, model, ``[fit]`` and
         ``[stiffness]`` tables when no result object is given.
