@@ -17,6 +17,7 @@ import numpy as np
 
 from .excitation import excited_lines, line_power
 from .logs import Log
+from .longfft import irfft, rfft
 from .units import CURRENT_UNIT, UNITS
 
 __all__ = [
@@ -125,9 +126,9 @@ def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
     if n < 16 or f_cut * 2.0 * dt >= 1.0:
         return x - float(np.mean(x))
     line = x[0] + (x[-1] - x[0]) * np.arange(n) / (n - 1)
-    spec = np.fft.rfft(x - line)
+    spec = rfft(x - line)
     f = np.fft.rfftfreq(n, dt)
-    y = np.fft.irfft(spec / (1.0 + (f / f_cut) ** 4), n) + line
+    y = irfft(spec / (1.0 + (f / f_cut) ** 4), n) + line
     return y - float(np.mean(y))
 
 

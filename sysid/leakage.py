@@ -12,6 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .longfft import rfft
+
 
 __all__ = [
     "leakage_map",
@@ -118,7 +120,7 @@ def leakage_apply(rows, x: np.ndarray):
     """:func:`leakage_map` from the input's rows (:func:`leakage_rows`) and signals ``x`` (N, nb)."""
     bins, w, N = rows
     x = np.asarray(x, dtype=float).reshape(len(x), -1)
-    return bins, w[:, :, None] * np.fft.rfft(x[:N], axis=0)[bins], N
+    return bins, w[:, :, None] * rfft(x[:N], axis=0)[bins], N
 
 
 def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2):
@@ -129,7 +131,7 @@ def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2):
     P = N // n_per
     lines = np.asarray(lines, dtype=int)
     uu, _ = without_drift(u[:N, None], P, n_per)
-    Xu = np.fft.rfft(uu[:, 0])
+    Xu = rfft(uu[:, 0])
     centers = lines * P
     offs, _K, Kp, _dof = _leakage_weights(len(Xu), centers, P, degree)
     k0 = Kp[:, 0, :]  # (nl, n_o)

@@ -115,12 +115,19 @@ def _wald(result: FitResult, names) -> float:
     return float(c @ np.linalg.solve(result.cov[np.ix_(idx, idx)], c))
 
 
+#: Samples per piece in which :func:`_quick_frf` evaluates signals given as functions.
+QUICK_CHUNK = 1 << 19
+
+
 def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     """FRFs (nf, ns) from ``tau_m`` to extra signals of the logs, at ``frf``'s lines, on its
     realizations and steady periods: period averages, their DFT at the lines over that of
     ``tau_m``, averaged over the realizations (no leakage or noise estimate: for ranking
-    candidates). ``signals[k]`` (ns, n_k), rows the signals, belongs to ``logs[k]``. None when
-    ``frf`` is not a periodic estimate of these logs."""
+    candidates). ``signals[k]`` belongs to ``logs[k]``: an array (ns, n_k), rows the signals, or a
+    function of sample indices giving the signals there (ns, len); a function is evaluated a few
+    periods at a time (:data:`QUICK_CHUNK` samples) and only on the steady periods, so that the
+    memory is that of a piece, not of ``ns`` signals over the whole log. None when ``frf`` is not
+    a periodic estimate of these logs."""
     m = frf.meta if isinstance(frf.meta, dict) else {}
     counts = log_counts(m, len(logs))
     if counts is None:
@@ -129,7 +136,17 @@ def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     H = []
     for k, _a, _steady, rows in steady_records(m, len(logs)):
         u = logs[k].signal("tau_m")[rows].reshape(-1, n_per).mean(axis=0)
-        x = signals[k][:, rows].reshape(signals[k].shape[0], -1, n_per).mean(axis=1)
+        if callable(signals[k]):
+            periods = rows.reshape(-1, n_per)
+            step = max(1, QUICK_CHUNK // n_per)
+            x = None
+            for i in range(0, len(periods), step):
+                part = signals[k](periods[i : i + step].ravel())
+                part = part.reshape(part.shape[0], -1, n_per).sum(axis=1)
+                x = part if x is None else x + part
+            x = x / len(periods)
+        else:
+            x = signals[k][:, rows].reshape(signals[k].shape[0], -1, n_per).mean(axis=1)
         H.append((np.fft.rfft(x, axis=-1)[:, lines] / np.fft.rfft(u)[lines]).T)
     return np.mean(H, axis=0)
 
@@ -147,7 +164,7 @@ def run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
     none = {"tried": [], "found": [], "motor_range": span}
     if not cands:
         return result, terms, none
-    Hq = _quick_frf(logs, frf, [_harmonics(lg.signal("theta_m"), cands) for lg in logs])
+    Hq = _quick_frf(logs, frf, [lambda rows, th=lg.signal("theta_m"): _harmonics(th[rows], cands) for lg in logs])
     if Hq is None:
         return result, terms, {}
     threshold = 2.0 * math.log(len(cands) / COGGING_SCAN_P)  # chi2(2) tail exp(-x / 2), Bonferroni
@@ -196,8 +213,9 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
             continue
         cands = [_replace(est, stribeck_velocity=rel * est.sigma_omega, stribeck=0.0) for rel in STRIBECK_SCAN_GRID]
         angle = "theta_m" if est.side == "motor" else "theta_l"
-        Hq = _quick_frf(logs, frf, [stribeck_shapes(sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]), [c.stribeck_velocity for c in cands])
-                                    for lg in logs])
+        velocities = [c.stribeck_velocity for c in cands]
+        omegas = [sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]) for lg in logs]
+        Hq = _quick_frf(logs, frf, [lambda rows, om=om: stribeck_shapes(om[rows], velocities) for om in omegas])
         if Hq is None:
             continue
         stats, coefs = _score_stats(result, [TorqueTerm.at_lines(est.side, (), np.zeros(1), frf.f, Hq[:, j : j + 1]) for j in range(len(cands))])

@@ -9,6 +9,7 @@ that matter at the fitted plant (:func:`exact_terms`).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from dataclasses import replace as _replace
 from functools import cached_property
@@ -219,8 +220,21 @@ def _realization_rows(logs, m: dict, counts: list) -> list:
     out = []
     for k, a, _steady, rows in steady_records(m, len(logs)):
         rec = slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
-        out.append((k, rec, leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)))
+        key = (n_per, lines.tobytes(), (rec.start, rec.stop) if isinstance(rec, slice) else rec.tobytes())
+        hit = next((r for lg, kk, r in _ROWS_MEMO if lg() is logs[k] and kk == key), None)
+        if hit is None:
+            hit = leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)
+            _ROWS_MEMO[:] = [(weakref.ref(logs[k]), key, hit)] + [e for e in _ROWS_MEMO if e[0]() is not None][: _ROWS_MEMO_SIZE - 1]
+        out.append((k, rec, hit))
     return out
+
+
+#: The estimator's rows of the latest realizations (log, key, rows): a fit measures its torque
+#: terms several times on the same records (friction, each Stribeck candidate, cogging), and the
+#: rows, a DFT of the whole record of ``tau_m``, are the same each time. The log is referred to
+#: weakly (a Log is immutable: ``is`` identifies it), so the memo keeps no log alive.
+_ROWS_MEMO: list = []
+_ROWS_MEMO_SIZE = 8
 
 
 def _binned_term(sp: "TorqueSpec", m: dict, rows: list) -> TorqueTerm:
