@@ -118,8 +118,8 @@ def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
 
     Zero-phase, by FFT, with the gain of a second-order Butterworth low-pass run forwards and
     backwards, ``1 / (1 + (f / f_cut)^4)``: the straight line through the end samples is taken out
-    first (so that the record wraps around without a step) and put back after. Written with numpy
-    rather than scipy.signal, whose import alone takes longer than these checks.
+    first (so that the record wraps around without a step) and put back after. Written with an FFT
+    (:mod:`sysid.longfft`) rather than scipy.signal, whose import alone takes longer than these checks.
     """
     x = np.asarray(x, dtype=float)
     n = x.size
