@@ -868,12 +868,13 @@ def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tupl
         w = 2.0 * np.pi * f
         return np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
 
-    def ls(f):
-        coef, *_ = np.linalg.lstsq(design(f), y, rcond=None)
+    def ls(f, D=None):
+        coef, *_ = np.linalg.lstsq(design(f) if D is None else D, y, rcond=None)
         return coef
 
     def sse(f):
-        r = y - design(f) @ ls(f)
+        D = design(f)  # once per trial frequency: the sines of a long record cost more than the solve
+        r = y - D @ ls(f, D)
         return float(r @ r)
 
     if freq_hz is None:
