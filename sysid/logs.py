@@ -628,7 +628,7 @@ def _check_fields(path: Path, n_header: int, chunk: int = FIELD_CHECK_CHUNK) -> 
     opener = gzip.open if path.name.endswith(".gz") else open
     try:
         with opener(path, "rb") as fh:
-            carry, first = b"", 0  # the part line after the last newline; file line index of carry's line
+            carry, first = b"", 0  # the partial line after the last newline; file line index of its line
             while True:
                 data = fh.read(chunk)
                 buf = carry + data if carry else data
