@@ -4,15 +4,19 @@ This module holds only the compiled inner loop; :mod:`sysid.simulator` builds
 its inputs from a :class:`sysid.simulator.BenchConfig` and is the public API.
 
 The plant (the paper's eqs. 1-3, with the non-ideal effects of the simulator) has
-six continuous states, integrated with classic RK4 in ``nsub`` equal substeps
+eight continuous states, integrated with classic RK4 in ``nsub`` equal substeps
 per controller sample (a substep in which a friction switches is redone in
 :data:`SWITCH_REFINE` steps):
 
-    x = [theta_M, omega_M, theta_L, omega_L, T_act, h]
+    x = [theta_M, omega_M, theta_L, omega_L, T_act, h, theta_P, omega_P]
 
 ``T_act`` is the torque the current loop delivers (first-order lag of the
 command), ``h`` in [-1, 1] the hysteresis branch state (Dahl-type: it moves
-with the torsion, not with time, so the band is rate independent).
+with the torsion, not with time, so the band is rate independent). ``theta_P``,
+``omega_P`` belong to an optional payload: an inertia ``J_P`` on the load side
+behind a spring ``K_P`` and a damper ``D_P`` (a second, higher resonance the
+two-mass model lacks; ``J_P = 0``: no payload, the states stay at zero). The
+load encoder and the torque sensor stay on the load itself.
 
 A kinematic (transmission) error ``e(theta_M, theta_L)`` [rad, load side] is a sum
 of sines in either angle; the spring sees ``theta_M / R - theta_L - e`` and, the
@@ -74,7 +78,11 @@ KE_TERMS = 4
 P_KE = 36
 #: Quadratic gear damping [N m s^2/rad^2] on d(dtheta)/dt |d(dtheta)/dt|, after the kinematic-error slots.
 P_CQUAD = P_KE + 4 * KE_TERMS
-N_PARAMS = P_CQUAD + 1
+#: Payload inertia [kg m^2], its spring [N m/rad] and damper [N m s/rad] to the load (0: none).
+P_JP = P_CQUAD + 1
+P_KP = P_CQUAD + 2
+P_DP = P_CQUAD + 3
+N_PARAMS = P_CQUAD + 4
 
 TWO_PI = 2.0 * math.pi
 
@@ -174,8 +182,8 @@ def _friction(w, fc, fs, vs, vc):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
-    """Time derivative of the six states for command ``u`` and load torque ``dl``."""
+def _rhs(p, x0, x1, x2, x3, x4, x5, x6, x7, u, dl):
+    """Time derivative of the eight states for command ``u`` and load torque ``dl``."""
     R = p[P_R]
     lock = p[P_LOCK] != 0.0
     if lock:
@@ -183,12 +191,17 @@ def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
         x3 = 0.0
     d, dd, em, el = _elastic(p, x0, x1, x2, x3)
     de, contact = _dead(p, d)
-    ts = contact * (_curve(p, de) + 0.5 * p[P_HYST] * x5 + p[P_CGEAR] * dd)
+    ts = contact * (_curve(p, de) + 0.5 * p[P_HYST] * x5 + (p[P_CGEAR] + p[P_CQUAD] * abs(dd)) * dd)
     rip = 0.0
     if p[P_RIPA] != 0.0:
         rip = -p[P_RIPA] * math.sin(p[P_RIPN] * x0 + p[P_RIPP])
     fm = _friction(x1, p[P_FCM], p[P_FSM], p[P_VSM], p[P_VCM])
     dw_m = (x4 + rip - (ts / R - ts * em) - p[P_DM] * x1 - fm) / p[P_JM]
+    tp = 0.0
+    dw_p = 0.0
+    if p[P_JP] != 0.0:
+        tp = p[P_KP] * (x2 - x6) + p[P_DP] * (x3 - x7)
+        dw_p = tp / p[P_JP]
     if lock:
         dth_l = 0.0
         dw_l = 0.0
@@ -196,14 +209,14 @@ def _rhs(p, x0, x1, x2, x3, x4, x5, u, dl):
         fl = _friction(x3, p[P_FCL], p[P_FSL], p[P_VSL], p[P_VCL])
         grav = p[P_GRAV] * math.sin(x2 + p[P_GPHASE]) if p[P_GRAV] != 0.0 else 0.0
         dth_l = x3
-        dw_l = (ts * (1.0 + el) - p[P_DL] * x3 - dl - grav - fl) / p[P_JL]
+        dw_l = (ts * (1.0 + el) - p[P_DL] * x3 - dl - grav - fl - tp) / p[P_JL]
     wc = p[P_WCUR]
     di = wc * (u - x4) if wc > 0.0 else 0.0
     dh = 0.0
     if p[P_HYST] != 0.0:
         dd = contact * dd
         dh = (dd - x5 * abs(dd)) / p[P_HWIDTH]
-    return x1, dw_m, dth_l, dw_l, di, dh
+    return x1, dw_m, dth_l, dw_l, di, dh, x7, dw_p
 
 
 #: RK4 steps a substep is split into where a friction switches (:func:`_switches`).
@@ -225,14 +238,17 @@ def _switches(w0, w1, fc, fst, vc):
 
 
 @njit(cache=True, error_model="numpy")
-def _rk4(p, x0, x1, x2, x3, x4, x5, u, dl, dt, lock):
+def _rk4(p, x0, x1, x2, x3, x4, x5, x6, x7, u, dl, dt, lock):
     """One classic RK4 step of length ``dt`` (hysteresis state clipped to [-1, 1], load held
     when locked)."""
-    a0, a1, a2, a3, a4, a5 = _rhs(p, x0, x1, x2, x3, x4, x5, u, dl)
+    a0, a1, a2, a3, a4, a5, a6, a7 = _rhs(p, x0, x1, x2, x3, x4, x5, x6, x7, u, dl)
     h = 0.5 * dt
-    b0, b1, b2, b3, b4, b5 = _rhs(p, x0 + h * a0, x1 + h * a1, x2 + h * a2, x3 + h * a3, x4 + h * a4, x5 + h * a5, u, dl)
-    c0, c1, c2, c3, c4, c5 = _rhs(p, x0 + h * b0, x1 + h * b1, x2 + h * b2, x3 + h * b3, x4 + h * b4, x5 + h * b5, u, dl)
-    e0, e1, e2, e3, e4, e5 = _rhs(p, x0 + dt * c0, x1 + dt * c1, x2 + dt * c2, x3 + dt * c3, x4 + dt * c4, x5 + dt * c5, u, dl)
+    b0, b1, b2, b3, b4, b5, b6, b7 = _rhs(p, x0 + h * a0, x1 + h * a1, x2 + h * a2, x3 + h * a3, x4 + h * a4, x5 + h * a5,
+                                          x6 + h * a6, x7 + h * a7, u, dl)
+    c0, c1, c2, c3, c4, c5, c6, c7 = _rhs(p, x0 + h * b0, x1 + h * b1, x2 + h * b2, x3 + h * b3, x4 + h * b4, x5 + h * b5,
+                                          x6 + h * b6, x7 + h * b7, u, dl)
+    e0, e1, e2, e3, e4, e5, e6, e7 = _rhs(p, x0 + dt * c0, x1 + dt * c1, x2 + dt * c2, x3 + dt * c3, x4 + dt * c4,
+                                          x5 + dt * c5, x6 + dt * c6, x7 + dt * c7, u, dl)
     s = dt / 6.0
     y0 = x0 + s * (a0 + 2.0 * b0 + 2.0 * c0 + e0)
     y1 = x1 + s * (a1 + 2.0 * b1 + 2.0 * c1 + e1)
@@ -240,10 +256,12 @@ def _rk4(p, x0, x1, x2, x3, x4, x5, u, dl, dt, lock):
     y3 = x3 + s * (a3 + 2.0 * b3 + 2.0 * c3 + e3)
     y4 = x4 + s * (a4 + 2.0 * b4 + 2.0 * c4 + e4)
     y5 = min(1.0, max(-1.0, x5 + s * (a5 + 2.0 * b5 + 2.0 * c5 + e5)))
+    y6 = x6 + s * (a6 + 2.0 * b6 + 2.0 * c6 + e6)
+    y7 = x7 + s * (a7 + 2.0 * b7 + 2.0 * c7 + e7)
     if lock:
         y2 = 0.0
         y3 = 0.0
-    return y0, y1, y2, y3, y4, y5
+    return y0, y1, y2, y3, y4, y5, y6, y7
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -286,7 +304,7 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     states : (n, 7) float64
         Written: true theta_M, omega_M, theta_L, omega_L, T_S, T_act, h at each sample instant.
     """
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33], p[34], p[35], p[36], p[37], p[38], p[39], p[40], p[41], p[42], p[43], p[44], p[45], p[46], p[47], p[48], p[49], p[50], p[51], p[52])  # parameters as a tuple: constants in registers for the inner loop
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21], p[22], p[23], p[24], p[25], p[26], p[27], p[28], p[29], p[30], p[31], p[32], p[33], p[34], p[35], p[36], p[37], p[38], p[39], p[40], p[41], p[42], p[43], p[44], p[45], p[46], p[47], p[48], p[49], p[50], p[51], p[52], p[53], p[54], p[55])  # parameters as a tuple: constants in registers for the inner loop
     dt = 1.0 / fs / nsub
     nc = Ac.shape[0]
     xc = np.zeros(nc)
@@ -298,6 +316,8 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
     x3 = 0.0
     x4 = 0.0
     x5 = 0.0
+    x6 = 0.0
+    x7 = 0.0
     lock = p[P_LOCK] != 0.0
     tlim = p[P_TLIM]
     ideal_current = p[P_WCUR] <= 0.0
@@ -350,16 +370,16 @@ def run_kernel(p, n, nsub, fs, delay, tau_ff, ext, d_l, i_noise, s_noise, Ac, Bc
             x4 = u
         dl = d_l[k]
         for _ in range(nsub):
-            y0, y1, y2, y3, y4, y5 = _rk4(p, x0, x1, x2, x3, x4, x5, u, dl, dt, lock)
+            y0, y1, y2, y3, y4, y5, y6, y7 = _rk4(p, x0, x1, x2, x3, x4, x5, x6, x7, u, dl, dt, lock)
             if _switches(x1, y1, p[P_FCM], p[P_FSM], p[P_VCM]) or _switches(x3, y3, p[P_FCL], p[P_FSL], p[P_VCL]):
                 # the friction switches inside this substep: RK4 across the switch (a tanh of width
                 # smoothing_velocity, passed in tens of microseconds) misplaces its impulse by up
                 # to a third of the step, a jitter of the friction's effect of ~1 %; redone in
                 # SWITCH_REFINE steps
-                y0, y1, y2, y3, y4, y5 = x0, x1, x2, x3, x4, x5
+                y0, y1, y2, y3, y4, y5, y6, y7 = x0, x1, x2, x3, x4, x5, x6, x7
                 for _ in range(SWITCH_REFINE):
-                    y0, y1, y2, y3, y4, y5 = _rk4(p, y0, y1, y2, y3, y4, y5, u, dl, dt / SWITCH_REFINE, lock)
-            x0, x1, x2, x3, x4, x5 = y0, y1, y2, y3, y4, y5
+                    y0, y1, y2, y3, y4, y5, y6, y7 = _rk4(p, y0, y1, y2, y3, y4, y5, y6, y7, u, dl, dt / SWITCH_REFINE, lock)
+            x0, x1, x2, x3, x4, x5, x6, x7 = y0, y1, y2, y3, y4, y5, y6, y7
 
 
 @njit(cache=True, error_model="numpy")

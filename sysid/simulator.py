@@ -269,6 +269,11 @@ class BenchConfig:
         Gear damping that grows with the torsion rate: a torque ``c |d(dtheta)/dt| d(dtheta)/dt``
         [N m s^2/rad^2] (turbulent or squeeze-film loss; at the resonance its equivalent viscous
         damping grows with the amplitude), which the two-mass model does not have.
+    payload_inertia, payload_stiffness, payload_damping : float
+        A payload on the load side [kg m^2] behind a spring [N m/rad] and a damper [N m s/rad]: a
+        second, higher resonance the two-mass model does not have (the load encoder and the torque
+        sensor stay on the load). 0 inertia: no payload. Far below its resonance the payload moves
+        with the load, whose inertia is then ``J_L + payload_inertia``.
     motor_friction, load_friction : Friction
         Coulomb/Stribeck friction on the motor and the load side.
     delay_samples : int
@@ -321,6 +326,9 @@ class BenchConfig:
     curve: StiffnessCurve | None = None
     gear_damping: float = 0.0
     gear_damping_quadratic: float = 0.0
+    payload_inertia: float = 0.0
+    payload_stiffness: float = 0.0
+    payload_damping: float = 0.0
     motor_friction: Friction = field(default_factory=Friction)
     load_friction: Friction = field(default_factory=Friction)
     delay_samples: int = 0
@@ -351,7 +359,8 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TwoMassParams):
             raise InputError(f"parameter plant: expected TwoMassParams, got {type(self.plant).__name__}")
-        for name in ("gear_damping", "gear_damping_quadratic", "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise", "torque_limit"):
+        for name in ("gear_damping", "gear_damping_quadratic", "payload_inertia", "payload_stiffness", "payload_damping",
+                     "current_bandwidth", "current_noise", "ripple_amplitude", "tau_s_noise", "torque_limit"):
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
         for name in ("ripple_order", "ripple_phase", "encoder_offset_m", "encoder_offset_l", "tau_s_offset"):
             object.__setattr__(self, name, _finite(name, getattr(self, name), minimum=None))
@@ -385,6 +394,8 @@ class BenchConfig:
             if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
                 raise InputError(f"parameter seed: {self.seed!r} must be a non-negative integer or None")
             object.__setattr__(self, "seed", int(self.seed))
+        if self.payload_inertia and not self.payload_stiffness:
+            raise InputError("parameter payload_stiffness: a payload needs a spring > 0 N m/rad to the load")
         if self.current_bandwidth and self.current_bandwidth * 2 * math.pi / (self.fs * self.substeps) > 1.0:
             raise InputError(
                 f"parameter current_bandwidth: {self.current_bandwidth:g} Hz is too fast for fs*substeps = "
@@ -436,6 +447,9 @@ class BenchConfig:
         }
         if self.gear_damping_quadratic:  # only when used: the shipped logs' truth tables stay as they were
             t["gear_damping_quadratic"] = self.gear_damping_quadratic
+        if self.payload_inertia:
+            t["payload"] = {"inertia": self.payload_inertia, "stiffness": self.payload_stiffness,
+                            "damping": self.payload_damping}
         if self.gravity:
             t["gravity"] = {"amplitude": self.gravity, "phase": self.gravity_phase}
         if self.kinematic_error:
@@ -521,7 +535,8 @@ def cobot_bench(fs: float = 4000.0, seed: int | None = 0, **changes) -> BenchCon
 _PLANT_KEYS = ("J_M", "J_L", "D_M", "D_L", "K", "R")
 _INT_KEYS = ("delay_samples", "counts_m", "counts_l", "substeps", "seed")
 _CONFIG_KEYS = (
-    "gear_damping", "gear_damping_quadratic", "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
+    "gear_damping", "gear_damping_quadratic", "payload_inertia", "payload_stiffness", "payload_damping",
+    "current_bandwidth", "current_noise", "ripple_amplitude", "ripple_order", "ripple_phase",
     "encoder_offset_m", "encoder_offset_l", "tau_s_noise", "tau_s_offset", "fs", "jitter", "torque_limit",
     "drop_rate", "late_rate",
 ) + _INT_KEYS
@@ -618,6 +633,7 @@ def _param_vector(cfg: BenchConfig) -> np.ndarray:
     _fill_curve(p, c)
     p[_k.P_CGEAR] = cfg.gear_damping
     p[_k.P_CQUAD] = cfg.gear_damping_quadratic
+    p[_k.P_JP], p[_k.P_KP], p[_k.P_DP] = cfg.payload_inertia, cfg.payload_stiffness, cfg.payload_damping
     for side, fr in (("M", cfg.motor_friction), ("L", cfg.load_friction)):
         p[getattr(_k, f"P_FC{side}")] = fr.coulomb
         p[getattr(_k, f"P_FS{side}")] = fr.static_level
