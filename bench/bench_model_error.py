@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import pickle
 import subprocess
 import sys
 import tempfile
@@ -39,7 +40,7 @@ from scipy import stats
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit_mc import _paper_log, _summary  # noqa: E402
 
-from sysid.fit import fit_logs  # noqa: E402
+from sysid.fit import fit_logs, with_model_error  # noqa: E402
 from sysid.logs import read_log  # noqa: E402
 from sysid.model import PAPER_TABLE1  # noqa: E402
 
@@ -66,20 +67,36 @@ def independent_log(folder: Path, seed: int, hysteresis: float = 0.0, excitation
     return log
 
 
-def _study(label: str, runs: int, make, truth: dict, judged=JUDGED, expect_model_error: bool = True) -> bool:
+def _fit(make, folder: Path, seed: int, R: float, cache: Path | None):
+    """The fit of run ``seed`` without the model-error step (from ``cache`` when stored there), and
+    with it: the same as ``fit_logs(...)`` with its default ``model_error=True``."""
+    stored = cache / f"{seed}.pkl" if cache is not None else None
+    if stored is not None and stored.exists():
+        r = pickle.loads(stored.read_bytes())
+    else:
+        path = make(folder, seed)
+        r = fit_logs([read_log(path)], R, model_error=False)
+        path.unlink()
+        if stored is not None:
+            stored.parent.mkdir(parents=True, exist_ok=True)
+            stored.write_bytes(pickle.dumps(r))
+    return with_model_error(r)
+
+
+def _study(label: str, runs: int, make, truth: dict, judged=JUDGED, expect_model_error: bool = True,
+           R: float = 100.0, cache: Path | None = None) -> bool:
     folder = Path(tempfile.mkdtemp(prefix="bench_model_error_"))
-    est, sds, noise_sds, kinds, verdicts = [], [], [], [], []
+    est, sds, noise_sds, kinds, verdicts, parts = [], [], [], [], [], []
     t = time.perf_counter()
     for seed in range(runs):
-        path = make(folder, seed)
-        r = fit_logs([read_log(path)], 1.0 if truth is PAPER else 100.0)
+        r = _fit(make, folder, seed, R, cache)
         u = r.uncertainty
         est.append([getattr(r.params, n) for n in NAMES])
         sds.append([r.stddev[n] for n in NAMES])
         noise_sds.append([u.stddev_noise[n] for n in NAMES])
         kinds.append(u.kind)
         verdicts.append(u.verdict)
-        path.unlink()
+        parts.append([[u.stddev_random.get(n, math.nan), u.band_sd.get(n, math.nan)] for n in NAMES])
     print(f"\n{label}: {(time.perf_counter() - t) / runs:.1f} s per run")
     print(f"  uncertainty reported: model error included in {kinds.count('model-error')} of {runs} fits, noise only in "
           f"{kinds.count('noise')}; first verdict: {verdicts[0]}")
@@ -88,6 +105,14 @@ def _study(label: str, runs: int, make, truth: dict, judged=JUDGED, expect_model
     z_noise = (est - tr) / noise_sds
     print("  coverage with the fit's own (noise / line-by-line) stddevs: "
           + ", ".join(f"{n} {np.mean(np.abs(z_noise[:, i]) < 1.96):.2f}" for i, n in enumerate(NAMES)))
+    rms = np.sqrt(np.mean((est - tr) ** 2, axis=0))
+    parts = np.array(parts)
+    print("  median reported stddev / rms error: " + ", ".join(
+        f"{n} {np.median(sds[:, i]) / rms[i]:.2f}" for i, n in enumerate(NAMES)))
+    if kinds.count("model-error"):
+        print("  median parts / rms error (correlated residuals, band check): " + ", ".join(
+            f"{n} {np.nanmedian(parts[:, i, 0]) / rms[i]:.2f}, {np.nanmedian(parts[:, i, 1]) / rms[i]:.2f}"
+            for i, n in enumerate(NAMES)))
     idx = [NAMES.index(n) for n in judged]
     ok = _summary(label + " (judged: " + ", ".join(judged) + ")", est[:, idx], sds[:, idx], tr[idx], None,
                   judged, bound_label="-", judge_ratio=not expect_model_error)
@@ -147,22 +172,48 @@ def bound(runs: int) -> bool:
     return ok
 
 
+def payload_bench(share: float, f_p: float, zeta: float = 0.02) -> dict:
+    """Payload settings: an inertia ``share * J_L`` on the paper bench's load, its own resonance
+    (load held) at ``f_p`` [Hz] with damping ratio ``zeta``."""
+    J_P = share * PAPER_TABLE1.J_L
+    K_P = (2 * math.pi * f_p) ** 2 * J_P
+    return {"payload_inertia": J_P, "payload_stiffness": K_P, "payload_damping": 2 * zeta * math.sqrt(K_P * J_P)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("study", nargs="?", default="all", choices=("quadratic", "hysteresis", "adequate", "bound", "all"))
+    ap.add_argument("study", nargs="?", default="all",
+                    choices=("quadratic", "payload", "hysteresis", "adequate", "bound", "all"))
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--c2", type=float, default=1e-4, help="quadratic gear damping [N m s^2/rad^2]")
+    ap.add_argument("--payload", type=float, default=0.01, help="payload inertia as a share of J_L")
+    ap.add_argument("--payload-hz", type=float, default=150.0, help="payload resonance (load held) [Hz]")
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="keep each run's fit (before the model-error step) in this folder and reuse it")
     args = ap.parse_args()
+
+    def cache(name):
+        return args.cache / name if args.cache is not None else None
+
     results = []
     if args.study in ("quadratic", "all"):
         results.append(_study(f"paper bench with quadratic gear damping c = {args.c2:g} N m s^2/rad^2", args.runs,
-                              lambda d, s: _paper_log(d, s + 100, gear_damping_quadratic=args.c2).path, PAPER))
+                              lambda d, s: _paper_log(d, s + 100, gear_damping_quadratic=args.c2).path, PAPER, R=1.0,
+                              cache=cache(f"quadratic_{args.c2:g}")))
+    if args.study in ("payload", "all"):
+        pb = payload_bench(args.payload, args.payload_hz)
+        # the truth of the two-mass model: the bench's parameters in the limit of a rigid payload
+        # (the FRF's low-frequency limit), where the payload adds its inertia to the load's
+        truth = {**PAPER, "J_L": PAPER["J_L"] + pb["payload_inertia"]}
+        results.append(_study(f"paper bench with a payload of {100 * args.payload:g} % of J_L resonating at "
+                              f"{args.payload_hz:g} Hz", args.runs, lambda d, s: _paper_log(d, s + 100, **pb).path, truth,
+                              R=1.0, cache=cache(f"payload_{args.payload:g}_{args.payload_hz:g}")))
     if args.study in ("hysteresis", "all"):
         results.append(_study("independent bench with 2 N m torsion hysteresis", args.runs,
-                              lambda d, s: independent_log(d, s, hysteresis=2.0), INDEPENDENT))
+                              lambda d, s: independent_log(d, s, hysteresis=2.0), INDEPENDENT, cache=cache("hysteresis")))
     if args.study in ("adequate", "all"):
         results.append(_study("independent bench (adequate model)", args.runs, independent_log, INDEPENDENT,
-                              judged=NAMES, expect_model_error=False))
+                              judged=NAMES, expect_model_error=False, cache=cache("adequate")))
     if args.study in ("bound", "all"):
         results.append(bound(min(args.runs, 30)))
     sys.exit(0 if all(results) else 1)

@@ -2,20 +2,29 @@
 
 When the residual test of a fit (:class:`sysid.fit.ResidualCheck`) finds the model adequate, the
 covariance the fit reports (from the noise, or from the residuals line by line) holds. When it
-fails, the misfit is model error: a smooth function of frequency that the estimate follows
-wherever the band puts it. Two things then enter the reported uncertainty:
+fails, the residuals hold a misfit: a smooth function of frequency, the same in every experiment
+on the bench, on top of the errors that differ between experiments (noise, the stochastic
+nonlinear distortion of a random-phase multisine). The two do different things to the estimates:
 
-* a residual-based covariance that allows for residuals correlated between neighbouring lines
-  (a heteroscedasticity- and autocorrelation-consistent sandwich: the lines' scores with the
-  Bartlett weights of Newey and West, the number of lags from the scores' lag-1 correlation by
-  Andrews' AR(1) rule);
-* a band-sensitivity check: refits with the top and with the bottom quarter of the lines left
-  out. For an adequate model the shift of a nested refit has the variance ``sd_sub^2 - sd^2``;
-  whatever a shift has beyond that is model error, and the largest such excess variance is
-  added to the reported variance.
+* the errors that differ between experiments spread the estimates. Their covariance comes from
+  the residuals, with the misfit taken out: the lines' scores minus a local quadratic over
+  neighbouring lines (:func:`white_meat`). A covariance from the residuals line by line counts
+  the misfit as error of every line, as if it were drawn anew in each experiment; where the
+  misfit is many times the noise that overstates the spread many times over, because the
+  part of the misfit the parameters can absorb is already absorbed, and what is left over is
+  mostly orthogonal to them.
+* the misfit biases the estimates, by the same amount in every experiment. A band-sensitivity
+  check measures that: refits with the top and with the bottom quarter of the lines left out.
+  For a model without error the shift of a nested refit has the variance ``sd_sub^2 - sd^2``
+  (computed here from the random part's information in the lines each refit keeps); what a
+  shift has beyond that is the misfit's pull. A misfit that moves the estimates the way noise
+  does would move the full band's estimate by ``sd^2 / (sd_sub^2 - sd^2)`` of that excess
+  variance; a misfit confined to the lines left out moves it by the excess itself: the smaller
+  of the two is taken. The two refits leave out different lines, so their parts add.
 
-:func:`assess` returns the stddevs to report and an :class:`Uncertainty` that says which one is
-reported and why, and what the adequacy test found, in words.
+The reported variance is the random part plus the misfit's part. :func:`assess` returns the
+stddevs to report and an :class:`Uncertainty` that says which one is reported and why, and what
+the adequacy test found, in words.
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BAND_CUT", "BandCheck", "Uncertainty", "hac_covariance", "hac_lags", "misfit_ranges", "assess"]
+__all__ = ["BAND_CUT", "BandCheck", "Uncertainty", "hac_lags", "misfit_ranges", "white_meat", "assess"]
 
 #: Share of the lines each band-sensitivity refit leaves out (at the top, then at the bottom).
 BAND_CUT = 0.25
@@ -77,7 +86,7 @@ class Uncertainty:
     ----------
     kind : str
         ``"noise"`` (the model is adequate: the fit's own covariance) or ``"model-error"``
-        (adequacy test failed: correlated-residual covariance plus the band spread).
+        (adequacy test failed: the random part of the residuals plus the misfit's pull from the band check).
     reason : str
         One sentence why.
     noise_ratio : float
@@ -87,12 +96,14 @@ class Uncertainty:
         cost first (empty for an adequate model).
     stddev_noise : dict
         The stddevs the fit computed from the residuals line by line (or the noise), SI.
-    stddev_correlated : dict
-        From the residuals with the correlation between neighbouring lines (model error only).
+    stddev_random : dict
+        The part of the errors that differs between experiments (noise, stochastic distortion),
+        from the residuals with the smooth misfit taken out (model error only), SI.
     band_sd : dict
-        The model-error stddev from the band check, added in quadrature (model error only).
+        The misfit's part from the band check, added in quadrature (model error only), SI.
     lags : int
-        Neighbouring lines the correlated covariance spans.
+        Neighbouring lines over which the residuals are correlated (Andrews' rule on the
+        scores' lag-1 correlation): a diagnostic of how smooth the misfit is.
     checks : tuple of BandCheck
     relative_percent : dict
         The reported stddev of J_M, J_L, K (those estimated) in % of the estimate.
@@ -105,7 +116,7 @@ class Uncertainty:
     noise_ratio: float
     misfit_hz: tuple = ()
     stddev_noise: dict = field(default_factory=dict)
-    stddev_correlated: dict = field(default_factory=dict)
+    stddev_random: dict = field(default_factory=dict)
     band_sd: dict = field(default_factory=dict)
     lags: int = 0
     checks: tuple = ()
@@ -121,7 +132,7 @@ class Uncertainty:
                     f"the uncertainty reported is the noise's: {rel} (1 stddev)")
         where = " and ".join(f"{lo:.3g}-{hi:.3g} Hz" for lo, hi, _ in self.misfit_hz[:3])
         share = sum(s for _, _, s in self.misfit_hz[:3])
-        noise = ", ".join(f"{n} {100 * self.stddev_noise[n] / abs(v):.2g} %" for n, v in self.estimates.items())
+        noise = ", ".join(f"{n} {100 * self.stddev_random[n] / abs(v):.2g} %" for n, v in self.estimates.items())
         return (f"the model explains the data to {self.noise_ratio:.3g} times the noise; the misfit is at {where} "
                 f"({100 * share:.0f} % of the excess); uncertainty with the model error included: {rel} "
                 f"(1 stddev; the noise alone would give {noise})")
@@ -138,7 +149,7 @@ class Uncertainty:
         if self.kind != "noise":
             out.update({
                 "misfit_hz": [[float(lo), float(hi), float(s)] for lo, hi, s in self.misfit_hz],
-                "stddev_correlated": {k: float(v) for k, v in self.stddev_correlated.items()},
+                "stddev_random": {k: float(v) for k, v in self.stddev_random.items()},
                 "band_sd": {k: float(v) for k, v in self.band_sd.items()},
                 "correlated_lines": int(self.lags),
                 "band_checks": [c.to_dict() for c in self.checks],
@@ -164,17 +175,42 @@ def hac_lags(scores: np.ndarray) -> int:
     return int(min(math.ceil(1.1447 * (alpha * nf) ** (1 / 3)), nf // 4))
 
 
-def hac_covariance(A_inv: np.ndarray, scores: np.ndarray, lags: int) -> np.ndarray:
-    """``A^-1 M A^-1`` with ``M = sum_k sum_l w(|k - l|) s_k s_l^T`` (real scores ``s`` (nf, n),
-    Bartlett weights ``w(d) = 1 - d / (lags + 1)``): consistent for errors correlated over up to
-    ``lags`` neighbouring lines, and positive semi-definite."""
-    M = scores.T @ scores
-    for d in range(1, lags + 1):
-        w = 1.0 - d / (lags + 1.0)
-        C = scores[d:].T @ scores[:-d]
-        M = M + w * (C + C.T)
-    cov = A_inv @ M @ A_inv
-    return 0.5 * (cov + cov.T)
+#: Half width [lines] of the local quadratic that takes the smooth misfit out of the scores.
+SMOOTH_HALF_WIDTH = 3
+
+
+def _local_quadratic(nf: int, half: int) -> np.ndarray:
+    """Smoother matrix (nf, nf): row k fits a quadratic in the line index to the lines
+    ``k - half .. k + half`` (the window shifted inside the band at its ends) and evaluates it at k."""
+    S = np.zeros((nf, nf))
+    width = min(2 * half + 1, nf)
+    for k in range(nf):
+        lo = min(max(k - half, 0), nf - width)
+        idx = np.arange(lo, lo + width)
+        X = np.vander(idx - k, min(3, width), increasing=True).astype(float)
+        S[k, idx] = np.linalg.pinv(X)[0]
+    return S
+
+
+def white_meat(scores: np.ndarray, half: int | None = None) -> np.ndarray:
+    """Each line's share (nf, n, n) of the score covariance of the errors that vary from one
+    experiment to the next, with the smooth misfit taken out.
+
+    A misfit the model leaves is a smooth function of frequency and the same in every experiment;
+    the errors that differ between experiments (noise, the stochastic nonlinear distortion of a
+    random-phase multisine) are independent between lines, or correlated over a line or two.
+    The real scores ``s`` (nf, n) minus a local quadratic in the line index over ``2 half + 1``
+    lines keep the latter (scaled by ``(1 - S_kk)^-1``, the smoother's own share, which makes the
+    estimate unbiased for independent errors) and lose a misfit that is smooth over the window.
+    ``e_k e_k^T`` is line k's share; the sum over the lines is the meat of a sandwich covariance.
+    """
+    half = SMOOTH_HALF_WIDTH if half is None else half
+    nf = scores.shape[0]
+    if nf < 2 * half + 2:
+        return np.einsum("ki,kj->kij", scores, scores)
+    S = _local_quadratic(nf, half)
+    e = (scores - S @ scores) / np.sqrt(np.clip(1.0 - np.diag(S), 1e-3, None))[:, None]
+    return np.einsum("ki,kj->kij", e, e)
 
 
 def misfit_ranges(f: np.ndarray, excess: np.ndarray, share: float = MISFIT_SHARE, gap: int = 2) -> tuple:
@@ -242,17 +278,20 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     (stddev, cov or None, Uncertainty): the stddevs to report (SI, all of ``stddev``'s names),
     the covariance of ``names`` in SI (None: keep the fit's) and the account.
     """
-    ratio = math.sqrt(max(normalized_cost, 0.0))
+    ratio_cost = math.sqrt(max(normalized_cost, 0.0))
     if adequate:
         u = Uncertainty("noise", "the residual test finds the model adequate: the residuals are noise",
-                        ratio, stddev_noise=dict(stddev), relative_percent=_relative(values, stddev),
+                        ratio_cost, stddev_noise=dict(stddev), relative_percent=_relative(values, stddev),
                         estimates=_estimates(values, stddev))
         return dict(stddev), None, u
     lags = hac_lags(scores)
-    cov_x = hac_covariance(A_inv, scores, lags)
-    cov = cov_x * np.outer(to_si, to_si)
-    sd_c = {n: max(math.sqrt(max(cov[i, i], 0.0)), stddev[n]) for i, n in enumerate(names)}
-    checks, band_var = [], {n: 0.0 for n in names}
+    m = white_meat(scores)
+    M = m.sum(axis=0)
+    cov = A_inv @ M @ A_inv
+    cov = 0.5 * (cov + cov.T) * np.outer(to_si, to_si)
+    sd_w = {n: math.sqrt(max(cov[i, i], 0.0)) for i, n in enumerate(names)}
+    M_inv = np.linalg.pinv(M)
+    checks, parts = [], {n: [] for n in names}
     for label, refit in refits:
         try:
             band, v_sub, sd_sub = refit()
@@ -263,18 +302,25 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
                 raise
             checks.append(BandCheck(label, (), error=str(exc)))
             continue
+        kept = (f >= band[0] * (1 - 1e-9)) & (f <= band[1] * (1 + 1e-9))
+        # the random part of the refit's variance: the full band's, scaled by how much less of the
+        # lines' white information the refit keeps
+        ratio = np.diag(np.linalg.pinv(m[kept].sum(axis=0))) / np.maximum(np.diag(M_inv), 1e-300)
         excess_sd = {}
-        for n in names:
+        for i, n in enumerate(names):
             if n not in v_sub:
                 continue
-            explained = max(sd_sub.get(n, 0.0) ** 2 - stddev[n] ** 2, 0.0)
-            e2 = max((v_sub[n] - values[n]) ** 2 - explained, 0.0)
-            excess_sd[n] = math.sqrt(e2)
-            band_var[n] = max(band_var[n], e2)
+            dv = sd_w[n] ** 2 * max(ratio[i] - 1.0, 0.0)  # the shift's variance for a model without error
+            e2 = (v_sub[n] - values[n]) ** 2 - dv
+            # under a misfit that moves the estimates like noise does, the full band's error is the
+            # refit's excess scaled by sd^2 / dv; never more than the excess itself
+            t = min(1.0, sd_w[n] ** 2 / dv) if dv > 0 else 1.0
+            parts[n].append(e2 * t)  # signed: the noise in the two checks' excesses partly cancels
+            excess_sd[n] = math.sqrt(max(e2, 0.0) * t)
         checks.append(BandCheck(label, tuple(band), {n: v_sub[n] for n in names if n in v_sub},
                                 {n: sd_sub[n] for n in names if n in sd_sub}, excess_sd))
-    band_sd = {n: math.sqrt(v) for n, v in band_var.items()}
-    total = {n: math.hypot(sd_c[n], band_sd[n]) for n in names}
+    band_sd = {n: math.sqrt(max(sum(v), 0.0)) for n, v in parts.items()}
+    total = {n: math.hypot(sd_w[n], band_sd[n]) for n in names}
     out = dict(stddev)
     out.update(total)
     sd_cov = np.sqrt(np.maximum(np.diag(cov), 1e-300))
@@ -282,9 +328,10 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     sd_new = np.array([total[n] for n in names])
     cov_total = corr * np.outer(sd_new, sd_new)
     reason = ("the residual test fails (residuals above the noise or correlated between lines): the model "
-              "leaves something out, so the stddevs come from the residuals with their correlation between "
-              f"neighbouring lines ({lags} lines) plus the spread of refits with the band's ends left out")
-    u = Uncertainty("model-error", reason, ratio, misfit_ranges(f, excess), stddev_noise=dict(stddev),
-                    stddev_correlated=sd_c, band_sd=band_sd, lags=lags, checks=tuple(checks),
+              "leaves something out. The stddevs add what varies between experiments (from the residuals' "
+              "differences between neighbouring lines, which a smooth misfit does not enter) and what the "
+              "misfit does to the estimates (from refits with the band's ends left out)")
+    u = Uncertainty("model-error", reason, ratio_cost, misfit_ranges(f, excess), stddev_noise=dict(stddev),
+                    stddev_random=sd_w, band_sd=band_sd, lags=lags, checks=tuple(checks),
                     relative_percent=_relative(values, out), estimates=_estimates(values, out))
     return out, cov_total, u

@@ -10,32 +10,32 @@ from scipy.signal import lfilter
 from sysid.fit import fit_logs, fit_two_mass, synthetic_frf, with_model_error
 from sysid.frf import FRFData
 from sysid.model import PAPER_TABLE1
-from sysid.uncertainty import hac_covariance, hac_lags, misfit_ranges
+from sysid.uncertainty import hac_lags, misfit_ranges, white_meat
 
 F = np.geomspace(2.0, 300.0, 120)
 OUT2 = ("theta_m", "theta_l")
 
 
-def test_hac_covariance_of_a_correlated_mean_matches_its_variance():
-    """The mean of an AR(1) series: the Bartlett sandwich with Andrews' lags approaches the true
-    variance, where the white-noise formula is off by (1 + rho) / (1 - rho)."""
+def test_white_meat_keeps_independent_errors_and_drops_a_smooth_misfit():
+    """Scores of unit-variance errors independent between lines plus a smooth misfit 30 times
+    larger: the meat from the local quadratic recovers the errors' variance (unbiased to 2 %),
+    where the scores' plain sum of squares is hundreds of times too large."""
     rng = np.random.default_rng(3)
-    n, rho, runs = 400, 0.6, 300
-    true_var = 1.0 / (1 - rho) ** 2 / n  # large-n variance of the mean (long-run variance / n)
-    est_white, est_hac = [], []
+    nf, runs = 200, 40
+    k = np.arange(nf)
+    misfit = np.stack([30 * np.sin(2 * np.pi * k / 60), 3e-3 * (k - 80.0) ** 2], axis=1)
+    got, plain = [], []
     for _ in range(runs):
-        w = rng.standard_normal(n)
-        w[0] /= math.sqrt(1 - rho**2)  # stationary from the start
-        e = lfilter([1.0], [1.0, -rho], w)
-        s = (e - e.mean())[:, None]
-        A_inv = np.array([[1.0 / n]])
-        est_white.append(hac_covariance(A_inv, s, 0)[0, 0])
-        est_hac.append(hac_covariance(A_inv, s, hac_lags(s))[0, 0])
-    # the white-noise formula gives var(e) / n, (1 - rho) / (1 + rho) = 0.25 of it
-    assert abs(np.mean(est_white) / true_var - 0.25) < 0.03
-    # Bartlett's kernel at Andrews' lags is biased low by O(lags^-1) (about 20 % here), and unbiased as n grows
-    assert 0.75 < np.mean(est_hac) / true_var < 1.0, np.mean(est_hac) / true_var
-    white = rng.standard_normal((n, 1))
+        s = rng.standard_normal((nf, 2)) + misfit
+        got.append(np.diag(white_meat(s).sum(axis=0)) / nf)
+        plain.append(np.diag(s.T @ s) / nf)
+    got = np.array(got)
+    se = got.std(axis=0, ddof=1) / math.sqrt(runs)
+    # a stddev 10 % off is a variance 19-21 % off: the check resolves far less than that
+    assert np.all(4 * se < 0.1), se
+    assert np.all(np.abs(got.mean(axis=0) - 1.0) < np.maximum(4 * se, 0.02)), (got.mean(axis=0), se)
+    assert np.all(np.mean(plain, axis=0) > 100)
+    white = rng.standard_normal((nf, 1))
     assert hac_lags(white) <= 2
 
 
@@ -75,7 +75,7 @@ def test_second_resonance_in_the_band_widens_the_intervals_and_says_where():
     lo, hi, _ = u.uncertainty.misfit_hz[0]
     assert lo <= 160 and hi >= 140, u.uncertainty.misfit_hz
     for n in ("J_M", "J_L", "K"):
-        assert u.stddev[n] >= r.stddev[n]
+        assert u.stddev[n] >= u.uncertainty.stddev_random[n] > 0
     # the refits leave out the band's ends, never the modes (20 and 40 Hz)
     for c in u.uncertainty.checks:
         assert not c.error and c.band_hz[0] < 20 * 0.9 and c.band_hz[1] > 40 * 1.1
@@ -187,3 +187,51 @@ def test_quadratic_gear_damping_is_the_torque_the_simulator_transmits():
     assert np.max(np.abs(c * np.abs(dd) * dd)) > 1e-3 * np.max(np.abs(st["tau_s"]))  # the term matters here
     plain = simulate(base, 4000, tau_ff=u).states
     assert np.array_equal(simulate(base.replace(gear_damping_quadratic=0.0), 4000, tau_ff=u).states["tau_s"], plain["tau_s"])
+
+
+def test_model_error_stddev_matches_the_spread_a_fixed_misfit_leaves():
+    """Guard of the model-error stddev (a 10 % error in it fails here). A smooth misfit the same
+    in every run (the load output's FRF rotated by 1 % over every 30 lines, twice the noise per
+    line), new noise each run: the estimates spread as the noise moves them about the model's
+    best fit of the misfit FRF, with the covariance ``(Re J^H C^-1 J)^-1`` at that fit (known
+    exactly, first order), and the band check finds nothing to add. The reported variance must
+    match that within 4 standard errors of its mean over the runs, a tolerance that stays below
+    the 0.17 a 10 % error in the stddev makes; the covariance from the residuals line by line,
+    which counts the misfit as error of every line, does not."""
+    from dataclasses import replace
+
+    from sysid.fit import FIT_NAMES, model_jacobian
+
+    F_ = np.geomspace(2.0, 300.0, 120)
+    k = np.arange(len(F_))
+    factor = np.ones((len(F_), 2), dtype=complex)
+    factor[:, 1] = 1 + 0.01 * np.exp(2j * np.pi * k / 30)
+
+    def misfit(data):
+        return replace(data, G=data.G * factor, meta={**data.meta, "estimator": "periodic"})
+
+    clean, C = synthetic_frf(PAPER_TABLE1, F_, OUT2, snr_db=40, periods=None, rng=np.random.default_rng(0))
+    from sysid.fit import model_frf
+
+    noise_free = replace(clean, G=model_frf(PAPER_TABLE1.as_dict(), 1.0, F_, OUT2))
+    best = fit_two_mass(misfit(noise_free), 1.0, start=PAPER_TABLE1, multistart=False)
+    values = {**best.params.as_dict(), "lag": 0.0, "k_ground": 0.0}
+    dG = model_jacobian(values, 1.0, F_, OUT2)
+    J = np.stack([dG[n] for n in FIT_NAMES], axis=-1)
+    A = np.real(np.einsum("kip,kij,kjq->pq", J.conj(), np.linalg.inv(C), J))
+    known = np.diag(np.linalg.inv(A))
+    judged = ("J_M", "J_L", "K")
+    rng = np.random.default_rng(21)
+    ratio, own = [], []
+    for _ in range(40):
+        data, _ = synthetic_frf(PAPER_TABLE1, F_, OUT2, snr_db=40, periods=None, rng=rng)
+        r0 = fit_two_mass(misfit(data), 1.0, start=PAPER_TABLE1, multistart=False)
+        r = with_model_error(r0)
+        assert r.uncertainty.kind == "model-error"
+        ratio.append([r.stddev[n] ** 2 / known[FIT_NAMES.index(n)] for n in judged])
+        own.append([r0.stddev[n] ** 2 / known[FIT_NAMES.index(n)] for n in judged])
+    ratio = np.array(ratio)
+    tol = 4 * ratio.std(axis=0, ddof=1) / math.sqrt(len(ratio))
+    assert np.all(tol < 0.17), tol
+    assert np.all(np.abs(ratio.mean(axis=0) - 1) < tol), (ratio.mean(axis=0), tol)
+    assert np.all(np.mean(own, axis=0) > 1.5), np.mean(own, axis=0)
