@@ -1,6 +1,6 @@
 """Figures of the identification stage: FRF Bode plots, fit residuals, stiffness curve, fleet trends.
 
-Every function takes result objects (:class:`~sysid.frf.FRFData`, a fit result or a
+Every function takes result objects (:class:`~sysid.frf_data.FRFData`, a fit result or a
 :class:`~sysid.model.TwoMassParams`, a stiffness result or a ``[stiffness]`` table) and
 returns ``(fig, axes)``: a :class:`matplotlib.figure.Figure` built without pyplot (no
 global figure manager, nothing shown, nothing saved) and its axes, so that a caller can
@@ -23,9 +23,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from .frf import FRFData
+from .frf_data import FRFData
 from .model import TwoMassParams, antiresonance_hz, frf as model_frf, resonance_hz
-from .stiffness import cubic_torque, three_segment_tangent, three_segment_torque
+from .stiffness_models import cubic_torque, three_segment_tangent, three_segment_torque
 
 __all__ = [
     "PAGE_SIZE",
@@ -115,7 +115,7 @@ def model_response(source):
     ``motor_ground_stiffness``); a bare
     :class:`TwoMassParams` gives the continuous model with its delay.
     """
-    from .fit import fitted_frf
+    from .twomass import fitted_frf
 
     p = model_params(source)
     if p is None:
@@ -366,7 +366,7 @@ def stiffness_curve(
     Parameters
     ----------
     stiffness : StiffnessResult or mapping
-        A result of :func:`sysid.stiffness.stiffness_from_log`, or the ``[stiffness]`` table of a
+        A result of :func:`sysid.stiffness_analysis.stiffness_from_log`, or the ``[stiffness]`` table of a
         parameter file; a table carries no branches, mid-line or bands, so the page then shows its
         lookup table and the models rebuilt from their coefficients, and says so.
     K_fit : (float, float), optional

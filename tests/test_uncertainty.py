@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from sysid.fit import fit_logs, fit_two_mass, synthetic_frf, with_model_error
-from sysid.frf import FRFData
+from sysid.frf_data import FRFData
+from sysid.frf_fit import fit_two_mass, synthetic_frf, with_model_error
+from sysid.log_fit import fit_logs
 from sysid.model import PAPER_TABLE1
 from sysid.uncertainty import hac_lags, misfit_ranges, white_meat
 
@@ -143,7 +144,7 @@ def test_distortion_from_the_detection_lines_of_one_realization_matches_the_spre
     the FRF over 10 realizations (the BLA estimate), and it enters the covariance."""
     from scipy.signal import lfilter
 
-    from sysid.frf import frf_periodic
+    from sysid.periodic import frf_periodic
 
     n, P, M = 1024, 4, 10
     lines = np.arange(5, 200, 4)  # 4k + 1: odd, every other odd line a detection line
@@ -200,7 +201,7 @@ def test_model_error_stddev_matches_the_spread_a_fixed_misfit_leaves():
     which counts the misfit as error of every line, does not."""
     from dataclasses import replace
 
-    from sysid.fit import FIT_NAMES, model_jacobian
+    from sysid.twomass import FIT_NAMES, model_frf, model_jacobian
 
     F_ = np.geomspace(2.0, 300.0, 120)
     k = np.arange(len(F_))
@@ -211,7 +212,6 @@ def test_model_error_stddev_matches_the_spread_a_fixed_misfit_leaves():
         return replace(data, G=data.G * factor, meta={**data.meta, "estimator": "periodic"})
 
     clean, C = synthetic_frf(PAPER_TABLE1, F_, OUT2, snr_db=40, periods=None, rng=np.random.default_rng(0))
-    from sysid.fit import model_frf
 
     noise_free = replace(clean, G=model_frf(PAPER_TABLE1.as_dict(), 1.0, F_, OUT2))
     best = fit_two_mass(misfit(noise_free), 1.0, start=PAPER_TABLE1, multistart=False)
