@@ -111,16 +111,23 @@ def _study(label: str, runs: int, make, truth: dict, judged=JUDGED, expect_model
     print("  median reported stddev / rms error: " + ", ".join(
         f"{n} {np.median(sds[:, i]) / rms[i]:.2f}" for i, n in enumerate(NAMES)))
     if kinds.count("model-error"):
-        print("  median parts / rms error (correlated residuals, band check): " + ", ".join(
+        print("  median parts / rms error (random part, band check): " + ", ".join(
             f"{n} {np.nanmedian(parts[:, i, 0]) / rms[i]:.2f}, {np.nanmedian(parts[:, i, 1]) / rms[i]:.2f}"
             for i, n in enumerate(NAMES)))
     idx = [NAMES.index(n) for n in judged]
     ok = _summary(label + " (judged: " + ", ".join(judged) + ")", est[:, idx], sds[:, idx], tr[idx], None,
                   judged, bound_label="-", judge_ratio=not expect_model_error)
+    if expect_model_error:
+        # with a bias the same in every log the spread is not the error: the reported stddev is
+        # judged against the rms error about the truth (0.7-1.4, as sd/spread on adequate benches)
+        good = [0.7 <= np.median(sds[:, i]) / rms[i] <= 1.4 for i in idx]
+        print("  reported stddev / rms error (0.7-1.4): " + ", ".join(
+            f"{NAMES[i]} {np.median(sds[:, i]) / rms[i]:.2f} {'ok' if g else 'FAIL'}" for i, g in zip(idx, good)))
+        ok &= all(good)
     others = [i for i in range(len(NAMES)) if i not in idx]
     if others:
         z = (est - tr) / sds
-        print("  not judged (truth not defined for the model): "
+        print("  not judged: "
               + ", ".join(f"{NAMES[i]} bias {100 * (est[:, i].mean() / tr[i] - 1):+.2f} %, cover {np.mean(np.abs(z[:, i]) < 1.96):.2f}"
                           for i in others))
     if expect_model_error:
@@ -206,10 +213,14 @@ def main() -> None:
         pb = payload_bench(args.payload, args.payload_hz)
         # the truth of the two-mass model: the bench's parameters in the limit of a rigid payload
         # (the FRF's low-frequency limit), where the payload adds its inertia to the load's
+        # (J_M and K; the first modes of the three-mass chain give the same J_M, J_L + J_P and K to
+        # 2e-4). J_L is not judged: the two-mass J_L is the load's effective inertia
+        # J_L + J_P / (1 - (f / f_P)^2), which varies over the band from J_L + J_P towards J_L,
+        # and no value of it is the bench's
         truth = {**PAPER, "J_L": PAPER["J_L"] + pb["payload_inertia"]}
         results.append(_study(f"paper bench with a payload of {100 * args.payload:g} % of J_L resonating at "
                               f"{args.payload_hz:g} Hz", args.runs, lambda d, s: _paper_log(d, s + 100, **pb).path, truth,
-                              R=1.0, cache=cache(f"payload_{args.payload:g}_{args.payload_hz:g}")))
+                              judged=("J_M", "K"), R=1.0, cache=cache(f"payload_{args.payload:g}_{args.payload_hz:g}")))
     if args.study in ("hysteresis", "all"):
         results.append(_study("independent bench with 2 N m torsion hysteresis", args.runs,
                               lambda d, s: independent_log(d, s, hysteresis=2.0), INDEPENDENT, cache=cache("hysteresis")))

@@ -26,7 +26,7 @@ from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .start_values import initial_guess
 from .twomass import EXTRA_NAMES, FIT_NAMES, FIXABLE_NAMES, model_frf
-from .uncertainty import BAND_CUT, assess
+from .uncertainty import BAND_CUT, assess, smooth_out
 
 __all__ = [
     "fit_two_mass",
@@ -423,19 +423,29 @@ def _refit_lines(res: FitResult, keep: np.ndarray) -> FitResult:
                         sampled=res.fs is not None)
 
 
+def _line_info(Jr: np.ndarray, nf: int) -> np.ndarray:
+    """Each line's share ``J_k^T J_k`` (nf, n, n) of the Gauss-Newton information ``Jr^T Jr``
+    (``Jr`` real-stacked: the real parts of every line's outputs, then the imaginary parts)."""
+    half = Jr.shape[0] // 2
+    re, im = Jr[:half].reshape(nf, -1, Jr.shape[1]), Jr[half:].reshape(nf, -1, Jr.shape[1])
+    return np.einsum("kip,kiq->kpq", re, re) + np.einsum("kip,kiq->kpq", im, im)
+
+
 def with_model_error(res: FitResult) -> FitResult:
     """``res`` with the uncertainty that includes model error when its residual test fails
     (:mod:`sysid.uncertainty`), and in any case the account of which uncertainty it reports.
 
-    For an adequate model the stddevs stay the fit's own. Otherwise they come from the
-    residuals with their correlation between neighbouring lines, plus the spread of refits
-    with the top and the bottom :data:`sysid.uncertainty.BAND_CUT` of the lines left out
-    beyond what the noise explains.
+    For an adequate model the stddevs stay the fit's own. Otherwise they add the part of the
+    residuals that differs between experiments (each output's residuals with a local quadratic
+    over neighbouring lines taken out, :func:`sysid.uncertainty.smooth_out`) and the pull of the
+    misfit, from refits with the top and the bottom :data:`sysid.uncertainty.BAND_CUT` of the
+    lines left out beyond what that part explains.
     """
     prob, x = res.problem
     values, sd = _free_values(res)
     Jr = prob.jac(x)
     A_inv, g = line_scores(prob, x, Jr)
+    g_random = line_scores(prob, x, Jr, residual_map=smooth_out)[1] if not res.residual_check.adequate else None
     pv = prob.values(x)
     to_si = np.array([prob.scales[n] if n in prob.linear else pv[n] for n in res.names])
     a = sml_factors(res.dof, len(res.frf.outputs))[0]
@@ -461,6 +471,8 @@ def with_model_error(res: FitResult) -> FitResult:
     sd_new, cov, u = assess(values, res.names, sd, adequate=res.residual_check.adequate,
                             normalized_cost=res.normalized_cost, f=res.frf.f, excess=excess, A_inv=A_inv,
                             scores=math.sqrt(2.0) * g.real, to_si=to_si,
+                            random_scores=None if g_random is None else math.sqrt(2.0) * g_random.real,
+                            line_info=_line_info(Jr, nf),
                             refits=[(label, refit(keep)) for label, keep in (("top left out", top), ("bottom left out", bottom))
                                     if 0 < np.sum(~keep) and np.sum(keep) > len(res.names)])
     if cov is None:

@@ -325,10 +325,12 @@ def sandwich_cov(prob: FitProblem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     return 0.5 * (cov_x + cov_x.T)
 
 
-def line_scores(prob: FitProblem, x: np.ndarray, Jr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def line_scores(prob: FitProblem, x: np.ndarray, Jr: np.ndarray, residual_map=None) -> tuple[np.ndarray, np.ndarray]:
     """``(A^-1, g)``: the inverse Gauss-Newton information ``(J^T J)^-1`` (in ``x``) and each
     line's score ``g_k = J_k^H (I - H_kk / 2)^(-1/2) r_k`` (nf, n_x) complex, with the leverage
-    correction HC2 of :func:`sandwich_cov`; the real-stacked score of line ``k`` is ``sqrt(2) Re g_k``."""
+    correction HC2 of :func:`sandwich_cov`; the real-stacked score of line ``k`` is ``sqrt(2) Re g_k``.
+    ``residual_map`` (optional) maps the corrected residuals (nf, ny) before the Jacobian weighs
+    them (:func:`sysid.uncertainty.smooth_out`: the smooth misfit taken out)."""
     nf, ny = prob.WG.shape
     half = nf * ny
     n = Jr.shape[1]
@@ -342,5 +344,8 @@ def line_scores(prob: FitProblem, x: np.ndarray, Jr: np.ndarray) -> tuple[np.nda
     Hk = 0.5 * np.einsum("kip,pq,kjq->kij", Jc, A_inv, Jc.conj())
     lam, V = np.linalg.eigh(np.eye(ny)[None] - Hk)
     shrink = np.einsum("kij,kj,klj->kil", V, np.clip(lam, 1e-6, None) ** -0.5, V.conj())
-    g = np.einsum("kip,ki->kp", Jc.conj(), np.einsum("kij,kj->ki", shrink, rc))
+    u = np.einsum("kij,kj->ki", shrink, rc)
+    if residual_map is not None:
+        u = residual_map(u)
+    g = np.einsum("kip,ki->kp", Jc.conj(), u)
     return A_inv, g

@@ -7,20 +7,20 @@ on the bench, on top of the errors that differ between experiments (noise, the s
 nonlinear distortion of a random-phase multisine). The two do different things to the estimates:
 
 * the errors that differ between experiments spread the estimates. Their covariance comes from
-  the residuals, with the misfit taken out: the lines' scores minus a local quadratic over
-  neighbouring lines (:func:`white_meat`). A covariance from the residuals line by line counts
+  the residuals, with the misfit taken out: each output's residuals minus a local quadratic over
+  neighbouring lines (:func:`smooth_out`), weighed by the Jacobian. A covariance from the residuals line by line counts
   the misfit as error of every line, as if it were drawn anew in each experiment; where the
   misfit is many times the noise that overstates the spread many times over, because the
   part of the misfit the parameters can absorb is already absorbed, and what is left over is
   mostly orthogonal to them.
 * the misfit biases the estimates, by the same amount in every experiment. A band-sensitivity
   check measures that: refits with the top and with the bottom quarter of the lines left out.
-  For a model without error the shift of a nested refit has the variance ``sd_sub^2 - sd^2``
-  (computed here from the random part's information in the lines each refit keeps); what a
-  shift has beyond that is the misfit's pull. A misfit that moves the estimates the way noise
-  does would move the full band's estimate by ``sd^2 / (sd_sub^2 - sd^2)`` of that excess
-  variance; a misfit confined to the lines left out moves it by the excess itself: the smaller
-  of the two is taken. The two refits leave out different lines, so their parts add.
+  The random part alone gives the shift of a nested refit a variance (first order, from the
+  lines each refit keeps); a shift significant against it (``|z| > 1.96``) is the misfit's
+  pull, by its excess variance. A misfit that moves the estimates the way noise does would move
+  the full band's estimate by ``sd^2 / var(shift)`` of that excess; a misfit confined to the
+  lines left out moves it by the excess itself: the smaller of the two is taken. The two refits
+  leave out different lines, so their parts add.
 
 The reported variance is the random part plus the misfit's part. :func:`assess` returns the
 stddevs to report and an :class:`Uncertainty` that says which one is reported and why, and what
@@ -38,6 +38,9 @@ __all__ = ["BAND_CUT", "BandCheck", "Uncertainty", "hac_lags", "misfit_ranges", 
 
 #: Share of the lines each band-sensitivity refit leaves out (at the top, then at the bottom).
 BAND_CUT = 0.25
+#: A refit's shift counts as the misfit's pull when its square exceeds this many times the
+#: variance the random part explains (1.96^2: significant at 5 %).
+SIGNIFICANT_Z2 = 1.96**2
 #: Share of the excess cost the reported misfit ranges account for.
 MISFIT_SHARE = 0.6
 
@@ -54,9 +57,11 @@ class BandCheck:
         Lowest and highest line of the refit [Hz].
     values, stddev : dict
         The refit's estimates and its stddevs (SI), by name; empty when the refit failed.
+    noise_sd : dict
+        Per name, the stddev ``sqrt(sd_sub^2 - sd^2)`` the random part alone gives the shift (SI).
     excess_sd : dict
-        Per name, ``sqrt(max(shift^2 - (sd_sub^2 - sd^2), 0))``: the shift beyond what the noise
-        explains for nested bands (SI).
+        Per name, the misfit's pull on the full band's estimate this refit finds (SI): 0 unless
+        the shift is significant against ``noise_sd``.
     error : str
         Why the refit failed ("" when it did not).
     """
@@ -66,6 +71,7 @@ class BandCheck:
     values: dict = field(default_factory=dict)
     stddev: dict = field(default_factory=dict)
     excess_sd: dict = field(default_factory=dict)
+    noise_sd: dict = field(default_factory=dict)
     error: str = ""
 
     def to_dict(self) -> dict:
@@ -74,6 +80,7 @@ class BandCheck:
             out["error"] = self.error
         else:
             out["values"] = {k: float(v) for k, v in self.values.items()}
+            out["noise_sd"] = {k: float(v) for k, v in self.noise_sd.items()}
             out["excess_sd"] = {k: float(v) for k, v in self.excess_sd.items()}
         return out
 
@@ -192,24 +199,31 @@ def _local_quadratic(nf: int, half: int) -> np.ndarray:
     return S
 
 
-def white_meat(scores: np.ndarray, half: int | None = None) -> np.ndarray:
-    """Each line's share (nf, n, n) of the score covariance of the errors that vary from one
-    experiment to the next, with the smooth misfit taken out.
+def smooth_out(x: np.ndarray, half: int | None = None) -> np.ndarray:
+    """``x`` (nf, ...) over the lines minus a local quadratic in the line index over ``2 half + 1``
+    lines (the window shifted inside the band at its ends), scaled by ``(1 - S_kk)^-1/2``, the
+    smoother's own share: what is independent between lines keeps its variance, a function
+    smooth over the window is gone."""
+    half = SMOOTH_HALF_WIDTH if half is None else half
+    nf = x.shape[0]
+    if nf < 2 * half + 2:
+        return x
+    S = _local_quadratic(nf, half)
+    scale = np.sqrt(np.clip(1.0 - np.diag(S), 1e-3, None)).reshape((nf,) + (1,) * (x.ndim - 1))
+    return (x - np.tensordot(S, x, axes=1)) / scale
+
+
+def white_meat(scores: np.ndarray) -> np.ndarray:
+    """Each line's share ``e_k e_k^T`` (nf, n, n) of the meat of a sandwich covariance of the
+    errors that vary from one experiment to the next: the outer products of the real scores
+    (nf, n) with the smooth misfit taken out by :func:`smooth_out`.
 
     A misfit the model leaves is a smooth function of frequency and the same in every experiment;
     the errors that differ between experiments (noise, the stochastic nonlinear distortion of a
-    random-phase multisine) are independent between lines, or correlated over a line or two.
-    The real scores ``s`` (nf, n) minus a local quadratic in the line index over ``2 half + 1``
-    lines keep the latter (scaled by ``(1 - S_kk)^-1``, the smoother's own share, which makes the
-    estimate unbiased for independent errors) and lose a misfit that is smooth over the window.
-    ``e_k e_k^T`` is line k's share; the sum over the lines is the meat of a sandwich covariance.
+    random-phase multisine) are independent between lines. The latter keep their variance, the
+    former is gone.
     """
-    half = SMOOTH_HALF_WIDTH if half is None else half
-    nf = scores.shape[0]
-    if nf < 2 * half + 2:
-        return np.einsum("ki,kj->kij", scores, scores)
-    S = _local_quadratic(nf, half)
-    e = (scores - S @ scores) / np.sqrt(np.clip(1.0 - np.diag(S), 1e-3, None))[:, None]
+    e = smooth_out(scores)
     return np.einsum("ki,kj->kij", e, e)
 
 
@@ -239,6 +253,19 @@ def misfit_ranges(f: np.ndarray, excess: np.ndarray, share: float = MISFIT_SHARE
     return tuple(sorted(out, key=lambda t: -t[2]))
 
 
+def _shift_variance(A_inv: np.ndarray, m: np.ndarray, kept: np.ndarray, line_info) -> np.ndarray:
+    """Diagonal of the first-order covariance of ``x_sub - x`` from the random part alone: with
+    ``c_k = A_sub^-1 [k kept] - A^-1``, ``sum_k c_k m_k c_k^T`` (internal coordinates)."""
+    M, M_sub = m.sum(axis=0), m[kept].sum(axis=0)
+    if line_info is None:  # the information shared out like the meat
+        A_sub = np.linalg.pinv(A_inv) @ np.linalg.pinv(M) @ M_sub
+    else:
+        A_sub = line_info[kept].sum(axis=0)
+    B = np.linalg.pinv(A_sub)
+    C = B @ M_sub @ B - B @ M_sub @ A_inv - A_inv @ M_sub @ B + A_inv @ M @ A_inv
+    return np.diag(C)
+
+
 def _relative(values: dict, stddev: dict) -> dict:
     return {n: 100.0 * stddev[n] / abs(values[n]) for n in ("J_M", "J_L", "K") if stddev.get(n, 0) > 0 and values[n]}
 
@@ -248,7 +275,8 @@ def _estimates(values: dict, stddev: dict) -> dict:
 
 
 def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normalized_cost: float, f: np.ndarray,
-           excess: np.ndarray, A_inv: np.ndarray, scores: np.ndarray, to_si: np.ndarray, refits=()):
+           excess: np.ndarray, A_inv: np.ndarray, scores: np.ndarray, to_si: np.ndarray, refits=(),
+           random_scores: np.ndarray | None = None, line_info: np.ndarray | None = None):
     """The stddevs to report and the :class:`Uncertainty` behind them.
 
     Parameters
@@ -270,6 +298,14 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
         Real-stacked per-line scores in those coordinates.
     to_si : ndarray (n,)
         Factors from the internal coordinates to SI.
+    random_scores : ndarray (nf, n), optional
+        The lines' scores from the residuals with the smooth misfit taken out (:func:`smooth_out`
+        of each output's residuals over the lines before the Jacobian weighs them: a misfit smooth
+        in frequency can give scores that are not, where the Jacobian turns at a mode). None:
+        :func:`white_meat` of ``scores``.
+    line_info : ndarray (nf, n, n), optional
+        Each line's share ``J_k^T J_k`` of the information ``A`` (for the random part of a refit's
+        shift); None: ``A`` shared out in proportion to the random part's meat.
     refits : iterable of (label, callable)
         Band-sensitivity refits; each callable returns ``(band_hz, values, stddev)`` or raises.
 
@@ -285,12 +321,11 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
                         estimates=_estimates(values, stddev))
         return dict(stddev), None, u
     lags = hac_lags(scores)
-    m = white_meat(scores)
+    m = white_meat(scores) if random_scores is None else np.einsum("ki,kj->kij", random_scores, random_scores)
     M = m.sum(axis=0)
     cov = A_inv @ M @ A_inv
     cov = 0.5 * (cov + cov.T) * np.outer(to_si, to_si)
     sd_w = {n: math.sqrt(max(cov[i, i], 0.0)) for i, n in enumerate(names)}
-    M_inv = np.linalg.pinv(M)
     checks, parts = [], {n: [] for n in names}
     for label, refit in refits:
         try:
@@ -303,22 +338,24 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
             checks.append(BandCheck(label, (), error=str(exc)))
             continue
         kept = (f >= band[0] * (1 - 1e-9)) & (f <= band[1] * (1 + 1e-9))
-        # the random part of the refit's variance: the full band's, scaled by how much less of the
-        # lines' white information the refit keeps
-        ratio = np.diag(np.linalg.pinv(m[kept].sum(axis=0))) / np.maximum(np.diag(M_inv), 1e-300)
-        excess_sd = {}
+        dvar = _shift_variance(A_inv, m, kept, line_info) * to_si**2
+        excess_sd, noise_sd = {}, {}
         for i, n in enumerate(names):
             if n not in v_sub:
                 continue
-            dv = sd_w[n] ** 2 * max(ratio[i] - 1.0, 0.0)  # the shift's variance for a model without error
-            e2 = (v_sub[n] - values[n]) ** 2 - dv
+            dv = max(float(dvar[i]), 0.0)  # the shift's variance for a model without error
+            shift2 = (v_sub[n] - values[n]) ** 2
+            noise_sd[n] = math.sqrt(dv)
+            # only a shift the random part cannot explain (|z| > 1.96) counts: the excess of a shift
+            # that is mostly noise is noise too, and adding it inflates the stddev of every fit
+            e2 = shift2 - dv if shift2 > SIGNIFICANT_Z2 * dv else 0.0
             # under a misfit that moves the estimates like noise does, the full band's error is the
             # refit's excess scaled by sd^2 / dv; never more than the excess itself
             t = min(1.0, sd_w[n] ** 2 / dv) if dv > 0 else 1.0
-            parts[n].append(e2 * t)  # signed: the noise in the two checks' excesses partly cancels
+            parts[n].append(e2 * t)
             excess_sd[n] = math.sqrt(max(e2, 0.0) * t)
         checks.append(BandCheck(label, tuple(band), {n: v_sub[n] for n in names if n in v_sub},
-                                {n: sd_sub[n] for n in names if n in sd_sub}, excess_sd))
+                                {n: sd_sub[n] for n in names if n in sd_sub}, excess_sd, noise_sd))
     band_sd = {n: math.sqrt(max(sum(v), 0.0)) for n, v in parts.items()}
     total = {n: math.hypot(sd_w[n], band_sd[n]) for n in names}
     out = dict(stddev)

@@ -192,46 +192,51 @@ def test_quadratic_gear_damping_is_the_torque_the_simulator_transmits():
 
 def test_model_error_stddev_matches_the_spread_a_fixed_misfit_leaves():
     """Guard of the model-error stddev (a 10 % error in it fails here). A smooth misfit the same
-    in every run (the load output's FRF rotated by 1 % over every 30 lines, twice the noise per
-    line), new noise each run: the estimates spread as the noise moves them about the model's
-    best fit of the misfit FRF, with the covariance ``(Re J^H C^-1 J)^-1`` at that fit (known
-    exactly, first order), and the band check finds nothing to add. The reported variance must
-    match that within 4 standard errors of its mean over the runs, a tolerance that stays below
-    the 0.17 a 10 % error in the stddev makes; the covariance from the residuals line by line,
-    which counts the misfit as error of every line, does not."""
+    in every run (the load output's FRF rotated by 1 % over every 60 lines, as large as the noise
+    per line), new noise each run: the estimates spread as the noise moves them about the model's
+    best fit of the misfit FRF, with the covariance ``(2 Re J^H C^-1 J)^-1`` at that fit (first
+    order; checked below against the runs), and the misfit hardly pulls them. The reported
+    variance over that must have a median of 1 within 4 standard errors (from the runs' own
+    spread), a tolerance that stays below the 0.17 a 10 % error in the stddev makes; the median,
+    because a band check finds a significant shift in a few runs. The covariance from the
+    residuals line by line, which counts the misfit as error of every line, fails the check."""
     from dataclasses import replace
 
     from sysid.twomass import FIT_NAMES, model_frf, model_jacobian
 
-    F_ = np.geomspace(2.0, 300.0, 120)
+    F_ = np.geomspace(2.0, 300.0, 240)
     k = np.arange(len(F_))
     factor = np.ones((len(F_), 2), dtype=complex)
-    factor[:, 1] = 1 + 0.01 * np.exp(2j * np.pi * k / 30)
+    factor[:, 1] = 1 + 0.01 * np.exp(2j * np.pi * k / 60)
 
     def misfit(data):
         return replace(data, G=data.G * factor, meta={**data.meta, "estimator": "periodic"})
 
     clean, C = synthetic_frf(PAPER_TABLE1, F_, OUT2, snr_db=40, periods=None, rng=np.random.default_rng(0))
-
     noise_free = replace(clean, G=model_frf(PAPER_TABLE1.as_dict(), 1.0, F_, OUT2))
     best = fit_two_mass(misfit(noise_free), 1.0, start=PAPER_TABLE1, multistart=False)
     values = {**best.params.as_dict(), "lag": 0.0, "k_ground": 0.0}
     dG = model_jacobian(values, 1.0, F_, OUT2)
     J = np.stack([dG[n] for n in FIT_NAMES], axis=-1)
-    A = np.real(np.einsum("kip,kij,kjq->pq", J.conj(), np.linalg.inv(C), J))
-    known = np.diag(np.linalg.inv(A))
+    A = 2 * np.real(np.einsum("kip,kij,kjq->pq", J.conj(), np.linalg.inv(C), J))  # complex noise
     judged = ("J_M", "J_L", "K")
+    known = np.array([np.linalg.inv(A)[FIT_NAMES.index(n), FIT_NAMES.index(n)] for n in judged])
     rng = np.random.default_rng(21)
-    ratio, own = [], []
-    for _ in range(40):
+    ratio, own, est = [], [], []
+    for _ in range(60):
         data, _ = synthetic_frf(PAPER_TABLE1, F_, OUT2, snr_db=40, periods=None, rng=rng)
         r0 = fit_two_mass(misfit(data), 1.0, start=PAPER_TABLE1, multistart=False)
         r = with_model_error(r0)
         assert r.uncertainty.kind == "model-error"
-        ratio.append([r.stddev[n] ** 2 / known[FIT_NAMES.index(n)] for n in judged])
-        own.append([r0.stddev[n] ** 2 / known[FIT_NAMES.index(n)] for n in judged])
+        est.append([getattr(r.params, n) for n in judged])
+        ratio.append([r.stddev[n] ** 2 for n in judged] / known)
+        own.append([r0.stddev[n] ** 2 for n in judged] / known)
+    # the reference holds: the runs' spread about the best fit matches it (chi-square, 59 dof)
+    spread2 = np.mean((np.array(est) - [values[n] for n in judged]) ** 2, axis=0) / known
+    assert np.all(np.abs(spread2 - 1) < 4 * math.sqrt(2 / len(est))), spread2
     ratio = np.array(ratio)
-    tol = 4 * ratio.std(axis=0, ddof=1) / math.sqrt(len(ratio))
+    q1, med, q3 = np.percentile(ratio, [25, 50, 75], axis=0)
+    tol = 4 * 1.2533 * (q3 - q1) / 1.349 / math.sqrt(len(ratio))
     assert np.all(tol < 0.17), tol
-    assert np.all(np.abs(ratio.mean(axis=0) - 1) < tol), (ratio.mean(axis=0), tol)
-    assert np.all(np.mean(own, axis=0) > 1.5), np.mean(own, axis=0)
+    assert np.all(np.abs(med - 1) < tol), (med, tol)
+    assert np.all(np.median(own, axis=0) > 1 + 0.17), np.median(own, axis=0)
