@@ -301,8 +301,8 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     random_scores : ndarray (nf, n), optional
         The lines' scores from the residuals with the smooth misfit taken out (:func:`smooth_out`
         of each output's residuals over the lines before the Jacobian weighs them: a misfit smooth
-        in frequency can give scores that are not, where the Jacobian turns at a mode). None:
-        :func:`white_meat` of ``scores``.
+        in frequency can give scores that are not, where the Jacobian turns at a mode). The random
+        part is the smaller of the covariance from these and from :func:`white_meat` of ``scores``.
     line_info : ndarray (nf, n, n), optional
         Each line's share ``J_k^T J_k`` of the information ``A`` (for the random part of a refit's
         shift); None: ``A`` shared out in proportion to the random part's meat.
@@ -321,7 +321,15 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
                         estimates=_estimates(values, stddev))
         return dict(stddev), None, u
     lags = hac_lags(scores)
-    m = white_meat(scores) if random_scores is None else np.einsum("ki,kj->kij", random_scores, random_scores)
+    # the misfit taken out of the scores, or of the residuals before the Jacobian weighs them:
+    # each leaves some of it in where the other does not (the Jacobian turns at a mode, the
+    # misfit turns at a mode); both hold the random part, so the smaller is taken
+    m = white_meat(scores)
+    if random_scores is not None:
+        m_r = np.einsum("ki,kj->kij", random_scores, random_scores)
+        d_s, d_r = (np.diag(A_inv @ x.sum(axis=0) @ A_inv) for x in (m, m_r))
+        if np.mean(np.log(np.maximum(d_r, 1e-300) / np.maximum(d_s, 1e-300))) < 0:
+            m = m_r
     M = m.sum(axis=0)
     cov = A_inv @ M @ A_inv
     cov = 0.5 * (cov + cov.T) * np.outer(to_si, to_si)
