@@ -5,9 +5,19 @@ Studies, each printing its figures and PASS/FAIL against the issue's targets:
 1. ``quadratic``: the paper bench with gear damping that grows with the torsion rate
    (``gear_damping_quadratic``, a torque ``c |d dtheta/dt| d dtheta/dt`` the two-mass model does not
    have), 2 realizations of 8 periods: over RUNS logs the 95 % intervals of J_M, J_L and K must cover
-   the truth in 88-99 % and every fit must say that its uncertainty includes model error. The
-   damping's truth is not defined here (the bench's damping is partly in the torsion, which the
-   model has no term for): D_M and D_L are printed, not judged.
+   the truth in 88-99 %, the median reported stddev must be 0.7-1.4 times the rms error about the
+   truth (the spread is not the error when a bias is the same in every log), and every fit must
+   say that its uncertainty includes model error. A damping leaves the undamped modes and the
+   rigid-body inertia alone, so J_M, J_L and K are the plant's; the damping's truth is not
+   defined (the bench's damping is partly in the torsion, amplitude dependent, which the model
+   has no term for): D_M and D_L are printed, not judged.
+1b. ``payload``: the paper bench with a payload (``--payload`` share of J_L) behind a spring,
+   resonating at ``--payload-hz`` inside the band: a second resonance. The truth is the
+   rigid-payload limit (the FRF's low-frequency limit: the payload adds its inertia to the
+   load's; the first modes of the three-mass chain give the same J_M, J_L + J_P and K to 2e-4).
+   J_M and K are judged; J_L is not: the two-mass J_L is the load's effective inertia
+   ``J_L + J_P / (1 - (f / f_P)^2)``, which varies over the band, and no value of it is the
+   bench's.
 2. ``hysteresis``: the independent bench of the issue (``sysid simulate``, R 100, 2 kHz, 240
    log-spaced lines 0.5-400 Hz, white current-loop noise, encoders of 2^17 and 2^19 counts) with
    the cobot's 2 N m torsion hysteresis left in: an effect the model lacks, on a bench built apart.
@@ -20,7 +30,11 @@ Studies, each printing its figures and PASS/FAIL against the issue's targets:
    bound from the actual error covariance is one the spread cannot beat (up to the bias of a
    sample covariance of RUNS - 1 dof, about sqrt(RUNS - 1) / sqrt(RUNS - 4) in stddev).
 
-    .venv/bin/python bench/bench_model_error.py [quadratic|hysteresis|adequate|bound|all] [--runs 50]
+``--cache DIR`` keeps each run's fit before the model-error step (a pickle per run) and reuses it,
+so that a change of the model-error step is measured on the same logs in seconds.
+
+    .venv/bin/python bench/bench_model_error.py [quadratic|payload|hysteresis|adequate|bound|all] [--runs 50]
+        [--cache DIR]
 """
 
 from __future__ import annotations
