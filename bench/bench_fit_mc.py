@@ -192,7 +192,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     est, sds, covs, lags, grounds, fric, found, stribeck = [], [], [], [], [], [], [], []
     t = time.perf_counter()
     truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
-    dropped, doubles, period_err, failures = [], [], [], []
+    dropped, doubles, period_err, failures, kinds = [], [], [], [], []
     for seed in range(runs):
         lg = make(folder, seed + 100, **changes)
         true_fs = float(lg.meta["truth"]["fs"])
@@ -208,6 +208,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
             print(f"  FAILED {failures[-1]}", flush=True)
             continue
         lags.append(r.lag)
+        kinds.append(r.uncertainty.kind if r.uncertainty is not None else "noise")
         grounds.append(r.k_ground)
         found.append(tuple(r.cogging_scan.get("found", ())))
         stribeck.append(any(n.startswith("stribeck") for n in r.torques))
@@ -219,6 +220,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         f, outs = r.frf.f, r.frf.outputs
         lg.path.unlink()
     print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
+    print(f"  uncertainty with model error included (residual test failed) in {kinds.count('model-error')} of {len(kinds)} fits")
     pe = np.abs(period_err)
     print(f"  stamps {stamps}, period {period}: dropped samples per log {np.mean(dropped):.0f} "
           f"(max {max(dropped)}), double stamps {np.mean(doubles):.0f}; |period error| median {np.median(pe):.2g}, "
