@@ -2,20 +2,29 @@
 
 When the residual test of a fit (:class:`sysid.likelihood.ResidualCheck`) finds the model adequate, the
 covariance the fit reports (from the noise, or from the residuals line by line) holds. When it
-fails, the misfit is model error: a smooth function of frequency that the estimate follows
-wherever the band puts it. Two things then enter the reported uncertainty:
+fails, the residuals hold a misfit: a smooth function of frequency, the same in every experiment
+on the bench, on top of the errors that differ between experiments (noise, the stochastic
+nonlinear distortion of a random-phase multisine). The two do different things to the estimates:
 
-* a residual-based covariance that allows for residuals correlated between neighbouring lines
-  (a heteroscedasticity- and autocorrelation-consistent sandwich: the lines' scores with the
-  Bartlett weights of Newey and West, the number of lags from the scores' lag-1 correlation by
-  Andrews' AR(1) rule);
-* a band-sensitivity check: refits with the top and with the bottom quarter of the lines left
-  out. For an adequate model the shift of a nested refit has the variance ``sd_sub^2 - sd^2``;
-  whatever a shift has beyond that is model error, and the largest such excess variance is
-  added to the reported variance.
+* the errors that differ between experiments spread the estimates. Their covariance comes from
+  the residuals, with the misfit taken out: each output's residuals minus a local quadratic over
+  neighbouring lines (:func:`smooth_out`), weighed by the Jacobian. A covariance from the residuals line by line counts
+  the misfit as error of every line, as if it were drawn anew in each experiment; where the
+  misfit is many times the noise that overstates the spread many times over, because the
+  part of the misfit the parameters can absorb is already absorbed, and what is left over is
+  mostly orthogonal to them.
+* the misfit biases the estimates, by the same amount in every experiment. A band-sensitivity
+  check measures that: refits with the top and with the bottom quarter of the lines left out.
+  The random part alone gives the shift of a nested refit a variance (first order, from the
+  lines each refit keeps); a shift significant against it (``|z| > 1.96``) is the misfit's
+  pull, by its excess variance. A misfit that moves the estimates the way noise does would move
+  the full band's estimate by ``sd^2 / var(shift)`` of that excess; a misfit confined to the
+  lines left out moves it by the excess itself: the smaller of the two is taken. The two refits
+  leave out different lines, so their parts add.
 
-:func:`assess` returns the stddevs to report and an :class:`Uncertainty` that says which one is
-reported and why, and what the adequacy test found, in words.
+The reported variance is the random part plus the misfit's part. :func:`assess` returns the
+stddevs to report and an :class:`Uncertainty` that says which one is reported and why, and what
+the adequacy test found, in words.
 """
 
 from __future__ import annotations
@@ -25,10 +34,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BAND_CUT", "BandCheck", "Uncertainty", "hac_covariance", "hac_lags", "misfit_ranges", "assess"]
+__all__ = ["BAND_CUT", "BandCheck", "Uncertainty", "hac_lags", "misfit_ranges", "white_meat", "assess"]
 
 #: Share of the lines each band-sensitivity refit leaves out (at the top, then at the bottom).
 BAND_CUT = 0.25
+#: A refit's shift counts as the misfit's pull when its square exceeds this many times the
+#: variance the random part explains (1.96^2: significant at 5 %).
+SIGNIFICANT_Z2 = 1.96**2
 #: Share of the excess cost the reported misfit ranges account for.
 MISFIT_SHARE = 0.6
 
@@ -45,9 +57,11 @@ class BandCheck:
         Lowest and highest line of the refit [Hz].
     values, stddev : dict
         The refit's estimates and its stddevs (SI), by name; empty when the refit failed.
+    noise_sd : dict
+        Per name, the stddev ``sqrt(sd_sub^2 - sd^2)`` the random part alone gives the shift (SI).
     excess_sd : dict
-        Per name, ``sqrt(max(shift^2 - (sd_sub^2 - sd^2), 0))``: the shift beyond what the noise
-        explains for nested bands (SI).
+        Per name, the misfit's pull on the full band's estimate this refit finds (SI): 0 unless
+        the shift is significant against ``noise_sd``.
     error : str
         Why the refit failed ("" when it did not).
     """
@@ -57,6 +71,7 @@ class BandCheck:
     values: dict = field(default_factory=dict)
     stddev: dict = field(default_factory=dict)
     excess_sd: dict = field(default_factory=dict)
+    noise_sd: dict = field(default_factory=dict)
     error: str = ""
 
     def to_dict(self) -> dict:
@@ -65,6 +80,7 @@ class BandCheck:
             out["error"] = self.error
         else:
             out["values"] = {k: float(v) for k, v in self.values.items()}
+            out["noise_sd"] = {k: float(v) for k, v in self.noise_sd.items()}
             out["excess_sd"] = {k: float(v) for k, v in self.excess_sd.items()}
         return out
 
@@ -77,7 +93,7 @@ class Uncertainty:
     ----------
     kind : str
         ``"noise"`` (the model is adequate: the fit's own covariance) or ``"model-error"``
-        (adequacy test failed: correlated-residual covariance plus the band spread).
+        (adequacy test failed: the random part of the residuals plus the misfit's pull from the band check).
     reason : str
         One sentence why.
     noise_ratio : float
@@ -87,12 +103,14 @@ class Uncertainty:
         cost first (empty for an adequate model).
     stddev_noise : dict
         The stddevs the fit computed from the residuals line by line (or the noise), SI.
-    stddev_correlated : dict
-        From the residuals with the correlation between neighbouring lines (model error only).
+    stddev_random : dict
+        The part of the errors that differs between experiments (noise, stochastic distortion),
+        from the residuals with the smooth misfit taken out (model error only), SI.
     band_sd : dict
-        The model-error stddev from the band check, added in quadrature (model error only).
+        The misfit's part from the band check, added in quadrature (model error only), SI.
     lags : int
-        Neighbouring lines the correlated covariance spans.
+        Neighbouring lines over which the residuals are correlated (Andrews' rule on the
+        scores' lag-1 correlation): a diagnostic of how smooth the misfit is.
     checks : tuple of BandCheck
     relative_percent : dict
         The reported stddev of J_M, J_L, K (those estimated) in % of the estimate.
@@ -105,7 +123,7 @@ class Uncertainty:
     noise_ratio: float
     misfit_hz: tuple = ()
     stddev_noise: dict = field(default_factory=dict)
-    stddev_correlated: dict = field(default_factory=dict)
+    stddev_random: dict = field(default_factory=dict)
     band_sd: dict = field(default_factory=dict)
     lags: int = 0
     checks: tuple = ()
@@ -121,7 +139,7 @@ class Uncertainty:
                     f"the uncertainty reported is the noise's: {rel} (1 stddev)")
         where = " and ".join(f"{lo:.3g}-{hi:.3g} Hz" for lo, hi, _ in self.misfit_hz[:3])
         share = sum(s for _, _, s in self.misfit_hz[:3])
-        noise = ", ".join(f"{n} {100 * self.stddev_noise[n] / abs(v):.2g} %" for n, v in self.estimates.items())
+        noise = ", ".join(f"{n} {100 * self.stddev_random[n] / abs(v):.2g} %" for n, v in self.estimates.items())
         return (f"the model explains the data to {self.noise_ratio:.3g} times the noise; the misfit is at {where} "
                 f"({100 * share:.0f} % of the excess); uncertainty with the model error included: {rel} "
                 f"(1 stddev; the noise alone would give {noise})")
@@ -138,7 +156,7 @@ class Uncertainty:
         if self.kind != "noise":
             out.update({
                 "misfit_hz": [[float(lo), float(hi), float(s)] for lo, hi, s in self.misfit_hz],
-                "stddev_correlated": {k: float(v) for k, v in self.stddev_correlated.items()},
+                "stddev_random": {k: float(v) for k, v in self.stddev_random.items()},
                 "band_sd": {k: float(v) for k, v in self.band_sd.items()},
                 "correlated_lines": int(self.lags),
                 "band_checks": [c.to_dict() for c in self.checks],
@@ -164,17 +182,49 @@ def hac_lags(scores: np.ndarray) -> int:
     return int(min(math.ceil(1.1447 * (alpha * nf) ** (1 / 3)), nf // 4))
 
 
-def hac_covariance(A_inv: np.ndarray, scores: np.ndarray, lags: int) -> np.ndarray:
-    """``A^-1 M A^-1`` with ``M = sum_k sum_l w(|k - l|) s_k s_l^T`` (real scores ``s`` (nf, n),
-    Bartlett weights ``w(d) = 1 - d / (lags + 1)``): consistent for errors correlated over up to
-    ``lags`` neighbouring lines, and positive semi-definite."""
-    M = scores.T @ scores
-    for d in range(1, lags + 1):
-        w = 1.0 - d / (lags + 1.0)
-        C = scores[d:].T @ scores[:-d]
-        M = M + w * (C + C.T)
-    cov = A_inv @ M @ A_inv
-    return 0.5 * (cov + cov.T)
+#: Half width [lines] of the local quadratic that takes the smooth misfit out of the scores.
+SMOOTH_HALF_WIDTH = 3
+
+
+def _local_quadratic(nf: int, half: int) -> np.ndarray:
+    """Smoother matrix (nf, nf): row k fits a quadratic in the line index to the lines
+    ``k - half .. k + half`` (the window shifted inside the band at its ends) and evaluates it at k."""
+    S = np.zeros((nf, nf))
+    width = min(2 * half + 1, nf)
+    for k in range(nf):
+        lo = min(max(k - half, 0), nf - width)
+        idx = np.arange(lo, lo + width)
+        X = np.vander(idx - k, min(3, width), increasing=True).astype(float)
+        S[k, idx] = np.linalg.pinv(X)[0]
+    return S
+
+
+def smooth_out(x: np.ndarray, half: int | None = None) -> np.ndarray:
+    """``x`` (nf, ...) over the lines minus a local quadratic in the line index over ``2 half + 1``
+    lines (the window shifted inside the band at its ends), scaled by ``(1 - S_kk)^-1/2``, the
+    smoother's own share: what is independent between lines keeps its variance, a function
+    smooth over the window is gone."""
+    half = SMOOTH_HALF_WIDTH if half is None else half
+    nf = x.shape[0]
+    if nf < 2 * half + 2:
+        return x
+    S = _local_quadratic(nf, half)
+    scale = np.sqrt(np.clip(1.0 - np.diag(S), 1e-3, None)).reshape((nf,) + (1,) * (x.ndim - 1))
+    return (x - np.tensordot(S, x, axes=1)) / scale
+
+
+def white_meat(scores: np.ndarray) -> np.ndarray:
+    """Each line's share ``e_k e_k^T`` (nf, n, n) of the meat of a sandwich covariance of the
+    errors that vary from one experiment to the next: the outer products of the real scores
+    (nf, n) with the smooth misfit taken out by :func:`smooth_out`.
+
+    A misfit the model leaves is a smooth function of frequency and the same in every experiment;
+    the errors that differ between experiments (noise, the stochastic nonlinear distortion of a
+    random-phase multisine) are independent between lines. The latter keep their variance, the
+    former is gone.
+    """
+    e = smooth_out(scores)
+    return np.einsum("ki,kj->kij", e, e)
 
 
 def misfit_ranges(f: np.ndarray, excess: np.ndarray, share: float = MISFIT_SHARE, gap: int = 2) -> tuple:
@@ -203,6 +253,19 @@ def misfit_ranges(f: np.ndarray, excess: np.ndarray, share: float = MISFIT_SHARE
     return tuple(sorted(out, key=lambda t: -t[2]))
 
 
+def _shift_variance(A_inv: np.ndarray, m: np.ndarray, kept: np.ndarray, line_info) -> np.ndarray:
+    """Diagonal of the first-order covariance of ``x_sub - x`` from the random part alone: with
+    ``c_k = A_sub^-1 [k kept] - A^-1``, ``sum_k c_k m_k c_k^T`` (internal coordinates)."""
+    M, M_sub = m.sum(axis=0), m[kept].sum(axis=0)
+    if line_info is None:  # the information shared out like the meat
+        A_sub = np.linalg.pinv(A_inv) @ np.linalg.pinv(M) @ M_sub
+    else:
+        A_sub = line_info[kept].sum(axis=0)
+    B = np.linalg.pinv(A_sub)
+    C = B @ M_sub @ B - B @ M_sub @ A_inv - A_inv @ M_sub @ B + A_inv @ M @ A_inv
+    return np.diag(C)
+
+
 def _relative(values: dict, stddev: dict) -> dict:
     return {n: 100.0 * stddev[n] / abs(values[n]) for n in ("J_M", "J_L", "K") if stddev.get(n, 0) > 0 and values[n]}
 
@@ -212,7 +275,8 @@ def _estimates(values: dict, stddev: dict) -> dict:
 
 
 def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normalized_cost: float, f: np.ndarray,
-           excess: np.ndarray, A_inv: np.ndarray, scores: np.ndarray, to_si: np.ndarray, refits=()):
+           excess: np.ndarray, A_inv: np.ndarray, scores: np.ndarray, to_si: np.ndarray, refits=(),
+           random_scores: np.ndarray | None = None, line_info: np.ndarray | None = None):
     """The stddevs to report and the :class:`Uncertainty` behind them.
 
     Parameters
@@ -234,6 +298,14 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
         Real-stacked per-line scores in those coordinates.
     to_si : ndarray (n,)
         Factors from the internal coordinates to SI.
+    random_scores : ndarray (nf, n), optional
+        The lines' scores from the residuals with the smooth misfit taken out (:func:`smooth_out`
+        of each output's residuals over the lines before the Jacobian weighs them: a misfit smooth
+        in frequency can give scores that are not, where the Jacobian turns at a mode). The random
+        part is the smaller of the covariance from these and from :func:`white_meat` of ``scores``.
+    line_info : ndarray (nf, n, n), optional
+        Each line's share ``J_k^T J_k`` of the information ``A`` (for the random part of a refit's
+        shift); None: ``A`` shared out in proportion to the random part's meat.
     refits : iterable of (label, callable)
         Band-sensitivity refits; each callable returns ``(band_hz, values, stddev)`` or raises.
 
@@ -242,17 +314,27 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     (stddev, cov or None, Uncertainty): the stddevs to report (SI, all of ``stddev``'s names),
     the covariance of ``names`` in SI (None: keep the fit's) and the account.
     """
-    ratio = math.sqrt(max(normalized_cost, 0.0))
+    ratio_cost = math.sqrt(max(normalized_cost, 0.0))
     if adequate:
         u = Uncertainty("noise", "the residual test finds the model adequate: the residuals are noise",
-                        ratio, stddev_noise=dict(stddev), relative_percent=_relative(values, stddev),
+                        ratio_cost, stddev_noise=dict(stddev), relative_percent=_relative(values, stddev),
                         estimates=_estimates(values, stddev))
         return dict(stddev), None, u
     lags = hac_lags(scores)
-    cov_x = hac_covariance(A_inv, scores, lags)
-    cov = cov_x * np.outer(to_si, to_si)
-    sd_c = {n: max(math.sqrt(max(cov[i, i], 0.0)), stddev[n]) for i, n in enumerate(names)}
-    checks, band_var = [], {n: 0.0 for n in names}
+    # the misfit taken out of the scores, or of the residuals before the Jacobian weighs them:
+    # each leaves some of it in where the other does not (the Jacobian turns at a mode, the
+    # misfit turns at a mode); both hold the random part, so the smaller is taken
+    m = white_meat(scores)
+    if random_scores is not None:
+        m_r = np.einsum("ki,kj->kij", random_scores, random_scores)
+        d_s, d_r = (np.diag(A_inv @ x.sum(axis=0) @ A_inv) for x in (m, m_r))
+        if np.mean(np.log(np.maximum(d_r, 1e-300) / np.maximum(d_s, 1e-300))) < 0:
+            m = m_r
+    M = m.sum(axis=0)
+    cov = A_inv @ M @ A_inv
+    cov = 0.5 * (cov + cov.T) * np.outer(to_si, to_si)
+    sd_w = {n: math.sqrt(max(cov[i, i], 0.0)) for i, n in enumerate(names)}
+    checks, parts = [], {n: [] for n in names}
     for label, refit in refits:
         try:
             band, v_sub, sd_sub = refit()
@@ -263,18 +345,27 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
                 raise
             checks.append(BandCheck(label, (), error=str(exc)))
             continue
-        excess_sd = {}
-        for n in names:
+        kept = (f >= band[0] * (1 - 1e-9)) & (f <= band[1] * (1 + 1e-9))
+        dvar = _shift_variance(A_inv, m, kept, line_info) * to_si**2
+        excess_sd, noise_sd = {}, {}
+        for i, n in enumerate(names):
             if n not in v_sub:
                 continue
-            explained = max(sd_sub.get(n, 0.0) ** 2 - stddev[n] ** 2, 0.0)
-            e2 = max((v_sub[n] - values[n]) ** 2 - explained, 0.0)
-            excess_sd[n] = math.sqrt(e2)
-            band_var[n] = max(band_var[n], e2)
+            dv = max(float(dvar[i]), 0.0)  # the shift's variance for a model without error
+            shift2 = (v_sub[n] - values[n]) ** 2
+            noise_sd[n] = math.sqrt(dv)
+            # only a shift the random part cannot explain (|z| > 1.96) counts: the excess of a shift
+            # that is mostly noise is noise too, and adding it inflates the stddev of every fit
+            e2 = shift2 - dv if shift2 > SIGNIFICANT_Z2 * dv else 0.0
+            # under a misfit that moves the estimates like noise does, the full band's error is the
+            # refit's excess scaled by sd^2 / dv; never more than the excess itself
+            t = min(1.0, sd_w[n] ** 2 / dv) if dv > 0 else 1.0
+            parts[n].append(e2 * t)
+            excess_sd[n] = math.sqrt(max(e2, 0.0) * t)
         checks.append(BandCheck(label, tuple(band), {n: v_sub[n] for n in names if n in v_sub},
-                                {n: sd_sub[n] for n in names if n in sd_sub}, excess_sd))
-    band_sd = {n: math.sqrt(v) for n, v in band_var.items()}
-    total = {n: math.hypot(sd_c[n], band_sd[n]) for n in names}
+                                {n: sd_sub[n] for n in names if n in sd_sub}, excess_sd, noise_sd))
+    band_sd = {n: math.sqrt(max(sum(v), 0.0)) for n, v in parts.items()}
+    total = {n: math.hypot(sd_w[n], band_sd[n]) for n in names}
     out = dict(stddev)
     out.update(total)
     sd_cov = np.sqrt(np.maximum(np.diag(cov), 1e-300))
@@ -282,9 +373,10 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     sd_new = np.array([total[n] for n in names])
     cov_total = corr * np.outer(sd_new, sd_new)
     reason = ("the residual test fails (residuals above the noise or correlated between lines): the model "
-              "leaves something out, so the stddevs come from the residuals with their correlation between "
-              f"neighbouring lines ({lags} lines) plus the spread of refits with the band's ends left out")
-    u = Uncertainty("model-error", reason, ratio, misfit_ranges(f, excess), stddev_noise=dict(stddev),
-                    stddev_correlated=sd_c, band_sd=band_sd, lags=lags, checks=tuple(checks),
+              "leaves something out. The stddevs add what varies between experiments (from the residuals' "
+              "differences between neighbouring lines, which a smooth misfit does not enter) and what the "
+              "misfit does to the estimates (from refits with the band's ends left out)")
+    u = Uncertainty("model-error", reason, ratio_cost, misfit_ranges(f, excess), stddev_noise=dict(stddev),
+                    stddev_random=sd_w, band_sd=band_sd, lags=lags, checks=tuple(checks),
                     relative_percent=_relative(values, out), estimates=_estimates(values, out))
     return out, cov_total, u
