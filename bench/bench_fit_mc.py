@@ -58,6 +58,9 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
     cover = np.mean(np.abs(z) < stats.norm.ppf(0.975), axis=0)
     eff_crb = spread / crb if crb is not None else np.zeros_like(spread)  # None: no bound to compare with
     bias = (est.mean(axis=0) - truth) / truth
+    # a bound the spread cannot beat: spread / CRB below 1 only by the spread's sampling error
+    # (relative stddev 1 / sqrt(2 (runs - 1)); 3 of those)
+    floor = 1.0 - 3.0 / math.sqrt(2.0 * (runs - 1))
     print(f"\n{label}: {runs} runs")
     print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {bound_label:>11}")
     ok = True
@@ -68,14 +71,15 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
         k = int(round(cover[i] * runs))
         lo = stats.beta.ppf(0.025, k, runs - k + 1) if k > 0 else 0.0
         hi = stats.beta.ppf(0.975, k + 1, runs - k) if k < runs else 1.0
-        good = (0.7 <= ratio[i] <= 1.4 or not judge_ratio) and hi >= 0.88 and lo <= 0.99 and eff_crb[i] <= 1.3
+        good = ((0.7 <= ratio[i] <= 1.4 or not judge_ratio) and hi >= 0.88 and lo <= 0.99
+                and (crb is None or floor <= eff_crb[i] <= 1.3))
         ok &= good
         print(f"  {n:<6} {100 * bias[i]:>9.4f} {(est.mean(axis=0)[i] - truth[i]) / se:>8.2f} {ratio[i]:>10.3f} "
               f"{cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13} {eff_crb[i]:>11.3f}  {'ok' if good else 'FAIL'}")
     if eff is not None:
         print(f"  (SML with this dof loses sqrt(b)/a = {eff:.3f} in stddev against the known-noise CRB)")
     rules = ("sd/spread 0.7-1.4, " if judge_ratio else "") + "coverage rate consistent with 0.88-0.99" + (
-        ", spread/CRB <= 1.3" if crb is not None else "")
+        f", spread/CRB {floor:.2f}-1.3 (the bound not beaten beyond the spread's sampling error)" if crb is not None else "")
     print(f"  {label}: {'PASS' if ok else 'FAIL'} ({rules})")
     return ok
 

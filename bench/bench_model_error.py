@@ -16,9 +16,10 @@ Studies, each printing its figures and PASS/FAIL against the issue's targets:
 
 4. ``bound``: the independent bench with one excitation and new noise in every run: the spread of
    the FRF over the runs is its actual error at each line, against the estimator's own noise
-   estimate (per band), and the spread of the fit against the Cramer-Rao bound from each. The
-   bound from the actual error covariance is one the spread cannot beat (up to the bias of a
-   sample covariance of RUNS - 1 dof, about sqrt(RUNS - 1) / sqrt(RUNS - 4) in stddev).
+   estimate (per band: the variances, and the shape across outputs as generalized eigenvalues),
+   and the spread of the fit against the Cramer-Rao bound from each. Both must be bounds the
+   spread cannot beat (up to its sampling error, and for the actual error covariance the bias of
+   a sample covariance of RUNS - 1 dof, about sqrt(RUNS - 1) / sqrt(RUNS - 4) in stddev).
 
     .venv/bin/python bench/bench_model_error.py [quadratic|hysteresis|adequate|bound|all] [--runs 50]
 """
@@ -131,20 +132,30 @@ def bound(runs: int) -> bool:
     ratio = np.real(np.einsum("kii->ki", own)) / np.real(np.einsum("kii->ki", actual))
     print(f"\nindependent bench, one excitation, {runs} noise realizations: the FRF estimator's noise variance "
           "over the actual spread of G (median per band)")
+    # the covariance across outputs: generalized eigenvalues of (own, actual) per line, smallest to
+    # largest; all about 1 when the estimator's covariance has the actual one's shape (with RUNS - 1
+    # dof of the actual one they scatter by about 1 +- 2 sqrt(ny / (RUNS - 1)))
+    geig = np.array([np.sort(np.real(np.linalg.eigvals(np.linalg.solve(actual[k], own[k])))) for k in range(len(f))])
+    bands_ok = True
     for lo, hi in ((0, 2), (2, 10), (10, 40), (40, 100), (100, 400)):
         m = (f >= lo) & (f < hi)
-        print(f"  {lo:>3}-{hi:<3} Hz ({m.sum():>3} lines): " + ", ".join(f"{o} {v:.2f}" for o, v in zip(outs, np.median(ratio[m], axis=0))))
+        med = np.median(ratio[m], axis=0)
+        bands_ok &= bool(np.all((med > 0.8) & (med < 1.25)))
+        print(f"  {lo:>3}-{hi:<3} Hz ({m.sum():>3} lines): " + ", ".join(f"{o} {v:.2f}" for o, v in zip(outs, med))
+              + "; across outputs (generalized eigenvalues, median) " + " ".join(f"{v:.2f}" for v in np.median(geig[m], axis=0)))
+    print(f"  the noise variance matches the scatter in every band (median 0.8-1.25): {'PASS' if bands_ok else 'FAIL'}")
     p = TwoMassParams(**INDEPENDENT, R=100.0, delay=float(est[:, -1].mean()))
     spread = est.std(axis=0, ddof=1)
-    ok = True
+    ok = bands_ok
     for label, C in (("the estimator's own noise covariance", own), ("the actual error covariance", actual)):
         crb = np.sqrt(np.diag(cramer_rao(p, f, C, outs, fs=r.fs)))
         print(f"  spread / CRB from {label}: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / crb)))
-        if label.startswith("the actual"):
-            # a bound: the spread cannot beat it beyond the sample covariance's own error
-            slack = math.sqrt((runs - 4) / (runs - 1)) * (1 - 3 / math.sqrt(2 * runs))
-            ok = bool(np.all(spread / crb >= slack))
-            print(f"  the spread does not beat the bound from the actual error (>= {slack:.2f}): {'PASS' if ok else 'FAIL'}")
+        # a bound: the spread cannot beat it beyond its own sampling error (and, for the actual
+        # covariance, that of a sample covariance of RUNS - 1 dof)
+        slack = (math.sqrt((runs - 4) / (runs - 1)) if label.startswith("the actual") else 1.0) * (1 - 3 / math.sqrt(2 * runs))
+        good = bool(np.all(spread / crb >= slack))
+        ok &= good
+        print(f"  the spread does not beat the bound from {label} (>= {slack:.2f}): {'PASS' if good else 'FAIL'}")
     return ok
 
 
