@@ -436,7 +436,7 @@ def _read_csv_fast(path: Path, header: Sequence[str], columns: list[str], min_sa
             )
     except Exception:  # any parse failure: the general path names it
         return None
-    if len(frame) < min_samples or not isinstance(frame.index, pd.RangeIndex) or list(frame.columns) != columns:
+    if len(frame) < min_samples or not frame.index.equals(pd.RangeIndex(len(frame))) or list(frame.columns) != columns:
         return None  # too short, or pandas took a first column as the index (rows with extra fields)
     out = {}
     for col in columns:
@@ -446,6 +446,57 @@ def _read_csv_fast(path: Path, header: Sequence[str], columns: list[str], min_sa
             return None
         out[col] = values
     return out
+
+
+def _read_parquet_fast(pf, columns: list[str], tcol: str, min_samples: int) -> dict | None:
+    """The used Parquet columns as arrays, a row group at a time into one array per column, or None
+    for the general path (pandas) to decide.
+
+    The common case: every used column a number column without nulls and with finite values. The
+    signals become float64 (as the general path casts them), an integer time column stays int64
+    (the stamps are differenced as integers). The memory is that of the arrays and one row group,
+    where the general path holds the Arrow table, pandas' frame and the arrays at once. Anything
+    else (text or date stamps, nulls, NaN or inf, unsigned 64-bit integers, too few rows) returns
+    None; when this returns arrays they are equal to the general path's.
+    """
+    import pyarrow as pa
+
+    try:
+        schema = pf.schema_arrow
+        n = pf.metadata.num_rows
+        kinds = {}
+        for c in columns:
+            typ = schema.field(c).type
+            if pa.types.is_floating(typ) or (pa.types.is_integer(typ) and c != tcol):
+                kinds[c] = np.float64
+            elif pa.types.is_integer(typ) and not pa.types.is_uint64(typ):
+                kinds[c] = np.int64
+            else:
+                return None
+        if n < min_samples:
+            return None
+        out = {c: np.empty(n, dtype=kinds[c]) for c in columns}
+        pos = 0
+        for g in range(pf.num_row_groups):
+            table = pf.read_row_group(g, columns=columns)
+            rows = table.num_rows
+            for c in columns:
+                col = table.column(c)
+                if col.null_count:
+                    return None
+                at = pos
+                for chunk in col.chunks:
+                    values = chunk.to_numpy(zero_copy_only=False)
+                    # min and max are NaN when a NaN is present: this also rejects NaN and inf
+                    if values.size and kinds[c] is np.float64 and not (np.isfinite(values.min()) and np.isfinite(values.max())):
+                        return None
+                    out[c][at : at + values.size] = values
+                    at += values.size
+            pos += rows
+            del table
+        return out if pos == n else None
+    except Exception:  # any read failure: the general path names it
+        return None
 
 
 def _read_frame(path: Path, columns: list[str]) -> pd.DataFrame:
@@ -538,16 +589,15 @@ def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
 def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
     """The sample clock behind strictly increasing stamps ``t`` [s]; bad time as InputError."""
     steps = np.diff(t)
-    back = steps < 0
-    if back.any():
-        i = int(np.argmax(back)) + 1
-        raise InputError(
-            f"{path}: {_where(column, i)}: time goes backwards by {-steps[i - 1]:.6g} s "
-            f"(previous row {i} (file line {i + 1})); expected increasing time"
-        )
-    same = steps == 0
-    if same.any():
-        i = int(np.argmax(same)) + 1
+    if steps.size and not float(steps.min()) > 0:  # a step back or none: name the first
+        back = steps < 0
+        if back.any():
+            i = int(np.argmax(back)) + 1
+            raise InputError(
+                f"{path}: {_where(column, i)}: time goes backwards by {-steps[i - 1]:.6g} s "
+                f"(previous row {i} (file line {i + 1})); expected increasing time"
+            )
+        i = int(np.argmax(steps == 0)) + 1
         raise InputError(
             f"{path}: {_where(column, i)}: time repeats the previous row's stamp "
             f"(row {i}, file line {i + 1}); expected strictly increasing time"
@@ -570,37 +620,72 @@ def _on_clock(values: np.ndarray, clock: SampleClock) -> np.ndarray:
     return out
 
 
-def _check_fields(path: Path, n_header: int) -> None:
+#: Bytes of a CSV file the field check looks at in one piece (whole lines; a line longer is read whole).
+FIELD_CHECK_CHUNK = 1 << 22
+
+
+def _check_fields(path: Path, n_header: int, chunk: int = FIELD_CHECK_CHUNK) -> None:
     """Every data line has as many fields as the header; else name the first file line that does not.
 
     pandas would drop a trailing extra field, shift the values of a row with one in the middle, or fill
     a short row with NaN in columns not used: each a silent misreading. The commas of every line are
-    counted on the bytes at once; only lines with a quote go through the csv module.
+    counted on the bytes, ``chunk`` bytes of whole lines at a time (the memory stays that of a chunk
+    however long the log); only lines with a quote go through the csv module.
     """
+    opener = gzip.open if path.name.endswith(".gz") else open
     try:
-        raw = gzip.open(path, "rb").read() if path.name.endswith(".gz") else path.read_bytes()
+        with opener(path, "rb") as fh:
+            carry, first = b"", 0  # the partial line after the last newline; file line index of its line
+            while True:
+                data = fh.read(chunk)
+                buf = carry + data if carry else data
+                cut = buf.rfind(b"\n") + 1 if data else len(buf)
+                if data and cut == 0:  # no newline yet: a line longer than a chunk
+                    carry = buf
+                    continue
+                first += _check_piece(path, buf[:cut], first, n_header, final=not data)
+                carry = buf[cut:]
+                if not data:
+                    return
     except (OSError, EOFError) as exc:
         raise InputError(f"{path}: cannot read as CSV text ({exc})") from None
+
+
+def _check_piece(path: Path, raw: bytes, first: int, n_header: int, final: bool) -> int:
+    """:func:`_check_fields` on ``raw``, whole lines from file line index ``first`` (0: the header);
+    the last piece (``final``) may end without a newline. Returns the lines it held."""
+    if not raw:
+        return 0
     b = np.frombuffer(raw, dtype=np.uint8)
     nl = np.flatnonzero(b == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [b.size]])
+    if final:
+        starts = np.concatenate([[0], nl + 1])
+        ends = np.concatenate([nl, [b.size]])
+    else:  # every line ends with its newline
+        starts = np.concatenate([[0], nl[:-1] + 1])
+        ends = nl
     ends = ends - ((ends > starts) & (b[np.maximum(ends - 1, 0)] == 13))  # a CR before the LF
-    fields = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 44)), minlength=starts.size) + 1
-    quoted = np.bincount(np.searchsorted(nl, np.flatnonzero(b == 34)), minlength=starts.size) > 0
+    # commas per line: the commas before each line's end, differenced (a look-up per line, not per comma)
+    before = np.searchsorted(np.flatnonzero(b == 44), ends)
+    fields = np.diff(before, prepend=0) + 1
+    quoted = np.zeros(starts.size, dtype=bool)
+    if 34 in b:
+        quoted = np.diff(np.searchsorted(np.flatnonzero(b == 34), ends), prepend=0) > 0
     blank = ends == starts
-    for k in np.flatnonzero((fields != n_header) & ~blank):
+    for i in np.flatnonzero((fields != n_header) & ~blank):
+        k = first + int(i)
         if k == 0:
             continue  # the header, read by the csv module already (quoted names may hold commas)
-        n = int(fields[k])
-        if quoted[k]:
-            line = raw[starts[k] : ends[k]].decode("utf-8", errors="replace")
+        n = int(fields[i])
+        if quoted[i]:
+            line = raw[starts[i] : ends[i]].decode("utf-8", errors="replace")
             n = len(next(csv.reader([line])))
             if n == n_header:
                 continue
         raise InputError(
             f"{path}: file line {k + 1} (row {k}) has {n} fields, expected {n_header} as in the header"
         )
+    return int(starts.size)
 
 
 def _joint_number(value, where: str) -> int | None:
@@ -696,18 +781,24 @@ def read_log(
             raise InputError(f"{path}: cannot read as Parquet ({exc})") from None
     else:
         header = _csv_header(path)
-        _check_fields(path, len(header))
     sources = _resolve_sources(path, header, mapping)
     names = [h.strip() for h in header]  # as _resolve_sources matched them
     columns = sorted({s.column for s in sources.values()}, key=names.index)
 
     digest = _hash_in_background(path)
-    raw = None if _is_parquet(path) else _read_csv_fast(path, header, columns, min_samples)
+    tcol = sources["t"].column
+    if _is_parquet(path):
+        raw = _read_parquet_fast(pf, columns, tcol, min_samples)
+    else:
+        raw = _read_csv_fast(path, header, columns, min_samples)
+    if not _is_parquet(path) and (raw is None or list(header) != columns):
+        # the fast path reading every column has had pandas count the fields of every line (a
+        # line with more is a parser error, one with fewer a NaN): otherwise count them here
+        _check_fields(path, len(header))
     if raw is None:
         frame = _read_frame(path, columns)
         if len(frame) < min_samples:
             raise InputError(f"{path}: {len(frame)} samples, expected at least {min_samples}")
-        tcol = sources["t"].column
         raw = {c: frame[c] if c == tcol else _numeric(path, frame[c], c) for c in columns}
 
     data = {}
@@ -727,13 +818,14 @@ def read_log(
                 else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
                 else None)
     clock = _time_checks(path, stamps, sources["t"].column, declared)
-    data = {k: _on_clock(v[clock.kept], clock) for k, v in data.items()}
-    stamps = stamps[clock.kept]
+    every = clock.slots.size == stamps.size  # every sample kept: no copies
+    data = {k: _on_clock(v if every else v[clock.kept], clock) for k, v in data.items()}
+    stamps = stamps if every else stamps[clock.kept]
     data["t"] = origin + clock.offset + np.arange(clock.n_slots) * clock.period
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(
         path=path,
-        data=pd.DataFrame(ordered),
+        data=pd.DataFrame(ordered, copy=False),  # the arrays as read or scaled: no second copy
         sources=sources,
         meta=meta_dict,
         meta_path=meta_path,
