@@ -63,6 +63,7 @@ __all__ = [
     "position_hold_table",
     "default_sweep_amplitude",
     "multisine_run",
+    "nonperiodic_run",
     "stiffness_sweep",
     "sidecar",
     "vendor_frame",
@@ -1097,6 +1098,44 @@ def multisine_run(
     )
     name = scenario or ("multisine" if controller is None else "position-hold")
     meta = sidecar(res, name, excitation=table, controller=controller_table)
+    return SimLog(frame=res.frame, meta=meta, result=res)
+
+
+def nonperiodic_run(
+    config: BenchConfig,
+    excitation,
+    controller: DiscreteLTI | None = None,
+    controller_table: dict | None = None,
+    scenario: str | None = None,
+) -> SimLog:
+    """An experiment with non-periodic excitation (band-limited noise or a chirp), open or closed loop.
+
+    Parameters
+    ----------
+    config : BenchConfig
+    excitation : sysid.random_excitation.NoiseExcitation or ChirpExcitation
+        The signal (its ``fs`` must equal ``config.fs``); open loop it is the command ``tau_m``,
+        closed loop it is injected as ``r`` (the controller must read ``r``).
+    controller : DiscreteLTI, optional
+        E.g. :func:`position_hold_table`'s position loop, which keeps a free-running joint near
+        its start instead of drifting.
+    controller_table : dict, optional
+        The sidecar ``[controller]`` table.
+    scenario : str, optional
+        Name recorded in ``[experiment] scenario`` (default the excitation's kind).
+    """
+    if not math.isclose(float(excitation.fs), config.fs, rel_tol=1e-12):
+        raise InputError(f"excitation fs: {excitation.fs:g} Hz differs from the bench's fs = {config.fs:g} Hz")
+    seed = config.seed if config.seed is not None else int(np.random.SeedSequence().entropy % (2**63))
+    config = config.replace(seed=seed)
+    u = excitation.signal()
+    table = dict(excitation.to_table())
+    if controller is None:
+        res = simulate(config, len(u), tau_ff=u)
+    else:
+        res = simulate(config, len(u), controller=controller, r=u)
+        table["signal"] = "r"
+    meta = sidecar(res, scenario or table["kind"], excitation=table, controller=controller_table)
     return SimLog(frame=res.frame, meta=meta, result=res)
 
 
