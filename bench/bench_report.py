@@ -36,11 +36,11 @@ def main() -> None:
     os.environ.setdefault("SOURCE_DATE_EPOCH", "1700000000")
     from experiments.evaluate import evaluate_paper
     from experiments.plots import pages_from_evaluation
-    from sysid.fit import fit_two_mass
-    from sysid.frf import frf_from_logs
+    from sysid.frf_fit import fit_two_mass
+    from sysid.log_frf import frf_from_logs
     from sysid.logs import read_log
     from sysid.report import report_pages, write_report
-    from sysid.stiffness import stiffness_from_log
+    from sysid.stiffness_analysis import stiffness_from_log
 
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
