@@ -16,6 +16,7 @@ from .fit_result import FitResult
 from .frf_fit import fit_two_mass, refit_from, with_model_error
 from .friction import CoulombEstimate, fitted_friction, friction_estimate, friction_skipped
 from .log_frf import fill_dropped_periodic, frf_from_logs
+from .nonperiodic import nonperiodic_notes
 from .scans import run_cogging_scan, run_stribeck_scan
 from .torque_terms import build_torque_terms, cogging_spec, dropped_per_log, exact_terms, friction_spec
 
@@ -75,7 +76,7 @@ def fit_logs(
     if any(n < 1 for n in orders):
         raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
     frf = frf_from_logs(logs, **frf_options)
-    notes = list(logs_notes(logs, R, frf))
+    notes = list(logs_notes(logs, R, frf)) + nonperiodic_notes(frf)
     if friction:
         notes += [f"friction not estimated: {why}" for why in dict.fromkeys(friction_skipped(logs)) if why]
     try:

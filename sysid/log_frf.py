@@ -15,7 +15,7 @@ import pandas as pd
 
 from .errors import InputError
 from .frf_data import ESTIMATION_METHODS, FRFData, KNOWN_OUTPUTS, diag_real, line_snr_db, select_lines
-from .nonperiodic import frf_h1, frf_lpm
+from .nonperiodic import excited_band, frf_h1, frf_lpm
 from .periodic import PeriodicParts, fill_from_periods, periodic_parts, periodic_result
 
 __all__ = [
@@ -208,7 +208,7 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
     band, exclude = options.pop("band", None), options.pop("exclude", ())
     parts, plan, outputs, meta = _log_parts(log, outputs, transient_periods, method, options)
     if isinstance(parts, FRFData):
-        return select_lines(parts, band, exclude)
+        return _select(parts, band, exclude)
     opts = meta.pop("_options")
     return select_lines(periodic_result(parts, fs=plan.fs, outputs=outputs, closed_loop=plan.method == "closed-loop",
                                          sources=(log.path.name,), meta=meta, **opts), band, exclude)
@@ -236,6 +236,7 @@ def _log_parts(log, outputs, transient_periods, method, options):
             return parts, plan, outputs, meta
         for k in periodic_keys:
             options.pop(k, None)
+        meta["excited_band_hz"] = list(excited_band(r if r is not None else u, plan.fs))
         if plan.method == "h1":
             keys = ("nperseg", "noverlap", "window", "f_range")
             kw = {k: options.pop(k) for k in keys if k in options}
@@ -257,6 +258,19 @@ def _log_parts(log, outputs, transient_periods, method, options):
         return frf_lpm(u, y, fs=plan.fs, reference=r, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta
     except InputError as exc:
         raise InputError(f"{log.path.name}: {exc}") from None
+
+
+def _select(frf: FRFData, band, exclude) -> FRFData:
+    """:func:`select_lines`; a non-periodic FRF without a given band keeps the lines where the input
+    has power (``meta["excited_band_hz"]``, :func:`sysid.nonperiodic.excited_band`), and
+    ``meta["selection"]["band_source"]`` says which (``"input power"`` or ``"given"``)."""
+    auto = band is None and "excited_band_hz" in frf.meta
+    if auto:
+        band = tuple(frf.meta["excited_band_hz"])
+    out = select_lines(frf, band, exclude)
+    if band is not None:
+        out.meta["selection"]["band_source"] = "input power" if auto else "given"
+    return out
 
 
 def _no_more(options: dict, log) -> None:
@@ -283,7 +297,7 @@ def frf_from_logs(logs, outputs=None, transient_periods=None, method: str = "aut
         return frf_from_log(logs[0], outputs, transient_periods, method, **options)
     options = dict(options)
     band, exclude = options.pop("band", None), options.pop("exclude", ())
-    return select_lines(_frf_of_logs(logs, outputs, transient_periods, method, options), band, exclude)
+    return _select(_frf_of_logs(logs, outputs, transient_periods, method, options), band, exclude)
 
 
 def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
@@ -343,6 +357,9 @@ def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
     coh = np.mean([fr.coherence for fr in frfs], axis=0) if all(fr.coherence is not None for fr in frfs) else None
     meta = dict(frfs[0].meta)
     meta["records"] = M
+    if all("excited_band_hz" in fr.meta for fr in frfs):  # the lines every log excites
+        meta["excited_band_hz"] = [max(fr.meta["excited_band_hz"][0] for fr in frfs),
+                                   min(fr.meta["excited_band_hz"][1] for fr in frfs)]
     noise_var = diag_real(cov)
     meta["snr_db"] = line_snr_db(G, noise_var, outs)
     return FRFData(

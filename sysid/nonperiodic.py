@@ -17,6 +17,8 @@ from .frf_data import FRFData, as_outputs, diag_real, herm_outer, line_snr_db
 __all__ = [
     "frf_h1",
     "frf_lpm",
+    "excited_band",
+    "nonperiodic_notes",
 ]
 
 
@@ -172,6 +174,53 @@ def frf_h1(
     )
 
 
+#: Differences taken of an angle before the local fit (a free joint's angles integrate twice).
+ANGLE_DIFFERENCES = 2
+#: Roughness of the input spectrum (median over the excited band of std / mean of ``|U|^2`` over an
+#: LPM window) below which it counts as smooth (a sweep): the local model then leaves the
+#: transient out. Random inputs give about 0.9, sweeps about 0.01.
+SMOOTH_INPUT_ROUGHNESS = 0.3
+#: Excited band: lines whose input power is within this many dB of the strongest line within a decade.
+EXCITED_DB = 20.0
+
+
+def excited_band(u: np.ndarray, fs: float, db: float = EXCITED_DB) -> tuple[float, float]:
+    """The band where the input has power [Hz]: ``(fmin, fmax)``.
+
+    The input's power spectral density (Welch, Hann segments of a tenth of the record) at each
+    frequency is compared with the strongest density within a decade either side; the band is
+    the widest contiguous run of frequencies within ``db`` of it. The comparison within a decade
+    keeps the whole sweep of a log chirp (density falling as 1/f) and stops at the roll-off of
+    filtered noise (a 4th-order low-pass at 300 Hz: about 530 Hz, where the density is 20 dB
+    below the corner's).
+    """
+    from scipy.signal import welch
+
+    u = np.asarray(u, dtype=float)
+    nper = max(64, 2 ** int(math.floor(math.log2(max(len(u) // 10, 64)))))
+    f, S = welch(u - u.mean(), fs=fs, nperseg=min(nper, len(u)))
+    f, S = f[1:], S[1:]
+    if not np.any(S > 0):
+        raise InputError("tau_m: the input has no power at any frequency; expected an excitation")
+    lf = np.log10(f)
+    ref = np.array([S[(lf >= x - 1.0) & (lf <= x + 1.0)].max() for x in lf])
+    ok = S >= ref * 10.0 ** (-db / 10.0)
+    # the widest run of excited frequencies
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    runs = edges.reshape(-1, 2)
+    a, b = max(runs, key=lambda ab: float(np.sum(S[ab[0] : ab[1]])))
+    lo = float(f[a - 1]) if a > 0 else 0.0  # the last frequency below the band: lines above it
+    hi = float(f[b]) if b < len(f) else float(fs / 2)
+    return lo, hi
+
+
+def _differenced(x: np.ndarray, order: int, keep: int) -> np.ndarray:
+    """``order``-th backward difference of ``x``, its last ``keep`` samples."""
+    for _ in range(order):
+        x = np.diff(x)
+    return x[len(x) - keep :]
+
+
 def frf_lpm(
     u: np.ndarray,
     y: np.ndarray,
@@ -185,6 +234,8 @@ def frf_lpm(
     outputs: Sequence[str] | None = None,
     sources: Sequence[str] = (),
     meta: dict | None = None,
+    differences: Sequence[int] | None = None,
+    transient: bool | None = None,
 ) -> FRFData:
     """Local polynomial method: transient- and leakage-robust FRF of arbitrary excitation.
 
@@ -196,6 +247,24 @@ def frf_lpm(
     With ``reference`` (closed loop), ``[Y, U]`` are regressed on ``r`` and
     ``G = G_yr / G_ur`` with its linearized (errors-in-variables) covariance.
 
+    The transient term ``T`` is a rational function with the system's poles. A free-running
+    joint's angles integrate the torque twice: their transient has a double pole at DC, grows
+    as ``1/k`` and ``1/k^2`` toward the lowest lines and there outweighs ``G U`` by about
+    ``2 pi k``, which no local polynomial follows (the FRF of the angles is then biased at the
+    lowest lines, and its noise estimate holds the misfit). So the angles are differenced
+    (``differences``, twice by default) before the DFT: the local fit then sees the angular
+    accelerations, whose transient is that of a system without the integrators, and ``G`` and
+    its covariance are divided by ``(1 - exp(-j 2 pi f / fs))^d`` afterwards. The record loses
+    the first ``max(d)`` samples of every signal (the differences are not circular).
+
+    A swept sine's spectrum is smooth, not random (``|U|^2`` varies by about 1 % over a window
+    where a random input's varies by 90 %, ``meta["input_roughness"]`` over the lines of
+    :func:`excited_band`): its local ``U(k+r)`` is nearly a polynomial, and ``G U`` and ``T``
+    are not told apart reliably. With ``transient=None`` the estimator then fits
+    ``G`` alone (``meta["transient_term"] = False``), which is unbiased when the record begins and
+    ends with the joint at rest (a zero tail after the sweep; the angles' rigid-body drift is
+    removed by the differences).
+
     Parameters
     ----------
     u, y, fs
@@ -203,7 +272,8 @@ def frf_lpm(
     degree : int
         Polynomial degree (2 as in Pintelon and Schoukens).
     half_width : int, optional
-        ``n``; default ``degree + 4`` (``q = 7`` for degree 2).
+        ``n``; default ``degree + 4`` (``q = 7`` for degree 2) with the transient term,
+        ``degree + 3`` without.
     step : int, optional
         Distance between estimation bins; default ``2 n + 1`` (windows do not
         overlap, so the estimates at different lines are independent).
@@ -211,72 +281,108 @@ def frf_lpm(
         Injected excitation ``r`` of a closed-loop log.
     f_range : (float, float), optional
         Band of the estimation lines [Hz].
+    differences : sequence of int, optional
+        Differences taken of each output before the DFT; default :data:`ANGLE_DIFFERENCES` for
+        the angles (outputs named ``theta_*``), 0 for the rest.
+    transient : bool, optional
+        Fit the transient term; default (None) unless the input's spectrum is smooth.
     """
     u = np.asarray(u, dtype=float)
     y, outputs = as_outputs(y, outputs)
-    N = len(u)
     degree = int(degree)
     if degree < 0:
         raise InputError(f"degree: {degree}, expected >= 0")
-    n = degree + 4 if half_width is None else int(half_width)
-    npar = 2 * (degree + 1)
-    nw = 2 * n + 1
-    q = nw - npar
-    if q < 1:
-        raise InputError(f"half_width: {n} leaves no degree of freedom for degree {degree}; expected >= {degree + 1}")
-    step = nw if step is None else int(step)
-    if step < 1:
-        raise InputError(f"step: {step}, expected >= 1")
     ny = y.shape[1]
+    if differences is None:
+        differences = [ANGLE_DIFFERENCES if str(o).startswith("theta") else 0 for o in outputs]
+    differences = [int(d) for d in differences]
+    if len(differences) != ny or any(d < 0 or d > 3 for d in differences):
+        raise InputError(f"differences: {differences!r}, expected one integer 0-3 per output ({ny})")
     if reference is not None:
         xin = np.asarray(reference, dtype=float)
         zout = np.concatenate([y, u[:, None]], axis=1)
+        dz = differences + [0]
     else:
         xin = u
         zout = y
-    # remove mean and linear trend from the whole record: not needed for correctness (T absorbs
-    # it) but keeps the polynomial terms small at the lowest lines
-    t = np.arange(N) - (N - 1) / 2.0
-    def _detr(a):
-        a = a - a.mean(axis=0)
-        return a - np.outer(t, (t @ a) / (t @ t)) if a.ndim == 2 else a - t * (t @ a) / (t @ t)
-    Xf = np.fft.rfft(_detr(xin)) / math.sqrt(N)
-    Zf = np.fft.rfft(_detr(zout), axis=0) / math.sqrt(N)
+        dz = differences
+    dmax = max(dz)
+    N = len(u) - dmax
+    if N < 16:
+        raise InputError(f"the log holds {len(u)} samples, too short for the LPM")
+    zout = np.column_stack([_differenced(zout[:, j], d, N) for j, d in enumerate(dz)])
+    xin = xin[dmax:]
+    # the mean only touches the DC bin, which no window reaches; removed to keep the numbers small
+    Xf = np.fft.rfft(xin - xin.mean()) / math.sqrt(N)
+    Zf = np.fft.rfft(zout - zout.mean(axis=0), axis=0) / math.sqrt(N)
     nb = len(Xf)
     f_all = np.arange(nb) * fs / N
-    centers = np.arange(max(n, 1), nb - 1 - n, step)
-    centers = centers[_band(f_all[centers], f_range)]
-    if centers.size == 0:
-        raise InputError(f"f_range: {f_range!r} holds no frequency line (or the log is too short for the LPM window)")
-    r = np.arange(-n, n + 1)
-    idx = centers[:, None] + r[None, :]  # (nc, nw)
-    rn = (r / n)[:, None] ** np.arange(degree + 1)[None, :]  # (nw, degree+1)
-    Xw = Xf[idx]  # (nc, nw)
-    scale = np.sqrt((np.abs(Xw) ** 2).mean(axis=1))  # conditioning
-    scale = np.where(scale > 0, scale, 1.0)
-    Kmat = np.concatenate(
-        [(Xw / scale[:, None])[:, :, None] * rn[None], np.broadcast_to(rn, (len(centers),) + rn.shape)], axis=2
-    )  # (nc, nw, npar)
+    zk = np.exp(-2j * np.pi * f_all / fs)
+
+    def local_fit(with_t: bool):
+        n = (degree + 4 if with_t else degree + 3) if half_width is None else int(half_width)
+        npar = (2 if with_t else 1) * (degree + 1)
+        nw = 2 * n + 1
+        q = nw - npar
+        if q < 1:
+            raise InputError(f"half_width: {n} leaves no degree of freedom for degree {degree}; expected >= {degree + 1}")
+        stp = nw if step is None else int(step)
+        if stp < 1:
+            raise InputError(f"step: {stp}, expected >= 1")
+        centers = np.arange(max(n, 1), nb - 1 - n, stp)
+        centers = centers[_band(f_all[centers], f_range)]
+        if centers.size == 0:
+            raise InputError(f"f_range: {f_range!r} holds no frequency line (or the log is too short for the LPM window)")
+        r = np.arange(-n, n + 1)
+        idx = centers[:, None] + r[None, :]  # (nc, nw)
+        rn = (r / n)[:, None] ** np.arange(degree + 1)[None, :]  # (nw, degree+1)
+        Xw = Xf[idx]  # (nc, nw)
+        scale = np.sqrt((np.abs(Xw) ** 2).mean(axis=1))  # conditioning
+        scale = np.where(scale > 0, scale, 1.0)
+        blocks = [(Xw / scale[:, None])[:, :, None] * rn[None]]
+        if with_t:
+            blocks.append(np.broadcast_to(rn, (len(centers),) + rn.shape))
+        Kmat = np.concatenate(blocks, axis=2)  # (nc, nw, npar)
+        Kp = np.linalg.pinv(Kmat)  # (nc, npar, nw)
+        g00 = np.real(np.einsum("cw,cw->c", Kp[:, 0, :], Kp[:, 0, :].conj())) / scale**2
+        return dict(n=n, q=q, step=stp, centers=centers, idx=idx, Kmat=Kmat, Kp=Kp, g00=g00, scale=scale, Xw=Xw)
+
+    fit = local_fit(True)
+    # roughness of the input spectrum where it has power: the spread of |U|^2 over each window
+    # over its mean, about 0.9 for a random input (|U|^2 exponential), about 0.01 for a sweep
+    p_w = np.abs(fit["Xw"]) ** 2
+    lo, hi = excited_band(xin, fs)
+    fc = f_all[fit["centers"]]
+    judged = (fc > lo) & (fc <= hi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cv = p_w.std(axis=1) / p_w.mean(axis=1)
+    roughness = float(np.nanmedian(cv[judged] if judged.any() else cv))
+    smooth = roughness < SMOOTH_INPUT_ROUGHNESS
+    with_t = (not smooth) if transient is None else bool(transient)
+    if not with_t:
+        fit = local_fit(False)
+    centers, idx, Kmat, Kp, g00, scale, q = (fit[k] for k in ("centers", "idx", "Kmat", "Kp", "g00", "scale", "q"))
     Zw = Zf[idx]  # (nc, nw, nz)
-    Kp = np.linalg.pinv(Kmat)  # (nc, npar, nw)
     theta = Kp @ Zw  # (nc, npar, nz)
     E = Zw - Kmat @ theta
     C = np.einsum("cwi,cwj->cij", E, E.conj()) / q  # (nc, nz, nz)
-    g00 = np.real(np.einsum("cw,cw->c", Kp[:, 0, :], Kp[:, 0, :].conj())) / scale**2
-    Gz = theta[:, 0, :] / scale[:, None]  # (nc, nz)
-    covz = C * g00[:, None, None]
-    Sxx = (np.abs(Xw) ** 2).mean(axis=1)
+    # back from the differenced signals: divide by (1 - z^-1)^d per output
+    dd = np.stack([(1.0 - zk[centers]) ** d for d in dz], axis=1)  # (nc, nz)
+    Gd = theta[:, 0, :] / scale[:, None]
+    Gz = Gd / dd
+    covz = C * g00[:, None, None] / (dd[:, :, None] * dd.conj()[:, None, :])
+    Sxx = (np.abs(fit["Xw"]) ** 2).mean(axis=1)
     if reference is None:
         G = Gz
         cov = covz
-        sig = np.abs(G) ** 2 * Sxx[:, None]
+        sig = np.abs(Gd) ** 2 * Sxx[:, None]
         noise = diag_real(C)
     else:
         Gu = Gz[:, ny]
         G = Gz[:, :ny] / Gu[:, None]
         J = np.concatenate([np.broadcast_to(np.eye(ny), (len(centers), ny, ny)), -G[:, :, None]], axis=2)
         cov = J @ covz @ np.conj(np.swapaxes(J, 1, 2)) / (np.abs(Gu) ** 2)[:, None, None]
-        sig = np.abs(Gz[:, :ny]) ** 2 * Sxx[:, None]
+        sig = np.abs(Gd[:, :ny]) ** 2 * Sxx[:, None]
         noise = diag_real(C)[:, :ny]
     with np.errstate(invalid="ignore", divide="ignore"):
         coh = sig / (sig + noise)
@@ -287,10 +393,14 @@ def frf_lpm(
             "estimator": "lpm",
             "fs": float(fs),
             "degree": degree,
-            "half_width": n,
-            "step": step,
+            "half_width": fit["n"],
+            "step": fit["step"],
             "lpm_dof": q,
             "record_samples": N,
+            "differences": {str(o): int(d) for o, d in zip(outputs, differences)},
+            "transient_term": with_t,
+            "input_roughness": roughness,
+            "input_spectrum": "smooth (a sweep)" if smooth else "random",
             "snr_db": line_snr_db(G, noise_var, outputs),
             "excitation_signal": "r" if reference is not None else "tau_m",
         }
@@ -299,3 +409,21 @@ def frf_lpm(
         f=f_all[centers], outputs=outputs, G=G, cov=cov, dof=q, noise_var=noise_var, coherence=coh,
         input="tau_m", method="closed-loop" if reference is not None else "lpm", sources=tuple(sources), meta=info,
     )
+
+
+def nonperiodic_notes(frf: FRFData) -> list[str]:
+    """What a user of a non-periodic FRF should be told: the band chosen from the input's power,
+    and a sweep fitted without the transient term."""
+    meta = frf.meta or {}
+    notes = []
+    sel = meta.get("selection", {})
+    if sel.get("band_source") == "input power":
+        hi = sel["band_hz"][1]
+        notes.append(f"non-periodic log: the lines where the input has power, {frf.f[0]:.4g}-{frf.f[-1]:.4g} Hz, are "
+                     f"used (input within {EXCITED_DB:g} dB of its strongest line within a decade up to {hi:.4g} Hz; "
+                     "--band FMIN:FMAX overrides)")
+    if meta.get("estimator") == "lpm" and meta.get("transient_term") is False:
+        notes.append("the input's spectrum is smooth (a sweep): the LPM fits the FRF without a transient term, which "
+                     "assumes the joint at rest at the start and the end of the record (end the sweep with a zero tail "
+                     "of a few decay times of the resonance)")
+    return notes
