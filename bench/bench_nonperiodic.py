@@ -62,7 +62,7 @@ def study(kind: str, runs: int, band=None, position_loop: float = 0.0, hysteresi
           friction: bool = True) -> bool:
     folder = Path(tempfile.mkdtemp(prefix="bench_nonperiodic_"))
     names = PARAMETER_NAMES
-    est, sds, failures, reported, bands = [], [], [], Counter(), []
+    est, sds, failures, reported, bands, seeds = [], [], [], Counter(), [], []
     t0 = time.perf_counter()
     truth = None
     for i in range(runs):
@@ -77,6 +77,7 @@ def study(kind: str, runs: int, band=None, position_loop: float = 0.0, hysteresi
             continue
         finally:
             lg.path.unlink()
+        seeds.append(seed)
         est.append([getattr(r.params, n) for n in names])
         sds.append([r.stddev[n] for n in names])
         reported[r.uncertainty.kind if r.uncertainty is not None else "noise"] += 1
@@ -111,6 +112,10 @@ def study(kind: str, runs: int, band=None, position_loop: float = 0.0, hysteresi
         print(f"  {name:<6} {err[:, i].mean():>9.4f} {(est[:, i].mean() - truth[i]) / se:>8.2f} "
               f"{np.max(np.abs(err[:, i])):>10.3f} {ratio:>10.3f} {cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13}"
               f"  {('ok' if good else 'FAIL') if judged else '(not judged)'}")
+    worst = np.argsort(-np.max(np.abs(err[:, [names.index(n) for n in JUDGED]]), axis=1))[:3]
+    print("  largest errors: " + "; ".join(
+        f"seed {seeds[w]}: " + ", ".join(f"{n} {err[w, names.index(n)]:+.3f} % (z {z[w, names.index(n)]:+.1f})" for n in JUDGED)
+        for w in worst))
     for f in failures:
         print(f"  failed: {f}")
     print(f"  {kind}: {'PASS' if ok else 'FAIL'} (J_M, J_L, K within 1 % in every run; coverage consistent with "

@@ -252,7 +252,7 @@ def _log_parts(log, outputs, transient_periods, method, options):
                 meta["gap_free_segment"] = [a, b]
             else:
                 meta["filled_samples"] = int(log.dropped)
-        keys = ("degree", "half_width", "step", "f_range")
+        keys = ("degree", "half_width", "step", "f_range", "differences", "transient")
         kw = {k: options.pop(k) for k in keys if k in options}
         _no_more(options, log)
         return frf_lpm(u, y, fs=plan.fs, reference=r, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta

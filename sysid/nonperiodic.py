@@ -412,8 +412,8 @@ def frf_lpm(
 
 
 def nonperiodic_notes(frf: FRFData) -> list[str]:
-    """What a user of a non-periodic FRF should be told: the band chosen from the input's power,
-    and a sweep fitted without the transient term."""
+    """What a user of a non-periodic FRF should be told: the band chosen from the input's power, a
+    sweep fitted without the transient term, and the friction a position loop brings to the fore."""
     meta = frf.meta or {}
     notes = []
     sel = meta.get("selection", {})
@@ -426,4 +426,9 @@ def nonperiodic_notes(frf: FRFData) -> list[str]:
         notes.append("the input's spectrum is smooth (a sweep): the LPM fits the FRF without a transient term, which "
                      "assumes the joint at rest at the start and the end of the record (end the sweep with a zero tail "
                      "of a few decay times of the resonance)")
+    if meta.get("estimator") in ("lpm", "h1") and frf.method == "closed-loop":
+        notes.append("non-periodic log in closed loop: a position loop keeps the joint near its start, so it moves "
+                     "slowly and its friction (not estimated on non-periodic logs) weighs far more than on a joint "
+                     "running free; if the fit fails or reports model error, excite open loop with the joint "
+                     "running free (docs/identification.md, non-periodic excitation)")
     return notes

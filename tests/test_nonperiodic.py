@@ -117,3 +117,24 @@ def test_fit_of_a_non_periodic_log_end_to_end(tmp_path, kind, args):
     notes = " ".join(res["fit"]["warnings"])
     assert "where the input has power" in notes
     assert ("smooth (a sweep)" in notes) == (kind == "chirp")
+
+
+def test_band_source_and_position_loop_note(tmp_path):
+    """The band of a non-periodic FRF: from the input's power unless given; a closed-loop
+    non-periodic log is told what the position loop does to friction."""
+    from sysid.log_frf import frf_from_log
+    from sysid.logs import read_log
+    from sysid.nonperiodic import nonperiodic_notes
+
+    log = tmp_path / "n.csv"
+    code, _, err = run_cli(["simulate", "noise", "-o", log, "--duration", "4", "--ideal", "--position-loop", "5", "-q"])
+    assert code == 0, err
+    lg = read_log(log)
+    auto = frf_from_log(lg)
+    assert auto.method == "closed-loop" and auto.meta["selection"]["band_source"] == "input power"
+    assert auto.f[-1] <= auto.meta["excited_band_hz"][1] < 600.0
+    given = frf_from_log(lg, band=(2.0, 100.0))
+    assert given.meta["selection"]["band_source"] == "given" and given.f[0] >= 2.0 and given.f[-1] <= 100.0
+    notes = " ".join(nonperiodic_notes(auto))
+    assert "where the input has power" in notes and "position loop" in notes
+    assert "position loop" not in " ".join(nonperiodic_notes(given)) or given.method == "closed-loop"
