@@ -568,7 +568,7 @@ def simulate_position_hold_cmd(
                   torque_decimals, angle_decimals)
 
 
-DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the excitation [s].")]
+DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the excitation \\[s].")]
 PositionLoopOpt = Annotated[str, typer.Option("--position-loop", metavar="HZ", help="Bandwidth of a PD position loop "
                                               "on theta_M that holds the joint, the excitation added as r [Hz]; 0: open "
                                               "loop, the joint runs free.")]
@@ -638,7 +638,7 @@ def simulate_chirp_cmd(
     fmin: Annotated[str, typer.Option("--fmin", metavar="HZ", help="Start frequency of the sweep [Hz].")] = "0.5",
     fmax: Annotated[str, typer.Option("--fmax", metavar="HZ", help="End frequency of the sweep [Hz].")] = "300",
     sweep: Annotated[str, typer.Option("--sweep", help="log (the same time per octave) | linear.")] = "log",
-    tail: Annotated[str, typer.Option("--tail", metavar="S", help="Zero input after the sweep [s].")] = "0",
+    tail: Annotated[str, typer.Option("--tail", metavar="S", help="Zero input after the sweep \\[s].")] = "0",
     rms: RmsOpt = "0.3",
     position_loop: PositionLoopOpt = "0",
     plant: PlantOpt = "cobot",

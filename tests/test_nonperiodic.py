@@ -138,3 +138,23 @@ def test_band_source_and_position_loop_note(tmp_path):
     notes = " ".join(nonperiodic_notes(auto))
     assert "where the input has power" in notes and "position loop" in notes
     assert "position loop" not in " ".join(nonperiodic_notes(given)) or given.method == "closed-loop"
+
+
+def test_excitation_signals_and_their_sidecar(tmp_path):
+    n = NoiseExcitation(fs=FS, duration=5.0, cutoff=200.0, rms=0.2, seed=3)
+    x = n.signal()
+    assert x.size == 10000 and abs(x.std() - 0.2) < 1e-12 and np.array_equal(x, n.signal())
+    assert not np.array_equal(x, NoiseExcitation(fs=FS, duration=5.0, cutoff=200.0, rms=0.2, seed=4).signal())
+    c = ChirpExcitation(fs=FS, duration=5.0, fmin=1.0, fmax=100.0, rms=0.2, tail=1.0)
+    y = c.signal()
+    assert y.size == 12000 and np.all(y[10000:] == 0) and abs(y[:10000].std() - 0.2) < 0.01
+    assert n.to_table()["kind"] == "noise" and "samples_per_period" not in c.to_table()
+    for bad, match in ((dict(cutoff=1200.0), "cutoff"), (dict(order=0), "order"), (dict(duration=-1.0), "duration")):
+        with pytest.raises(InputError, match=match):
+            NoiseExcitation(fs=FS, **{"duration": 5.0, **bad})
+    with pytest.raises(InputError, match="sweep"):
+        ChirpExcitation(fs=FS, duration=5.0, sweep="cubic")
+    code, _, err = run_cli(["simulate", "chirp", "-o", tmp_path / "c.csv", "--fmax", "1500"])
+    assert code == 2 and "fmax" in err and "Traceback" not in err and not (tmp_path / "c.csv").exists()
+    code, _, err = run_cli(["simulate", "noise", "-o", tmp_path / "n.csv", "--position-loop", "-1"])
+    assert code == 2 and "--position-loop" in err
