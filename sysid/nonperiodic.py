@@ -189,10 +189,11 @@ def excited_band(u: np.ndarray, fs: float, db: float = EXCITED_DB) -> tuple[floa
 
     The input's power spectral density (Welch, Hann segments of a tenth of the record) at each
     frequency is compared with the strongest density within a decade either side; the band is
-    the widest contiguous run of frequencies within ``db`` of it. The comparison within a decade
-    keeps the whole sweep of a log chirp (density falling as 1/f) and stops at the roll-off of
-    filtered noise (a 4th-order low-pass at 300 Hz: about 530 Hz, where the density is 20 dB
-    below the corner's).
+    the run of frequencies within ``db`` of it that holds the most power, from the last
+    frequency below it (0 when it starts at the lowest). The comparison within a decade keeps the
+    whole sweep of a log chirp (density falling as 1/f) and stops at the roll-off of filtered
+    noise (a 4th-order low-pass at 300 Hz: at about 450 Hz, the Welch density's resolution of
+    about 0.5 Hz included) and at a sweep's top.
     """
     from scipy.signal import welch
 
