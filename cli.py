@@ -391,66 +391,32 @@ DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Lengt
 PositionLoopOpt = Annotated[str, typer.Option("--position-loop", metavar="HZ", help="Bandwidth of a PD position loop "
                                               "on theta_M that holds the joint, the excitation added as r [Hz]; 0: open "
                                               "loop, the joint runs free.")]
-
-
-def _nonperiodic_sim(excitation, cfg, position_loop, out, columns, angle_unit, no_signals_table, torque_decimals,
-                     angle_decimals, json_, quiet) -> None:
-    """Shared tail of the noise and chirp scenarios: optional position loop, run, write."""
-    from sysid.simulator import nonperiodic_run, position_hold_gains, position_hold_table
-
-    bw = _flag_number("--position-loop", position_loop, float, " [Hz]")
-    if bw is not None and bw < 0:
-        raise InputError(f"--position-loop {position_loop}: expected a bandwidth >= 0 [Hz]")
-    ctrl = table = None
-    if bw:
-        ctrl, table = position_hold_table(cfg, **position_hold_gains(cfg.plant, bw))
-    with progress("simulating", quiet=quiet):
-        simlog = nonperiodic_run(cfg, excitation, controller=ctrl, controller_table=table)
-    _write_simlog(simlog, out, columns, angle_unit, not no_signals_table, (), json_, quiet, torque_decimals,
-                  angle_decimals)
+NpRmsOpt = Annotated[str, typer.Option("--rms", metavar="NM", help="rms of the excitation [N m].")]
 
 
 @simulate_app.command("noise")
+@with_sim_flags(plant="cobot", fs="2000")
 def simulate_noise_cmd(
     out: SimOut,
     duration: DurationOpt = "40",
     cutoff: Annotated[str, typer.Option("--cutoff", metavar="HZ", help="Butterworth low-pass corner [Hz].")] = "300",
     order: Annotated[str, typer.Option("--order", metavar="N", help="Butterworth order.")] = "4",
-    rms: RmsOpt = "0.3",
+    rms: NpRmsOpt = "0.3",
     position_loop: PositionLoopOpt = "0",
-    plant: PlantOpt = "cobot",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: Annotated[Optional[str], typer.Option("--fs", metavar="HZ", help="Sample rate [Hz] (default 2000).")] = "2000",
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = None,
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    bench,
 ) -> None:
     """Band-limited noise torque (white noise through a Butterworth low-pass): a non-periodic identification log."""
-    from sysid.random_excitation import NoiseExcitation
+    from sysid.api import simulate
 
-    _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    exc = NoiseExcitation(fs=cfg.fs, duration=_flag_number("--duration", duration, float, " [s]"),
-                          cutoff=_flag_number("--cutoff", cutoff, float, " [Hz]"), order=_flag_number("--order", order, int),
-                          rms=_flag_number("--rms", rms, float, " [N m]"), seed=cfg.seed)
-    _nonperiodic_sim(exc, cfg, position_loop, out, columns, angle_unit, no_signals_table, torque_decimals,
-                     angle_decimals, json_, quiet)
+    _simulate(lambda: simulate("noise", duration=duration, cutoff=cutoff, order=order, rms=rms,
+                               position_loop=position_loop, **bench), out, json_, quiet)
 
 
 @simulate_app.command("chirp")
+@with_sim_flags(plant="cobot", fs="2000")
 def simulate_chirp_cmd(
     out: SimOut,
     duration: DurationOpt = "40",
@@ -458,39 +424,18 @@ def simulate_chirp_cmd(
     fmax: Annotated[str, typer.Option("--fmax", metavar="HZ", help="End frequency of the sweep [Hz].")] = "300",
     sweep: Annotated[str, typer.Option("--sweep", help="log (the same time per octave) | linear.")] = "log",
     tail: Annotated[str, typer.Option("--tail", metavar="S", help="Zero input after the sweep \\[s].")] = "0",
-    rms: RmsOpt = "0.3",
+    rms: NpRmsOpt = "0.3",
     position_loop: PositionLoopOpt = "0",
-    plant: PlantOpt = "cobot",
-    set_: SetOpt = None,
-    curve: CurveOpt = None,
-    fs: Annotated[Optional[str], typer.Option("--fs", metavar="HZ", help="Sample rate [Hz] (default 2000).")] = "2000",
-    seed: SeedOpt = "0",
-    delay_samples: DelayOpt = None,
-    tau_s_noise: TsNoiseOpt = None,
-    current_noise: CurNoiseOpt = None,
-    jitter: JitterOpt = None,
-    stamps: StampsOpt = "uniform",
-    drop_rate: DropOpt = None,
-    ideal_: IdealOpt = False,
-    columns: ColumnsOpt = "canonical",
-    angle_unit: AngleUnitOpt = "counts",
-    no_signals_table: NoSignalsOpt = False,
-    torque_decimals: TorqueDecOpt = "6",
-    angle_decimals: AngleDecOpt = "9",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
+    *,
+    bench,
 ) -> None:
     """Swept-sine (chirp) torque: a non-periodic identification log."""
-    from sysid.random_excitation import ChirpExcitation
+    from sysid.api import simulate
 
-    _check_sim_out(out)
-    cfg = _sim_bench(plant, set_, curve, fs, seed, delay_samples, tau_s_noise, current_noise, jitter, ideal_, stamps, drop_rate)
-    exc = ChirpExcitation(fs=cfg.fs, duration=_flag_number("--duration", duration, float, " [s]"),
-                          fmin=_flag_number("--fmin", fmin, float, " [Hz]"), fmax=_flag_number("--fmax", fmax, float, " [Hz]"),
-                          rms=_flag_number("--rms", rms, float, " [N m]"), sweep=sweep,
-                          tail=_flag_number("--tail", tail, float, " [s]"))
-    _nonperiodic_sim(exc, cfg, position_loop, out, columns, angle_unit, no_signals_table, torque_decimals,
-                     angle_decimals, json_, quiet)
+    _simulate(lambda: simulate("chirp", duration=duration, fmin=fmin, fmax=fmax, sweep=sweep, tail=tail, rms=rms,
+                               position_loop=position_loop, **bench), out, json_, quiet)
 
 
 @simulate_app.command("stiffness")

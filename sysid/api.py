@@ -25,7 +25,7 @@ __all__ = ["read_log", "info", "frf", "fit", "stiffness", "simulate", "SCENARIOS
 
 #: Scenarios of :func:`simulate` (``sysid simulate SCENARIO``); the closed-loop ones with the
 #: joint-torque controllers, ``disturbance`` and ``reference``, are :func:`experiments.simulate`'s.
-SCENARIOS = ("multisine", "position-hold", "stiffness", "moving-joint", "fleet")
+SCENARIOS = ("multisine", "position-hold", "noise", "chirp", "stiffness", "moving-joint", "fleet")
 
 _READ_OPTIONS = ("map", "meta", "joint", "torque_constant", "fs")
 
@@ -601,6 +601,7 @@ def simulate(scenario: str, *, plant: str | None = None, set=None, curve=None, f
     ----------
     scenario : str
         ``multisine`` (open-loop identification), ``position-hold`` (closed-loop identification),
+        ``noise`` and ``chirp`` (non-periodic identification: band-limited noise, a swept sine),
         ``stiffness`` (load held, triangular torque sweep), ``moving-joint`` (a LARA8-like joint
         swept through its range under gravity) or ``fleet`` (many joints at several dates). The
         closed-loop scenarios ``disturbance`` and ``reference`` are :func:`experiments.simulate`'s.
@@ -639,7 +640,8 @@ def simulate(scenario: str, *, plant: str | None = None, set=None, curve=None, f
     **options
         The scenario's own options, named as its flags (``sysid simulate SCENARIO --help``):
         multisine ``excitation, periods, transient_periods, realizations, samples, fmin, fmax, grid,
-        rms``; position-hold those and ``bandwidth, kp, kd, ki, tau_d``; stiffness ``amplitude,
+        rms``; position-hold those and ``bandwidth, kp, kd, ki, tau_d``; noise ``duration, cutoff, order,
+        rms, position_loop``; chirp ``duration, fmin, fmax, sweep, tail, rms, position_loop``; stiffness ``amplitude,
         cycles, period, ramp``; moving-joint ``range, speeds, gravity, gravity_phase, tau_s,
         kinematic_error``; fleet ``robots, joints, dates, start, every_months, spread, k_drift,
         friction_drift, damping_drift, outliers, periods``.
@@ -669,6 +671,7 @@ def simulate(scenario: str, *, plant: str | None = None, set=None, curve=None, f
             raise InputError(f"scenario 'fleet': {', '.join(odd)} do not apply (each joint type has its bench)")
         return _fleet(seed=seed, **options)
     runners = {"multisine": _scenario_multisine, "position-hold": _scenario_position_hold,
+               "noise": _scenario_nonperiodic("noise", _noise_run), "chirp": _scenario_nonperiodic("chirp", _chirp_run),
                "stiffness": _scenario_stiffness, "moving-joint": _scenario_moving_joint}
     if scenario not in runners:
         raise InputError(f"scenario {scenario!r}: expected one of {', '.join(SCENARIOS)} "
@@ -698,6 +701,49 @@ def _scenario_position_hold(plant, jitter, common, options):
     run = _position_hold_run(common["fs"] is not None, **options)
     return bench_simulation(run, plant=plant or "paper",
                             jitter=_vendor_jitter(jitter, common["columns"], common["stamps"]), **common)
+
+
+def _nonperiodic_run(kind: str, position_loop=0.0, **design):
+    """The runner of the noise and chirp scenarios: the excitation open loop, or added as r to a PD
+    position loop of ``position_loop`` Hz."""
+    from .random_excitation import ChirpExcitation, NoiseExcitation
+    from .simulator import nonperiodic_run, position_hold_gains, position_hold_table
+
+    units = {"duration": (float, " [s]"), "cutoff": (float, " [Hz]"), "order": (int, ""), "rms": (float, " [N m]"),
+             "fmin": (float, " [Hz]"), "fmax": (float, " [Hz]"), "tail": (float, " [s]")}
+    values = {k: (parse_number(f"--{k}", v, *units[k]) if k in units else v) for k, v in design.items()}
+    bw = parse_number("--position-loop", position_loop, float, " [Hz]")
+    if bw < 0:
+        raise InputError(f"--position-loop {position_loop}: expected a bandwidth >= 0 [Hz]")
+
+    def run(cfg):
+        exc = (NoiseExcitation(fs=cfg.fs, seed=cfg.seed, **values) if kind == "noise"
+               else ChirpExcitation(fs=cfg.fs, **values))
+        ctrl = table = None
+        if bw:
+            ctrl, table = position_hold_table(cfg, **position_hold_gains(cfg.plant, bw))
+        return nonperiodic_run(cfg, exc, controller=ctrl, controller_table=table)
+
+    return run
+
+
+def _noise_run(duration=40.0, cutoff=300.0, order=4, rms=0.3, position_loop=0.0):
+    return _nonperiodic_run("noise", position_loop, duration=duration, cutoff=cutoff, order=order, rms=rms)
+
+
+def _chirp_run(duration=40.0, fmin=0.5, fmax=300.0, sweep="log", tail=0.0, rms=0.3, position_loop=0.0):
+    return _nonperiodic_run("chirp", position_loop, duration=duration, fmin=fmin, fmax=fmax, sweep=sweep, tail=tail,
+                            rms=rms)
+
+
+def _scenario_nonperiodic(kind: str, func: Callable):
+    def scenario(plant, jitter, common, options):
+        _scenario_options(kind, func, options)
+        common = dict(common, fs=2000.0 if common["fs"] is None else common["fs"])  # the cobot logger's rate
+        return bench_simulation(func(**options), plant=plant or "cobot",
+                                jitter=_vendor_jitter(jitter, common["columns"], common["stamps"]), **common)
+
+    return scenario
 
 
 def _stiffness_run(amplitude=None, cycles=3, period=10.0, ramp=0.2):
