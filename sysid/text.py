@@ -84,7 +84,8 @@ def _dropped_text(summary: dict) -> list:
 def frf_text(summary: dict) -> str:
     """A few lines for stderr from :func:`sysid.frf_data.frf_summary`."""
     est = summary.get("estimator") or summary["method"]
-    lines = [f"FRF {summary['method']} ({est}) from {', '.join(summary['sources'])}: {summary['lines']} lines "
+    method = summary["method"] if est == summary["method"] else f"{summary['method']} ({est})"
+    lines = [f"FRF {method} from {', '.join(summary['sources'])}: {summary['lines']} lines "
              f"{summary['f_min_hz']:.4g}-{summary['f_max_hz']:.4g} Hz, outputs {', '.join(summary['outputs'])}, "
              f"dof {summary['dof'] if summary['dof'] is not None else 'exact'}"]
     if "periods_used" in summary:
@@ -202,7 +203,8 @@ def stiffness_text(result, n_logs: int, r_note: str, check, out) -> str:
         f"  model {m.name} ({result.selection}): {coef}",
         "  alternatives: " + ", ".join(f"{a.name} BIC {a.bic:.1f}" for a in result.alternatives),
         f"  {result.width} {result.hysteresis_torque:.4g} +- {result.hysteresis_torque_stddev:.2g} N m, "
-        f"lost motion {result.lost_motion:.4g} +- {result.lost_motion_stddev:.2g} rad",
+        f"lost motion {result.lost_motion:.4g} rad"
+        + (f" +- {result.lost_motion_stddev:.2g} rad" if math.isfinite(result.lost_motion_stddev) else " (its stddev not identified)"),
         "  offsets: " + "; ".join(
             f"dtheta0 {o['dtheta0']:.6g} rad, tau0 {o['tau0']:.4g} N m" + ("" if o["identified"] else " (centre taken at mid-span)")
             for o in result.offsets),

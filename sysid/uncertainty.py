@@ -45,6 +45,12 @@ SIGNIFICANT_Z2 = 1.96**2
 MISFIT_SHARE = 0.6
 
 
+def _hz_range(lo: float, hi: float) -> str:
+    """``"73-81 Hz"``, or ``"81 Hz"`` for a range of one line (at the printed precision)."""
+    a, b = f"{lo:.3g}", f"{hi:.3g}"
+    return f"{a} Hz" if a == b else f"{a}-{b} Hz"
+
+
 @dataclass(frozen=True)
 class BandCheck:
     """One refit of the band-sensitivity check.
@@ -137,7 +143,7 @@ class Uncertainty:
         if self.kind == "noise":
             return (f"the model explains the data to the noise (residuals {self.noise_ratio:.2g} times the noise); "
                     f"the uncertainty reported is the noise's: {rel} (1 stddev)")
-        where = " and ".join(f"{lo:.3g}-{hi:.3g} Hz" for lo, hi, _ in self.misfit_hz[:3])
+        where = " and ".join(_hz_range(lo, hi) for lo, hi, _ in self.misfit_hz[:3])
         share = sum(s for _, _, s in self.misfit_hz[:3])
         noise = ", ".join(f"{n} {100 * self.stddev_random[n] / abs(v):.2g} %" for n, v in self.estimates.items())
         return (f"the model explains the data to {self.noise_ratio:.3g} times the noise; the misfit is at {where} "
