@@ -387,55 +387,61 @@ def simulate_position_hold_cmd(
               [multisine["excitation"]])
 
 
-DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the excitation \\[s].")]
-PositionLoopOpt = Annotated[str, typer.Option("--position-loop", metavar="HZ", help="Bandwidth of a PD position loop "
-                                              "on theta_M that holds the joint, the excitation added as r [Hz]; 0: open "
-                                              "loop, the joint runs free.")]
-NpRmsOpt = Annotated[str, typer.Option("--rms", metavar="NM", help="rms of the excitation [N m].")]
+#: The options of the non-periodic excitations (noise and chirp), entries as in SIM_FLAGS.
+NONPERIODIC_FLAGS = (
+    ("duration", Annotated[str, typer.Option("--duration", metavar="S", help="Length of the excitation \\[s].")], "40", "duration"),
+    ("rms", Annotated[str, typer.Option("--rms", metavar="NM", help="rms of the excitation [N m].")], "0.3", "rms"),
+    ("position_loop", Annotated[str, typer.Option("--position-loop", metavar="HZ", help="Bandwidth of a PD position loop "
+                                                  "on theta_M that holds the joint, the excitation added as r [Hz]; 0: open "
+                                                  "loop, the joint runs free.")], "0", "position_loop"),
+)
+
+
+def with_nonperiodic_flags(command):
+    """Give a simulate command the non-periodic excitations' options (:data:`NONPERIODIC_FLAGS`),
+    received as ``excitation`` (keywords of :func:`sysid.simulate`)."""
+    return _with_flags(NONPERIODIC_FLAGS, "excitation", _sim_keywords)(command)
 
 
 @simulate_app.command("noise")
 @with_sim_flags(plant="cobot", fs="2000")
+@with_nonperiodic_flags
 def simulate_noise_cmd(
     out: SimOut,
-    duration: DurationOpt = "40",
     cutoff: Annotated[str, typer.Option("--cutoff", metavar="HZ", help="Butterworth low-pass corner [Hz].")] = "300",
     order: Annotated[str, typer.Option("--order", metavar="N", help="Butterworth order.")] = "4",
-    rms: NpRmsOpt = "0.3",
-    position_loop: PositionLoopOpt = "0",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
     *,
+    excitation,
     bench,
 ) -> None:
     """Band-limited noise torque (white noise through a Butterworth low-pass): a non-periodic identification log."""
     from sysid.api import simulate
 
-    _simulate(lambda: simulate("noise", duration=duration, cutoff=cutoff, order=order, rms=rms,
-                               position_loop=position_loop, **bench), out, json_, quiet)
+    _simulate(lambda: simulate("noise", cutoff=cutoff, order=order, **excitation, **bench), out, json_, quiet)
 
 
 @simulate_app.command("chirp")
 @with_sim_flags(plant="cobot", fs="2000")
+@with_nonperiodic_flags
 def simulate_chirp_cmd(
     out: SimOut,
-    duration: DurationOpt = "40",
     fmin: Annotated[str, typer.Option("--fmin", metavar="HZ", help="Start frequency of the sweep [Hz].")] = "0.5",
     fmax: Annotated[str, typer.Option("--fmax", metavar="HZ", help="End frequency of the sweep [Hz].")] = "300",
     sweep: Annotated[str, typer.Option("--sweep", help="log (the same time per octave) | linear.")] = "log",
     tail: Annotated[str, typer.Option("--tail", metavar="S", help="Zero input after the sweep \\[s].")] = "0",
-    rms: NpRmsOpt = "0.3",
-    position_loop: PositionLoopOpt = "0",
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
     *,
+    excitation,
     bench,
 ) -> None:
     """Swept-sine (chirp) torque: a non-periodic identification log."""
     from sysid.api import simulate
 
-    _simulate(lambda: simulate("chirp", duration=duration, fmin=fmin, fmax=fmax, sweep=sweep, tail=tail, rms=rms,
-                               position_loop=position_loop, **bench), out, json_, quiet)
+    _simulate(lambda: simulate("chirp", fmin=fmin, fmax=fmax, sweep=sweep, tail=tail, **excitation, **bench),
+              out, json_, quiet)
 
 
 @simulate_app.command("stiffness")
