@@ -246,11 +246,15 @@ def fit_task(task: BatchTask, options: FitOptions, command: Sequence[str] | None
 
 
 def _warm_worker() -> None:
-    """Import the fit's modules once per worker process (not once per log)."""
+    """Import the fit's modules once per worker process (not once per log); one FFT thread per
+    worker, since the pool already has a worker per core."""
     import sysid.log_fit  # noqa: F401
+    import sysid.longfft
     import sysid.log_frf  # noqa: F401
     import sysid.logs  # noqa: F401
     import sysid.params  # noqa: F401
+
+    sysid.longfft.WORKERS = 1
 
 
 # --------------------------------------------------------------------------- engines
