@@ -13,10 +13,11 @@ one-line message the command prints; messages name the command-line flag of a pa
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 from .errors import InputError
 
@@ -317,8 +318,8 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
     if options is None:
         options = fit_options(**keywords)
     else:
-        defaults = fit_options.__defaults__
-        changed = [k for k, d in zip(keywords, defaults) if keywords[k] != d and not (k == "exclude" and not keywords[k])]
+        defaults = {k: p.default for k, p in inspect.signature(fit_options).parameters.items()}
+        changed = [k for k in keywords if keywords[k] != defaults[k] and not (k == "exclude" and not keywords[k])]
         if changed:
             raise InputError(f"fit: options= with {', '.join(changed)}: give the options one way")
         if not isinstance(options, FitOptions):
@@ -336,9 +337,9 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
         paths = [Path(p) for p in items]
         read, used = read_inputs(paths, options, progress)
         return fit_data(read, options, used, command=command, where=str(paths[0]))
-    logs = _read_logs(items, {k: v for k, v in zip(_READ_OPTIONS, (options.maps, options.meta, options.joint,
-                                                                   options.torque_constant, options.fs))},
-                      progress)
+    read = dict(map=options.maps, meta=options.meta, joint=options.joint, torque_constant=options.torque_constant,
+                fs=options.fs)
+    logs = _read_logs(items, read, progress)
     used = [lg.path for lg in logs] + [lg.meta_path for lg in logs if lg.meta_path is not None]
     return fit_data(logs, options, used, command=command)
 
@@ -681,7 +682,6 @@ def simulate(scenario: str, *, plant: str | None = None, set=None, curve=None, f
 
 def _scenario_options(scenario: str, func: Callable, options: dict, *more: Callable) -> None:
     """Refuse an option that none of the runner factories ``func``, ``more`` takes."""
-    import inspect
 
     known = [p.name for f in (func, *more) for p in inspect.signature(f).parameters.values()
              if p.name not in ("fs_given", "hold") and p.kind is not p.VAR_KEYWORD]
