@@ -850,6 +850,42 @@ class DisturbanceEstimate:
         }
 
 
+def _sine_ls(t: np.ndarray, yc: np.ndarray, y_mean: float, freq_hz: float, sse: bool = False):
+    """Least squares of ``y`` on ``(sin, cos, 1)`` at ``freq_hz``: ``(a, b, offset, sse or None)``.
+
+    ``yc`` is ``y`` minus its mean ``y_mean``. The constant is projected out by centring the sine
+    and cosine, which leaves a 2 x 2 system (well conditioned once the record spans a fair part of
+    a period); its solution is the least-squares one. This replaces ``numpy.linalg.lstsq`` on the
+    ``n x 3`` design, whose SVD and copies cost several times the sines themselves on long records.
+    A nearly singular system (a record far shorter than the period, a zero frequency) goes to
+    ``lstsq``.
+    """
+    wt = (2.0 * np.pi * freq_hz) * t
+    s, c = np.sin(wt), np.cos(wt)
+    del wt
+    ms, mc = float(s.mean()), float(c.mean())
+    s -= ms
+    c -= mc
+    sss, scc, ssc = float(s @ s), float(c @ c), float(s @ c)
+    det = sss * scc - ssc * ssc
+    if not det > 1e-6 * sss * scc:
+        D = np.column_stack([s + ms, c + mc, np.ones_like(t)])
+        (a, b, off), *_ = np.linalg.lstsq(D, yc + y_mean, rcond=None)
+        r = (yc + y_mean) - D @ np.array([a, b, off]) if sse else None
+        return float(a), float(b), float(off), (float(r @ r) if sse else None)
+    ssy, scy = float(s @ yc), float(c @ yc)
+    a = (scc * ssy - ssc * scy) / det
+    b = (sss * scy - ssc * ssy) / det
+    off = y_mean - a * ms - b * mc
+    if not sse:
+        return a, b, off, None
+    s *= a
+    c *= b
+    r = yc - s
+    r -= c
+    return a, b, off, float(r @ r)
+
+
 def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tuple[float, float, float, float]:
     """Least-squares sine ``offset + amplitude sin(2 pi f t + phase)``.
 
@@ -861,39 +897,31 @@ def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tupl
     freq_hz, amplitude, phase, offset : float
         [Hz], [units of y], [rad], [units of y].
     """
+    from sysid.longfft import rfft
+
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
-
-    def design(f):
-        w = 2.0 * np.pi * f
-        return np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
-
-    def ls(f, D=None):
-        coef, *_ = np.linalg.lstsq(design(f) if D is None else D, y, rcond=None)
-        return coef
-
-    def sse(f):
-        D = design(f)  # once per trial frequency: the sines of a long record cost more than the solve
-        r = y - D @ ls(f, D)
-        return float(r @ r)
+    y_mean = float(y.mean()) if len(y) else 0.0
+    yc = y - y_mean
 
     if freq_hz is None:
         n = len(y)
         dt = float(np.median(np.diff(t)))
-        spec = np.abs(np.fft.rfft((y - y.mean()) * np.hanning(n)))
+        spec = np.abs(rfft(yc * np.hanning(n)))
         spec[0] = 0.0
         k = int(np.argmax(spec))
+        del spec
         df = 1.0 / (n * dt)
         if k == 0:
-            return 0.0, 0.0, 0.0, float(y.mean())
+            return 0.0, 0.0, 0.0, y_mean
         res = minimize_scalar(
-            sse,
+            lambda f: _sine_ls(t, yc, y_mean, f, sse=True)[3],
             bounds=(max((k - 1) * df, 0.25 * df), (k + 1) * df),
             method="bounded",
             options={"xatol": 1e-10 * df},
         )
         freq_hz = float(res.x)
-    a, b, c = ls(freq_hz)
+    a, b, c, _ = _sine_ls(t, yc, y_mean, freq_hz)
     return float(freq_hz), float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 
 

@@ -168,6 +168,33 @@ def test_fit_sine():
     assert (f, a, ph, off) == pytest.approx((1.37, 0.7, 0.4, 0.3), rel=1e-6, abs=1e-8)
 
 
+def _fit_sine_lstsq(t, y, freq_hz):
+    """The plain least squares on the n x 3 design that fit_sine's 2 x 2 solution replaces."""
+    w = 2.0 * np.pi * freq_hz
+    D = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    (a, b, c), *_ = np.linalg.lstsq(D, y, rcond=None)
+    r = y - D @ np.array([a, b, c])
+    return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c), float(r @ r)
+
+
+@pytest.mark.parametrize("freq, duration", [(1.0, 60.0), (1.37, 2.0), (1.0, 0.3), (0.01, 0.3), (0.0, 1.0)])
+def test_fit_sine_equals_lstsq(freq, duration):
+    """The centred 2 x 2 normal equations give lstsq's sine (and its residual), from many periods
+    down to a record far shorter than one period, and at zero frequency (where fit_sine hands
+    over to lstsq)."""
+    from experiments.replay import _sine_ls
+
+    rng = np.random.default_rng(3)
+    n = 6000
+    t = np.sort(rng.uniform(0.0, duration, n))
+    y = 0.2 + 0.8 * np.sin(2 * np.pi * freq * t + 1.1) + rng.normal(0.0, 0.05, n)
+    amp, ph, off, sse = _fit_sine_lstsq(t, y, freq)
+    f, a, p, o = fit_sine(t, y, freq)
+    assert (a, p, o) == pytest.approx((amp, ph, off), rel=1e-9, abs=1e-12)
+    m = float(y.mean())
+    assert _sine_ls(t, y - m, m, freq, sse=True)[3] == pytest.approx(sse, rel=1e-9)
+
+
 def test_disturbance_recovery_ideal_bench():
     spec = paper_spec("prop")
     log = _bench_log(spec, duration=2.0, ideal=True)
