@@ -36,6 +36,7 @@ from experiments.controllers import ControllerSpec
 from experiments.replay import (
     DisturbanceEstimate,
     ReplayResult,
+    SineBasis,
     estimate_disturbance,
     fit_sine,
     replay,
@@ -443,16 +444,25 @@ class Evaluation:
 
 
 # ------------------------------------------------------------------ variants
-def _time_gain(resp: Response, freq_hz: float, amplitude: float) -> float:
-    """|T_S| at ``freq_hz`` in a time response over the disturbance amplitude [-]."""
+def _basis(t: np.ndarray, freq_hz: float, basis: SineBasis | None) -> SineBasis:
+    """``basis`` when it is that of ``t`` at ``freq_hz``, else a new one."""
+    if basis is not None and basis.freq_hz == float(freq_hz) and (basis.t is t or np.array_equal(basis.t, t)):
+        return basis
+    return SineBasis(t, freq_hz)
+
+
+def _time_gain(resp: Response, freq_hz: float, amplitude: float, basis: SineBasis | None = None):
+    """``(|T_S| at freq_hz in a time response over the disturbance amplitude [-], the sine basis
+    used)``; ``basis`` is reused when it is that of the response's window at ``freq_hz``."""
     if resp.diverged:
-        return math.inf
+        return math.inf, basis
     if not amplitude:
-        return math.nan
+        return math.nan, basis
     t, y = resp.t[resp.window], resp.tau_s[resp.window]
     if len(t) < 16:
-        return math.nan
-    return fit_sine(t, y, freq_hz)[1] / abs(amplitude)
+        return math.nan, basis
+    basis = _basis(t, freq_hz, basis)
+    return fit_sine(t, y, freq_hz, basis=basis)[1] / abs(amplitude), basis
 
 
 def variant_specs(base: ControllerSpec, plant: TwoMassParams, kn_ratios: Sequence[float]) -> list[tuple[ControllerSpec, float | None]]:
@@ -479,6 +489,7 @@ def evaluate_variants(
     f_hz: np.ndarray | None = None,
     window: slice = slice(None),
     amplitude: float | None = None,
+    sine_basis: SineBasis | None = None,
 ) -> tuple[VariantResult, ...]:
     """Every variant with ``plant``: linear analysis plus the time response to ``d_l``.
 
@@ -505,10 +516,14 @@ def evaluate_variants(
         Samples over which RMS and peak joint torque are taken.
     amplitude : float, optional
         Amplitude of the sinusoidal disturbance [N m] for ``time_gain`` (default: max |d_l|).
+    sine_basis : SineBasis, optional
+        The sines of the responses' window at ``disturbance_hz``, when the caller has them (the
+        time gains' sine fits share one basis).
     """
     amp = float(np.max(np.abs(d_l))) if amplitude is None and len(d_l) else (amplitude or 0.0)
     f = default_grid(base.sample_time) if f_hz is None else f_hz
     out = []
+    basis = sine_basis
     for spec, ratio in variant_specs(base, plant, kn_ratios):
         a = analyze(plant, spec, f, disturbance_hz, kn_ratio=ratio)
         if bench is None:
@@ -517,7 +532,8 @@ def evaluate_variants(
         else:
             resp = bench_response(bench, spec, tau_ref, d_l, window=window)
             model = "bench"
-        out.append(VariantResult(a, resp, model, _time_gain(resp, disturbance_hz, amp)))
+        gain, basis = _time_gain(resp, disturbance_hz, amp, basis)
+        out.append(VariantResult(a, resp, model, gain))
     return tuple(out)
 
 
@@ -643,7 +659,7 @@ def evaluate_paper(
         ):
             a = analyze(plant, spec, f, freq_hz, kn_ratio=ratio)
             resp = bench_response(cfg, spec, None, d, window=window)
-            bench_runs.append(VariantResult(a, resp, "bench", _time_gain(resp, freq_hz, amplitude)))
+            bench_runs.append(VariantResult(a, resp, "bench", _time_gain(resp, freq_hz, amplitude)[0]))
     claims = [Claim(c.claim, c.holds, c.detail, "frequency") for c in _paper_claims(variants, kn_ratios)]
     claims += _time_claims(variants, d, bench_runs)
     return Evaluation(
@@ -772,6 +788,7 @@ def evaluate_logs(
     tick = progress or (lambda n=1: None)
     evals = []
     first = None
+    basis = None  # the sines at the disturbance frequency on the first log's time grid
     for log in logs:
         name = _log_name(log)
         table = log.table("controller")
@@ -815,9 +832,10 @@ def evaluate_logs(
             rms_err = rms_c = math.inf
         rms_logged = float(np.std(logged))
         rms_f, rms_lf = _filtered_error(pred, logged, 1.0 / log.dt, dl_cutoff_hz)
+        basis = _basis(resp.t, f_d, basis) if f_d > 0 else basis
         twin = TwinComparison(
             resp.t, pred, logged, rms_err, rms_c, rms_logged, rms_f, rms_lf, dl_cutoff_hz, model, d_src,
-            _phasor(resp.t, pred, f_d), _phasor(resp.t, logged, f_d),
+            _phasor(resp.t, pred, f_d, basis), _phasor(resp.t, logged, f_d, basis),
         )
         evals.append(LogEvaluation(name, spec, rep, est, twin, f_d, amp, source))
         tick(1)
@@ -828,7 +846,8 @@ def evaluate_logs(
     d0 = disturbance_signal(n0, fs0, le0.disturbance_amplitude, le0.disturbance_hz)
     bench = _twin_bench(plant, curve, spec0) if curve is not None else None
     variants = evaluate_variants(
-        plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench, amplitude=le0.disturbance_amplitude
+        plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench, amplitude=le0.disturbance_amplitude,
+        sine_basis=basis,
     )
     tick(len(variants))
     notes = []
@@ -854,11 +873,12 @@ def evaluate_logs(
     )
 
 
-def _phasor(t: np.ndarray, y: np.ndarray, freq_hz: float) -> complex:
-    """Component of ``y`` at ``freq_hz`` as ``a + j b`` of ``a sin + b cos`` (least squares)."""
+def _phasor(t: np.ndarray, y: np.ndarray, freq_hz: float, basis: SineBasis | None = None) -> complex:
+    """Component of ``y`` at ``freq_hz`` as ``a + j b`` of ``a sin + b cos`` (least squares;
+    ``basis``: the sines of ``t`` at ``freq_hz``, when at hand)."""
     if not np.all(np.isfinite(y)) or freq_hz <= 0:
         return complex("nan")
-    _, amp, ph, _ = fit_sine(t, y, freq_hz)
+    _, amp, ph, _ = fit_sine(t, y, freq_hz, basis=basis)
     return complex(amp * math.cos(ph), amp * math.sin(ph))
 
 

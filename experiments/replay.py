@@ -52,6 +52,7 @@ __all__ = [
     "diagnose",
     "replay",
     "DisturbanceEstimate",
+    "SineBasis",
     "fit_sine",
     "estimate_disturbance",
 ]
@@ -850,47 +851,85 @@ class DisturbanceEstimate:
         }
 
 
-def _sine_ls(t: np.ndarray, yc: np.ndarray, y_mean: float, freq_hz: float, sse: bool = False):
-    """Least squares of ``y`` on ``(sin, cos, 1)`` at ``freq_hz``: ``(a, b, offset, sse or None)``.
+class SineBasis:
+    """The centred sine and cosine of ``2 pi freq_hz t`` and their Gram matrix: the least-squares
+    sine ``a sin + b cos + offset`` of any signal on this time grid (:meth:`fit`).
 
-    ``yc`` is ``y`` minus its mean ``y_mean``. The constant is projected out by centring the sine
-    and cosine, which leaves a 2 x 2 system (well conditioned once the record spans a fair part of
-    a period); its solution is the least-squares one. This replaces ``numpy.linalg.lstsq`` on the
-    ``n x 3`` design, whose SVD and copies cost several times the sines themselves on long records.
+    Centring the sine and cosine projects out the constant and leaves a 2 x 2 system (well
+    conditioned once the record spans a fair part of a period), whose solution is the
+    least-squares one. This replaces ``numpy.linalg.lstsq`` on the ``n x 3`` design, whose SVD
+    and copies cost several times the sines themselves on long records; and one basis serves
+    every signal on the same grid at the same frequency (the controller variants' responses).
     A nearly singular system (a record far shorter than the period, a zero frequency) goes to
     ``lstsq``.
+
+    ``buffers``: two arrays like ``t`` to hold the sine and cosine (reused over the trial
+    frequencies of a search: a fresh array of a long record costs its page faults again).
     """
-    wt = (2.0 * np.pi * freq_hz) * t
-    s, c = np.sin(wt), np.cos(wt)
-    del wt
-    ms, mc = float(s.mean()), float(c.mean())
-    s -= ms
-    c -= mc
-    sss, scc, ssc = float(s @ s), float(c @ c), float(s @ c)
-    det = sss * scc - ssc * ssc
-    if not det > 1e-6 * sss * scc:
-        D = np.column_stack([s + ms, c + mc, np.ones_like(t)])
-        (a, b, off), *_ = np.linalg.lstsq(D, yc + y_mean, rcond=None)
-        r = (yc + y_mean) - D @ np.array([a, b, off]) if sse else None
-        return float(a), float(b), float(off), (float(r @ r) if sse else None)
-    ssy, scy = float(s @ yc), float(c @ yc)
-    a = (scc * ssy - ssc * scy) / det
-    b = (sss * scy - ssc * ssy) / det
-    off = y_mean - a * ms - b * mc
-    if not sse:
-        return a, b, off, None
-    s *= a
-    c *= b
-    r = yc - s
-    r -= c
-    return a, b, off, float(r @ r)
+
+    def __init__(self, t: np.ndarray, freq_hz: float, buffers=None):
+        t = np.asarray(t, dtype=float)
+        s, c = (np.empty_like(t), np.empty_like(t)) if buffers is None else buffers
+        np.multiply(t, 2.0 * np.pi * freq_hz, out=c)
+        np.sin(c, out=s)
+        np.cos(c, out=c)
+        self.t, self.freq_hz = t, float(freq_hz)
+        self.ms, self.mc = (float(s.mean()), float(c.mean())) if len(t) else (0.0, 0.0)
+        s -= self.ms
+        c -= self.mc
+        self.s, self.c = s, c
+        self.sss, self.scc, self.ssc = float(s @ s), float(c @ c), float(s @ c)
+        self.det = self.sss * self.scc - self.ssc * self.ssc
+        self.singular = not self.det > 1e-6 * self.sss * self.scc
+
+    def fit(self, y: np.ndarray, y_mean: float | None = None, centred: bool = False, work=None):
+        """``(a, b, offset, sse)`` of ``y`` (``y_mean``: its mean; ``centred``: ``y`` is already
+        minus its mean). ``work`` (an array like ``t``) asks for the residual sum of squares
+        ``sse`` (else None), computed there."""
+        y = np.asarray(y, dtype=float)
+        if y_mean is None:
+            y_mean = float(y.mean()) if len(y) else 0.0
+        if self.singular:
+            return self._lstsq(y + y_mean if centred else y, work is not None)
+        s, c = self.s, self.c
+        if centred:
+            ssy, scy = float(s @ y), float(c @ y)
+        else:  # s . (y - mean) without the copy
+            ssy, scy = float(s @ y) - y_mean * float(s.sum()), float(c @ y) - y_mean * float(c.sum())
+        a = (self.scc * ssy - self.ssc * scy) / self.det
+        b = (self.sss * scy - self.ssc * ssy) / self.det
+        off = y_mean - a * self.ms - b * self.mc
+        if work is None:
+            return a, b, off, None
+        r = work  # minus the residual, a s + b c - (y - mean), in blocks: no temporary of the record's size
+        step = 1 << 16
+        for i in range(0, len(r), step):
+            j = i + step
+            ri = r[i:j]
+            np.multiply(s[i:j], a, out=ri)
+            ri -= y[i:j]
+            if not centred:
+                ri += y_mean
+            ri += b * c[i:j]
+        return a, b, off, float(r @ r)
+
+    def _lstsq(self, y: np.ndarray, sse: bool):
+        D = np.column_stack([self.s + self.ms, self.c + self.mc, np.ones_like(self.t)])
+        (a, b, off), *_ = np.linalg.lstsq(D, y, rcond=None)
+        if not sse:
+            return float(a), float(b), float(off), None
+        r = y - D @ np.array([a, b, off])
+        return float(a), float(b), float(off), float(r @ r)
 
 
-def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tuple[float, float, float, float]:
+def fit_sine(
+    t: np.ndarray, y: np.ndarray, freq_hz: float | None = None, basis: SineBasis | None = None
+) -> tuple[float, float, float, float]:
     """Least-squares sine ``offset + amplitude sin(2 pi f t + phase)``.
 
     Without ``freq_hz`` the frequency is the largest periodogram peak (Hann
-    window, DC excluded), refined by least squares nearby.
+    window, DC excluded), refined by least squares nearby. ``basis`` (a :class:`SineBasis` of
+    ``t`` at ``freq_hz``) saves computing the sines again for another signal on the same grid.
 
     Returns
     -------
@@ -901,12 +940,11 @@ def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tupl
 
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
-    y_mean = float(y.mean()) if len(y) else 0.0
-    yc = y - y_mean
-
     if freq_hz is None:
         n = len(y)
         dt = float(np.median(np.diff(t)))
+        y_mean = float(y.mean())
+        yc = y - y_mean
         spec = np.abs(rfft(yc * np.hanning(n)))
         spec[0] = 0.0
         k = int(np.argmax(spec))
@@ -914,14 +952,20 @@ def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tupl
         df = 1.0 / (n * dt)
         if k == 0:
             return 0.0, 0.0, 0.0, y_mean
+        buffers = (np.empty_like(t), np.empty_like(t))
+        work = np.empty_like(t)
         res = minimize_scalar(
-            lambda f: _sine_ls(t, yc, y_mean, f, sse=True)[3],
+            lambda f: SineBasis(t, f, buffers).fit(yc, 0.0, centred=True, work=work)[3],
             bounds=(max((k - 1) * df, 0.25 * df), (k + 1) * df),
             method="bounded",
             options={"xatol": 1e-10 * df},
         )
         freq_hz = float(res.x)
-    a, b, c, _ = _sine_ls(t, yc, y_mean, freq_hz)
+        a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
+    else:
+        if basis is None or basis.freq_hz != float(freq_hz) or basis.t is not t and not np.array_equal(basis.t, t):
+            basis = SineBasis(t, freq_hz)
+        a, b, c, _ = basis.fit(y)
     return float(freq_hz), float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 
 

@@ -182,7 +182,7 @@ def test_fit_sine_equals_lstsq(freq, duration):
     """The centred 2 x 2 normal equations give lstsq's sine (and its residual), from many periods
     down to a record far shorter than one period, and at zero frequency (where fit_sine hands
     over to lstsq)."""
-    from experiments.replay import _sine_ls
+    from experiments.replay import SineBasis
 
     rng = np.random.default_rng(3)
     n = 6000
@@ -191,8 +191,11 @@ def test_fit_sine_equals_lstsq(freq, duration):
     amp, ph, off, sse = _fit_sine_lstsq(t, y, freq)
     f, a, p, o = fit_sine(t, y, freq)
     assert (a, p, o) == pytest.approx((amp, ph, off), rel=1e-9, abs=1e-12)
+    basis = SineBasis(t, freq)
     m = float(y.mean())
-    assert _sine_ls(t, y - m, m, freq, sse=True)[3] == pytest.approx(sse, rel=1e-9)
+    for yy, mean, centred in ((y, None, False), (y - m, m, True)):
+        assert basis.fit(yy, mean, centred, work=np.empty_like(t))[3] == pytest.approx(sse, rel=1e-9)
+    assert fit_sine(t, 2.0 * y, freq, basis=basis)[1] == pytest.approx(2.0 * amp, rel=1e-9)
 
 
 def test_disturbance_recovery_ideal_bench():
