@@ -112,16 +112,43 @@ def _zigzag(x: list, delta: float) -> list:
 
 def _smoothed_rate(x: np.ndarray, h: int, dt: float) -> np.ndarray:
     """Difference of the means of the next and the previous ``h`` samples over ``h dt``."""
-    n = len(x)
-    h = int(max(1, min(h, n // 4)))
-    xp = np.empty(n + 2 * h + 1)
-    xp[0] = 0.0
-    xp[1 : h + 1] = 0.0
-    xp[h + 1 : n + h + 1] = x - x[0]
-    xp[n + h + 1 :] = x[-1] - x[0]
-    cs = np.cumsum(xp)  # cs[j] = sum of the first j padded samples
-    # (mean of the next h samples - mean of the previous h samples, this one included) / (h dt)
-    return (cs[2 * h + 1 : n + 2 * h + 1] - 2.0 * cs[h + 1 : n + h + 1] + cs[1 : n + 1]) / (h * h * dt)
+    return _RateWindows(x, h).rate(h, dt)
+
+
+class _RateWindows:
+    """:func:`_smoothed_rate` for several windows ``h`` from one running sum.
+
+    The record ``x - x[0]`` is padded with ``H`` zeros in front and ``H`` copies of its last value
+    behind, and summed once; the rate over any ``h <= H`` is then three shifted slices of that sum.
+    The padding only adds zeros before and repeats the same values after, so the sums at the
+    indices a window ``h`` reads are those of its own padded record, bit for bit.
+    """
+
+    def __init__(self, x: np.ndarray, H: int):
+        n = len(x)
+        self.x, self.n, self.H = x, n, int(max(1, min(H, n // 4)))
+        H = self.H
+        cs = np.empty(n + 2 * H + 1)
+        cs[: H + 1] = 0.0
+        np.subtract(x, x[0], out=cs[H + 1 : n + H + 1])
+        cs[n + H + 1 :] = x[-1] - x[0]
+        np.cumsum(cs, out=cs)  # cs[j] = sum of the first j padded samples
+        self.cs = cs
+
+    def rate(self, h: int, dt: float, out: np.ndarray | None = None) -> np.ndarray:
+        n = self.n
+        h = int(max(1, min(h, n // 4)))
+        if h > self.H:  # pragma: no cover - callers size H for their largest window
+            return _RateWindows(self.x, h).rate(h, dt, out)
+        o = self.H - h  # the padded record of window h starts o samples into this one
+        cs = self.cs[o:]
+        # (mean of the next h samples - mean of the previous h samples, this one included) / (h dt)
+        out = np.empty(n) if out is None else out
+        np.multiply(cs[h + 1 : n + h + 1], 2.0, out=out)
+        np.subtract(cs[2 * h + 1 : n + 2 * h + 1], out, out=out)
+        out += cs[1 : n + 1]
+        out /= h * h * dt
+        return out
 
 
 def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) -> Branches:
@@ -151,8 +178,9 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     turns = np.minimum(np.asarray(turns_d) * m + m // 2, n - 1)
     turns[0] = 0
     turns[-1] = n - 1
-    seg = np.searchsorted(turns, np.arange(n), side="right") - 1
-    seg = np.clip(seg, 0, len(turns) - 2)
+    # the segment of each sample: j where turns[j] <= k < turns[j + 1], the last sample in the last
+    seg = np.repeat(np.arange(len(turns) - 1), np.diff(turns))
+    seg = np.append(seg, len(turns) - 2)
     xt = xd[np.asarray(turns_d)]
     direction = np.sign(np.diff(xt))
     label = direction[seg].astype(np.int8)
@@ -170,17 +198,25 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
     noise variance (robust variance of the rate minus the rate over twice the window)
     is below 5 % of the rate's variance; returns the rate and that noise variance."""
     h = max(1, h0)
-    rate = _smoothed_rate(x, h, dt)
+    top = 2 * h
+    while top <= hmax:  # the largest window the doubling can reach
+        top *= 2
+    windows = _RateWindows(x, top)
+    rate = windows.rate(h, dt)
+    r2 = np.empty_like(rate)
+    dr = np.empty_like(rate)
     while True:
-        r2 = _smoothed_rate(x, 2 * h, dt)
-        dr = (rate - r2)[use]
-        if len(dr) == 0:
+        windows.rate(2 * h, dt, out=r2)
+        np.subtract(rate, r2, out=dr)
+        d = dr[use]
+        if len(d) == 0:
             return rate, 0.0
-        noise = (1.4826 * float(np.median(np.abs(dr - np.median(dr))))) ** 2
+        noise = (1.4826 * float(np.median(np.abs(d - np.median(d))))) ** 2
+        del d
         spread = float(np.var(rate[use]))
         if noise <= 0.05 * spread or 2 * h > hmax:
             return rate, noise
-        h, rate = 2 * h, r2
+        h, rate, r2 = 2 * h, r2, rate
 
 
 def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:

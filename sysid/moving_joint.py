@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import BSpline
-from scipy.signal import savgol_filter
 
 from . import kinematic_error as ke
 from .branches import detect_branches
@@ -93,6 +92,8 @@ def joint_motion(theta_m, R: float, dt: float, window: float = 0.1) -> tuple[np.
         g = np.gradient(q, dt)
         a = np.gradient(g, dt)
         return g, a, a
+    from scipy.signal import savgol_filter  # here: scipy.signal's import costs a locked sweep's analysis 0.5 s
+
     return (savgol_filter(q, w, 2, deriv=1, delta=dt), savgol_filter(q, w, 2, deriv=2, delta=dt),
             savgol_filter(q, 5, 2, deriv=2, delta=dt))
 

@@ -105,25 +105,39 @@ def torsion(theta_m, theta_l, R: float) -> np.ndarray:
     return np.asarray(theta_m, float) / R - np.asarray(theta_l, float)
 
 
+#: Samples per block of :func:`_cell_stats` (its temporaries stay this size, not the record's).
+_BLOCK = 1 << 18
+
+
 def _cell_stats(x, y, r, label, edges, full: bool = True):
     """Per (bin, branch) sums over uniform ``edges``; branch index 0 = unloading, 1 = loading.
 
-    ``full=False`` gives only the counts and the sums of x and y.
+    ``full=False`` gives only the counts and the sums of x and y. The record is taken in blocks
+    of :data:`_BLOCK` samples, each added into the sums in sample order (``numpy.add.at``): the
+    same sums as one ``bincount`` over the whole record, bit for bit, without its temporaries
+    (indices, gathered samples and products the size of the record).
     """
     nb = len(edges) - 1
     width = (edges[-1] - edges[0]) / nb
-    b = np.floor((x - edges[0]) * (1.0 / width)).astype(np.int64)
-    idx = np.flatnonzero((label != 0) & (b >= 0) & (b < nb))
-    cell = b[idx] * 2 + (label[idx] > 0)
-    xs, ys = x[idx], y[idx]
     L = 2 * nb
-    bc = lambda w=None: np.bincount(cell, weights=w, minlength=L).reshape(nb, 2)  # noqa: E731
-    out = {"n": bc(), "x": bc(xs), "y": bc(ys)}
-    if full:
-        rs = r[idx]
-        out.update(r=bc(rs), xx=bc(xs * xs), xy=bc(xs * ys), xr=bc(xs * rs), yr=bc(ys * rs), rr=bc(rs * rs),
-                   yy=bc(ys * ys))
-    else:
+    names = ("x", "y", "r", "xx", "xy", "xr", "yr", "rr", "yy") if full else ("x", "y")
+    sums = {"n": np.zeros(L, dtype=np.int64), **{k: np.zeros(L) for k in names}}
+    for i in range(0, len(x), _BLOCK):
+        xb, lb = x[i : i + _BLOCK], label[i : i + _BLOCK]
+        b = np.floor((xb - edges[0]) * (1.0 / width)).astype(np.int64)
+        idx = np.flatnonzero((lb != 0) & (b >= 0) & (b < nb))
+        cell = b[idx] * 2 + (lb[idx] > 0)
+        xs, ys = xb[idx], y[i : i + _BLOCK][idx]
+        np.add.at(sums["n"], cell, 1)
+        np.add.at(sums["x"], cell, xs)
+        np.add.at(sums["y"], cell, ys)
+        if full:
+            rs = r[i : i + _BLOCK][idx]
+            for k, w in (("r", rs), ("xx", xs * xs), ("xy", xs * ys), ("xr", xs * rs), ("yr", ys * rs),
+                         ("rr", rs * rs), ("yy", ys * ys)):
+                np.add.at(sums[k], cell, w)
+    out = {k: v.reshape(nb, 2) for k, v in sums.items()}
+    if not full:
         out["r"] = np.zeros_like(out["n"])
     return out
 
@@ -722,10 +736,13 @@ def stiffness_from_logs(
         # the samples the logger wrote (a dropped sample's slot holds an interpolated value)
         keep = log.present
         thm_all, thl_all = log.signal("theta_m"), log.signal("theta_l")
+        if bool(keep.all()):  # the log's own arrays, not copies of the whole record
+            keep = slice(None)
         thm, thl = thm_all[keep], thl_all[keep]
         x = torsion(thm, thl, r)
         y = log.signal("tau_s")[keep]
         kind = classify(x, y, thm, thl, tau_s or log.tau_s_kind, R=r)
+        del thm, thl
         seen = kind.ratio_seen
         if kind.kind != LOCKED and abs(seen / r - 1.0) > 0.02 and kind.load_span > 20.0 * float(np.ptp(thm / seen - thl)):
             raise InputError(
