@@ -125,11 +125,24 @@ def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
     n = x.size
     if n < 16 or f_cut * 2.0 * dt >= 1.0:
         return x - float(np.mean(x))
-    line = x[0] + (x[-1] - x[0]) * np.arange(n) / (n - 1)
-    spec = rfft(x - line)
+    # the same operations as x[0] + (x[-1] - x[0]) * arange(n) / (n - 1), in place: on a long
+    # record every fresh temporary costs its page faults
+    line = np.arange(n, dtype=float)
+    line *= x[-1] - x[0]
+    line /= n - 1
+    line += x[0]
+    spec = rfft(np.subtract(x, line))
     f = np.fft.rfftfreq(n, dt)
-    y = irfft(spec / (1.0 + (f / f_cut) ** 4), n) + line
-    return y - float(np.mean(y))
+    f /= f_cut
+    f **= 4
+    f += 1.0
+    spec /= f
+    del f
+    y = irfft(spec, n)
+    del spec
+    y += line
+    y -= float(np.mean(y))
+    return y
 
 
 def _band(log: Log) -> float:
