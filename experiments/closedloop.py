@@ -22,6 +22,7 @@ Units: torques [N m], angles [rad], time [s], frequencies [Hz].
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -332,6 +333,22 @@ def _limit(tau_ref, d_l) -> float:
     return DIVERGED * (scale + 1.0)
 
 
+#: The time axes of the responses in use, by (samples, sample time): the variants of one
+#: evaluation share one array instead of holding a copy each (6 M samples: 48 MB a copy).
+_TIME_AXES: "weakref.WeakValueDictionary[tuple[int, float], np.ndarray]" = weakref.WeakValueDictionary()
+
+
+def _time_axis(n: int, sample_time: float) -> np.ndarray:
+    """``np.arange(n) * sample_time``, read-only, shared while any response holds it."""
+    key = (int(n), float(sample_time))
+    t = _TIME_AXES.get(key)
+    if t is None:
+        t = np.arange(n) * sample_time
+        t.setflags(write=False)
+        _TIME_AXES[key] = t
+    return t
+
+
 def linear_response(
     plant: TwoMassParams,
     spec: ControllerSpec,
@@ -377,7 +394,7 @@ def linear_response(
     diverged = k < n
     if diverged:
         Y[k:] = np.nan
-    t = np.arange(n) * spec.sample_time
+    t = _time_axis(n, spec.sample_time)
     rms, peak = _stats(Y[:, 0], window, diverged)
     return Response(t, Y[:, 0], Y[:, 1], bool(diverged), rms, peak, window)
 

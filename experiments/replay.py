@@ -204,14 +204,59 @@ def _sample(values, sample: int) -> np.ndarray:
 
 
 def _spacing(values: np.ndarray, digits: int, decimals: int | None) -> np.ndarray:
-    """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid."""
+    """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid.
+
+    (In place on one work array: ``10 ** (floor(log10 |v|) - digits + 1)``, 0 at zeros.)
+    """
     a = np.abs(np.asarray(values, dtype=float))
-    with np.errstate(divide="ignore"):
-        e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
-    sp = np.where(a > 0, 10.0 ** (e - digits + 1), 0.0) if digits < 17 else np.spacing(a)
+    if digits < 17:
+        zero = ~(a > 0)  # zeros and NaNs: no grid
+        sp = np.where(zero, 1.0, a)
+        np.log10(sp, out=sp)
+        np.floor(sp, out=sp)
+        sp -= digits
+        sp += 1
+        np.power(10.0, sp, out=sp)
+        sp[zero] = 0.0
+        del a
+    else:
+        sp = np.spacing(a, out=a)
     if decimals is not None:
-        sp = np.maximum(sp, 10.0**-decimals)
+        np.maximum(sp, 10.0**-decimals, out=sp)
     return sp
+
+
+def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
+    """One uniform draw in [-0.5, 0.5) per distinct value of the concatenated ``columns``, in the
+    order of the sorted distinct values, spread back to every sample.
+
+    The same as ``rng.uniform(-0.5, 0.5, len(u))[inv]`` with ``u, inv = np.unique(values,
+    return_inverse=True)`` (NaNs one value, as there), with fewer temporaries of the record's
+    size: a sort permutation, the sorted values (which then take the draws), the rank of each.
+    """
+    v = np.concatenate(columns)
+    perm = np.argsort(v, kind="quicksort")
+    aux = v[perm]
+    del v
+    n = len(aux)
+    mask = np.empty(n, dtype=bool)
+    mask[:1] = True
+    if n and np.isnan(aux[-1]):  # every NaN is one value
+        first = int(np.searchsorted(aux, aux[-1], side="left"))
+        np.not_equal(aux[1:first], aux[: max(first - 1, 0)], out=mask[1:first])
+        mask[first] = True
+        mask[first + 1 :] = False
+    else:
+        np.not_equal(aux[1:], aux[:-1], out=mask[1:])
+    rank = np.cumsum(mask, dtype=np.intp)
+    del mask
+    rank -= 1
+    u = rng.uniform(-0.5, 0.5, int(rank[-1]) + 1 if n else 0)
+    np.take(u, rank, out=aux)  # the draws in sorted order
+    del rank
+    draw = np.empty_like(aux)
+    draw[perm] = aux
+    return draw
 
 
 _KIND = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
@@ -264,8 +309,10 @@ def rounding_floor(
         sp = _spacing(v, d, dec)
         r = res.get(_KIND[k])
         if isinstance(r, (int, float)) and math.isfinite(r) and r > 0:
-            sp = np.maximum(sp, float(r))
-        spacing[k] = np.where(v == 0.0, 0.0, sp)  # a zero is written exactly
+            np.maximum(sp, float(r), out=sp)
+        sp[v == 0.0] = 0.0  # a zero is written exactly
+        spacing[k] = sp
+    r_tm = float(np.sqrt(np.mean(spacing.pop("tau_m") ** 2) / 12.0)) if len(x) else 0.0
     rng = np.random.default_rng(seed)
     ctl = build_controller(spec)
     base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
@@ -277,18 +324,21 @@ def rounding_floor(
     pert = {}
     for kind in ("torque", "angle"):
         group = [k for k in names if _KIND[k] == kind]
-        allv = np.concatenate([cols[k] for k in group])
-        uniq, inv = np.unique(allv, return_inverse=True)
-        draw = rng.uniform(-0.5, 0.5, len(uniq))[inv]
+        draw = _value_draws([cols[k] for k in group], rng)
         at = 0
         for k in group:
             n_k = len(cols[k])
-            pert[k] = cols[k] + draw[at : at + n_k] * spacing[k]
+            sp = spacing.pop(k)  # becomes the perturbed column: cols[k] + draw * spacing, in place
+            sp *= draw[at : at + n_k]
+            sp += cols[k]
+            pert[k] = sp
             at += n_k
-    pert = [pert[k] for k in names]
+        del draw
+    pert = [pert.pop(k) for k in names]
     out = ctl.run(*pert)
-    r_in = float(np.sqrt(np.mean((out - base) ** 2))) if len(base) else 0.0
-    r_tm = float(np.sqrt(np.mean(spacing["tau_m"] ** 2) / 12.0)) if len(x) else 0.0
+    del pert
+    out -= base
+    r_in = float(np.sqrt(np.mean(out * out))) if len(base) else 0.0
     return math.hypot(r_in, r_tm), digits
 
 
