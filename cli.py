@@ -55,15 +55,12 @@ LogFsOpt = Annotated[Optional[str], typer.Option(
 
 def _read_logs(paths, map_=None, meta=None, joint=None, torque_constant=None, quiet=False, what="reading logs", fs=None):
     """Read logs with the common mapping flags (``--map``, ``--meta``, ``--joint``, ``--torque-constant``,
-    ``--fs``) through :func:`sysid.read_log`."""
-    from sysid.api import read_log
+    ``--fs``), as the API does (:func:`sysid.api.read_logs`), with a progress bar."""
+    from sysid.api import read_logs
 
-    read = []
+    read = dict(map=map_, meta=meta, joint=joint, torque_constant=torque_constant, fs=fs)
     with progress(what, total=len(paths), quiet=quiet) as advance:
-        for p in paths:
-            read.append(read_log(p, map=map_, meta=meta, joint=joint, torque_constant=torque_constant, fs=fs))
-            advance()
-    return read
+        return read_logs(paths, read, advance) if paths else []
 
 
 def _warn_conventions(logs, R, quiet: bool = False) -> tuple:

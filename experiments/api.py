@@ -14,7 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Sequence
 
-from sysid.api import _is_log, _paramfile, _read_logs, bench_simulation, parse_number
+from sysid.api import _is_log, _paramfile, bench_simulation, parse_number, read_logs
 from sysid.errors import InputError
 
 __all__ = ["evaluate", "simulate", "CLOSED_LOOP_SCENARIOS"]
@@ -112,7 +112,7 @@ def evaluate(logs=None, params=None, *, stiffness=None, kn_ratios: Sequence[floa
         raise InputError("--meta applies to one log; give each log its LOG.toml sidecar instead")
     plant = _plant(params)
     curve, curve_name = _curve(stiffness, plant, params) if stiffness is not None else (None, None)
-    read = _read_logs(items, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant))
+    read = read_logs(items, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant))
     ev = evaluate_logs(read, plant, ratios, curve=curve, curve_name=curve_name,
                        dl_cutoff_hz=parse_number("--dl-cutoff", dl_cutoff, float, " [Hz]"), diagnose=diagnose,
                        progress=progress)

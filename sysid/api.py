@@ -97,7 +97,7 @@ def _is_log(obj) -> bool:
     return isinstance(obj, Log)
 
 
-def _read_logs(logs, read: dict, progress: Callable[[], None] | None = None) -> list:
+def read_logs(logs, read: dict, progress: Callable[[], None] | None = None) -> list:
     """Logs from paths (read with ``read``'s options) or :class:`~sysid.logs.Log` objects."""
     if isinstance(logs, (str, Path)) or _is_log(logs):
         logs = [logs]
@@ -138,7 +138,7 @@ def info(log, R: float | None = None, map=None, meta=None, joint=None, fs=None, 
     """
     from .loginfo import summarize_log
 
-    (lg,) = _read_logs(log, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant))
+    (lg,) = read_logs(log, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant))
     return summarize_log(lg, R=R)
 
 
@@ -218,7 +218,7 @@ def frf(logs, band=None, exclude=(), method: str = "auto", outputs=None, transie
     if outputs:
         outs = [o.strip() for entry in ([outputs] if isinstance(outputs, str) else outputs)
                 for o in str(entry).split(",") if o.strip()]
-    read = _read_logs(logs, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant), progress)
+    read = read_logs(logs, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant), progress)
     if R is not None:
         options["gear_ratio"] = float(R)
     data = frf_from_logs(read, outputs=outs, transient_periods=transient_periods, method=method, **options)
@@ -339,7 +339,7 @@ def fit(logs_or_frf, R: float | None = None, band=None, exclude=(), *, delay: bo
         return fit_data(read, options, used, command=command, where=str(paths[0]))
     read = dict(map=options.maps, meta=options.meta, joint=options.joint, torque_constant=options.torque_constant,
                 fs=options.fs)
-    logs = _read_logs(items, read, progress)
+    logs = read_logs(items, read, progress)
     used = [lg.path for lg in logs] + [lg.meta_path for lg in logs if lg.meta_path is not None]
     return fit_data(logs, options, used, command=command)
 
@@ -436,7 +436,7 @@ def stiffness(logs, R: float | None = None, model: str = "auto", *, params=None,
         raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
     fitfile = _paramfile(params)
     logs = items
-    read = _read_logs(logs, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant), progress)
+    read = read_logs(logs, dict(map=map, meta=meta, joint=joint, fs=fs, torque_constant=torque_constant), progress)
     R = parse_number("--gear-ratio", R, float)
     if R is None and all(sa.log_gear_ratio(lg) is None for lg in read):
         R = fitfile.R if fitfile is not None else 1.0
