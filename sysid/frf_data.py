@@ -97,6 +97,11 @@ class FRFData:
             raise ValueError(f"G has shape {self.G.shape}, expected {(nf, ny)}")
         if self.cov.shape != (nf, ny, ny):
             raise ValueError(f"cov has shape {self.cov.shape}, expected {(nf, ny, ny)}")
+        # Exactly Hermitian, as an FRF file holds it (its upper triangle), so that a fit of the FRF in memory
+        # and of the FRF read back from its file weight the lines identically, not only to rounding.
+        object.__setattr__(self, "cov", hermitian_from_upper(self.cov))
+        if self.cov_noise is not None:
+            object.__setattr__(self, "cov_noise", hermitian_from_upper(self.cov_noise))
 
     def column(self, output: str) -> int:
         return self.outputs.index(output)
@@ -126,6 +131,13 @@ def as_outputs(y: np.ndarray, outputs: Sequence[str] | None) -> tuple[np.ndarray
     if len(outputs) != y.shape[1]:
         raise ValueError(f"outputs names {len(outputs)} signals, y has {y.shape[1]} columns")
     return y, outputs
+
+
+def hermitian_from_upper(C: np.ndarray) -> np.ndarray:
+    """The Hermitian matrices (..., n, n) whose upper triangle is ``C``'s, with a real diagonal."""
+    C = np.asarray(C)
+    upper = np.triu(C, 1)
+    return upper + np.conj(np.swapaxes(upper, -1, -2)) + np.real(np.einsum("...ii->...i", C))[..., None] * np.eye(C.shape[-1])
 
 
 def herm_outer(V: np.ndarray) -> np.ndarray:

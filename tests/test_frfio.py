@@ -58,6 +58,19 @@ def test_round_trip_is_exact(tmp_path, name):
         assert "cov_theta_m_theta_l_re" in header and "cov_theta_m_theta_l_im" in header
 
 
+def test_cov_hermitian_only_to_rounding_is_made_exact_and_round_trips(tmp_path):
+    """An estimator's J C J^H is Hermitian only to rounding; the FRF keeps the upper triangle, as its
+    file does, so a fit in memory and one of the file weight the lines bit for bit alike."""
+    fr = _bla_frf()
+    C = fr.cov.copy()
+    C[:, 1, 0] *= 1 + 1e-15  # the lower triangle off by a rounding error
+    off = FRFData(f=fr.f, outputs=fr.outputs, G=fr.G, cov=C)
+    np.testing.assert_array_equal(off.cov, np.conj(np.swapaxes(off.cov, 1, 2)))
+    np.testing.assert_array_equal(np.triu(off.cov, 1), np.triu(fr.cov, 1))
+    back = read_frf_csv(write_frf_csv(tmp_path / "frf.csv", off))
+    np.testing.assert_array_equal(back.cov, off.cov)
+
+
 def test_round_trip_without_optional_fields(tmp_path):
     f = np.array([1.0, 2.0, 4.0])
     G = np.array([[1 + 1j], [0.5 - 2j], [1e-7 + 0j]])
