@@ -442,3 +442,17 @@ def test_cli_frf_warns_when_the_data_contradict_the_gear_ratio(tmp_path, cli_run
     assert seen == pytest.approx(101, rel=RATIO_TOLERANCE) and "R = 121" in line  # no alarm at the true R
     code, _o, err = cli_run(["frf", cobot_hold_log, "--gear-ratio", "101", "--out", tmp_path / "f.csv"])
     assert code == 0 and "gear ratio" not in err, err
+
+
+def test_low_pass_in_place_equals_the_plain_formula():
+    """The travel ratio's low-pass, computed in place, is the plain formula bit for bit."""
+    from sysid.conventions import _low_passed
+    from sysid.longfft import irfft, rfft
+
+    rng = np.random.default_rng(1)
+    for n in (16, 1001, 300_001):  # the last one through scipy's FFT (sysid.longfft)
+        x = np.cumsum(rng.normal(size=n))
+        line = x[0] + (x[-1] - x[0]) * np.arange(n) / (n - 1)
+        f = np.fft.rfftfreq(n, 1e-4)
+        y = irfft(rfft(x - line) / (1.0 + (f / 2.0) ** 4), n) + line
+        assert np.array_equal(_low_passed(x, 1e-4, 2.0), y - float(np.mean(y)))

@@ -234,3 +234,27 @@ def test_bad_input():
         replay_inputs(pd.DataFrame({"t": [0.0], "tau_m": [0.0], "tau_s": [0.0], "theta_m": [0.0]}), 1e-4, "x.csv")
     with pytest.raises(InputError, match="cut-off"):
         estimate_disturbance(np.arange(100) / 1e4, np.zeros(100), np.zeros(100), 1.0, 0.0, cutoff_hz=6000.0)
+
+
+def test_rounding_floor_fast_path_equals_the_plain_one():
+    """The rounding floor's in-place resolutions and its one-draw-per-value map against the plain
+    formulas and np.unique, bit for bit (so the floor itself is the one of the plain code)."""
+    from experiments.replay import _spacing, _value_draws
+
+    rng = np.random.default_rng(2)
+    for v in (np.round(rng.normal(size=5000), 4), rng.normal(size=5000) * 1e-7,
+              np.array([0.0, -0.0, 1e-300, -5e20, 3.3, np.nan, np.inf, -np.inf])):
+        a = np.abs(v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
+        for d, dec in ((3, None), (10, None), (17, None), (6, 4)):
+            want = np.where(a > 0, 10.0 ** (e - d + 1), 0.0) if d < 17 else np.spacing(a)
+            if dec is not None:
+                want = np.maximum(want, 10.0**-dec)
+            assert np.array_equal(_spacing(v, d, dec), want, equal_nan=True)
+    for cols in ([np.round(rng.normal(size=3000), 2), np.zeros(3000)],
+                 [np.array([0.0, -0.0, 1.0, np.nan, -1.0, np.nan, 2.0]), np.array([1.0, np.nan, 0.0])],
+                 [np.array([]), np.array([])]):
+        u, inv = np.unique(np.concatenate(cols), return_inverse=True)
+        want = np.random.default_rng(7).uniform(-0.5, 0.5, len(u))[inv]
+        assert np.array_equal(_value_draws(cols, np.random.default_rng(7)), want)

@@ -514,3 +514,42 @@ def test_cli_report(sweep_files, cli_run):
     assert pdf.read_bytes()[:5] == b"%PDF-"
     code, _, stderr = cli_run(["stiffness", log, "--report", log])
     assert code == 2 and "overwrite" in stderr
+
+
+def test_block_cell_sums_and_rate_windows_equal_the_whole_record_ones(monkeypatch):
+    """The stiffness analysis's fast paths against the plain whole-record computations they
+    replace, bit for bit: the (bin, branch) sums in blocks against one bincount, and the smoothed
+    rates of the branch detector from one running sum against each window's own padded record."""
+    from sysid import branches, stiffness_analysis as sa
+
+    rng = np.random.default_rng(4)
+    n = 50_001
+    t = np.arange(n) * 1e-3
+    x = 0.01 * np.abs((t / 7.0) % 2.0 - 1.0) + rng.normal(0.0, 2e-5, n)
+    y = 3e4 * x + rng.normal(0.0, 0.1, n)
+    br = detect_branches(x, 1e-3)
+    edges = np.linspace(*np.percentile(x, [0.1, 99.9]), 81)
+    monkeypatch.setattr(sa, "_BLOCK", 4096)  # several blocks and a partial one
+    for full in (True, False):
+        got = sa._cell_stats(x, y, br.rate, br.label, edges, full)
+        nb = len(edges) - 1
+        b = np.floor((x - edges[0]) * (1.0 / ((edges[-1] - edges[0]) / nb))).astype(np.int64)
+        idx = np.flatnonzero((br.label != 0) & (b >= 0) & (b < nb))
+        cell = b[idx] * 2 + (br.label[idx] > 0)
+        xs, ys, rs = x[idx], y[idx], br.rate[idx]
+        ws = {"x": xs, "y": ys}
+        if full:
+            ws.update(r=rs, xx=xs * xs, xy=xs * ys, xr=xs * rs, yr=ys * rs, rr=rs * rs, yy=ys * ys)
+        want = {k: np.bincount(cell, weights=w, minlength=2 * nb).reshape(nb, 2) for k, w in ws.items()}
+        want["n"] = np.bincount(cell, minlength=2 * nb).reshape(nb, 2)
+        for k, v in want.items():
+            assert np.array_equal(got[k], v), k
+        assert sorted(got) == sorted(set(want) | {"r"})
+
+    for h in (1, 2, 7, 64, 500, n):  # the last one clamped to n // 4
+        hh = int(max(1, min(h, n // 4)))
+        xp = np.concatenate([np.zeros(hh + 1), x - x[0], np.full(hh, x[-1] - x[0])])
+        cs = np.cumsum(xp)
+        want = (cs[2 * hh + 1 : n + 2 * hh + 1] - 2.0 * cs[hh + 1 : n + hh + 1] + cs[1 : n + 1]) / (hh * hh * 1e-3)
+        assert np.array_equal(branches._smoothed_rate(x, h, 1e-3), want)
+        assert np.array_equal(branches._RateWindows(x, 2 * n).rate(h, 1e-3), want)
