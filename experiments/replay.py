@@ -281,7 +281,8 @@ def implementation_floor(spec: ControllerSpec, x: ReplayInputs, command: np.ndar
 
 
 def rounding_floor(
-    spec: ControllerSpec, x: ReplayInputs, resolution: dict | None = None, seed: int = 0
+    spec: ControllerSpec, x: ReplayInputs, resolution: dict | None = None, seed: int = 0,
+    command: np.ndarray | None = None,
 ) -> tuple[float, dict]:
     """RMS residual [N m] that the log's number format alone causes in a replay.
 
@@ -292,6 +293,9 @@ def rounding_floor(
     their resolution (one draw per distinct value of a kind, as rounding is a function
     of the value), the controller run again, and the RMS change of the command combined
     with the logged command's own rounding.
+
+    ``command``: the controller's command on the logged sensors (:func:`reconstruct`), when the
+    caller has it.
 
     Returns
     -------
@@ -315,7 +319,7 @@ def rounding_floor(
     r_tm = float(np.sqrt(np.mean(spacing.pop("tau_m") ** 2) / 12.0)) if len(x) else 0.0
     rng = np.random.default_rng(seed)
     ctl = build_controller(spec)
-    base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
+    base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l) if command is None else command
     # The rounding error is a function of the value: the same draw for equal values, also
     # across columns of one kind (two encoders on one grid read equal angles, and their
     # rounding cancels in the torsion), piecewise constant on quantized columns, white on
@@ -810,7 +814,7 @@ def replay(
     command = np.asarray(reconstruct(spec, x), dtype=float)
     rms, mx = residual_stats(x.tau_m, command, x.present)
     scale = _scale(x.tau_m)
-    floor_format, digits = rounding_floor(spec, x, resolution)
+    floor_format, digits = rounding_floor(spec, x, resolution, command=command)
     floor = math.hypot(floor_format, implementation_floor(spec, x, command))
     tolerance = max(MATCH_RTOL * scale, FLOOR_FACTOR * floor)
     match = bool(rms <= tolerance)
