@@ -742,7 +742,6 @@ def stiffness_from_logs(
         x = torsion(thm, thl, r)
         y = log.signal("tau_s")[keep]
         kind = classify(x, y, thm, thl, tau_s or log.tau_s_kind, R=r)
-        del thm, thl
         seen = kind.ratio_seen
         if kind.kind != LOCKED and abs(seen / r - 1.0) > 0.02 and kind.load_span > 20.0 * float(np.ptp(thm / seen - thl)):
             raise InputError(
@@ -755,6 +754,7 @@ def stiffness_from_logs(
                 f"{log.path.name}: not a stiffness log: {kind.consequence}; expected a locked-load sweep (load held, "
                 "torque up and back down) or a joint moved through its range under gravity or a load"
             )
+        del thm, thl
         kinds.append(kind)
         segs.append((x, y, log.dt))
         raw.append((thm_all, keep))
