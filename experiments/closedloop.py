@@ -328,8 +328,14 @@ def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, flo
     return float(np.sqrt(np.mean(w * w))), float(np.max(np.abs(w)))
 
 
+def _peak(x) -> float:
+    """``max |x|`` (NaN if any is NaN) without the temporary of ``np.abs``; 0 when empty."""
+    x = np.asarray(x)
+    return float(np.maximum(np.max(x), -np.min(x))) if x.size else 0.0
+
+
 def _limit(tau_ref, d_l) -> float:
-    scale = max(float(np.max(np.abs(tau_ref))) if len(tau_ref) else 0.0, float(np.max(np.abs(d_l))) if len(d_l) else 0.0)
+    scale = max(_peak(tau_ref), _peak(d_l))
     return DIVERGED * (scale + 1.0)
 
 
@@ -386,7 +392,7 @@ def linear_response(
         raise InputError(f"linear_response: tau_ref and d_l must have {n} samples")
     cl = closed_loop(plant, spec)
     U = np.ascontiguousarray(np.column_stack([ref, dl]))
-    Y = np.full((n, 2), np.nan)
+    Y = np.empty((n, 2))  # _lsim writes every row up to where it stops; the rest is set to NaN below
     k = _lsim(
         np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
         np.ascontiguousarray(cl.D), U, _limit(ref, dl), Y,
