@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .longfft import rfft
+from .longfft import periods_rfft
 
 
 __all__ = [
@@ -79,7 +79,8 @@ def _weights_of(nbin: int, centers_bytes: bytes, P: int, degree: int):
 def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int):
     """Leakage-corrected values and noise covariance at bins ``centers`` of a record DFT.
 
-    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods; ``centers`` are
+    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods (an array or a
+    :class:`sysid.longfft.PeriodSpectrum`, indexed at the bins used); ``centers`` are
     multiples of ``P``. For each centre the nearest ``n_o = max(4 (P - 1),
     degree + 5)`` bins that are not multiples of ``P`` (no excitation, no
     distortion) are fitted by a polynomial of ``degree`` in the bin offset;
@@ -118,24 +119,24 @@ def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2
 
 def leakage_apply(rows, x: np.ndarray):
     """:func:`leakage_map` from the input's rows (:func:`leakage_rows`) and signals ``x`` (N, nb)."""
-    bins, w, N = rows
+    bins, w, N, n_per = rows
     x = np.asarray(x, dtype=float).reshape(len(x), -1)
-    return bins, w[:, :, None] * rfft(x[:N], axis=0)[bins], N
+    return bins, w[:, :, None] * periods_rfft(x[:N], n_per)[bins], N
 
 
 def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2):
     """The part of :func:`leakage_map` that depends on ``u`` alone (the same for every signal):
-    ``bins`` (nl, ne), the weights ``w`` (nl, ne) with ``A = w X[bins]``, and ``N``."""
+    ``bins`` (nl, ne), the weights ``w`` (nl, ne) with ``A = w X[bins]``, ``N`` and ``n_per``."""
     u = np.asarray(u, dtype=float)
     N = len(u) - len(u) % n_per
     P = N // n_per
     lines = np.asarray(lines, dtype=int)
     uu, _ = without_drift(u[:N, None], P, n_per)
-    Xu = rfft(uu[:, 0])
+    Xu = periods_rfft(uu[:, 0], n_per)
     centers = lines * P
     offs, _K, Kp, _dof = _leakage_weights(len(Xu), centers, P, degree)
     k0 = Kp[:, 0, :]  # (nl, n_o)
     Uc = Xu[centers] - np.einsum("kj,kj->k", k0, Xu[centers[:, None] + offs])
     bins = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1)
     w = np.concatenate([np.ones((len(centers), 1)), -k0], axis=1) / Uc[:, None]
-    return bins, w, N
+    return bins, w, N, n_per

@@ -18,7 +18,7 @@ from .friction import CoulombEstimate, fitted_friction, friction_estimate, frict
 from .log_frf import fill_dropped_periodic, frf_from_logs
 from .nonperiodic import nonperiodic_notes
 from .scans import run_cogging_scan, run_stribeck_scan
-from .torque_terms import build_torque_terms, cogging_spec, dropped_per_log, exact_terms, friction_spec
+from .torque_terms import build_torque_terms, cogging_spec, dropped_per_log, exact_terms, friction_spec, realization_rows
 
 __all__ = [
     "fit_logs",
@@ -119,7 +119,10 @@ def _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimat
         load = friction_estimate(logs, R, 0.0, f_max=f_max, side="load", transient=dropped)
     modelled = [e for e in (motor, load) if e is not None and e.significant]
     specs = [friction_spec(logs, e, float(frf.f[-1]), first.params) for e in modelled] + ([cogging_spec(logs, orders)] if orders else [])
-    terms = build_torque_terms(logs, specs, frf, frf_options) if specs else []
+    # the estimator's rows of each realization's record, shared by every torque term measured below
+    cogging_scanned = scan_cogging and all("theta_m" in lg.data for lg in logs)
+    rows = realization_rows(logs, frf) if specs or cogging_scanned else None
+    terms = build_torque_terms(logs, specs, frf, frf_options, rows=rows) if specs else []
     if orders and not terms:
         raise InputError("cogging: the logs' FRF grids differ; model cogging on logs of one experiment design")
     # from the first fit, and from the data-driven starts as well where the cost is still improbable
@@ -133,14 +136,14 @@ def _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimat
     kw = {"fix": fix, "estimate_delay": estimate_delay,
           "estimate_lag": "lag" in result.names, "estimate_ground": "k_ground" in result.names}
     if modelled and terms:
-        result, modelled, terms = run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw)
+        result, modelled, terms = run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=rows, **kw)
     scan = {}
-    if scan_cogging and all("theta_m" in lg.data for lg in logs):
+    if cogging_scanned:
         # each scan sees the other's term unmodelled: a Stribeck bump can pass for cogging and
         # cogging can hide a Stribeck term, so the Stribeck scan goes first and again after cogging is found
-        result, terms, scan = run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw)
+        result, terms, scan = run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, rows=rows, **kw)
         if scan.get("found") and modelled:
-            result, modelled, terms = run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw)
+            result, modelled, terms = run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=rows, **kw)
     if any(idx.shape[1] > 1 for t in result.torque_terms for _fu, idx, _A in t.groups):
         # the decisions were made with the torques' FRFs at the lines; the last fit has them on the bins
         result = refit_from(frf, R, result, friction=exact_terms(result), **kw)

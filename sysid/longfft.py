@@ -9,9 +9,11 @@ Both are the same discrete Fourier transform (they differ by rounding, ~1e-16 of
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-__all__ = ["rfft", "irfft", "LONG"]
+__all__ = ["rfft", "irfft", "periods_rfft", "PeriodSpectrum", "LONG"]
 
 #: Records of at least this many samples along the transformed axis go to scipy.fft.
 LONG = 1 << 18
@@ -37,3 +39,103 @@ def irfft(X: np.ndarray, n: int | None = None, axis: int = -1) -> np.ndarray:
     import scipy.fft
 
     return scipy.fft.irfft(X, n, axis=axis, workers=WORKERS)
+
+
+def _largest_prime_factor(n: int) -> int:
+    p, big = 2, 1
+    while p * p <= n:
+        while n % p == 0:
+            big, n = p, n // p
+        p += 1
+    return max(big, n) if n > 1 else big
+
+
+#: Periods per record from whose largest prime factor on the period decomposition
+#: (:func:`periods_rfft`) replaces the FFT of the whole record, and the most periods it takes.
+SLOW_PRIME = 11
+MAX_DECOMPOSED = 4096
+
+
+class PeriodSpectrum:
+    """The real DFT of a record of ``P`` whole periods (``N = P n_per`` samples), indexable like
+    the array ``rfft(x, axis=0)`` (bins along the first axis, ``shape[0] = N // 2 + 1``) but
+    held in the period decomposition: ``Z[r, l] = X(P l + r)`` for ``r <= P // 2`` (the other
+    residues by conjugate symmetry), so that a few bins cost a gather, not a whole array."""
+
+    def __init__(self, Z: np.ndarray, P: int, n_per: int, squeeze: bool):
+        self._Z, self._P, self._n = Z, P, n_per
+        self._squeeze = squeeze
+        N = P * n_per
+        self.shape = (N // 2 + 1,) + (() if squeeze else Z.shape[2:])
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, bins):
+        k = np.asarray(bins)
+        if k.dtype.kind not in "iu":
+            raise TypeError("PeriodSpectrum is indexed by integer bins")
+        P, n = self._P, self._n
+        k = np.where(k < 0, k + self.shape[0], k)
+        r, l = k % P, k // P
+        mirror = r > P // 2
+        rr = np.where(mirror, P - r, r)
+        ll = np.where(mirror, (n - l - 1) % n, l)
+        out = self._Z[rr, ll]
+        if mirror.any():
+            out[mirror] = np.conj(out[mirror])
+        return out[..., 0] if self._squeeze else out
+
+
+@lru_cache(maxsize=2)
+def _twiddle(P: int, n_per: int) -> np.ndarray:
+    """``exp(-2 pi i r m / N)`` (h, n_per) of :func:`periods_rfft`: the same for every signal and
+    realization of a design, the latest kept."""
+    r = np.arange(P // 2 + 1)[:, None]
+    m = np.arange(n_per)[None, :]
+    out = np.exp((-2j * np.pi / (P * n_per)) * (r * m % (P * n_per)))
+    out.setflags(write=False)
+    return out
+
+
+def decomposable(N: int, n_per: int) -> bool:
+    """Whether the record's DFT is faster by :func:`periods_rfft` than by one FFT of length ``N``:
+    whole periods whose count has a large prime factor (pocketfft's pass for a prime ``p`` costs
+    ``~p N``; the decomposition's DFT across periods is a matrix product, done by BLAS)."""
+    if N < LONG or n_per < 2 or N % n_per:
+        return False
+    P = N // n_per
+    return P <= MAX_DECOMPOSED and _largest_prime_factor(P) >= SLOW_PRIME
+
+
+def periods_rfft(x: np.ndarray, n_per: int):
+    """``rfft(x, axis=0)`` of a record of whole periods of ``n_per`` samples (``x`` (N,) or (N, ns)).
+
+    When the period count ``P`` has a large prime factor (:func:`decomposable`: 149 periods of a
+    10-minute log), by the period decomposition (Cooley-Tukey with the factors ``P`` and
+    ``n_per``): ``X(P l + r) = sum_m exp(-2 pi i (P l + r) m / N) Y_r(m)`` with ``Y_r(m) =
+    sum_p x(p n_per + m) exp(-2 pi i r p / P)``, the DFT across the periods as a matrix product
+    (residues ``r <= P / 2``; the others are their conjugates for a real record) and the FFT of
+    length ``n_per`` after the twiddle: a third of the time of pocketfft's whole-record FFT on 149
+    periods, the same transform (they differ by rounding, ~1e-15 of the norm). Returns a
+    :class:`PeriodSpectrum` then, else the array of :func:`rfft`.
+    """
+    x = np.asarray(x, dtype=float)
+    N = x.shape[0]
+    if not decomposable(N, n_per):
+        return rfft(x, axis=0)
+    import scipy.fft
+
+    squeeze = x.ndim == 1
+    x2 = x.reshape(N, -1)
+    P = N // n_per
+    h = P // 2 + 1
+    ang = (2.0 * np.pi / P) * np.outer(np.arange(h), np.arange(P))
+    CS = np.vstack([np.cos(ang), -np.sin(ang)])  # (2h, P)
+    twiddle = _twiddle(P, n_per)  # (h, n_per)
+    Z = np.empty((h, n_per, x2.shape[1]), dtype=complex)
+    for j in range(x2.shape[1]):  # a column at a time: the temporaries are of one signal
+        Y = CS @ x2[:, j].reshape(P, n_per)
+        Yc = (Y[:h] + 1j * Y[h:]) * twiddle
+        Z[:, :, j] = scipy.fft.fft(Yc, axis=1, workers=WORKERS)
+    return PeriodSpectrum(Z, P, n_per, squeeze)

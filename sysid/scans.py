@@ -22,7 +22,7 @@ from .friction import (
     stribeck_pair, stribeck_shapes, triangle_mean,
 )
 from .log_frf import steady_records
-from .torque_terms import TorqueSpec, TorqueTerm, build_torque_terms, cogging_spec, log_counts
+from .torque_terms import TorqueSpec, TorqueTerm, build_torque_terms, cogging_spec, log_counts, realization_rows
 
 __all__ = [
     "COGGING_SCAN_MAX",
@@ -151,13 +151,14 @@ def _quick_frf(logs, frf: FRFData, signals) -> np.ndarray | None:
     return np.mean(H, axis=0)
 
 
-def run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
+def run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, rows=None, **kw):
     """Cogging torques found in the data: orders ``n`` (per motor revolution, up to
     :data:`COGGING_SCAN_MAX`) of which the motor travels :data:`COGGING_SCAN_PERIODS` periods in
     every log, ranked by a robust score test (:func:`_score_stats`) on quick FRFs of
     ``sin``/``cos(n theta_M)``; the best is refitted with its measured FRFs and kept when its
     Wald statistic clears the same threshold (chi2(2) at :data:`COGGING_SCAN_P` over all orders
-    tried), up to :data:`COGGING_SCAN_TERMS` orders."""
+    tried), up to :data:`COGGING_SCAN_TERMS` orders. ``rows``: the fit's
+    :func:`sysid.torque_terms.realization_rows` (computed here when None)."""
     span = min(float(np.ptp(lg.signal("theta_m"))) for lg in logs)
     n_min = max(1, math.ceil(COGGING_SCAN_PERIODS * 2 * math.pi / span)) if span > 0 else COGGING_SCAN_MAX + 1
     cands = [n for n in range(n_min, COGGING_SCAN_MAX + 1) if n not in orders]
@@ -176,7 +177,7 @@ def run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
         if stats[best] <= threshold:
             break
         n = cands[left[best]]
-        new = build_torque_terms(logs, [cogging_spec(logs, (n,))], frf, frf_options)
+        new = build_torque_terms(logs, [cogging_spec(logs, (n,))], frf, frf_options, rows=rows)
         if not new:
             break
         try:
@@ -190,7 +191,7 @@ def run_cogging_scan(logs, frf, frf_options, R, result, terms, orders, **kw):
     return result, terms, {"tried": cands, "found": sorted(found), "motor_range": span}
 
 
-def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
+def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=None, **kw):
     """Stribeck terms decided in the FRF fit, where friction is far better determined than in
     the regression (on the cobot joint its Coulomb level 15 times).
 
@@ -200,14 +201,18 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
     (:func:`_stribeck_refine`, on the estimator's FRFs at the end), and the term kept at a t-value
     above :data:`STRIBECK_T` with ``dF > 0``. A term already modelled (from the regression's coarse grid) has its velocity
     refined the same way. The score test only picks what to refit: the refit's t-value decides.
+    ``rows``: the fit's :func:`sysid.torque_terms.realization_rows` (computed once when None).
     """
+    if rows is None:
+        rows = realization_rows(logs, frf)
     modelled = list(modelled)
     for i, est in enumerate(list(modelled)):
         if est.sigma_omega <= 0:
             continue
         if est.stribeck_velocity > 0:
             try:
-                result, terms, modelled[i], _ = _stribeck_refine(logs, frf, frf_options, R, result, terms, est, **kw)
+                result, terms, modelled[i], _ = _stribeck_refine(logs, frf, frf_options, R, result, terms, est,
+                                                                 rows=rows, **kw)
             except ConvergenceError:
                 pass
             continue
@@ -229,14 +234,14 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
         cand = cands[j]
         try:
             measured = _stribeck_basis(logs, frf, frf_options, cand, result.torques[est.names[0]][0], 0.0,
-                                       cand.stribeck_velocity, result.params)
+                                       cand.stribeck_velocity, result.params, rows=rows)
             friction = [TorqueTerm(est.side, cand.names, np.append([result.torques[n][0] for n in t.names], 0.0),
                                    measured.head(2)) if t.names == est.names else t for t in terms]
             alt = refit_from(frf, R, result, friction=friction, **kw)
             dF, sd = alt.torques[cand.names[1]]
             if not dF > STRIBECK_PRE_T * sd:
                 continue
-            refined = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cand, trial_only=True, **kw)
+            refined = _stribeck_refine(logs, frf, frf_options, R, alt, friction, cand, trial_only=True, rows=rows, **kw)
         except ConvergenceError:
             continue
         if refined is None:
@@ -247,7 +252,8 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, **kw):
     return result, modelled, terms
 
 
-def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstimate, trial_only: bool = False, **kw):
+def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstimate, trial_only: bool = False,
+                     rows=None, **kw):
     """The Stribeck velocity of ``est``'s term fitted in the FRF fit (Gauss-Newton in ``ln v_s``).
 
     The model is linear in ``dF`` but not in ``v_s``; a grid point can be a factor 1.8 off, and
@@ -307,7 +313,7 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         if abs(step) < STRIBECK_REFINE_TOL:
             break
     # measured at the refined velocity, the crossings placed with the fitted height
-    basis = _stribeck_basis(logs, frf, frf_options, est, coulomb, dF_now, v, result.params)
+    basis = _stribeck_basis(logs, frf, frf_options, est, coulomb, dF_now, v, result.params, rows=rows)
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
     # with v_s given (under dF = 0 the velocity does not exist; the grid scan's threshold covers
     # having picked the best one)
@@ -329,7 +335,7 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
 
 
 def _stribeck_basis(logs, frf: FRFData, frf_options: dict, est: CoulombEstimate, coulomb: float, dF: float, v: float,
-                    params) -> TorqueTerm:
+                    params, rows=None) -> TorqueTerm:
     """The Coulomb basis, the Stribeck shape of velocity ``v`` and its ``d/d ln v``, measured as
     the estimator of ``frf`` measures the outputs (:func:`build_torque_terms`), the crossings placed
     with the kink of ``coulomb`` and ``dF``: the velocity's slope changes by ``2 (F_c + dF) dt / J``
@@ -340,7 +346,8 @@ def _stribeck_basis(logs, frf: FRFData, frf_options: dict, est: CoulombEstimate,
     signals = [np.column_stack([sign_triangle_mean(om, kn),
                                 triangle_mean(lambda w: stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v).T])
                for om, kn in zip(omegas, kinks)]
-    new = build_torque_terms(logs, [TorqueSpec(est.side, names, np.zeros(3), signals, (True,) * 3)], frf, frf_options)
+    new = build_torque_terms(logs, [TorqueSpec(est.side, names, np.zeros(3), signals, (True,) * 3)], frf, frf_options,
+                             rows=rows)
     if not new:
         raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
     return new[0]

@@ -9,7 +9,6 @@ that matter at the fitted plant (:func:`exact_terms`).
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 from dataclasses import replace as _replace
 from functools import cached_property
@@ -26,6 +25,7 @@ from .twomass import plant_frf
 
 __all__ = [
     "TorqueTerm",
+    "realization_rows",
 ]
 
 
@@ -175,7 +175,7 @@ def dropped_per_log(frf: FRFData, n_logs: int) -> list | None:
     return [[int(d) for d in m["periods_dropped"][a:b]] for a, b in zip(starts[:-1], starts[1:])]
 
 
-def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
+def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict, rows: list | None = None) -> list:
     """:class:`TorqueTerm` of each spec, measured as the estimator of ``frf`` measures the outputs.
 
     A periodic ``frf``: each realization's record (its steady periods) through
@@ -185,12 +185,12 @@ def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     plant, which at the lowest lines changes steeply from bin to bin; evaluated at the line alone,
     that left J_M 1.5 stddev high on a noise-free cobot bench. Otherwise the basis signals go
     through the estimator in place of the outputs (at most three per pass), at the lines. Empty
-    when the lines differ.
+    when the lines differ. ``rows``: :func:`realization_rows` of these logs and ``frf`` when the
+    caller has them (a fit computes them once), else computed here.
     """
     m = frf.meta if isinstance(frf.meta, dict) else {}
-    counts = log_counts(m, len(logs))
-    if counts is not None:
-        rows = _realization_rows(logs, m, counts)
+    if log_counts(m, len(logs)) is not None:
+        rows = realization_rows(logs, frf) if rows is None else rows
         return [_binned_term(sp, m, rows) for sp in specs]
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
     H = {}
@@ -213,33 +213,26 @@ def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
             for i, sp in enumerate(specs)]
 
 
-def _realization_rows(logs, m: dict, counts: list) -> list:
-    """Per realization of a periodic FRF (``m`` its meta): its log, its record and the estimator's
-    rows (:func:`sysid.leakage.leakage_rows`), shared by every basis signal."""
+def realization_rows(logs, frf: FRFData) -> list | None:
+    """Per realization of a periodic ``frf`` of ``logs``: its log, its record and the estimator's
+    rows (:func:`sysid.leakage.leakage_rows`, a DFT of the record of ``tau_m``), shared by every
+    basis signal. A fit measures its torque terms several times on the same records (friction,
+    each Stribeck candidate, cogging): it computes these once and passes them to
+    :func:`build_torque_terms`. None when ``frf`` is not a periodic estimate of these logs."""
+    m = frf.meta if isinstance(frf.meta, dict) else {}
+    if log_counts(m, len(logs)) is None:
+        return None
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
     out = []
-    for k, a, _steady, rows in steady_records(m, len(logs)):
+    for k, _a, _steady, rows in steady_records(m, len(logs)):
         rec = slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
-        key = (n_per, lines.tobytes(), (rec.start, rec.stop) if isinstance(rec, slice) else rec.tobytes())
-        hit = next((r for lg, kk, r in _ROWS_MEMO if lg() is logs[k] and kk == key), None)
-        if hit is None:
-            hit = leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)
-            _ROWS_MEMO[:] = [(weakref.ref(logs[k]), key, hit)] + [e for e in _ROWS_MEMO if e[0]() is not None][: _ROWS_MEMO_SIZE - 1]
-        out.append((k, rec, hit))
+        out.append((k, rec, leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)))
     return out
-
-
-#: The estimator's rows of the latest realizations (log, key, rows): a fit measures its torque
-#: terms several times on the same records (friction, each Stribeck candidate, cogging), and the
-#: rows, a DFT of the whole record of ``tau_m``, are the same each time. The log is referred to
-#: weakly (a Log is immutable: ``is`` identifies it), so the memo keeps no log alive.
-_ROWS_MEMO: list = []
-_ROWS_MEMO_SIZE = 8
 
 
 def _binned_term(sp: "TorqueSpec", m: dict, rows: list) -> TorqueTerm:
     """``sp``'s term on the record bins of a periodic FRF's realizations (``m`` its meta, ``rows``
-    from :func:`_realization_rows`)."""
+    from :func:`realization_rows`)."""
     fs = float(m["fs"])
     boxed = np.array(sp.boxed, dtype=bool)
     freqs, weights = [], []

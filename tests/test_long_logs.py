@@ -1,9 +1,9 @@
 """Long logs: the paths that keep a fit's cost near the read's give the results of the plain ones.
 
-The plain paths are numpy's FFT everywhere, the estimator's rows of a record computed anew at each
-use, and the scans' signals evaluated over the whole log at once; the long-log paths are
-:mod:`sysid.longfft`, the rows memo of :mod:`sysid.torque_terms` and the quick FRFs evaluated a
-few periods at a time (:func:`sysid.scans._quick_frf`). The Parquet reader by row groups is
+The plain paths are numpy's FFT everywhere and the scans' signals evaluated over the whole log at
+once; the long-log paths are :mod:`sysid.longfft` (scipy's FFT, and the period decomposition of
+records whose period count has a large prime factor) and the quick FRFs evaluated a few periods at
+a time (:func:`sysid.scans._quick_frf`). A fit computes the estimator's rows of each record once. The Parquet reader by row groups is
 checked against pandas' in test_logs.py.
 """
 
@@ -44,14 +44,11 @@ def _numbers(doc, path=""):
 
 
 def _plain(monkeypatch):
-    """The plain paths: numpy's FFT, no rows memo, the scans' signals over the whole log at once."""
+    """The plain paths: numpy's FFT, the scans' signals over the whole log at once."""
     import sysid.longfft as longfft
     import sysid.scans as scans
-    import sysid.torque_terms as tt
 
     monkeypatch.setattr(longfft, "LONG", 1 << 62)
-    monkeypatch.setattr(tt, "_ROWS_MEMO_SIZE", 0)
-    tt._ROWS_MEMO.clear()
     quick = scans._quick_frf
 
     def whole(logs, frf, signals):
@@ -62,14 +59,14 @@ def _plain(monkeypatch):
 
 def test_fit_on_the_long_log_paths_equals_the_plain_paths(paper_parquet, monkeypatch):
     """`sysid fit`'s parameter document (values, stddevs, friction, cost, correlations) from the
-    long-log paths equals the plain paths' to 1e-9 relative."""
+    long-log paths equals the plain paths' to 1e-9 relative: here the torque terms' record DFTs
+    by the period decomposition (any period count), the FRF's by scipy's FFT."""
     import sysid.longfft as longfft
-    import sysid.torque_terms as tt
     from sysid.fitjob import fit_files
 
     with monkeypatch.context() as m:
         m.setattr(longfft, "LONG", 1 << 12)  # a record of this log counts as long
-        tt._ROWS_MEMO.clear()
+        m.setattr(longfft, "SLOW_PRIME", 2)  # and its 7 steady periods as worth decomposing
         fast = fit_files([paper_parquet], command=["sysid", "fit"]).paramfile.to_doc()
     with monkeypatch.context() as m:
         _plain(m)
@@ -82,33 +79,23 @@ def test_fit_on_the_long_log_paths_equals_the_plain_paths(paper_parquet, monkeyp
     assert not bad, bad
 
 
-def test_rows_memo_gives_the_same_rows_and_holds_no_log(paper_parquet):
-    import gc
-
+def test_a_fit_computes_the_estimators_rows_once_per_realization(paper_parquet, monkeypatch):
+    """The rows (a DFT of each realization's record of tau_m) are the same for every torque term of a
+    fit (friction, Stribeck candidates, cogging): computed once, at the realizations' count."""
     import sysid.torque_terms as tt
-    from sysid.log_frf import frf_from_logs
-    from sysid.logs import read_log
-    from sysid.torque_terms import log_counts
+    from sysid.fitjob import fit_files
 
-    tt._ROWS_MEMO.clear()
-    log = read_log(paper_parquet)
-    frf = frf_from_logs([log])
-    counts = log_counts(frf.meta, 1)
-    first = tt._realization_rows([log], frf.meta, counts)
-    again = tt._realization_rows([log], frf.meta, counts)
-    assert len(tt._ROWS_MEMO) == len(first) == 2
-    assert all(r1[2] is r2[2] for r1, r2 in zip(first, again))  # from the memo
-    tt._ROWS_MEMO_SIZE, size = 0, tt._ROWS_MEMO_SIZE
-    try:
-        tt._ROWS_MEMO.clear()
-        fresh = tt._realization_rows([log], frf.meta, counts)
-    finally:
-        tt._ROWS_MEMO_SIZE = size
-    for (k1, rec1, (bins1, w1, n1)), (k2, rec2, (bins2, w2, n2)) in zip(first, fresh):
-        assert (k1, rec1, n1) == (k2, rec2, n2) and np.array_equal(bins1, bins2) and np.array_equal(w1, w2)
-    del log, first, again, fresh
-    gc.collect()
-    assert all(ref() is None for ref, _key, _rows in tt._ROWS_MEMO)  # the memo keeps no log alive
+    calls = []
+    real = tt.leakage_rows
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tt, "leakage_rows", counted)
+    run = fit_files([paper_parquet], command=["sysid", "fit"])
+    assert run.result.torque_terms  # friction was measured through the rows
+    assert len(calls) == 2  # two realizations, once each
 
 
 def test_quick_frf_in_pieces_equals_the_whole_log(paper_parquet, monkeypatch):
@@ -141,3 +128,37 @@ def test_longfft_is_numpys_transform():
         np.testing.assert_allclose(longfft.rfft(y, axis=axis), X, rtol=0, atol=1e-12 * np.max(np.abs(X)))
         n = y.shape[axis]
         np.testing.assert_allclose(longfft.irfft(X, n, axis=axis), y, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("periods,n_per", [(149, 200), (13, 64), (22, 50), (7, 10)])
+def test_period_decomposition_is_the_records_dft(periods, n_per, monkeypatch):
+    """:func:`sysid.longfft.periods_rfft` (the DFT across periods as a matrix product, then FFTs of
+    one period) equals numpy's rfft of the whole record at every bin, 1-D and per column, odd and
+    even period counts, indexed by arrays of any shape."""
+    import sysid.longfft as longfft
+
+    monkeypatch.setattr(longfft, "LONG", 1)
+    monkeypatch.setattr(longfft, "SLOW_PRIME", 2)
+    rng = np.random.default_rng(periods)
+    x = rng.normal(size=(periods * n_per, 3))
+    X = np.fft.rfft(x, axis=0)
+    S = longfft.periods_rfft(x, n_per)
+    assert isinstance(S, longfft.PeriodSpectrum) and S.shape == X.shape and len(S) == len(X)
+    k = np.arange(len(X))
+    tol = 1e-13 * np.max(np.abs(X))
+    np.testing.assert_allclose(S[k], X, rtol=0, atol=tol)
+    grid = k[: (len(k) // 4) * 4].reshape(-1, 4)
+    np.testing.assert_allclose(S[grid], X[grid], rtol=0, atol=tol)
+    np.testing.assert_allclose(longfft.periods_rfft(x[:, 1], n_per)[k], X[:, 1], rtol=0, atol=tol)
+
+
+def test_period_decomposition_only_where_it_is_faster():
+    """Whole periods whose count has a large prime factor, in long records: 149 periods of 20 000
+    samples yes; 150 or 128 periods, a record that is not whole periods, or a short one, no."""
+    import sysid.longfft as longfft
+
+    assert longfft.decomposable(149 * 20000, 20000)
+    assert not longfft.decomposable(150 * 20000, 20000) and not longfft.decomposable(128 * 20000, 20000)
+    assert not longfft.decomposable(149 * 20000 + 1, 20000) and not longfft.decomposable(149 * 100, 100)
+    x = np.ones(150 * 20000)
+    assert isinstance(longfft.periods_rfft(x, 20000), np.ndarray)  # the plain FFT
