@@ -263,6 +263,9 @@ def sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None) ->
 
 
 _CENTRAL = {-1: -0.5, 1: 0.5}
+#: Velocities below this fraction of the kink's slope change (:attr:`Kink.jump`) after the stencil
+#: correction are rounding, taken as zero (:func:`friction_velocity`).
+_REST_TOL = 1e-10
 _FOURTH = {-2: 1 / 12, -1: -8 / 12, 1: 8 / 12, 2: -1 / 12}
 
 
@@ -307,6 +310,12 @@ def friction_velocity(theta: np.ndarray, dt: float, f_max: float | None = None, 
             err = sv * (kink.theta(u, a[:, None]) @ weights - kink.v(i - tc, a))
             np.add.at(corr, i[ok], err[ok])
         om = om0 - corr
+        # a sample the stencil saw at rest (an angle that did not change, om0 = 0) keeps its zero
+        # where the correction is rounding alone (a Coulomb kink's one-sided stencils are exact
+        # for its quadratic, so their error is zero but for ~1e-16 of the kink): otherwise its
+        # sign, and with it the friction's basis there, would follow the rounding of the kink's
+        # parameters, and a change of 1e-14 in J_M moved the fit by 0.1 stddev
+        om[np.abs(om) <= _REST_TOL * kink.jump] = 0.0
     return om
 
 
@@ -466,6 +475,12 @@ def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarra
     return out
 
 
+#: Intervals per piece in which :func:`triangle_mean` evaluates its shape: the sub-samples of a
+#: piece stay in the cache (on a 10-minute log at 10 kHz, about twice as fast as over the whole
+#: log at once); the arithmetic per interval is the same.
+TRIANGLE_CHUNK = 1 << 17
+
+
 def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | None = None,
                   support: float | None = None) -> np.ndarray:
     """``shape(omega(t))`` under the triangle weight of :func:`sign_triangle_mean`, by ``sub``
@@ -473,7 +488,8 @@ def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | 
     ``shape`` is taken as zero where the velocity stays above it in magnitude: only intervals
     with an end below it (or a crossing) are evaluated (a Stribeck shape of velocity ``v`` is
     ``exp(-49)`` at ``7 v``; on a fast motor that is a few % of the intervals). A ``shape`` that
-    returns rows (m, len) gives m means (m, n) from one pass."""
+    returns rows (m, len) gives m means (m, n) from one pass; ``shape`` acts elementwise (it is
+    evaluated on :data:`TRIANGLE_CHUNK` intervals at a time)."""
     w = np.asarray(omega, dtype=float)
     n = len(w)
     k, xc, sv, a, q = _crossings(w, kink)
@@ -484,24 +500,30 @@ def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | 
     else:
         idx = np.arange(n - 1)
     pad = np.concatenate([w[:1], w, w[-1:]])
-    c0, c1, c2, c3 = (np.array(v) for v in _cubic(pad[idx], pad[idx + 1], pad[idx + 2], pad[idx + 3]))
-    at = np.searchsorted(idx, k)  # the crossing intervals among idx
-    if len(k):
-        c0[at], c1[at], c2[at], c3[at] = q
-    left = right = None  # the intervals' shares of their left and right samples
-    for j in range(sub):
-        x = (j + 0.5) / sub
-        v = c0 + x * (c1 + x * (c2 + x * c3))
-        if kink is not None and len(k):
-            v[at] += sv * kink.v(x - xc, a)
-        v = shape(v)
-        if left is None:
-            left, right = np.zeros_like(v), np.zeros_like(v)
-        left += (1.0 - x) * v
-        right += x * v
-    out = np.zeros(left.shape[:-1] + (n,))
-    out[..., idx] += left  # idx increasing and unique: plain fancy-index adds
-    out[..., idx + 1] += right
+    at = np.searchsorted(idx, k)  # the crossing intervals among idx (increasing)
+    out = None
+    for s in range(0, max(len(idx), 1), TRIANGLE_CHUNK):
+        ii = idx[s : s + TRIANGLE_CHUNK]
+        c0, c1, c2, c3 = (np.array(v) for v in _cubic(pad[ii], pad[ii + 1], pad[ii + 2], pad[ii + 3]))
+        lo, hi = np.searchsorted(at, [s, s + len(ii)])
+        loc = at[lo:hi] - s
+        if hi > lo:
+            c0[loc], c1[loc], c2[loc], c3[loc] = (c[lo:hi] for c in q)
+        left = right = None  # the intervals' shares of their left and right samples
+        for j in range(sub):
+            x = (j + 0.5) / sub
+            v = c0 + x * (c1 + x * (c2 + x * c3))
+            if kink is not None and hi > lo:
+                v[loc] += sv[lo:hi] * kink.v(x - xc[lo:hi], a[lo:hi])
+            v = shape(v)
+            if left is None:
+                left, right = np.zeros_like(v), np.zeros_like(v)
+            left += (1.0 - x) * v
+            right += x * v
+        if out is None:
+            out = np.zeros(left.shape[:-1] + (n,))
+        out[..., ii] += left  # ii increasing and unique: plain fancy-index adds
+        out[..., ii + 1] += right
     out /= sub
     out[..., 0] *= 2.0  # the end samples have one interval only
     out[..., -1] *= 2.0

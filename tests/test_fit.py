@@ -855,6 +855,28 @@ def test_triangle_means_and_friction_kinks():
     assert np.max(np.abs(fixed[near] - om_true[near])) < 0.01 * np.max(np.abs(plain[near] - om_true[near]))
 
 
+def test_friction_velocity_at_rest_does_not_follow_the_rounding_of_the_kink():
+    """A quantized angle that stands still (a zero central difference) next to a crossing keeps its
+    zero velocity: the stencil correction there is rounding alone. The sign of the velocity, and so
+    the friction basis, is the same for kinks 3e-15 apart (it flipped at a third of the samples at
+    rest before, and moved a 10-minute log's fit by 0.1 stddev), and the velocity moves by rounding."""
+    from sysid.friction import Kink, friction_velocity, sign_triangle_mean
+
+    dt = 1e-4
+    t = np.arange(200000) * dt
+    rng = np.random.default_rng(3)
+    q = 2 * np.pi / 2**16
+    theta = 0.01 * np.sin(2 * np.pi * 2.0 * t) + 0.002 * np.sin(2 * np.pi * 37.0 * t + 1.0) + q * rng.normal(size=t.size)
+    theta = q * np.round(theta / q)
+    for c in (3e-5, 1e-4, 1e-3):
+        k0, k1 = Kink(coulomb=c), Kink(coulomb=c * (1 + 3e-15))
+        w0, w1 = friction_velocity(theta, dt, 500.0, k0), friction_velocity(theta, dt, 500.0, k1)
+        assert np.sum(w0 == 0) > 0.1 * len(w0)  # many samples at rest
+        assert np.array_equal(np.sign(w0), np.sign(w1))
+        assert np.max(np.abs(w0 - w1)) < 1e-12 * np.max(np.abs(w0))
+        np.testing.assert_allclose(sign_triangle_mean(w0, k0), sign_triangle_mean(w1, k1), rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("seed", [106, 129])
 def test_degenerate_stribeck_candidate_is_rejected_not_a_crash(tmp_path, seed):
     """On these paper-bench logs (pure Coulomb friction) the Stribeck scan's best candidate has a
