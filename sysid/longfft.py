@@ -127,15 +127,16 @@ def periods_rfft(x: np.ndarray, n_per: int):
     import scipy.fft
 
     squeeze = x.ndim == 1
-    x2 = x.reshape(N, -1)
+    ns = 1 if squeeze else int(np.prod(x.shape[1:]))
     P = N // n_per
     h = P // 2 + 1
-    ang = (2.0 * np.pi / P) * np.outer(np.arange(h), np.arange(P))
+    ang = (2.0 * np.pi / P) * (np.outer(np.arange(h), np.arange(P)) % P)  # reduced: exact angles
     CS = np.vstack([np.cos(ang), -np.sin(ang)])  # (2h, P)
-    twiddle = _twiddle(P, n_per)  # (h, n_per)
-    Z = np.empty((h, n_per, x2.shape[1]), dtype=complex)
-    for j in range(x2.shape[1]):  # a column at a time: the temporaries are of one signal
-        Y = CS @ x2[:, j].reshape(P, n_per)
-        Yc = (Y[:h] + 1j * Y[h:]) * twiddle
-        Z[:, :, j] = scipy.fft.fft(Yc, axis=1, workers=WORKERS)
+    # the record as (P, n_per * ns) without a copy: one matrix product for every column
+    Y = (CS @ np.ascontiguousarray(x).reshape(P, n_per * ns)).reshape(2 * h, n_per, ns)
+    Z = np.empty((h, n_per, ns), dtype=complex)
+    Z.real, Z.imag = Y[:h], Y[h:]
+    del Y
+    Z *= _twiddle(P, n_per)[:, :, None]
+    Z = scipy.fft.fft(Z, axis=1, workers=WORKERS, overwrite_x=True)
     return PeriodSpectrum(Z, P, n_per, squeeze)

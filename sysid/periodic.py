@@ -18,7 +18,7 @@ from .errors import InputError
 from .excitation import far_above
 from .frf_data import FRFData, as_outputs, diag_real, herm_outer, line_snr_db, range_stats
 from .leakage import local_leakage, without_drift
-from .longfft import rfft
+from .longfft import periods_rfft
 
 __all__ = [
     "frf_periodic",
@@ -217,7 +217,7 @@ def _one_realization(
     # them hold only noise and leakage (drift, transient remainder), which is smooth in frequency:
     # a local polynomial over the neighbouring free bins estimates the leakage at the line (removed)
     # and the noise (co)variance of every signal there (Pintelon and Schoukens, robust periodic LPM)
-    Xf = rfft(used, axis=0)
+    Xf = periods_rfft(used, n_per)  # indexed at the bins of the local polynomials only
     det_list = [(name, np.asarray(bins, dtype=int)) for name, bins in det_bins.items() if len(bins)]
     centers = np.concatenate([lines] + [bins for _, bins in det_list]) * Pu
     Zc, Sig, q0, dof = local_leakage(Xf, centers, Pu, degree)
