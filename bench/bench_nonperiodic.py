@@ -9,7 +9,7 @@ coverage of the 95 % intervals with its Clopper-Pearson interval and the largest
 when J_M, J_L and K are within 1 % in every run and their coverage is consistent with 88-99 %.
 
     .venv/bin/python bench/bench_nonperiodic.py [noise|chirp|all] [--runs 30] [--band FMIN:FMAX]
-        [--position-loop HZ] [--hysteresis NM] [--no-friction]
+        [--position-loop HZ] [--hysteresis NM] [--no-friction] [--save FILE.npz]
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _log(folder: Path, kind: str, seed: int, position_loop: float, hysteresis: f
 
 
 def study(kind: str, runs: int, band=None, position_loop: float = 0.0, hysteresis: float = 0.0,
-          friction: bool = True) -> bool:
+          friction: bool = True, save: str | None = None) -> bool:
     folder = Path(tempfile.mkdtemp(prefix="bench_nonperiodic_"))
     names = PARAMETER_NAMES
     est, sds, failures, reported, bands, seeds = [], [], [], Counter(), [], []
@@ -83,6 +83,9 @@ def study(kind: str, runs: int, band=None, position_loop: float = 0.0, hysteresi
         reported[r.uncertainty.kind if r.uncertainty is not None else "noise"] += 1
         bands.append((float(r.frf.f[0]), float(r.frf.f[-1])))
     est, sds = np.array(est), np.array(sds)
+    if save:  # the runs themselves, for a closer look (errors per seed, z, bands)
+        np.savez(save, names=np.array(names), truth=truth, est=est, sds=sds, seeds=np.array(seeds),
+                 bands=np.array(bands), failures=np.array(failures, dtype=str))
     loop = f"position loop {position_loop:g} Hz" if position_loop else "open loop, the joint running free"
     print(f"\n{kind} bench ({loop}, torsion hysteresis {hysteresis:g} N m, motor friction {'on' if friction else 'off'}): {len(est)} of {runs} runs fitted, "
           f"{(time.perf_counter() - t0) / runs:.1f} s per run (simulate, write, read, FRF, fit; 2 shared cores)")
@@ -131,10 +134,18 @@ def main() -> None:
     ap.add_argument("--position-loop", type=float, default=0.0, help="PD position loop bandwidth [Hz] (0: open loop)")
     ap.add_argument("--hysteresis", type=float, default=0.0, help="torsion hysteresis [N m] (model error)")
     ap.add_argument("--no-friction", action="store_true", help="the motor's Coulomb and Stribeck friction off")
+    ap.add_argument("--save", default=None, help="write the runs (estimates, stddevs, seeds, bands) to this .npz "
+                    "(with 'all': KIND_ prefixed to the file name)")
     a = ap.parse_args()
     band = parse_band(a.band) if a.band else None
     kinds = ("noise", "chirp") if a.which == "all" else (a.which,)
-    results = [study(k, a.runs, band, a.position_loop, a.hysteresis, not a.no_friction) for k in kinds]
+    def save_as(k):
+        if not a.save or len(kinds) == 1:
+            return a.save
+        p = Path(a.save)
+        return str(p.with_name(f"{k}_{p.name}"))
+
+    results = [study(k, a.runs, band, a.position_loop, a.hysteresis, not a.no_friction, save_as(k)) for k in kinds]
     raise SystemExit(0 if all(results) else 1)
 
 
