@@ -75,6 +75,9 @@ def fit_logs(
     orders = tuple(int(n) for n in cogging_orders)
     if any(n < 1 for n in orders):
         raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
+    # a non-periodic log's LPM holds the measured motor friction out (sysid.nonperiodic.frf_lpm)
+    frf_options = dict(frf_options)
+    frf_options.setdefault("measured_friction", bool(friction))
     frf = frf_from_logs(logs, **frf_options)
     notes = list(logs_notes(logs, R, frf)) + nonperiodic_notes(frf)
     if friction:

@@ -8,6 +8,7 @@ time-domain signals).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -24,6 +25,8 @@ __all__ = [
     "frf_from_log",
     "frf_from_logs",
     "default_outputs",
+    "friction_signal",
+    "measured_friction_of",
 ]
 
 
@@ -217,6 +220,7 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
 def _log_parts(log, outputs, transient_periods, method, options):
     plan = _plan(log, method, transient_periods, options)
     meta = _log_meta(log, plan, options)
+    friction = options.pop("measured_friction", True)
     u, y, outputs = _arrays(log, outputs)
     r = log.signal("r") if plan.reference else None
     src = (log.path.name,)
@@ -237,6 +241,13 @@ def _log_parts(log, outputs, transient_periods, method, options):
         for k in periodic_keys:
             options.pop(k, None)
         meta["excited_band_hz"] = list(excited_band(r if r is not None else u, plan.fs))
+        sweep = _sweep_design(log)
+        if sweep is not None:
+            # a sweep's design says where it has power: below its start the input holds only the
+            # onset's spread, where friction and the transient shape the response, not the drive
+            lo, hi = meta["excited_band_hz"]
+            meta["excited_band_hz"] = [max(lo, sweep[0]), min(hi, sweep[1])]
+            meta["excited_band_source"] = "sweep design"
         if plan.method == "h1":
             keys = ("nperseg", "noverlap", "window", "f_range")
             kw = {k: options.pop(k) for k in keys if k in options}
@@ -254,10 +265,65 @@ def _log_parts(log, outputs, transient_periods, method, options):
                 meta["filled_samples"] = int(log.dropped)
         keys = ("degree", "half_width", "step", "f_range", "differences", "transient")
         kw = {k: options.pop(k) for k in keys if k in options}
+        measured = _measured_friction(log, plan, friction, meta)
+        if measured is not None and "gap_free_segment" in meta:
+            a, b = meta["gap_free_segment"]
+            measured = measured[a:b]
         _no_more(options, log)
-        return frf_lpm(u, y, fs=plan.fs, reference=r, outputs=outputs, sources=src, meta=meta, **kw), plan, outputs, meta
+        return frf_lpm(u, y, fs=plan.fs, reference=r, outputs=outputs, sources=src, meta=meta,
+                       measured_torques=measured, **kw), plan, outputs, meta
     except InputError as exc:
         raise InputError(f"{log.path.name}: {exc}") from None
+
+
+def _sweep_design(log):
+    """``(fmin, fmax)`` [Hz] of a chirp's sidecar ``[excitation]`` (``kind = "chirp"``), else None."""
+    exc = log.table("excitation")
+    if exc.get("kind") != "chirp":
+        return None
+    where = f"{log.meta_path.name if log.meta_path else log.path.name} [excitation]"
+    vals = []
+    for k in ("fmin", "fmax"):
+        v = exc.get(k)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{where} {k}: {v!r}, expected a frequency >= 0 [Hz] (the sweep's design)")
+        vals.append(float(v))
+    if not vals[0] < vals[1]:
+        raise InputError(f"{where} fmin, fmax: {vals[0]:g}, {vals[1]:g} Hz, expected fmin < fmax")
+    return tuple(vals)
+
+
+def friction_signal(log, fs: float, f_max: float) -> np.ndarray:
+    """The motor friction's measured shape on a non-periodic log: ``sign(omega_M)`` of the velocity
+    from ``theta_m`` (:func:`sysid.friction.friction_velocity`, band edge ``f_max`` [Hz]) under the
+    triangle weight of the double integrator (:func:`sysid.friction.sign_triangle_mean`)."""
+    from .friction import friction_velocity, sign_triangle_mean
+
+    return sign_triangle_mean(friction_velocity(log.signal("theta_m"), 1.0 / fs, min(f_max, 0.2 * fs)))
+
+
+def measured_friction_of(log) -> np.ndarray:
+    """:func:`friction_signal` of a log as its non-periodic FRF measured it (band edge where its
+    ``tau_m`` has power)."""
+    fs = float(log.fs)
+    return friction_signal(log, fs, excited_band(log.signal("tau_m"), fs)[1])
+
+
+def _measured_friction(log, plan: _Plan, given, meta: dict):
+    """The measured torque signals the open-loop LPM holds out (option ``measured_friction``:
+    True by default, False to leave them out, or an array given by the caller, the shape of
+    another log's friction, or a list of one): the motor's ``sign(omega_M)`` when the log has
+    ``theta_m``, else None."""
+    if isinstance(given, (list, tuple)) and len(given) == 1:
+        given = given[0]
+    if plan.reference or given is False or given is None:
+        return None
+    if given is True:
+        if not log.has("theta_m"):
+            return None
+        given = measured_friction_of(log)
+    meta["measured_friction"] = "motor: sign(omega_M)"
+    return np.asarray(given, dtype=float)
 
 
 def _select(frf: FRFData, band, exclude) -> FRFData:
@@ -310,7 +376,12 @@ def _frf_of_logs(logs, outputs, transient_periods, method, options) -> FRFData:
         odd = next(lg for lg in logs if getattr(lg, "per_amp", False) != getattr(logs[0], "per_amp", False))
         raise InputError(f"{odd.path.name}: its torque is {'a current in A without' if odd.per_amp else 'in N m, with'} "
                          f"a torque constant, unlike {logs[0].path.name}; give --torque-constant for all of them")
-    results = [_log_parts(lg, outputs, t, method, dict(options)) for lg, t in zip(logs, per_log_transient)]
+    given = options.pop("measured_friction", True)
+    per_log_friction = list(given) if isinstance(given, (list, tuple)) else [given] * len(logs)
+    if len(per_log_friction) != len(logs):
+        raise InputError(f"measured_friction: {len(per_log_friction)} signals for {len(logs)} logs; expected one per log")
+    results = [_log_parts(lg, outputs, t, method, dict(options, measured_friction=mf))
+               for lg, t, mf in zip(logs, per_log_transient, per_log_friction)]
     first_parts, first_plan, outs, meta0 = results[0]
     sources = tuple(lg.path.name for lg in logs)
     for (parts, plan, o, _m), lg in zip(results[1:], logs[1:]):

@@ -237,6 +237,7 @@ def frf_lpm(
     meta: dict | None = None,
     differences: Sequence[int] | None = None,
     transient: bool | None = None,
+    measured_torques: np.ndarray | None = None,
 ) -> FRFData:
     """Local polynomial method: transient- and leakage-robust FRF of arbitrary excitation.
 
@@ -274,7 +275,7 @@ def frf_lpm(
         Polynomial degree (2 as in Pintelon and Schoukens).
     half_width : int, optional
         ``n``; default ``degree + 4`` (``q = 7`` for degree 2) with the transient term,
-        ``degree + 3`` without.
+        ``degree + 3`` without; with measured torques the smallest ``n`` with ``q >= 7``.
     step : int, optional
         Distance between estimation bins; default ``2 n + 1`` (windows do not
         overlap, so the estimates at different lines are independent).
@@ -287,6 +288,15 @@ def frf_lpm(
         the angles (outputs named ``theta_*``), 0 for the rest.
     transient : bool, optional
         Fit the transient term; default (None) unless the input's spectrum is smooth.
+    measured_torques : ndarray, shape (N,) or (N, ns), optional
+        Measured signals of torques that act on the plant besides the input (the motor friction's
+        ``sign(omega_M)``, :func:`sysid.log_frf.friction_signal`). Each enters the local model with
+        its own polynomial FRF, a nuisance: ``Y = G U + sum_j G_j S_j + T + V``, so that ``G`` is
+        the FRF with those torques held out rather than a best linear approximation that absorbs
+        them (on the cobot joint with Coulomb friction and noise excitation: D_M +160 % and J_M
+        +0.08 % as a BLA). Friction torque ``-F_c s`` acts where the input does, so its FRF is
+        that of the input but for the actuator. The default half width grows with ``ns`` so that
+        ``q`` stays 7 or 8.
     """
     u = np.asarray(u, dtype=float)
     y, outputs = as_outputs(y, outputs)
@@ -320,9 +330,21 @@ def frf_lpm(
     f_all = np.arange(nb) * fs / N
     zk = np.exp(-2j * np.pi * f_all / fs)
 
+    if measured_torques is not None:
+        mt = np.asarray(measured_torques, dtype=float)
+        mt = mt.reshape(len(mt), -1)
+        if mt.shape[0] != len(u):
+            raise InputError(f"measured_torques: {mt.shape[0]} samples, expected {len(u)} (those of the input)")
+        mt = mt[dmax:]
+        Sf = np.fft.rfft(mt - mt.mean(axis=0), axis=0) / math.sqrt(N)  # (nb, ns)
+    else:
+        Sf = np.zeros((len(Xf), 0), dtype=complex)
+    ns = Sf.shape[1]
+
     def local_fit(with_t: bool):
-        n = (degree + 4 if with_t else degree + 3) if half_width is None else int(half_width)
-        npar = (2 if with_t else 1) * (degree + 1)
+        npar = (1 + ns + (1 if with_t else 0)) * (degree + 1)
+        # default: q = 2n + 1 - npar of 7 or 8 (n = degree + 4 with the transient term, degree + 3 without)
+        n = int(math.ceil((npar + 6) / 2)) if half_width is None else int(half_width)
         nw = 2 * n + 1
         q = nw - npar
         if q < 1:
@@ -341,6 +363,10 @@ def frf_lpm(
         scale = np.sqrt((np.abs(Xw) ** 2).mean(axis=1))  # conditioning
         scale = np.where(scale > 0, scale, 1.0)
         blocks = [(Xw / scale[:, None])[:, :, None] * rn[None]]
+        for j in range(ns):  # a measured torque: its own local FRF, a nuisance
+            Sw = Sf[idx, j]
+            sc = np.sqrt((np.abs(Sw) ** 2).mean(axis=1))
+            blocks.append((Sw / np.where(sc > 0, sc, 1.0)[:, None])[:, :, None] * rn[None])
         if with_t:
             blocks.append(np.broadcast_to(rn, (len(centers),) + rn.shape))
         Kmat = np.concatenate(blocks, axis=2)  # (nc, nw, npar)
@@ -400,6 +426,7 @@ def frf_lpm(
             "record_samples": N,
             "differences": {str(o): int(d) for o, d in zip(outputs, differences)},
             "transient_term": with_t,
+            "measured_torques": ns,
             "input_roughness": roughness,
             "input_spectrum": "smooth (a sweep)" if smooth else "random",
             "snr_db": line_snr_db(G, noise_var, outputs),
@@ -418,11 +445,20 @@ def nonperiodic_notes(frf: FRFData) -> list[str]:
     meta = frf.meta or {}
     notes = []
     sel = meta.get("selection", {})
-    if sel.get("band_source") == "input power":
+    if sel.get("band_source") == "input power" and meta.get("excited_band_source") == "sweep design":
+        lo, hi = sel["band_hz"]
+        notes.append(f"non-periodic log: the lines where the input has power, {frf.f[0]:.4g}-{frf.f[-1]:.4g} Hz, are "
+                     f"used (within the sidecar's sweep, {lo:.4g}-{hi:.4g} Hz: below its start the input holds only "
+                     "the onset's spread; --band FMIN:FMAX overrides)")
+    elif sel.get("band_source") == "input power":
         hi = sel["band_hz"][1]
         notes.append(f"non-periodic log: the lines where the input has power, {frf.f[0]:.4g}-{frf.f[-1]:.4g} Hz, are "
                      f"used (input within {EXCITED_DB:g} dB of its strongest line within a decade up to {hi:.4g} Hz; "
                      "--band FMIN:FMAX overrides)")
+    if meta.get("measured_friction"):
+        notes.append("the motor friction is held out of the FRF as a measured input (sign(omega_M) from theta_m, its "
+                     "own local FRF in the LPM): J_M, D_M and the rest are those of the linear plant, not of a best "
+                     "linear approximation that shows the friction as damping")
     if meta.get("estimator") == "lpm" and meta.get("transient_term") is False:
         notes.append("the input's spectrum is smooth (a sweep): the LPM fits the FRF without a transient term, which "
                      "assumes the joint at rest at the start and the end of the record (end the sweep with a zero tail "

@@ -20,7 +20,7 @@ from .fit_result import FitResult
 from .frf_data import FRFData
 from .friction import CoulombEstimate, friction_velocity, kink_of, sign_triangle_mean, stribeck_signal
 from .leakage import leakage_apply, leakage_rows
-from .log_frf import frf_from_logs, steady_records
+from .log_frf import frf_from_logs, measured_friction_of, steady_records
 from .model import PARAMETER_NAMES, TwoMassParams
 from .twomass import plant_frf
 
@@ -193,6 +193,8 @@ def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
         rows = _realization_rows(logs, m, counts)
         return [_binned_term(sp, m, rows) for sp in specs]
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
+    if m.get("measured_friction"):  # the LPM held the motor friction out: so for the basis signals
+        frf_options = dict(frf_options, measured_friction=[measured_friction_of(lg) for lg in logs])
     H = {}
     slots = ("theta_m", "theta_l", "tau_s")  # carriers of the basis signals through the estimator
     for start in range(0, len(signals), len(slots)):

@@ -592,7 +592,9 @@ def test_log_files_auto_method_and_several_logs(tmp_path):
     nb = tmp_path / "noise.csv"
     write_csv(nb, noise_run.frame)
     lp = frf_from_log(read_log(nb))
-    assert lp.method == "lpm" and lp.dof == 7
+    # the motor friction's sign(omega_M) is a second input: 9 local parameters, 17 lines, q = 8
+    assert lp.method == "lpm" and lp.dof == 8 and lp.meta["measured_torques"] == 1
+    assert frf_from_log(read_log(nb), measured_friction=False).dof == 7
     with pytest.raises(InputError, match="no excitation period"):
         frf_from_log(read_log(nb), method="periodic")
     with pytest.raises(InputError, match="'r'"):

@@ -32,6 +32,11 @@ def _free_joint(exc, seed=0, damping=False):
     return fr.tau_m.to_numpy(), y, truth, p.R
 
 
+def _z_along(e, var, G0):
+    """The error's component along G0 in units of its standard error, summed over the lines."""
+    return np.real(np.conj(G0) * e / var).sum() / np.sqrt((np.abs(G0) ** 2 / var).sum() / 2)
+
+
 def _errors(frf, truth, R, lo, hi, cols=(0, 1)):
     G0 = sampled_frf(truth, R, frf.f, FS, OUTS)
     m = (frf.f >= lo) & (frf.f < hi)
@@ -95,6 +100,63 @@ def test_a_chirp_is_fitted_without_the_transient_term():
     z = np.real(np.conj(G0) * e / var).sum() / np.sqrt((np.abs(G0) ** 2 / var).sum() / 2)
     assert abs(z) < 4, z
     assert np.mean(np.abs(e) ** 2 / var) < 1.5  # not too small a covariance
+
+
+def test_lpm_holds_the_measured_motor_friction_out():
+    """A free joint with Coulomb friction on the motor, driven by noise: the single-input LPM
+    gives the best linear approximation, whose low lines the friction pulls far off the plant
+    (tens of standard errors); with ``sign(omega_M)`` as a measured second input the FRF is the
+    plant's within its noise at every band."""
+    from sysid.log_frf import friction_signal
+    from sysid.simulator import Friction
+
+    exc = NoiseExcitation(fs=FS, duration=20.0, cutoff=300.0, seed=7)
+    cfg = ideal(cobot_bench(fs=FS, seed=7, curve=None)).replace(
+        counts_m=2**17, counts_l=2**19, tau_s_noise=0.1, motor_friction=Friction(coulomb=0.02, smoothing_velocity=0.02))
+    fr = simulate(cfg, exc.samples, tau_ff=exc.signal()).frame
+    u, y = fr.tau_m.to_numpy(), np.column_stack([fr.theta_m, fr.theta_l, fr.tau_s])
+    p = cfg.plant
+    truth = dict(J_M=p.J_M, J_L=p.J_L, D_M=p.D_M, D_L=p.D_L, K=p.K, delay=0.0, lag=0.0, k_ground=0.0)
+
+    class _Log:  # what friction_signal reads of a log
+        @staticmethod
+        def signal(name):
+            return fr[name].to_numpy()
+
+    s = friction_signal(_Log, FS, 450.0)
+    plain = frf_lpm(u, y, fs=FS, outputs=OUTS)
+    held = frf_lpm(u, y, fs=FS, outputs=OUTS, measured_torques=s)
+    assert held.meta["measured_torques"] == 1 and held.dof >= 7
+    assert _z_along(*_errors(plain, truth, p.R, 0.1, 1.0)) < -8
+    for lo, hi in ((0.1, 3.0), (3.0, 30.0), (30.0, 300.0)):
+        z = _z_along(*_errors(held, truth, p.R, lo, hi))
+        assert abs(z) < 4, (lo, hi, z)
+    e, var, _ = _errors(held, truth, p.R, 3.0, 300.0)
+    q = held.dof  # |G - G0|^2 / var follows F(2, 2q): the variance is the scatter's
+    assert abs(np.mean(np.abs(e) ** 2 / var) / stats.f(2, 2 * q).mean() - 1) < 0.15
+
+
+def test_fit_of_a_noise_log_with_motor_friction(tmp_path):
+    """End to end on the cobot bench with the motor's Coulomb and Stribeck friction, noise
+    excitation, the joint running free: J_M, J_L, K and D_M within 4 of their stddevs (which
+    bench/bench_nonperiodic.py finds calibrated over 40 logs); as a best linear approximation D_M
+    was 160 % high, tens of stddevs."""
+    from sysid.log_fit import fit_logs
+    from sysid.logs import read_log
+
+    log = tmp_path / "noise.csv"
+    code, _, err = run_cli(["simulate", "noise", "-o", log, "--curve", "linear", "--set", "hysteresis=0", "--seed", "12",
+                            "--duration", "20", "-q"])
+    assert code == 0, err
+    res = fit_logs([read_log(log)], 101.0)
+    assert res.frf.meta["measured_friction"].startswith("motor")
+    truth = {"J_M": 1.2e-4, "J_L": 2.1, "K": 2.4e4, "D_M": 5.0e-4}
+    for name, value in truth.items():
+        got, sd = getattr(res.params, name), res.stddev[name]
+        assert abs(got - value) < 4 * sd, (name, got, sd)
+    for name in ("J_M", "J_L", "K"):
+        assert abs(getattr(res.params, name) / truth[name] - 1) < 0.01
+    assert any("held out of the FRF" in w for w in res.warnings)
 
 
 @pytest.mark.parametrize("kind, args", [("noise", ["--duration", "12"]),
