@@ -80,7 +80,7 @@ def fit_logs(
     frf_options.setdefault("measured_friction", bool(friction))
     frf = frf_from_logs(logs, **frf_options)
     notes = list(logs_notes(logs, R, frf)) + nonperiodic_notes(frf)
-    if friction:
+    if friction and not frf.meta.get("measured_friction"):  # held out of the FRF instead: its note says so
         notes += [f"friction not estimated: {why}" for why in dict.fromkeys(friction_skipped(logs)) if why]
     try:
         result = _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders,

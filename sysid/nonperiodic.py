@@ -458,7 +458,8 @@ def nonperiodic_notes(frf: FRFData) -> list[str]:
     if meta.get("measured_friction"):
         notes.append("the motor friction is held out of the FRF as a measured input (sign(omega_M) from theta_m, its "
                      "own local FRF in the LPM): J_M, D_M and the rest are those of the linear plant, not of a best "
-                     "linear approximation that shows the friction as damping")
+                     "linear approximation that shows the friction as damping; its size F_c is not estimated on a "
+                     "non-periodic log, nor is the load's friction held out")
     if meta.get("estimator") == "lpm" and meta.get("transient_term") is False:
         notes.append("the input's spectrum is smooth (a sweep): the LPM fits the FRF without a transient term, which "
                      "assumes the joint at rest at the start and the end of the record (end the sweep with a zero tail "

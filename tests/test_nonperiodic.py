@@ -179,6 +179,10 @@ def test_fit_of_a_non_periodic_log_end_to_end(tmp_path, kind, args):
     notes = " ".join(res["fit"]["warnings"])
     assert "where the input has power" in notes
     assert ("smooth (a sweep)" in notes) == (kind == "chirp")
+    assert "friction is held out of the FRF" in notes and "friction not estimated" not in notes
+    # a declared sweep (1-300 Hz): no line below its start
+    assert (res["fit"]["band_hz"][0] >= 1.0) == (kind == "chirp")
+    assert ("within the sidecar's sweep" in notes) == (kind == "chirp")
 
 
 def test_band_source_and_position_loop_note(tmp_path):
