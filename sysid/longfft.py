@@ -116,9 +116,9 @@ def periods_rfft(x: np.ndarray, n_per: int):
     ``n_per``): ``X(P l + r) = sum_m exp(-2 pi i (P l + r) m / N) Y_r(m)`` with ``Y_r(m) =
     sum_p x(p n_per + m) exp(-2 pi i r p / P)``, the DFT across the periods as a matrix product
     (residues ``r <= P / 2``; the others are their conjugates for a real record) and the FFT of
-    length ``n_per`` after the twiddle: a third of the time of pocketfft's whole-record FFT on 149
-    periods, the same transform (they differ by rounding, ~1e-15 of the norm). Returns a
-    :class:`PeriodSpectrum` then, else the array of :func:`rfft`.
+    length ``n_per`` after the twiddle: on three columns of 149 periods of 20 000 samples 0.21 s
+    against pocketfft's 0.28 s (load 3), the same transform (they differ by rounding, ~1e-15 of
+    the norm). Returns a :class:`PeriodSpectrum` then, else the array of :func:`rfft`.
     """
     x = np.asarray(x, dtype=float)
     N = x.shape[0]
@@ -132,11 +132,16 @@ def periods_rfft(x: np.ndarray, n_per: int):
     h = P // 2 + 1
     ang = (2.0 * np.pi / P) * (np.outer(np.arange(h), np.arange(P)) % P)  # reduced: exact angles
     CS = np.vstack([np.cos(ang), -np.sin(ang)])  # (2h, P)
-    # the record as (P, n_per * ns) without a copy: one matrix product for every column
-    Y = (CS @ np.ascontiguousarray(x).reshape(P, n_per * ns)).reshape(2 * h, n_per, ns)
+    # the DFT across the periods a column at a time (the temporaries of one signal, not of all;
+    # the same products as one for all columns), then the twiddle and the FFT over a period for
+    # all columns at once, in place
+    xp = x.reshape(P, n_per, ns)
     Z = np.empty((h, n_per, ns), dtype=complex)
-    Z.real, Z.imag = Y[:h], Y[h:]
-    del Y
+    for j in range(ns):
+        Y = CS @ xp[:, :, j]
+        Z[:, :, j].real = Y[:h]
+        Z[:, :, j].imag = Y[h:]
+        del Y
     Z *= _twiddle(P, n_per)[:, :, None]
     Z = scipy.fft.fft(Z, axis=1, workers=WORKERS, overwrite_x=True)
     return PeriodSpectrum(Z, P, n_per, squeeze)
