@@ -19,6 +19,9 @@ __all__ = [
     "leakage_map",
     "leakage_apply",
     "leakage_rows",
+    "local_leakage",
+    "choose_differences",
+    "difference_factors",
 ]
 
 
@@ -76,30 +79,128 @@ def _weights_of(nbin: int, centers_bytes: bytes, P: int, degree: int):
     return offs, K, Kp, dof
 
 
-def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int):
+#: Difference orders :func:`choose_differences` tries per signal (none, once, twice).
+DIFFERENCE_ORDERS = (0, 1, 2)
+#: The lowest lines that choose the difference order: where the free bins span a wide range of
+#: frequency around the line, so that a noise spectrum steep in frequency (or a leakage the local
+#: polynomial cannot follow) shows.
+CHOICE_LINES = 8
+
+
+def difference_factors(bins, N: int, order) -> np.ndarray:
+    """``(1 - exp(-2 pi j b / N))^d`` at ``bins`` (any shape) for each order ``d`` of ``order``
+    (trailing axis): the spectrum of the ``d``-th circular backward difference over that of the
+    signal, on the DFT of ``N`` samples."""
+    order = np.atleast_1d(np.asarray(order, dtype=int))
+    z = 1.0 - np.exp(-2j * np.pi * np.asarray(bins, dtype=float) / N)
+    return z[..., None] ** order
+
+
+def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences=None, N: int | None = None,
+                  directions=None):
     """Leakage-corrected values and noise covariance at bins ``centers`` of a record DFT.
 
-    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods; ``centers`` are
-    multiples of ``P``. For each centre the nearest ``n_o = max(4 (P - 1),
-    degree + 5)`` bins that are not multiples of ``P`` (no excitation, no
-    distortion) are fitted by a polynomial of ``degree`` in the bin offset;
-    its value at the centre is the leakage, removed. Returns ``(Z, Sig, q0,
-    dof)``: corrected values (nc, ns), the noise covariance of one bin across
-    signals (nc, ns, ns) from the residuals with ``dof = n_o - degree - 1``,
-    and ``q0`` (nc,), the variance factor of the subtracted leakage estimate
-    (the corrected value has noise covariance ``(1 + q0) Sig``).
+    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods (``N`` samples, default ``2 (nbin - 1)``);
+    ``centers`` are multiples of ``P``. For each centre the nearest ``n_o = max(4 (P - 1),
+    degree + 5)`` bins that are not multiples of ``P`` (no excitation, no distortion) are fitted
+    by a polynomial of ``degree`` in the bin offset; its value at the centre is the leakage,
+    removed. With ``differences`` (ns,) the spectrum of signal ``i`` is first multiplied by
+    ``(1 - exp(-2 pi j b / N))^d_i`` (its ``d_i``-th circular difference, exact for the periodic
+    part): a free joint's angles integrate the torque noise twice, so their noise and their
+    leakage (a random walk's) grow towards DC as ``1 / f^4``, which the polynomial cannot follow
+    where the free bins span a wide range of frequency (the lowest lines); their second
+    difference has a flat noise and a smooth leakage. The values and the covariance are divided
+    back. Returns ``(Z, Sig, q0, dof)``: corrected values (nc, ns), the noise covariance of one
+    bin across signals (nc, ns, ns) from the residuals with ``dof = n_o - degree - 1``, and
+    ``q0`` (nc,), the variance factor of the subtracted leakage estimate (the corrected value has
+    noise covariance ``(1 + q0) Sig``).
     """
     offs, K, Kp, dof = _leakage_weights(Xf.shape[0], centers, P, degree)
-    Xn = Xf[centers[:, None] + offs]  # (nc, n_o, ns)
+    bins = centers[:, None] + offs
+    Xn = Xf[bins]  # (nc, n_o, ns)
+    Xc = Xf[centers]
+    dc = None
+    if differences is not None and np.any(np.asarray(differences) != 0):
+        N = 2 * (Xf.shape[0] - 1) if N is None else int(N)
+        Xn = Xn * difference_factors(bins, N, differences)
+        dc = difference_factors(centers, N, differences)  # (nc, ns)
+        Xc = Xc * dc
     theta = Kp @ Xn
     E = Xn - K @ theta
-    Sig = np.einsum("kji,kjl->kil", E, E.conj()) / dof
     q0 = np.real(np.einsum("kj,kj->k", Kp[:, 0, :], Kp[:, 0, :].conj()))
-    Z = Xf[centers] - theta[:, 0, :]
+    Z = Xc - theta[:, 0, :]
+    if dc is not None:
+        Z = Z / dc
+    if directions is None:
+        Sig = np.einsum("kji,kjl->kil", E, E.conj()) / dof
+        if dc is not None:
+            Sig = Sig / (dc[:, :, None] * dc.conj()[:, None, :])
+        return Z, Sig, q0, dof
+    Sig = noise_covariance(E, bins, centers, N, differences, directions) / dof
     return Z, Sig, q0, dof
 
 
-def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2):
+def noise_covariance(E: np.ndarray, bins: np.ndarray, centers: np.ndarray, N, differences, directions) -> np.ndarray:
+    """Sum of the noise outer products at the centres of :func:`local_leakage` (nc, ns, ns) from
+    the residuals ``E`` (nc, n_o, ns) on the free ``bins`` (nc, n_o), the noise that enters with
+    the input brought to the centre's direction.
+
+    Noise entering where the input does (current-loop noise on the motor torque) reaches the
+    signals along ``v(f)``, the FRF from the input (``directions``: ``v`` at the free bins
+    (nc, n_o, ns) and at the centres (nc, ns), zero for signals it does not reach that way). Over
+    a line's free bins ``v`` changes (steeply at the lowest lines, where the angles' noise grows
+    as ``1 / f^4``, and across the resonance): the residuals' outer products averaged as they are
+    hold the noise of the bins, not of the line, and spread the input noise into directions
+    where only the sensors' noise is. Each residual (undifferenced: divided by ``D(b)^d``) has
+    its share along ``v(b)``, ``w(b)``, moved to ``v(c) w(b)``; what is left (the sensors' noise,
+    white) is kept as it is.
+    """
+    Vb, Vc = directions
+    dc = None
+    if differences is not None and np.any(np.asarray(differences) != 0):
+        # in the differenced spectra the input's noise reaches the signals along v D^d
+        Vb = Vb * difference_factors(bins, N, differences)
+        dc = difference_factors(centers, N, differences)
+        Vc = Vc * dc
+    # each signal weighted by the inverse of its noise (as estimated without the rotation), so the
+    # input noise's share is taken from the signals it dominates
+    var = np.maximum(np.einsum("kji,kji->ki", E, E.conj()).real, 1e-300)
+    scale = np.where(np.abs(Vc) > 0, 1.0 / var, 0.0)  # (nc, ns)
+    num = np.einsum("kjs,ks,kjs->kj", Vb.conj(), scale, E)
+    den = np.einsum("kjs,ks,kjs->kj", Vb.conj(), scale, Vb).real
+    w = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+    E = E + (Vc[:, None, :] - Vb) * w[:, :, None]
+    S = np.einsum("kji,kjl->kil", E, E.conj())
+    if dc is not None:
+        S = S / (dc[:, :, None] * dc.conj()[:, None, :])
+    return S
+
+
+def choose_differences(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, N: int | None = None,
+                       orders=DIFFERENCE_ORDERS, n_lines: int = CHOICE_LINES) -> np.ndarray:
+    """Per signal of ``Xf`` (nbin, ns) the difference order of :func:`local_leakage` whose noise
+    estimate at the lowest ``n_lines`` of ``centers`` is smallest (geometric mean over them).
+
+    A noise spectrum that changes over a line's free bins, or a leakage the polynomial does not
+    follow, makes the estimate at the line too large whichever way it is off (the mean of a convex
+    spectrum over the bins exceeds its value at the line; what the polynomial misses adds): the
+    order whose differenced spectrum is flattest and smoothest there gives the smallest one. A
+    signal without noise (an ideal command) keeps order 0.
+    """
+    low = np.sort(np.asarray(centers))[: max(1, n_lines)]
+    ns = Xf.shape[1]
+    score = np.full((len(orders), ns), np.inf)
+    for i, d in enumerate(orders):
+        _Z, Sig, _q0, _dof = local_leakage(Xf, low, P, degree, np.full(ns, d), N)
+        v = np.real(np.einsum("kii->ki", Sig))
+        with np.errstate(divide="ignore"):
+            score[i] = np.mean(np.log(np.maximum(v, 1e-300)), axis=0)
+    tiny = np.all(score < np.log(1e-250), axis=0)
+    best = np.asarray(orders)[np.argmin(score, axis=0)]
+    return np.where(tiny, 0, best).astype(int)
+
+
+def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0):
     """The periodic estimator's FRF from ``u`` to signals ``x`` as a linear map of their spectra.
 
     ``u`` (N,) and ``x`` (N, nb) are one realization's steady-state record (whole periods of
@@ -111,21 +212,28 @@ def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2
     ``sum_e A[l, e] P(bins[l, e] / N)``, bin frequencies in cycles per sample: exact for any
     ``P``, where ``P(nu_c) sum_e A[l, e]`` is exact only for a ``P`` that is flat over the
     line's bins. ``x`` is taken as it is (no drift removal: bounded signals such as friction
-    and cogging shapes). Returns ``bins`` (nl, ne) int, ``A`` (nl, ne, nb) complex and ``N``.
+    and cogging shapes). With ``differences`` (ny,), the difference orders the estimator used for
+    the outputs (and ``input_difference`` for ``u``), the weights of the bins around the line
+    differ per output (``k_j D(c + o_j)^d / D(c)^d``): ``A`` gains a last axis (ny). Returns
+    ``bins`` (nl, ne) int, ``A`` (nl, ne, nb) (or (nl, ne, nb, ny)) complex and ``N``.
     """
-    return leakage_apply(leakage_rows(u, n_per, lines, degree), x)
+    return leakage_apply(leakage_rows(u, n_per, lines, degree, differences, input_difference), x)
 
 
 def leakage_apply(rows, x: np.ndarray):
     """:func:`leakage_map` from the input's rows (:func:`leakage_rows`) and signals ``x`` (N, nb)."""
     bins, w, N = rows
     x = np.asarray(x, dtype=float).reshape(len(x), -1)
-    return bins, w[:, :, None] * rfft(x[:N], axis=0)[bins], N
+    X = rfft(x[:N], axis=0)[bins]  # (nl, ne, nb)
+    if w.ndim == 3:  # per output
+        return bins, w[:, :, None, :] * X[:, :, :, None], N
+    return bins, w[:, :, None] * X, N
 
 
-def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2):
+def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0):
     """The part of :func:`leakage_map` that depends on ``u`` alone (the same for every signal):
-    ``bins`` (nl, ne), the weights ``w`` (nl, ne) with ``A = w X[bins]``, and ``N``."""
+    ``bins`` (nl, ne), the weights ``w`` (nl, ne) (with ``differences``: (nl, ne, ny)) with
+    ``A = w X[bins]``, and ``N``."""
     u = np.asarray(u, dtype=float)
     N = len(u) - len(u) % n_per
     P = N // n_per
@@ -133,9 +241,14 @@ def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2):
     uu, _ = without_drift(u[:N, None], P, n_per)
     Xu = rfft(uu[:, 0])
     centers = lines * P
-    offs, _K, Kp, _dof = _leakage_weights(len(Xu), centers, P, degree)
-    k0 = Kp[:, 0, :]  # (nl, n_o)
-    Uc = Xu[centers] - np.einsum("kj,kj->k", k0, Xu[centers[:, None] + offs])
+    offs, _K, _Kp, _dof = _leakage_weights(len(Xu), centers, P, degree)
+    Uc = local_leakage(Xu[:, None], centers, P, degree, [int(input_difference)], N)[0][:, 0]
+    k0 = _Kp[:, 0, :]  # (nl, n_o)
     bins = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1)
-    w = np.concatenate([np.ones((len(centers), 1)), -k0], axis=1) / Uc[:, None]
+    if differences is None:
+        w = np.concatenate([np.ones((len(centers), 1)), -k0], axis=1) / Uc[:, None]
+        return bins, w, N
+    d = np.asarray(differences, dtype=int)
+    ratio = difference_factors(bins[:, 1:], N, d) / difference_factors(centers, N, d)[:, None, :]  # (nl, n_o, ny)
+    w = np.concatenate([np.ones((len(centers), 1, len(d))), -k0[:, :, None] * ratio], axis=1) / Uc[:, None, None]
     return bins, w, N

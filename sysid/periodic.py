@@ -17,7 +17,7 @@ import numpy as np
 from .errors import InputError
 from .excitation import far_above
 from .frf_data import FRFData, as_outputs, diag_real, herm_outer, line_snr_db, range_stats
-from .leakage import local_leakage, without_drift
+from .leakage import choose_differences, local_leakage, without_drift
 from .longfft import rfft
 
 __all__ = [
@@ -115,6 +115,7 @@ class _Realization:
     suggested: int = 0  # transient periods the detector sees where a count was given
     filled: int = 0  # dropped samples filled from the same phase of the other periods
     left_out: tuple = ()  # steady periods (0-based in the realization) left out for their gaps
+    differences: tuple = ()  # (ns,) difference order of each signal [u, (r), y...] before the leakage step
 
 
 #: A steady period with more of its samples dropped than this fraction is left out of the record.
@@ -183,11 +184,14 @@ def fill_from_periods(seg: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, np
 def _one_realization(
     x: np.ndarray, n_per: int, P: int, lines: np.ndarray, n_in: int, transient: int | None, detrend: bool,
     det_bins: dict, degree: int = 2, check: bool = False, present: np.ndarray | None = None,
+    differences=None,
 ) -> _Realization:
     """x: (P * n_per, ns) with columns [u, (r), y...]; n_in = 1 (u) or 2 (u, r). ``transient``
     periods are dropped (None: detected); with ``check``, the detector's count is recorded too.
     ``present`` (P * n_per,) marks the samples logged (None: all); the others are filled from the
-    same phase of the other steady periods, or their period is left out."""
+    same phase of the other steady periods, or their period is left out. ``differences`` (ns,)
+    the difference order of each signal before the leakage step (None: chosen per signal,
+    :func:`sysid.leakage.choose_differences`)."""
     ns = x.shape[1]
     seg = x[: P * n_per].reshape(P, n_per, ns)
     suggested = 0
@@ -220,13 +224,21 @@ def _one_realization(
     Xf = rfft(used, axis=0)
     det_list = [(name, np.asarray(bins, dtype=int)) for name, bins in det_bins.items() if len(bins)]
     centers = np.concatenate([lines] + [bins for _, bins in det_list]) * Pu
-    Zc, Sig, q0, dof = local_leakage(Xf, centers, Pu, degree)
+    # each signal differenced as often as makes its noise and leakage flat over the free bins of
+    # the lowest lines (twice for the angles of a free joint, none for a torque)
+    n_rec = Pu * n_per
+    diffs = (choose_differences(Xf, lines * Pu, Pu, degree, n_rec) if differences is None
+             else np.asarray(differences, dtype=int))
+    Zc, Sig, q0, dof = local_leakage(Xf, centers, Pu, degree, diffs, n_rec)
+    nl = len(lines)
+    if ROTATE_INPUT_NOISE and Zc.shape[1] > n_in:
+        V = _input_directions(Zc[:nl, 0], Zc[:nl, n_in:], lines * Pu, centers, Pu, Xf.shape[0], degree, n_in)
+        Sig = local_leakage(Xf, centers, Pu, degree, diffs, n_rec, directions=V)[1]
     if frac:
         # a filled sample carries no noise of its own: the free bins hold the noise of the logged
         # samples only, and fewer independent noise samples stand behind the covariance
         Sig = Sig / (1.0 - frac)
         dof = max(int(round(dof * (1.0 - frac))), 1)
-    nl = len(lines)
     U = Zc[:nl, 0]
     Y = Zc[:nl, n_in:]
     G = Y / U[:, None]  # = S_YR / S_UR for a periodic reference r (zero at the bins between lines)
@@ -253,7 +265,28 @@ def _one_realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
         suggested=suggested, filled=filled, left_out=left_out, u2=np.abs(U) ** 2,
+        differences=tuple(int(d) for d in diffs),
     )
+
+
+#: Noise entering with the input is brought to each line's direction before the covariance.
+ROTATE_INPUT_NOISE = True
+
+
+def _input_directions(U, Y, line_bins, centers, Pu, nbin, degree, n_in):
+    """The FRF from the input ``v = [0, (0), G]`` at the free bins of each centre (nc, n_o, ns) and at
+    the centres (nc, ns): ``G = Y / U`` at the lines, its log-magnitude and unwrapped phase
+    interpolated linearly in the bin (the value at the nearest line beyond the first and last)."""
+    from .leakage import _leakage_weights
+
+    offs = _leakage_weights(nbin, centers, Pu, degree)[0]
+    G = Y / U[:, None]
+    logm, ph = np.log(np.maximum(np.abs(G), 1e-300)), np.unwrap(np.angle(G), axis=0)
+    at = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1).astype(float)
+    V = np.zeros(at.shape + (n_in + G.shape[1],), complex)
+    for j in range(G.shape[1]):
+        V[..., n_in + j] = np.exp(np.interp(at, line_bins, logm[:, j]) + 1j * np.interp(at, line_bins, ph[:, j]))
+    return V[:, 1:], V[:, 0]
 
 
 def _detection_bins(lines: np.ndarray, n_per: int) -> dict:
@@ -400,6 +433,7 @@ def frf_periodic(
     include_distortion: bool | None = None,
     sources: Sequence[str] = (),
     meta: dict | None = None,
+    differences: Sequence[int] | None = None,
 ) -> FRFData:
     """FRF of periodic (multisine) data, one or several realizations.
 
@@ -439,6 +473,10 @@ def frf_periodic(
         only). Default: when it is significant (``meta["distortion"]``).
     sources, meta
         Recorded in the result.
+    differences : sequence of int, optional
+        Difference order of each output (0-3) before the leakage step, the input's 0; default:
+        chosen per signal and realization (:func:`sysid.leakage.choose_differences`; twice for
+        the angles of a free joint), recorded in ``meta["differences"]``.
 
     Returns
     -------
@@ -449,7 +487,7 @@ def frf_periodic(
     y, outputs = as_outputs(y, outputs)
     parts = periodic_parts(
         u, y, samples_per_period=samples_per_period, lines=lines, periods=periods, start_samples=start_samples,
-        transient_periods=transient_periods, reference=reference, detrend=detrend,
+        transient_periods=transient_periods, reference=reference, detrend=detrend, differences=differences,
     )
     return periodic_result(parts, fs=fs, outputs=outputs, include_distortion=include_distortion,
                             closed_loop=reference is not None, sources=sources, meta=meta)
@@ -468,7 +506,7 @@ class PeriodicParts:
 
 def periodic_parts(
     u, y, *, samples_per_period, lines, periods, start_samples, transient_periods, reference, detrend,
-    check_transient: bool = False, present=None,
+    check_transient: bool = False, present=None, differences=None,
 ) -> PeriodicParts:
     u = np.asarray(u, dtype=float)
     N = len(u)
@@ -486,6 +524,11 @@ def periodic_parts(
     cols.append(y)
     x = np.concatenate(cols, axis=1)
     n_in = 2 if reference is not None else 1
+    if differences is not None:
+        differences = [int(d) for d in differences]
+        if len(differences) != y.shape[1] or any(d < 0 or d > 3 for d in differences):
+            raise InputError(f"differences: {differences!r}, expected one integer 0-3 per output ({y.shape[1]})")
+        differences = [0] * n_in + differences
 
     starts = [0] if start_samples is None else [int(s) for s in start_samples]
     if not starts or any(s < 0 or s >= N for s in starts) or sorted(starts) != starts:
@@ -529,7 +572,8 @@ def periodic_parts(
     det_bins = _detection_bins(lines, n_per)
     reals = [
         _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, check=check_transient,
-                         present=None if present is None else np.asarray(present, bool)[s : s + P * n_per])
+                         present=None if present is None else np.asarray(present, bool)[s : s + P * n_per],
+                         differences=differences)
         for s, P, t in zip(starts, counts, trans)
     ]
     tsrc = "detected" if all(t is None for t in trans) else "given"
@@ -602,6 +646,8 @@ def periodic_result(
             "transient_source": parts.transient_source,
             "transient_scores": [r.scores for r in reals],
             "drift_removed": [[o for o, d in zip(outputs, r.drift[-len(outputs):]) if d] for r in reals],
+            "differences": [dict(zip(["tau_m", "r"][: len(r.differences) - len(outputs)] + list(outputs), r.differences))
+                            for r in reals],
             "input_snr_db": range_stats(np.mean([r.input_snr for r in reals], axis=0)),
             "snr_db": line_snr_db(G, noise_var, outputs),
             "excitation_signal": "r" if closed_loop else "tau_m",

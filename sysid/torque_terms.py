@@ -19,7 +19,7 @@ import numpy as np
 from .fit_result import FitResult
 from .frf_data import FRFData
 from .friction import CoulombEstimate, friction_velocity, kink_of, sign_triangle_mean, stribeck_signal
-from .leakage import leakage_apply, leakage_rows
+from .leakage import difference_factors, leakage_apply, leakage_rows
 from .log_frf import frf_from_logs, steady_records
 from .model import PARAMETER_NAMES, TwoMassParams
 from .twomass import plant_frf
@@ -42,7 +42,12 @@ class TorqueTerm:
     (:func:`sysid.leakage.leakage_map`): ``groups`` holds, per group of basis signals, the bin
     frequencies ``fu`` [Hz] (nu,), per line the indices ``idx`` (nf, ne) into them and the
     weights ``A`` (nb_g, nf, ne), so that basis ``b`` reaches the outputs as
-    ``sum_e A[b, :, e] P(fu[idx[:, e]])``. Terms measured at the lines alone
+    ``sum_e A[b, :, e] P(fu[idx[:, e]])``. Where the estimator differenced the outputs before its
+    leakage step (:func:`sysid.leakage.leakage_map`) the weights differ per output: ``A`` is then
+    (nb_g, nf, ne, ny + 1), the last slot the undifferenced weights ``A0`` (the basis' own FRF),
+    with which a plant taken as flat over a line's bins is evaluated: an output differenced ``d``
+    times sees ``P D^d`` over the bins (``D = 1 - exp(-2 pi j f / fs)``), and for an angle of a
+    free joint (``P ~ 1 / f^2``, ``d = 2``) that, not ``P``, is flat. Terms measured at the lines alone
     (:meth:`at_lines`: ``P`` taken as flat over each line's bins) have one entry per line. The
     coefficients ``names`` are parameters of the fit (linear), started at ``coef``. The measured
     FRFs carry the realization's own nonlinear pattern, which separates Coulomb friction from
@@ -65,7 +70,7 @@ class TorqueTerm:
     @property
     def H(self) -> np.ndarray:
         """The basis signals' FRFs themselves (nf, nb), with ``P = 1``."""
-        return np.concatenate([A.sum(axis=2).T for _fu, _idx, A in self.groups], axis=1)
+        return np.concatenate([_flat(A).sum(axis=2).T for _fu, _idx, A in self.groups], axis=1)
 
     @cached_property
     def _evaluated(self) -> tuple:
@@ -73,7 +78,7 @@ class TorqueTerm:
         its bins' weights summed (``P`` flat over them), derived once."""
         if self.exact:
             return self.groups
-        return tuple((fu[idx[:, 0]], np.arange(len(idx))[:, None], A.sum(axis=2, keepdims=True))
+        return tuple((fu[idx[:, 0]], np.arange(len(idx))[:, None], _flat(A).sum(axis=2, keepdims=True))
                      for fu, idx, A in self.groups)
 
     def take(self, keep: np.ndarray) -> "TorqueTerm":
@@ -99,10 +104,12 @@ class TorqueTerm:
         for fu, idx, A in self._evaluated:
             out = plant_frf(values, R, fu, outputs, source=self.side, jacobian=jacobian)
             P = out[0] if jacobian else out
-            T.append(np.einsum("bfe,fey->fyb", A, P[idx]))
+            per_output = A.ndim == 4
+            A = A[..., :-1] if per_output else A  # the weights per output
+            T.append(np.einsum("bfey,fey->fyb" if per_output else "bfe,fey->fyb", A, P[idx]))
             if jacobian:
                 D = np.stack([out[1][n] for n in names], axis=-1)  # (nu, ny, np)
-                dT.append(np.einsum("bfe,feyp->pfyb", A, D[idx]))
+                dT.append(np.einsum("bfey,feyp->pfyb" if per_output else "bfe,feyp->pfyb", A, D[idx]))
         T = np.concatenate(T, axis=-1)
         if not jacobian:
             return T
@@ -120,6 +127,19 @@ class TorqueTerm:
         d = {n: sign * (v @ c) for n, v in dT.items()}
         d.update({n: sign * T[:, :, b] for b, n in enumerate(self.names)})
         return sign * (T @ c), d
+
+
+def _flat(A: np.ndarray) -> np.ndarray:
+    """The undifferenced weights (nb, nf, ne) of a group's ``A`` (:class:`TorqueTerm`)."""
+    return A[..., -1] if A.ndim == 4 else A
+
+
+def _with_flat(A: np.ndarray, bins: np.ndarray, N: int, differences) -> np.ndarray:
+    """Per-output weights ``A`` (nl, ne, nb, ny) of :func:`sysid.leakage.leakage_apply` with the
+    undifferenced ones appended as a last output slot (nl, ne, nb, ny + 1)."""
+    D = difference_factors(bins, N, int(differences[0]))[..., 0]  # (nl, ne)
+    A0 = A[..., 0] * (D[:, :1] / D)[:, :, None]  # the weights of output 0 without its ratio D(c + o)^d / D(c)^d
+    return np.concatenate([A, A0[..., None]], axis=3)
 
 
 @dataclass(frozen=True)
@@ -190,7 +210,7 @@ def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
     m = frf.meta if isinstance(frf.meta, dict) else {}
     counts = log_counts(m, len(logs))
     if counts is not None:
-        rows = _realization_rows(logs, m, counts)
+        rows = _realization_rows(logs, m, counts, frf.outputs)
         return [_binned_term(sp, m, rows) for sp in specs]
     signals = [(i, b) for i, sp in enumerate(specs) for b in range(len(sp.names))]
     H = {}
@@ -213,19 +233,25 @@ def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict) -> list:
             for i, sp in enumerate(specs)]
 
 
-def _realization_rows(logs, m: dict, counts: list) -> list:
-    """Per realization of a periodic FRF (``m`` its meta): its log, its record and the estimator's
-    rows (:func:`sysid.leakage.leakage_rows`), shared by every basis signal."""
+def _realization_rows(logs, m: dict, counts: list, outputs) -> list:
+    """Per realization of a periodic FRF (``m`` its meta, ``outputs`` its outputs): its log, its
+    record and the estimator's rows (:func:`sysid.leakage.leakage_rows`, with the difference
+    orders the estimator chose for each output), shared by every basis signal."""
     n_per, lines = int(m["samples_per_period"]), np.asarray(m["lines"], dtype=int)
+    diffs = m.get("differences")
+    if diffs is not None and not any(dj.get(o, 0) for dj in diffs for o in outputs):
+        diffs = None  # no output differenced: the weights the same for every output
     out = []
-    for k, a, _steady, rows in steady_records(m, len(logs)):
+    for j, (k, a, _steady, rows) in enumerate(steady_records(m, len(logs))):
         rec = slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
-        key = (n_per, lines.tobytes(), (rec.start, rec.stop) if isinstance(rec, slice) else rec.tobytes())
+        d = None if diffs is None else tuple(int(diffs[j].get(o, 0)) for o in outputs)
+        d_in = int(diffs[j].get("tau_m", 0)) if diffs is not None else 0
+        key = (n_per, lines.tobytes(), (rec.start, rec.stop) if isinstance(rec, slice) else rec.tobytes(), d, d_in)
         hit = next((r for lg, kk, r in _ROWS_MEMO if lg() is logs[k] and kk == key), None)
         if hit is None:
-            hit = leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines)
+            hit = leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines, differences=d, input_difference=d_in)
             _ROWS_MEMO[:] = [(weakref.ref(logs[k]), key, hit)] + [e for e in _ROWS_MEMO if e[0]() is not None][: _ROWS_MEMO_SIZE - 1]
-        out.append((k, rec, hit))
+        out.append((k, rec, hit, d))
     return out
 
 
@@ -243,14 +269,17 @@ def _binned_term(sp: "TorqueSpec", m: dict, rows: list) -> TorqueTerm:
     fs = float(m["fs"])
     boxed = np.array(sp.boxed, dtype=bool)
     freqs, weights = [], []
-    for k, rec, row in rows:
-        bins, A, N = leakage_apply(row, sp.signals[k][rec])
-        A[:, :, boxed] /= np.sinc(bins / N)[:, :, None] ** 2
+    for k, rec, row, d in rows:
+        bins, A, N = leakage_apply(row, sp.signals[k][rec])  # (nl, ne, nb) or (nl, ne, nb, ny)
+        if A.ndim == 4:
+            A = _with_flat(A, bins, N, d)
+        A[:, :, boxed] /= (np.sinc(bins / N) ** 2).reshape(bins.shape + (1,) * (A.ndim - 2))
         freqs.append(bins * (fs / N))
         weights.append(A)
     fu, inv = np.unique(np.concatenate(freqs, axis=1), return_inverse=True)
     idx = inv.reshape(len(freqs[0]), -1)
-    A = np.concatenate(weights, axis=1).transpose(2, 0, 1) / len(weights)  # (nb, nf, ne): mean over realizations
+    A = np.concatenate(weights, axis=1)
+    A = np.moveaxis(A, 2, 0) / len(weights)  # (nb, nf, ne[, ny]): mean over realizations
     return TorqueTerm(sp.side, sp.names, sp.coef, ((fu, idx, A),))
 
 
@@ -280,20 +309,29 @@ def exact_terms(result: FitResult, tol: float = EXACT_TOL) -> list:
                 b0 += nb
                 continue
             P = plant_frf(values, prob.R, fu, prob.outputs, source=t.side)
-            dP = P[idx] - P[idx[:, :1]]  # (nf, ne, ny)
-            share = np.linalg.norm(np.einsum("kij,kej->kei", prob.Linv, dP), axis=2)  # (nf, ne)
-            share = share * np.max(np.abs(A) * scale[b0 : b0 + nb, None, None], axis=0)
+            A0 = _flat(A)
+            if A.ndim == 3:
+                dP = P[idx] - P[idx[:, :1]]  # (nf, ne, ny)
+                share = np.linalg.norm(np.einsum("kij,kej->kei", prob.Linv, dP), axis=2)  # (nf, ne)
+                share = share * np.max(np.abs(A) * scale[b0 : b0 + nb, None, None], axis=0)
+            else:  # per output: a bin folded into its line contributes A0 P(line) in place of A P(bin)
+                dQ = A[..., :-1] * P[idx][None] - A0[..., None] * P[idx[:, :1]][None]  # (nb, nf, ne, ny)
+                share = np.linalg.norm(np.einsum("kij,bkej->bkei", prob.Linv, dQ), axis=3)
+                share = np.max(share * scale[b0 : b0 + nb, None, None], axis=0)
             order = np.argsort(share[:, 1:], axis=1) + 1
             drop = np.cumsum(np.take_along_axis(share, order, axis=1), axis=1) <= tol
             keep = [order[l][~drop[l]] for l in range(len(idx))]
             ne = 1 + max(len(k) for k in keep)
             idx2 = np.repeat(idx[:, :1], ne, axis=1)
-            A2 = np.zeros((nb, len(idx), ne), dtype=complex)
-            A2[:, :, 0] = A.sum(axis=2)
+            A2 = np.zeros((nb, len(idx), ne) + A.shape[3:], dtype=complex)
+            # the line's entry: the bins not kept, folded in with the plant flat over them (per
+            # output: with P D^d flat, i.e. the undifferenced weights)
+            fold = A0[..., None] if A.ndim == 4 else A0
+            A2[:, :, 0] = fold.sum(axis=2)
             for l, k in enumerate(keep):
                 idx2[l, 1 : 1 + len(k)] = idx[l, k]
                 A2[:, l, 1 : 1 + len(k)] = A[:, l, k]
-                A2[:, l, 0] -= A[:, l, k].sum(axis=1)
+                A2[:, l, 0] -= fold[:, l, k].sum(axis=1)
             used, inv = np.unique(idx2, return_inverse=True)
             groups.append((fu[used], inv.reshape(idx2.shape), A2))
             b0 += nb
