@@ -96,8 +96,7 @@ def difference_factors(bins, N: int, order) -> np.ndarray:
     return z[..., None] ** order
 
 
-def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences=None, N: int | None = None,
-                  directions=None):
+def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences=None, N: int | None = None):
     """Leakage-corrected values and noise covariance at bins ``centers`` of a record DFT.
 
     ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods (``N`` samples, default ``2 (nbin - 1)``);
@@ -131,49 +130,10 @@ def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, diff
     Z = Xc - theta[:, 0, :]
     if dc is not None:
         Z = Z / dc
-    if directions is None:
-        Sig = np.einsum("kji,kjl->kil", E, E.conj()) / dof
-        if dc is not None:
-            Sig = Sig / (dc[:, :, None] * dc.conj()[:, None, :])
-        return Z, Sig, q0, dof
-    Sig = noise_covariance(E, bins, centers, N, differences, directions) / dof
-    return Z, Sig, q0, dof
-
-
-def noise_covariance(E: np.ndarray, bins: np.ndarray, centers: np.ndarray, N, differences, directions) -> np.ndarray:
-    """Sum of the noise outer products at the centres of :func:`local_leakage` (nc, ns, ns) from
-    the residuals ``E`` (nc, n_o, ns) on the free ``bins`` (nc, n_o), the noise that enters with
-    the input brought to the centre's direction.
-
-    Noise entering where the input does (current-loop noise on the motor torque) reaches the
-    signals along ``v(f)``, the FRF from the input (``directions``: ``v`` at the free bins
-    (nc, n_o, ns) and at the centres (nc, ns), zero for signals it does not reach that way). Over
-    a line's free bins ``v`` changes (steeply at the lowest lines, where the angles' noise grows
-    as ``1 / f^4``, and across the resonance): the residuals' outer products averaged as they are
-    hold the noise of the bins, not of the line, and spread the input noise into directions
-    where only the sensors' noise is. Each residual (undifferenced: divided by ``D(b)^d``) has
-    its share along ``v(b)``, ``w(b)``, moved to ``v(c) w(b)``; what is left (the sensors' noise,
-    white) is kept as it is.
-    """
-    Vb, Vc = directions
-    dc = None
-    if differences is not None and np.any(np.asarray(differences) != 0):
-        # in the differenced spectra the input's noise reaches the signals along v D^d
-        Vb = Vb * difference_factors(bins, N, differences)
-        dc = difference_factors(centers, N, differences)
-        Vc = Vc * dc
-    # each signal weighted by the inverse of its noise (as estimated without the rotation), so the
-    # input noise's share is taken from the signals it dominates
-    var = np.maximum(np.einsum("kji,kji->ki", E, E.conj()).real, 1e-300)
-    scale = np.where(np.abs(Vc) > 0, 1.0 / var, 0.0)  # (nc, ns)
-    num = np.einsum("kjs,ks,kjs->kj", Vb.conj(), scale, E)
-    den = np.einsum("kjs,ks,kjs->kj", Vb.conj(), scale, Vb).real
-    w = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
-    E = E + (Vc[:, None, :] - Vb) * w[:, :, None]
-    S = np.einsum("kji,kjl->kil", E, E.conj())
+    Sig = np.einsum("kji,kjl->kil", E, E.conj()) / dof
     if dc is not None:
-        S = S / (dc[:, :, None] * dc.conj()[:, None, :])
-    return S
+        Sig = Sig / (dc[:, :, None] * dc.conj()[:, None, :])
+    return Z, Sig, q0, dof
 
 
 def choose_differences(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, N: int | None = None,

@@ -231,9 +231,6 @@ def _one_realization(
              else np.asarray(differences, dtype=int))
     Zc, Sig, q0, dof = local_leakage(Xf, centers, Pu, degree, diffs, n_rec)
     nl = len(lines)
-    if ROTATE_INPUT_NOISE and Zc.shape[1] > n_in:
-        V = _input_directions(Zc[:nl, 0], Zc[:nl, n_in:], lines * Pu, centers, Pu, Xf.shape[0], degree, n_in)
-        Sig = local_leakage(Xf, centers, Pu, degree, diffs, n_rec, directions=V)[1]
     if frac:
         # a filled sample carries no noise of its own: the free bins hold the noise of the logged
         # samples only, and fewer independent noise samples stand behind the covariance
@@ -267,26 +264,6 @@ def _one_realization(
         suggested=suggested, filled=filled, left_out=left_out, u2=np.abs(U) ** 2,
         differences=tuple(int(d) for d in diffs),
     )
-
-
-#: Noise entering with the input is brought to each line's direction before the covariance.
-ROTATE_INPUT_NOISE = True
-
-
-def _input_directions(U, Y, line_bins, centers, Pu, nbin, degree, n_in):
-    """The FRF from the input ``v = [0, (0), G]`` at the free bins of each centre (nc, n_o, ns) and at
-    the centres (nc, ns): ``G = Y / U`` at the lines, its log-magnitude and unwrapped phase
-    interpolated linearly in the bin (the value at the nearest line beyond the first and last)."""
-    from .leakage import _leakage_weights
-
-    offs = _leakage_weights(nbin, centers, Pu, degree)[0]
-    G = Y / U[:, None]
-    logm, ph = np.log(np.maximum(np.abs(G), 1e-300)), np.unwrap(np.angle(G), axis=0)
-    at = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1).astype(float)
-    V = np.zeros(at.shape + (n_in + G.shape[1],), complex)
-    for j in range(G.shape[1]):
-        V[..., n_in + j] = np.exp(np.interp(at, line_bins, logm[:, j]) + 1j * np.interp(at, line_bins, ph[:, j]))
-    return V[:, 1:], V[:, 0]
 
 
 def _detection_bins(lines: np.ndarray, n_per: int) -> dict:

@@ -720,7 +720,10 @@ def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench
     cogging: the motor drifts, so neither torque is periodic, and their content in the bins around
     a line reaches the outputs through the plant, which at the lowest lines changes steeply from
     bin to bin. With the torques' FRFs taken at the lines alone J_M came out 1.5 stddev high; on
-    the record's bins (the last fit) it is within half a stddev, the other parameters too."""
+    the record's bins (the last fit) it is within half a stddev. The other parameters are held to
+    3 stddev: their z-values are noise (seeds 5-10: rms 1.1 for J_L and D_L with the angles' noise
+    estimated on their second differences; before that, 3 of those 6 seeds had one beyond 0.75,
+    up to 2.2)."""
     from sysid import log_fit
     from sysid.excitation import design_multisine
     from sysid.log_fit import fit_logs
@@ -737,7 +740,7 @@ def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench
     r = fit_logs([log], 100.0)
     assert r.cogging_scan["found"] == [8] and all(t.exact for t in r.torque_terms)
     z = {n: (getattr(r.params, n) - getattr(COBOT_SIM, n)) / r.stddev[n] for n in ("J_M", "J_L", "D_M", "D_L")}
-    assert all(abs(v) < 0.75 for v in z.values()), z
+    assert all(abs(v) < 3.0 for v in z.values()), z
     assert abs(z["J_M"]) < 0.5, z
     monkeypatch.setattr(log_fit, "exact_terms", lambda res: list(res.torque_terms))
     flat = fit_logs([log], 100.0)

@@ -244,6 +244,53 @@ def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_si
     err_flat = np.abs(flat - est.G).max(axis=0)
     assert np.all(err_map < 0.01 * err_flat), (err_map, err_flat)
     assert np.all(err_map < 1e-3 * np.abs(est.G).max(axis=0)), err_map
+    # outputs differenced before the leakage step: the map's weights per output (the plant's memory
+    # of x before the record, which the leakage step sees differently, leaves 1.1e-3, 1.5e-3 here)
+    for d in ((2, 1), (2, 2)):
+        bins_d, A_d, _ = leakage_map(u[rec], x[rec], n_per, lines, differences=d)
+        est_d = frf_periodic(u, y, fs=1.0, samples_per_period=n_per, lines=lines, transient_periods=drop, detrend=False,
+                             differences=d)
+        assert est_d.meta["differences"][0] == {"tau_m": 0, "theta_m": d[0], "theta_l": d[1]}
+        mapped_d = np.stack([np.einsum("le,le->l", Pz, A_d[:, :, j, j]) for j in range(2)], axis=1)
+        assert np.all(np.abs(mapped_d - est_d.G).max(axis=0) < 3e-3 * np.abs(est_d.G).max(axis=0))
+
+
+def test_noise_covariance_at_the_lowest_lines_of_a_free_joint():
+    """A free joint (the motor angle a double integrator of the torque, the load angle behind a
+    resonance, a torque sensor) with white torque noise at the input: the angles' noise and their
+    random walk's leakage grow towards DC as 1 / f^4, which the local polynomial over a line's
+    free bins did not follow at the lowest lines (noise variance 5.1 times the spread over 60 runs
+    at the 5 lowest lines). Differenced twice (chosen by the estimator) the angles' noise is flat:
+    the estimator's noise variance over the actual spread of G is 1 at the lowest lines and
+    above, within 4 standard errors of a variance from 60 runs (0.23 over the 5 lowest lines)."""
+    rng = np.random.default_rng(3)
+    n_per, P, drop, runs = 400, 8, 2, 60
+    lines = np.unique(np.round(np.geomspace(1, 120, 40)).astype(int))
+    k = np.arange(n_per)
+    u1 = sum(np.cos(2 * np.pi * line * k / n_per + rng.uniform(0, 2 * np.pi)) for line in lines)
+    u = np.tile(u1 * 0.3 / u1.std(), P)
+    r, th = 0.97, 2 * np.pi * 0.06
+    res_b, res_a = [1 - 2 * r * np.cos(th) + r * r], [1.0, -2 * r * np.cos(th), r * r]
+    G, C = [], []
+    for _ in range(runs):
+        w = 0.05 * rng.standard_normal(len(u))
+        m = lfilter([1e-3], [1.0, -2.0, 1.0], u + w)
+        y = np.column_stack([m + 1e-4 * rng.standard_normal(len(u)),
+                             lfilter(res_b, res_a, m) + 1e-4 * rng.standard_normal(len(u)),
+                             u + w + 0.02 * rng.standard_normal(len(u))])
+        fr = frf_periodic(u, y, fs=1.0, samples_per_period=n_per, lines=lines, transient_periods=drop,
+                          outputs=["theta_m", "theta_l", "tau_s"])
+        G.append(fr.G)
+        C.append(fr.cov)
+    assert fr.meta["differences"][0] == {"tau_m": 0, "theta_m": 2, "theta_l": 2, "tau_s": 0}
+    D = np.array(G) - np.mean(G, axis=0)
+    actual = np.einsum("rki,rki->ki", D, D.conj()).real / (runs - 1)
+    ratio = np.einsum("kii->ki", np.mean(C, axis=0)).real / actual
+    tol = 4.0 / np.sqrt(5 * (runs - 1))
+    assert np.all(np.abs(ratio[:5].mean(axis=0) - 1.0) < tol), ratio[:5].mean(axis=0)
+    # the median of the other lines' ratios (a median's standard error is 1.25 that of a mean)
+    tol_rest = 4.0 * 1.25 / np.sqrt((len(lines) - 5) * (runs - 1))
+    assert np.all(np.abs(np.median(ratio[5:], axis=0) - 1.0) < tol_rest), np.median(ratio[5:], axis=0)
 
 
 def test_linear_drift_of_the_angles_is_removed():
