@@ -94,18 +94,18 @@ def test_rows_memo_gives_the_same_rows_and_holds_no_log(paper_parquet):
     log = read_log(paper_parquet)
     frf = frf_from_logs([log])
     counts = log_counts(frf.meta, 1)
-    first = tt._realization_rows([log], frf.meta, counts)
-    again = tt._realization_rows([log], frf.meta, counts)
+    first = tt._realization_rows([log], frf.meta, counts, frf.outputs)
+    again = tt._realization_rows([log], frf.meta, counts, frf.outputs)
     assert len(tt._ROWS_MEMO) == len(first) == 2
     assert all(r1[2] is r2[2] for r1, r2 in zip(first, again))  # from the memo
     tt._ROWS_MEMO_SIZE, size = 0, tt._ROWS_MEMO_SIZE
     try:
         tt._ROWS_MEMO.clear()
-        fresh = tt._realization_rows([log], frf.meta, counts)
+        fresh = tt._realization_rows([log], frf.meta, counts, frf.outputs)
     finally:
         tt._ROWS_MEMO_SIZE = size
-    for (k1, rec1, (bins1, w1, n1)), (k2, rec2, (bins2, w2, n2)) in zip(first, fresh):
-        assert (k1, rec1, n1) == (k2, rec2, n2) and np.array_equal(bins1, bins2) and np.array_equal(w1, w2)
+    for (k1, rec1, (bins1, w1, n1), d1), (k2, rec2, (bins2, w2, n2), d2) in zip(first, fresh):
+        assert (k1, rec1, n1, d1) == (k2, rec2, n2, d2) and np.array_equal(bins1, bins2) and np.array_equal(w1, w2)
     del log, first, again, fresh
     gc.collect()
     assert all(ref() is None for ref, _key, _rows in tt._ROWS_MEMO)  # the memo keeps no log alive
