@@ -26,7 +26,7 @@ from .lm import levenberg_marquardt  # not scipy.optimize: its import costs more
 from .model import OUTPUTS, PARAMETER_NAMES, TwoMassParams
 from .start_values import initial_guess
 from .twomass import EXTRA_NAMES, FIT_NAMES, FIXABLE_NAMES, model_frf
-from .uncertainty import BAND_CUT, assess, smooth_out
+from .uncertainty import BAND_CUT, EXTENSION_SHARE, assess, extended_residual, misfit_ranges, pick_extension, smooth_out
 
 __all__ = [
     "fit_two_mass",
@@ -431,6 +431,51 @@ def _line_info(Jr: np.ndarray, nf: int) -> np.ndarray:
     return np.einsum("kip,kiq->kpq", re, re) + np.einsum("kip,kiq->kpq", im, im)
 
 
+#: Damping ratios of the mode a misfit range is tried as (a grid: the extension is linear in the
+#: mode's inertia only).
+MODE_ZETAS = (0.01, 0.02, 0.05, 0.1, 0.2)
+
+
+def _extensions(prob, x: np.ndarray, p: TwoMassParams, ranges) -> list:
+    """Candidate extensions of the two-mass model for the misfit, as ``(label, E)`` with ``E`` the
+    derivatives of the whitened, real-stacked residuals with respect to the term at 0
+    (:func:`sysid.uncertainty.assess`):
+
+    * a damping in the torsion, ``K -> K + D_S s`` (the model's damping is to ground at each side;
+      a damping that grows with the torsion rate, or a structural one, is a misfit at the modes);
+    * at each misfit range away from the modes (its geometric centre outside 0.75 times the
+      anti-resonance to 1.25 times the resonance), a mode behind the load or the motor: an inertia
+      ``J_P`` on a spring, resonating at ``f_0`` with damping ratio ``zeta``, turns that side's
+      inertia into ``J + J_P - J_P phi(s)``, ``phi = s^2 / (s^2 + 2 zeta w_0 s + w_0^2)``: its
+      rigid limit is the model's inertia, its tail below ``f_0`` the effective inertia a payload
+      gives the modes. ``f_0`` on five points over the range, ``zeta`` on :data:`MODE_ZETAS`.
+    """
+    vals = prob.values(x)
+    _G, dG = prob.model(vals, jacobian=True)
+    s = 2j * np.pi * prob.f
+
+    def column(d):
+        w = np.einsum("kij,kj->ki", prob.Linv, d).ravel()
+        return (-math.sqrt(2.0) * np.concatenate([w.real, w.imag]))[:, None]
+
+    out = [("a damping in the torsion", column(dG["K"] * s[:, None]) * vals["K"])] if "K" in dG else []
+    f_a = math.sqrt(p.K / p.J_L) / (2 * math.pi)
+    f_r = math.sqrt(p.K / p.J_L + p.K / (p.R**2 * p.J_M)) / (2 * math.pi)
+    for lo, hi, _share in ranges:
+        if 0.75 * f_a <= math.sqrt(lo * hi) <= 1.25 * f_r:
+            continue
+        for f0 in np.unique(np.geomspace(lo, hi, 5)):
+            w0 = 2 * math.pi * f0
+            for zeta in MODE_ZETAS:
+                phi = (s * s / (s * s + 2 * zeta * w0 * s + w0 * w0))[:, None]
+                for side, name in (("load", "J_L"), ("motor", "J_M")):
+                    if name not in dG:
+                        continue
+                    label = f"a mode at {f0:.3g} Hz behind the {side} (damping ratio {zeta:g})"
+                    out.append((label, column(-dG[name] * phi) * vals[name]))
+    return out
+
+
 def with_model_error(res: FitResult) -> FitResult:
     """``res`` with the uncertainty that includes model error when its residual test fails
     (:mod:`sysid.uncertainty`), and in any case the account of which uncertainty it reports.
@@ -439,17 +484,28 @@ def with_model_error(res: FitResult) -> FitResult:
     residuals that differs between experiments (each output's residuals with a local quadratic
     over neighbouring lines taken out, :func:`sysid.uncertainty.smooth_out`) and the pull of the
     misfit, from refits with the top and the bottom :data:`sysid.uncertainty.BAND_CUT` of the
-    lines left out beyond what that part explains.
+    lines left out beyond what that part explains, or, when larger, from the shift the term that
+    explains most of the misfit makes when the model is extended by it (:func:`_extensions`).
     """
     prob, x = res.problem
     values, sd = _free_values(res)
     Jr = prob.jac(x)
-    A_inv, g = line_scores(prob, x, Jr)
-    g_random = line_scores(prob, x, Jr, residual_map=smooth_out)[1] if not res.residual_check.adequate else None
-    pv = prob.values(x)
-    to_si = np.array([prob.scales[n] if n in prob.linear else pv[n] for n in res.names])
     a = sml_factors(res.dof, len(res.frf.outputs))[0]
     excess = res.residual_check.q - a * len(res.frf.outputs)
+    r0, picked, r_scores = prob.residual(x), None, None
+    if not res.residual_check.adequate:
+        A_inv = np.linalg.inv(Jr.T @ Jr)
+        # the term that explains most of the misfit; when it explains most of it, the random part
+        # comes from the extended fit's residuals (the real stacking doubles the excess)
+        picked = pick_extension(_extensions(prob, x, res.params, misfit_ranges(res.frf.f, excess)), Jr, r0, A_inv,
+                                2.0 * float(np.sum(excess)))
+        if picked is not None and picked[1] >= EXTENSION_SHARE:
+            r_scores = extended_residual(Jr, r0, picked[2])
+    A_inv, g = line_scores(prob, x, Jr, residual=r_scores)
+    g_random = (line_scores(prob, x, Jr, residual_map=smooth_out, residual=r_scores)[1]
+                if not res.residual_check.adequate else None)
+    pv = prob.values(x)
+    to_si = np.array([prob.scales[n] if n in prob.linear else pv[n] for n in res.names])
     nf = len(res.frf.f)
     cut = max(1, int(round(BAND_CUT * nf)))
 
@@ -457,7 +513,7 @@ def with_model_error(res: FitResult) -> FitResult:
         def run():
             r = _refit_lines(res, keep)
             v, s = _free_values(r)
-            return (float(r.frf.f[0]), float(r.frf.f[-1])), v, s
+            return (float(r.frf.f[0]), float(r.frf.f[-1])), v, s, keep
         return run
 
     # the band's ends, but never the lines that carry the modes (within 25 % of the anti-resonance
@@ -472,7 +528,7 @@ def with_model_error(res: FitResult) -> FitResult:
                             normalized_cost=res.normalized_cost, f=res.frf.f, excess=excess, A_inv=A_inv,
                             scores=math.sqrt(2.0) * g.real, to_si=to_si,
                             random_scores=None if g_random is None else math.sqrt(2.0) * g_random.real,
-                            line_info=_line_info(Jr, nf),
+                            line_info=_line_info(Jr, nf), extension=picked,
                             refits=[(label, refit(keep)) for label, keep in (("top left out", top), ("bottom left out", bottom))
                                     if 0 < np.sum(~keep) and np.sum(keep) > len(res.names)])
     if cov is None:

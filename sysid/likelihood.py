@@ -325,17 +325,19 @@ def sandwich_cov(prob: FitProblem, x: np.ndarray, Jr: np.ndarray) -> np.ndarray:
     return 0.5 * (cov_x + cov_x.T)
 
 
-def line_scores(prob: FitProblem, x: np.ndarray, Jr: np.ndarray, residual_map=None) -> tuple[np.ndarray, np.ndarray]:
+def line_scores(prob: FitProblem, x: np.ndarray, Jr: np.ndarray, residual_map=None,
+                residual: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(A^-1, g)``: the inverse Gauss-Newton information ``(J^T J)^-1`` (in ``x``) and each
     line's score ``g_k = J_k^H (I - H_kk / 2)^(-1/2) r_k`` (nf, n_x) complex, with the leverage
     correction HC2 of :func:`sandwich_cov`; the real-stacked score of line ``k`` is ``sqrt(2) Re g_k``.
     ``residual_map`` (optional) maps the corrected residuals (nf, ny) before the Jacobian weighs
-    them (:func:`sysid.uncertainty.smooth_out`: the smooth misfit taken out)."""
+    them (:func:`sysid.uncertainty.smooth_out`: the smooth misfit taken out); ``residual`` (optional)
+    replaces the fit's real-stacked whitened residuals at ``x`` (those of an extended model)."""
     nf, ny = prob.WG.shape
     half = nf * ny
     n = Jr.shape[1]
     Jc = (Jr[:half] + 1j * Jr[half:]).reshape(nf, ny, n)
-    r = prob.residual(x)
+    r = prob.residual(x) if residual is None else residual
     rc = ((r[:half] + 1j * r[half:]) / math.sqrt(2.0)).reshape(nf, ny)  # whitened complex residuals
     A_inv = np.linalg.inv(Jr.T @ Jr)
     # leverage correction (HC2): the residuals of line k have covariance I - H_kk / 2 (complex

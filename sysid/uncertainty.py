@@ -22,6 +22,16 @@ nonlinear distortion of a random-phase multisine). The two do different things t
   lines left out moves it by the excess itself: the smaller of the two is taken. The two refits
   leave out different lines, so their parts add.
 
+* a misfit that an effect the two-mass model lacks would make (a damping in the torsion, a
+  mode behind the load or the motor at a misfit range away from the modes) pulls the estimates
+  where it sits and, through the balance of the lines, everywhere: a band refit sees that pull
+  only as far as it leaves out the lines it comes from, and where the misfit sits at the modes it
+  leaves out nothing. The fit is therefore also extended, to first order, by each such term
+  (:func:`extension_pull`); the term that explains most of the excess cost, when it explains at
+  least :data:`EXTENSION_SHARE` of it, says what the misfit is, and the shift of the estimates
+  when the term is added is its pull, counted like a refit's shift (beyond what the random part
+  explains). Of the two measures of the same pull, the larger is taken.
+
 The reported variance is the random part plus the misfit's part. :func:`assess` returns the
 stddevs to report and an :class:`Uncertainty` that says which one is reported and why, and what
 the adequacy test found, in words.
@@ -34,7 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BAND_CUT", "BandCheck", "Uncertainty", "hac_lags", "misfit_ranges", "white_meat", "assess"]
+__all__ = ["BAND_CUT", "EXTENSION_SHARE", "BandCheck", "Extension", "Uncertainty", "hac_lags", "misfit_ranges",
+           "white_meat", "extension_pull", "pick_extension", "extended_residual", "assess"]
 
 #: Share of the lines each band-sensitivity refit leaves out (at the top, then at the bottom).
 BAND_CUT = 0.25
@@ -43,6 +54,10 @@ BAND_CUT = 0.25
 SIGNIFICANT_Z2 = 1.96**2
 #: Share of the excess cost the reported misfit ranges account for.
 MISFIT_SHARE = 0.6
+#: Share of the excess cost a model extension must explain (to first order) to be taken for what
+#: the misfit is: at least half, so that its shift is the pull of most of the misfit, not of a
+#: term that fits a small part of it.
+EXTENSION_SHARE = 0.5
 
 
 def _hz_range(lo: float, hi: float) -> str:
@@ -92,6 +107,43 @@ class BandCheck:
 
 
 @dataclass(frozen=True)
+class Extension:
+    """The model extension that explains most of the misfit, to first order.
+
+    Attributes
+    ----------
+    label : str
+        What the term is, in words ("a damping in the torsion", "a mode at 150 Hz behind the load
+        (damping ratio 0.02)").
+    share : float
+        The share of the excess cost the term explains (first order).
+    shift : dict
+        Per name, the shift of the estimate when the term is added (SI, first order).
+    noise_sd : dict
+        Per name, the stddev the random part alone gives that shift (SI).
+    excess_sd : dict
+        Per name, the misfit's pull the term finds (SI): 0 unless the shift is significant against
+        ``noise_sd``, or when the term explains less than :data:`EXTENSION_SHARE` of the excess.
+    """
+
+    label: str
+    share: float
+    shift: dict = field(default_factory=dict)
+    noise_sd: dict = field(default_factory=dict)
+    excess_sd: dict = field(default_factory=dict)
+
+    @property
+    def used(self) -> bool:
+        return self.share >= EXTENSION_SHARE
+
+    def to_dict(self) -> dict:
+        return {"term": self.label, "explains": float(self.share), "used": self.used,
+                "shift": {k: float(v) for k, v in self.shift.items()},
+                "noise_sd": {k: float(v) for k, v in self.noise_sd.items()},
+                "excess_sd": {k: float(v) for k, v in self.excess_sd.items()}}
+
+
+@dataclass(frozen=True)
 class Uncertainty:
     """Which uncertainty a fit reports, and why.
 
@@ -113,7 +165,13 @@ class Uncertainty:
         The part of the errors that differs between experiments (noise, stochastic distortion),
         from the residuals with the smooth misfit taken out (model error only), SI.
     band_sd : dict
-        The misfit's part from the band check, added in quadrature (model error only), SI.
+        The misfit's pull from the band check (model error only), SI.
+    extension : Extension or None
+        The model extension that explains most of the misfit (model error only; None when there
+        is no candidate).
+    misfit_sd : dict
+        The misfit's part added in quadrature to the random part: the larger of ``band_sd`` and
+        the extension's ``excess_sd`` (model error only), SI.
     lags : int
         Neighbouring lines over which the residuals are correlated (Andrews' rule on the
         scores' lag-1 correlation): a diagnostic of how smooth the misfit is.
@@ -131,6 +189,8 @@ class Uncertainty:
     stddev_noise: dict = field(default_factory=dict)
     stddev_random: dict = field(default_factory=dict)
     band_sd: dict = field(default_factory=dict)
+    extension: Extension | None = None
+    misfit_sd: dict = field(default_factory=dict)
     lags: int = 0
     checks: tuple = ()
     relative_percent: dict = field(default_factory=dict)
@@ -146,8 +206,11 @@ class Uncertainty:
         where = " and ".join(_hz_range(lo, hi) for lo, hi, _ in self.misfit_hz[:3])
         share = sum(s for _, _, s in self.misfit_hz[:3])
         noise = ", ".join(f"{n} {100 * self.stddev_random[n] / abs(v):.2g} %" for n, v in self.estimates.items())
+        what = ""
+        if self.extension is not None and self.extension.used:
+            what = f"; it is mostly what {self.extension.label} would make ({100 * self.extension.share:.0f} % of the excess)"
         return (f"the model explains the data to {self.noise_ratio:.3g} times the noise; the misfit is at {where} "
-                f"({100 * share:.0f} % of the excess); uncertainty with the model error included: {rel} "
+                f"({100 * share:.0f} % of the excess){what}; uncertainty with the model error included: {rel} "
                 f"(1 stddev; the noise alone would give {noise})")
 
     def to_dict(self) -> dict:
@@ -164,9 +227,12 @@ class Uncertainty:
                 "misfit_hz": [[float(lo), float(hi), float(s)] for lo, hi, s in self.misfit_hz],
                 "stddev_random": {k: float(v) for k, v in self.stddev_random.items()},
                 "band_sd": {k: float(v) for k, v in self.band_sd.items()},
+                "misfit_sd": {k: float(v) for k, v in self.misfit_sd.items()},
                 "correlated_lines": int(self.lags),
                 "band_checks": [c.to_dict() for c in self.checks],
             })
+            if self.extension is not None:
+                out["extension"] = self.extension.to_dict()
         return out
 
 
@@ -272,6 +338,27 @@ def _shift_variance(A_inv: np.ndarray, m: np.ndarray, kept: np.ndarray, line_inf
     return np.diag(C)
 
 
+def extension_pull(J: np.ndarray, r: np.ndarray, A_inv: np.ndarray, E: np.ndarray) -> tuple:
+    """First-order effect on a fit at its optimum of adding terms whose residual derivatives are
+    the columns of ``E`` (nr, q).
+
+    ``J`` (nr, n) and ``r`` (nr,) are the fit's whitened, real-stacked Jacobian and residuals
+    (``J^T r = 0``), ``A_inv = (J^T J)^-1``. The extended least squares, linearized, gives the
+    terms ``gamma = -G b`` with ``b = E^T r`` and ``G = (E^T (I - J A^-1 J^T) E)^-1``, and the
+    parameters shift by ``delta = A^-1 J^T E G b``. Returns ``(gain, delta, var)``: the cost the
+    terms take out, ``b^T G b``; ``delta``; and the diagonal of ``A^-1 J^T E G E^T J A^-1``, the
+    variance of ``delta`` for errors of unit variance (Hausman's: the extended fit's variance less
+    the fit's), all in the fit's internal coordinates.
+    """
+    E = np.asarray(E, dtype=float).reshape(len(r), -1)
+    JtE = J.T @ E
+    M_E = E.T @ E - JtE.T @ A_inv @ JtE
+    G = np.linalg.pinv(M_E)
+    b = E.T @ r
+    H = A_inv @ JtE @ G
+    return float(b @ G @ b), H @ b, np.einsum("ij,jk,ik->i", H, M_E, H)
+
+
 def _relative(values: dict, stddev: dict) -> dict:
     return {n: 100.0 * stddev[n] / abs(values[n]) for n in ("J_M", "J_L", "K") if stddev.get(n, 0) > 0 and values[n]}
 
@@ -280,9 +367,50 @@ def _estimates(values: dict, stddev: dict) -> dict:
     return {n: float(values[n]) for n in _relative(values, stddev)}
 
 
+def pick_extension(extensions, jac: np.ndarray, residual: np.ndarray, A_inv: np.ndarray, excess_total: float):
+    """Of the candidate extensions ``(label, E)``, the one that takes out the most cost (first
+    order, :func:`extension_pull`), as ``(label, share, E, delta, var)`` with ``share`` its part
+    of ``excess_total`` (the excess cost in the residuals' units); None without candidates."""
+    best = None
+    for label, E in extensions:
+        gain, delta, var = extension_pull(jac, residual, A_inv, E)
+        if best is None or gain > best[1]:
+            best = (label, gain, E, delta, var)
+    if best is None:
+        return None
+    label, gain, E, delta, var = best
+    return label, (min(gain / excess_total, 1.0) if excess_total > 0 else 0.0), E, delta, var
+
+
+def extended_residual(jac: np.ndarray, residual: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """The residuals of the fit extended by the terms ``E``, to first order: ``residual`` less its
+    projection on the columns of ``jac`` and ``E``."""
+    JE = np.hstack([jac, np.asarray(E, dtype=float).reshape(len(residual), -1)])
+    coef = np.linalg.lstsq(JE, residual, rcond=None)[0]
+    return residual - JE @ coef
+
+
+def _extension(picked, A_inv, *, cov_x, names, to_si) -> Extension | None:
+    """The picked extension as an :class:`Extension`. Its shift counts like a refit's: only beyond
+    1.96 times the stddev the random part gives it (the Hausman variance scaled, per parameter, as
+    the random part scales the fit's own), and only when the term explains
+    :data:`EXTENSION_SHARE` of the excess cost."""
+    if picked is None:
+        return None
+    label, share, _E, delta, var = picked
+    scale = np.diag(cov_x) / np.maximum(np.diag(A_inv), 1e-300)  # random part over the fit's own variance
+    shift, noise_sd, excess_sd = {}, {}, {}
+    for i, n in enumerate(names):
+        d, v = float(delta[i] * to_si[i]), max(float(var[i] * scale[i]), 0.0) * to_si[i] ** 2
+        shift[n], noise_sd[n] = d, math.sqrt(v)
+        excess_sd[n] = math.sqrt(d * d - v) if share >= EXTENSION_SHARE and d * d > SIGNIFICANT_Z2 * v else 0.0
+    return Extension(label, share, shift, noise_sd, excess_sd)
+
+
 def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normalized_cost: float, f: np.ndarray,
            excess: np.ndarray, A_inv: np.ndarray, scores: np.ndarray, to_si: np.ndarray, refits=(),
-           random_scores: np.ndarray | None = None, line_info: np.ndarray | None = None):
+           random_scores: np.ndarray | None = None, line_info: np.ndarray | None = None,
+           extension=None):
     """The stddevs to report and the :class:`Uncertainty` behind them.
 
     Parameters
@@ -313,7 +441,12 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
         Each line's share ``J_k^T J_k`` of the information ``A`` (for the random part of a refit's
         shift); None: ``A`` shared out in proportion to the random part's meat.
     refits : iterable of (label, callable)
-        Band-sensitivity refits; each callable returns ``(band_hz, values, stddev)`` or raises.
+        Band-sensitivity refits; each callable returns ``(band_hz, values, stddev)`` or raises, or
+        ``(band_hz, values, stddev, kept)`` with the mask (nf,) of the lines the refit kept.
+    extension : tuple, optional
+        The extension that explains most of the misfit, from :func:`pick_extension`; when it is used
+        (:data:`EXTENSION_SHARE`), ``scores`` and ``random_scores`` should be those of the extended
+        fit's residuals (:func:`extended_residual`), from which less misfit leaks into the random part.
 
     Returns
     -------
@@ -343,7 +476,7 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     checks, parts = [], {n: [] for n in names}
     for label, refit in refits:
         try:
-            band, v_sub, sd_sub = refit()
+            band, v_sub, sd_sub, *mask = refit()
         except Exception as exc:  # noqa: BLE001 - a failed refit is reported, it does not stop the fit
             from .errors import ConvergenceError, InputError
 
@@ -351,7 +484,7 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
                 raise
             checks.append(BandCheck(label, (), error=str(exc)))
             continue
-        kept = (f >= band[0] * (1 - 1e-9)) & (f <= band[1] * (1 + 1e-9))
+        kept = mask[0] if mask else (f >= band[0] * (1 - 1e-9)) & (f <= band[1] * (1 + 1e-9))
         dvar = _shift_variance(A_inv, m, kept, line_info) * to_si**2
         excess_sd, noise_sd = {}, {}
         for i, n in enumerate(names):
@@ -371,7 +504,11 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
         checks.append(BandCheck(label, tuple(band), {n: v_sub[n] for n in names if n in v_sub},
                                 {n: sd_sub[n] for n in names if n in sd_sub}, excess_sd, noise_sd))
     band_sd = {n: math.sqrt(max(sum(v), 0.0)) for n, v in parts.items()}
-    total = {n: math.hypot(sd_w[n], band_sd[n]) for n in names}
+    ext = _extension(extension, A_inv, cov_x=A_inv @ M @ A_inv, names=names, to_si=to_si)
+    ext_sd = ext.excess_sd if ext is not None else {}
+    # the band check and the extension measure the same pull, each only in part: the larger counts
+    misfit_sd = {n: max(band_sd[n], ext_sd.get(n, 0.0)) for n in names}
+    total = {n: math.hypot(sd_w[n], misfit_sd[n]) for n in names}
     out = dict(stddev)
     out.update(total)
     sd_cov = np.sqrt(np.maximum(np.diag(cov), 1e-300))
@@ -381,8 +518,10 @@ def assess(values: dict, names: tuple, stddev: dict, *, adequate: bool, normaliz
     reason = ("the residual test fails (residuals above the noise or correlated between lines): the model "
               "leaves something out. The stddevs add what varies between experiments (from the residuals' "
               "differences between neighbouring lines, which a smooth misfit does not enter) and what the "
-              "misfit does to the estimates (from refits with the band's ends left out)")
+              "misfit does to the estimates (from refits with the band's ends left out, and from the shift "
+              "when the model is extended by the term that explains most of the misfit)")
     u = Uncertainty("model-error", reason, ratio_cost, misfit_ranges(f, excess), stddev_noise=dict(stddev),
-                    stddev_random=sd_w, band_sd=band_sd, lags=lags, checks=tuple(checks),
+                    stddev_random=sd_w, band_sd=band_sd, extension=ext, misfit_sd=misfit_sd, lags=lags,
+                    checks=tuple(checks),
                     relative_percent=_relative(values, out), estimates=_estimates(values, out))
     return out, cov_total, u

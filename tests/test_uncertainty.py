@@ -240,3 +240,62 @@ def test_model_error_stddev_matches_the_spread_a_fixed_misfit_leaves():
     assert np.all(tol < 0.17), tol
     assert np.all(np.abs(med - 1) < tol), (med, tol)
     assert np.all(np.median(own, axis=0) > 1 + 0.17), np.median(own, axis=0)
+
+
+def test_extension_pull_is_the_extended_least_squares_to_first_order():
+    """For a linear model the first-order extension is exact: the shift is the extended fit's less
+    the fit's, the gain the cost it takes out; and over noise draws the shift's variance is the
+    Hausman variance (2000 draws: its sampling error is sqrt(2 / 2000) = 3 %, 4 of those allowed)."""
+    from sysid.uncertainty import extended_residual, extension_pull
+
+    rng = np.random.default_rng(8)
+    nr, n = 200, 3
+    J = rng.standard_normal((nr, n))
+    E = (0.6 * J[:, :1] + rng.standard_normal((nr, 1)))  # correlated with a parameter
+    A_inv = np.linalg.inv(J.T @ J)
+    y = J @ [1.0, -2.0, 0.5] + 0.3 * E[:, 0] + rng.standard_normal(nr)
+    x = np.linalg.lstsq(J, y, rcond=None)[0]
+    xe = np.linalg.lstsq(np.hstack([J, E]), y, rcond=None)[0]
+    r = y - J @ x  # the fit's residuals; their derivatives are -J and -E
+    gain, delta, _ = extension_pull(-J, r, A_inv, -E)
+    assert np.allclose(delta, xe[:n] - x)
+    re = extended_residual(-J, r, -E)
+    assert math.isclose(gain, r @ r - re @ re, rel_tol=1e-9)
+    shifts = []
+    for _ in range(2000):
+        e = rng.standard_normal(nr)
+        shifts.append(extension_pull(-J, e - J @ (A_inv @ (J.T @ e)), A_inv, -E)[1])
+    var = extension_pull(-J, r, A_inv, -E)[2]
+    assert np.all(np.abs(np.var(shifts, axis=0) / var - 1) < 4 * math.sqrt(2 / 2000)), np.var(shifts, axis=0) / var
+
+
+def test_a_damping_in_the_torsion_is_named_and_its_pull_covered():
+    """The two-mass model has its damping to ground; a bench with a damping in the torsion
+    (``K -> K + D_S s``, the same every run, noise new) pulls J_M, J_L, K by several times the
+    noise. The fit names the term (it explains nearly all of the excess), the shift the term makes
+    removes the pull (its mean over the runs is 0 within 4 standard errors of the runs, where the
+    fit's error is not), and the reported intervals cover the truth."""
+    from dataclasses import replace
+
+    from sysid.twomass import model_frf
+
+    s = 2j * np.pi * F
+    v = PAPER_TABLE1.as_dict()
+    misfit = model_frf({**v, "K": v["K"] + 0.005 * s}, 1.0, F, OUT2) - model_frf(v, 1.0, F, OUT2)
+    rng = np.random.default_rng(5)
+    judged = ("J_M", "J_L", "K")
+    err, corrected, z = [], [], []
+    for _ in range(10):
+        data, _ = synthetic_frf(PAPER_TABLE1, F, OUT2, snr_db=40, periods=10, rng=rng)
+        r = with_model_error(fit_two_mass(replace(data, G=data.G + misfit, meta={"estimator": "periodic"}), 1.0))
+        u = r.uncertainty
+        assert u.kind == "model-error" and u.extension.label == "a damping in the torsion" and u.extension.share > 0.9
+        assert "a damping in the torsion would make" in u.verdict
+        err.append([(getattr(r.params, n) - v[n]) / u.stddev_random[n] for n in judged])
+        corrected.append([(getattr(r.params, n) + u.extension.shift[n] - v[n]) / u.stddev_random[n] for n in judged])
+        z.append([(getattr(r.params, n) - v[n]) / r.stddev[n] for n in judged])
+    err, corrected = np.array(err), np.array(corrected)
+    se = lambda a: a.std(axis=0, ddof=1) / math.sqrt(len(a))  # noqa: E731
+    assert np.all(np.abs(err.mean(axis=0)) > 4 * se(err)), (err.mean(axis=0), se(err))
+    assert np.all(np.abs(corrected.mean(axis=0)) < 4 * se(corrected)), (corrected.mean(axis=0), se(corrected))
+    assert np.mean(np.abs(np.array(z)) < 1.96) >= 0.9, z
