@@ -75,9 +75,12 @@ def fit_logs(
     orders = tuple(int(n) for n in cogging_orders)
     if any(n < 1 for n in orders):
         raise InputError(f"cogging orders {list(orders)}: expected positive integers (per motor revolution)")
+    # a non-periodic log's LPM holds the measured motor friction out (sysid.nonperiodic.frf_lpm)
+    frf_options = dict(frf_options)
+    frf_options.setdefault("measured_friction", bool(friction))
     frf = frf_from_logs(logs, **frf_options)
     notes = list(logs_notes(logs, R, frf)) + nonperiodic_notes(frf)
-    if friction:
+    if friction and not frf.meta.get("measured_friction"):  # held out of the FRF instead: its note says so
         notes += [f"friction not estimated: {why}" for why in dict.fromkeys(friction_skipped(logs)) if why]
     try:
         result = _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders,
