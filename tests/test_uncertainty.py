@@ -299,3 +299,38 @@ def test_a_damping_in_the_torsion_is_named_and_its_pull_covered():
     assert np.all(np.abs(err.mean(axis=0)) > 4 * se(err)), (err.mean(axis=0), se(err))
     assert np.all(np.abs(corrected.mean(axis=0)) < 4 * se(corrected)), (corrected.mean(axis=0), se(corrected))
     assert np.mean(np.abs(np.array(z)) < 1.96) >= 0.9, z
+
+
+def test_a_payload_mode_is_named_and_its_effective_inertia_covered():
+    """A payload of 1 % of J_L on a spring behind the load, resonating at 150 Hz (the load's inertia
+    ``J_L + J_P (1 - phi(s))``, the same every run, noise new): the two-mass fit's J_L is the
+    effective inertia near the modes, J_L + J_P pulled by several times the noise, and K with it.
+    The fit names a mode at 150 Hz behind the load, its shift removes the pull (mean 0 within 4
+    standard errors of the runs), and the intervals cover the rigid-payload limit."""
+    from dataclasses import replace
+
+    from sysid.twomass import model_frf
+
+    s = 2j * np.pi * F
+    v = PAPER_TABLE1.as_dict()
+    J_P, w0, zeta = 0.01 * v["J_L"], 2 * np.pi * 150.0, 0.02
+    phi = s**2 / (s**2 + 2 * zeta * w0 * s + w0**2)
+    truth = {**v, "J_L": v["J_L"] + J_P}
+    misfit = model_frf({**v, "J_L": v["J_L"] + J_P * (1 - phi)}, 1.0, F, OUT2) - model_frf(truth, 1.0, F, OUT2)
+    rng = np.random.default_rng(6)
+    judged = ("J_M", "J_L", "K")
+    err, corrected, z = [], [], []
+    for _ in range(10):
+        data, _ = synthetic_frf(PAPER_TABLE1.replace(J_L=truth["J_L"]), F, OUT2, snr_db=40, periods=10, rng=rng)
+        r = with_model_error(fit_two_mass(replace(data, G=data.G + misfit, meta={"estimator": "periodic"}), 1.0))
+        u = r.uncertainty
+        assert u.kind == "model-error" and u.extension.used and "behind the load" in u.extension.label
+        assert 145 <= float(u.extension.label.split(" Hz")[0].split()[-1]) <= 156, u.extension.label
+        err.append([(getattr(r.params, n) - truth[n]) / u.stddev_random[n] for n in judged])
+        corrected.append([(getattr(r.params, n) + u.extension.shift[n] - truth[n]) / u.stddev_random[n] for n in judged])
+        z.append([(getattr(r.params, n) - truth[n]) / r.stddev[n] for n in judged])
+    err, corrected = np.array(err), np.array(corrected)
+    se = lambda a: a.std(axis=0, ddof=1) / math.sqrt(len(a))  # noqa: E731
+    assert np.all(np.abs(err.mean(axis=0)[1:]) > 4 * se(err)[1:]), (err.mean(axis=0), se(err))  # J_L, K
+    assert np.all(np.abs(corrected.mean(axis=0)) < 4 * se(corrected)), (corrected.mean(axis=0), se(corrected))
+    assert np.mean(np.abs(np.array(z)) < 1.96) >= 0.9, z
