@@ -59,8 +59,9 @@ def _plain(monkeypatch):
 
 def test_fit_on_the_long_log_paths_equals_the_plain_paths(paper_parquet, monkeypatch):
     """`sysid fit`'s parameter document (values, stddevs, friction, cost, correlations) from the
-    long-log paths equals the plain paths' to 1e-9 relative: here the torque terms' record DFTs
-    by the period decomposition (any period count), the FRF's by scipy's FFT."""
+    long-log paths equals the plain paths' to 1e-9 relative (correlations, whose scale is 1, to
+    1e-9 absolute: one near 0.002 differs by 7e-12): here the FRF's and the torque terms' record
+    DFTs by the period decomposition (any period count)."""
     import sysid.longfft as longfft
     from sysid.fitjob import fit_files
 
@@ -75,7 +76,8 @@ def test_fit_on_the_long_log_paths_equals_the_plain_paths(paper_parquet, monkeyp
     a, b = dict(_numbers(fast)), dict(_numbers(plain))
     assert a.keys() == b.keys()
     assert "/parameters/J_M" in a and any("coulomb" in k for k in a)
-    bad = {k: (a[k], b[k]) for k in a if not math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-300)}
+    bad = {k: (a[k], b[k]) for k in a
+           if not math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-9 if k.startswith("/correlation/") else 1e-300)}
     assert not bad, bad
 
 
