@@ -720,7 +720,10 @@ def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench
     cogging: the motor drifts, so neither torque is periodic, and their content in the bins around
     a line reaches the outputs through the plant, which at the lowest lines changes steeply from
     bin to bin. With the torques' FRFs taken at the lines alone J_M came out 1.5 stddev high; on
-    the record's bins (the last fit) it is within half a stddev, the other parameters too."""
+    the record's bins (the last fit) it is within half a stddev. The other parameters are held to
+    3 stddev: their z-values are noise (seeds 5-10: rms 1.1 for J_L and D_L with the angles' noise
+    estimated on their second differences; before that, 3 of those 6 seeds had one beyond 0.75,
+    up to 2.2)."""
     from sysid import log_fit
     from sysid.excitation import design_multisine
     from sysid.log_fit import fit_logs
@@ -737,7 +740,7 @@ def test_torques_on_the_record_bins_leave_no_inertia_bias_on_a_quiet_cobot_bench
     r = fit_logs([log], 100.0)
     assert r.cogging_scan["found"] == [8] and all(t.exact for t in r.torque_terms)
     z = {n: (getattr(r.params, n) - getattr(COBOT_SIM, n)) / r.stddev[n] for n in ("J_M", "J_L", "D_M", "D_L")}
-    assert all(abs(v) < 0.75 for v in z.values()), z
+    assert all(abs(v) < 3.0 for v in z.values()), z
     assert abs(z["J_M"]) < 0.5, z
     monkeypatch.setattr(log_fit, "exact_terms", lambda res: list(res.torque_terms))
     flat = fit_logs([log], 100.0)
@@ -853,6 +856,28 @@ def test_triangle_means_and_friction_kinks():
     near = slice(97, 104)
     assert np.max(np.abs(plain[near] - om_true[near])) > 0.02 * kink
     assert np.max(np.abs(fixed[near] - om_true[near])) < 0.01 * np.max(np.abs(plain[near] - om_true[near]))
+
+
+def test_friction_velocity_at_rest_does_not_follow_the_rounding_of_the_kink():
+    """A quantized angle that stands still (a zero central difference) next to a crossing keeps its
+    zero velocity: the stencil correction there is rounding alone. The sign of the velocity, and so
+    the friction basis, is the same for kinks 3e-15 apart (it flipped at a third of the samples at
+    rest before, and moved a 10-minute log's fit by 0.1 stddev), and the velocity moves by rounding."""
+    from sysid.friction import Kink, friction_velocity, sign_triangle_mean
+
+    dt = 1e-4
+    t = np.arange(200000) * dt
+    rng = np.random.default_rng(3)
+    q = 2 * np.pi / 2**16
+    theta = 0.01 * np.sin(2 * np.pi * 2.0 * t) + 0.002 * np.sin(2 * np.pi * 37.0 * t + 1.0) + q * rng.normal(size=t.size)
+    theta = q * np.round(theta / q)
+    for c in (3e-5, 1e-4, 1e-3):
+        k0, k1 = Kink(coulomb=c), Kink(coulomb=c * (1 + 3e-15))
+        w0, w1 = friction_velocity(theta, dt, 500.0, k0), friction_velocity(theta, dt, 500.0, k1)
+        assert np.sum(w0 == 0) > 0.1 * len(w0)  # many samples at rest
+        assert np.array_equal(np.sign(w0), np.sign(w1))
+        assert np.max(np.abs(w0 - w1)) < 1e-12 * np.max(np.abs(w0))
+        np.testing.assert_allclose(sign_triangle_mean(w0, k0), sign_triangle_mean(w1, k1), rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("seed", [106, 129])
