@@ -52,6 +52,7 @@ __all__ = [
     "diagnose",
     "replay",
     "DisturbanceEstimate",
+    "SineBasis",
     "fit_sine",
     "estimate_disturbance",
 ]
@@ -203,14 +204,59 @@ def _sample(values, sample: int) -> np.ndarray:
 
 
 def _spacing(values: np.ndarray, digits: int, decimals: int | None) -> np.ndarray:
-    """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid."""
+    """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid.
+
+    (In place on one work array: ``10 ** (floor(log10 |v|) - digits + 1)``, 0 at zeros.)
+    """
     a = np.abs(np.asarray(values, dtype=float))
-    with np.errstate(divide="ignore"):
-        e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
-    sp = np.where(a > 0, 10.0 ** (e - digits + 1), 0.0) if digits < 17 else np.spacing(a)
+    if digits < 17:
+        zero = ~(a > 0)  # zeros and NaNs: no grid
+        sp = np.where(zero, 1.0, a)
+        np.log10(sp, out=sp)
+        np.floor(sp, out=sp)
+        sp -= digits
+        sp += 1
+        np.power(10.0, sp, out=sp)
+        sp[zero] = 0.0
+        del a
+    else:
+        sp = np.spacing(a, out=a)
     if decimals is not None:
-        sp = np.maximum(sp, 10.0**-decimals)
+        np.maximum(sp, 10.0**-decimals, out=sp)
     return sp
+
+
+def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
+    """One uniform draw in [-0.5, 0.5) per distinct value of the concatenated ``columns``, in the
+    order of the sorted distinct values, spread back to every sample.
+
+    The same as ``rng.uniform(-0.5, 0.5, len(u))[inv]`` with ``u, inv = np.unique(values,
+    return_inverse=True)`` (NaNs one value, as there), with fewer temporaries of the record's
+    size: a sort permutation, the sorted values (which then take the draws), the rank of each.
+    """
+    v = np.concatenate(columns)
+    perm = np.argsort(v, kind="quicksort")
+    aux = v[perm]
+    del v
+    n = len(aux)
+    mask = np.empty(n, dtype=bool)
+    mask[:1] = True
+    if n and np.isnan(aux[-1]):  # every NaN is one value
+        first = int(np.searchsorted(aux, aux[-1], side="left"))
+        np.not_equal(aux[1:first], aux[: max(first - 1, 0)], out=mask[1:first])
+        mask[first] = True
+        mask[first + 1 :] = False
+    else:
+        np.not_equal(aux[1:], aux[:-1], out=mask[1:])
+    rank = np.cumsum(mask, dtype=np.intp)
+    del mask
+    rank -= 1
+    u = rng.uniform(-0.5, 0.5, int(rank[-1]) + 1 if n else 0)
+    np.take(u, rank, out=aux)  # the draws in sorted order
+    del rank
+    draw = np.empty_like(aux)
+    draw[perm] = aux
+    return draw
 
 
 _KIND = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
@@ -235,7 +281,8 @@ def implementation_floor(spec: ControllerSpec, x: ReplayInputs, command: np.ndar
 
 
 def rounding_floor(
-    spec: ControllerSpec, x: ReplayInputs, resolution: dict | None = None, seed: int = 0
+    spec: ControllerSpec, x: ReplayInputs, resolution: dict | None = None, seed: int = 0,
+    command: np.ndarray | None = None,
 ) -> tuple[float, dict]:
     """RMS residual [N m] that the log's number format alone causes in a replay.
 
@@ -246,6 +293,9 @@ def rounding_floor(
     their resolution (one draw per distinct value of a kind, as rounding is a function
     of the value), the controller run again, and the RMS change of the command combined
     with the logged command's own rounding.
+
+    ``command``: the controller's command on the logged sensors (:func:`reconstruct`), when the
+    caller has it.
 
     Returns
     -------
@@ -263,11 +313,13 @@ def rounding_floor(
         sp = _spacing(v, d, dec)
         r = res.get(_KIND[k])
         if isinstance(r, (int, float)) and math.isfinite(r) and r > 0:
-            sp = np.maximum(sp, float(r))
-        spacing[k] = np.where(v == 0.0, 0.0, sp)  # a zero is written exactly
+            np.maximum(sp, float(r), out=sp)
+        sp[v == 0.0] = 0.0  # a zero is written exactly
+        spacing[k] = sp
+    r_tm = float(np.sqrt(np.mean(spacing.pop("tau_m") ** 2) / 12.0)) if len(x) else 0.0
     rng = np.random.default_rng(seed)
     ctl = build_controller(spec)
-    base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
+    base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l) if command is None else command
     # The rounding error is a function of the value: the same draw for equal values, also
     # across columns of one kind (two encoders on one grid read equal angles, and their
     # rounding cancels in the torsion), piecewise constant on quantized columns, white on
@@ -276,18 +328,21 @@ def rounding_floor(
     pert = {}
     for kind in ("torque", "angle"):
         group = [k for k in names if _KIND[k] == kind]
-        allv = np.concatenate([cols[k] for k in group])
-        uniq, inv = np.unique(allv, return_inverse=True)
-        draw = rng.uniform(-0.5, 0.5, len(uniq))[inv]
+        draw = _value_draws([cols[k] for k in group], rng)
         at = 0
         for k in group:
             n_k = len(cols[k])
-            pert[k] = cols[k] + draw[at : at + n_k] * spacing[k]
+            sp = spacing.pop(k)  # becomes the perturbed column: cols[k] + draw * spacing, in place
+            sp *= draw[at : at + n_k]
+            sp += cols[k]
+            pert[k] = sp
             at += n_k
-    pert = [pert[k] for k in names]
+        del draw
+    pert = [pert.pop(k) for k in names]
     out = ctl.run(*pert)
-    r_in = float(np.sqrt(np.mean((out - base) ** 2))) if len(base) else 0.0
-    r_tm = float(np.sqrt(np.mean(spacing["tau_m"] ** 2) / 12.0)) if len(x) else 0.0
+    del pert
+    out -= base
+    r_in = float(np.sqrt(np.mean(out * out))) if len(base) else 0.0
     return math.hypot(r_in, r_tm), digits
 
 
@@ -759,7 +814,7 @@ def replay(
     command = np.asarray(reconstruct(spec, x), dtype=float)
     rms, mx = residual_stats(x.tau_m, command, x.present)
     scale = _scale(x.tau_m)
-    floor_format, digits = rounding_floor(spec, x, resolution)
+    floor_format, digits = rounding_floor(spec, x, resolution, command=command)
     floor = math.hypot(floor_format, implementation_floor(spec, x, command))
     tolerance = max(MATCH_RTOL * scale, FLOOR_FACTOR * floor)
     match = bool(rms <= tolerance)
@@ -850,50 +905,121 @@ class DisturbanceEstimate:
         }
 
 
-def fit_sine(t: np.ndarray, y: np.ndarray, freq_hz: float | None = None) -> tuple[float, float, float, float]:
+class SineBasis:
+    """The centred sine and cosine of ``2 pi freq_hz t`` and their Gram matrix: the least-squares
+    sine ``a sin + b cos + offset`` of any signal on this time grid (:meth:`fit`).
+
+    Centring the sine and cosine projects out the constant and leaves a 2 x 2 system (well
+    conditioned once the record spans a fair part of a period), whose solution is the
+    least-squares one. This replaces ``numpy.linalg.lstsq`` on the ``n x 3`` design, whose SVD
+    and copies cost several times the sines themselves on long records; and one basis serves
+    every signal on the same grid at the same frequency (the controller variants' responses).
+    A nearly singular system (a record far shorter than the period, a zero frequency) goes to
+    ``lstsq``.
+
+    ``buffers``: two arrays like ``t`` to hold the sine and cosine (reused over the trial
+    frequencies of a search: a fresh array of a long record costs its page faults again).
+    """
+
+    def __init__(self, t: np.ndarray, freq_hz: float, buffers=None):
+        t = np.asarray(t, dtype=float)
+        s, c = (np.empty_like(t), np.empty_like(t)) if buffers is None else buffers
+        np.multiply(t, 2.0 * np.pi * freq_hz, out=c)
+        np.sin(c, out=s)
+        np.cos(c, out=c)
+        self.t, self.freq_hz = t, float(freq_hz)
+        self.ms, self.mc = (float(s.mean()), float(c.mean())) if len(t) else (0.0, 0.0)
+        s -= self.ms
+        c -= self.mc
+        self.s, self.c = s, c
+        self.sss, self.scc, self.ssc = float(s @ s), float(c @ c), float(s @ c)
+        self.det = self.sss * self.scc - self.ssc * self.ssc
+        self.singular = not self.det > 1e-6 * self.sss * self.scc
+
+    def fit(self, y: np.ndarray, y_mean: float | None = None, centred: bool = False, work=None):
+        """``(a, b, offset, sse)`` of ``y`` (``y_mean``: its mean; ``centred``: ``y`` is already
+        minus its mean). ``work`` (an array like ``t``) asks for the residual sum of squares
+        ``sse`` (else None), computed there."""
+        y = np.asarray(y, dtype=float)
+        if y_mean is None:
+            y_mean = float(y.mean()) if len(y) else 0.0
+        if self.singular:
+            return self._lstsq(y + y_mean if centred else y, work is not None)
+        s, c = self.s, self.c
+        if centred:
+            ssy, scy = float(s @ y), float(c @ y)
+        else:  # s . (y - mean) without the copy
+            ssy, scy = float(s @ y) - y_mean * float(s.sum()), float(c @ y) - y_mean * float(c.sum())
+        a = (self.scc * ssy - self.ssc * scy) / self.det
+        b = (self.sss * scy - self.ssc * ssy) / self.det
+        off = y_mean - a * self.ms - b * self.mc
+        if work is None:
+            return a, b, off, None
+        r = work  # minus the residual, a s + b c - (y - mean), in blocks: no temporary of the record's size
+        step = 1 << 16
+        for i in range(0, len(r), step):
+            j = i + step
+            ri = r[i:j]
+            np.multiply(s[i:j], a, out=ri)
+            ri -= y[i:j]
+            if not centred:
+                ri += y_mean
+            ri += b * c[i:j]
+        return a, b, off, float(r @ r)
+
+    def _lstsq(self, y: np.ndarray, sse: bool):
+        D = np.column_stack([self.s + self.ms, self.c + self.mc, np.ones_like(self.t)])
+        (a, b, off), *_ = np.linalg.lstsq(D, y, rcond=None)
+        if not sse:
+            return float(a), float(b), float(off), None
+        r = y - D @ np.array([a, b, off])
+        return float(a), float(b), float(off), float(r @ r)
+
+
+def fit_sine(
+    t: np.ndarray, y: np.ndarray, freq_hz: float | None = None, basis: SineBasis | None = None
+) -> tuple[float, float, float, float]:
     """Least-squares sine ``offset + amplitude sin(2 pi f t + phase)``.
 
     Without ``freq_hz`` the frequency is the largest periodogram peak (Hann
-    window, DC excluded), refined by least squares nearby.
+    window, DC excluded), refined by least squares nearby. ``basis`` (a :class:`SineBasis` of
+    ``t`` at ``freq_hz``) saves computing the sines again for another signal on the same grid.
 
     Returns
     -------
     freq_hz, amplitude, phase, offset : float
         [Hz], [units of y], [rad], [units of y].
     """
+    from sysid.longfft import rfft
+
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
-
-    def design(f):
-        w = 2.0 * np.pi * f
-        return np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
-
-    def ls(f, D=None):
-        coef, *_ = np.linalg.lstsq(design(f) if D is None else D, y, rcond=None)
-        return coef
-
-    def sse(f):
-        D = design(f)  # once per trial frequency: the sines of a long record cost more than the solve
-        r = y - D @ ls(f, D)
-        return float(r @ r)
-
     if freq_hz is None:
         n = len(y)
         dt = float(np.median(np.diff(t)))
-        spec = np.abs(np.fft.rfft((y - y.mean()) * np.hanning(n)))
+        y_mean = float(y.mean())
+        yc = y - y_mean
+        spec = np.abs(rfft(yc * np.hanning(n)))
         spec[0] = 0.0
         k = int(np.argmax(spec))
+        del spec
         df = 1.0 / (n * dt)
         if k == 0:
-            return 0.0, 0.0, 0.0, float(y.mean())
+            return 0.0, 0.0, 0.0, y_mean
+        buffers = (np.empty_like(t), np.empty_like(t))
+        work = np.empty_like(t)
         res = minimize_scalar(
-            sse,
+            lambda f: SineBasis(t, f, buffers).fit(yc, 0.0, centred=True, work=work)[3],
             bounds=(max((k - 1) * df, 0.25 * df), (k + 1) * df),
             method="bounded",
             options={"xatol": 1e-10 * df},
         )
         freq_hz = float(res.x)
-    a, b, c = ls(freq_hz)
+        a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
+    else:
+        if basis is None or basis.freq_hz != float(freq_hz) or basis.t is not t and not np.array_equal(basis.t, t):
+            basis = SineBasis(t, freq_hz)
+        a, b, c, _ = basis.fit(y)
     return float(freq_hz), float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 
 

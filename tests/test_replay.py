@@ -168,6 +168,36 @@ def test_fit_sine():
     assert (f, a, ph, off) == pytest.approx((1.37, 0.7, 0.4, 0.3), rel=1e-6, abs=1e-8)
 
 
+def _fit_sine_lstsq(t, y, freq_hz):
+    """The plain least squares on the n x 3 design that fit_sine's 2 x 2 solution replaces."""
+    w = 2.0 * np.pi * freq_hz
+    D = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    (a, b, c), *_ = np.linalg.lstsq(D, y, rcond=None)
+    r = y - D @ np.array([a, b, c])
+    return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c), float(r @ r)
+
+
+@pytest.mark.parametrize("freq, duration", [(1.0, 60.0), (1.37, 2.0), (1.0, 0.3), (0.01, 0.3), (0.0, 1.0)])
+def test_fit_sine_equals_lstsq(freq, duration):
+    """The centred 2 x 2 normal equations give lstsq's sine (and its residual), from many periods
+    down to a record far shorter than one period, and at zero frequency (where fit_sine hands
+    over to lstsq)."""
+    from experiments.replay import SineBasis
+
+    rng = np.random.default_rng(3)
+    n = 6000
+    t = np.sort(rng.uniform(0.0, duration, n))
+    y = 0.2 + 0.8 * np.sin(2 * np.pi * freq * t + 1.1) + rng.normal(0.0, 0.05, n)
+    amp, ph, off, sse = _fit_sine_lstsq(t, y, freq)
+    f, a, p, o = fit_sine(t, y, freq)
+    assert (a, p, o) == pytest.approx((amp, ph, off), rel=1e-9, abs=1e-12)
+    basis = SineBasis(t, freq)
+    m = float(y.mean())
+    for yy, mean, centred in ((y, None, False), (y - m, m, True)):
+        assert basis.fit(yy, mean, centred, work=np.empty_like(t))[3] == pytest.approx(sse, rel=1e-9)
+    assert fit_sine(t, 2.0 * y, freq, basis=basis)[1] == pytest.approx(2.0 * amp, rel=1e-9)
+
+
 def test_disturbance_recovery_ideal_bench():
     spec = paper_spec("prop")
     log = _bench_log(spec, duration=2.0, ideal=True)
@@ -204,3 +234,27 @@ def test_bad_input():
         replay_inputs(pd.DataFrame({"t": [0.0], "tau_m": [0.0], "tau_s": [0.0], "theta_m": [0.0]}), 1e-4, "x.csv")
     with pytest.raises(InputError, match="cut-off"):
         estimate_disturbance(np.arange(100) / 1e4, np.zeros(100), np.zeros(100), 1.0, 0.0, cutoff_hz=6000.0)
+
+
+def test_rounding_floor_fast_path_equals_the_plain_one():
+    """The rounding floor's in-place resolutions and its one-draw-per-value map against the plain
+    formulas and np.unique, bit for bit (so the floor itself is the one of the plain code)."""
+    from experiments.replay import _spacing, _value_draws
+
+    rng = np.random.default_rng(2)
+    for v in (np.round(rng.normal(size=5000), 4), rng.normal(size=5000) * 1e-7,
+              np.array([0.0, -0.0, 1e-300, -5e20, 3.3, np.nan, np.inf, -np.inf])):
+        a = np.abs(v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
+        for d, dec in ((3, None), (10, None), (17, None), (6, 4)):
+            want = np.where(a > 0, 10.0 ** (e - d + 1), 0.0) if d < 17 else np.spacing(a)
+            if dec is not None:
+                want = np.maximum(want, 10.0**-dec)
+            assert np.array_equal(_spacing(v, d, dec), want, equal_nan=True)
+    for cols in ([np.round(rng.normal(size=3000), 2), np.zeros(3000)],
+                 [np.array([0.0, -0.0, 1.0, np.nan, -1.0, np.nan, 2.0]), np.array([1.0, np.nan, 0.0])],
+                 [np.array([]), np.array([])]):
+        u, inv = np.unique(np.concatenate(cols), return_inverse=True)
+        want = np.random.default_rng(7).uniform(-0.5, 0.5, len(u))[inv]
+        assert np.array_equal(_value_draws(cols, np.random.default_rng(7)), want)
