@@ -20,7 +20,9 @@ __all__ = [
     "leakage_apply",
     "leakage_rows",
     "local_leakage",
+    "applied_differences",
     "choose_differences",
+    "differenced_extent",
     "difference_factors",
 ]
 
@@ -87,16 +89,26 @@ DIFFERENCE_ORDERS = (0, 1, 2)
 CHOICE_LINES = 8
 
 
+#: A noise estimate below this share of the signal's power at its lines is round-off (an ideal
+#: command): :func:`differenced_extent` leaves that signal out of its comparison.
+ROUND_OFF = 1e-16
+
+
 def difference_factors(bins, N: int, order) -> np.ndarray:
     """``(1 - exp(-2 pi j b / N))^d`` at ``bins`` (any shape) for each order ``d`` of ``order``
     (trailing axis): the spectrum of the ``d``-th circular backward difference over that of the
-    signal, on the DFT of ``N`` samples."""
+    signal, on the DFT of ``N`` samples. A 2-D ``order`` (nc, k) gives the orders per centre
+    (the first axis of ``bins``)."""
     order = np.atleast_1d(np.asarray(order, dtype=int))
-    z = 1.0 - np.exp(-2j * np.pi * np.asarray(bins, dtype=float) / N)
+    bins = np.asarray(bins, dtype=float)
+    z = 1.0 - np.exp(-2j * np.pi * bins / N)
+    if order.ndim == 2:  # per centre (nc, k): bins (nc,) or (nc, n_o)
+        order = order.reshape(order.shape[:1] + (1,) * (bins.ndim - 1) + order.shape[1:])
     return z[..., None] ** order
 
 
-def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences=None, N: int | None = None):
+def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences=None, N: int | None = None,
+                  upto=None):
     """Leakage-corrected values and noise covariance at bins ``centers`` of a record DFT.
 
     ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods (``N`` samples, default ``2 (nbin - 1)``;
@@ -110,7 +122,8 @@ def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, diff
     leakage (a random walk's) grow towards DC as ``1 / f^4``, which the polynomial cannot follow
     where the free bins span a wide range of frequency (the lowest lines); their second
     difference has a flat noise and a smooth leakage. The values and the covariance are divided
-    back. Returns ``(Z, Sig, q0, dof)``: corrected values (nc, ns), the noise covariance of one
+    back. With ``upto`` (a bin) the signals are differenced at the centres up to it only
+    (:func:`differenced_extent`). Returns ``(Z, Sig, q0, dof)``: corrected values (nc, ns), the noise covariance of one
     bin across signals (nc, ns, ns) from the residuals with ``dof = n_o - degree - 1``, and
     ``q0`` (nc,), the variance factor of the subtracted leakage estimate (the corrected value has
     noise covariance ``(1 + q0) Sig``).
@@ -120,6 +133,8 @@ def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, diff
     Xn = Xf[bins]  # (nc, n_o, ns)
     Xc = Xf[centers]
     dc = None
+    if differences is not None and upto is not None:
+        differences = applied_differences(centers, differences, upto)
     if differences is not None and np.any(np.asarray(differences) != 0):
         N = 2 * (Xf.shape[0] - 1) if N is None else int(N)
         Xn = Xn * difference_factors(bins, N, differences)
@@ -161,7 +176,58 @@ def choose_differences(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int,
     return np.where(tiny, 0, best).astype(int)
 
 
-def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0):
+def applied_differences(centers, differences, upto) -> np.ndarray:
+    """The orders per centre (nc, ns): ``differences`` (ns,) at the centres up to bin ``upto``
+    (None: at all), none above."""
+    centers = np.asarray(centers)
+    d = np.broadcast_to(np.asarray(differences, dtype=int), (len(centers), len(np.atleast_1d(differences))))
+    if upto is None:
+        return np.array(d)
+    return np.where((centers <= upto)[:, None], d, 0)
+
+
+def differenced_extent(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences, N: int | None = None,
+                       block: int = CHOICE_LINES):
+    """The highest of ``centers`` up to which the chosen ``differences`` (ns,) are applied (None: no
+    signal differenced).
+
+    The difference order is chosen where the free bins of a line span a wide range of frequency
+    (the lowest lines), for the shape of each signal's own spectrum there. Higher up a difference
+    only tilts the differenced signals over a line's free bins by ``(b / c)^d`` against the
+    others, and where the ratio of two signals' noise is flat there (the motor angle against the
+    shaft torque above the anti-resonance, both driven by the current-loop noise) that tilt takes
+    their correlation down, and with it the noise covariance up in the direction where only the
+    sensors' noise is (on the independent bench at the resonance: the largest generalized
+    eigenvalue of the estimated covariance over the actual one 2.7 undifferenced, 5.2
+    differenced). So the lines are taken in blocks of ``block`` from the lowest: the first block
+    (where the orders were chosen) is differenced, and each further block while the joint noise
+    covariance of the signals differenced is smaller there than undifferenced (mean log
+    determinant over the block's lines)."""
+    d = np.asarray(differences, dtype=int)
+    if not np.any(d != 0):
+        return None
+    c = np.sort(np.asarray(centers))
+    upto = c[min(block, len(c)) - 1]
+    for start in range(block, len(c), block):
+        part = c[start : start + block]
+        s0 = local_leakage(Xf, part, P, degree, np.zeros_like(d), N)[1]
+        s1 = local_leakage(Xf, part, P, degree, d, N)[1]
+        # a signal without noise (an ideal command, its noise estimate at round-off) does not count
+        level = np.mean(np.abs(np.asarray(Xf[part])) ** 2, axis=0)
+        keep = np.all(np.real(np.einsum("kii->ki", s0)) > ROUND_OFF * level, axis=0)
+        if not np.any(keep):
+            return int(c[-1])
+        idx = np.flatnonzero(keep)
+        l0 = np.linalg.slogdet(s0[:, idx][:, :, idx])[1]
+        l1 = np.linalg.slogdet(s1[:, idx][:, :, idx])[1]
+        if not np.mean(l1) < np.mean(l0):
+            break
+        upto = part[-1]
+    return int(upto)
+
+
+def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0,
+                upto=None):
     """The periodic estimator's FRF from ``u`` to signals ``x`` as a linear map of their spectra.
 
     ``u`` (N,) and ``x`` (N, nb) are one realization's steady-state record (whole periods of
@@ -175,10 +241,11 @@ def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2
     line's bins. ``x`` is taken as it is (no drift removal: bounded signals such as friction
     and cogging shapes). With ``differences`` (ny,), the difference orders the estimator used for
     the outputs (and ``input_difference`` for ``u``), the weights of the bins around the line
-    differ per output (``k_j D(c + o_j)^d / D(c)^d``): ``A`` gains a last axis (ny). Returns
+    differ per output (``k_j D(c + o_j)^d / D(c)^d``): ``A`` gains a last axis (ny); ``upto`` the
+    highest line they were applied at (``meta["differenced_up_to_hz"]``; None: every line). Returns
     ``bins`` (nl, ne) int, ``A`` (nl, ne, nb) (or (nl, ne, nb, ny)) complex and ``N``.
     """
-    return leakage_apply(leakage_rows(u, n_per, lines, degree, differences, input_difference), x)
+    return leakage_apply(leakage_rows(u, n_per, lines, degree, differences, input_difference, upto), x)
 
 
 def leakage_apply(rows, x: np.ndarray):
@@ -191,10 +258,12 @@ def leakage_apply(rows, x: np.ndarray):
     return bins, w[:, :, None] * X, N
 
 
-def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0):
+def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0,
+                 upto=None):
     """The part of :func:`leakage_map` that depends on ``u`` alone (the same for every signal):
     ``bins`` (nl, ne), the weights ``w`` (nl, ne) (with ``differences``: (nl, ne, ny)) with
-    ``A = w X[bins]``, ``N`` and ``n_per``."""
+    ``A = w X[bins]``, ``N`` and ``n_per``. ``upto``: the differences applied at the lines up to
+    that line (of ``lines``) only (the estimator's :func:`differenced_extent`; None: at all)."""
     u = np.asarray(u, dtype=float)
     N = len(u) - len(u) % n_per
     P = N // n_per
@@ -203,13 +272,14 @@ def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2, differences=
     Xu = periods_rfft(uu, n_per)  # (nbin, 1)
     centers = lines * P
     offs, _K, _Kp, _dof = _leakage_weights(Xu.shape[0], centers, P, degree)
-    Uc = local_leakage(Xu, centers, P, degree, [int(input_difference)], N)[0][:, 0]
+    upto = None if upto is None else int(upto) * P  # the bin of that line in the record
+    Uc = local_leakage(Xu, centers, P, degree, [int(input_difference)], N, upto=upto)[0][:, 0]
     k0 = _Kp[:, 0, :]  # (nl, n_o)
     bins = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1)
     if differences is None:
         w = np.concatenate([np.ones((len(centers), 1)), -k0], axis=1) / Uc[:, None]
         return bins, w, N, n_per
-    d = np.asarray(differences, dtype=int)
+    d = applied_differences(centers, differences, upto)  # (nl, ny)
     ratio = difference_factors(bins[:, 1:], N, d) / difference_factors(centers, N, d)[:, None, :]  # (nl, n_o, ny)
-    w = np.concatenate([np.ones((len(centers), 1, len(d))), -k0[:, :, None] * ratio], axis=1) / Uc[:, None, None]
+    w = np.concatenate([np.ones((len(centers), 1, d.shape[1])), -k0[:, :, None] * ratio], axis=1) / Uc[:, None, None]
     return bins, w, N, n_per

@@ -17,7 +17,7 @@ import numpy as np
 from .errors import InputError
 from .excitation import far_above
 from .frf_data import FRFData, as_outputs, diag_real, herm_outer, line_snr_db, range_stats
-from .leakage import choose_differences, local_leakage, without_drift
+from .leakage import choose_differences, differenced_extent, local_leakage, without_drift
 from .longfft import periods_rfft
 
 __all__ = [
@@ -116,6 +116,7 @@ class _Realization:
     filled: int = 0  # dropped samples filled from the same phase of the other periods
     left_out: tuple = ()  # steady periods (0-based in the realization) left out for their gaps
     differences: tuple = ()  # (ns,) difference order of each signal [u, (r), y...] before the leakage step
+    differenced_upto: int | None = None  # the highest line (of ``lines``) the differences are applied at (None: all)
 
 
 #: A steady period with more of its samples dropped than this fraction is left out of the record.
@@ -227,9 +228,14 @@ def _one_realization(
     # each signal differenced as often as makes its noise and leakage flat over the free bins of
     # the lowest lines (twice for the angles of a free joint, none for a torque)
     n_rec = Pu * n_per
-    diffs = (choose_differences(Xf, lines * Pu, Pu, degree, n_rec) if differences is None
-             else np.asarray(differences, dtype=int))
-    Zc, Sig, q0, dof = local_leakage(Xf, centers, Pu, degree, diffs, n_rec)
+    # (given orders: at every line); chosen ones at the lowest lines, and higher up only as far as
+    # they make the joint noise covariance smaller (sysid.leakage.differenced_extent)
+    if differences is None:
+        diffs = choose_differences(Xf, lines * Pu, Pu, degree, n_rec)
+        upto = differenced_extent(Xf, lines * Pu, Pu, degree, diffs, n_rec)
+    else:
+        diffs, upto = np.asarray(differences, dtype=int), None
+    Zc, Sig, q0, dof = local_leakage(Xf, centers, Pu, degree, diffs, n_rec, upto=upto)
     nl = len(lines)
     if frac:
         # a filled sample carries no noise of its own: the free bins hold the noise of the logged
@@ -262,7 +268,7 @@ def _one_realization(
         G=G, cov=cov, coherence=np.clip(coh, 0.0, 1.0), periods=Pu, dropped=dropped, scores=scores,
         det_level=det, exc_level=(np.abs(Y / Pu) ** 2).mean(axis=0), drift=drift, dof=dof, input_snr=input_snr,
         suggested=suggested, filled=filled, left_out=left_out, u2=np.abs(U) ** 2,
-        differences=tuple(int(d) for d in diffs),
+        differences=tuple(int(d) for d in diffs), differenced_upto=None if upto is None else int(upto) // Pu,
     )
 
 
@@ -625,6 +631,9 @@ def periodic_result(
             "drift_removed": [[o for o, d in zip(outputs, r.drift[-len(outputs):]) if d] for r in reals],
             "differences": [dict(zip(["tau_m", "r"][: len(r.differences) - len(outputs)] + list(outputs), r.differences))
                             for r in reals],
+            # the highest line [Hz] each realization's differences are applied at (None: every line)
+            "differenced_up_to_hz": [None if r.differenced_upto is None else float(r.differenced_upto * fs / n_per)
+                                     for r in reals],
             "input_snr_db": range_stats(np.mean([r.input_snr for r in reals], axis=0)),
             "snr_db": line_snr_db(G, noise_var, outputs),
             "excitation_signal": "r" if closed_loop else "tau_m",

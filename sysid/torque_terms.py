@@ -18,7 +18,7 @@ import numpy as np
 from .fit_result import FitResult
 from .frf_data import FRFData
 from .friction import CoulombEstimate, friction_velocity, kink_of, sign_triangle_mean, stribeck_signal
-from .leakage import difference_factors, leakage_apply, leakage_rows
+from .leakage import applied_differences, difference_factors, leakage_apply, leakage_rows
 from .log_frf import frf_from_logs, measured_friction_of, steady_records
 from .model import PARAMETER_NAMES, TwoMassParams
 from .twomass import plant_frf
@@ -137,7 +137,9 @@ def _flat(A: np.ndarray) -> np.ndarray:
 def _with_flat(A: np.ndarray, bins: np.ndarray, N: int, differences) -> np.ndarray:
     """Per-output weights ``A`` (nl, ne, nb, ny) of :func:`sysid.leakage.leakage_apply` with the
     undifferenced ones appended as a last output slot (nl, ne, nb, ny + 1)."""
-    D = difference_factors(bins, N, int(differences[0]))[..., 0]  # (nl, ne)
+    d0 = np.asarray(differences, dtype=int)
+    d0 = d0[:, :1] if d0.ndim == 2 else int(d0[0])  # per line (nl, 1) where the differences stop above a line
+    D = difference_factors(bins, N, d0)[..., 0]  # (nl, ne)
     A0 = A[..., 0] * (D[:, :1] / D)[:, :, None]  # the weights of output 0 without its ratio D(c + o)^d / D(c)^d
     return np.concatenate([A, A0[..., None]], axis=3)
 
@@ -235,6 +237,14 @@ def build_torque_terms(logs, specs, frf: FRFData, frf_options: dict, rows: list 
             for i, sp in enumerate(specs)]
 
 
+def _differenced_upto(m: dict, j: int, n_per: int, lines: np.ndarray):
+    """The highest line (of ``lines``) realization ``j``'s differences were applied at (None: all)."""
+    hz = (m.get("differenced_up_to_hz") or [None] * (j + 1))[j]
+    if hz is None:
+        return None
+    return int(lines[np.argmin(np.abs(lines * (float(m["fs"]) / n_per) - hz))])
+
+
 def realization_rows(logs, frf: FRFData) -> list | None:
     """Per realization of a periodic ``frf`` of ``logs``: its log, its record and the estimator's
     rows (:func:`sysid.leakage.leakage_rows`, a DFT of the record of ``tau_m``, with the difference
@@ -255,7 +265,9 @@ def realization_rows(logs, frf: FRFData) -> list | None:
         rec = slice(int(rows[0]), int(rows[-1]) + 1) if rows[-1] - rows[0] + 1 == rows.size else rows
         d = None if diffs is None else tuple(int(diffs[j].get(o, 0)) for o in outputs)
         d_in = int(diffs[j].get("tau_m", 0)) if diffs is not None else 0
-        out.append((k, rec, leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines, differences=d, input_difference=d_in), d))
+        upto = _differenced_upto(m, j, n_per, lines)
+        out.append((k, rec, leakage_rows(logs[k].signal("tau_m")[rec], n_per, lines, differences=d, input_difference=d_in,
+                                         upto=upto), d if d is None or upto is None else applied_differences(lines, d, upto)))
     return out
 
 

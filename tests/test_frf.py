@@ -253,6 +253,23 @@ def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_si
         assert est_d.meta["differences"][0] == {"tau_m": 0, "theta_m": d[0], "theta_l": d[1]}
         mapped_d = np.stack([np.einsum("le,le->l", Pz, A_d[:, :, j, j]) for j in range(2)], axis=1)
         assert np.all(np.abs(mapped_d - est_d.G).max(axis=0) < 3e-3 * np.abs(est_d.G).max(axis=0))
+    # differenced up to a line only (the estimator's extent): the map follows the estimator there
+    # and above, and differs from the map differenced everywhere above that line
+    from sysid.leakage import local_leakage
+    from sysid.longfft import periods_rfft
+
+    up = int(lines[len(lines) // 3])
+    for d in ((2, 1), (2, 2)):
+        _b, A_u, _ = leakage_map(u[rec], x[rec], n_per, lines, differences=d, upto=up)
+        _b, A_all, _ = leakage_map(u[rec], x[rec], n_per, lines, differences=d)
+        Pr = P - drop
+        Xf = periods_rfft(np.column_stack([u[rec], x[rec]]), n_per)
+        Z = local_leakage(Xf, lines * Pr, Pr, 2, [0, *d], Pr * n_per, upto=up * Pr)[0]
+        for j in range(2):
+            np.testing.assert_allclose(A_u[:, :, j, j].sum(axis=1), Z[:, 1 + j] / Z[:, 0], rtol=1e-9,
+                                       atol=1e-12 * np.abs(Z[:, 1 + j] / Z[:, 0]).max())
+        above = lines > up
+        assert np.array_equal(A_u[~above], A_all[~above]) and not np.allclose(A_u[above], A_all[above])
 
 
 def test_noise_covariance_at_the_lowest_lines_of_a_free_joint():
@@ -291,6 +308,46 @@ def test_noise_covariance_at_the_lowest_lines_of_a_free_joint():
     # the median of the other lines' ratios (a median's standard error is 1.25 that of a mean)
     tol_rest = 4.0 * 1.25 / np.sqrt((len(lines) - 5) * (runs - 1))
     assert np.all(np.abs(np.median(ratio[5:], axis=0) - 1.0) < tol_rest), np.median(ratio[5:], axis=0)
+
+
+def test_differences_stop_where_they_would_tilt_one_signal_against_another():
+    """A motor angle that is a double integrator of the torque below a crossover (line 6.4 of the
+    period) and flat against it above (as the motor angle against the shaft torque above the
+    anti-resonance), both driven by the same torque noise, with small sensor noise. The angle is
+    differenced twice for its lowest lines; differenced at every line, the difference tilts it
+    against the torque over each line's free bins, takes their correlation down and puts the
+    estimated covariance far above the actual one in the direction where only the sensors' noise
+    is (largest generalized eigenvalue, median over the lines 15-120: 5.4 in a run of this test).
+    The estimator stops differencing near the crossover, and that eigenvalue stays near 1 (1.3):
+    with 40 runs the eigenvalues of two shapes that agree scatter by about 2 sqrt(2 / 39) = 0.45."""
+    rng = np.random.default_rng(3)
+    n_per, P, drop, runs = 400, 8, 2, 40
+    lines = np.unique(np.round(np.geomspace(1, 120, 40)).astype(int))
+    k = np.arange(n_per)
+    u1 = sum(np.cos(2 * np.pi * line * k / n_per + rng.uniform(0, 2 * np.pi)) for line in lines)
+    u = np.tile(u1 * 0.3 / u1.std(), P)
+    out = {"extent": ([], []), "everywhere": ([], [])}
+    for _ in range(runs):
+        tq = u + 0.05 * rng.standard_normal(len(u))
+        m = lfilter([1e-3], [1.0, -2.0, 1.0], tq) + 0.1 * tq
+        y = np.column_stack([m + 1e-4 * rng.standard_normal(len(u)), tq + 2e-3 * rng.standard_normal(len(u))])
+        kw = dict(fs=1.0, samples_per_period=n_per, lines=lines, transient_periods=drop, outputs=["theta_m", "tau_s"])
+        fr = frf_periodic(u, y, **kw)
+        fa = frf_periodic(u, y, differences=[2, 0], **kw)
+        for key, e in (("extent", fr), ("everywhere", fa)):
+            out[key][0].append(e.G)
+            out[key][1].append(e.cov)
+    assert fr.meta["differences"][0] == {"tau_m": 0, "theta_m": 2, "tau_s": 0}
+    assert fr.meta["differenced_up_to_hz"][0] * n_per < 20 and fa.meta["differenced_up_to_hz"] == [None]
+    top = lines >= 15
+    largest = {}
+    for key, (G, C) in out.items():
+        D = np.array(G) - np.mean(G, axis=0)
+        actual = np.einsum("rki,rkj->kij", D, D.conj()) / (runs - 1)
+        own = np.mean(C, axis=0)
+        geig = [np.max(np.real(np.linalg.eigvals(np.linalg.solve(actual[i], own[i])))) for i in np.flatnonzero(top)]
+        largest[key] = float(np.median(geig))
+    assert largest["extent"] < 1 + 2 * 0.45 < largest["everywhere"], largest
 
 
 def test_linear_drift_of_the_angles_is_removed():
