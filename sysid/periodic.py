@@ -459,7 +459,10 @@ def frf_periodic(
     differences : sequence of int, optional
         Difference order of each output (0-3) before the leakage step, the input's 0; default:
         chosen per signal and realization (:func:`sysid.leakage.choose_differences`; twice for
-        the angles of a free joint), recorded in ``meta["differences"]``.
+        the angles of a free joint), recorded in ``meta["differences"]``, and applied from the
+        lowest lines up as far as they make the joint noise covariance smaller
+        (:func:`sysid.leakage.differenced_extent`, ``meta["differenced_up_to_hz"]``); given
+        orders apply at every line.
 
     Returns
     -------
