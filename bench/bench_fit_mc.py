@@ -10,9 +10,18 @@ Three studies, each printing its figures and PASS/FAIL against the issue's targe
 2. ``bench``: the same on 50 bench-simulator logs (``--plant paper``: noise, quantization, delay,
    current loop, friction, cogging; ``--plant cobot``: the R = 100 joint at 2 kHz; new seed each)
    through the full pipeline (FRF, friction regression, fit with the friction torques, the
-   Stribeck trial and the cogging scan; ``--cogging N`` gives an order). The Cramer-Rao bound is that of the fit's model (sampled two-mass
-   model, lag, ground stiffness, the torques through their measured FRFs) from each run's noise
-   covariance, averaged over the runs.
+   Stribeck trial and the cogging scan; ``--cogging N`` gives an order). Two Cramer-Rao bounds of
+   the fit's model (sampled two-mass model, lag, ground stiffness, the torques through their
+   measured FRFs, all free), at the truth, averaged over the runs (variances):
+   ``spread/CRB`` (judged: the spread must not beat it beyond its sampling error, nor exceed 1.3
+   times it) is from the FRF's actual error over the runs, each run's FRF less the model's
+   prediction at the truth (the torques at their mean fitted coefficients), through
+   ``sysid.likelihood.error_cramer_rao`` (the bound study of ``bench_model_error.py`` uses the
+   same); ``spread/CRBest`` (printed, not judged) is from each run's own noise covariance as the
+   FRF estimator reports it. The latter is not a bound of the estimator that ran: the estimator's
+   variances are right, but its covariance's shape across the outputs is not (too large in the
+   directions only the sensors' noise is in, where the current-loop noise dominates), and the fit,
+   whose stddevs are residual-based, can beat a bound from it (the cobot bench does).
 3. ``grid``: robustness; delay 0-3 samples x fs 1-20 kHz x line SNR 20-60 dB (synthetic, both
    plants, random seeds) plus the bench simulator at every fs and delay: the fit must converge from
    its automatic start; failures are counted and listed, never hidden.
@@ -41,7 +50,7 @@ from scipy import stats
 
 from sysid.errors import ConvergenceError
 from sysid.frf_fit import fit_two_mass, synthetic_frf
-from sysid.likelihood import cramer_rao, sml_factors
+from sysid.likelihood import cramer_rao, error_cramer_rao, model_prediction, sml_factors
 from sysid.log_fit import fit_logs
 from sysid.model import PAPER_TABLE1, TwoMassParams
 from sysid.twomass import FIT_NAMES
@@ -49,8 +58,16 @@ from sysid.twomass import FIT_NAMES
 COBOT = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
 
 
+def bound_floor(runs: int) -> float:
+    """How far a spread over ``runs`` runs may fall below a bound by its sampling error alone:
+    1 less 3 of its relative stddevs ``1 / sqrt(2 (runs - 1))``."""
+    return 1.0 - 3.0 / math.sqrt(2.0 * (runs - 1))
+
+
 def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, crb: np.ndarray, names, eff=None,
-             bound_label: str = "spread/CRB", judge_ratio: bool = True) -> bool:
+             bound_label: str = "spread/CRB", judge_ratio: bool = True, shown=None) -> bool:
+    """Per parameter bias, sd/spread, coverage and spread / ``crb`` (judged), with PASS/FAIL;
+    ``shown`` ``(label, ratios)``: a further column, printed and not judged."""
     runs = len(est)
     spread = est.std(axis=0, ddof=1)
     ratio = np.median(sds, axis=0) / spread
@@ -59,10 +76,10 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
     eff_crb = spread / crb if crb is not None else np.zeros_like(spread)  # None: no bound to compare with
     bias = (est.mean(axis=0) - truth) / truth
     # a bound the spread cannot beat: spread / CRB below 1 only by the spread's sampling error
-    # (relative stddev 1 / sqrt(2 (runs - 1)); 3 of those)
-    floor = 1.0 - 3.0 / math.sqrt(2.0 * (runs - 1))
+    floor = bound_floor(runs)
     print(f"\n{label}: {runs} runs")
-    print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {bound_label:>11}")
+    print(f"  {'param':<6} {'bias %':>9} {'bias/se':>8} {'sd/spread':>10} {'cover95':>8} {'(95 % CI)':>13} {bound_label:>11}"
+          + (f" {shown[0]:>11}" if shown is not None else ""))
     ok = True
     for i, n in enumerate(names):
         se = spread[i] / math.sqrt(runs)
@@ -75,7 +92,8 @@ def _summary(label: str, est: np.ndarray, sds: np.ndarray, truth: np.ndarray, cr
                 and (crb is None or floor <= eff_crb[i] <= 1.3))
         ok &= good
         print(f"  {n:<6} {100 * bias[i]:>9.4f} {(est.mean(axis=0)[i] - truth[i]) / se:>8.2f} {ratio[i]:>10.3f} "
-              f"{cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13} {eff_crb[i]:>11.3f}  {'ok' if good else 'FAIL'}")
+              f"{cover[i]:>8.2f} {f'({lo:.2f}-{hi:.2f})':>13} {eff_crb[i]:>11.3f}"
+              + (f" {shown[1][i]:>11.3f}" if shown is not None else "") + f"  {'ok' if good else 'FAIL'}")
     if eff is not None:
         print(f"  (SML with this dof loses sqrt(b)/a = {eff:.3f} in stddev against the known-noise CRB)")
     rules = ("sd/spread 0.7-1.4, " if judge_ratio else "") + "coverage rate consistent with 0.88-0.99" + (
@@ -193,7 +211,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
     if "noripple" in variant:
         changes.update(ripple_amplitude=0.0)
     folder = Path(tempfile.mkdtemp(prefix="bench_fit_mc_"))
-    est, sds, covs, lags, grounds, fric, found, stribeck = [], [], [], [], [], [], [], []
+    est, sds, covs, lags, grounds, fric, found, stribeck, frfs = [], [], [], [], [], [], [], [], []
     t = time.perf_counter()
     truth_p, make = (PAPER_TABLE1, _paper_log) if plant == "paper" else (COBOT, _cobot_log)
     dropped, doubles, period_err, failures, kinds = [], [], [], [], []
@@ -221,6 +239,7 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         sds.append([r.stddev[n] for n in FIT_NAMES])
         # the FRF's noise covariance (without the distortion, which the fit's nuisance terms absorb)
         covs.append(r.frf.cov_noise if r.frf.cov_noise is not None else r.frf.cov)
+        frfs.append(r.frf.G)
         f, outs = r.frf.f, r.frf.outputs
         lg.path.unlink()
     print(f"bench simulator: {(time.perf_counter() - t) / runs:.2f} s per run (simulate, write, read, FRF, friction, fit)")
@@ -251,6 +270,25 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         known.append(np.diag(cramer_rao(p_true, f, C, outs, free=base_free, lag=lag_true, k_ground=kg_true,
                                         torques=terms, fs=fs))[: len(FIT_NAMES)])
     crb_var, known_var = np.mean(full, axis=0), np.mean(known, axis=0)
+    # The bound the spread cannot beat: the same model's bound from the FRF's actual error over the
+    # runs, each run's FRF less the model's prediction at the truth, whatever the estimator says
+    # about its own noise. The nuisances (lag, ground stiffness, torque coefficients) are at their
+    # mean estimates, the truth of each the same in every run; at each run's own estimates they
+    # would take up part of that run's error (they are fitted with the two-mass parameters), and the
+    # bound from what is left is beaten (paper bench: D_M 0.58). The bound above is not one either:
+    # the estimator's noise covariance has the right variances but not the right shape across the
+    # outputs (docs/identification.md, "The bound the spread cannot beat"), and the fit, whose
+    # stddevs are residual-based, can beat a bound from it.
+    coefs: dict = {}
+    for _terms, torques, _fs in fric:
+        for n, (v, _sd) in torques.items():
+            coefs.setdefault(n, []).append(v)
+    coef_true = {n: float(np.mean(v)) for n, v in coefs.items()}
+    errors = [G - model_prediction(p_true, f, outs, lag=lag_true, k_ground=kg_true, torques=terms, fs=fs, coef=coef_true)
+              for G, (terms, _torques, fs) in zip(frfs, fric)]
+    actual_var = np.mean([np.diag(error_cramer_rao(p_true, f, errors, outs, free=base_free + tuple(n for t in terms for n in t.names),
+                                                   lag=lag_true, k_ground=kg_true, torques=terms, fs=fs)[0])[: len(FIT_NAMES)]
+                          for terms, _torques, fs in fric], axis=0)
     print("  (delay truth taken as the mean estimate: ZOH + 1 sample + current loop have no single exact value;"
           f" lag mean {np.mean(lags):.4g} s, bench 1/(2 pi {bw:g} Hz) = {1 / (2 * math.pi * bw):.4g} s;"
           f" k_ground kept in {np.mean(np.array(grounds) != 0):.0%} of the runs, mean {kg_true:.3g} N m/rad)")
@@ -263,11 +301,15 @@ def bench(runs: int, lag: bool = True, variant: str = "default", plant: str = "p
         print(f"  {FIT_NAMES[k]}: error {err.min():+.3f} .. {err.max():+.3f} %, z = (estimate - truth) / reported sd "
               f"{z.min():+.2f} .. {z.max():+.2f} (median |z| {np.median(np.abs(z)):.2f})")
     spread = est.std(axis=0, ddof=1)
-    print("  spread / bound with the torques known: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))
+    print("  spread / bound from the estimator's noise covariance with the torques known (not a bound, see above): "
+          + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / np.sqrt(known_var))))
     given = f", --cogging {' '.join(str(n) for n in cogging)}" if cogging else ""
     label = (f"bench simulator, {plant} ({variant}{given}, stamps {stamps}, period {period}), full pipeline, "
              f"lag {'estimated' if lag else 'not modelled'}")
-    ok = _summary(label, est, sds, truth, np.sqrt(crb_var), FIT_NAMES, bound_label="spread/CRB")
+    print("  spread/CRB: from the FRF's actual error over the runs (judged); spread/CRBest: from the "
+          "estimator's own noise covariance (printed; not a bound of the estimator that ran)")
+    ok = _summary(label, est, sds, truth, np.sqrt(actual_var), FIT_NAMES, bound_label="spread/CRB",
+                  shown=("spread/CRBest", spread / np.sqrt(crb_var)))
     if failures:
         print(f"  {len(failures)} of {runs} runs failed to fit: FAIL")
     return ok and not failures

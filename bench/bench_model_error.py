@@ -28,8 +28,12 @@ Studies, each printing its figures and PASS/FAIL against the issue's targets:
    the FRF over the runs is its actual error at each line, against the estimator's own noise
    estimate (per band: the variances, and the shape across outputs as generalized eigenvalues),
    and the spread of the fit against the Cramer-Rao bound from each. Both must be bounds the
-   spread cannot beat (up to its sampling error, and for the actual error covariance the bias of
-   a sample covariance of RUNS - 1 dof, about sqrt(RUNS - 1) / sqrt(RUNS - 4) in stddev).
+   spread cannot beat up to its sampling error. The bound from the actual error covariance
+   (``sysid.likelihood.error_cramer_rao``, shared with ``bench_fit_mc.py bench``) is corrected for
+   the bias of a sample covariance's inverse: with RUNS - 1 dof and ny outputs the information is
+   too large by (RUNS - 1) / (RUNS - 1 - ny) on average. The estimator's own covariance is not a
+   bound: its shape across the outputs is wrong where the current-loop noise dominates (too large
+   in the directions only the sensors' noise is in), so the fit can beat it.
 
 ``--cache DIR`` keeps each run's fit before the model-error step (a pickle per run) and reuses it,
 so that a change of the model-error step is measured on the same logs in seconds.
@@ -53,7 +57,7 @@ import numpy as np
 from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_fit_mc import _paper_log, _summary  # noqa: E402
+from bench_fit_mc import _paper_log, _summary, bound_floor  # noqa: E402
 
 from sysid.frf_fit import with_model_error  # noqa: E402
 from sysid.log_fit import fit_logs  # noqa: E402
@@ -158,7 +162,7 @@ PAPER = {n: getattr(PAPER_TABLE1, n) for n in NAMES}
 def bound(runs: int) -> bool:
     """Spread of the fit against the bound from the estimator's noise estimate and from the FRF's
     actual error over runs of one excitation (see the module notes)."""
-    from sysid.likelihood import cramer_rao
+    from sysid.likelihood import cramer_rao, error_cramer_rao
     from sysid.model import TwoMassParams
     from sysid.twomass import FIT_NAMES
 
@@ -172,10 +176,11 @@ def bound(runs: int) -> bool:
         est.append([getattr(r.params, n) for n in FIT_NAMES])
         path.unlink()
     G, est = np.array(G), np.array(est)
-    D = G - G.mean(axis=0)
-    actual = np.einsum("rki,rkj->kij", D, D.conj()) / (runs - 1)
     own = np.mean(own, axis=0)
     f, outs = r.frf.f, r.frf.outputs
+    p = TwoMassParams(**INDEPENDENT, R=100.0, delay=float(est[:, -1].mean()))
+    # one excitation: the FRFs' spread over the runs is their actual error
+    crb_actual, actual = error_cramer_rao(p, f, G, outs, fs=r.fs)
     ratio = np.real(np.einsum("kii->ki", own)) / np.real(np.einsum("kii->ki", actual))
     print(f"\nindependent bench, one excitation, {runs} noise realizations: the FRF estimator's noise variance "
           "over the actual spread of G (median per band)")
@@ -191,15 +196,16 @@ def bound(runs: int) -> bool:
         print(f"  {lo:>3}-{hi:<3} Hz ({m.sum():>3} lines): " + ", ".join(f"{o} {v:.2f}" for o, v in zip(outs, med))
               + "; across outputs (generalized eigenvalues, median) " + " ".join(f"{v:.2f}" for v in np.median(geig[m], axis=0)))
     print(f"  the noise variance matches the scatter in every band (median 0.8-1.25): {'PASS' if bands_ok else 'FAIL'}")
-    p = TwoMassParams(**INDEPENDENT, R=100.0, delay=float(est[:, -1].mean()))
     spread = est.std(axis=0, ddof=1)
     ok = bands_ok
-    for label, C in (("the estimator's own noise covariance", own), ("the actual error covariance", actual)):
-        crb = np.sqrt(np.diag(cramer_rao(p, f, C, outs, fs=r.fs)))
+    # the bound from the actual covariance is corrected for the bias of a sample covariance's inverse
+    # (sysid.likelihood.error_cramer_rao)
+    for label, bound_cov in (("the estimator's own noise covariance", cramer_rao(p, f, own, outs, fs=r.fs)),
+                             ("the actual error covariance", crb_actual)):
+        crb = np.sqrt(np.diag(bound_cov))
         print(f"  spread / CRB from {label}: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(FIT_NAMES, spread / crb)))
-        # a bound: the spread cannot beat it beyond its own sampling error (and, for the actual
-        # covariance, that of a sample covariance of RUNS - 1 dof)
-        slack = (math.sqrt((runs - 4) / (runs - 1)) if label.startswith("the actual") else 1.0) * (1 - 3 / math.sqrt(2 * runs))
+        # a bound: the spread cannot beat it beyond its own sampling error
+        slack = bound_floor(runs)
         good = bool(np.all(spread / crb >= slack))
         ok &= good
         print(f"  the spread does not beat the bound from {label} (>= {slack:.2f}): {'PASS' if good else 'FAIL'}")

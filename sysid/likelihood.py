@@ -23,6 +23,8 @@ from .twomass import FIT_NAMES, model_frf, model_jacobian, sampled_frf
 __all__ = [
     "ResidualCheck",
     "cramer_rao",
+    "error_cramer_rao",
+    "model_prediction",
     "sml_factors",
     "expected_cost",
 ]
@@ -120,9 +122,8 @@ def cramer_rao(
     """
     f_hz = np.asarray(f_hz, dtype=float)
     Linv = _whitener(cov, f_hz)
-    values = {**params.as_dict(), "lag": lag, "k_ground": k_ground}
+    values = _model_values(params, lag, k_ground, fs)
     if fs:
-        values["delay"] -= 0.5 / fs
         dG = sampled_frf(values, params.R, f_hz, fs, outputs, jacobian=True)[1]
     else:
         dG = model_jacobian(values, params.R, f_hz, outputs)
@@ -136,6 +137,52 @@ def cramer_rao(
         cols.append(np.sqrt(2.0) * np.concatenate([w.real, w.imag]))
     J = np.stack(cols, axis=1)
     return np.linalg.inv(J.T @ J)
+
+
+def _model_values(params: TwoMassParams, lag: float, k_ground: float, fs: float | None) -> dict:
+    """The model's values as the fit holds them: with ``fs`` the delay before the hold (the
+    effective ``params.delay`` less the hold's half sample)."""
+    values = {**params.as_dict(), "lag": float(lag), "k_ground": float(k_ground)}
+    if fs:
+        values["delay"] -= 0.5 / fs
+    return values
+
+
+def model_prediction(
+    params: TwoMassParams, f_hz, outputs=OUTPUTS, lag: float = 0.0, k_ground: float = 0.0, torques=(),
+    fs: float | None = None, coef: dict | None = None,
+) -> np.ndarray:
+    """The FRF (nf, ny) of the model the fit fits (two-mass, lag, ground stiffness, sampled with
+    ``fs``), with the ``torques`` (:class:`TorqueTerm`) at the coefficients ``coef`` (name ->
+    value; a name not given at the term's own ``coef``); the arguments as for :func:`cramer_rao`."""
+    f_hz = np.asarray(f_hz, dtype=float)
+    values = {**_model_values(params, lag, k_ground, fs), **(coef or {})}
+    G = sampled_frf(values, params.R, f_hz, fs, outputs) if fs else model_frf(values, params.R, f_hz, outputs)
+    for term in torques:
+        G = G + term.model_term(values, params.R, outputs)
+    return G
+
+
+def error_cramer_rao(params: TwoMassParams, f_hz, errors, outputs=OUTPUTS, **model) -> tuple[np.ndarray, np.ndarray]:
+    """Cramer-Rao bound from the actual error of an FRF over Monte Carlo runs.
+
+    ``errors`` (runs, nf, ny) are the runs' FRFs less what the model predicts at the truth (or the
+    FRFs themselves, when every run has the same excitation: only their spread counts). Their
+    sample covariance per line about the runs' mean ``S`` (``n = runs - 1`` dof) is the actual error
+    covariance, whatever the estimator claims about its own noise. A complex Wishart ``S`` has
+    ``E[S^-1] = n / (n - ny) C^-1``: the information from ``S`` is too large by that factor on
+    average, so the bound of :func:`cramer_rao` from ``S`` is multiplied by ``n / (n - ny)``. ``model`` as for :func:`cramer_rao` (``free``,
+    ``lag``, ``k_ground``, ``torques``, ``fs``). Returns ``(bound, S)``: the bound (n_free, n_free)
+    and the covariance (nf, ny, ny).
+    """
+    E = np.asarray(errors, dtype=complex)
+    runs, _nf, ny = E.shape
+    n = runs - 1
+    if n <= ny + 1:
+        raise InputError(f"error covariance: {runs} runs for {ny} outputs; the bound needs at least {ny + 3} runs")
+    D = E - E.mean(axis=0)
+    S = np.einsum("rki,rkj->kij", D, D.conj()) / n
+    return cramer_rao(params, f_hz, S, outputs, **model) * sml_factors(n, ny)[0], S
 
 
 # --------------------------------------------------------------------------- results

@@ -875,3 +875,38 @@ def test_degenerate_stribeck_candidate_is_rejected_not_a_crash(tmp_path, seed):
     write_toml(tmp_path / "p.toml", sl.meta)
     r = fit_logs([read_log(tmp_path / "p.csv")], 1.0)
     _check_bounds(r.params.as_dict(), PAPER_TABLE1)
+
+
+def test_bound_from_the_errors_of_runs_matches_the_bound_from_their_covariance():
+    """The bound from a sample covariance of Monte Carlo errors (``error_cramer_rao``), corrected
+    for the bias of its inverse, against the bound from the errors' true covariance: an offset
+    common to every run does not count, and without the correction the bound is n / (n - ny) too
+    small (the information n / (n - ny) = 1.29 too large here)."""
+    from sysid.likelihood import error_cramer_rao, model_prediction
+    from sysid.twomass import fitted_frf
+
+    f = np.geomspace(2.0, 190.0, 60)
+    np.testing.assert_allclose(model_prediction(PAPER, f, OUT2, lag=1e-4, fs=5000.0),
+                               fitted_frf(PAPER, f, OUT2, lag=1e-4, fs=5000.0))
+    G0 = model_frf(PAPER.as_dict(), 1.0, f, OUT2)
+    # correlated noise, as a torque noise common to both angles plus sensor noise
+    common = 0.02 * np.abs(G0)
+    C = np.einsum("ki,kj->kij", common, common).astype(complex) + np.einsum("ki,ij->kij", (0.01 * np.abs(G0)) ** 2, np.eye(2))
+    L = np.linalg.cholesky(C)
+    info = np.diag(np.linalg.inv(cramer_rao(PAPER, f, C, OUT2)))
+    rng = np.random.default_rng(3)
+    runs, reps = 10, 200
+    ratios = []
+    for _ in range(reps):
+        w = (rng.standard_normal((runs, len(f), 2)) + 1j * rng.standard_normal((runs, len(f), 2))) / math.sqrt(2)
+        E = np.einsum("kij,rkj->rki", L, w) + 0.3 * G0  # the offset is a bias, not an error over the runs
+        bound, S = error_cramer_rao(PAPER, f, E, OUT2)
+        ratios.append(np.diag(np.linalg.inv(bound)) / info)
+    ratios = np.array(ratios)
+    mean, se = ratios.mean(axis=0), ratios.std(axis=0, ddof=1) / math.sqrt(reps)
+    # the correction makes the information (the bound's inverse) unbiased: within 4 standard
+    # errors of the reps, against the 29 % of an uncorrected one
+    assert np.all(np.abs(mean - 1) < 4 * se), (mean, se)
+    assert np.all(4 * se < 0.1)
+    with pytest.raises(InputError, match="runs"):
+        error_cramer_rao(PAPER, f, E[:4], OUT2)
