@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .longfft import rfft
+from .longfft import periods_rfft
 
 
 __all__ = [
@@ -99,7 +99,8 @@ def difference_factors(bins, N: int, order) -> np.ndarray:
 def local_leakage(Xf: np.ndarray, centers: np.ndarray, P: int, degree: int, differences=None, N: int | None = None):
     """Leakage-corrected values and noise covariance at bins ``centers`` of a record DFT.
 
-    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods (``N`` samples, default ``2 (nbin - 1)``);
+    ``Xf`` (nbin, ns) is the DFT of ``P`` whole periods (``N`` samples, default ``2 (nbin - 1)``;
+    an array or a :class:`sysid.longfft.PeriodSpectrum`, indexed at the bins used);
     ``centers`` are multiples of ``P``. For each centre the nearest ``n_o = max(4 (P - 1),
     degree + 5)`` bins that are not multiples of ``P`` (no excitation, no distortion) are fitted
     by a polynomial of ``degree`` in the bin offset; its value at the centre is the leakage,
@@ -182,9 +183,9 @@ def leakage_map(u: np.ndarray, x: np.ndarray, n_per: int, lines, degree: int = 2
 
 def leakage_apply(rows, x: np.ndarray):
     """:func:`leakage_map` from the input's rows (:func:`leakage_rows`) and signals ``x`` (N, nb)."""
-    bins, w, N = rows
+    bins, w, N, n_per = rows
     x = np.asarray(x, dtype=float).reshape(len(x), -1)
-    X = rfft(x[:N], axis=0)[bins]  # (nl, ne, nb)
+    X = periods_rfft(x[:N], n_per)[bins]  # (nl, ne, nb)
     if w.ndim == 3:  # per output
         return bins, w[:, :, None, :] * X[:, :, :, None], N
     return bins, w[:, :, None] * X, N
@@ -193,22 +194,22 @@ def leakage_apply(rows, x: np.ndarray):
 def leakage_rows(u: np.ndarray, n_per: int, lines, degree: int = 2, differences=None, input_difference: int = 0):
     """The part of :func:`leakage_map` that depends on ``u`` alone (the same for every signal):
     ``bins`` (nl, ne), the weights ``w`` (nl, ne) (with ``differences``: (nl, ne, ny)) with
-    ``A = w X[bins]``, and ``N``."""
+    ``A = w X[bins]``, ``N`` and ``n_per``."""
     u = np.asarray(u, dtype=float)
     N = len(u) - len(u) % n_per
     P = N // n_per
     lines = np.asarray(lines, dtype=int)
     uu, _ = without_drift(u[:N, None], P, n_per)
-    Xu = rfft(uu[:, 0])
+    Xu = periods_rfft(uu, n_per)  # (nbin, 1)
     centers = lines * P
-    offs, _K, _Kp, _dof = _leakage_weights(len(Xu), centers, P, degree)
-    Uc = local_leakage(Xu[:, None], centers, P, degree, [int(input_difference)], N)[0][:, 0]
+    offs, _K, _Kp, _dof = _leakage_weights(Xu.shape[0], centers, P, degree)
+    Uc = local_leakage(Xu, centers, P, degree, [int(input_difference)], N)[0][:, 0]
     k0 = _Kp[:, 0, :]  # (nl, n_o)
     bins = np.concatenate([centers[:, None], centers[:, None] + offs], axis=1)
     if differences is None:
         w = np.concatenate([np.ones((len(centers), 1)), -k0], axis=1) / Uc[:, None]
-        return bins, w, N
+        return bins, w, N, n_per
     d = np.asarray(differences, dtype=int)
     ratio = difference_factors(bins[:, 1:], N, d) / difference_factors(centers, N, d)[:, None, :]  # (nl, n_o, ny)
     w = np.concatenate([np.ones((len(centers), 1, len(d))), -k0[:, :, None] * ratio], axis=1) / Uc[:, None, None]
-    return bins, w, N
+    return bins, w, N, n_per
