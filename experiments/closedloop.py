@@ -22,6 +22,7 @@ Units: torques [N m], angles [rad], time [s], frequencies [Hz].
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -327,9 +328,31 @@ def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, flo
     return float(np.sqrt(np.mean(w * w))), float(np.max(np.abs(w)))
 
 
+def _peak(x) -> float:
+    """``max |x|`` (NaN if any is NaN) without the temporary of ``np.abs``; 0 when empty."""
+    x = np.asarray(x)
+    return float(np.maximum(np.max(x), -np.min(x))) if x.size else 0.0
+
+
 def _limit(tau_ref, d_l) -> float:
-    scale = max(float(np.max(np.abs(tau_ref))) if len(tau_ref) else 0.0, float(np.max(np.abs(d_l))) if len(d_l) else 0.0)
+    scale = max(_peak(tau_ref), _peak(d_l))
     return DIVERGED * (scale + 1.0)
+
+
+#: The time axes of the responses in use, by (samples, sample time): the variants of one
+#: evaluation share one array instead of holding a copy each (6 M samples: 48 MB a copy).
+_TIME_AXES: "weakref.WeakValueDictionary[tuple[int, float], np.ndarray]" = weakref.WeakValueDictionary()
+
+
+def _time_axis(n: int, sample_time: float) -> np.ndarray:
+    """``np.arange(n) * sample_time``, read-only, shared while any response holds it."""
+    key = (int(n), float(sample_time))
+    t = _TIME_AXES.get(key)
+    if t is None:
+        t = np.arange(n) * sample_time
+        t.setflags(write=False)
+        _TIME_AXES[key] = t
+    return t
 
 
 def linear_response(
@@ -369,7 +392,7 @@ def linear_response(
         raise InputError(f"linear_response: tau_ref and d_l must have {n} samples")
     cl = closed_loop(plant, spec)
     U = np.ascontiguousarray(np.column_stack([ref, dl]))
-    Y = np.full((n, 2), np.nan)
+    Y = np.empty((n, 2))  # _lsim writes every row up to where it stops; the rest is set to NaN below
     k = _lsim(
         np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
         np.ascontiguousarray(cl.D), U, _limit(ref, dl), Y,
@@ -377,7 +400,7 @@ def linear_response(
     diverged = k < n
     if diverged:
         Y[k:] = np.nan
-    t = np.arange(n) * spec.sample_time
+    t = _time_axis(n, spec.sample_time)
     rms, peak = _stats(Y[:, 0], window, diverged)
     return Response(t, Y[:, 0], Y[:, 1], bool(diverged), rms, peak, window)
 
