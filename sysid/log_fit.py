@@ -126,6 +126,7 @@ def _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimat
     cogging_scanned = scan_cogging and all("theta_m" in lg.data for lg in logs)
     rows = realization_rows(logs, frf) if specs or cogging_scanned else None
     terms = build_torque_terms(logs, specs, frf, frf_options, rows=rows) if specs else []
+    del specs  # their whole-log basis signals are measured: not kept through the refits and scans
     if orders and not terms:
         raise InputError("cogging: the logs' FRF grids differ; model cogging on logs of one experiment design")
     # from the first fit, and from the data-driven starts as well where the cost is still improbable

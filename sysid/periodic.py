@@ -223,6 +223,7 @@ def _one_realization(
     # a local polynomial over the neighbouring free bins estimates the leakage at the line (removed)
     # and the noise (co)variance of every signal there (Pintelon and Schoukens, robust periodic LPM)
     Xf = periods_rfft(used, n_per)  # indexed at the bins of the local polynomials only
+    del used  # the detrended copy of the record: its spectrum is all that is needed from here
     det_list = [(name, np.asarray(bins, dtype=int)) for name, bins in det_bins.items() if len(bins)]
     centers = np.concatenate([lines] + [bins for _, bins in det_list]) * Pu
     # each signal differenced as often as makes its noise and leakage flat over the free bins of

@@ -221,6 +221,7 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=N
         velocities = [c.stribeck_velocity for c in cands]
         omegas = [sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]) for lg in logs]
         Hq = _quick_frf(logs, frf, [lambda rows, om=om: stribeck_shapes(om[rows], velocities) for om in omegas])
+        del omegas  # a whole-log velocity per log: not kept through the candidate's refits below
         if Hq is None:
             continue
         stats, coefs = _score_stats(result, [TorqueTerm.at_lines(est.side, (), np.zeros(1), frf.f, Hq[:, j : j + 1]) for j in range(len(cands))])
@@ -312,6 +313,7 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         v *= math.exp(step)
         if abs(step) < STRIBECK_REFINE_TOL:
             break
+    del omegas  # the quick steps' velocities: _stribeck_basis places its own crossings
     # measured at the refined velocity, the crossings placed with the fitted height
     basis = _stribeck_basis(logs, frf, frf_options, est, coulomb, dF_now, v, result.params, rows=rows)
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
@@ -346,6 +348,7 @@ def _stribeck_basis(logs, frf: FRFData, frf_options: dict, est: CoulombEstimate,
     signals = [np.column_stack([sign_triangle_mean(om, kn),
                                 triangle_mean(lambda w: stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v).T])
                for om, kn in zip(omegas, kinks)]
+    del omegas  # only the signals are measured
     new = build_torque_terms(logs, [TorqueSpec(est.side, names, np.zeros(3), signals, (True,) * 3)], frf, frf_options,
                              rows=rows)
     if not new:

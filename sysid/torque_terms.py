@@ -286,8 +286,11 @@ def _binned_term(sp: "TorqueSpec", m: dict, rows: list) -> TorqueTerm:
         weights.append(A)
     fu, inv = np.unique(np.concatenate(freqs, axis=1), return_inverse=True)
     idx = inv.reshape(len(freqs[0]), -1)
+    n_real = len(weights)
     A = np.concatenate(weights, axis=1)
-    A = np.moveaxis(A, 2, 0) / len(weights)  # (nb, nf, ne[, ny]): mean over realizations
+    del weights  # a term's weights are the largest arrays of a long log's fit: one copy at a time
+    A /= n_real  # in place: the same quotients as a new array would hold, in the same layout
+    A = np.moveaxis(A, 2, 0)  # (nb, nf, ne[, ny]): mean over realizations
     return TorqueTerm(sp.side, sp.names, sp.coef, ((fu, idx, A),))
 
 
