@@ -233,8 +233,31 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
     The same as ``rng.uniform(-0.5, 0.5, len(u))[inv]`` with ``u, inv = np.unique(values,
     return_inverse=True)`` (NaNs one value, as there), with fewer temporaries of the record's
     size: a sort permutation, the sorted values (which then take the draws), the rank of each.
+
+    Exact zeros, when they are many (e.g. a reference column that is 0 throughout), are one value:
+    they are sorted as a single 0, and every zero gets its draw. The draws are the same, and the sort does not meet
+    millions of equal keys (which cost quicksort several times a sort of distinct values).
     """
     v = np.concatenate(columns)
+    zero = v == 0.0
+    n_zero = int(np.count_nonzero(zero))
+    if n_zero > len(v) // 16:  # many: worth the compaction
+        keep = ~zero
+        w = np.empty(len(v) - n_zero + 1)
+        np.compress(keep, v, out=w[:-1])
+        w[-1] = 0.0
+        del v
+        dw = _sorted_draws(w, rng)
+        draw = np.empty(len(zero))
+        draw[keep] = dw[:-1]
+        draw[zero] = dw[-1]
+        return draw
+    del zero
+    return _sorted_draws(v, rng)
+
+
+def _sorted_draws(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The draws of :func:`_value_draws` for the values ``v`` (which it may overwrite)."""
     perm = np.argsort(v, kind="quicksort")
     aux = v[perm]
     del v
@@ -976,22 +999,209 @@ class SineBasis:
         return float(a), float(b), float(off), float(r @ r)
 
 
+#: Samples per block of :class:`_GridSums` (the record is a matrix of blocks times this).
+_GRID_BLOCK = 4096
+#: A time grid is uniform for :class:`_GridSums` when no stamp is further than this many sample
+#: periods from ``t0 + k h`` (float64 stamps of a clock are within about 1e-9 of them).
+_GRID_TOL = 1e-8
+#: Periodogram peaks of the zero-padded record within this factor of the largest are checked on
+#: the record's own bins (:func:`_peak_bin`); more candidates than :data:`_PEAK_CANDIDATES` and
+#: the record's own periodogram is computed.
+_PEAK_SHARE = 0.5
+_PEAK_CANDIDATES = 64
+
+
+class _GridSums:
+    """Sums over a uniform grid ``t_k = t0 + k h`` at any angular frequency ``w``:
+    ``sum y_k exp(i w t_k)`` and ``sum t_k y_k exp(i w t_k)`` of one signal ``y`` and the same
+    sums of ones, without evaluating a sine per sample.
+
+    With ``k = m B + j`` (blocks of :data:`_GRID_BLOCK` samples),
+    ``exp(i w t_k) = exp(i w (t0 + m B h)) exp(i w j h)``: the signal as an ``M x B`` matrix
+    times the ``B`` phasors of one block (one matrix product, a pass over the record), then
+    weighted by the ``M`` block phasors. The phasors are products of two exponentials of
+    float64 arguments: within a few units of 1e-16 of ``exp(i w t_k)``, as accurate as
+    ``numpy.sin`` of the rounded argument ``w t_k``.
+    """
+
+    def __init__(self, t0: float, h: float, y: np.ndarray, block: int = _GRID_BLOCK):
+        n = len(y)
+        self.t0, self.h, self.n = float(t0), float(h), n
+        self.B = B = min(block, max(n, 1))
+        self.M = M = n // B
+        self.Y = y[: M * B].reshape(M, B)
+        self.tail = y[M * B :]
+        self.j = np.arange(B, dtype=float)
+        self.m = np.arange(M, dtype=float)
+        self.k_tail = np.arange(M * B, n, dtype=float)
+
+    def _block(self, w: float):
+        j, m = self.j, self.m
+        E = np.exp(1j * (w * self.h) * j)  # phasors within a block
+        P = np.exp(1j * (w * self.t0 + (w * self.h * self.B) * m))  # block phasors
+        tm = self.t0 + (self.h * self.B) * m  # block start times
+        return E, P, tm
+
+    def signal(self, w: float) -> tuple[complex, complex]:
+        """``(sum y exp(i w t), sum t y exp(i w t))``."""
+        E, P, tm = self._block(w)
+        W = np.empty((self.B, 4))
+        W[:, 0], W[:, 1] = E.real, E.imag
+        W[:, 2], W[:, 3] = self.j * E.real, self.j * E.imag
+        G = self.Y @ W if self.M else np.zeros((0, 4))
+        inner = G[:, 0] + 1j * G[:, 1]
+        inner_j = G[:, 2] + 1j * G[:, 3]
+        s0 = complex(P @ inner)
+        s1 = complex(P @ (tm * inner + self.h * inner_j))
+        if len(self.tail):
+            tk = self.t0 + self.h * self.k_tail
+            e = np.exp(1j * w * tk)
+            s0 += complex(self.tail @ e)
+            s1 += complex((tk * self.tail) @ e)
+        return s0, s1
+
+    def ones(self, w: float) -> tuple[complex, complex]:
+        """``(sum exp(i w t), sum t exp(i w t))``."""
+        E, P, tm = self._block(w)
+        se, sje = E.sum(), self.j @ E
+        s0 = complex(P.sum() * se) if self.M else 0j
+        s1 = complex(P @ (tm * se + self.h * sje)) if self.M else 0j
+        if len(self.tail):
+            tk = self.t0 + self.h * self.k_tail
+            e = np.exp(1j * w * tk)
+            s0 += complex(e.sum())
+            s1 += complex(tk @ e)
+        return s0, s1
+
+
+def _uniform_grid(t: np.ndarray) -> tuple[float, float] | None:
+    """``(t0, h)`` when ``t`` is ``t0 + k h`` to :data:`_GRID_TOL` of a period, else None."""
+    n = len(t)
+    if n < 2:
+        return None
+    t0 = float(t[0])
+    h = (float(t[-1]) - t0) / (n - 1)
+    if not (h > 0 and math.isfinite(h)):
+        return None
+    step = 1 << 18
+    for i in range(0, n, step):
+        k = np.arange(i, min(i + step, n), dtype=float)
+        if not np.max(np.abs(t[i : i + step] - (t0 + h * k))) <= _GRID_TOL * h:
+            return None
+    return t0, h
+
+
+def _explained(g: _GridSums, w: float, n: int, y_sum: float) -> tuple[float, float]:
+    """``(E, dE/dw)``: the sum of squares of ``y`` (centred) that the least-squares sine at the
+    angular frequency ``w`` explains, and its derivative; ``sse = sum yc^2 - E``.
+
+    The centred sine and cosine of :class:`SineBasis` in closed form from the grid sums: their
+    Gram matrix ``G`` and products ``u`` with ``y``; ``E = u' G^-1 u`` and
+    ``dE = 2 v' du - v' dG v`` with ``v = G^-1 u`` (the fitted sine and cosine amplitudes).
+    """
+    Q, R1 = g.signal(w)
+    Z0, T1 = g.ones(w)
+    Z2, T2 = g.ones(2.0 * w)
+    Sc, Ss = Z0.real, Z0.imag  # sums of the cosine and the sine
+    dSc, dSs = -T1.imag, T1.real
+    cc, ss, sc = 0.5 * (n + Z2.real), 0.5 * (n - Z2.real), 0.5 * Z2.imag
+    dcc, dss, dsc = -T2.imag, T2.imag, T2.real
+    sss, scc, ssc = ss - Ss * Ss / n, cc - Sc * Sc / n, sc - Ss * Sc / n
+    dsss, dscc = dss - 2.0 * Ss * dSs / n, dcc - 2.0 * Sc * dSc / n
+    dssc = dsc - (dSs * Sc + Ss * dSc) / n
+    ssy, scy = Q.imag - Ss * y_sum / n, Q.real - Sc * y_sum / n
+    dssy, dscy = R1.real - dSs * y_sum / n, -R1.imag - dSc * y_sum / n
+    det = sss * scc - ssc * ssc
+    a = (scc * ssy - ssc * scy) / det
+    b = (sss * scy - ssc * ssy) / det
+    E = a * ssy + b * scy
+    dE = 2.0 * (a * dssy + b * dscy) - (a * a * dsss + 2.0 * a * b * dssc + b * b * dscc)
+    return E, dE
+
+
+def _peak_bin(yw: np.ndarray) -> int:
+    """``argmax |rfft(yw)|`` over the bins ``k >= 1`` (the periodogram's largest peak).
+
+    A record whose length has a large prime factor makes that FFT slow (Bluestein's
+    algorithm; 1.2 s at 6 M samples against 0.14 s for a fast length): the record is
+    transformed zero-padded to a fast length instead, whose spectrum samples the same
+    transform a little more finely, and the record's own bins around every padded peak within
+    :data:`_PEAK_SHARE` of the largest are computed exactly (:class:`_GridSums` at their
+    frequencies); their largest is the peak. Too many candidates: the record's own FFT.
+    """
+    from scipy.fft import next_fast_len
+
+    from sysid.longfft import rfft
+
+    n = len(yw)
+    L = next_fast_len(n, real=True)
+    if L == n or n < 2 * _GRID_BLOCK:
+        spec = np.abs(rfft(yw))
+        spec[0] = 0.0
+        return int(np.argmax(spec))
+    spec = np.abs(rfft(yw, L))
+    spec[0] = 0.0
+    cand = np.flatnonzero(spec >= _PEAK_SHARE * spec.max())
+    del spec
+    ks = np.unique(np.clip(np.floor(cand * (n / L)).astype(np.int64)[:, None] + np.arange(-1, 3), 1, n // 2))
+    if len(ks) > _PEAK_CANDIDATES:
+        spec = np.abs(rfft(yw))
+        spec[0] = 0.0
+        return int(np.argmax(spec))
+    g = _GridSums(0.0, 1.0, yw)
+    mags = [abs(g.signal(-2.0 * np.pi * k / n)[0]) for k in ks]
+    return int(ks[int(np.argmax(mags))])
+
+
+def _frequency_search(t, yc, k: int, df: float, buffers, work) -> float:
+    """The least-squares frequency in ``[(k - 1) df, (k + 1) df]`` (at least ``df / 4``): a
+    bounded minimization of the residual sum of squares.
+
+    On a uniform grid the residual is ``sum yc^2 - E`` with ``E`` the explained sum of squares in
+    closed form from the grid's sums (:func:`_explained`, a pass over the record per trial
+    frequency, no sines): the bounded search on ``-E`` to 1e-5 of a bin, then the root of
+    ``dE/df`` by Brent's root finder next to it, to the last bits of the frequency (the residual
+    itself is flat there: its minimum is defined to about 1e-13 of a bin by rounding). Otherwise,
+    or without a sign change of the derivative there: the bounded search on the residual
+    computed from the sines of every trial frequency, to 1e-10 of a bin.
+    """
+    from scipy.optimize import brentq
+
+    lo, hi = max((k - 1) * df, 0.25 * df), (k + 1) * df
+    grid = _uniform_grid(t) if len(t) >= 2 * _GRID_BLOCK else None
+    if grid is not None:
+        g = _GridSums(grid[0], grid[1], yc)
+        n, y_sum = len(yc), float(yc.sum())
+        ex = lambda f: _explained(g, 2.0 * np.pi * f, n, y_sum)  # noqa: E731
+        res = minimize_scalar(lambda f: -ex(f)[0], bounds=(lo, hi), method="bounded", options={"xatol": 1e-5 * df})
+        w = 1e-4 * df + 1e-7 * abs(res.x)  # beyond the search's tolerance (it adds sqrt(eps) |f|)
+        a, b = max(lo, res.x - w), min(hi, res.x + w)
+        if ex(a)[1] > 0 > ex(b)[1]:
+            return float(brentq(lambda f: ex(f)[1], a, b, xtol=1e-15 * b, rtol=4.0 * np.finfo(float).eps, maxiter=200))
+    res = minimize_scalar(
+        lambda f: SineBasis(t, f, buffers).fit(yc, 0.0, centred=True, work=work)[3],
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-10 * df},
+    )
+    return float(res.x)
+
+
 def fit_sine(
     t: np.ndarray, y: np.ndarray, freq_hz: float | None = None, basis: SineBasis | None = None
 ) -> tuple[float, float, float, float]:
     """Least-squares sine ``offset + amplitude sin(2 pi f t + phase)``.
 
-    Without ``freq_hz`` the frequency is the largest periodogram peak (Hann
-    window, DC excluded), refined by least squares nearby. ``basis`` (a :class:`SineBasis` of
-    ``t`` at ``freq_hz``) saves computing the sines again for another signal on the same grid.
+    Without ``freq_hz`` the frequency is the least-squares one near the largest periodogram
+    peak (Hann window, DC excluded): within a bin of it, where the sum of squares the sine
+    explains is largest (:func:`_frequency_search`). ``basis`` (a :class:`SineBasis` of ``t``
+    at ``freq_hz``) saves computing the sines again for another signal on the same grid.
 
     Returns
     -------
     freq_hz, amplitude, phase, offset : float
         [Hz], [units of y], [rad], [units of y].
     """
-    from sysid.longfft import rfft
-
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if freq_hz is None:
@@ -999,22 +1209,17 @@ def fit_sine(
         dt = float(np.median(np.diff(t)))
         y_mean = float(y.mean())
         yc = y - y_mean
-        spec = np.abs(rfft(yc * np.hanning(n)))
-        spec[0] = 0.0
-        k = int(np.argmax(spec))
-        del spec
+        yw = np.hanning(n)
+        yw *= yc
+        k = _peak_bin(yw)
+        del yw
         df = 1.0 / (n * dt)
         if k == 0:
             return 0.0, 0.0, 0.0, y_mean
         buffers = (np.empty_like(t), np.empty_like(t))
         work = np.empty_like(t)
-        res = minimize_scalar(
-            lambda f: SineBasis(t, f, buffers).fit(yc, 0.0, centred=True, work=work)[3],
-            bounds=(max((k - 1) * df, 0.25 * df), (k + 1) * df),
-            method="bounded",
-            options={"xatol": 1e-10 * df},
-        )
-        freq_hz = float(res.x)
+        freq_hz = _frequency_search(t, yc, k, df, buffers, work)
+        del work
         a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
     else:
         if basis is None or basis.freq_hz != float(freq_hz) or basis.t is not t and not np.array_equal(basis.t, t):

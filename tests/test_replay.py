@@ -253,8 +253,72 @@ def test_rounding_floor_fast_path_equals_the_plain_one():
                 want = np.maximum(want, 10.0**-dec)
             assert np.array_equal(_spacing(v, d, dec), want, equal_nan=True)
     for cols in ([np.round(rng.normal(size=3000), 2), np.zeros(3000)],
+                 [np.zeros(4000), np.where(rng.uniform(size=3000) < 0.3, -0.0, np.round(rng.normal(size=3000), 3)),
+                  np.array([np.nan, 0.0, 2.5])],  # mostly zeros: sorted as one zero
                  [np.array([0.0, -0.0, 1.0, np.nan, -1.0, np.nan, 2.0]), np.array([1.0, np.nan, 0.0])],
                  [np.array([]), np.array([])]):
         u, inv = np.unique(np.concatenate(cols), return_inverse=True)
         want = np.random.default_rng(7).uniform(-0.5, 0.5, len(u))[inv]
         assert np.array_equal(_value_draws(cols, np.random.default_rng(7)), want)
+
+
+def _sse(t, y, f):
+    """Residual sum of squares of the least-squares sine at ``f``, by the plain n x 3 lstsq."""
+    return _fit_sine_lstsq(t, y, f)[3]
+
+
+@pytest.mark.parametrize("n, freq", [(60013, 3.7), (200003, 1.0), (30000, 250.3)])
+def test_fit_sine_frequency_is_the_least_squares_one(n, freq, monkeypatch):
+    """Without a frequency, fit_sine finds the least-squares one: the derivative root of the
+    explained sum of squares (grid sums) lies where the plain residual is smallest, below the
+    residual a bounded search on the residual stops at; the phasor sums equal the direct ones,
+    and the padded periodogram's peak is the record's own (lengths with large prime factors)."""
+    from scipy.optimize import minimize_scalar
+
+    from experiments.replay import SineBasis, _GridSums, _peak_bin
+
+    rng = np.random.default_rng(5)
+    t = 0.25 + np.arange(n) / 1e4
+    y = 0.1 + 0.6 * np.sin(2 * np.pi * freq * t + 0.3) + rng.normal(0.0, 0.2, n)
+    built = []
+    init = SineBasis.__init__
+    monkeypatch.setattr(SineBasis, "__init__", lambda self, *a, **k: built.append(1) or init(self, *a, **k))
+    f, a, ph, off = fit_sine(t, y)
+    monkeypatch.setattr(SineBasis, "__init__", init)
+    assert len(built) == 1  # the final fit's sines only: the search ran on the grid sums
+    df = 1.0 / (n * 1e-4)
+    assert abs(f - freq) < 0.1 * df
+    yc = y - y.mean()
+    sse = SineBasis(t, f).fit(yc, 0.0, centred=True, work=np.empty_like(t))[3]
+    for step in (1e-9, 1e-7, 1e-5):  # (1e-14: the residual's own rounding)
+        for g in (f - step * df, f + step * df):
+            assert SineBasis(t, g).fit(yc, 0.0, centred=True, work=np.empty_like(t))[3] >= sse * (1 - 1e-14)
+    old = minimize_scalar(lambda g: SineBasis(t, g).fit(yc, 0.0, centred=True, work=np.empty_like(t))[3],
+                          bounds=(f - df, f + df), method="bounded", options={"xatol": 1e-10 * df}).x
+    # the bounded search stops within its tolerance, sqrt(eps) |f| + xatol, and no lower
+    assert abs(old - f) < 3.0 * (np.sqrt(np.finfo(float).eps) * f + 1e-10 * df)
+    assert _sse(t, y, f) <= _sse(t, y, old) * (1 + 1e-15)
+    assert (a, ph, off) == pytest.approx(_fit_sine_lstsq(t, y, f)[:3], rel=1e-9, abs=1e-12)
+    # the grid sums against the direct ones
+    gs = _GridSums(t[0], 1e-4, yc)
+    w = 2 * np.pi * f
+    e = np.exp(1j * w * t)
+    assert gs.signal(w) == pytest.approx(((yc * e).sum(), (t * yc * e).sum()), rel=1e-12)
+    assert gs.ones(w) == pytest.approx((e.sum(), (t * e).sum()), rel=1e-9, abs=1e-9 * n)
+    yw = np.hanning(n) * yc
+    spec = np.abs(np.fft.rfft(yw))
+    spec[0] = 0.0
+    assert _peak_bin(yw) == int(np.argmax(spec))
+
+
+def test_fit_sine_on_an_irregular_grid_searches_the_residual():
+    """Stamps off a uniform grid: the bounded search on the residual (no grid sums)."""
+    from experiments.replay import _uniform_grid
+
+    rng = np.random.default_rng(1)
+    n = 20000
+    t = np.arange(n) / 1e4 + rng.uniform(0, 3e-5, n)
+    y = 0.6 * np.sin(2 * np.pi * 2.3 * t + 0.3) + rng.normal(0.0, 0.1, n)
+    assert _uniform_grid(t) is None and _uniform_grid(np.arange(n) / 1e4) is not None
+    f, a, ph, off = fit_sine(t, y)
+    assert f == pytest.approx(2.3, rel=1e-3) and a == pytest.approx(0.6, rel=1e-2)
