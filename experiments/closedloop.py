@@ -31,6 +31,7 @@ from numba import njit
 from experiments.analysis import closed_loop
 from experiments.controllers import ControllerSpec, Nominal, PIDGains, build_controller
 from sysid import simulator as sim
+from sysid.decimate import MAX_POINTS, envelope_index
 from sysid.errors import InputError
 from sysid.model import TwoMassParams
 
@@ -265,6 +266,22 @@ class Response:
     peak_tau_s: float
     window: slice
     saturation: float = 0.0
+    #: Samples of the run when ``t``, ``tau_s`` and ``tau_m`` hold only those of its joint
+    #: torque's min/max envelope (:meth:`for_figures`); None when they hold every sample.
+    samples: int | None = None
+
+    def for_figures(self, max_points: int = MAX_POINTS) -> "Response":
+        """This response with ``t``, ``tau_s`` and ``tau_m`` at the samples of the joint torque's
+        min/max envelope (:func:`sysid.decimate.envelope_index`, at most about ``max_points``):
+        the curve a figure draws, the same as from every sample. The figures of the run (RMS,
+        peak, saturation, divergence) stay those of the whole run; ``window`` then spans the kept
+        samples. A response that short already is returned as it is.
+        """
+        idx = envelope_index(self.tau_s, max_points)
+        if idx is None:
+            return self
+        return Response(self.t[idx], self.tau_s[idx], self.tau_m[idx], self.diverged, self.rms_tau_s,
+                        self.peak_tau_s, slice(None), self.saturation, len(self.t))
 
     @property
     def unstable(self) -> bool:
@@ -304,6 +321,38 @@ def _lsim(A, B, C, D, U, limit, Y):  # pragma: no cover - compiled
     return N
 
 
+@njit(cache=True, nogil=True)
+def _lsim2(Mt, u0, u1, limit, y0, y1):  # pragma: no cover - compiled
+    """:func:`_lsim` for two inputs and two outputs, the rows of ``[[C, D], [A, B]]`` summed side by side.
+
+    ``Mt`` is that matrix transposed (a row per column of ``[x, u0, u1]``). Every output and
+    state is the same sum as in :func:`_lsim`, term by term in the same order, so the same
+    number; but the sums of all rows advance together, one column at a time (a vector
+    operation), instead of one row's chain of additions after another.
+    """
+    ncol, nrow = Mt.shape
+    n = nrow - 2
+    z = np.zeros(ncol)
+    acc = np.empty(nrow)
+    N = u0.shape[0]
+    for k in range(N):
+        z[n] = u0[k]
+        z[n + 1] = u1[k]
+        for i in range(nrow):
+            acc[i] = 0.0
+        for j in range(ncol):
+            zj = z[j]
+            for i in range(nrow):
+                acc[i] += Mt[j, i] * zj
+        y0[k] = acc[0]
+        y1[k] = acc[1]
+        if not abs(acc[0]) < limit:  # also stops on NaN
+            return k
+        for i in range(n):
+            z[i] = acc[i + 2]
+    return N
+
+
 def lti_output(lti, U: np.ndarray) -> np.ndarray:
     """Output of a :class:`sysid.lti.DiscreteLTI` (single output) over input rows ``U`` (N, n_inputs).
 
@@ -325,7 +374,7 @@ def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, flo
     w = tau_s[window]
     if w.size == 0:
         w = tau_s
-    return float(np.sqrt(np.mean(w * w))), float(np.max(np.abs(w)))
+    return float(np.sqrt(np.dot(w, w) / w.size)), _peak(w)  # no temporaries of the record's size
 
 
 def _peak(x) -> float:
@@ -391,18 +440,18 @@ def linear_response(
     if ref.shape != (n,) or dl.shape != (n,):
         raise InputError(f"linear_response: tau_ref and d_l must have {n} samples")
     cl = closed_loop(plant, spec)
-    U = np.ascontiguousarray(np.column_stack([ref, dl]))
-    Y = np.empty((n, 2))  # _lsim writes every row up to where it stops; the rest is set to NaN below
-    k = _lsim(
-        np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
-        np.ascontiguousarray(cl.D), U, _limit(ref, dl), Y,
-    )
+    if cl.C.shape[0] != 2 or cl.B.shape[1] != 2:
+        raise InputError(f"linear_response: the closed loop has {cl.B.shape[1]} inputs and {cl.C.shape[0]} outputs, expected 2 and 2")
+    Mt = np.ascontiguousarray(np.vstack([np.hstack([cl.C, cl.D]), np.hstack([cl.A, cl.B])]).T, dtype=float)
+    y0, y1 = np.empty(n), np.empty(n)  # written up to where the run stops; the rest is set to NaN below
+    k = _lsim2(Mt, np.ascontiguousarray(ref), np.ascontiguousarray(dl), _limit(ref, dl), y0, y1)
     diverged = k < n
     if diverged:
-        Y[k:] = np.nan
+        y0[k:] = np.nan
+        y1[k:] = np.nan
     t = _time_axis(n, spec.sample_time)
-    rms, peak = _stats(Y[:, 0], window, diverged)
-    return Response(t, Y[:, 0], Y[:, 1], bool(diverged), rms, peak, window)
+    rms, peak = _stats(y0, window, diverged)
+    return Response(t, y0, y1, bool(diverged), rms, peak, window)
 
 
 def bench_response(

@@ -24,6 +24,9 @@ Pure computation; the result keeps every array a report needs (no plotting here)
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -62,6 +65,12 @@ __all__ = [
 ]
 
 DEFAULT_KN_RATIOS = (0.2, 1.0, 5.0)
+#: Records longer than this (100 s at 10 kHz) keep, of each variant's time response, only the
+#: samples its figures draw (each block's min and max of the joint torque): the full responses
+#: of a 600 s log would hold 96 MB per variant.
+KEEP_SAMPLES = 1_000_000
+#: From this many samples on, the variants' linear loops run side by side on the machine's cores.
+PARALLEL_SAMPLES = 200_000
 
 
 def parse_kn_ratios(text: str) -> tuple[float, ...]:
@@ -490,6 +499,7 @@ def evaluate_variants(
     window: slice = slice(None),
     amplitude: float | None = None,
     sine_basis: SineBasis | None = None,
+    keep_samples: int | None = None,
 ) -> tuple[VariantResult, ...]:
     """Every variant with ``plant``: linear analysis plus the time response to ``d_l``.
 
@@ -519,21 +529,33 @@ def evaluate_variants(
     sine_basis : SineBasis, optional
         The sines of the responses' window at ``disturbance_hz``, when the caller has them (the
         time gains' sine fits share one basis).
+    keep_samples : int, optional
+        Responses longer than this keep only the samples their figures draw
+        (:meth:`~experiments.closedloop.Response.for_figures`), once their figures are taken.
     """
     amp = float(np.max(np.abs(d_l))) if amplitude is None and len(d_l) else (amplitude or 0.0)
     f = default_grid(base.sample_time) if f_hz is None else f_hz
     out = []
     basis = sine_basis
-    for spec, ratio in variant_specs(base, plant, kn_ratios):
-        a = analyze(plant, spec, f, disturbance_hz, kn_ratio=ratio)
-        if bench is None:
-            resp = linear_response(plant, spec, tau_ref, d_l, window=window)
-            model = "linear"
-        else:
-            resp = bench_response(bench, spec, tau_ref, d_l, window=window)
-            model = "bench"
-        gain, basis = _time_gain(resp, disturbance_hz, amp, basis)
-        out.append(VariantResult(a, resp, model, gain))
+    specs = variant_specs(base, plant, kn_ratios)
+    model = "linear" if bench is None else "bench"
+    if bench is None:
+        run = lambda spec: linear_response(plant, spec, tau_ref, d_l, window=window)  # noqa: E731
+    else:
+        run = lambda spec: bench_response(bench, spec, tau_ref, d_l, window=window)  # noqa: E731
+    workers = min(len(specs), os.cpu_count() or 1) if bench is None and len(d_l) >= PARALLEL_SAMPLES else 1
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        # the linear loops' runs release the GIL: on a long record they run side by side, in order
+        runs = [pool.submit(run, spec) for spec, _ in specs] if pool is not None else None
+        for i, (spec, ratio) in enumerate(specs):
+            a = analyze(plant, spec, f, disturbance_hz, kn_ratio=ratio)
+            resp = runs[i].result() if runs is not None else run(spec)
+            if runs is not None:
+                runs[i] = None
+            gain, basis = _time_gain(resp, disturbance_hz, amp, basis)
+            if keep_samples is not None and len(resp.t) > keep_samples:
+                resp = resp.for_figures()
+            out.append(VariantResult(a, resp, model, gain))
     return tuple(out)
 
 
@@ -838,6 +860,7 @@ def evaluate_logs(
             _phasor(resp.t, pred, f_d, basis), _phasor(resp.t, logged, f_d, basis),
         )
         evals.append(LogEvaluation(name, spec, rep, est, twin, f_d, amp, source))
+        del resp, err, ok, centered, d_twin  # the whole-record temporaries (the twin keeps what it needs)
         tick(1)
     log0, spec0 = first
     le0 = evals[0]
@@ -847,7 +870,7 @@ def evaluate_logs(
     bench = _twin_bench(plant, curve, spec0) if curve is not None else None
     variants = evaluate_variants(
         plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench, amplitude=le0.disturbance_amplitude,
-        sine_basis=basis,
+        sine_basis=basis, keep_samples=KEEP_SAMPLES,
     )
     tick(len(variants))
     notes = []

@@ -13,8 +13,6 @@ black solid, models blue dashed, noise levels grey dotted, distortion levels gre
 
 from __future__ import annotations
 
-import math
-import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -23,6 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
+from .decimate import envelope
 from .frf_data import FRFData
 from .model import TwoMassParams, antiresonance_hz, frf as model_frf, resonance_hz
 from .stiffness_models import cubic_torque, three_segment_tangent, three_segment_torque
@@ -477,38 +476,6 @@ def _kinematic_error_panel(ax, ke: Mapping) -> None:
 
 
 # --------------------------------------------------------------------------- logs
-#: Longest line drawn for a time response; longer ones are reduced to their min/max envelope.
-MAX_POINTS = 4000
-
-
-def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
-    """Min/max envelope of ``y`` over blocks of samples, in time order, at most about ``max_points``.
-
-    Keeps peaks and divergence visible while keeping PDFs small and fast; arrays shorter than
-    ``max_points`` are returned as they are. NaN samples (after a divergence) are skipped.
-    """
-    n = len(t)
-    if n <= max_points:
-        return t, y
-    block = int(math.ceil(2 * n / max_points))
-    m = n // block
-    tb = t[: m * block].reshape(m, block)
-    yb = y[: m * block].reshape(m, block)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN blocks after a divergence
-        lo, hi = np.nanmin(yb, axis=1), np.nanmax(yb, axis=1)
-    i_lo, i_hi = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1), np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
-    rows = np.arange(m)
-    first = i_lo <= i_hi
-    tt = np.empty(2 * m)
-    yy = np.empty(2 * m)
-    tt[0::2] = np.where(first, tb[rows, i_lo], tb[rows, i_hi])
-    tt[1::2] = np.where(first, tb[rows, i_hi], tb[rows, i_lo])
-    yy[0::2] = np.where(first, lo, hi)
-    yy[1::2] = np.where(first, hi, lo)
-    return np.concatenate([tt, t[m * block :]]), np.concatenate([yy, y[m * block :]])
-
-
 
 def log_overview(
     logs: Sequence,

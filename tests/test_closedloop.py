@@ -124,3 +124,69 @@ def test_cli_simulate_disturbance(tmp_path, cli_run):
     code, _, err = cli_run(["simulate", "disturbance", "--out", tmp_path / "e.csv", "--controller", "pid"])
     assert code == 2 and err.count("\n") == 1 and "--controller" in err
     assert not (tmp_path / "e.csv").exists()
+
+
+@pytest.mark.parametrize("method,mdob,kn", [("conv1", False, 1.0), ("conv2", False, 1.0), ("prop", True, 1.0),
+                                            ("conv2", False, 30.0)])
+def test_linear_response_kernel_is_the_dense_recursion(method, mdob, kn):
+    """The side-by-side kernel of linear_response gives the dense state-space recursion's numbers
+    bit for bit (every sum term by term in the same order), also where the loop diverges."""
+    from experiments.analysis import closed_loop
+    from experiments.closedloop import _lsim
+
+    spec = paper_spec(method, mdob, kn)
+    n = 20000
+    d = disturbance_signal(n, FS, 0.5, 1.0)
+    ref = np.where(np.arange(n) > 5000, 0.2, 0.0)
+    got = linear_response(P, spec, ref, d)
+    cl = closed_loop(P, spec)
+    Y = np.full((n, 2), np.nan)
+    limit = 1e6 * (0.5 + 1.0)
+    k = _lsim(np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
+              np.ascontiguousarray(cl.D), np.ascontiguousarray(np.column_stack([ref, d])), limit, Y)
+    Y[k:] = np.nan
+    assert got.diverged == (k < n) == (kn == 30.0)
+    assert np.array_equal(got.tau_s, Y[:, 0], equal_nan=True) and np.array_equal(got.tau_m, Y[:, 1], equal_nan=True)
+    if not got.diverged:
+        assert got.rms_tau_s == pytest.approx(np.sqrt(np.mean(Y[:, 0] ** 2)), rel=1e-14)
+        assert got.peak_tau_s == np.max(np.abs(Y[:, 0]))
+
+
+def test_response_for_figures_keeps_what_the_figure_draws():
+    """A response thinned for figures holds the samples of its min/max envelope: the envelope
+    drawn from it is the one drawn from every sample, each block's extremes among them, and the
+    run's figures are unchanged."""
+    from sysid.decimate import envelope, envelope_index
+
+    spec = paper_spec("prop", False, 1.0)
+    n = 90001
+    rng = np.random.default_rng(0)
+    d = disturbance_signal(n, FS, 0.5, 1.0) + rng.normal(0, 0.05, n)
+    full = linear_response(P, spec, d_l=d)
+    thin = full.for_figures(2000)
+    assert thin.samples == n and len(thin.t) <= 2100
+    assert (thin.rms_tau_s, thin.peak_tau_s, thin.diverged) == (full.rms_tau_s, full.peak_tau_s, full.diverged)
+    for a, b in zip(envelope(full.t, full.tau_s, 2000), envelope(thin.t, thin.tau_s, 2000)):
+        assert np.array_equal(a, b)
+    idx = envelope_index(full.tau_s, 2000)
+    assert np.all(np.diff(idx) >= 0)
+    np.testing.assert_array_equal(thin.tau_m, full.tau_m[idx])
+    block = int(np.ceil(2 * n / 2000))
+    for i in (0, 17, n // block - 1):
+        seg = full.tau_s[i * block:(i + 1) * block]
+        kept = full.tau_s[idx[(idx >= i * block) & (idx < (i + 1) * block)]]
+        assert kept.min() == seg.min() and kept.max() == seg.max()
+    assert full.for_figures(n) is full
+
+
+def test_envelope_of_a_diverged_signal():
+    """NaN samples are skipped; a block of NaNs keeps a NaN (a gap), in time order."""
+    from sysid.decimate import envelope
+
+    t = np.arange(10000) * 1e-3
+    y = np.sin(t) * np.exp(t / 3)
+    y[7003:] = np.nan
+    te, ye = envelope(t, y, 400)
+    assert np.all(np.diff(te) >= 0)
+    assert np.nanmax(ye) == np.nanmax(y) and np.nanmin(ye) == np.nanmin(y)
+    assert np.isnan(ye[-1]) and np.isfinite(ye[te < 7.0]).all()

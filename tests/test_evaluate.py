@@ -224,3 +224,26 @@ def test_disturbance_estimated_when_the_sidecar_has_none(ideal_log, tmp_path):
     assert le.disturbance_hz == pytest.approx(1.0, rel=1e-3)
     assert le.disturbance_amplitude == pytest.approx(0.5, rel=1e-3)
     assert le.twin.relative_error < 0.01
+
+
+def test_variants_side_by_side_and_thinned_are_the_same(monkeypatch):
+    """The variants of a long record run on threads and keep only their figures' samples: their
+    figures are those of the one-by-one run that keeps every sample."""
+    import numpy as np
+
+    from experiments import evaluation
+    from experiments.closedloop import disturbance_signal
+    from experiments.paper import PAPER_PLANT, paper_spec
+
+    base = paper_spec("prop", False, 1.0)
+    n = evaluation.PARALLEL_SAMPLES + 1000
+    d = disturbance_signal(n, 1.0 / base.sample_time, 0.5, 1.0)
+    fast = evaluation.evaluate_variants(PAPER_PLANT, base, (0.2, 1.0, 5.0), d, 1.0, amplitude=0.5,
+                                        keep_samples=n - 1)
+    monkeypatch.setattr(evaluation, "PARALLEL_SAMPLES", n + 1)
+    plain = evaluation.evaluate_variants(PAPER_PLANT, base, (0.2, 1.0, 5.0), d, 1.0, amplitude=0.5)
+    assert [v.to_json() for v in fast] == [v.to_json() for v in plain]
+    for a, b in zip(fast, plain):
+        assert a.response.samples == n and b.response.samples is None and len(b.response.t) == n
+        assert len(a.response.t) <= 4100
+        assert np.nanmax(a.response.tau_s) == np.nanmax(b.response.tau_s)
