@@ -34,10 +34,13 @@ def envelope_index(y: np.ndarray, max_points: int = MAX_POINTS) -> np.ndarray | 
     block = int(math.ceil(2 * n / max_points))
     m = n // block
     yb = y[: m * block].reshape(m, block)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        i_lo = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1)
-        i_hi = np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
+    if np.isnan(np.min(yb)):  # NaNs (after a divergence): skipped by the extremes
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            i_lo = np.argmin(np.where(np.isnan(yb), np.inf, yb), axis=1)
+            i_hi = np.argmax(np.where(np.isnan(yb), -np.inf, yb), axis=1)
+    else:
+        i_lo, i_hi = np.argmin(yb, axis=1), np.argmax(yb, axis=1)
     base = np.arange(m) * block
     first = i_lo <= i_hi
     idx = np.empty(2 * m, dtype=np.intp)
