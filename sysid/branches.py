@@ -179,15 +179,20 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     turns[0] = 0
     turns[-1] = n - 1
     # the segment of each sample: j where turns[j] <= k < turns[j + 1], the last sample in the last
-    seg = np.repeat(np.arange(len(turns) - 1), np.diff(turns))
-    seg = np.append(seg, len(turns) - 2)
+    counts = np.diff(turns)
+    counts[-1] += 1
+    seg = np.repeat(np.arange(len(turns) - 1), counts)
     xt = xd[np.asarray(turns_d)]
     direction = np.sign(np.diff(xt))
-    label = direction[seg].astype(np.int8)
-    start_level = xt[:-1][seg]
-    near = np.abs(x - start_level) < transition * span
+    label = direction.astype(np.int8)[seg]
+    dist = xt[:-1][seg]  # the segment's start level, then the distance from it (in place)
+    np.subtract(x, dist, out=dist)
+    np.abs(dist, out=dist)
+    near = dist < transition * span
+    del dist
     near &= seg > 0  # the log's first sample is not a reversal
     label[near] = 0
+    del seg, near
     seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
     rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
     return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
@@ -211,7 +216,11 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
         d = dr[use]
         if len(d) == 0:
             return rate, 0.0
-        noise = (1.4826 * float(np.median(np.abs(d - np.median(d))))) ** 2
+        # the median absolute deviation, in place on the gathered copy (a median does not depend on
+        # the order the partition leaves)
+        d -= np.median(d, overwrite_input=True)
+        np.abs(d, out=d)
+        noise = (1.4826 * float(np.median(d, overwrite_input=True))) ** 2
         del d
         spread = float(np.var(rate[use]))
         if noise <= 0.05 * spread or 2 * h > hmax:
