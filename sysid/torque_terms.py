@@ -96,20 +96,47 @@ class TorqueTerm:
             nb -= len(A)
         return tuple(out)
 
+    @cached_property
+    def _operators(self) -> tuple:
+        """Per group of :attr:`_evaluated`, the sums over each line's bins as sparse matrices: one
+        (nb nf, nu) matrix per output (per-output weights) or one for all, row ``b nf + f`` holding
+        ``A[b, f, e]`` at column ``idx[f, e]`` (repeated bins summed), so that ``W @ P(fu)`` is
+        ``sum_e A[b, f, e] P(fu[idx[f, e]])`` without gathering ``P`` at every (line, bin) pair:
+        on a long log's friction term (hundreds of bins a line) that gather was most of a fit's
+        model evaluations."""
+        from scipy.sparse import csr_matrix
+
+        ops = []
+        for fu, idx, A in self._evaluated:
+            nb, nf, ne = A.shape[:3]
+            rows = np.broadcast_to(np.arange(nb * nf).reshape(nb, nf, 1), (nb, nf, ne)).ravel()
+            cols = np.broadcast_to(idx, (nb, nf, ne)).ravel()
+            weights = [A[..., y] for y in range(A.shape[3] - 1)] if A.ndim == 4 else [A]
+            ops.append(tuple(csr_matrix((w.ravel(), (rows, cols)), shape=(nb * nf, len(fu))) for w in weights))
+        return tuple(ops)
+
     def columns(self, values: dict, R: float, outputs, jacobian: bool = False):
         """``(P h)`` (nf, ny, nb) at the plant ``values``, and with ``jacobian`` its derivatives
         (name -> (nf, ny, nb)) for the names of :func:`plant_frf`."""
         T, dT = [], []
         names = PARAMETER_NAMES + ("k_ground",)
-        for fu, idx, A in self._evaluated:
+        for (fu, idx, A), ops in zip(self._evaluated, self._operators):
             out = plant_frf(values, R, fu, outputs, source=self.side, jacobian=jacobian)
             P = out[0] if jacobian else out
-            per_output = A.ndim == 4
-            A = A[..., :-1] if per_output else A  # the weights per output
-            T.append(np.einsum("bfey,fey->fyb" if per_output else "bfe,fey->fyb", A, P[idx]))
+            nb, nf = A.shape[:2]
+            ny = P.shape[1]
+            if len(ops) == 1:  # the same weights for every output
+                T.append((ops[0] @ P).reshape(nb, nf, ny).transpose(1, 2, 0))
+            else:
+                T.append(np.stack([ops[y] @ P[:, y] for y in range(ny)], axis=0).reshape(ny, nb, nf).transpose(2, 0, 1))
             if jacobian:
                 D = np.stack([out[1][n] for n in names], axis=-1)  # (nu, ny, np)
-                dT.append(np.einsum("bfey,feyp->pfyb" if per_output else "bfe,feyp->pfyb", A, D[idx]))
+                n_p = D.shape[2]
+                if len(ops) == 1:
+                    dT.append((ops[0] @ D.reshape(len(fu), -1)).reshape(nb, nf, ny, n_p).transpose(3, 1, 2, 0))
+                else:
+                    dT.append(np.stack([ops[y] @ D[:, y, :] for y in range(ny)], axis=0)
+                              .reshape(ny, nb, nf, n_p).transpose(3, 2, 0, 1))
         T = np.concatenate(T, axis=-1)
         if not jacobian:
             return T
