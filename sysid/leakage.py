@@ -27,8 +27,10 @@ __all__ = [
 ]
 
 
-def without_drift(used: np.ndarray, Pu: int, n_per: int):
-    """``used`` (Pu * n_per, ns) with the drift ramp removed where it is significant, and the mask.
+def without_drift(used: np.ndarray, Pu: int, n_per: int, inplace: bool = False):
+    """``used`` (Pu * n_per, ns) with the drift ramp removed where it is significant, and the mask;
+    with ``inplace`` the ramp is taken out of ``used`` itself, a column at a time (the same values
+    as the new array, without a whole record's temporaries).
 
     Drift (e.g. the angles' random walk under friction and torque noise) is not periodic; its
     increment over the record leaks into every bin of the record's DFT as ~1/m. The increment over
@@ -45,7 +47,10 @@ def without_drift(used: np.ndarray, Pu: int, n_per: int):
     drift = t2 > 25.0
     if drift.any():
         ramp = np.arange(Pu * n_per, dtype=float) / (Pu * n_per)
-        used = used - np.where(drift, J, 0.0)[None, :] * ramp[:, None]
+        if not inplace:
+            return used - np.where(drift, J, 0.0)[None, :] * ramp[:, None], drift
+        for j in np.flatnonzero(drift):
+            used[:, j] -= J[j] * ramp
     return used, drift
 
 

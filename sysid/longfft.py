@@ -13,7 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["rfft", "irfft", "periods_rfft", "PeriodSpectrum", "LONG"]
+__all__ = ["rfft", "rfft_many", "irfft", "periods_rfft", "PeriodSpectrum", "LONG"]
 
 #: Records of at least this many samples along the transformed axis go to scipy.fft.
 LONG = 1 << 18
@@ -29,6 +29,18 @@ def rfft(x: np.ndarray, n: int | None = None, axis: int = -1) -> np.ndarray:
     import scipy.fft
 
     return scipy.fft.rfft(x, n, axis=axis, workers=WORKERS)
+
+
+def rfft_many(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """:func:`numpy.fft.rfft` along ``axis`` of an array of many short transforms (a record's
+    periods): by :func:`scipy.fft.rfft`, the transforms split over threads, when the array holds
+    at least :data:`LONG` samples."""
+    x = np.asarray(x)
+    if x.size < LONG:
+        return np.fft.rfft(x, axis=axis)
+    import scipy.fft
+
+    return scipy.fft.rfft(x, axis=axis, workers=WORKERS)
 
 
 def irfft(X: np.ndarray, n: int | None = None, axis: int = -1) -> np.ndarray:

@@ -18,7 +18,7 @@ from .errors import InputError
 from .excitation import far_above
 from .frf_data import FRFData, as_outputs, diag_real, herm_outer, line_snr_db, range_stats
 from .leakage import choose_differences, differenced_extent, local_leakage, without_drift
-from .longfft import periods_rfft
+from .longfft import periods_rfft, rfft_many
 
 __all__ = [
     "frf_periodic",
@@ -197,7 +197,7 @@ def _one_realization(
     seg = x[: P * n_per].reshape(P, n_per, ns)
     suggested = 0
     if transient is None or check:
-        Z = np.fft.rfft(seg, axis=1)[:, lines, :]  # per-period spectra at the lines
+        Z = rfft_many(seg, axis=1)[:, lines, :]  # per-period spectra at the lines
         detected, scores = detect_transient_periods(Z)
         dropped = detected if transient is None else int(transient)
         suggested = detected if transient is not None else 0
@@ -217,7 +217,8 @@ def _one_realization(
         Pu = steady.shape[0]
         frac = filled / (Pu * n_per)
     used = steady.reshape(Pu * n_per, ns)
-    used, drift = without_drift(used, Pu, n_per) if detrend else (used, np.zeros(ns, bool))
+    # x is periodic_parts' own copy of the signals (or filled, a new array), each realization's rows its own
+    used, drift = without_drift(used, Pu, n_per, inplace=True) if detrend else (used, np.zeros(ns, bool))
     # DFT of the whole steady-state record: the excited lines sit at bins Pu*k; the bins between
     # them hold only noise and leakage (drift, transient remainder), which is smooth in frequency:
     # a local polynomial over the neighbouring free bins estimates the leakage at the line (removed)
