@@ -114,23 +114,25 @@ class SignCheck:
 
 
 def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
-    """``x`` without its mean and without content above ``f_cut`` [Hz].
+    """``x`` without its mean and without content above ``f_cut`` [Hz]; ``x`` (n,) or signals in
+    rows (k, n), each on its own.
 
     Zero-phase, by FFT, with the gain of a second-order Butterworth low-pass run forwards and
     backwards, ``1 / (1 + (f / f_cut)^4)``: the straight line through the end samples is taken out
     first (so that the record wraps around without a step) and put back after. Written with an FFT
-    (:mod:`sysid.longfft`) rather than scipy.signal, whose import alone takes longer than these checks.
+    (:mod:`sysid.longfft`, whose rows of a long record go to threads of their own) rather than
+    scipy.signal, whose import alone takes longer than these checks.
     """
     x = np.asarray(x, dtype=float)
-    n = x.size
+    n = x.shape[-1]
     if n < 16 or f_cut * 2.0 * dt >= 1.0:
-        return x - float(np.mean(x))
+        return x - np.mean(x, axis=-1, keepdims=True)
     # the same operations as x[0] + (x[-1] - x[0]) * arange(n) / (n - 1), in place: on a long
     # record every fresh temporary costs its page faults
-    line = np.arange(n, dtype=float)
-    line *= x[-1] - x[0]
+    line = np.broadcast_to(np.arange(n, dtype=float), x.shape).copy()
+    line *= (x[..., -1] - x[..., 0])[..., None]
     line /= n - 1
-    line += x[0]
+    line += x[..., :1]
     spec = rfft(np.subtract(x, line))
     f = np.fft.rfftfreq(n, dt)
     f /= f_cut
@@ -141,7 +143,7 @@ def _low_passed(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
     y = irfft(spec, n)
     del spec
     y += line
-    y -= float(np.mean(y))
+    y -= np.mean(y, axis=-1, keepdims=True)
     return y
 
 
@@ -154,8 +156,7 @@ def travel_ratio(log: Log) -> TravelRatio | None:
     if not log.has("theta_m", "theta_l"):
         return None
     f_cut = _band(log)
-    m = _low_passed(log.signal("theta_m"), log.dt, f_cut)
-    lo = _low_passed(log.signal("theta_l"), log.dt, f_cut)
+    m, lo = _low_passed(np.stack([log.signal("theta_m"), log.signal("theta_l")]), log.dt, f_cut)
     mm, ll = float(np.dot(m, m)), float(np.dot(lo, lo))
     if mm <= 0 or ll <= 0:
         return TravelRatio(math.nan, 0.0, float(np.ptp(m)), float(np.ptp(lo)), f_cut, False)
@@ -307,8 +308,8 @@ def _torque_sign(log: Log, R: float, motor_sign: int, load_sign: int, cols: dict
             k = cols["tau_s"] / (motor_sign * cols["theta_m"] / R - load_sign * cols["theta_l"])
         return _majority(k.real)
     f_cut = _band(log)
-    dth = _low_passed(motor_sign * log.signal("theta_m") / R - load_sign * log.signal("theta_l"), log.dt, f_cut)
-    ts = _low_passed(log.signal("tau_s"), log.dt, f_cut)
+    dth, ts = _low_passed(np.stack([motor_sign * log.signal("theta_m") / R - load_sign * log.signal("theta_l"),
+                                    log.signal("tau_s")]), log.dt, f_cut)
     den = math.sqrt(float(np.dot(dth, dth)) * float(np.dot(ts, ts)))
     corr = float(np.dot(dth, ts)) / den if den > 0 else 0.0
     return 1 if corr >= 0.9 else (-1 if corr <= -0.9 else 0)

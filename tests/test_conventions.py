@@ -456,3 +456,15 @@ def test_low_pass_in_place_equals_the_plain_formula():
         f = np.fft.rfftfreq(n, 1e-4)
         y = irfft(rfft(x - line) / (1.0 + (f / 2.0) ** 4), n) + line
         assert np.array_equal(_low_passed(x, 1e-4, 2.0), y - float(np.mean(y)))
+
+
+def test_low_pass_of_stacked_signals_is_each_signal_on_its_own():
+    """Signals low-passed together in rows (on the FFT's threads) are those low-passed one by one, bit for bit."""
+    from sysid.conventions import _low_passed
+
+    rng = np.random.default_rng(2)
+    for n in (1001, 300_001):
+        x = np.cumsum(rng.normal(size=(2, n)), axis=1)
+        both = _low_passed(x, 1e-4, 2.0)
+        for row, one in zip(x, both):
+            assert np.array_equal(_low_passed(row, 1e-4, 2.0), one)
