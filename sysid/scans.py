@@ -22,7 +22,8 @@ from .friction import (
     stribeck_pair, stribeck_shapes, triangle_mean,
 )
 from .log_frf import steady_records
-from .torque_terms import TorqueSpec, TorqueTerm, build_torque_terms, cogging_spec, log_counts, realization_rows
+from .torque_terms import (TorqueSpec, TorqueTerm, basis_columns, build_torque_terms, cogging_spec, log_counts,
+                           realization_rows)
 
 __all__ = [
     "COGGING_SCAN_MAX",
@@ -313,7 +314,7 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
         v *= math.exp(step)
         if abs(step) < STRIBECK_REFINE_TOL:
             break
-    del omegas  # the quick steps' velocities: _stribeck_basis places its own crossings
+    omegas.clear()  # the quick steps' velocities freed: _stribeck_basis places its own crossings
     # measured at the refined velocity, the crossings placed with the fitted height
     basis = _stribeck_basis(logs, frf, frf_options, est, coulomb, dF_now, v, result.params, rows=rows)
     # whether there is a Stribeck term at all is judged at the refined v_s, its height's t-value
@@ -345,8 +346,8 @@ def _stribeck_basis(logs, frf: FRFData, frf_options: dict, est: CoulombEstimate,
     J_M 0.3 stddev high on the cobot bench."""
     kinks, omegas = kinked_velocities(logs, frf, est, coulomb, dF, v, params)
     names = est.names + (est.names[1] + "_dlnv",)
-    signals = [np.column_stack([sign_triangle_mean(om, kn),
-                                triangle_mean(lambda w: stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v).T])
+    signals = [basis_columns(sign_triangle_mean(om, kn),
+                             triangle_mean(lambda w: stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v))
                for om, kn in zip(omegas, kinks)]
     del omegas  # only the signals are measured
     new = build_torque_terms(logs, [TorqueSpec(est.side, names, np.zeros(3), signals, (True,) * 3)], frf, frf_options,

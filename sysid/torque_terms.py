@@ -25,6 +25,7 @@ from .twomass import plant_frf
 
 __all__ = [
     "TorqueTerm",
+    "basis_columns",
     "realization_rows",
 ]
 
@@ -171,6 +172,20 @@ def _with_flat(A: np.ndarray, bins: np.ndarray, N: int, differences) -> np.ndarr
     return np.concatenate([A, A0[..., None]], axis=3)
 
 
+def basis_columns(*parts) -> np.ndarray:
+    """Basis signals, each (n,) or rows (m, n), as the columns of one (n, nb) array stored a signal
+    at a time (Fortran order): filled from rows without the strided copy of ``np.column_stack``
+    (on a long log, half a second for three signals), and each column contiguous for the FFTs of
+    :func:`sysid.longfft.periods_rfft` and the FRF estimators. The same values as ``column_stack``."""
+    rows = [np.atleast_2d(np.asarray(p, dtype=float)) for p in parts]
+    out = np.empty((sum(len(r) for r in rows), rows[0].shape[1]))
+    i = 0
+    for r in rows:
+        out[i : i + len(r)] = r
+        i += len(r)
+    return out.T
+
+
 @dataclass(frozen=True)
 class TorqueSpec:
     """A torque to model: its side, coefficient names, start values and basis signals per log."""
@@ -193,14 +208,14 @@ def friction_spec(logs, est: CoulombEstimate, f_max: float, params: TwoMassParam
         omega = friction_velocity(lg.signal(angle), lg.dt, f_max, kink)
         cols = [sign_triangle_mean(omega, kink)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
         cols += [stribeck_signal(omega, est.stribeck_velocity, kink)] if nb > 1 else []
-        signals.append(np.column_stack(cols))
+        signals.append(basis_columns(*cols))
     return TorqueSpec(est.side, est.names, est.coefficients, signals, (True,) * nb)
 
 
 def cogging_spec(logs, orders) -> TorqueSpec:
     """Cogging torque ``a_n sin(n theta_M) + b_n cos(n theta_M)`` of the given orders (per motor revolution)."""
     names = tuple(f"cogging{n}_{f}" for n in orders for f in ("sin", "cos"))
-    signals = [np.column_stack([f(n * lg.signal("theta_m")) for n in orders for f in (np.sin, np.cos)]) for lg in logs]
+    signals = [basis_columns(*[f(n * lg.signal("theta_m")) for n in orders for f in (np.sin, np.cos)]) for lg in logs]
     return TorqueSpec("motor", names, np.zeros(len(names)), signals, (False,) * len(names))
 
 
