@@ -54,7 +54,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_fit_mc import _paper_log, _summary, bound_floor  # noqa: E402

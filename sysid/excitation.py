@@ -25,7 +25,7 @@ The design and analysis functions are pure. The two I/O helpers at the end
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 

@@ -15,7 +15,7 @@ from experiments.analysis import analyze, closed_loop, closed_loop_frf, critical
 from experiments.controllers import ControllerSpec, Nominal, PIDGains, build_controller
 from experiments.paper import HIGH_MARGIN_PID, PAPER_PID, PAPER_PLANT, paper_spec, paper_sweep, qualitative_checks
 from sysid.errors import InputError
-from sysid.model import PAPER_TABLE1, TwoMassParams, state_space
+from sysid.model import TwoMassParams, state_space
 
 VARIANTS = [("conv1", False), ("conv1", True), ("conv2", False), ("prop", False), ("prop", True)]
 FAST_PID = PIDGains(5.0, 300.0, 0.1 / 3.0, 1e-4)  # gain margin 13.6 dB < 14 dB (x5)

@@ -75,7 +75,6 @@ def test_frf_of_logs_with_a_band_is_the_full_frf_cut(paper_log):
 
 
 def test_cli_band_and_exclude(paper_log, cli_run, tmp_path):
-    folder = paper_log.parent
     frf_out = tmp_path / "a.frf.csv"
     code, out, err = cli_run(["frf", paper_log, "--band", "5:150", "--exclude", "40:60", "--exclude", "90:100",
                               "--out", frf_out, "--json", "--quiet"])
