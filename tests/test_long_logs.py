@@ -164,3 +164,52 @@ def test_period_decomposition_only_where_it_is_faster():
     assert not longfft.decomposable(149 * 20000 + 1, 20000) and not longfft.decomposable(149 * 100, 100)
     x = np.ones(150 * 20000)
     assert isinstance(longfft.periods_rfft(x, 20000), np.ndarray)  # the plain FFT
+
+
+@pytest.mark.parametrize("per_output", [False, True])
+def test_torque_term_columns_are_the_sums_over_each_lines_bins(per_output):
+    """A term's columns on the record bins (sparse products) against the sum its definition
+    names, ``sum_e A[b, f, e] P(fu[idx[f, e]])`` (per output with per-output weights), and the
+    Jacobian against central differences of that sum."""
+    from sysid.model import PAPER_TABLE1
+    from sysid.torque_terms import TorqueTerm
+    from sysid.twomass import plant_frf
+
+    rng = np.random.default_rng(5)
+    nb, nf, ne, nu = 2, 7, 5, 12
+    fu = np.sort(rng.uniform(1.0, 200.0, nu))
+    idx = rng.integers(0, nu, size=(nf, ne))
+    idx[:, 1] = idx[:, 0]  # a bin twice in a line: both weights count
+    shape = (nb, nf, ne, 4) if per_output else (nb, nf, ne)
+    A = rng.normal(size=shape) + 1j * rng.normal(size=shape)
+    term = TorqueTerm("motor", ("c0", "c1"), np.zeros(2), ((fu, idx, A),), exact=True)
+    values = dict(PAPER_TABLE1.as_dict(), k_ground=0.0)
+    outputs = ("theta_m", "theta_l", "tau_s")
+    R = 50.0
+
+    def plain(vals):
+        P = plant_frf(vals, R, fu, outputs)  # (nu, ny)
+        W = A[..., :3] if per_output else A[..., None]
+        return np.einsum("bfey,fey->fyb", W, P[idx])
+
+    T, dT = term.columns(values, R, outputs, jacobian=True)
+    ref = plain(values)
+    assert np.allclose(T, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    for name in ("J_M", "K"):
+        h = 1e-6 * values[name]
+        up, dn = dict(values), dict(values)
+        up[name] += h
+        dn[name] -= h
+        num = (plain(up) - plain(dn)) / (2 * h)
+        assert np.allclose(dT[name], num, rtol=1e-5, atol=1e-6 * np.abs(num).max())
+
+
+def test_basis_columns_are_column_stack():
+    """Basis signals stored a signal at a time hold column_stack's values."""
+    from sysid.torque_terms import basis_columns
+
+    rng = np.random.default_rng(6)
+    a, rows = rng.normal(size=1000), rng.normal(size=(2, 1000))
+    out = basis_columns(a, rows)
+    assert out.shape == (1000, 3) and out.flags.f_contiguous
+    assert np.array_equal(out, np.column_stack([a, rows.T]))
