@@ -53,19 +53,38 @@ def irfft(X: np.ndarray, n: int | None = None, axis: int = -1) -> np.ndarray:
     return scipy.fft.irfft(X, n, axis=axis, workers=WORKERS)
 
 
-def _largest_prime_factor(n: int) -> int:
-    p, big = 2, 1
+def _slow_factor_sum(n: int) -> int:
+    """The sum of ``n``'s prime factors of at least :data:`SLOW_PRIME`, with their multiplicity."""
+    total, p = 0, 2
     while p * p <= n:
         while n % p == 0:
-            big, n = p, n // p
+            total += p if p >= SLOW_PRIME else 0
+            n //= p
         p += 1
-    return max(big, n) if n > 1 else big
+    return total + (n if n >= SLOW_PRIME else 0)
 
 
-#: Periods per record from whose largest prime factor on the period decomposition
-#: (:func:`periods_rfft`) replaces the FFT of the whole record, and the most periods it takes.
+#: Primes from which pocketfft's pass costs about ``p`` operations a sample; the decomposition's
+#: matrix product costs about ``P`` a sample, at a smaller constant (BLAS); it is taken while ``P``
+#: is at most DECOMPOSE_RATIO times the sum of those factors, and for at most MAX_DECOMPOSED periods.
 SLOW_PRIME = 11
+DECOMPOSE_RATIO = 4
 MAX_DECOMPOSED = 4096
+
+
+def decomposable(N: int, n_per: int) -> bool:
+    """Whether the record's DFT is faster by :func:`periods_rfft` than by one FFT of length ``N``:
+    whole periods whose count ``P`` is made of large primes (pocketfft's pass for a prime ``p``
+    costs ``~p N``; the decomposition's DFT across periods is a matrix product, done by BLAS, of
+    ``~P N``). One column of 20 000-sample periods, decomposition against pocketfft (load 2.8):
+    149 periods 0.066 against 0.135 s, 298 = 2 x 149 0.16 against 0.38 s, 447 = 3 x 149 0.47
+    against 0.92 s, 1009 0.53 against 3.9 s; but 899 = 29 x 31 (an hour's realization) 1.5
+    against 0.68 s and 1799 = 7 x 257 8.8 against 5.6 s, where the matrix product of ``P^2``
+    outgrows the passes of the factors."""
+    if N < LONG or n_per < 2 or N % n_per:
+        return False
+    P = N // n_per
+    return P <= MAX_DECOMPOSED and 0 < P <= DECOMPOSE_RATIO * _slow_factor_sum(P)
 
 
 class PeriodSpectrum:
@@ -110,20 +129,10 @@ def _twiddle(P: int, n_per: int) -> np.ndarray:
     return out
 
 
-def decomposable(N: int, n_per: int) -> bool:
-    """Whether the record's DFT is faster by :func:`periods_rfft` than by one FFT of length ``N``:
-    whole periods whose count has a large prime factor (pocketfft's pass for a prime ``p`` costs
-    ``~p N``; the decomposition's DFT across periods is a matrix product, done by BLAS)."""
-    if N < LONG or n_per < 2 or N % n_per:
-        return False
-    P = N // n_per
-    return P <= MAX_DECOMPOSED and _largest_prime_factor(P) >= SLOW_PRIME
-
-
 def periods_rfft(x: np.ndarray, n_per: int):
     """``rfft(x, axis=0)`` of a record of whole periods of ``n_per`` samples (``x`` (N,) or (N, ns)).
 
-    When the period count ``P`` has a large prime factor (:func:`decomposable`: 149 periods of a
+    When the period count ``P`` is made of large primes (:func:`decomposable`: 149 periods of a
     10-minute log), by the period decomposition (Cooley-Tukey with the factors ``P`` and
     ``n_per``): ``X(P l + r) = sum_m exp(-2 pi i (P l + r) m / N) Y_r(m)`` with ``Y_r(m) =
     sum_p x(p n_per + m) exp(-2 pi i r p / P)``, the DFT across the periods as a matrix product

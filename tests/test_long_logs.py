@@ -155,11 +155,14 @@ def test_period_decomposition_is_the_records_dft(periods, n_per, monkeypatch):
 
 
 def test_period_decomposition_only_where_it_is_faster():
-    """Whole periods whose count has a large prime factor, in long records: 149 periods of 20 000
-    samples yes; 150 or 128 periods, a record that is not whole periods, or a short one, no."""
+    """Whole periods whose count is made of large primes, in long records: 149, 298 or 1009
+    periods of 20 000 samples yes; 150 or 128 periods, 899 = 29 x 31 or 1799 = 7 x 257 (where
+    the matrix product outgrows the FFT's passes), a record that is not whole periods, or a short
+    one, no."""
     import sysid.longfft as longfft
 
-    assert longfft.decomposable(149 * 20000, 20000)
+    assert all(longfft.decomposable(P * 20000, 20000) for P in (149, 298, 447, 1009))
+    assert not longfft.decomposable(899 * 20000, 20000) and not longfft.decomposable(1799 * 20000, 20000)
     assert not longfft.decomposable(150 * 20000, 20000) and not longfft.decomposable(128 * 20000, 20000)
     assert not longfft.decomposable(149 * 20000 + 1, 20000) and not longfft.decomposable(149 * 100, 100)
     x = np.ones(150 * 20000)
