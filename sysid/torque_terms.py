@@ -25,6 +25,7 @@ from .twomass import plant_frf
 
 __all__ = [
     "TorqueTerm",
+    "basis_columns",
     "realization_rows",
 ]
 
@@ -96,20 +97,47 @@ class TorqueTerm:
             nb -= len(A)
         return tuple(out)
 
+    @cached_property
+    def _operators(self) -> tuple:
+        """Per group of :attr:`_evaluated`, the sums over each line's bins as sparse matrices: one
+        (nb nf, nu) matrix per output (per-output weights) or one for all, row ``b nf + f`` holding
+        ``A[b, f, e]`` at column ``idx[f, e]`` (repeated bins summed), so that ``W @ P(fu)`` is
+        ``sum_e A[b, f, e] P(fu[idx[f, e]])`` without gathering ``P`` at every (line, bin) pair:
+        on a long log's friction term (hundreds of bins a line) that gather was most of a fit's
+        model evaluations."""
+        from scipy.sparse import csr_matrix
+
+        ops = []
+        for fu, idx, A in self._evaluated:
+            nb, nf, ne = A.shape[:3]
+            rows = np.broadcast_to(np.arange(nb * nf).reshape(nb, nf, 1), (nb, nf, ne)).ravel()
+            cols = np.broadcast_to(idx, (nb, nf, ne)).ravel()
+            weights = [A[..., y] for y in range(A.shape[3] - 1)] if A.ndim == 4 else [A]
+            ops.append(tuple(csr_matrix((w.ravel(), (rows, cols)), shape=(nb * nf, len(fu))) for w in weights))
+        return tuple(ops)
+
     def columns(self, values: dict, R: float, outputs, jacobian: bool = False):
         """``(P h)`` (nf, ny, nb) at the plant ``values``, and with ``jacobian`` its derivatives
         (name -> (nf, ny, nb)) for the names of :func:`plant_frf`."""
         T, dT = [], []
         names = PARAMETER_NAMES + ("k_ground",)
-        for fu, idx, A in self._evaluated:
+        for (fu, idx, A), ops in zip(self._evaluated, self._operators):
             out = plant_frf(values, R, fu, outputs, source=self.side, jacobian=jacobian)
             P = out[0] if jacobian else out
-            per_output = A.ndim == 4
-            A = A[..., :-1] if per_output else A  # the weights per output
-            T.append(np.einsum("bfey,fey->fyb" if per_output else "bfe,fey->fyb", A, P[idx]))
+            nb, nf = A.shape[:2]
+            ny = P.shape[1]
+            if len(ops) == 1:  # the same weights for every output
+                T.append((ops[0] @ P).reshape(nb, nf, ny).transpose(1, 2, 0))
+            else:
+                T.append(np.stack([ops[y] @ P[:, y] for y in range(ny)], axis=0).reshape(ny, nb, nf).transpose(2, 0, 1))
             if jacobian:
                 D = np.stack([out[1][n] for n in names], axis=-1)  # (nu, ny, np)
-                dT.append(np.einsum("bfey,feyp->pfyb" if per_output else "bfe,feyp->pfyb", A, D[idx]))
+                n_p = D.shape[2]
+                if len(ops) == 1:
+                    dT.append((ops[0] @ D.reshape(len(fu), -1)).reshape(nb, nf, ny, n_p).transpose(3, 1, 2, 0))
+                else:
+                    dT.append(np.stack([ops[y] @ D[:, y, :] for y in range(ny)], axis=0)
+                              .reshape(ny, nb, nf, n_p).transpose(3, 2, 0, 1))
         T = np.concatenate(T, axis=-1)
         if not jacobian:
             return T
@@ -144,6 +172,20 @@ def _with_flat(A: np.ndarray, bins: np.ndarray, N: int, differences) -> np.ndarr
     return np.concatenate([A, A0[..., None]], axis=3)
 
 
+def basis_columns(*parts) -> np.ndarray:
+    """Basis signals, each (n,) or rows (m, n), as the columns of one (n, nb) array stored a signal
+    at a time (Fortran order): filled from rows without the strided copy of ``np.column_stack``
+    (on a long log, half a second for three signals), and each column contiguous for the FFTs of
+    :func:`sysid.longfft.periods_rfft` and the FRF estimators. The same values as ``column_stack``."""
+    rows = [np.atleast_2d(np.asarray(p, dtype=float)) for p in parts]
+    out = np.empty((sum(len(r) for r in rows), rows[0].shape[1]))
+    i = 0
+    for r in rows:
+        out[i : i + len(r)] = r
+        i += len(r)
+    return out.T
+
+
 @dataclass(frozen=True)
 class TorqueSpec:
     """A torque to model: its side, coefficient names, start values and basis signals per log."""
@@ -166,14 +208,14 @@ def friction_spec(logs, est: CoulombEstimate, f_max: float, params: TwoMassParam
         omega = friction_velocity(lg.signal(angle), lg.dt, f_max, kink)
         cols = [sign_triangle_mean(omega, kink)]  # the Coulomb basis exactly; the Stribeck shape by sub-samples
         cols += [stribeck_signal(omega, est.stribeck_velocity, kink)] if nb > 1 else []
-        signals.append(np.column_stack(cols))
+        signals.append(basis_columns(*cols))
     return TorqueSpec(est.side, est.names, est.coefficients, signals, (True,) * nb)
 
 
 def cogging_spec(logs, orders) -> TorqueSpec:
     """Cogging torque ``a_n sin(n theta_M) + b_n cos(n theta_M)`` of the given orders (per motor revolution)."""
     names = tuple(f"cogging{n}_{f}" for n in orders for f in ("sin", "cos"))
-    signals = [np.column_stack([f(n * lg.signal("theta_m")) for n in orders for f in (np.sin, np.cos)]) for lg in logs]
+    signals = [basis_columns(*[f(n * lg.signal("theta_m")) for n in orders for f in (np.sin, np.cos)]) for lg in logs]
     return TorqueSpec("motor", names, np.zeros(len(names)), signals, (False,) * len(names))
 
 
