@@ -232,7 +232,8 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
 
     The same as ``rng.uniform(-0.5, 0.5, len(u))[inv]`` with ``u, inv = np.unique(values,
     return_inverse=True)`` (NaNs one value, as there), with fewer temporaries of the record's
-    size: a sort permutation, the sorted values (which then take the draws), the rank of each.
+    size: a sort permutation, the sorted values, the draws in sorted order (each distinct value's
+    draw repeated over its run).
 
     Exact zeros, when they are many (e.g. a reference column that is 0 throughout), are one value:
     they are sorted as a single 0, and every zero gets its draw. The draws are the same, and the sort does not meet
@@ -271,12 +272,11 @@ def _sorted_draws(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         mask[first + 1 :] = False
     else:
         np.not_equal(aux[1:], aux[:-1], out=mask[1:])
-    rank = np.cumsum(mask, dtype=np.intp)
+    del aux
+    starts = np.flatnonzero(mask)  # where each distinct value starts in sorted order
     del mask
-    rank -= 1
-    u = rng.uniform(-0.5, 0.5, int(rank[-1]) + 1 if n else 0)
-    np.take(u, rank, out=aux)  # the draws in sorted order
-    del rank
+    u = rng.uniform(-0.5, 0.5, len(starts))
+    aux = np.repeat(u, np.diff(starts, append=n))  # the draws in sorted order
     draw = np.empty_like(aux)
     draw[perm] = aux
     return draw
