@@ -39,6 +39,8 @@ class Branches:
     rate_noise_var : float
         Variance of the noise of ``rate`` [rad^2/s^2]: robust variance of the
         rate minus a four times smoother rate, on labelled samples.
+    span : tuple of float or None
+        The 0.1 and 99.9 percentiles of the torsion the labels were found on [rad].
     """
 
     label: np.ndarray
@@ -46,6 +48,7 @@ class Branches:
     turns: np.ndarray
     threshold: float
     rate_noise_var: float = 0.0
+    span: tuple | None = None
 
 
 def _robust_sigma(x: np.ndarray) -> float:
@@ -195,7 +198,7 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     del seg, near
     seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
     rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
-    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
+    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise, span=(lo, hi))
 
 
 def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarray) -> tuple[np.ndarray, float]:
@@ -228,7 +231,7 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
         h, rate, r2 = 2 * h, r2, rate
 
 
-def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
+def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION, span=None) -> np.ndarray:
     """Branch labels kept only where the torsion has travelled ``fraction`` of its span since the
     smoothed rate last changed sign.
 
@@ -236,11 +239,17 @@ def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRA
     by sliding toward the other branch, which within a cell correlates with the rate and would
     pass for a rate-proportional torque; a viscous term acts everywhere, also far from reversals.
     """
-    lo, hi = np.percentile(x, [0.1, 99.9])
+    lo, hi = np.percentile(x, [0.1, 99.9]) if span is None else span  # span: those of x, when at hand
     sgn = np.sign(br.rate)
     change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
+    del sgn
     last = np.zeros(len(x), dtype=np.int64)
     last[change] = change
-    last = np.maximum.accumulate(last)
-    far = np.abs(x - x[last]) >= fraction * (hi - lo)
+    np.maximum.accumulate(last, out=last)
+    dist = x[last]  # the torsion at the last sign change, then the distance from it (in place)
+    del last
+    np.subtract(x, dist, out=dist)
+    np.abs(dist, out=dist)
+    far = dist >= fraction * (hi - lo)
+    del dist
     return np.where(far, br.label, 0).astype(np.int8)

@@ -520,7 +520,7 @@ def stiffness_from_arrays(
         x = np.asarray(x, float)
         y = np.asarray(y, float)
         br = detect_branches(x, dt)
-        lo, hi = np.percentile(x, [0.1, 99.9])
+        lo, hi = br.span  # np.percentile(x, [0.1, 99.9])
         edges = np.linspace(lo, hi, bins + 1)
         S = _cell_stats(x, y, br.rate, br.label, edges, full=False)
         g, m, _ = _midline(_branch_curves(S, 0.0), 0.5 * (edges[1:] + edges[:-1]))
@@ -532,17 +532,18 @@ def stiffness_from_arrays(
         t0, y0, ident = _centre(g, m)
         offsets.append({"dtheta0": t0, "tau0": y0, "identified": ident})
         prepared.append((x - t0, y - y0, br))
-    lo = min(float(np.percentile(p[0], 0.1)) for p in prepared)
-    hi = max(float(np.percentile(p[0], 99.9)) for p in prepared)
+    spans = [tuple(np.percentile(p[0], [0.1, 99.9])) for p in prepared]
+    lo = min(float(s[0]) for s in spans)
+    hi = max(float(s[1]) for s in spans)
     edges = np.linspace(lo, hi, bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
     S = None
     Sc = None
     nvar = 0.0
-    for x, y, br in prepared:
+    for (x, y, br), span in zip(prepared, spans):
         s = _cell_stats(x, y, br.rate, br.label, edges)
         S = s if S is None else _add_stats(S, s)
-        sc = _cell_stats(x, y, br.rate, settled_labels(x, br), edges)
+        sc = _cell_stats(x, y, br.rate, settled_labels(x, br, span=span), edges)
         Sc = sc if Sc is None else _add_stats(Sc, sc)
         nvar = max(nvar, br.rate_noise_var)
     c, c_sd, c_ident = _rate_coefficient(Sc, nvar)
