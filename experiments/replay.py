@@ -245,7 +245,7 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
     if n_zero > len(v) // 16:  # many: worth the compaction
         keep = ~zero
         w = np.empty(len(v) - n_zero + 1)
-        np.compress(keep, v, out=w[:-1])
+        w[:-1] = v[keep]  # (numpy's compress into an out array is 20 times slower)
         w[-1] = 0.0
         del v
         dw = _sorted_draws(w, rng)
