@@ -108,6 +108,11 @@ class SampleClock:
         return float(np.std(self.residual))
 
 
+def _peak(x: np.ndarray) -> float:
+    """``max |x|`` (NaN if any is NaN) without the temporary of ``np.abs``."""
+    return float(np.maximum(np.max(x), -np.min(x)))
+
+
 def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
     """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``.
 
@@ -128,7 +133,7 @@ def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
         if w is None:
             n = float(x.size)
             ms, mx = float(s.sum()) / n, float(x.sum()) / n
-            sc = s - ms
+            sc = s - ms if ms != 0.0 else s  # (regular slots centred: ms is exactly 0)
             np.subtract(x, mx, out=res)  # centred first: the sum of sc * x alone loses 1e-13
             b_new = float(np.dot(sc, res) / np.dot(sc, sc))
         else:
@@ -143,7 +148,7 @@ def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
         res -= a_new
         done = abs(b_new - b) <= 1e-15 * abs(b_new) and abs(a_new - a) <= 1e-12
         a, b = a_new, b_new
-        if float(np.max(np.abs(res))) <= _HUBER:
+        if _peak(res) <= _HUBER:
             w = None  # all weights 1: the next iteration would return this line
             break
         w = np.minimum(1.0, _HUBER / np.maximum(np.abs(res), 1e-300))
@@ -207,7 +212,8 @@ def _assign(x: np.ndarray) -> np.ndarray:
     return slots
 
 
-def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = "time", row=None) -> SampleClock:
+def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = "time", row=None,
+                      steps: np.ndarray | None = None) -> SampleClock:
     """Slots and period of the regular clock behind a log's stamps.
 
     Parameters
@@ -221,6 +227,8 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         Prefix of error messages (the file and the time column).
     row : callable, optional
         ``row(i)`` names sample ``i`` (0-based) in messages, e.g. with its file line.
+    steps : numpy.ndarray, optional
+        ``numpy.diff(stamps)``, when the caller has it.
 
     Returns
     -------
@@ -235,7 +243,7 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     """
     row = row if row is not None else (lambda i: f"sample {i}")
     t = np.asarray(stamps, dtype=float)
-    steps = np.diff(t)
+    steps = np.diff(t) if steps is None or len(steps) != t.size - 1 else steps
     T0 = 1.0 / fs if fs is not None else float(np.median(steps))
     x0 = t / T0
     # every |step / T0 - 1| < 0.5, from the extreme steps (division and subtraction are monotonic)
@@ -254,9 +262,13 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         )
     period = 1.0 / fs if fs is not None else period_fit
     offset = a * T0
-    residual = (t - offset - slots * period) / period
+    residual = t - offset  # (t - offset - slots * period) / period, with one temporary
+    on_clock = slots * period
+    residual -= on_clock
+    del on_clock
+    residual /= period
     regular = slots[-1] == slots.size - 1  # one slot per stamp (slots strictly increase): no gap
-    if regular and float(np.max(np.abs(residual))) < 0.49:
+    if regular and _peak(residual) < 0.49:
         double = 0  # each stamp nearest its own slot
     else:
         nearest = np.round((t - offset) / period).astype(np.int64)

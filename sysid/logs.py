@@ -581,9 +581,13 @@ def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
         ints = values.astype(np.int64)
         return (ints - ints[0]).astype(float) * factor, 0.0
     t = _numeric(path, series, column) if series is not None else values
-    if np.all(t == np.round(t)) and np.max(np.abs(t)) < 2.0**53:
-        return (t - t[0]) * factor, 0.0  # whole numbers (an integer column read as floats): as integers
-    return (t - t[0]) * factor, float(t[0]) * factor
+    head = t[:4096]  # float stamps in seconds tell at once that they are not whole numbers
+    rel = t - t[0]
+    if factor != 1.0:
+        rel *= factor
+    if np.all(head == np.round(head)) and np.all(t == np.round(t)) and np.max(np.abs(t)) < 2.0**53:
+        return rel, 0.0  # whole numbers (an integer column read as floats): as integers
+    return rel, float(t[0]) * factor
 
 
 def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
@@ -603,7 +607,7 @@ def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> Sa
             f"(row {i}, file line {i + 1}); expected strictly increasing time"
         )
     return reconstruct_clock(t, fs=fs, where=f"{path}: column {column!r}",
-                             row=lambda i: f"row {i + 1} (file line {i + 2})")
+                             row=lambda i: f"row {i + 1} (file line {i + 2})", steps=steps)
 
 
 def _on_clock(values: np.ndarray, clock: SampleClock) -> np.ndarray:
