@@ -322,50 +322,70 @@ def _lsim(A, B, C, D, U, limit, Y):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _lsim2(Mt, u0, u1, limit, y0, y1):  # pragma: no cover - compiled
-    """:func:`_lsim` for two inputs and two outputs, the rows of ``[[C, D], [A, B]]`` summed side by side.
+def _lsim_cols(Mt, us, limit, ys):  # pragma: no cover - compiled
+    """:func:`_lsim` on input and output columns, the rows of ``[[C, D], [A, B]]`` summed side by side.
 
-    ``Mt`` is that matrix transposed (a row per column of ``[x, u0, u1]``). Every output and
-    state is the same sum as in :func:`_lsim`, term by term in the same order, so the same
-    number; but the sums of all rows advance together, one column at a time (a vector
-    operation), instead of one row's chain of additions after another.
+    ``us`` and ``ys`` are tuples of 1-D arrays (the inputs, the outputs to write); ``Mt`` is
+    ``[[C, D], [A, B]]`` transposed (a row per column of ``[x, u]``). Every output and state is
+    the same sum as in :func:`_lsim`, term by term in the same order, so the same number; but
+    the sums of all rows advance together, one column at a time (a vector operation), instead
+    of one row's chain of additions after another, and no input matrix is stacked.
     """
     ncol, nrow = Mt.shape
-    n = nrow - 2
+    nu, ny = len(us), len(ys)
+    n = nrow - ny
     z = np.zeros(ncol)
     acc = np.empty(nrow)
-    N = u0.shape[0]
+    N = us[0].shape[0]
     for k in range(N):
-        z[n] = u0[k]
-        z[n + 1] = u1[k]
+        for j in range(nu):
+            z[n + j] = us[j][k]
         for i in range(nrow):
             acc[i] = 0.0
         for j in range(ncol):
             zj = z[j]
             for i in range(nrow):
                 acc[i] += Mt[j, i] * zj
-        y0[k] = acc[0]
-        y1[k] = acc[1]
+        for i in range(ny):
+            ys[i][k] = acc[i]
         if not abs(acc[0]) < limit:  # also stops on NaN
             return k
         for i in range(n):
-            z[i] = acc[i + 2]
+            z[i] = acc[ny + i]
     return N
 
 
-def lti_output(lti, U: np.ndarray) -> np.ndarray:
-    """Output of a :class:`sysid.lti.DiscreteLTI` (single output) over input rows ``U`` (N, n_inputs).
+def _inputs(*columns) -> tuple:
+    """Input columns for :func:`_lsim_cols`: contiguous float64, as read-only views (one array
+    type for the compiled tuple, whether a column came writable or not; no copy)."""
+    out = []
+    for c in columns:
+        v = np.ascontiguousarray(np.asarray(c, dtype=float)).view()
+        v.flags.writeable = False
+        out.append(v)
+    return tuple(out)
+
+
+def _stacked_t(A, B, C, D) -> np.ndarray:
+    """``[[C, D], [A, B]]`` transposed, contiguous (the matrix of :func:`_lsim_cols`)."""
+    return np.ascontiguousarray(np.vstack([np.hstack([C, D]), np.hstack([A, B])]).T, dtype=float)
+
+
+def lti_output(lti, U) -> np.ndarray:
+    """Output of a :class:`sysid.lti.DiscreteLTI` (single output) over input rows ``U`` (N, n_inputs),
+    or over a sequence of input columns (each N samples; no stacked copy).
 
     The same recursion as :meth:`sysid.lti.DiscreteLTI.run` and the simulator's kernel
     (``y = C x + D u``, then ``x = A x + B u``, zero initial state), compiled.
     """
-    U = np.ascontiguousarray(np.asarray(U, dtype=float).reshape(len(U), -1))
-    Y = np.full((len(U), 1), np.nan)
-    _lsim(
-        np.ascontiguousarray(lti.A), np.ascontiguousarray(lti.B), np.ascontiguousarray(lti.C),
-        np.ascontiguousarray(lti.D), U, np.inf, Y,
-    )
-    return Y[:, 0]
+    if isinstance(U, np.ndarray):
+        U = np.asarray(U, dtype=float).reshape(len(U), -1)
+        cols = _inputs(*(U[:, j] for j in range(U.shape[1])))
+    else:
+        cols = _inputs(*U)
+    y = np.full(len(cols[0]), np.nan)
+    _lsim_cols(_stacked_t(lti.A, lti.B, lti.C, lti.D), cols, np.inf, (y,))
+    return y
 
 
 def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, float]:
@@ -442,9 +462,8 @@ def linear_response(
     cl = closed_loop(plant, spec)
     if cl.C.shape[0] != 2 or cl.B.shape[1] != 2:
         raise InputError(f"linear_response: the closed loop has {cl.B.shape[1]} inputs and {cl.C.shape[0]} outputs, expected 2 and 2")
-    Mt = np.ascontiguousarray(np.vstack([np.hstack([cl.C, cl.D]), np.hstack([cl.A, cl.B])]).T, dtype=float)
     y0, y1 = np.empty(n), np.empty(n)  # written up to where the run stops; the rest is set to NaN below
-    k = _lsim2(Mt, np.ascontiguousarray(ref), np.ascontiguousarray(dl), _limit(ref, dl), y0, y1)
+    k = _lsim_cols(_stacked_t(cl.A, cl.B, cl.C, cl.D), _inputs(ref, dl), _limit(ref, dl), (y0, y1))
     diverged = k < n
     if diverged:
         y0[k:] = np.nan

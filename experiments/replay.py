@@ -296,7 +296,7 @@ def implementation_floor(spec: ControllerSpec, x: ReplayInputs, command: np.ndar
 
     ctl = build_controller(spec)
     sos = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l) if command is None else command
-    ss = lti_output(ctl.lti(), np.column_stack([x.tau_ref, x.tau_s, x.theta_m, x.theta_l]))
+    ss = lti_output(ctl.lti(), (x.tau_ref, x.tau_s, x.theta_m, x.theta_l))
     d = ss - sos
     if not np.all(np.isfinite(d)):
         return math.inf
