@@ -236,7 +236,7 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=N
         cand = cands[j]
         try:
             measured = _stribeck_basis(logs, frf, frf_options, cand, result.torques[est.names[0]][0], 0.0,
-                                       cand.stribeck_velocity, result.params, rows=rows)
+                                       cand.stribeck_velocity, result.params, rows=rows, derivative=False)
             friction = [TorqueTerm(est.side, cand.names, np.append([result.torques[n][0] for n in t.names], 0.0),
                                    measured.head(2)) if t.names == est.names else t for t in terms]
             alt = refit_from(frf, R, result, friction=friction, **kw)
@@ -338,20 +338,24 @@ def _stribeck_refine(logs, frf, frf_options, R, result, terms, est: CoulombEstim
 
 
 def _stribeck_basis(logs, frf: FRFData, frf_options: dict, est: CoulombEstimate, coulomb: float, dF: float, v: float,
-                    params, rows=None) -> TorqueTerm:
-    """The Coulomb basis, the Stribeck shape of velocity ``v`` and its ``d/d ln v``, measured as
-    the estimator of ``frf`` measures the outputs (:func:`build_torque_terms`), the crossings placed
-    with the kink of ``coulomb`` and ``dF``: the velocity's slope changes by ``2 (F_c + dF) dt / J``
-    there, and crossings placed with the Coulomb kink alone (a candidate starts at dF = 0) left
-    J_M 0.3 stddev high on the cobot bench."""
+                    params, rows=None, derivative: bool = True) -> TorqueTerm:
+    """The Coulomb basis, the Stribeck shape of velocity ``v`` and (``derivative``) its ``d/d ln v``,
+    measured as the estimator of ``frf`` measures the outputs (:func:`build_torque_terms`), the
+    crossings placed with the kink of ``coulomb`` and ``dF``: the velocity's slope changes by ``2 (F_c
+    + dF) dt / J`` there, and crossings placed with the Coulomb kink alone (a candidate starts at dF
+    = 0) left J_M 0.3 stddev high on the cobot bench. Without ``derivative`` (a candidate's test,
+    which uses the first two alone) the same two bases, bit for bit, at two thirds of the cost."""
     kinks, omegas = kinked_velocities(logs, frf, est, coulomb, dF, v, params)
-    names = est.names + (est.names[1] + "_dlnv",)
+    names = est.names + ((est.names[1] + "_dlnv",) if derivative else ())
+    rows_of_pair = slice(None) if derivative else slice(0, 1)
     signals = [basis_columns(sign_triangle_mean(om, kn),
-                             triangle_mean(lambda w: stribeck_pair(w, v), om, kink=kn, support=STRIBECK_SUPPORT * v))
+                             triangle_mean(lambda w: stribeck_pair(w, v)[rows_of_pair], om, kink=kn,
+                                           support=STRIBECK_SUPPORT * v))
                for om, kn in zip(omegas, kinks)]
     del omegas  # only the signals are measured
-    new = build_torque_terms(logs, [TorqueSpec(est.side, names, np.zeros(3), signals, (True,) * 3)], frf, frf_options,
-                             rows=rows)
+    nb = len(names)
+    new = build_torque_terms(logs, [TorqueSpec(est.side, names, np.zeros(nb), signals, (True,) * nb)], frf,
+                             frf_options, rows=rows)
     if not new:
         raise ConvergenceError("Stribeck velocity: the logs' FRF grids differ")
     return new[0]
