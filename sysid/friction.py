@@ -272,13 +272,21 @@ _FOURTH = {-2: 1 / 12, -1: -8 / 12, 1: 8 / 12, 2: -1 / 12}
 def _sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None):
     """:func:`sample_velocity` and its stencil (offset -> weight, times ``1 / dt``)."""
     x = np.asarray(theta, dtype=float)
-    om = np.gradient(x) / dt
+    om = np.gradient(x)
+    om /= dt
     if len(x) < 5 or f_max is None:
         return om, _CENTRAL
     truncation = (2 * math.pi * f_max * dt) ** 2 / 6 * float(np.std(om))
     if truncation <= 0.18 * angle_quantum(x) / dt:
         return om, _CENTRAL
-    om[2:-2] = (x[:-4] - x[4:] + 8.0 * (x[3:-1] - x[1:-3])) / (12.0 * dt)
+    # (x[:-4] - x[4:] + 8 (x[3:-1] - x[1:-3])) / (12 dt), the same operations into two buffers
+    eight = np.subtract(x[3:-1], x[1:-3])
+    eight *= 8.0
+    fourth = np.subtract(x[:-4], x[4:])
+    fourth += eight
+    del eight
+    fourth /= 12.0 * dt
+    om[2:-2] = fourth
     return om, _FOURTH
 
 
@@ -395,6 +403,24 @@ def _erf(x):
     return np.vectorize(math.erf, otypes=[float])(x) if np.ndim(x) else math.erf(float(x))
 
 
+#: Samples per piece of the whole-record passes of :func:`_sign_changes` and :func:`triangle_mean`'s
+#: selection: a piece's temporaries are reused from the heap, where a whole record's are fresh pages.
+PIECE = 1 << 20
+
+
+def _sign_changes(w: np.ndarray) -> np.ndarray:
+    """The intervals ``k`` where ``w[k] * w[k + 1] < 0``, the products taken a piece at a time."""
+    n = len(w) - 1
+    parts = [np.flatnonzero(w[s : min(s + PIECE, n)] * w[s + 1 : min(s + PIECE, n) + 1] < 0) + s
+             for s in range(0, max(n, 0), PIECE)]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
+
+
+def _padded(w: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """``w`` at indices ``i`` from -1 to ``len(w)``, the end samples repeated beyond the ends."""
+    return w[np.clip(i, 0, len(w) - 1)]
+
+
 def _crossings(w: np.ndarray, kink: Kink | None):
     """Where the velocity crosses zero between samples. Between samples the velocity is the cubic
     through the four samples around the interval ``[k, k+1]`` (``x`` in [0, 1]), and at a
@@ -412,9 +438,8 @@ def _crossings(w: np.ndarray, kink: Kink | None):
     the kink is limited), the velocity's change ``a`` over the interval and the cubic's
     coefficients ``q`` of the smooth part there.
     """
-    k = np.nonzero(w[:-1] * w[1:] < 0)[0]
-    pad = np.concatenate([w[:1], w, w[-1:]])
-    win = np.stack([pad[k], pad[k + 1], pad[k + 2], pad[k + 3]], axis=1)  # samples k-1 .. k+2
+    k = _sign_changes(w)
+    win = np.stack([_padded(w, k - 1), w[k], w[k + 1], _padded(w, k + 2)], axis=1)  # samples k-1 .. k+2
     sv = np.sign(w[k])
     a = np.abs(w[k + 1] - w[k])
     x = w[k] / (w[k] - w[k + 1]) if len(k) else np.zeros(0)
@@ -494,17 +519,17 @@ def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | 
     n = len(w)
     k, xc, sv, a, q = _crossings(w, kink)
     if support is not None:
-        near = np.minimum(np.abs(w[:-1]), np.abs(w[1:])) < support
+        near = np.concatenate([np.minimum(np.abs(w[s : min(s + PIECE, n - 1)]), np.abs(w[s + 1 : min(s + PIECE, n - 1) + 1]))
+                               < support for s in range(0, max(n - 1, 0), PIECE)] or [np.zeros(0, bool)])
         near[k] = True
         idx = np.flatnonzero(near)
     else:
         idx = np.arange(n - 1)
-    pad = np.concatenate([w[:1], w, w[-1:]])
     at = np.searchsorted(idx, k)  # the crossing intervals among idx (increasing)
     out = None
     for s in range(0, max(len(idx), 1), TRIANGLE_CHUNK):
         ii = idx[s : s + TRIANGLE_CHUNK]
-        c0, c1, c2, c3 = (np.array(v) for v in _cubic(pad[ii], pad[ii + 1], pad[ii + 2], pad[ii + 3]))
+        c0, c1, c2, c3 = (np.array(v) for v in _cubic(_padded(w, ii - 1), w[ii], w[ii + 1], _padded(w, ii + 2)))
         lo, hi = np.searchsorted(at, [s, s + len(ii)])
         loc = at[lo:hi] - s
         if hi > lo:

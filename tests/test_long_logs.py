@@ -216,3 +216,23 @@ def test_basis_columns_are_column_stack():
     out = basis_columns(a, rows)
     assert out.shape == (1000, 3) and out.flags.f_contiguous
     assert np.array_equal(out, np.column_stack([a, rows.T]))
+
+
+def test_friction_passes_in_pieces_equal_the_whole_record(monkeypatch):
+    """The crossings and the triangle means with their whole-record passes taken in small pieces
+    (sign changes, the selection near zero velocity) equal those of one piece, bit for bit, and the
+    sign changes are those of the plain product."""
+    import sysid.friction as fr
+
+    rng = np.random.default_rng(7)
+    w = np.cumsum(rng.normal(size=5001)) * 0.01
+    w[100:103] = 0.0  # a rest: no sign change through zeros
+    plain_k = np.flatnonzero(w[:-1] * w[1:] < 0)
+    whole = fr._crossings(w, None), fr.triangle_mean(lambda v: fr.stribeck_pair(v, 0.05), w, support=0.35)
+    monkeypatch.setattr(fr, "PIECE", 64)
+    assert np.array_equal(fr._sign_changes(w), plain_k)
+    pieces = fr._crossings(w, None), fr.triangle_mean(lambda v: fr.stribeck_pair(v, 0.05), w, support=0.35)
+    for a, b in zip(whole[0], pieces[0]):
+        assert np.array_equal(a, b)
+    assert np.array_equal(whole[1], pieces[1])
+    assert fr._sign_changes(w[:1]).size == 0
