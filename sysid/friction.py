@@ -279,14 +279,16 @@ def _sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None):
     truncation = (2 * math.pi * f_max * dt) ** 2 / 6 * float(np.std(om))
     if truncation <= 0.18 * angle_quantum(x) / dt:
         return om, _CENTRAL
-    # (x[:-4] - x[4:] + 8 (x[3:-1] - x[1:-3])) / (12 dt), the same operations into two buffers
-    eight = np.subtract(x[3:-1], x[1:-3])
-    eight *= 8.0
-    fourth = np.subtract(x[:-4], x[4:])
-    fourth += eight
-    del eight
-    fourth /= 12.0 * dt
-    om[2:-2] = fourth
+    # (x[:-4] - x[4:] + 8 (x[3:-1] - x[1:-3])) / (12 dt), the same operations a piece at a time
+    # into om (its buffers reused: a whole record's temporaries are fresh pages)
+    m = len(x) - 4
+    for s in range(0, m, PIECE):
+        e = min(s + PIECE, m)
+        eight = np.subtract(x[s + 3 : e + 3], x[s + 1 : e + 1])
+        eight *= 8.0
+        fourth = np.subtract(x[s:e], x[s + 4 : e + 4], out=om[s + 2 : e + 2])
+        fourth += eight
+        fourth /= 12.0 * dt
     return om, _FOURTH
 
 
@@ -307,23 +309,24 @@ def friction_velocity(theta: np.ndarray, dt: float, f_max: float | None = None, 
     offsets = np.array(list(stencil), dtype=float)
     weights = np.array([stencil[j] for j in stencil])
     reach = int(np.max(np.abs(offsets))) + 2  # the Stribeck part of V is curved a little further
+    corr, out = np.empty_like(om0), np.empty_like(om0)  # reused by both passes (no fresh pages)
     for _ in range(2):
         k, xc, sv, a, _ = _crossings(om, kink)
         tc = k + xc
-        corr = np.zeros_like(om)
+        corr.fill(0.0)
         for i0 in range(1 - reach, reach + 1):
             i = k + i0
             ok = (i >= reach) & (i < len(om) - reach)
             u = i[:, None] + offsets[None, :] - tc[:, None]
             err = sv * (kink.theta(u, a[:, None]) @ weights - kink.v(i - tc, a))
             np.add.at(corr, i[ok], err[ok])
-        om = om0 - corr
+        om = np.subtract(om0, corr, out=out)
         # a sample the stencil saw at rest (an angle that did not change, om0 = 0) keeps its zero
         # where the correction is rounding alone (a Coulomb kink's one-sided stencils are exact
         # for its quadratic, so their error is zero but for ~1e-16 of the kink): otherwise its
         # sign, and with it the friction's basis there, would follow the rounding of the kink's
         # parameters, and a change of 1e-14 in J_M moved the fit by 0.1 stddev
-        om[np.abs(om) <= _REST_TOL * kink.jump] = 0.0
+        om[np.abs(om, out=corr) <= _REST_TOL * kink.jump] = 0.0
     return om
 
 
@@ -691,10 +694,12 @@ def kinked_velocities(logs, frf: FRFData, est: CoulombEstimate, coulomb: float, 
     return kinks, [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
 
 
-def stribeck_shapes(omega: np.ndarray, velocities) -> np.ndarray:
-    """``sign(omega) exp(-(omega / v)^2)`` for each ``v``, rows (len(velocities), n)."""
+def stribeck_shapes(omega: np.ndarray, velocities, out: np.ndarray | None = None) -> np.ndarray:
+    """``sign(omega) exp(-(omega / v)^2)`` for each ``v``, rows (len(velocities), n); into ``out``
+    when given (a buffer reused over a long log's pieces)."""
     w2, sg = omega**2, np.sign(omega)
-    out = np.empty((len(velocities), len(omega)))
+    if out is None or out.shape != (len(velocities), len(omega)):
+        out = np.empty((len(velocities), len(omega)))
     for j, v in enumerate(velocities):
         # exponents clipped at -50 (exp -50 ~ 2e-22): underflow to subnormals is slow
         np.exp(np.maximum(w2 * (-1.0 / v**2), -50.0), out=out[j])

@@ -221,7 +221,13 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=N
         angle = "theta_m" if est.side == "motor" else "theta_l"
         velocities = [c.stribeck_velocity for c in cands]
         omegas = [sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]) for lg in logs]
-        Hq = _quick_frf(logs, frf, [lambda rows, om=om: stribeck_shapes(om[rows], velocities) for om in omegas])
+        buffer = [None]  # the pieces' shapes into one array, reused (the quick FRF keeps only their sums)
+
+        def shapes(rows, om, buffer=buffer):
+            buffer[0] = stribeck_shapes(om[rows], velocities, out=buffer[0])
+            return buffer[0]
+
+        Hq = _quick_frf(logs, frf, [lambda rows, om=om: shapes(rows, om) for om in omegas])
         del omegas  # a whole-log velocity per log: not kept through the candidate's refits below
         if Hq is None:
             continue
