@@ -269,10 +269,23 @@ _REST_TOL = 1e-10
 _FOURTH = {-2: 1 / 12, -1: -8 / 12, 1: 8 / 12, 2: -1 / 12}
 
 
+def _central_difference(x: np.ndarray) -> np.ndarray:
+    """``np.gradient(x)`` (unit spacing, first order at the ends), the same operations written into
+    its output: numpy's makes a whole-record temporary on the way."""
+    if len(x) < 2:
+        return np.gradient(x)  # too short: numpy says so
+    om = np.empty_like(x)
+    np.subtract(x[2:], x[:-2], out=om[1:-1])
+    om[1:-1] /= 2.0
+    om[0] = x[1] - x[0]
+    om[-1] = x[-1] - x[-2]
+    return om
+
+
 def _sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None):
     """:func:`sample_velocity` and its stencil (offset -> weight, times ``1 / dt``)."""
     x = np.asarray(theta, dtype=float)
-    om = np.gradient(x)
+    om = _central_difference(x)
     om /= dt
     if len(x) < 5 or f_max is None:
         return om, _CENTRAL

@@ -236,3 +236,13 @@ def test_friction_passes_in_pieces_equal_the_whole_record(monkeypatch):
         assert np.array_equal(a, b)
     assert np.array_equal(whole[1], pieces[1])
     assert fr._sign_changes(w[:1]).size == 0
+
+
+def test_central_difference_is_numpys_gradient():
+    """The velocity's central difference written into its output is np.gradient bit for bit."""
+    from sysid.friction import _central_difference
+
+    rng = np.random.default_rng(8)
+    for n in (2, 3, 5, 1001):
+        x = np.cumsum(rng.normal(size=n))
+        assert np.array_equal(_central_difference(x), np.gradient(x))
