@@ -505,10 +505,9 @@ def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarra
     (:func:`interval_mean`) is exact only for a single integrator.
     """
     w = np.asarray(omega, dtype=float)
-    s = np.sign(w)
-    out = s.copy()
+    out = np.sign(w)
     k, x, _, _, _ = _crossings(w, kink)
-    sk, sk1 = s[k], s[k + 1]
+    sk, sk1 = np.sign(w[k]), np.sign(w[k + 1])  # before the adds below change out there
     # interval [k, k+1] with the crossing at x: weight 1 - x' towards t_k, x' towards t_(k+1);
     # without a crossing each end would get half its own sign (already in ``out``)
     np.add.at(out, k, sk * (x - x**2 / 2) + sk1 * (1 - x) ** 2 / 2 - sk / 2)
