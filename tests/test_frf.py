@@ -272,6 +272,16 @@ def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_si
         assert np.array_equal(A_u[~above], A_all[~above]) and not np.allclose(A_u[above], A_all[above])
 
 
+
+def _log_multisine(rng, n_per: int, P: int):
+    """A 40-line log-spaced multisine of random phases (rms 0.3), ``P`` periods of ``n_per``
+    samples, and its lines."""
+    lines = np.unique(np.round(np.geomspace(1, 120, 40)).astype(int))
+    k = np.arange(n_per)
+    u1 = sum(np.cos(2 * np.pi * line * k / n_per + rng.uniform(0, 2 * np.pi)) for line in lines)
+    return np.tile(u1 * 0.3 / u1.std(), P), lines
+
+
 def test_noise_covariance_at_the_lowest_lines_of_a_free_joint():
     """A free joint (the motor angle a double integrator of the torque, the load angle behind a
     resonance, a torque sensor) with white torque noise at the input: the angles' noise and their
@@ -282,10 +292,7 @@ def test_noise_covariance_at_the_lowest_lines_of_a_free_joint():
     above, within 4 standard errors of a variance from 60 runs (0.23 over the 5 lowest lines)."""
     rng = np.random.default_rng(3)
     n_per, P, drop, runs = 400, 8, 2, 60
-    lines = np.unique(np.round(np.geomspace(1, 120, 40)).astype(int))
-    k = np.arange(n_per)
-    u1 = sum(np.cos(2 * np.pi * line * k / n_per + rng.uniform(0, 2 * np.pi)) for line in lines)
-    u = np.tile(u1 * 0.3 / u1.std(), P)
+    u, lines = _log_multisine(rng, n_per, P)
     r, th = 0.97, 2 * np.pi * 0.06
     res_b, res_a = [1 - 2 * r * np.cos(th) + r * r], [1.0, -2 * r * np.cos(th), r * r]
     G, C = [], []
@@ -322,10 +329,7 @@ def test_differences_stop_where_they_would_tilt_one_signal_against_another():
     with 40 runs the eigenvalues of two shapes that agree scatter by about 2 sqrt(2 / 39) = 0.45."""
     rng = np.random.default_rng(3)
     n_per, P, drop, runs = 400, 8, 2, 40
-    lines = np.unique(np.round(np.geomspace(1, 120, 40)).astype(int))
-    k = np.arange(n_per)
-    u1 = sum(np.cos(2 * np.pi * line * k / n_per + rng.uniform(0, 2 * np.pi)) for line in lines)
-    u = np.tile(u1 * 0.3 / u1.std(), P)
+    u, lines = _log_multisine(rng, n_per, P)
     out = {"extent": ([], []), "everywhere": ([], [])}
     for _ in range(runs):
         tq = u + 0.05 * rng.standard_normal(len(u))
