@@ -272,7 +272,6 @@ def test_leakage_map_gives_the_estimate_of_any_plant_driven_by_a_non_periodic_si
         assert np.array_equal(A_u[~above], A_all[~above]) and not np.allclose(A_u[above], A_all[above])
 
 
-
 def _log_multisine(rng, n_per: int, P: int):
     """A 40-line log-spaced multisine of random phases (rms 0.3), ``P`` periods of ``n_per``
     samples, and its lines."""
