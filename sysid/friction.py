@@ -269,16 +269,39 @@ _REST_TOL = 1e-10
 _FOURTH = {-2: 1 / 12, -1: -8 / 12, 1: 8 / 12, 2: -1 / 12}
 
 
+def _central_difference(x: np.ndarray) -> np.ndarray:
+    """``np.gradient(x)`` (unit spacing, first order at the ends), the same operations written into
+    its output: numpy's makes a whole-record temporary on the way."""
+    if len(x) < 2:
+        return np.gradient(x)  # too short: numpy says so
+    om = np.empty_like(x)
+    np.subtract(x[2:], x[:-2], out=om[1:-1])
+    om[1:-1] /= 2.0
+    om[0] = x[1] - x[0]
+    om[-1] = x[-1] - x[-2]
+    return om
+
+
 def _sample_velocity(theta: np.ndarray, dt: float, f_max: float | None = None):
     """:func:`sample_velocity` and its stencil (offset -> weight, times ``1 / dt``)."""
     x = np.asarray(theta, dtype=float)
-    om = np.gradient(x) / dt
+    om = _central_difference(x)
+    om /= dt
     if len(x) < 5 or f_max is None:
         return om, _CENTRAL
     truncation = (2 * math.pi * f_max * dt) ** 2 / 6 * float(np.std(om))
     if truncation <= 0.18 * angle_quantum(x) / dt:
         return om, _CENTRAL
-    om[2:-2] = (x[:-4] - x[4:] + 8.0 * (x[3:-1] - x[1:-3])) / (12.0 * dt)
+    # (x[:-4] - x[4:] + 8 (x[3:-1] - x[1:-3])) / (12 dt), the same operations a piece at a time
+    # into om (its buffers reused: a whole record's temporaries are fresh pages)
+    m = len(x) - 4
+    for s in range(0, m, PIECE):
+        e = min(s + PIECE, m)
+        eight = np.subtract(x[s + 3 : e + 3], x[s + 1 : e + 1])
+        eight *= 8.0
+        fourth = np.subtract(x[s:e], x[s + 4 : e + 4], out=om[s + 2 : e + 2])
+        fourth += eight
+        fourth /= 12.0 * dt
     return om, _FOURTH
 
 
@@ -299,23 +322,24 @@ def friction_velocity(theta: np.ndarray, dt: float, f_max: float | None = None, 
     offsets = np.array(list(stencil), dtype=float)
     weights = np.array([stencil[j] for j in stencil])
     reach = int(np.max(np.abs(offsets))) + 2  # the Stribeck part of V is curved a little further
+    corr, out = np.empty_like(om0), np.empty_like(om0)  # reused by both passes (no fresh pages)
     for _ in range(2):
         k, xc, sv, a, _ = _crossings(om, kink)
         tc = k + xc
-        corr = np.zeros_like(om)
+        corr.fill(0.0)
         for i0 in range(1 - reach, reach + 1):
             i = k + i0
             ok = (i >= reach) & (i < len(om) - reach)
             u = i[:, None] + offsets[None, :] - tc[:, None]
             err = sv * (kink.theta(u, a[:, None]) @ weights - kink.v(i - tc, a))
             np.add.at(corr, i[ok], err[ok])
-        om = om0 - corr
+        om = np.subtract(om0, corr, out=out)
         # a sample the stencil saw at rest (an angle that did not change, om0 = 0) keeps its zero
         # where the correction is rounding alone (a Coulomb kink's one-sided stencils are exact
         # for its quadratic, so their error is zero but for ~1e-16 of the kink): otherwise its
         # sign, and with it the friction's basis there, would follow the rounding of the kink's
         # parameters, and a change of 1e-14 in J_M moved the fit by 0.1 stddev
-        om[np.abs(om) <= _REST_TOL * kink.jump] = 0.0
+        om[np.abs(om, out=corr) <= _REST_TOL * kink.jump] = 0.0
     return om
 
 
@@ -395,6 +419,24 @@ def _erf(x):
     return np.vectorize(math.erf, otypes=[float])(x) if np.ndim(x) else math.erf(float(x))
 
 
+#: Samples per piece of the whole-record passes of :func:`_sign_changes` and :func:`triangle_mean`'s
+#: selection: a piece's temporaries are reused from the heap, where a whole record's are fresh pages.
+PIECE = 1 << 20
+
+
+def _sign_changes(w: np.ndarray) -> np.ndarray:
+    """The intervals ``k`` where ``w[k] * w[k + 1] < 0``, the products taken a piece at a time."""
+    n = len(w) - 1
+    parts = [np.flatnonzero(w[s : min(s + PIECE, n)] * w[s + 1 : min(s + PIECE, n) + 1] < 0) + s
+             for s in range(0, max(n, 0), PIECE)]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
+
+
+def _padded(w: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """``w`` at indices ``i`` from -1 to ``len(w)``, the end samples repeated beyond the ends."""
+    return w[np.clip(i, 0, len(w) - 1)]
+
+
 def _crossings(w: np.ndarray, kink: Kink | None):
     """Where the velocity crosses zero between samples. Between samples the velocity is the cubic
     through the four samples around the interval ``[k, k+1]`` (``x`` in [0, 1]), and at a
@@ -412,9 +454,8 @@ def _crossings(w: np.ndarray, kink: Kink | None):
     the kink is limited), the velocity's change ``a`` over the interval and the cubic's
     coefficients ``q`` of the smooth part there.
     """
-    k = np.nonzero(w[:-1] * w[1:] < 0)[0]
-    pad = np.concatenate([w[:1], w, w[-1:]])
-    win = np.stack([pad[k], pad[k + 1], pad[k + 2], pad[k + 3]], axis=1)  # samples k-1 .. k+2
+    k = _sign_changes(w)
+    win = np.stack([_padded(w, k - 1), w[k], w[k + 1], _padded(w, k + 2)], axis=1)  # samples k-1 .. k+2
     sv = np.sign(w[k])
     a = np.abs(w[k + 1] - w[k])
     x = w[k] / (w[k] - w[k + 1]) if len(k) else np.zeros(0)
@@ -464,10 +505,9 @@ def sign_triangle_mean(omega: np.ndarray, kink: Kink | None = None) -> np.ndarra
     (:func:`interval_mean`) is exact only for a single integrator.
     """
     w = np.asarray(omega, dtype=float)
-    s = np.sign(w)
-    out = s.copy()
+    out = np.sign(w)
     k, x, _, _, _ = _crossings(w, kink)
-    sk, sk1 = s[k], s[k + 1]
+    sk, sk1 = np.sign(w[k]), np.sign(w[k + 1])  # before the adds below change out there
     # interval [k, k+1] with the crossing at x: weight 1 - x' towards t_k, x' towards t_(k+1);
     # without a crossing each end would get half its own sign (already in ``out``)
     np.add.at(out, k, sk * (x - x**2 / 2) + sk1 * (1 - x) ** 2 / 2 - sk / 2)
@@ -494,17 +534,17 @@ def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | 
     n = len(w)
     k, xc, sv, a, q = _crossings(w, kink)
     if support is not None:
-        near = np.minimum(np.abs(w[:-1]), np.abs(w[1:])) < support
+        near = np.concatenate([np.minimum(np.abs(w[s : min(s + PIECE, n - 1)]), np.abs(w[s + 1 : min(s + PIECE, n - 1) + 1]))
+                               < support for s in range(0, max(n - 1, 0), PIECE)] or [np.zeros(0, bool)])
         near[k] = True
         idx = np.flatnonzero(near)
     else:
         idx = np.arange(n - 1)
-    pad = np.concatenate([w[:1], w, w[-1:]])
     at = np.searchsorted(idx, k)  # the crossing intervals among idx (increasing)
     out = None
     for s in range(0, max(len(idx), 1), TRIANGLE_CHUNK):
         ii = idx[s : s + TRIANGLE_CHUNK]
-        c0, c1, c2, c3 = (np.array(v) for v in _cubic(pad[ii], pad[ii + 1], pad[ii + 2], pad[ii + 3]))
+        c0, c1, c2, c3 = (np.array(v) for v in _cubic(_padded(w, ii - 1), w[ii], w[ii + 1], _padded(w, ii + 2)))
         lo, hi = np.searchsorted(at, [s, s + len(ii)])
         loc = at[lo:hi] - s
         if hi > lo:
@@ -666,10 +706,12 @@ def kinked_velocities(logs, frf: FRFData, est: CoulombEstimate, coulomb: float, 
     return kinks, [friction_velocity(lg.signal(angle), lg.dt, frf.f[-1], kn) for lg, kn in zip(logs, kinks)]
 
 
-def stribeck_shapes(omega: np.ndarray, velocities) -> np.ndarray:
-    """``sign(omega) exp(-(omega / v)^2)`` for each ``v``, rows (len(velocities), n)."""
+def stribeck_shapes(omega: np.ndarray, velocities, out: np.ndarray | None = None) -> np.ndarray:
+    """``sign(omega) exp(-(omega / v)^2)`` for each ``v``, rows (len(velocities), n); into ``out``
+    when given (a buffer reused over a long log's pieces)."""
     w2, sg = omega**2, np.sign(omega)
-    out = np.empty((len(velocities), len(omega)))
+    if out is None or out.shape != (len(velocities), len(omega)):
+        out = np.empty((len(velocities), len(omega)))
     for j, v in enumerate(velocities):
         # exponents clipped at -50 (exp -50 ~ 2e-22): underflow to subnormals is slow
         np.exp(np.maximum(w2 * (-1.0 / v**2), -50.0), out=out[j])
