@@ -31,6 +31,7 @@ from numba import njit
 from experiments.analysis import closed_loop
 from experiments.controllers import ControllerSpec, Nominal, PIDGains, build_controller
 from sysid import simulator as sim
+from sysid.decimate import MAX_POINTS, envelope_index
 from sysid.errors import InputError
 from sysid.model import TwoMassParams
 
@@ -265,6 +266,22 @@ class Response:
     peak_tau_s: float
     window: slice
     saturation: float = 0.0
+    #: Samples of the run when ``t``, ``tau_s`` and ``tau_m`` hold only those of its joint
+    #: torque's min/max envelope (:meth:`for_figures`); None when they hold every sample.
+    samples: int | None = None
+
+    def for_figures(self, max_points: int = MAX_POINTS) -> "Response":
+        """This response with ``t``, ``tau_s`` and ``tau_m`` at the samples of the joint torque's
+        min/max envelope (:func:`sysid.decimate.envelope_index`, at most about ``max_points``):
+        the curve a figure draws, the same as from every sample. The figures of the run (RMS,
+        peak, saturation, divergence) stay those of the whole run; ``window`` then spans the kept
+        samples. A response that short already is returned as it is.
+        """
+        idx = envelope_index(self.tau_s, max_points)
+        if idx is None:
+            return self
+        return Response(self.t[idx], self.tau_s[idx], self.tau_m[idx], self.diverged, self.rms_tau_s,
+                        self.peak_tau_s, slice(None), self.saturation, len(self.t))
 
     @property
     def unstable(self) -> bool:
@@ -304,19 +321,71 @@ def _lsim(A, B, C, D, U, limit, Y):  # pragma: no cover - compiled
     return N
 
 
-def lti_output(lti, U: np.ndarray) -> np.ndarray:
-    """Output of a :class:`sysid.lti.DiscreteLTI` (single output) over input rows ``U`` (N, n_inputs).
+@njit(cache=True, nogil=True)
+def _lsim_cols(Mt, us, limit, ys):  # pragma: no cover - compiled
+    """:func:`_lsim` on input and output columns, the rows of ``[[C, D], [A, B]]`` summed side by side.
+
+    ``us`` and ``ys`` are tuples of 1-D arrays (the inputs, the outputs to write); ``Mt`` is
+    ``[[C, D], [A, B]]`` transposed (a row per column of ``[x, u]``). Every output and state is
+    the same sum as in :func:`_lsim`, term by term in the same order, so the same number; but
+    the sums of all rows advance together, one column at a time (a vector operation), instead
+    of one row's chain of additions after another, and no input matrix is stacked.
+    """
+    ncol, nrow = Mt.shape
+    nu, ny = len(us), len(ys)
+    n = nrow - ny
+    z = np.zeros(ncol)
+    acc = np.empty(nrow)
+    N = us[0].shape[0]
+    for k in range(N):
+        for j in range(nu):
+            z[n + j] = us[j][k]
+        for i in range(nrow):
+            acc[i] = 0.0
+        for j in range(ncol):
+            zj = z[j]
+            for i in range(nrow):
+                acc[i] += Mt[j, i] * zj
+        for i in range(ny):
+            ys[i][k] = acc[i]
+        if not abs(acc[0]) < limit:  # also stops on NaN
+            return k
+        for i in range(n):
+            z[i] = acc[ny + i]
+    return N
+
+
+def _inputs(*columns) -> tuple:
+    """Input columns for :func:`_lsim_cols`: contiguous float64, as read-only views (one array
+    type for the compiled tuple, whether a column came writable or not; no copy)."""
+    out = []
+    for c in columns:
+        v = np.ascontiguousarray(np.asarray(c, dtype=float)).view()
+        v.flags.writeable = False
+        out.append(v)
+    return tuple(out)
+
+
+def _stacked_t(A, B, C, D) -> np.ndarray:
+    """``[[C, D], [A, B]]`` transposed, contiguous (the matrix of :func:`_lsim_cols`)."""
+    return np.ascontiguousarray(np.vstack([np.hstack([C, D]), np.hstack([A, B])]).T, dtype=float)
+
+
+def lti_output(lti, U) -> np.ndarray:
+    """Output of a :class:`sysid.lti.DiscreteLTI` (single output) over input rows ``U`` (N, n_inputs),
+    or over a sequence of input columns (each N samples; no stacked copy).
 
     The same recursion as :meth:`sysid.lti.DiscreteLTI.run` and the simulator's kernel
     (``y = C x + D u``, then ``x = A x + B u``, zero initial state), compiled.
     """
-    U = np.ascontiguousarray(np.asarray(U, dtype=float).reshape(len(U), -1))
-    Y = np.full((len(U), 1), np.nan)
-    _lsim(
-        np.ascontiguousarray(lti.A), np.ascontiguousarray(lti.B), np.ascontiguousarray(lti.C),
-        np.ascontiguousarray(lti.D), U, np.inf, Y,
-    )
-    return Y[:, 0]
+    if isinstance(U, np.ndarray):
+        U = np.asarray(U, dtype=float).reshape(len(U), -1)
+        cols = _inputs(*(U[:, j] for j in range(U.shape[1])))
+    else:
+        cols = _inputs(*U)
+    y = np.full(len(cols[0]), np.nan)
+    _lsim_cols(_stacked_t(lti.A, lti.B, lti.C, lti.D), cols, np.inf, (y,))
+    return y
 
 
 def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, float]:
@@ -325,7 +394,7 @@ def _stats(tau_s: np.ndarray, window: slice, diverged: bool) -> tuple[float, flo
     w = tau_s[window]
     if w.size == 0:
         w = tau_s
-    return float(np.sqrt(np.mean(w * w))), float(np.max(np.abs(w)))
+    return float(np.sqrt(np.dot(w, w) / w.size)), _peak(w)  # no temporaries of the record's size
 
 
 def _peak(x) -> float:
@@ -391,18 +460,17 @@ def linear_response(
     if ref.shape != (n,) or dl.shape != (n,):
         raise InputError(f"linear_response: tau_ref and d_l must have {n} samples")
     cl = closed_loop(plant, spec)
-    U = np.ascontiguousarray(np.column_stack([ref, dl]))
-    Y = np.empty((n, 2))  # _lsim writes every row up to where it stops; the rest is set to NaN below
-    k = _lsim(
-        np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
-        np.ascontiguousarray(cl.D), U, _limit(ref, dl), Y,
-    )
+    if cl.C.shape[0] != 2 or cl.B.shape[1] != 2:
+        raise InputError(f"linear_response: the closed loop has {cl.B.shape[1]} inputs and {cl.C.shape[0]} outputs, expected 2 and 2")
+    y0, y1 = np.empty(n), np.empty(n)  # written up to where the run stops; the rest is set to NaN below
+    k = _lsim_cols(_stacked_t(cl.A, cl.B, cl.C, cl.D), _inputs(ref, dl), _limit(ref, dl), (y0, y1))
     diverged = k < n
     if diverged:
-        Y[k:] = np.nan
+        y0[k:] = np.nan
+        y1[k:] = np.nan
     t = _time_axis(n, spec.sample_time)
-    rms, peak = _stats(Y[:, 0], window, diverged)
-    return Response(t, Y[:, 0], Y[:, 1], bool(diverged), rms, peak, window)
+    rms, peak = _stats(y0, window, diverged)
+    return Response(t, y0, y1, bool(diverged), rms, peak, window)
 
 
 def bench_response(

@@ -39,6 +39,8 @@ class Branches:
     rate_noise_var : float
         Variance of the noise of ``rate`` [rad^2/s^2]: robust variance of the
         rate minus a four times smoother rate, on labelled samples.
+    span : tuple of float or None
+        The 0.1 and 99.9 percentiles of the torsion the labels were found on [rad].
     """
 
     label: np.ndarray
@@ -46,6 +48,7 @@ class Branches:
     turns: np.ndarray
     threshold: float
     rate_noise_var: float = 0.0
+    span: tuple | None = None
 
 
 def _robust_sigma(x: np.ndarray) -> float:
@@ -179,18 +182,23 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     turns[0] = 0
     turns[-1] = n - 1
     # the segment of each sample: j where turns[j] <= k < turns[j + 1], the last sample in the last
-    seg = np.repeat(np.arange(len(turns) - 1), np.diff(turns))
-    seg = np.append(seg, len(turns) - 2)
+    counts = np.diff(turns)
+    counts[-1] += 1
+    seg = np.repeat(np.arange(len(turns) - 1), counts)
     xt = xd[np.asarray(turns_d)]
     direction = np.sign(np.diff(xt))
-    label = direction[seg].astype(np.int8)
-    start_level = xt[:-1][seg]
-    near = np.abs(x - start_level) < transition * span
+    label = direction.astype(np.int8)[seg]
+    dist = xt[:-1][seg]  # the segment's start level, then the distance from it (in place)
+    np.subtract(x, dist, out=dist)
+    np.abs(dist, out=dist)
+    near = dist < transition * span
+    del dist
     near &= seg > 0  # the log's first sample is not a reversal
     label[near] = 0
+    del seg, near
     seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
     rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
-    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise)
+    return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise, span=(lo, hi))
 
 
 def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarray) -> tuple[np.ndarray, float]:
@@ -211,7 +219,11 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
         d = dr[use]
         if len(d) == 0:
             return rate, 0.0
-        noise = (1.4826 * float(np.median(np.abs(d - np.median(d))))) ** 2
+        # the median absolute deviation, in place on the gathered copy (a median does not depend on
+        # the order the partition leaves)
+        d -= np.median(d, overwrite_input=True)
+        np.abs(d, out=d)
+        noise = (1.4826 * float(np.median(d, overwrite_input=True))) ** 2
         del d
         spread = float(np.var(rate[use]))
         if noise <= 0.05 * spread or 2 * h > hmax:
@@ -219,7 +231,7 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
         h, rate, r2 = 2 * h, r2, rate
 
 
-def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION) -> np.ndarray:
+def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION, span=None) -> np.ndarray:
     """Branch labels kept only where the torsion has travelled ``fraction`` of its span since the
     smoothed rate last changed sign.
 
@@ -227,11 +239,17 @@ def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRA
     by sliding toward the other branch, which within a cell correlates with the rate and would
     pass for a rate-proportional torque; a viscous term acts everywhere, also far from reversals.
     """
-    lo, hi = np.percentile(x, [0.1, 99.9])
+    lo, hi = np.percentile(x, [0.1, 99.9]) if span is None else span  # span: those of x, when at hand
     sgn = np.sign(br.rate)
     change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
+    del sgn
     last = np.zeros(len(x), dtype=np.int64)
     last[change] = change
-    last = np.maximum.accumulate(last)
-    far = np.abs(x - x[last]) >= fraction * (hi - lo)
+    np.maximum.accumulate(last, out=last)
+    dist = x[last]  # the torsion at the last sign change, then the distance from it (in place)
+    del last
+    np.subtract(x, dist, out=dist)
+    np.abs(dist, out=dist)
+    far = dist >= fraction * (hi - lo)
+    del dist
     return np.where(far, br.label, 0).astype(np.int8)
