@@ -468,3 +468,25 @@ def test_low_pass_of_stacked_signals_is_each_signal_on_its_own():
         both = _low_passed(x, 1e-4, 2.0)
         for row, one in zip(x, both):
             assert np.array_equal(_low_passed(row, 1e-4, 2.0), one)
+
+
+def test_low_band_of_a_long_record_gives_the_checks_figures_of_the_full_rate():
+    """The checks' low-pass of a long record from block means (a lower rate) against the full-rate
+    low-pass: two correlated random walks with their own fast content, 10 minutes at 10 kHz (the
+    block means are then at 1 kHz): ratio and correlation within 1e-6, the ranges within 1e-4."""
+    from sysid.conventions import _low_band, _low_passed
+
+    rng = np.random.default_rng(4)
+    n, dt = 6_000_000, 1e-4
+    walk = np.cumsum(rng.normal(size=n)) * 1e-3
+    t = np.arange(n) * dt
+    x = np.stack([100.0 * walk + 0.01 * np.sin(2 * np.pi * 97.0 * t), walk + 1e-4 * rng.normal(size=n)])
+    full, low = _low_passed(x, dt, 2.0), _low_band(x, dt, 2.0)
+    assert low.shape[1] < full.shape[1] // 5
+
+    def figures(m, lo):
+        return (np.dot(m, lo) / np.dot(lo, lo), np.dot(m, lo) / np.sqrt(np.dot(m, m) * np.dot(lo, lo)),
+                np.ptp(m), np.ptp(lo))
+
+    for a, b, tol in zip(figures(*full), figures(*low), (1e-6, 1e-6, 1e-4, 1e-4)):
+        assert b == pytest.approx(a, rel=tol)
