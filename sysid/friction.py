@@ -419,17 +419,22 @@ def _erf(x):
     return np.vectorize(math.erf, otypes=[float])(x) if np.ndim(x) else math.erf(float(x))
 
 
-#: Samples per piece of the whole-record passes of :func:`_sign_changes` and :func:`triangle_mean`'s
-#: selection: a piece's temporaries are reused from the heap, where a whole record's are fresh pages.
+#: Samples per piece of the whole-record passes of :func:`_intervals` (and of the velocity's
+#: stencil): a piece's temporaries are reused from the heap, where a whole record's are fresh pages.
 PIECE = 1 << 20
 
 
-def _sign_changes(w: np.ndarray) -> np.ndarray:
-    """The intervals ``k`` where ``w[k] * w[k + 1] < 0``, the products taken a piece at a time."""
+def _intervals(w: np.ndarray, test) -> np.ndarray:
+    """``test(w[:-1], w[1:])``, a boolean per interval ``[k, k + 1]``, evaluated a piece at a time."""
     n = len(w) - 1
-    parts = [np.flatnonzero(w[s : min(s + PIECE, n)] * w[s + 1 : min(s + PIECE, n) + 1] < 0) + s
-             for s in range(0, max(n, 0), PIECE)]
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
+    if n <= 0:
+        return np.zeros(0, dtype=bool)
+    return np.concatenate([test(w[s : min(s + PIECE, n)], w[s + 1 : min(s + PIECE, n) + 1]) for s in range(0, n, PIECE)])
+
+
+def _sign_changes(w: np.ndarray) -> np.ndarray:
+    """The intervals ``k`` where ``w[k] * w[k + 1] < 0``."""
+    return np.flatnonzero(_intervals(w, lambda a, b: a * b < 0))
 
 
 def _padded(w: np.ndarray, i: np.ndarray) -> np.ndarray:
@@ -534,8 +539,7 @@ def triangle_mean(shape, omega: np.ndarray, sub: int = SUBSAMPLES, kink: Kink | 
     n = len(w)
     k, xc, sv, a, q = _crossings(w, kink)
     if support is not None:
-        near = np.concatenate([np.minimum(np.abs(w[s : min(s + PIECE, n - 1)]), np.abs(w[s + 1 : min(s + PIECE, n - 1) + 1]))
-                               < support for s in range(0, max(n - 1, 0), PIECE)] or [np.zeros(0, bool)])
+        near = _intervals(w, lambda a, b: np.minimum(np.abs(a), np.abs(b)) < support)
         near[k] = True
         idx = np.flatnonzero(near)
     else:

@@ -223,7 +223,7 @@ def run_stribeck_scan(logs, frf, frf_options, R, result, modelled, terms, rows=N
         omegas = [sample_velocity(lg.signal(angle), lg.dt, frf.f[-1]) for lg in logs]
         buffer = [None]  # the pieces' shapes into one array, reused (the quick FRF keeps only their sums)
 
-        def shapes(rows, om, buffer=buffer):
+        def shapes(rows, om):
             buffer[0] = stribeck_shapes(om[rows], velocities, out=buffer[0])
             return buffer[0]
 
