@@ -62,7 +62,10 @@ def _dead_band(g: np.ndarray, m: np.ndarray) -> tuple[float, float]:
     X = np.column_stack([np.ones(sel.sum()), a[sel], a[sel] ** 2])
     coef, *_ = np.linalg.lstsq(X, yf[sel], rcond=None)
     r = yf[sel] - X @ coef
-    cov = float(r @ r) / max(sel.sum() - 3, 1) * np.linalg.pinv(X.T @ X) * corr_inflation(r[np.argsort(a[sel])])
+    # the correlation along the torsion angle (sorted by |u| the two sides interleave)
+    side = np.where(g[sel] < 0, -1.0, 1.0)
+    cov = float(r @ r) / max(sel.sum() - 3, 1) * np.linalg.pinv(X.T @ X) * corr_inflation(
+        (side * r)[np.argsort(g[sel], kind="stable")])
     c0, c1, c2 = coef
     if not c1 > 0:
         return 0.0, float("inf")

@@ -182,7 +182,7 @@ def fit_linear(u, y) -> StiffnessModel:
     k = max(float(np.dot(u, y)) / sxx, 0.0)
     r = y - k * u
     rss = float(np.dot(r, r))
-    var = _sigma2(rss, len(u), 1) / sxx * corr_inflation(r)
+    var = _sigma2(rss, len(u), 1) / sxx * corr_inflation(r[np.argsort(u, kind="stable")])
     return StiffnessModel(
         name="linear",
         coefficients={"k": k},
@@ -229,7 +229,7 @@ def fit_cubic(u, y) -> StiffnessModel:
     r = y - (k1 * u + k3 * u**3)
     rss = float(np.dot(r, r))
     X = np.column_stack([u, u**3])
-    cov = _sigma2(rss, len(u), 2) * np.linalg.inv(X.T @ X) * corr_inflation(r)
+    cov = _sigma2(rss, len(u), 2) * np.linalg.inv(X.T @ X) * corr_inflation(r[np.argsort(u, kind="stable")])
     sd = np.sqrt(np.diag(cov))
     return StiffnessModel(
         name="cubic",
@@ -328,7 +328,10 @@ def fit_three_segment(u, y, stiffening: bool = True) -> StiffnessModel:
     r = yf - _ts_basis(a, b1, b2) @ k
     # Jacobian in (K1, K2, K3, b1, b2)
     J = np.column_stack([_ts_basis(a, b1, b2), (K1 - K2) * (a > b1), (K2 - K3) * (a > b2)])
-    s2 = _sigma2(rss, len(u), 5) * corr_inflation(r[np.argsort(a)])
+    # the residuals' correlation along the torsion angle, each side in its own order: sorted by |u| the
+    # two sides' points interleave and the lag-1 correlation of either vanishes (with AR(1) errors of
+    # 0.5 along u the stddevs came out 0.63-0.67 of the true ones; tests/test_stiffness_guard.py)
+    s2 = _sigma2(rss, len(u), 5) * corr_inflation((s * r)[np.argsort(u, kind="stable")])
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             cov = s2 * np.linalg.inv(J.T @ J)
