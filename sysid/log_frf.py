@@ -167,8 +167,7 @@ def _arrays(log, outputs):
     if len(set(outputs)) != len(outputs) or not outputs:
         raise InputError(f"outputs: {outputs!r}, expected distinct names")
     u = log.signal("tau_m")
-    y = np.column_stack([log.signal(o) for o in outputs])
-    return u, y, outputs
+    return u, [log.signal(o) for o in outputs], outputs
 
 
 def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto", **options) -> FRFData:
@@ -221,7 +220,7 @@ def _log_parts(log, outputs, transient_periods, method, options):
     plan = _plan(log, method, transient_periods, options)
     meta = _log_meta(log, plan, options)
     friction = options.pop("measured_friction", True)
-    u, y, outputs = _arrays(log, outputs)
+    u, ycols, outputs = _arrays(log, outputs)  # the periodic estimator takes the columns as they are
     r = log.signal("r") if plan.reference else None
     src = (log.path.name,)
     periodic_keys = ("detrend", "include_distortion")
@@ -231,7 +230,7 @@ def _log_parts(log, outputs, transient_periods, method, options):
             detrend = options.pop("detrend", True)
             _no_more(options, log)
             parts = periodic_parts(
-                u, y, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
+                u, ycols, samples_per_period=plan.n_per, lines=plan.lines, periods=plan.periods,
                 start_samples=plan.starts, transient_periods=plan.transient, reference=r, detrend=detrend,
                 check_transient=plan.check_transient, present=log.present if log.dropped else None,
             )
@@ -240,6 +239,8 @@ def _log_parts(log, outputs, transient_periods, method, options):
             return parts, plan, outputs, meta
         for k in periodic_keys:
             options.pop(k, None)
+        y = np.column_stack(ycols)
+        del ycols
         meta["excited_band_hz"] = list(excited_band(r if r is not None else u, plan.fs))
         sweep = _sweep_design(log)
         if sweep is not None:

@@ -197,7 +197,9 @@ def _one_realization(
     seg = x[: P * n_per].reshape(P, n_per, ns)
     suggested = 0
     if transient is None or check:
-        Z = rfft_many(seg, axis=1)[:, lines, :]  # per-period spectra at the lines
+        # per-period spectra at the lines, a signal at a time (the spectra of every bin of one signal
+        # at once, not of all: the same transforms)
+        Z = np.stack([rfft_many(seg[:, :, j], axis=1)[:, lines] for j in range(ns)], axis=-1)
         detected, scores = detect_transient_periods(Z)
         dropped = detected if transient is None else int(transient)
         suggested = detected if transient is not None else 0
@@ -224,7 +226,9 @@ def _one_realization(
     # a local polynomial over the neighbouring free bins estimates the leakage at the line (removed)
     # and the noise (co)variance of every signal there (Pintelon and Schoukens, robust periodic LPM)
     Xf = periods_rfft(used, n_per)  # indexed at the bins of the local polynomials only
-    del used  # the detrended copy of the record: its spectrum is all that is needed from here
+    # the detrended copy of the record: its spectrum is all that is needed from here (x is this
+    # realization's own block, freed here when the caller holds no reference to it)
+    del used, steady, seg, x
     det_list = [(name, np.asarray(bins, dtype=int)) for name, bins in det_bins.items() if len(bins)]
     centers = np.concatenate([lines] + [bins for _, bins in det_list]) * Pu
     # each signal differenced as often as makes its noise and leakage flat over the free bins of
@@ -504,18 +508,21 @@ def periodic_parts(
         raise InputError(f"samples_per_period: {samples_per_period!r}, expected an integer >= 4") from None
     if n_per < 4 or n_per != samples_per_period:
         raise InputError(f"samples_per_period: {samples_per_period!r}, expected an integer >= 4")
-    if y.shape[0] != N or (reference is not None and len(reference) != N):
+    # y: (N, ny), or its columns (a list of (N,) arrays: no stacked copy of the record is needed)
+    ycols = [np.asarray(c, dtype=float) for c in y] if isinstance(y, (list, tuple)) else [y[:, j] for j in range(y.shape[1])]
+    if any(len(c) != N for c in ycols) or (reference is not None and len(reference) != N):
         raise ValueError("u, y and reference must have the same length")
-    cols = [u[:, None]]
+    # the signals [u, (r), y...] as columns; each realization gets its own copy of its rows
+    # (_realization_block), made when it is estimated and freed after its record DFT
+    cols = [u]
     if reference is not None:
-        cols.append(np.asarray(reference, dtype=float)[:, None])
-    cols.append(y)
-    x = np.concatenate(cols, axis=1)
+        cols.append(np.asarray(reference, dtype=float))
+    cols.extend(ycols)
     n_in = 2 if reference is not None else 1
     if differences is not None:
         differences = [int(d) for d in differences]
-        if len(differences) != y.shape[1] or any(d < 0 or d > 3 for d in differences):
-            raise InputError(f"differences: {differences!r}, expected one integer 0-3 per output ({y.shape[1]})")
+        if len(differences) != len(ycols) or any(d < 0 or d > 3 for d in differences):
+            raise InputError(f"differences: {differences!r}, expected one integer 0-3 per output ({len(ycols)})")
         differences = [0] * n_in + differences
 
     starts = [0] if start_samples is None else [int(s) for s in start_samples]
@@ -544,7 +551,7 @@ def periodic_parts(
 
     if lines is None:
         ref_col = 1 if reference is not None else 0
-        seg = x[starts[0] : starts[0] + counts[0] * n_per, ref_col].reshape(counts[0], n_per)
+        seg = cols[ref_col][starts[0] : starts[0] + counts[0] * n_per].reshape(counts[0], n_per)
         lines = _excited_lines(np.fft.rfft(seg, axis=1)[counts[0] // 2 :])
         lines_source = "detected"
     else:
@@ -559,13 +566,23 @@ def periodic_parts(
         )
     det_bins = _detection_bins(lines, n_per)
     reals = [
-        _one_realization(x[s : s + P * n_per], n_per, P, lines, n_in, t, detrend, det_bins, check=check_transient,
+        _one_realization(_realization_block(cols, s, P * n_per), n_per, P, lines, n_in, t, detrend, det_bins,
+                         check=check_transient,
                          present=None if present is None else np.asarray(present, bool)[s : s + P * n_per],
                          differences=differences)
         for s, P, t in zip(starts, counts, trans)
     ]
     tsrc = "detected" if all(t is None for t in trans) else "given"
     return PeriodicParts(reals, lines, det_bins, n_per, starts, lines_source, tsrc)
+
+
+def _realization_block(cols: list, start: int, n: int) -> np.ndarray:
+    """Rows ``start:start + n`` of the signals ``cols`` as one (n, ns) array of its own (C order, as
+    the drift estimate's sums over rows expect)."""
+    out = np.empty((n, len(cols)))
+    for j, c in enumerate(cols):
+        out[:, j] = c[start : start + n]
+    return out
 
 
 def _distortion_levels(reals: list, outputs) -> dict:
