@@ -100,7 +100,7 @@ class SampleClock:
     @property
     def jitter_max(self) -> float:
         """Largest distance of a stamp from its slot's clock time, relative to the period."""
-        return float(np.max(np.abs(self.residual)))
+        return _peak(self.residual)
 
     @property
     def jitter_std(self) -> float:
@@ -262,10 +262,10 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         )
     period = 1.0 / fs if fs is not None else period_fit
     offset = a * T0
-    residual = t - offset  # (t - offset - slots * period) / period, with one temporary
-    on_clock = slots * period
+    residual = t - offset  # (t - offset - slots * period) / period, the clock times in x0's place
+    on_clock = np.multiply(slots, period, out=x0)
     residual -= on_clock
-    del on_clock
+    del on_clock, x0
     residual /= period
     regular = slots[-1] == slots.size - 1  # one slot per stamp (slots strictly increase): no gap
     if regular and _peak(residual) < 0.49:

@@ -548,12 +548,13 @@ def _declared_fs(value, where: str) -> float:
 _ISO = r"^\s*\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}"
 
 
-def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
+def _stamps(path: Path, raw, src: SignalSource, own: bool = False) -> tuple[np.ndarray, float]:
     """Time stamps as seconds since the first one, and the first stamp [s] (0 for epoch-like stamps).
 
     Integer stamps (e.g. nanoseconds since 1970) are differenced in integers before scaling, and ISO
     8601 text is parsed to integer nanoseconds, so no precision is lost to a large epoch offset;
-    their ``t`` then starts at 0. Float stamps keep their origin.
+    their ``t`` then starts at 0. Float stamps keep their origin. ``own``: ``raw`` is a float array
+    of the reader's own that nothing else uses, which then becomes the relative stamps.
     """
     column = src.column
     where = f"{path}: column {column!r}"
@@ -582,12 +583,15 @@ def _stamps(path: Path, raw, src: SignalSource) -> tuple[np.ndarray, float]:
         return (ints - ints[0]).astype(float) * factor, 0.0
     t = _numeric(path, series, column) if series is not None else values
     head = t[:4096]  # float stamps in seconds tell at once that they are not whole numbers
-    rel = t - t[0]
+    whole = bool(np.all(head == np.round(head)) and np.all(t == np.round(t)) and np.max(np.abs(t)) < 2.0**53)
+    first = float(t[0])
+    # the reader's own array (a fast path's, not a frame's column) becomes the relative stamps in place
+    rel = np.subtract(t, first, out=t if own and t.flags.writeable else None)
     if factor != 1.0:
         rel *= factor
-    if np.all(head == np.round(head)) and np.all(t == np.round(t)) and np.max(np.abs(t)) < 2.0**53:
+    if whole:
         return rel, 0.0  # whole numbers (an integer column read as floats): as integers
-    return rel, float(t[0]) * factor
+    return rel, first * factor
 
 
 def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
@@ -799,6 +803,7 @@ def read_log(
         # the fast path reading every column has had pandas count the fields of every line (a
         # line with more is a parser error, one with fewer a NaN): otherwise count them here
         _check_fields(path, len(header))
+    fast = raw is not None
     if raw is None:
         frame = _read_frame(path, columns)
         if len(frame) < min_samples:
@@ -816,7 +821,10 @@ def read_log(
         if src.negate:
             factor = -factor
         data[signal] = values * factor if factor != 1.0 else values
-    stamps, origin = _stamps(path, raw[sources["t"].column], sources["t"])
+    # the Parquet fast path's time column is its own array, used by nothing else (unless a signal is
+    # mapped to it too): the stamps in place
+    own = fast and _is_parquet(path) and sum(src.column == tcol for src in sources.values()) == 1
+    stamps, origin = _stamps(path, raw[tcol], sources["t"], own=own and raw[tcol].dtype == np.float64)
     side_fs = meta_dict.get("experiment", {}).get("fs") if isinstance(meta_dict.get("experiment"), dict) else None
     declared = (_declared_fs(fs, "--fs") if fs is not None
                 else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
@@ -825,7 +833,10 @@ def read_log(
     every = clock.slots.size == stamps.size  # every sample kept: no copies
     data = {k: _on_clock(v if every else v[clock.kept], clock) for k, v in data.items()}
     stamps = stamps if every else stamps[clock.kept]
-    data["t"] = origin + clock.offset + np.arange(clock.n_slots) * clock.period
+    tt = np.arange(clock.n_slots, dtype=float)  # origin + offset + slot * period, in place
+    tt *= clock.period
+    tt += origin + clock.offset
+    data["t"] = tt
     ordered = {k: data[k] for k in SIGNAL_KIND if k in data}
     return Log(
         path=path,
@@ -842,7 +853,7 @@ def read_log(
         joint=joint if isinstance(joint, int) and not isinstance(joint, bool) else None,
         columns=tuple(names),
         clock=clock,
-        stamps=origin + stamps,
+        stamps=stamps if origin == 0.0 else origin + stamps,  # (0 + stamps: the same values)
     )
 
 
