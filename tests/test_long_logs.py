@@ -154,6 +154,44 @@ def test_period_decomposition_is_the_records_dft(periods, n_per, monkeypatch):
     np.testing.assert_allclose(longfft.periods_rfft(x[:, 1], n_per)[k], X[:, 1], rtol=0, atol=tol)
 
 
+def test_period_decomposition_of_several_signals_is_each_signals_own(monkeypatch):
+    """Several columns decomposed a signal at a time give each column's spectrum as it is on its
+    own, bit for bit, at bins of both halves of the residues (the conjugate ones too)."""
+    import sysid.longfft as longfft
+
+    monkeypatch.setattr(longfft, "LONG", 1)
+    monkeypatch.setattr(longfft, "SLOW_PRIME", 2)
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=(149 * 200, 4)), axis=0)
+    S = longfft.periods_rfft(x, 200)
+    k = np.arange(len(S)).reshape(-1, 3)[::7]
+    for j in range(x.shape[1]):
+        alone = longfft.periods_rfft(np.ascontiguousarray(x[:, j]), 200)[k]
+        assert np.array_equal(S[k][..., j], alone)
+
+
+def test_periodic_parts_from_output_columns_equal_the_stacked_outputs():
+    """The periodic estimator given the outputs as a list of columns (each realization copying
+    its own rows) gives the estimate of the stacked (N, ny) outputs, bit for bit, with a
+    transient check and two realizations."""
+    from sysid.periodic import periodic_parts, periodic_result
+
+    rng = np.random.default_rng(5)
+    n_per, P = 64, 12
+    u = np.tile(rng.normal(size=n_per), 2 * P) + 0.01 * rng.normal(size=2 * P * n_per)
+    y = np.column_stack([np.convolve(u, [0.5, 0.3, 0.1])[: len(u)], np.cumsum(u) * 1e-2]) + 1e-3 * rng.normal(
+        size=(len(u), 2))
+    kw = dict(samples_per_period=n_per, lines=np.arange(1, 20, 2), periods=P, start_samples=[0, P * n_per],
+              transient_periods=1, reference=None, detrend=True, check_transient=True)
+    a = periodic_result(periodic_parts(u, y, **kw), fs=100.0, outputs=("a", "b"), include_distortion=None,
+                        closed_loop=False)
+    b = periodic_result(periodic_parts(u, [y[:, 0].copy(), y[:, 1].copy()], **kw), fs=100.0, outputs=("a", "b"),
+                        include_distortion=None, closed_loop=False)
+    for name in ("G", "cov", "noise_var", "coherence"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.meta["transient_scores"] == b.meta["transient_scores"]
+
+
 def test_period_decomposition_only_where_it_is_faster():
     """Whole periods whose count is made of large primes, in long records: 149, 298 or 1009
     periods of 20 000 samples yes; 150 or 128 periods, 899 = 29 x 31 or 1799 = 7 x 257 (where
