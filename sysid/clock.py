@@ -93,6 +93,8 @@ class SampleClock:
     @property
     def present(self) -> np.ndarray:
         """Boolean mask over the slots: True where a sample was logged."""
+        if self.slots.size == self.n_slots:  # every slot holds a sample (strictly increasing slots from 0)
+            return np.ones(self.n_slots, dtype=bool)
         mask = np.zeros(self.n_slots, dtype=bool)
         mask[self.slots] = True
         return mask
