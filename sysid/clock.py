@@ -49,7 +49,13 @@ class SampleClock:
     offset : float
         Clock time of slot 0 relative to the first stamp [s] (the line's intercept).
     slots : numpy.ndarray of int64
-        Slot of each sample kept (strictly increasing, the first is 0).
+        Slot of each sample kept (strictly increasing, the first is 0); a property, made on access
+        when every stamp has its own slot (``stored_slots`` None: the slots are ``0 .. count - 1``).
+    stored_slots : numpy.ndarray of int64 or None
+        The slots as assigned, or None when every stamp has its own slot (a regular log: not held,
+        6 M stamps are 48 MB).
+    count : int
+        Samples kept.
     residual : numpy.ndarray
         Each kept stamp minus its slot's clock time, relative to ``period``.
     kept : numpy.ndarray of bool
@@ -72,13 +78,21 @@ class SampleClock:
     period_se: float
     declared_fs: float | None
     offset: float
-    slots: np.ndarray
+    stored_slots: np.ndarray | None
     residual: np.ndarray
     kept: np.ndarray
     double_stamps: int
     dropped: int
     longest_gap: int
     longest_gap_slot: int
+    count: int
+
+    @property
+    def slots(self) -> np.ndarray:
+        """Slot of each sample kept (made on access for a clock of consecutive slots)."""
+        if self.stored_slots is not None:
+            return self.stored_slots
+        return np.arange(self.count, dtype=np.int64)
 
     @property
     def ambiguous(self) -> int:
@@ -88,12 +102,12 @@ class SampleClock:
     @property
     def n_slots(self) -> int:
         """Slots from the first to the last sample."""
-        return int(self.slots[-1]) + 1
+        return self.count if self.stored_slots is None else int(self.stored_slots[-1]) + 1
 
     @property
     def present(self) -> np.ndarray:
         """Boolean mask over the slots: True where a sample was logged."""
-        if self.slots.size == self.n_slots:  # every slot holds a sample (strictly increasing slots from 0)
+        if self.count == self.n_slots:  # every slot holds a sample (strictly increasing slots from 0)
             return np.ones(self.n_slots, dtype=bool)
         mask = np.zeros(self.n_slots, dtype=bool)
         mask[self.slots] = True
@@ -289,9 +303,11 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         longest, at = int(gaps[k]), int(slots[k] + 1)
     else:
         k, longest, at = -1, 0, -1
+    consecutive = regular and slots[0] == 0  # slots 0 .. n - 1: not held (the property makes them)
     clock = SampleClock(
-        period=period, period_fit=period_fit, period_se=period_se, declared_fs=fs, offset=offset, slots=slots,
-        residual=residual, kept=kept, double_stamps=double, dropped=dropped, longest_gap=longest, longest_gap_slot=at,
+        period=period, period_fit=period_fit, period_se=period_se, declared_fs=fs, offset=offset,
+        stored_slots=None if consecutive else slots, residual=residual, kept=kept, double_stamps=double,
+        dropped=dropped, longest_gap=longest, longest_gap_slot=at, count=int(slots.size),
     )
     if dropped > MAX_DROP_FRACTION * n_slots:
         raise InputError(

@@ -830,7 +830,7 @@ def read_log(
                 else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
                 else None)
     clock = _time_checks(path, stamps, sources["t"].column, declared)
-    every = clock.slots.size == stamps.size  # every sample kept: no copies
+    every = clock.count == stamps.size  # every sample kept: no copies
     data = {k: _on_clock(v if every else v[clock.kept], clock) for k, v in data.items()}
     stamps = stamps if every else stamps[clock.kept]
     tt = np.arange(clock.n_slots, dtype=float)  # origin + offset + slot * period, in place

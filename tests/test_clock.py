@@ -262,3 +262,20 @@ def test_stiffness_and_h1_use_only_logged_samples(tmp_path):
     assert h1.meta["segments_with_gaps_left_out"] > 0
     lpm = frf_from_log(log, method="lpm")
     assert lpm.meta["filled_samples"] == log.dropped  # 2 % dropped: no stretch of half the log is gap-free
+
+
+def test_a_clock_of_consecutive_slots_holds_no_slot_array():
+    """Stamps one slot apart (with jitter) give slots 0 .. n - 1 made on access, not held (48 MB
+    on 6 M stamps); the same slots, mask and count as stored ones. A clock with a dropped sample
+    keeps its slots."""
+    rng = np.random.default_rng(7)
+    n, dt = 5000, 1e-3
+    t = np.arange(n) * dt + rng.uniform(-0.1, 0.1, n) * dt
+    t -= t[0]
+    c = reconstruct_clock(t, fs=1 / dt)
+    assert c.stored_slots is None and c.count == n == c.n_slots
+    np.testing.assert_array_equal(c.slots, np.arange(n))
+    assert c.present.dtype == bool and c.present.all() and c.present.size == n
+    drop = reconstruct_clock(np.delete(t, 1234), fs=1 / dt)
+    assert drop.stored_slots is not None and drop.dropped == 1 and drop.n_slots == n
+    assert not drop.present[1234] and drop.present.sum() == n - 1 == drop.count
