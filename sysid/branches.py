@@ -212,23 +212,51 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
     windows = _RateWindows(x, top)
     rate = windows.rate(h, dt)
     r2 = np.empty_like(rate)
-    dr = np.empty_like(rate)
+    m = int(np.count_nonzero(use))
+    if m == 0:
+        return rate, 0.0
+    work = np.empty(m)  # the used samples' values, gathered a block at a time (no array of the record's size)
     while True:
         windows.rate(2 * h, dt, out=r2)
-        np.subtract(rate, r2, out=dr)
-        d = dr[use]
-        if len(d) == 0:
-            return rate, 0.0
+        d = _gathered_difference(rate, r2, use, work)
         # the median absolute deviation, in place on the gathered copy (a median does not depend on
         # the order the partition leaves)
         d -= np.median(d, overwrite_input=True)
         np.abs(d, out=d)
         noise = (1.4826 * float(np.median(d, overwrite_input=True))) ** 2
         del d
-        spread = float(np.var(rate[use]))
+        spread = _variance_in_place(np.compress(use, rate, out=work))  # np.var(rate[use])
         if noise <= 0.05 * spread or 2 * h > hmax:
             return rate, noise
         h, rate, r2 = 2 * h, r2, rate
+
+
+#: Samples per block of :func:`_gathered_difference`.
+_BLOCK = 1 << 16
+
+
+def _gathered_difference(a: np.ndarray, b: np.ndarray, use: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``(a - b)[use]`` into ``out`` (of ``use``'s count), a block at a time: the same values in the
+    same order, without the difference of the whole record."""
+    at = 0
+    for i in range(0, len(a), _BLOCK):
+        u = use[i : i + _BLOCK]
+        k = int(np.count_nonzero(u))
+        if k:
+            out[at : at + k] = (a[i : i + _BLOCK] - b[i : i + _BLOCK])[u]
+            at += k
+    return out[:at]
+
+
+def _variance_in_place(x: np.ndarray) -> float:
+    """``numpy.var(x)`` of a contiguous 1-D float array, bit for bit, with ``x`` as its work array
+    (numpy's steps: the pairwise sum over the count, then the squared deviations summed the same
+    way; numpy makes a deviation array of the record's size)."""
+    mean = np.add.reduce(x, axis=None, keepdims=True)
+    mean /= x.size
+    np.subtract(x, mean, out=x)
+    np.multiply(x, x, out=x)
+    return float(np.add.reduce(x, axis=None) / x.size)
 
 
 def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRACTION, span=None) -> np.ndarray:
@@ -243,11 +271,10 @@ def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRA
     sgn = np.sign(br.rate)
     change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
     del sgn
-    last = np.zeros(len(x), dtype=np.int64)
-    last[change] = change
-    np.maximum.accumulate(last, out=last)
-    dist = x[last]  # the torsion at the last sign change, then the distance from it (in place)
-    del last
+    # the torsion at the last sign change (at the first sample before the first change), each run's
+    # value repeated over it, then the distance from it (in place)
+    starts = np.concatenate([[0], change])
+    dist = np.repeat(x[starts], np.diff(np.append(starts, len(x))))
     np.subtract(x, dist, out=dist)
     np.abs(dist, out=dist)
     far = dist >= fraction * (hi - lo)

@@ -553,3 +553,40 @@ def test_block_cell_sums_and_rate_windows_equal_the_whole_record_ones(monkeypatc
         want = (cs[2 * hh + 1 : n + 2 * hh + 1] - 2.0 * cs[hh + 1 : n + hh + 1] + cs[1 : n + 1]) / (hh * hh * 1e-3)
         assert np.array_equal(branches._smoothed_rate(x, h, 1e-3), want)
         assert np.array_equal(branches._RateWindows(x, 2 * n).rate(h, 1e-3), want)
+
+
+def test_settled_labels_count_the_travel_from_the_last_sign_change_of_the_rate():
+    """Against the definition sample by sample: a label is kept where the torsion is at least
+    ``fraction`` of its span away from its value at the rate's last sign change (the first sample
+    before any change), also with the rate exactly 0 in places."""
+    from sysid.branches import Branches, settled_labels
+
+    rng = np.random.default_rng(11)
+    n = 3000
+    x = np.cumsum(rng.normal(size=n))
+    rate = np.round(rng.normal(size=n).cumsum() / 20)  # runs of each sign, and zeros
+    label = rng.choice(np.array([-1, 0, 1], dtype=np.int8), n)
+    br = Branches(label=label, rate=rate, turns=np.array([0, n - 1]), threshold=0.0)
+    lo, hi = np.percentile(x, [0.1, 99.9])
+    last, want = 0, np.zeros(n, dtype=np.int8)
+    for k in range(n):
+        if k > 0 and np.sign(rate[k]) != np.sign(rate[k - 1]):
+            last = k
+        want[k] = label[k] if abs(x[k] - x[last]) >= 0.03 * (hi - lo) else 0
+    got = settled_labels(x, br, 0.03)
+    assert got.dtype == np.int8 and np.array_equal(got, want)
+
+
+def test_the_rate_noise_pieces_are_numpys_bit_for_bit():
+    """The gathered difference a block at a time and the variance in place of the branch
+    detector's noise step give numpy's ``(a - b)[use]`` and ``numpy.var``, bit for bit."""
+    from sysid import branches
+
+    rng = np.random.default_rng(12)
+    for n in (1, 1000, 3 * branches._BLOCK + 17):
+        a, b = rng.normal(size=n) * 1e3, rng.normal(size=n)
+        use = rng.random(n) < 0.8
+        got = branches._gathered_difference(a, b, use, np.empty(int(use.sum())))
+        assert np.array_equal(got, (a - b)[use])
+        x = rng.normal(size=n) * 10.0 ** rng.uniform(-8, 8) + 3.0
+        assert branches._variance_in_place(x.copy()) == float(np.var(x))
