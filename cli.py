@@ -126,12 +126,15 @@ def progress(description: str, total: float | None = None, quiet: bool = False):
         yield lambda n=1: bar.advance(task, n)
 
 
-def check_outputs_differ(inputs, outputs) -> None:
-    """Refuse to write an output onto one of the inputs (inputs are never modified)."""
+def check_outputs_differ(inputs, outputs, folders: bool = False) -> None:
+    """Refuse to write an output onto one of the inputs (inputs are never modified), or (unless
+    the outputs are ``folders``) onto a folder, before any work is done."""
     ins = {Path(p).resolve() for p in inputs}
     for out in outputs:
         if out is not None and Path(out).resolve() in ins:
             raise InputError(f"{out}: output would overwrite an input file; choose another --out")
+        if out is not None and not folders and Path(out).is_dir():
+            raise InputError(f"{out}: is a folder; expected the name of a file to write")
 
 
 def _with_flags(table, into: str, build, defaults=None, omit=()):
@@ -915,6 +918,9 @@ def stiffness_cmd(
     _warn_conventions(read, result.R, quiet or json_)
     check = result.cross_check
     if fitfile is not None and abs(fitfile.R - result.R) > 1e-9 * result.R:
+        if out is not None:  # one parameter file holds one joint: nothing is written
+            raise InputError(f"{params}: R = {fitfile.R:g}, but the sweep's R = {result.R:g}; a parameter file holds "
+                             "one joint (give the sweep's --gear-ratio, or write the curve without --params)")
         say(f"stiffness: warning: {params.name} has R = {fitfile.R:g}, the sweep R = {result.R:g}", quiet or json_)
     if fitfile is not None and check is None:
         say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
@@ -1170,7 +1176,7 @@ def demo_cmd(
         raise InputError(f"{src}: no disturbance_*.csv.gz closed-loop sample logs")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
-    check_outputs_differ([multisine, sweep, *closed], [out])
+    check_outputs_differ([multisine, sweep, *closed], [out], folders=True)
     out.mkdir(parents=True, exist_ok=True)
     frf_csv, params, stiff = out / "frf.csv", out / "params.toml", out / "stiffness.toml"
     start = time.perf_counter()

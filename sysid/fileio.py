@@ -17,17 +17,29 @@ from typing import Iterable
 
 import tomli_w
 
+from .errors import InputError
 from .logs import sha256_file
 
 __all__ = ["atomic_path", "write_text", "write_bytes", "write_toml", "write_csv", "provenance", "now_iso", "tool_version"]
 
 
+def _unwritable(target: Path, err: OSError) -> InputError:
+    return InputError(f"{target}: cannot write the output there ({err.strerror or err})")
+
+
 @contextmanager
 def atomic_path(target: str | Path, suffix: str = ""):
-    """Yield a temporary path next to ``target``; rename it onto ``target`` on success."""
+    """Yield a temporary path next to ``target``; rename it onto ``target`` on success. A target
+    that cannot be written (a folder, a path under a file, a place without permission) is an
+    :class:`InputError` naming it; the temporary file is removed."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp", dir=target.parent)
+    if target.is_dir():
+        raise InputError(f"{target}: is a folder; expected the name of a file to write")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp", dir=target.parent)
+    except OSError as err:
+        raise _unwritable(target, err) from None
     os.close(fd)
     tmp = Path(tmp)
     umask = os.umask(0)
@@ -35,7 +47,10 @@ def atomic_path(target: str | Path, suffix: str = ""):
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes owner-only files; outputs get the usual mode
     try:
         yield tmp
-        os.replace(tmp, target)
+        try:
+            os.replace(tmp, target)
+        except OSError as err:
+            raise _unwritable(target, err) from None
     finally:
         if tmp.exists():
             tmp.unlink()

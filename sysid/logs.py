@@ -203,7 +203,12 @@ class Log:
                 t = t.get("nominal", {}) if isinstance(t.get("nominal", {}), dict) else {}
             for key in ("R", "gear_ratio"):
                 if key in t:
-                    return float(t[key])
+                    value = t[key]
+                    if isinstance(value, bool) or not isinstance(value, (int, float)):
+                        where = self.meta_path.name if self.meta_path is not None else "sidecar"
+                        table = "controller.nominal" if tname == "controller" else tname
+                        raise InputError(f"{where}: [{table}] {key} = {value!r}; expected a number (the gear ratio)")
+                    return float(value)
         return None
 
     def _experiment_choice(self, key: str, choices: tuple[str, ...]) -> str:
@@ -249,9 +254,10 @@ def _fill_joint(column: str, joint, where: str) -> str:
 
 
 def parse_map(
-    entries: Iterable[str] | Mapping[str, str] | None, joint: int | None = None
+    entries: Iterable[str] | Mapping[str, str] | None, joint: int | None = None, source: str | None = None
 ) -> dict[str, SignalSource]:
-    """Parse ``SIGNAL=[-]COLUMN[:UNIT]`` entries (or a ``[signals]`` table).
+    """Parse ``SIGNAL=[-]COLUMN[:UNIT]`` entries (or a ``[signals]`` table; ``source`` names the
+    sidecar it comes from in messages).
 
     The unit is everything after the first colon, so ``theta_m=enc:counts:16777216``
     maps column ``enc`` in counts of 2^24 per revolution. A leading ``-`` negates the
@@ -271,10 +277,11 @@ def parse_map(
                 raise InputError(f"--map {entry!r}: signal {signal.strip()!r} is mapped twice; give it once")
             parsed.append((signal.strip(), rest.strip()))
         items = parsed
+    table = isinstance(entries, Mapping)
     for signal, spec in items:
-        where = f"--map {signal}={spec}"
+        where = f"{source or 'sidecar'}: [signals] {signal} = {spec!r}" if table else f"--map {signal}={spec}"
         if not isinstance(spec, str):
-            raise InputError(f"[signals] {signal}: expected a string '[-]COLUMN[:UNIT]', got {spec!r}")
+            raise InputError(f"{source or 'sidecar'}: [signals] {signal}: expected a string '[-]COLUMN[:UNIT]', got {spec!r}")
         column, _, unit = spec.partition(":")
         unit = unit or None
         unit_factor(signal, unit, where)  # validates signal and unit
@@ -776,7 +783,7 @@ def read_log(
         kt = _torque_constant(torque_constant, "--torque-constant")
     else:
         kt = _torque_constant(experiment.get("torque_constant"), f"{where} torque_constant")
-    mapping = parse_map(meta_dict.get("signals", {}), joint)
+    mapping = parse_map(meta_dict.get("signals", {}), joint, source=meta_path.name if meta_path is not None else None)
     mapping.update(parse_map(list(maps or []), joint))
 
     if _is_parquet(path):

@@ -1,0 +1,50 @@
+"""Outputs a command cannot write, and a sidecar gear ratio that is no number: one line, exit 2,
+nothing written."""
+
+from pathlib import Path
+
+import pytest
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
+LOG = SAMPLES / "paper_multisine.csv.gz"
+
+
+@pytest.mark.parametrize("where", ["folder", "under_a_file"])
+def test_an_output_that_cannot_be_written_is_one_line(tmp_path, cli_run, where):
+    if where == "folder":
+        out = tmp_path / "out"
+        out.mkdir()
+        needle = "is a folder"
+    else:
+        (tmp_path / "file").write_text("x")
+        out = tmp_path / "file" / "params.toml"
+        needle = "cannot write the output there"
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    code, _out, err = cli_run(["fit", LOG, "--out", out])
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and str(out) in err and needle in err, err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before  # no temporary file left
+
+
+def test_a_gear_ratio_that_is_no_number_names_the_sidecar(tmp_path, cli_run):
+    log = tmp_path / "bench.csv.gz"
+    log.write_bytes(LOG.read_bytes())
+    sidecar = (SAMPLES / "paper_multisine.toml").read_text()
+    assert "\nR = 1.0\n" in sidecar
+    (tmp_path / "bench.toml").write_text(sidecar.replace("\nR = 1.0\n", '\nR = "one"\n', 1))
+    code, _out, err = cli_run(["info", log])
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "bench.toml" in err and "[experiment] R" in err and "expected a number" in err, err
+
+
+def test_a_curve_of_another_joint_is_not_written_into_a_parameter_file(tmp_path, cli_run):
+    """The paper bench's fit (R = 1) and the sample sweep (R = 101): one parameter file holds one
+    joint, so ``--params`` with ``--out`` refuses, and writes nothing."""
+    params = tmp_path / "params.toml"
+    code, _out, err = cli_run(["fit", LOG, "--out", params, "--quiet"])
+    assert code == 0, err
+    out = tmp_path / "joint.toml"
+    code, _out, err = cli_run(["stiffness", SAMPLES / "stiffness_sweep.csv.gz", "--params", params, "--out", out])
+    assert code == 2 and not out.exists(), err
+    assert "R = 1" in err and "R = 101" in err and "one joint" in err, err
