@@ -393,7 +393,7 @@ class Evaluation:
         """A human-readable summary (for stderr)."""
         lines = []
         if self.logs:
-            width = max(len(le.spec.label) for le in self.logs) + 2
+            width = max(len("method"), *(len(le.spec.label) for le in self.logs)) + 2
             lines.append(f"replay{'':32s}{'method':<{width}s}rms resid   max resid  verdict")
             for le in self.logs:
                 r = le.replay

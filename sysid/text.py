@@ -20,7 +20,8 @@ def info_text(info) -> str:
         f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, "
         + (f"declared; the stamps' line fit gives {info.dt_fit:.6g} +- {info.dt_se:.2g} s)" if info.fs_declared
            else f"+- {info.dt_se:.2g} s, line fit of stamp time against clock slot)"),
-        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt (stamps about the clock)",
+        # (+ 0.0: a peak of exactly 0 computed as -0.0 prints as 0)
+        f"jitter      max {100 * info.jitter_max + 0.0:.3g} %  std {100 * info.jitter_std + 0.0:.3g} %  of dt (stamps about the clock)",
         f"clock       {info.slots} slots, {info.dropped_samples} dropped samples"
         + (f" (longest run {info.longest_dropped_run} at t = {info.longest_dropped_run_at:.6g} s)"
            if info.dropped_samples else "")
@@ -209,7 +210,9 @@ def stiffness_text(result, n_logs: int, r_note: str, check, out) -> str:
             f"dtheta0 {o['dtheta0']:.6g} rad, tau0 {o['tau0']:.4g} N m" + ("" if o["identified"] else " (centre taken at mid-span)")
             for o in result.offsets),
         f"  rate term c = {result.rate_coefficient:.4g} N m s/rad"
-        + (" (removed)" if result.rate_removed else " (not significant or not identifiable: kept at 0)"),
+        + (" (removed)" if result.rate_removed
+           else " (not identifiable: taken as 0)" if result.rate_coefficient == 0.0
+           else " (not significant: not removed from the torque)"),
         *(f"  refused: {w}" for w in result.refused),
         *(f"  note: {w}" for w in result.notes),
         *(f"  warning: {w}" for w in result.warnings),
