@@ -391,11 +391,45 @@ def current_note(log: Log) -> str | None:
     return "; ".join(notes) or None
 
 
+#: Sidecar tables the tool reads, and the keys of ``[experiment]`` that change what it computes:
+#: a table or key that is one typo away from one of them (and is none itself) is named.
+SIDECAR_TABLES = ("experiment", "signals", "excitation", "controller", "disturbance", "provenance", "truth")
+EXPERIMENT_KEYS = ("R", "gear_ratio", "fs", "torque_constant", "tau_m", "tau_s", "joint")
+#: Other keys of ``[experiment]`` the tool or its simulator writes (never named as typos).
+EXPERIMENT_OTHER = ("robot", "date", "vendor", "amplitude", "cycles", "duration", "log_resolution", "period",
+                    "samples", "scenario", "seed", "sweep", "synthetic", "triangular", "angle", "kind", "range", "speeds",
+                    "columns")
+
+
+def sidecar_note(log: Log) -> str | None:
+    """Tables and ``[experiment]`` keys of the sidecar that look like typos of ones the tool reads
+    (``[signal]``, ``Rr = 101``): they are ignored, and the analysis runs without them."""
+    import difflib
+
+    meta = log.meta if isinstance(log.meta, dict) else {}
+    typos = []
+    for name in meta:
+        if name not in SIDECAR_TABLES:
+            near = difflib.get_close_matches(name, SIDECAR_TABLES, n=1, cutoff=0.75)
+            if near:
+                typos.append(f"[{name}] (did you mean [{near[0]}]?)")
+    exp = meta.get("experiment") if isinstance(meta.get("experiment"), dict) else {}
+    for key in exp:
+        if key not in EXPERIMENT_KEYS and key not in EXPERIMENT_OTHER:
+            near = difflib.get_close_matches(key, EXPERIMENT_KEYS, n=1, cutoff=0.6)
+            if near:
+                typos.append(f"[experiment] {key} (did you mean {near[0]}?)")
+    if not typos:
+        return None
+    where = log.meta_path.name if log.meta_path is not None else "the sidecar"
+    return f"{where}: {', '.join(typos)} not read: ignored"
+
+
 def log_notes(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:
     """Every convention remark on one log (strings), for ``info``, ``frf`` and ``fit``."""
     R = R if R is not None else log.gear_ratio
     travel = travel if travel is not None else travel_ratio(log)
-    notes = [time_unit_note(log), gear_ratio_note(travel, R), current_note(log)]
+    notes = [sidecar_note(log), time_unit_note(log), gear_ratio_note(travel, R), current_note(log)]
     notes += [c.message for c in sign_checks(log, R, frf, travel)]
     return tuple(n for n in notes if n)
 

@@ -48,3 +48,20 @@ def test_a_curve_of_another_joint_is_not_written_into_a_parameter_file(tmp_path,
     code, _out, err = cli_run(["stiffness", SAMPLES / "stiffness_sweep.csv.gz", "--params", params, "--out", out])
     assert code == 2 and not out.exists(), err
     assert "R = 1" in err and "R = 101" in err and "one joint" in err, err
+
+
+def test_sidecar_typos_of_tables_and_keys_the_tool_reads_are_named(tmp_path, cli_run):
+    """``[signal]`` and ``Rr = 1.0``: ignored, so the analysis would run without them; the note
+    names both with the table or key meant. The shipped sidecars have none."""
+    log = tmp_path / "bench.csv.gz"
+    log.write_bytes(LOG.read_bytes())
+    sidecar = (SAMPLES / "paper_multisine.toml").read_text()
+    (tmp_path / "bench.toml").write_text(sidecar.replace("\nR = 1.0\n", "\nRr = 1.0\n", 1).replace("[signals]", "[signal]"))
+    code, out, err = cli_run(["info", log])
+    assert code == 0, err
+    assert "[signal] (did you mean [signals]?)" in out and "[experiment] Rr (did you mean R?)" in out, out
+    code, _out, err = cli_run(["frf", log, "--out", tmp_path / "frf.csv"])
+    assert code == 0 and "did you mean R?" in err, err  # the analyses warn too
+    for name in ("paper_multisine", "stiffness_sweep", "disturbance_prop"):
+        code, out, err = cli_run(["info", SAMPLES / f"{name}.csv.gz"])
+        assert code == 0 and "did you mean" not in out + err, out + err
