@@ -1240,7 +1240,8 @@ def main() -> None:
         if ctx is not None and not exc.format_message().strip():  # no arguments: show the help
             typer.echo(ctx.get_help())
             sys.exit(0)
-        where = f"{ctx.command_path}: " if ctx is not None else ""
+        # the subcommand's name ("batch: ..."), not the program's again after "sysid: error:"
+        where = f"{ctx.command_path.partition(' ')[2] or ctx.command_path}: " if ctx is not None else ""
         typer.echo(f"sysid: error: {where}{exc.format_message()}".replace("\n", " "), err=True)
         sys.exit(2)
     except ClickException as exc:

@@ -54,7 +54,7 @@ def info_text(info) -> str:
     else:
         how = "from the sidecar" if ms.source == "sidecar" else "detected"
         out.append(f"multisine   {how}, in {ms.signal}")
-        out.append(f"  period    {ms.period:.6g} s = {ms.samples_per_period} samples; {ms.periods_in_log:.4g} periods in the log")
+        out.append(f"  period    {ms.period:.6g} s = {ms.samples_per_period} samples; {ms.periods_in_log:.4g} period{'' if ms.periods_in_log == 1 else 's'} in the log")
         extra = [f"{k} {v}" for k, v in (("periods", ms.periods), ("transient", ms.transient_periods),
                                            ("realizations", ms.realizations)) if v is not None]
         if extra:
