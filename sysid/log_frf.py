@@ -131,6 +131,16 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
             n_per, period_source = int(n_det), "detected"
             if lines is None and len(lines_det):
                 lines = [int(k) for k in lines_det]
+    if period_source == "sidecar":
+        x = log.signal("r" if closed else "tau_m")
+        s0 = int(starts[-1]) if starts else 0
+        count = int(periods) if periods is not None else (len(x) - s0) // n_per
+        near = _neighbour_period(x, n_per, min(s0 + count * n_per, len(x))) if count >= 2 else None
+        if near is not None:
+            raise InputError(
+                f"{where} samples_per_period: {n_per}, but the excitation ({'r' if closed else 'tau_m'}) repeats "
+                f"every {near} samples; expected the period in samples"
+            )
     if method == "periodic" and n_per is None:
         raise InputError(
             f"{name}: no excitation period: the sidecar has no [excitation] samples_per_period and none was "
@@ -143,6 +153,29 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
         reference=closed, period_source=period_source or "none", fs=fs, grid=exc.get("grid"),
         transient_source=transient_source, check_transient=transient_source == "sidecar",
     )
+
+
+#: A neighbouring period the excitation repeats at this many times better than at the declared one.
+PERIOD_MISMATCH = 4.0
+
+
+def _neighbour_period(x: np.ndarray, n: int, end: int) -> int | None:
+    """``n - 1`` or ``n + 1`` where the excitation's last two periods before sample ``end`` differ
+    :data:`PERIOD_MISMATCH` times less (rms) than at ``n``, else None: a declared period one sample
+    off (19999 for 20000) shifts each period by a sample, which a multisine's lines do not survive.
+    A command repeats exactly and a measured current to its noise, so the right period always
+    differs least."""
+    if end < 2 * (n + 1):
+        return None
+
+    def misfit(m: int) -> float:
+        seg = np.asarray(x[end - 2 * m : end], dtype=float)
+        d = seg[m:] - seg[:m]
+        return float(np.sqrt(np.mean(d * d)))
+
+    here = misfit(n)
+    best = min((n - 1, n + 1), key=misfit)
+    return best if PERIOD_MISMATCH * misfit(best) < here else None
 
 
 def _log_meta(log, plan: _Plan, options: dict) -> dict:

@@ -65,3 +65,19 @@ def test_sidecar_typos_of_tables_and_keys_the_tool_reads_are_named(tmp_path, cli
     for name in ("paper_multisine", "stiffness_sweep", "disturbance_prop"):
         code, out, err = cli_run(["info", SAMPLES / f"{name}.csv.gz"])
         assert code == 0 and "did you mean" not in out + err, out + err
+
+
+@pytest.mark.parametrize("declared", [19999, 20001])
+def test_a_declared_period_one_sample_off_is_refused(tmp_path, cli_run, declared):
+    """The sample log repeats every 20 000 samples; a sidecar saying one sample less or more
+    gave an FRF of leakage without a word."""
+    log = tmp_path / "bench.csv.gz"
+    log.write_bytes(LOG.read_bytes())
+    sidecar = (SAMPLES / "paper_multisine.toml").read_text()
+    assert "\nsamples_per_period = 20000\n" in sidecar
+    (tmp_path / "bench.toml").write_text(sidecar.replace("\nsamples_per_period = 20000\n",
+                                                         f"\nsamples_per_period = {declared}\n"))
+    out = tmp_path / "frf.csv"
+    code, _out, err = cli_run(["frf", log, "--out", out])
+    assert code == 2 and not out.exists() and len(err.strip().splitlines()) == 1, err
+    assert f"samples_per_period: {declared}" in err and "repeats every 20000 samples" in err, err
