@@ -125,8 +125,9 @@ class SampleClock:
 
 
 def _peak(x: np.ndarray) -> float:
-    """``max |x|`` (NaN if any is NaN) without the temporary of ``np.abs``."""
-    return float(np.maximum(np.max(x), -np.min(x)))
+    """``max |x|`` (NaN if any is NaN) without the temporary of ``np.abs`` (``abs``: all zeros give
+    0, not the -0.0 of ``-min``)."""
+    return abs(float(np.maximum(np.max(x), -np.min(x))))
 
 
 def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:

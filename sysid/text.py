@@ -20,8 +20,7 @@ def info_text(info) -> str:
         f"sample rate {info.fs:.6g} Hz  (dt {info.dt:.6g} s, "
         + (f"declared; the stamps' line fit gives {info.dt_fit:.6g} +- {info.dt_se:.2g} s)" if info.fs_declared
            else f"+- {info.dt_se:.2g} s, line fit of stamp time against clock slot)"),
-        # (+ 0.0: a peak of exactly 0 computed as -0.0 prints as 0)
-        f"jitter      max {100 * info.jitter_max + 0.0:.3g} %  std {100 * info.jitter_std + 0.0:.3g} %  of dt (stamps about the clock)",
+        f"jitter      max {100 * info.jitter_max:.3g} %  std {100 * info.jitter_std:.3g} %  of dt (stamps about the clock)",
         f"clock       {info.slots} slots, {info.dropped_samples} dropped samples"
         + (f" (longest run {info.longest_dropped_run} at t = {info.longest_dropped_run_at:.6g} s)"
            if info.dropped_samples else "")
