@@ -421,8 +421,7 @@ def sidecar_note(log: Log) -> str | None:
                 typos.append(f"[experiment] {key} (did you mean {near[0]}?)")
     if not typos:
         return None
-    where = log.meta_path.name if log.meta_path is not None else "the sidecar"
-    return f"{where}: {', '.join(typos)} not read: ignored"
+    return f"{log.sidecar_name}: {', '.join(typos)} not read: ignored"
 
 
 def log_notes(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:

@@ -188,6 +188,11 @@ class Log:
             )
         return self.data[name].to_numpy()
 
+    @property
+    def sidecar_name(self) -> str:
+        """The sidecar's file name, as messages name it ("sidecar" when there is none)."""
+        return self.meta_path.name if self.meta_path is not None else "sidecar"
+
     def table(self, name: str) -> dict:
         """A sidecar table (empty dict when absent)."""
         value = self.meta.get(name, {})
@@ -205,18 +210,17 @@ class Log:
                 if key in t:
                     value = t[key]
                     if isinstance(value, bool) or not isinstance(value, (int, float)):
-                        where = self.meta_path.name if self.meta_path is not None else "sidecar"
                         table = "controller.nominal" if tname == "controller" else tname
-                        raise InputError(f"{where}: [{table}] {key} = {value!r}; expected a number (the gear ratio)")
+                        raise InputError(f"{self.sidecar_name}: [{table}] {key} = {value!r}; "
+                                         "expected a number (the gear ratio)")
                     return float(value)
         return None
 
     def _experiment_choice(self, key: str, choices: tuple[str, ...]) -> str:
         value = self.table("experiment").get(key, choices[0])
         if value not in choices:
-            where = self.meta_path.name if self.meta_path is not None else "sidecar"
             raise InputError(
-                f"{where}: [experiment] {key} = {value!r}; expected one of {', '.join(map(repr, choices))}"
+                f"{self.sidecar_name}: [experiment] {key} = {value!r}; expected one of {', '.join(map(repr, choices))}"
             )
         return value
 
@@ -774,7 +778,8 @@ def read_log(
     else:
         meta_dict, meta_path = {}, None
     experiment = meta_dict.get("experiment", {}) if isinstance(meta_dict.get("experiment", {}), dict) else {}
-    where = f"{meta_path.name if meta_path is not None else 'sidecar'} [experiment]"
+    side = meta_path.name if meta_path is not None else "sidecar"  # as Log.sidecar_name
+    where = f"{side} [experiment]"
     if joint is not None:
         joint = _joint_number(joint, "--joint")
     else:  # the sidecar's joint may be a name (fleet metadata): it must be a number only where {joint} needs one
@@ -783,7 +788,7 @@ def read_log(
         kt = _torque_constant(torque_constant, "--torque-constant")
     else:
         kt = _torque_constant(experiment.get("torque_constant"), f"{where} torque_constant")
-    mapping = parse_map(meta_dict.get("signals", {}), joint, source=meta_path.name if meta_path is not None else None)
+    mapping = parse_map(meta_dict.get("signals", {}), joint, source=side)
     mapping.update(parse_map(list(maps or []), joint))
 
     if _is_parquet(path):
@@ -834,7 +839,7 @@ def read_log(
     stamps, origin = _stamps(path, raw[tcol], sources["t"], own=own and raw[tcol].dtype == np.float64)
     side_fs = meta_dict.get("experiment", {}).get("fs") if isinstance(meta_dict.get("experiment"), dict) else None
     declared = (_declared_fs(fs, "--fs") if fs is not None
-                else _declared_fs(side_fs, f"{meta_path.name if meta_path else 'sidecar'} [experiment]") if side_fs is not None
+                else _declared_fs(side_fs, where) if side_fs is not None
                 else None)
     clock = _time_checks(path, stamps, sources["t"].column, declared)
     every = clock.count == stamps.size  # every sample kept: no copies
