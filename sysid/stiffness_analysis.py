@@ -105,44 +105,69 @@ def torsion(theta_m, theta_l, R: float) -> np.ndarray:
     """``dtheta = theta_M / R - theta_L`` [rad] (R > 0)."""
     if not (R > 0 and math.isfinite(R)):
         raise InputError(f"gear ratio R = {R!r}: expected a positive finite number")
-    return np.asarray(theta_m, float) / R - np.asarray(theta_l, float)
+    x = np.divide(np.asarray(theta_m, float), R)
+    return np.subtract(x, np.asarray(theta_l, float), out=x)  # in place: one array of the record's size
 
 
 #: Samples per block of :func:`_cell_stats` (its temporaries stay this size, not the record's).
-_BLOCK = 1 << 18
+_BLOCK = 1 << 16
+#: The sums of :func:`_cell_stats` beyond the counts: all nine of the settled cells, the first three of the others.
+_SUMS = ("x", "y", "r", "xx", "xy", "xr", "yr", "rr", "yy")
+_MEANS = _SUMS[:3]
 
 
-def _cell_stats(x, y, r, label, edges, full: bool = True):
-    """Per (bin, branch) sums over uniform ``edges``; branch index 0 = unloading, 1 = loading.
+def _add_sums(cell: np.ndarray, weights: dict, L: int, sums: dict) -> None:
+    """Adds into ``sums`` (arrays of ``L + 1`` cells) the count and each weight's sum per cell
+    (``cell`` in ``0..L``, ``L`` the cell of samples that belong to none), each sum in sample
+    order (``numpy.add.at``). Sums over the runs of equal cell (``reduceat``) would take a fifth
+    of the time and round less, but differ in the last bits, which the centre's and the
+    three-segment fit's optimizers carry up to 1e-8 in the stddevs."""
+    sums["n"] += np.bincount(cell, minlength=L + 1)
+    for k, w in weights.items():
+        np.add.at(sums[k], cell, w)
 
-    ``full=False`` gives only the counts and the sums of x and y. The record is taken in blocks
-    of :data:`_BLOCK` samples, each added into the sums in sample order (``numpy.add.at``): the
-    same sums as one ``bincount`` over the whole record, bit for bit, without its temporaries
-    (indices, gathered samples and products the size of the record).
+
+def _cell_stats(x, y, r, label, edges, settled=None, y0: float = 0.0):
+    """Per (bin, branch) counts and sums over uniform ``edges`` of ``x``, ``y - y0`` and ``r``;
+    branch index 0 = unloading, 1 = loading: ``(S, Sc)``.
+
+    ``S`` holds the counts ``n`` and the sums of x, y and r (zeros when ``r`` is None) of the
+    cells of ``label``; ``Sc`` (None without ``settled``) the counts and all nine sums (x, y, r
+    and the products xx, xy, xr, yr, rr, yy) of the cells of the labels ``settled``, in the same
+    pass. The record is taken in blocks of :data:`_BLOCK` samples (its temporaries stay that
+    size, in the cache), each added into the sums in sample order (:func:`_add_sums`, samples
+    outside the cells into one cell more, dropped at the end): the same sums as one ``bincount``
+    over the whole record, bit for bit.
     """
     nb = len(edges) - 1
     width = (edges[-1] - edges[0]) / nb
     L = 2 * nb
-    names = ("x", "y", "r", "xx", "xy", "xr", "yr", "rr", "yy") if full else ("x", "y")
-    sums = {"n": np.zeros(L, dtype=np.int64), **{k: np.zeros(L) for k in names}}
+    S = {"n": np.zeros(L + 1, dtype=np.int64), **{k: np.zeros(L + 1) for k in _MEANS}}
+    Sc = None if settled is None else {"n": np.zeros(L + 1, dtype=np.int64), **{k: np.zeros(L + 1) for k in _SUMS}}
     for i in range(0, len(x), _BLOCK):
-        xb, lb = x[i : i + _BLOCK], label[i : i + _BLOCK]
-        b = np.floor((xb - edges[0]) * (1.0 / width)).astype(np.int64)
-        idx = np.flatnonzero((lb != 0) & (b >= 0) & (b < nb))
-        cell = b[idx] * 2 + (lb[idx] > 0)
-        xs, ys = xb[idx], y[i : i + _BLOCK][idx]
-        np.add.at(sums["n"], cell, 1)
-        np.add.at(sums["x"], cell, xs)
-        np.add.at(sums["y"], cell, ys)
-        if full:
-            rs = r[i : i + _BLOCK][idx]
-            for k, w in (("r", rs), ("xx", xs * xs), ("xy", xs * ys), ("xr", xs * rs), ("yr", ys * rs),
-                         ("rr", rs * rs), ("yy", ys * ys)):
-                np.add.at(sums[k], cell, w)
-    out = {k: v.reshape(nb, 2) for k, v in sums.items()}
-    if not full:
-        out["r"] = np.zeros_like(out["n"])
-    return out
+        xb = x[i : i + _BLOCK]
+        yb = y[i : i + _BLOCK] - y0 if y0 else y[i : i + _BLOCK]
+        t = (xb - edges[0]) * (1.0 / width)
+        inside = (t >= 0) & (t < nb)  # floor(t) in 0..nb-1 (NaN in neither)
+        with np.errstate(invalid="ignore"):  # a NaN's or far sample's cast is masked out below
+            b2 = t.astype(np.int64)  # floor(t) where t >= 0
+        b2 *= 2
+        del t
+        rb = r[i : i + _BLOCK] if r is not None else None
+        for lab, sums in ((label, S), (settled, Sc)):
+            if sums is None:
+                continue
+            lb = lab[i : i + _BLOCK]
+            cell = b2 + (lb > 0)
+            cell[~(inside & (lb != 0))] = L
+            w = {"x": xb, "y": yb}
+            if rb is not None:
+                w["r"] = rb
+            if sums is Sc:
+                w.update(xx=xb * xb, xy=xb * yb, xr=xb * rb, yr=yb * rb, rr=rb * rb, yy=yb * yb)
+            _add_sums(cell, w, L, sums)
+    S = {k: v[:L].reshape(nb, 2) for k, v in S.items()}
+    return S, (None if Sc is None else {k: v[:L].reshape(nb, 2) for k, v in Sc.items()})
 
 
 def _add_stats(a, b):
@@ -525,7 +550,7 @@ def stiffness_from_arrays(
         br = detect_branches(x, dt)
         lo, hi = br.span  # np.percentile(x, [0.1, 99.9])
         edges = np.linspace(lo, hi, bins + 1)
-        S = _cell_stats(x, y, br.rate, br.label, edges, full=False)
+        S, _ = _cell_stats(x, y, None, br.label, edges)
         g, m, _ = _midline(_branch_curves(S, 0.0), 0.5 * (edges[1:] + edges[:-1]))
         if len(g) < 12:
             raise InputError(
@@ -534,7 +559,7 @@ def stiffness_from_arrays(
             )
         t0, y0, ident = _centre(g, m)
         offsets.append({"dtheta0": t0, "tau0": y0, "identified": ident})
-        prepared.append((x - t0, y - y0, br))
+        prepared.append((x - t0, y, y0, br))  # y - y0 taken a block at a time in the sums
     spans = [tuple(np.percentile(p[0], [0.1, 99.9])) for p in prepared]
     lo = min(float(s[0]) for s in spans)
     hi = max(float(s[1]) for s in spans)
@@ -543,10 +568,9 @@ def stiffness_from_arrays(
     S = None
     Sc = None
     nvar = 0.0
-    for (x, y, br), span in zip(prepared, spans):
-        s = _cell_stats(x, y, br.rate, br.label, edges)
+    for (x, y, y0, br), span in zip(prepared, spans):
+        s, sc = _cell_stats(x, y, br.rate, br.label, edges, settled=settled_labels(x, br, span=span), y0=y0)
         S = s if S is None else _add_stats(S, s)
-        sc = _cell_stats(x, y, br.rate, settled_labels(x, br, span=span), edges)
         Sc = sc if Sc is None else _add_stats(Sc, sc)
         nvar = max(nvar, br.rate_noise_var)
     c, c_sd, c_ident = _rate_coefficient(Sc, nvar)

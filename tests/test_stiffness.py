@@ -518,8 +518,10 @@ def test_cli_report(sweep_files, cli_run):
 
 def test_block_cell_sums_and_rate_windows_equal_the_whole_record_ones(monkeypatch):
     """The stiffness analysis's fast paths against the plain whole-record computations they
-    replace, bit for bit: the (bin, branch) sums in blocks against one bincount, and the smoothed
-    rates of the branch detector from one running sum against each window's own padded record."""
+    replace, bit for bit: the (bin, branch) sums in blocks (of the branch labels and, in the same
+    pass, of the settled labels, with the torque's offset taken a block at a time) against one
+    bincount, and the smoothed rates of the branch detector from one running sum against each
+    window's own padded record."""
     from sysid import branches, stiffness_analysis as sa
 
     rng = np.random.default_rng(4)
@@ -528,23 +530,38 @@ def test_block_cell_sums_and_rate_windows_equal_the_whole_record_ones(monkeypatc
     x = 0.01 * np.abs((t / 7.0) % 2.0 - 1.0) + rng.normal(0.0, 2e-5, n)
     y = 3e4 * x + rng.normal(0.0, 0.1, n)
     br = detect_branches(x, 1e-3)
-    edges = np.linspace(*np.percentile(x, [0.1, 99.9]), 81)
-    monkeypatch.setattr(sa, "_BLOCK", 4096)  # several blocks and a partial one
-    for full in (True, False):
-        got = sa._cell_stats(x, y, br.rate, br.label, edges, full)
-        nb = len(edges) - 1
-        b = np.floor((x - edges[0]) * (1.0 / ((edges[-1] - edges[0]) / nb))).astype(np.int64)
-        idx = np.flatnonzero((br.label != 0) & (b >= 0) & (b < nb))
-        cell = b[idx] * 2 + (br.label[idx] > 0)
-        xs, ys, rs = x[idx], y[idx], br.rate[idx]
-        ws = {"x": xs, "y": ys}
+    settled = branches.settled_labels(x, br)
+    # samples outside the edges on both sides, and a NaN torsion in a labelled sample
+    edges = np.linspace(*np.percentile(x, [2.0, 97.0]), 81)
+    xn = x.copy()
+    xn[123] = np.nan
+    nb = len(edges) - 1
+    b = np.floor((xn - edges[0]) * (1.0 / ((edges[-1] - edges[0]) / nb)))
+
+    def whole(label, y, full):
+        ok = (label != 0) & (b >= 0) & (b < nb)
+        idx = np.flatnonzero(ok)
+        cell = b[idx].astype(np.int64) * 2 + (label[idx] > 0)
+        xs, ys, rs = xn[idx], y[idx], br.rate[idx]
+        ws = {"x": xs, "y": ys, "r": rs}
         if full:
-            ws.update(r=rs, xx=xs * xs, xy=xs * ys, xr=xs * rs, yr=ys * rs, rr=rs * rs, yy=ys * ys)
+            ws.update(xx=xs * xs, xy=xs * ys, xr=xs * rs, yr=ys * rs, rr=rs * rs, yy=ys * ys)
         want = {k: np.bincount(cell, weights=w, minlength=2 * nb).reshape(nb, 2) for k, w in ws.items()}
         want["n"] = np.bincount(cell, minlength=2 * nb).reshape(nb, 2)
+        return want
+
+    monkeypatch.setattr(sa, "_BLOCK", 4096)  # several blocks and a partial one
+    S, Sc = sa._cell_stats(xn, y, br.rate, br.label, edges, settled=settled, y0=0.7)
+    for got, want in ((S, whole(br.label, y - 0.7, False)), (Sc, whole(settled, y - 0.7, True))):
+        assert sorted(got) == sorted(want)
         for k, v in want.items():
             assert np.array_equal(got[k], v), k
-        assert sorted(got) == sorted(set(want) | {"r"})
+    assert S["n"].sum() > Sc["n"].sum() > 0.5 * n
+    S, none = sa._cell_stats(xn, y, None, br.label, edges)
+    want = whole(br.label, y, False)
+    assert none is None and not S["r"].any()
+    for k in ("n", "x", "y"):
+        assert np.array_equal(S[k], want[k]), k
 
     for h in (1, 2, 7, 64, 500, n):  # the last one clamped to n // 4
         hh = int(max(1, min(h, n // 4)))
@@ -590,3 +607,4 @@ def test_the_rate_noise_pieces_are_numpys_bit_for_bit():
         assert np.array_equal(got, (a - b)[use])
         x = rng.normal(size=n) * 10.0 ** rng.uniform(-8, 8) + 3.0
         assert branches._variance_in_place(x.copy()) == float(np.var(x))
+
