@@ -64,11 +64,13 @@ def _quantum(x: np.ndarray) -> float:
     The 90th percentile of the non-zero steps when at least half of the steps are zero:
     then nearly every non-zero step is one count of the coarser encoder or less.
     """
-    d = np.abs(np.diff(x))
+    d = np.diff(x)
+    np.abs(d, out=d)
     nz = d[d > 0]
     if len(nz) == 0 or len(nz) > 0.5 * len(d):
         return 0.0
-    return float(np.percentile(nz, 90))
+    del d
+    return float(np.percentile(nz, 90, overwrite_input=True))  # nz is a copy of its own
 
 
 def _zigzag(x: list, delta: float) -> list:
@@ -181,24 +183,37 @@ def detect_branches(dtheta, dt: float, transition: float = TRANSITION_FRACTION) 
     turns = np.minimum(np.asarray(turns_d) * m + m // 2, n - 1)
     turns[0] = 0
     turns[-1] = n - 1
-    # the segment of each sample: j where turns[j] <= k < turns[j + 1], the last sample in the last
-    counts = np.diff(turns)
-    counts[-1] += 1
-    seg = np.repeat(np.arange(len(turns) - 1), counts)
     xt = xd[np.asarray(turns_d)]
-    direction = np.sign(np.diff(xt))
-    label = direction.astype(np.int8)[seg]
-    dist = xt[:-1][seg]  # the segment's start level, then the distance from it (in place)
-    np.subtract(x, dist, out=dist)
-    np.abs(dist, out=dist)
-    near = dist < transition * span
-    del dist
-    near &= seg > 0  # the log's first sample is not a reversal
-    label[near] = 0
-    del seg, near
+    label = _segment_labels(x, turns, xt, transition * span)
     seglen = np.median(np.diff(turns)) if len(turns) > 1 else n
     rate, noise = _rate_and_noise(x, dt, int(max(2, seglen // 50)), int(max(2, seglen // 8)), label != 0)
     return Branches(label=label, rate=rate, turns=turns, threshold=float(delta), rate_noise_var=noise, span=(lo, hi))
+
+
+def _segment_labels(x: np.ndarray, turns: np.ndarray, xt: np.ndarray, near: float) -> np.ndarray:
+    """The direction (+1, -1) of each sample's segment between turning points, 0 within ``near``
+    of the segment's start level ``xt[j]`` (but in the first segment: the log's first sample is
+    not a reversal). Segment ``j`` holds the samples ``turns[j] <= k < turns[j + 1]``, the last
+    one the last sample too. A block of :data:`_BLOCK` samples at a time: no segment index or
+    distance array of the record's size."""
+    n = len(x)
+    direction = np.sign(np.diff(xt)).astype(np.int8)
+    starts = xt[:-1]
+    ends = np.append(turns[1:-1], n)  # segment j ends before ends[j]
+    last = len(turns) - 2
+    label = np.empty(n, dtype=np.int8)
+    for lo in range(0, n, _BLOCK):
+        hi = min(lo + _BLOCK, n)
+        j0, j1 = (min(int(j), last) for j in np.searchsorted(turns, [lo, hi - 1], side="right") - 1)
+        counts = np.minimum(ends[j0 : j1 + 1], hi) - np.maximum(turns[j0 : j1 + 1], lo)
+        seg = np.repeat(np.arange(j0, j1 + 1), np.maximum(counts, 0))
+        lb = direction[seg]
+        dist = np.abs(x[lo:hi] - starts[seg])
+        close = dist < near
+        close &= seg > 0
+        lb[close] = 0
+        label[lo:hi] = lb
+    return label
 
 
 def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarray) -> tuple[np.ndarray, float]:
@@ -212,38 +227,42 @@ def _rate_and_noise(x: np.ndarray, dt: float, h0: int, hmax: int, use: np.ndarra
     windows = _RateWindows(x, top)
     rate = windows.rate(h, dt)
     r2 = np.empty_like(rate)
-    m = int(np.count_nonzero(use))
-    if m == 0:
+    if not use.any():
         return rate, 0.0
-    work = np.empty(m)  # the used samples' values, gathered a block at a time (no array of the record's size)
     while True:
         windows.rate(2 * h, dt, out=r2)
-        d = _gathered_difference(rate, r2, use, work)
+        # the used samples' values gathered a block at a time into r2 itself (no work array of the
+        # record's size; the rate over 2 h is computed again below if the doubling goes on)
+        d = _gathered_difference(rate, r2, use, r2)
         # the median absolute deviation, in place on the gathered copy (a median does not depend on
         # the order the partition leaves)
         d -= np.median(d, overwrite_input=True)
         np.abs(d, out=d)
         noise = (1.4826 * float(np.median(d, overwrite_input=True))) ** 2
         del d
-        spread = _variance_in_place(np.compress(use, rate, out=work))  # np.var(rate[use])
+        spread = _variance_in_place(_gathered_difference(rate, None, use, r2))  # np.var(rate[use])
         if noise <= 0.05 * spread or 2 * h > hmax:
             return rate, noise
-        h, rate, r2 = 2 * h, r2, rate
+        h = 2 * h
+        windows.rate(h, dt, out=rate)
 
 
 #: Samples per block of :func:`_gathered_difference`.
 _BLOCK = 1 << 16
 
 
-def _gathered_difference(a: np.ndarray, b: np.ndarray, use: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """``(a - b)[use]`` into ``out`` (of ``use``'s count), a block at a time: the same values in the
-    same order, without the difference of the whole record."""
+def _gathered_difference(a: np.ndarray, b: np.ndarray | None, use: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``(a - b)[use]`` (``a[use]`` when ``b`` is None) into ``out`` (of ``use``'s count at least), a
+    block at a time: the same values in the same order, without the difference of the whole record
+    (nor the buffer of ``out``'s size that ``numpy.compress(use, a, out=out)`` fills first). ``out``
+    may be ``b`` itself: a block's values go to places before or on the block, read already."""
     at = 0
     for i in range(0, len(a), _BLOCK):
         u = use[i : i + _BLOCK]
         k = int(np.count_nonzero(u))
         if k:
-            out[at : at + k] = (a[i : i + _BLOCK] - b[i : i + _BLOCK])[u]
+            ab = a[i : i + _BLOCK]
+            out[at : at + k] = (ab - b[i : i + _BLOCK])[u] if b is not None else ab[u]
             at += k
     return out[:at]
 

@@ -608,3 +608,38 @@ def test_the_rate_noise_pieces_are_numpys_bit_for_bit():
         x = rng.normal(size=n) * 10.0 ** rng.uniform(-8, 8) + 3.0
         assert branches._variance_in_place(x.copy()) == float(np.var(x))
 
+
+def test_segment_labels_and_rate_noise_equal_the_whole_record_ones(monkeypatch):
+    """The branch detector's labels a block at a time against the segment index of the whole
+    record (``numpy.repeat``), also with an empty segment and the last turn on the last sample,
+    and its rate-noise doubling (worked in the second rate's array) against the plain steps:
+    ``np.median`` and ``np.var`` of whole-record differences and gathers, bit for bit."""
+    from sysid import branches
+
+    monkeypatch.setattr(branches, "_BLOCK", 1000)
+    rng = np.random.default_rng(13)
+    n = 10_007
+    x = np.cumsum(rng.normal(size=n))
+    for turns in (np.array([0, 2500, 2500, 7000, n - 1]), np.array([0, 999, 1000, 4321, n - 1, n - 1]),
+                  np.array([0, n - 1])):
+        xt = rng.normal(size=len(turns)) * 30.0
+        counts = np.diff(turns)
+        counts[-1] += 1
+        seg = np.repeat(np.arange(len(turns) - 1), counts)
+        want = np.sign(np.diff(xt)).astype(np.int8)[seg]
+        want[(np.abs(x - xt[:-1][seg]) < 12.0) & (seg > 0)] = 0
+        got = branches._segment_labels(x, turns, xt, 12.0)
+        assert got.dtype == np.int8 and np.array_equal(got, want)
+
+    use = rng.random(n) < 0.9
+    for h0, hmax in ((2, 2), (2, 40), (5, 300)):  # no doubling, and several
+        h, rate = h0, branches._smoothed_rate(x, h0, 1e-3)
+        while True:
+            r2 = branches._smoothed_rate(x, 2 * h, 1e-3)
+            d = (rate - r2)[use]
+            noise = (1.4826 * float(np.median(np.abs(d - np.median(d))))) ** 2
+            if noise <= 0.05 * float(np.var(rate[use])) or 2 * h > hmax:
+                break
+            h, rate = 2 * h, r2
+        got_rate, got_noise = branches._rate_and_noise(x, 1e-3, h0, hmax, use)
+        assert np.array_equal(got_rate, rate) and got_noise == noise
