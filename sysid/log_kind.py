@@ -69,8 +69,15 @@ class LogKind:
                 "ratio_seen": self.ratio_seen if math.isfinite(self.ratio_seen) else float("nan")}
 
 
-def _span(v) -> float:
-    lo, hi = np.percentile(np.asarray(v, float), [0.5, 99.5])
+def _span(v, work: np.ndarray | None = None) -> float:
+    """The 0.5 to 99.5 percentile span of ``v``; with ``work`` (an array of ``v``'s size), found
+    in it (one work array for all the spans, not a fresh copy of the record for each)."""
+    v = np.asarray(v, float)
+    if work is None or work.shape != v.shape:
+        lo, hi = np.percentile(v, [0.5, 99.5])
+    else:
+        np.copyto(work, v)
+        lo, hi = np.percentile(work, [0.5, 99.5], overwrite_input=True)
     return float(hi - lo)
 
 
@@ -81,13 +88,14 @@ def classify(dtheta, tau, theta_m, theta_l, tau_s: str = "sensor", R: float = 1.
     its share of the torsion (a held motor with the load flexing). Moving: the load travels at
     least :data:`MOVING_RATIO` times the torsion and the motor at least one turn.
     """
-    ls, ts, qs = _span(theta_l), _span(dtheta), _span(tau)
-    ms = _span(theta_m)
+    work = np.empty(np.shape(theta_l))
+    ls, ts, qs = _span(theta_l, work), _span(dtheta, work), _span(tau, work)
+    ms = _span(theta_m, work)
     turns = ms / (2 * math.pi)
     current = tau_s == "current"
     ratio = float("nan")
     if ls > 0:
-        thl = np.asarray(theta_l, float) - np.mean(theta_l)
+        thl = np.subtract(theta_l, np.mean(theta_l), out=work)  # np.asarray(theta_l, float) - np.mean(theta_l)
         thm = np.asarray(theta_m, float) - np.mean(theta_m)
         ratio = float(thm @ thl / (thl @ thl))
     if ls <= 2.0 * ts or ms <= 2.0 * R * ts:
