@@ -165,16 +165,25 @@ def _low_band(x: np.ndarray, dt: float, f_cut: float) -> np.ndarray:
     What the checks take from them, on a 600 s log at 10 kHz: the travel ratio and correlation
     within 1e-8 of the full rate's, the travel ranges within 4e-6, in 0.065 s instead of 1.5 s
     (two FFTs of the whole record per signal were most of what the checks took). The rows are
-    the low-passed signals at the new sample interval ``q dt``."""
-    x = np.asarray(x, dtype=float)
-    n = x.shape[-1]
+    the low-passed signals at the new sample interval ``q dt``. ``x`` may be a list of 1-D signals of
+    one length, the rows: then only their block means are stacked, not the records."""
+    rows = list(x) if isinstance(x, (list, tuple)) else None
+    if rows is None:
+        x = np.asarray(x, dtype=float)
+    n = len(rows[0]) if rows is not None else x.shape[-1]
     q = max(1, int(1.0 / (dt * CHECK_RATE * f_cut)))
     if q == 1 or n < 16 * q:
-        return _low_passed(x, dt, f_cut)
+        return _low_passed(np.stack(rows) if rows is not None else x, dt, f_cut)
     m = n // q
     centers = np.arange(m) * q + (q - 1) / 2.0  # the line's mean over a block is its value there
-    line = x[..., :1] + (x[..., -1:] - x[..., :1]) / (n - 1) * centers
-    means = x[..., : m * q].reshape(x.shape[:-1] + (m, q)).mean(axis=-1)
+    if rows is not None:  # row by row, the same operations as on the stacked rows
+        first = np.array([[float(r[0])] for r in rows])
+        last = np.array([[float(r[-1])] for r in rows])
+        line = first + (last - first) / (n - 1) * centers
+        means = np.stack([np.asarray(r[: m * q], dtype=float).reshape(m, q).mean(axis=-1) for r in rows])
+    else:
+        line = x[..., :1] + (x[..., -1:] - x[..., :1]) / (n - 1) * centers
+        means = x[..., : m * q].reshape(x.shape[:-1] + (m, q)).mean(axis=-1)
     return _filtered_about(means, line, dt * q, f_cut)
 
 
@@ -187,7 +196,7 @@ def travel_ratio(log: Log) -> TravelRatio | None:
     if not log.has("theta_m", "theta_l"):
         return None
     f_cut = _band(log)
-    m, lo = _low_band(np.stack([log.signal("theta_m"), log.signal("theta_l")]), log.dt, f_cut)
+    m, lo = _low_band([log.signal("theta_m"), log.signal("theta_l")], log.dt, f_cut)
     mm, ll = float(np.dot(m, m)), float(np.dot(lo, lo))
     if mm <= 0 or ll <= 0:
         return TravelRatio(math.nan, 0.0, float(np.ptp(m)), float(np.ptp(lo)), f_cut, False)
@@ -339,8 +348,8 @@ def _torque_sign(log: Log, R: float, motor_sign: int, load_sign: int, cols: dict
             k = cols["tau_s"] / (motor_sign * cols["theta_m"] / R - load_sign * cols["theta_l"])
         return _majority(k.real)
     f_cut = _band(log)
-    dth, ts = _low_band(np.stack([motor_sign * log.signal("theta_m") / R - load_sign * log.signal("theta_l"),
-                                  log.signal("tau_s")]), log.dt, f_cut)
+    dth, ts = _low_band([motor_sign * log.signal("theta_m") / R - load_sign * log.signal("theta_l"),
+                         log.signal("tau_s")], log.dt, f_cut)
     den = math.sqrt(float(np.dot(dth, dth)) * float(np.dot(ts, ts)))
     corr = float(np.dot(dth, ts)) / den if den > 0 else 0.0
     return 1 if corr >= 0.9 else (-1 if corr <= -0.9 else 0)
