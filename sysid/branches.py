@@ -287,15 +287,19 @@ def settled_labels(x: np.ndarray, br: Branches, fraction: float = TRANSITION_FRA
     pass for a rate-proportional torque; a viscous term acts everywhere, also far from reversals.
     """
     lo, hi = np.percentile(x, [0.1, 99.9]) if span is None else span  # span: those of x, when at hand
-    sgn = np.sign(br.rate)
-    change = np.flatnonzero(sgn[1:] != sgn[:-1]) + 1
-    del sgn
-    # the torsion at the last sign change (at the first sample before the first change), each run's
-    # value repeated over it, then the distance from it (in place)
-    starts = np.concatenate([[0], change])
-    dist = np.repeat(x[starts], np.diff(np.append(starts, len(x))))
-    np.subtract(x, dist, out=dist)
-    np.abs(dist, out=dist)
-    far = dist >= fraction * (hi - lo)
-    del dist
-    return np.where(far, br.label, 0).astype(np.int8)
+    n = len(x)
+    # the runs of one sign of the rate: where np.sign(rate) changes, found a block at a time
+    change = [np.flatnonzero(np.diff(np.sign(br.rate[max(i - 1, 0) : i + _BLOCK]))) + max(i - 1, 0) + 1
+              for i in range(0, n, _BLOCK)]
+    starts = np.concatenate([[0], *change]).astype(np.int64)
+    ends = np.append(starts[1:], n)
+    level = x[starts]  # the torsion at the last sign change (at the first sample before the first)
+    travel = fraction * (hi - lo)
+    out = np.empty(n, dtype=np.int8)
+    for i in range(0, n, _BLOCK):
+        j = min(i + _BLOCK, n)
+        j0, j1 = np.searchsorted(starts, [i, j - 1], side="right") - 1
+        counts = np.minimum(ends[j0 : j1 + 1], j) - np.maximum(starts[j0 : j1 + 1], i)
+        dist = np.abs(x[i:j] - np.repeat(level[j0 : j1 + 1], counts))
+        out[i:j] = np.where(dist >= travel, br.label[i:j], 0)
+    return out
