@@ -130,57 +130,94 @@ def _peak(x: np.ndarray) -> float:
     return abs(float(np.maximum(np.max(x), -np.min(x))))
 
 
-def _line(slots: np.ndarray, x: np.ndarray) -> tuple[float, float, float]:
-    """Robust (Huber) line ``x = a + b * slot`` with ``x`` in nominal periods: ``(a, b, se_b)``.
+#: Stamps per piece in the line fit's passes: each pass goes over the stamps a piece at a time, in
+#: cache and without record-long temporaries (on 6 M stamps the whole-array passes took 0.3-0.6 s,
+#: mostly in touching fresh memory, as long as the log's read).
+_PIECE = 1 << 16
+
+
+def _pieces(slots: np.ndarray | None, x: np.ndarray, scale: float, line: tuple[float, float, float] | None = None):
+    """``(s, d, r)`` a piece at a time: the slots as floats (``None``: slots ``0 .. n - 1``)
+    centred on ``line``'s ``s0`` (on 0 without a line), the stamps' distances from their slots
+    ``d = x / scale - slot``, and (with ``line = (s0, a, c)``) the residuals ``d - a - c (slot - s0)``."""
+    n = x.size
+    s0 = line[0] if line is not None else 0.0
+    for i in range(0, n, _PIECE):
+        j = min(n, i + _PIECE)
+        s = np.arange(i, j, dtype=float) if slots is None else slots[i:j].astype(float)
+        d = x[i:j] / scale if scale != 1.0 else x[i:j].copy()
+        d -= s
+        s -= s0
+        r = None
+        if line is not None:
+            r = d - line[1]
+            r -= line[2] * s
+        yield s, d, r
+
+
+def _weights(r: np.ndarray) -> np.ndarray:
+    """Huber weights of residuals ``r``."""
+    return np.minimum(1.0, _HUBER / np.maximum(np.abs(r), 1e-300))
+
+
+def _line(slots: np.ndarray | None, x: np.ndarray, scale: float = 1.0) -> tuple[float, float, float]:
+    """Robust (Huber) line ``x / scale = a + b * slot`` with ``x / scale`` in nominal periods:
+    ``(a, b, se_b)``; ``slots`` None for slots ``0 .. x.size - 1``.
 
     Iteratively reweighted least squares: two parameters over up to a million stamps, where
-    :func:`scipy.optimize.least_squares` with a Huber loss took most of a log's read time. While
-    every residual is inside the Huber threshold the weights stay 1, the next iteration would give
-    the same line, and the unit-weight sums are used (no weight array: a log of millions of
-    regular stamps takes one pass of a few arrays).
+    :func:`scipy.optimize.least_squares` with a Huber loss took most of a log's read time. The
+    weights come from the previous line's residuals (unit weights at first); while every residual
+    is inside the Huber threshold the weights stay 1 and the next iteration would give the same
+    line. The line is fitted to the stamps' distances from their slots, ``x - slot = a + (b - 1)
+    slot``: nominal periods make ``b`` near 1, and the products of slots and distances keep the
+    digits that sums of slots times stamps lose a piece at a time (on 6 M regular stamps those put
+    ``b`` 3e-15 off, 9e-9 periods at the record's end). Every pass goes a piece of :data:`_PIECE`
+    stamps at a time (:func:`_pieces`), the means in one pass and the centred products in the next.
     """
-    s = slots.astype(float)
-    s_mean = float(s.mean())
-    s -= s_mean
-    sxx = float(np.dot(s, s))
-    res = np.empty_like(x)
-    w = None  # unit weights
-    a = b = 0.0
+    n = x.size
+    s_mean = (n - 1) / 2.0 if slots is None else float(slots.mean())
+    centre = (s_mean, 0.0, 0.0)
+    sxx = math.fsum(float(np.dot(s, s)) for s, _, _ in _pieces(slots, x, scale, centre))
+    prev = None  # the previous line (s_mean, a, c) whose residuals give the weights; None: unit weights
+    a = c = 0.0
     for _ in range(50):
-        if w is None:
-            n = float(x.size)
-            ms, mx = float(s.sum()) / n, float(x.sum()) / n
-            sc = s - ms if ms != 0.0 else s  # (regular slots centred: ms is exactly 0)
-            np.subtract(x, mx, out=res)  # centred first: the sum of sc * x alone loses 1e-13
-            b_new = float(np.dot(sc, res) / np.dot(sc, sc))
-        else:
-            sw = w.sum()
-            ms, mx = np.dot(w, s) / sw, np.dot(w, x) / sw
-            sc = s - ms
-            b_new = float(np.dot(w * sc, x - mx) / np.dot(w * sc, sc))
-        del sc
-        a_new = float(mx - b_new * ms)
-        np.multiply(s, -b_new, out=res)
-        res += x
-        res -= a_new
-        done = abs(b_new - b) <= 1e-15 * abs(b_new) and abs(a_new - a) <= 1e-12
-        a, b = a_new, b_new
-        if _peak(res) <= _HUBER:
-            w = None  # all weights 1: the next iteration would return this line
+        sw, sws, swd = [], [], []
+        for s, d, r in _pieces(slots, x, scale, prev or centre):
+            w = _weights(r) if prev is not None else None
+            sw.append(float(np.sum(w)) if w is not None else float(s.size))
+            sws.append(float(np.dot(w, s) if w is not None else np.sum(s)))
+            swd.append(float(np.dot(w, d) if w is not None else np.sum(d)))
+        sw = math.fsum(sw)
+        ms, md = math.fsum(sws) / sw, math.fsum(swd) / sw
+        num, den = [], []
+        for s, d, r in _pieces(slots, x, scale, prev or centre):
+            s -= ms
+            ws = s * _weights(r) if prev is not None else s
+            num.append(float(np.dot(ws, d - md)))
+            den.append(float(np.dot(ws, s)))
+        c_new = math.fsum(num) / math.fsum(den)
+        a_new = md - c_new * ms
+        done = abs(c_new - c) <= 1e-15 * abs(1.0 + c_new) and abs(a_new - a) <= 1e-12
+        a, c = a_new, c_new
+        line = (s_mean, a, c)
+        if max(_peak(r) for _, _, r in _pieces(slots, x, scale, line)) <= _HUBER:
+            prev = None  # all weights 1: the next iteration would return this line
             break
-        w = np.minimum(1.0, _HUBER / np.maximum(np.abs(res), 1e-300))
+        prev = line
         if done:
             break
-    # the Huber M-estimate's variance: E[psi^2] / E[psi']^2 / Sxx
-    if w is None:  # every residual inside: psi = res
-        inside, psi2 = 1.0, float(np.dot(res, res)) / res.size
-    else:
-        psi = np.clip(res, -_HUBER, _HUBER)
-        inside, psi2 = float(np.mean(np.abs(res) <= _HUBER)), float(np.mean(psi * psi))
-    a -= b * s_mean  # intercept at slot 0
-    if sxx <= 0 or inside <= 0:
+    # the Huber M-estimate's variance: E[psi^2] / E[psi']^2 / Sxx, at the final line's residuals
+    psi2, inside = [], []
+    for _, _, r in _pieces(slots, x, scale, (s_mean, a, c)):
+        psi = r if prev is None else np.clip(r, -_HUBER, _HUBER)  # every residual inside: psi = r
+        psi2.append(float(np.dot(psi, psi)))
+        inside.append(r.size if prev is None else int(np.count_nonzero(np.abs(r) <= _HUBER)))
+    psi2_mean, inside_frac = math.fsum(psi2) / n, sum(inside) / n
+    b = 1.0 + c
+    a -= c * s_mean  # intercept at slot 0 (of x - slot, and so of x)
+    if sxx <= 0 or inside_frac <= 0:
         return a, b, float("nan")
-    return a, b, math.sqrt(psi2 / inside**2 / sxx)
+    return a, b, math.sqrt(psi2_mean / inside_frac**2 / sxx)
 
 
 #: How early [periods] a stamp may be and still belong to its slot; anything later than 1 - _EARLY
@@ -262,15 +299,17 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     t = np.asarray(stamps, dtype=float)
     steps = np.diff(t) if steps is None or len(steps) != t.size - 1 else steps
     T0 = 1.0 / fs if fs is not None else float(np.median(steps))
-    x0 = t / T0
     # every |step / T0 - 1| < 0.5, from the extreme steps (division and subtraction are monotonic)
     if steps.size == 0 or (float(steps.max()) / T0 - 1.0 < 0.5 and -(float(steps.min()) / T0 - 1.0) < 0.5):
-        slots = np.arange(t.size, dtype=np.int64)  # every step is one slot: nothing dropped or to resolve
+        slots = None  # every step is one slot (0 .. n - 1): nothing dropped or to resolve
+        a, b, se = _line(None, t, T0)
     else:
+        x0 = t / T0
         slots = _assign(x0)
         a, b, se = _line(slots, x0)
         slots = _assign(x0 / b)  # once more with the fitted period (a declared or median one may be rough)
-    a, b, se = _line(slots, x0)
+        a, b, se = _line(slots, x0)
+        del x0
     period_fit, period_se = b * T0, se * T0
     if fs is not None and abs(period_fit * fs - 1.0) > PERIOD_TOLERANCE:
         raise InputError(
@@ -279,12 +318,14 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         )
     period = 1.0 / fs if fs is not None else period_fit
     offset = a * T0
-    residual = t - offset  # (t - offset - slots * period) / period, the clock times in x0's place
-    on_clock = np.multiply(slots, period, out=x0)
-    residual -= on_clock
-    del on_clock, x0
-    residual /= period
-    regular = slots[-1] == slots.size - 1  # one slot per stamp (slots strictly increase): no gap
+    residual = np.empty_like(t)  # (t - offset - slot * period) / period, a piece at a time
+    for i in range(0, t.size, _PIECE):
+        j = min(t.size, i + _PIECE)
+        r = residual[i:j]
+        np.subtract(t[i:j], offset, out=r)
+        r -= (np.arange(i, j) if slots is None else slots[i:j]) * period
+        r /= period
+    regular = slots is None or slots[-1] == slots.size - 1  # one slot per stamp (slots strictly increase): no gap
     if regular and _peak(residual) < 0.49:
         double = 0  # each stamp nearest its own slot
     else:
@@ -296,7 +337,8 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     if not regular:
         kept[1:-1] = ~((residual[1:-1] < -_AMBIGUOUS) & (slots[1:-1] - 1 > slots[:-2]))
         slots, residual = slots[kept], residual[kept]
-    n_slots = int(slots[-1]) + 1
+    count = t.size if slots is None else int(slots.size)
+    n_slots = t.size if slots is None else int(slots[-1]) + 1
     gaps = np.diff(slots) - 1 if not regular else np.zeros(0, dtype=np.int64)
     dropped = int(gaps.sum())
     if gaps.size and gaps.max() > 0:
@@ -304,11 +346,11 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         longest, at = int(gaps[k]), int(slots[k] + 1)
     else:
         k, longest, at = -1, 0, -1
-    consecutive = regular and slots[0] == 0  # slots 0 .. n - 1: not held (the property makes them)
+    consecutive = slots is None or (regular and slots[0] == 0)  # slots 0 .. n - 1: not held (the property makes them)
     clock = SampleClock(
         period=period, period_fit=period_fit, period_se=period_se, declared_fs=fs, offset=offset,
         stored_slots=None if consecutive else slots, residual=residual, kept=kept, double_stamps=double,
-        dropped=dropped, longest_gap=longest, longest_gap_slot=at, count=int(slots.size),
+        dropped=dropped, longest_gap=longest, longest_gap_slot=at, count=count,
     )
     if dropped > MAX_DROP_FRACTION * n_slots:
         raise InputError(

@@ -279,3 +279,38 @@ def test_a_clock_of_consecutive_slots_holds_no_slot_array():
     drop = reconstruct_clock(np.delete(t, 1234), fs=1 / dt)
     assert drop.stored_slots is not None and drop.dropped == 1 and drop.n_slots == n
     assert not drop.present[1234] and drop.present.sum() == n - 1 == drop.count
+
+
+@pytest.mark.parametrize("dropped", [False, True])
+def test_line_fit_in_pieces_is_the_huber_least_squares_line(dropped):
+    """Over several of the line fit's pieces, with heavy jitter and stalls (outliers): the slope
+    and intercept are those of scipy's Huber least squares on the same stamps and slots."""
+    from scipy.optimize import least_squares
+
+    from sysid import clock
+
+    rng = np.random.default_rng(11)
+    n = 3 * clock._PIECE + 123
+    slots = np.arange(n)
+    if dropped:
+        slots = np.sort(rng.choice(int(1.02 * n), n, replace=False))
+    x = 0.37 + 1.0003 * slots + rng.normal(0, 0.05, n)
+    x[rng.choice(n, 200, replace=False)] += rng.uniform(0.5, 3.0, 200)  # stalls: late stamps
+    a, b, _ = clock._line(slots if dropped else None, x)
+    ref = least_squares(lambda p: (x - p[0] - p[1] * slots), [0.0, 1.0], loss="huber", f_scale=clock._HUBER,
+                        x_scale=[1.0, 1e-6], xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    assert b == pytest.approx(ref.x[1], rel=1e-12, abs=0)
+    assert a == pytest.approx(ref.x[0], abs=1e-9)
+
+
+def test_period_of_an_hour_of_exact_stamps_keeps_its_digits():
+    """36 M stamps of a 10 kHz clock as a logger writes them (k / fs rounded to doubles): the
+    fitted period is 1e-4 s to 1e-15 and the jitter that of the doubles' rounding (< 1e-8
+    periods). Summed a piece at a time, the products of slots and stamps put the slope 3e-15 off
+    on 6 M stamps (1e-8 periods of jitter at the record's end); those of slots and the stamps'
+    distances from them keep the digits."""
+    n, fs = 36_000_000, 1e4
+    t = np.arange(n) / fs
+    c = reconstruct_clock(t, fs=fs)
+    assert abs(c.period_fit * fs - 1) < 1e-15
+    assert c.jitter_max < 1e-8
