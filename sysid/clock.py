@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["SampleClock", "reconstruct_clock", "MAX_GAP_FRACTION", "MAX_DROP_FRACTION", "PERIOD_TOLERANCE"]
+__all__ = ["SampleClock", "reconstruct_clock", "step_range", "MAX_GAP_FRACTION", "MAX_DROP_FRACTION", "PERIOD_TOLERANCE"]
 
 #: A run of empty slots longer than this fraction of the clock's slots is a gap nothing can bridge.
 MAX_GAP_FRACTION = 0.1
@@ -121,7 +121,7 @@ class SampleClock:
     @property
     def jitter_std(self) -> float:
         """Standard deviation of the stamps about the clock, relative to the period."""
-        return float(np.std(self.residual))
+        return _std(self.residual)
 
 
 def _peak(x: np.ndarray) -> float:
@@ -153,6 +153,26 @@ def _pieces(slots: np.ndarray | None, x: np.ndarray, scale: float, line: tuple[f
             r = d - line[1]
             r -= line[2] * s
         yield s, d, r
+
+
+def step_range(t: np.ndarray) -> tuple[float, float]:
+    """Smallest and largest step of ``t`` (``(inf, -inf)`` for fewer than two stamps), a piece of
+    :data:`_PIECE` stamps at a time (no record-long array of steps)."""
+    lo, hi = math.inf, -math.inf
+    for i in range(0, t.size - 1, _PIECE):
+        d = np.diff(t[i : min(t.size, i + _PIECE + 1)])
+        lo, hi = min(lo, float(d.min())), max(hi, float(d.max()))
+    return lo, hi
+
+
+def _std(x: np.ndarray) -> float:
+    """``numpy.std(x)``, a piece at a time: the mean, then the centred squares."""
+    n = x.size
+    if n == 0:
+        return float("nan")
+    m = math.fsum(float(np.sum(x[i : i + _PIECE])) for i in range(0, n, _PIECE)) / n
+    ss = math.fsum(float(np.dot(d, d)) for d in (x[i : i + _PIECE] - m for i in range(0, n, _PIECE)))
+    return math.sqrt(ss / n)
 
 
 def _weights(r: np.ndarray) -> np.ndarray:
@@ -267,7 +287,7 @@ def _assign(x: np.ndarray) -> np.ndarray:
 
 
 def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = "time", row=None,
-                      steps: np.ndarray | None = None) -> SampleClock:
+                      steps: tuple[float, float] | None = None) -> SampleClock:
     """Slots and period of the regular clock behind a log's stamps.
 
     Parameters
@@ -281,8 +301,8 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
         Prefix of error messages (the file and the time column).
     row : callable, optional
         ``row(i)`` names sample ``i`` (0-based) in messages, e.g. with its file line.
-    steps : numpy.ndarray, optional
-        ``numpy.diff(stamps)``, when the caller has it.
+    steps : (float, float), optional
+        The smallest and the largest step (:func:`step_range`), when the caller has them.
 
     Returns
     -------
@@ -297,10 +317,10 @@ def reconstruct_clock(stamps: np.ndarray, fs: float | None = None, where: str = 
     """
     row = row if row is not None else (lambda i: f"sample {i}")
     t = np.asarray(stamps, dtype=float)
-    steps = np.diff(t) if steps is None or len(steps) != t.size - 1 else steps
-    T0 = 1.0 / fs if fs is not None else float(np.median(steps))
+    lo, hi = step_range(t) if steps is None else steps
+    T0 = 1.0 / fs if fs is not None else float(np.median(np.diff(t)))
     # every |step / T0 - 1| < 0.5, from the extreme steps (division and subtraction are monotonic)
-    if steps.size == 0 or (float(steps.max()) / T0 - 1.0 < 0.5 and -(float(steps.min()) / T0 - 1.0) < 0.5):
+    if t.size < 2 or (hi / T0 - 1.0 < 0.5 and -(lo / T0 - 1.0) < 0.5):
         slots = None  # every step is one slot (0 .. n - 1): nothing dropped or to resolve
         a, b, se = _line(None, t, T0)
     else:

@@ -26,7 +26,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from .clock import SampleClock, reconstruct_clock
+from .clock import SampleClock, reconstruct_clock, step_range
 from .errors import InputError
 from .units import CURRENT_UNIT, SIGNAL_KIND, unit_factor
 
@@ -607,8 +607,9 @@ def _stamps(path: Path, raw, src: SignalSource, own: bool = False) -> tuple[np.n
 
 def _time_checks(path: Path, t: np.ndarray, column: str, fs: float | None) -> SampleClock:
     """The sample clock behind strictly increasing stamps ``t`` [s]; bad time as InputError."""
-    steps = np.diff(t)
-    if steps.size and not float(steps.min()) > 0:  # a step back or none: name the first
+    steps = step_range(t)
+    if t.size > 1 and not steps[0] > 0:  # a step back or none: name the first
+        steps = np.diff(t)
         back = steps < 0
         if back.any():
             i = int(np.argmax(back)) + 1
