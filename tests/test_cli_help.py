@@ -35,3 +35,20 @@ def test_fit_help_states_the_cogging_scan_limits():
     fit = typer.main.get_command(cli.app).commands["fit"]
     text = next(p.help for p in fit.params if p.name == "scan_cogging")
     assert f"up to {COGGING_SCAN_MAX} per motor revolution" in text and f"travels {COGGING_SCAN_PERIODS} periods" in text
+
+
+def test_version_prints_the_installed_version(cli_run):
+    from importlib.metadata import version
+
+    code, out, err = cli_run(["--version"])
+    assert code == 0 and out.strip() == f"sysid (twomass-sysid) {version('twomass-sysid')}", err
+
+
+def test_flags_show_no_value_type(cli_run):
+    """A flag takes no value: its help row shows none (typer would print ``<bool>``); typer's own
+    --help row is left as typer draws it."""
+    for path, command in _commands(typer.main.get_command(cli.app), []):
+        if not hasattr(command, "commands"):
+            code, out, err = cli_run(path + ["--help"])
+            rows = [line for line in out.splitlines() if "<bool>" in line and "--help" not in line]
+            assert code == 0 and not rows, (path, rows)
