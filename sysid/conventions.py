@@ -373,7 +373,11 @@ def current_note(log: Log) -> str | None:
     """What a torque logged as a current means for the results."""
     cur = log.current_signals
     if not cur:
-        return None
+        kt = getattr(log, "torque_constant_unused", None)
+        if kt is None:
+            return None
+        return (f"a torque constant K_t = {kt:g} N m/A is given (--torque-constant or [experiment] torque_constant), "
+                "but no signal is mapped in A: it scales nothing (map a current with its unit, e.g. --map tau_m=iq:A)")
     notes = []
     if log.torque_constant is None and not log.per_amp:
         notes.append(f"{', '.join(cur)} logged in A without a torque constant (K_t = 1) while tau_m is a torque; "

@@ -101,6 +101,9 @@ class Log:
     torque_constant : float or None
         K_t [N m/A] applied to the signals logged as a motor current (unit ``A``); None when
         none is or when it was not given (then K_t = 1: see :attr:`per_amp`).
+    torque_constant_unused : float or None
+        A K_t given (``--torque-constant`` or ``[experiment] torque_constant``) for a log with no
+        signal in A: it scales nothing (:func:`sysid.conventions.current_note` says so).
     joint : int or None
         The joint number filled into ``{joint}`` of the mapped column names.
     columns : tuple of str
@@ -125,6 +128,7 @@ class Log:
     torque_constant: float | None = None
     joint: int | None = None
     columns: tuple = ()
+    torque_constant_unused: float | None = None
 
     @property
     def current_signals(self) -> tuple:
@@ -863,6 +867,7 @@ def read_log(
         sha256=digest(),
         n_columns=len(header),
         torque_constant=kt if any(src.unit == CURRENT_UNIT for src in sources.values()) else None,
+        torque_constant_unused=None if any(src.unit == CURRENT_UNIT for src in sources.values()) else kt,
         joint=joint if isinstance(joint, int) and not isinstance(joint, bool) else None,
         columns=tuple(names),
         clock=clock,

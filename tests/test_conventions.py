@@ -490,3 +490,13 @@ def test_low_band_of_a_long_record_gives_the_checks_figures_of_the_full_rate():
 
     for a, b, tol in zip(figures(*full), figures(*low), (1e-6, 1e-6, 1e-4, 1e-4)):
         assert b == pytest.approx(a, rel=tol)
+
+
+def test_a_torque_constant_for_a_log_without_a_current_is_named_unused(cli_run):
+    """--torque-constant on a log whose torques are in N m scales nothing: info says so; without
+    the flag no such note."""
+    log = Path(__file__).parent.parent / "sample_logs" / "paper_multisine.csv.gz"
+    code, out, err = cli_run(["info", log, "--torque-constant", "0.1"])
+    assert code == 0 and "K_t = 0.1 N m/A is given" in out + err and "scales nothing" in out + err
+    code, out, err = cli_run(["info", log])
+    assert code == 0 and "scales nothing" not in out + err
