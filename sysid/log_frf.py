@@ -135,7 +135,7 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
         x = log.signal("r" if closed else "tau_m")
         s0 = int(starts[-1]) if starts else 0
         count = int(periods) if periods is not None else (len(x) - s0) // n_per
-        near = _neighbour_period(x, n_per, min(s0 + count * n_per, len(x))) if count >= 2 else None
+        near = _other_period(x, n_per, s0, min(s0 + count * n_per, len(x))) if count >= 2 else None
         if near is not None:
             raise InputError(
                 f"{where} samples_per_period: {n_per}, but the excitation ({'r' if closed else 'tau_m'}) repeats "
@@ -155,16 +155,21 @@ def _plan(log, method: str, transient_periods, options: dict) -> _Plan:
     )
 
 
-#: A neighbouring period the excitation repeats at this many times better than at the declared one.
+#: A period the excitation repeats at this many times better than at the declared one.
 PERIOD_MISMATCH = 4.0
+#: Misfit of the declared period (rms of the last two periods' difference over that of the signal)
+#: above which the excitation's own period is looked for (:func:`_other_period`); a command repeats
+#: exactly, a measured current to its noise.
+PERIOD_SEARCH = 0.2
 
 
-def _neighbour_period(x: np.ndarray, n: int, end: int) -> int | None:
-    """``n - 1`` or ``n + 1`` where the excitation's last two periods before sample ``end`` differ
-    :data:`PERIOD_MISMATCH` times less (rms) than at ``n``, else None: a declared period one sample
-    off (19999 for 20000) shifts each period by a sample, which a multisine's lines do not survive.
-    A command repeats exactly and a measured current to its noise, so the right period always
-    differs least."""
+def _other_period(x: np.ndarray, n: int, start: int, end: int) -> int | None:
+    """The period, other than the declared ``n``, at which the excitation ``x[start:end]`` repeats
+    :data:`PERIOD_MISMATCH` times better (rms difference of the last two periods before ``end``),
+    else None. A declared period one sample off (19999 for 20000) shifts each period by a sample,
+    which a multisine's lines do not survive: ``n - 1`` and ``n + 1`` are tried first; where ``n``
+    repeats worse than :data:`PERIOD_SEARCH` of the signal, the excitation's own period
+    (:func:`sysid.excitation.detect_period`) too. The right period always differs least."""
     if end < 2 * (n + 1):
         return None
 
@@ -175,7 +180,17 @@ def _neighbour_period(x: np.ndarray, n: int, end: int) -> int | None:
 
     here = misfit(n)
     best = min((n - 1, n + 1), key=misfit)
-    return best if PERIOD_MISMATCH * misfit(best) < here else None
+    if PERIOD_MISMATCH * misfit(best) < here:
+        return best
+    seg = np.asarray(x[end - 2 * n : end], dtype=float)
+    if not here > PERIOD_SEARCH * math.sqrt(2.0) * float(np.std(seg)):
+        return None
+    from .excitation import detect_period
+
+    m, _ = detect_period(x[start:end], 1.0)
+    if m is None or m == n or end - start < 2 * m or not PERIOD_MISMATCH * misfit(int(m)) < here:
+        return None
+    return int(m)
 
 
 def _log_meta(log, plan: _Plan, options: dict) -> dict:

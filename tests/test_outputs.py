@@ -67,10 +67,10 @@ def test_sidecar_typos_of_tables_and_keys_the_tool_reads_are_named(tmp_path, cli
         assert code == 0 and "did you mean" not in out + err, out + err
 
 
-@pytest.mark.parametrize("declared", [19999, 20001])
-def test_a_declared_period_one_sample_off_is_refused(tmp_path, cli_run, declared):
-    """The sample log repeats every 20 000 samples; a sidecar saying one sample less or more
-    gave an FRF of leakage without a word."""
+@pytest.mark.parametrize("declared", [19999, 20001, 19990, 25000, 10000])
+def test_a_declared_period_off_is_refused(tmp_path, cli_run, declared):
+    """The sample log repeats every 20 000 samples; a sidecar saying one sample less or more (or
+    any other period the excitation does not repeat at) gave an FRF of leakage without a word."""
     log = tmp_path / "bench.csv.gz"
     log.write_bytes(LOG.read_bytes())
     sidecar = (SAMPLES / "paper_multisine.toml").read_text()
