@@ -500,3 +500,14 @@ def test_a_torque_constant_for_a_log_without_a_current_is_named_unused(cli_run):
     assert code == 0 and "K_t = 0.1 N m/A is given" in out + err and "scales nothing" in out + err
     code, out, err = cli_run(["info", log])
     assert code == 0 and "scales nothing" not in out + err
+
+
+def test_the_low_band_of_listed_signals_is_that_of_their_stacked_rows():
+    """The checks' low band of signals given as a list (only their block means stacked) against the
+    same signals stacked into rows, bit for bit: long records (block means) and short ones."""
+    from sysid.conventions import _low_band
+
+    rng = np.random.default_rng(21)
+    for n, dt in ((40_003, 1e-4), (5000, 1e-3), (100, 1e-2), (10, 1e-3)):
+        a, b = np.cumsum(rng.normal(size=n)), rng.normal(size=n) + 3.0
+        assert np.array_equal(_low_band([a, b], dt, 2.0), _low_band(np.stack([a, b]), dt, 2.0))

@@ -643,3 +643,16 @@ def test_segment_labels_and_rate_noise_equal_the_whole_record_ones(monkeypatch):
             h, rate = 2 * h, r2
         got_rate, got_noise = branches._rate_and_noise(x, 1e-3, h0, hmax, use)
         assert np.array_equal(got_rate, rate) and got_noise == noise
+
+
+def test_the_log_kinds_spans_in_one_work_array_are_numpys_percentiles():
+    """A span found in the shared work array is numpy's percentile span of the signal, bit for bit,
+    and leaves the signal as it was."""
+    from sysid.log_kind import _span
+
+    rng = np.random.default_rng(22)
+    v = rng.normal(size=10_001) * 1e-3
+    keep = v.copy()
+    lo, hi = np.percentile(v, [0.5, 99.5])
+    assert _span(v, np.empty(v.shape)) == float(hi - lo) == _span(v)
+    assert np.array_equal(v, keep)
