@@ -773,6 +773,11 @@ def _disturbance_of(log, est: DisturbanceEstimate | None) -> tuple[float, float,
     )
 
 
+#: Relative difference between the controller's sample time and the log's clock above which the
+#: replay is refused (a log written at another rate than the controller ran).
+SAMPLE_TIME_TOLERANCE = 0.01
+
+
 def evaluate_logs(
     logs: Sequence,
     plant: TwoMassParams,
@@ -817,6 +822,12 @@ def evaluate_logs(
         if not table:
             raise InputError(f"{name}: the sidecar has no [controller] table (docs/controllers.md); the replay needs it")
         spec = ControllerSpec.from_table(table, where=f"{name} sidecar")
+        if abs(spec.sample_time / log.dt - 1.0) > SAMPLE_TIME_TOLERANCE:
+            raise InputError(
+                f"{name} sidecar [controller] sample_time: {spec.sample_time:g} s, but the log's clock runs at "
+                f"{log.dt:.6g} s ({1.0 / log.dt:.6g} Hz); the replay steps the controller once per logged sample: "
+                "expected the controller's own sample time"
+            )
         if first is None:
             first = (log, spec)
         x = replay_inputs(log.data, log.dt, name, present=log.present)

@@ -168,6 +168,24 @@ def test_log_without_controller_table(tmp_path, ideal_log):
         evaluate_logs([read_log(p2)], sim.PAPER_TABLE1)
 
 
+def test_controller_at_another_rate_than_the_log_is_refused(tmp_path, ideal_log, cli_run):
+    """A [controller] sample_time ten times the log's clock: the replay would step a 1 kHz
+    controller at every 10 kHz sample; one line naming the sidecar's key and both rates."""
+    import shutil
+
+    import tomllib
+
+    path, params = ideal_log
+    log = tmp_path / "slow.csv.gz"
+    shutil.copy(path, log)
+    meta = tomllib.loads(path.with_name("prop.toml").read_text())
+    meta["controller"]["sample_time"] = 10 * meta["controller"]["sample_time"]
+    write_toml(tmp_path / "slow.toml", meta)
+    code, out, err = cli_run(["evaluate", log, "--params", params])
+    assert code == 2 and err.strip().count("\n") == 0, err
+    assert "[controller] sample_time: 0.001 s" in err and "(10000 Hz)" in err, err
+
+
 def test_parse_kn_ratios_and_curve_table():
     assert parse_kn_ratios("0.2, 1,5") == (0.2, 1.0, 5.0)
     with pytest.raises(InputError):
