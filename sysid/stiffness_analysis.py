@@ -116,15 +116,38 @@ _SUMS = ("x", "y", "r", "xx", "xy", "xr", "yr", "rr", "yy")
 _MEANS = _SUMS[:3]
 
 
-def _add_sums(cell: np.ndarray, weights: dict, L: int, sums: dict) -> None:
-    """Adds into ``sums`` (arrays of ``L + 1`` cells) the count and each weight's sum per cell
-    (``cell`` in ``0..L``, ``L`` the cell of samples that belong to none), each sum in sample
-    order (``numpy.add.at``). Sums over the runs of equal cell (``reduceat``) would take a fifth
-    of the time and round less, but differ in the last bits, which the centre's and the
-    three-segment fit's optimizers carry up to 1e-8 in the stddevs."""
+def _add_sums(cell: np.ndarray, weights: list, L: int, sums: dict, pair: np.ndarray) -> None:
+    """Adds into ``sums`` the count and each weight's sum per cell (``cell`` in ``0..L``, ``L`` the
+    cell of samples that belong to none), each sum in sample order (``numpy.add.at``).
+
+    ``weights`` are (name, array) pairs; two at a time go into ``pair`` (a complex work array of
+    the block's size) as its real and imaginary parts, summed by one complex ``add.at`` into
+    ``sums[name1, name2]``: a complex sum adds the two parts apart, each rounded as a sum of its
+    own, and one ``add.at`` of pairs takes 0.67 of the time of two. (Sums over the runs of equal
+    cell, ``reduceat``, would take a fifth of the time and round less, but differ in the last bits,
+    which the centre's and the three-segment fit's optimizers carry up to 1e-8 in the stddevs.)"""
     sums["n"] += np.bincount(cell, minlength=L + 1)
-    for k, w in weights.items():
-        np.add.at(sums[k], cell, w)
+    for j in range(0, len(weights), 2):
+        if j + 1 < len(weights):
+            (ka, wa), (kb, wb) = weights[j], weights[j + 1]
+            c = pair[: len(wa)]
+            c.real = wa
+            c.imag = wb
+            np.add.at(sums.setdefault((ka, kb), np.zeros(L + 1, dtype=complex)), cell, c)
+        else:
+            k, w = weights[j]
+            np.add.at(sums.setdefault(k, np.zeros(L + 1)), cell, w)
+
+
+def _unpaired(sums: dict, L: int, nb: int) -> dict:
+    """The sums of :func:`_add_sums` by name, of the ``L`` cells as (bin, branch) arrays."""
+    out = {}
+    for k, v in sums.items():
+        if isinstance(k, tuple):
+            out[k[0]], out[k[1]] = v.real.copy(), v.imag.copy()
+        else:
+            out[k] = v
+    return {k: v[:L].reshape(nb, 2) for k, v in out.items()}
 
 
 def _cell_stats(x, y, r, label, edges, settled=None, y0: float = 0.0):
@@ -142,8 +165,9 @@ def _cell_stats(x, y, r, label, edges, settled=None, y0: float = 0.0):
     nb = len(edges) - 1
     width = (edges[-1] - edges[0]) / nb
     L = 2 * nb
-    S = {"n": np.zeros(L + 1, dtype=np.int64), **{k: np.zeros(L + 1) for k in _MEANS}}
-    Sc = None if settled is None else {"n": np.zeros(L + 1, dtype=np.int64), **{k: np.zeros(L + 1) for k in _SUMS}}
+    S = {"n": np.zeros(L + 1, dtype=np.int64)}
+    Sc = None if settled is None else {"n": np.zeros(L + 1, dtype=np.int64)}
+    pair = np.empty(min(_BLOCK, len(x)), dtype=complex)
     for i in range(0, len(x), _BLOCK):
         xb = x[i : i + _BLOCK]
         yb = y[i : i + _BLOCK] - y0 if y0 else y[i : i + _BLOCK]
@@ -160,14 +184,17 @@ def _cell_stats(x, y, r, label, edges, settled=None, y0: float = 0.0):
             lb = lab[i : i + _BLOCK]
             cell = b2 + (lb > 0)
             cell[~(inside & (lb != 0))] = L
-            w = {"x": xb, "y": yb}
+            w = [("x", xb), ("y", yb)]
             if rb is not None:
-                w["r"] = rb
+                w.append(("r", rb))
             if sums is Sc:
-                w.update(xx=xb * xb, xy=xb * yb, xr=xb * rb, yr=yb * rb, rr=rb * rb, yy=yb * yb)
-            _add_sums(cell, w, L, sums)
-    S = {k: v[:L].reshape(nb, 2) for k, v in S.items()}
-    return S, (None if Sc is None else {k: v[:L].reshape(nb, 2) for k, v in Sc.items()})
+                w += [("xx", xb * xb), ("xy", xb * yb), ("xr", xb * rb), ("yr", yb * rb), ("rr", rb * rb),
+                      ("yy", yb * yb)]
+            _add_sums(cell, w, L, sums, pair)
+    S = _unpaired(S, L, nb)
+    if r is None:
+        S["r"] = np.zeros_like(S["x"])
+    return S, (None if Sc is None else _unpaired(Sc, L, nb))
 
 
 def _add_stats(a, b):
