@@ -646,7 +646,7 @@ def test_segment_labels_and_rate_noise_equal_the_whole_record_ones(monkeypatch):
 
 
 def test_the_log_kinds_spans_in_one_work_array_are_numpys_percentiles():
-    """A span found in the shared work array is numpy's percentile span of the signal, bit for bit,
+    """A span found in the one work array of all spans is numpy's percentile span of the signal, bit for bit,
     and leaves the signal as it was."""
     from sysid.log_kind import _span
 
