@@ -59,7 +59,7 @@ from dataclasses import dataclass, replace
 from typing import Mapping
 
 import numpy as np
-from scipy import signal as _signal
+from numba import njit
 
 from sysid.errors import InputError
 from sysid.lti import DiscreteLTI
@@ -656,6 +656,52 @@ def _hloop_sos(spec: ControllerSpec) -> np.ndarray:
     return np.array(sections, dtype=float)
 
 
+@njit(cache=True, nogil=True)
+def _cascade(sos, z, lo, hi, x):  # pragma: no cover - compiled
+    """Sections ``lo:hi`` of ``sos`` on one sample ``x`` (states ``z``): the arithmetic of
+    :func:`scipy.signal.sosfilt`, term by term in its order."""
+    for s in range(lo, hi):
+        y = sos[s, 0] * x + z[s, 0]
+        z[s, 0] = sos[s, 1] * x - sos[s, 4] * y + z[s, 1]
+        z[s, 1] = sos[s, 2] * x - sos[s, 5] * y
+        x = y
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _run_network(u0, u1, u2, u3, t_start, t_idx, t_coef, s_start, sos, gains, loop, out):  # pragma: no cover - compiled
+    """:meth:`Controller.run_filters` sample by sample: the same sums in the same order.
+
+    Blocks ``0 .. nb-1`` (the loop block last when ``loop``) read ``v`` (the four inputs, then
+    the blocks' outputs) through the terms ``t_start[b]:t_start[b+1]`` and run the sections
+    ``s_start[b]:s_start[b+1]``; with ``loop`` the sections after the last block's are
+    ``H = 1 / (1 - Q)``.
+    """
+    nb = len(t_start) - 1
+    nfree = nb - 1 if loop else nb
+    z = np.zeros((sos.shape[0], 2))
+    v = np.zeros(4 + nb)
+    for k in range(len(out)):
+        v[0], v[1], v[2], v[3] = u0[k], u1[k], u2[k], u3[k]
+        acc = 0.0
+        for b in range(nfree):
+            w = 0.0
+            for t in range(t_start[b], t_start[b + 1]):
+                w += t_coef[t] * v[t_idx[t]]
+            y = _cascade(sos, z, s_start[b], s_start[b + 1], w)
+            v[4 + b] = y
+            acc += gains[b] * y
+        if loop:
+            r = 0.0
+            for t in range(t_start[nfree], t_start[nfree + 1]):
+                r += t_coef[t] * v[t_idx[t]]
+            r = 0.0 + r
+            q = _cascade(sos, z, s_start[nfree], s_start[nfree + 1], r)
+            acc = acc + gains[nfree] * q
+            acc = _cascade(sos, z, s_start[nfree + 1], s_start[nfree + 2], acc)
+        out[k] = acc
+
+
 class Controller:
     """A discretized controller (see :func:`build_controller`).
 
@@ -715,9 +761,72 @@ class Controller:
         self._run_cascade(sos, st, c_tm * tm + rest)
         return float(tm)
 
-    # -- whole log (vectorized) ----------------------------------------------------
+    # -- whole log (compiled) --------------------------------------------------------
     def run(self, tau_ref, tau_s, theta_m, theta_l) -> np.ndarray:
-        """Whole log from zero state: arrays of sensors -> command T_M [N m] (same as ``step``)."""
+        """Whole log from zero state: arrays of sensors -> command T_M [N m] (same as ``step``).
+
+        The blocks' second-order sections in direct form II transposed, the form and the order of
+        operations of :func:`scipy.signal.sosfilt`, and the algebraic loop solved as
+        ``T_M = H [acc + g Q[rest]]`` with ``H = 1 / (1 - Q)`` (:func:`_hloop_sos`): the numbers
+        of :meth:`run_filters`, bit for bit, in one compiled pass over the samples (no
+        temporary of the record's size per block and filter).
+        """
+        arrays = [np.atleast_1d(np.asarray(a, dtype=float)) for a in (tau_ref, tau_s, theta_m, theta_l)]
+        sizes = {a.size for a in arrays if a.size != 1}
+        if len(sizes) > 1 or any(a.ndim != 1 for a in arrays):
+            raise ValueError(f"run: inputs must be 1-D of one length (or scalars), got sizes {[a.size for a in arrays]}")
+        n = sizes.pop() if sizes else 1
+        if n == 0:
+            return np.zeros(0)
+        cols = []
+        for a in arrays:
+            v = np.ascontiguousarray(np.broadcast_to(a, (n,))).view()
+            v.flags.writeable = False  # one array type for the compiled function, writable or not
+            cols.append(v)
+        out = np.empty(n)
+        _run_network(cols[0], cols[1], cols[2], cols[3], *self._tables(), out)
+        return out
+
+    def _tables(self):
+        """The network as the arrays of :func:`_run_network` (built once per controller)."""
+        if getattr(self, "_compiled", None) is None:
+            net = self.network
+            order = [b for b in net.blocks if b.name != net.loop]
+            if net.loop is not None:
+                order.append(net.block(net.loop))
+            slot = {k: i for i, k in enumerate(INPUTS)}
+            slot.update({b.name: len(INPUTS) + i for i, b in enumerate(order)})
+            t_start, t_idx, t_coef, s_start, rows = [0], [], [], [0], []
+            for b in order:
+                for k, c in b.inputs.items():
+                    if k == "T_M":
+                        continue
+                    t_idx.append(slot[k])
+                    t_coef.append(float(c))
+                t_start.append(len(t_idx))
+                rows.extend(self._sos[b.name])
+                s_start.append(len(rows))
+            loop = net.loop is not None
+            if loop:
+                lb = net.block(net.loop)
+                g, c_tm = net.command[net.loop], lb.inputs["T_M"]
+                if g * c_tm != 1.0:  # pragma: no cover - structure fixed by continuous_blocks
+                    raise AssertionError("loop gain of the DOB must be +Q")
+                rows.extend(_hloop_sos(self.spec))
+                s_start.append(len(rows))
+            gains = [float(net.command.get(b.name, 0.0)) for b in order]
+            self._compiled = (
+                np.array(t_start, dtype=np.int64), np.array(t_idx, dtype=np.int64), np.array(t_coef, dtype=float),
+                np.array(s_start, dtype=np.int64), np.array(rows, dtype=float).reshape(-1, 6),
+                np.array(gains, dtype=float), loop,
+            )
+        return self._compiled
+
+    def run_filters(self, tau_ref, tau_s, theta_m, theta_l) -> np.ndarray:
+        """:meth:`run` as a chain of :func:`scipy.signal.sosfilt` calls on whole arrays (the
+        reference :meth:`run` is tested against)."""
+        from scipy import signal as _signal
+
         arrays = [np.atleast_1d(np.asarray(a, dtype=float)) for a in (tau_ref, tau_s, theta_m, theta_l)]
         sizes = {a.size for a in arrays if a.size != 1}
         if len(sizes) > 1 or any(a.ndim != 1 for a in arrays):

@@ -75,6 +75,21 @@ def test_step_run_lti_agree(method, dob, disc, order):
     assert ctl.step(*(a[0] for a in u)) == pytest.approx(y_step[0], rel=1e-15, abs=1e-300)
 
 
+@pytest.mark.parametrize("disc", DISCRETIZATIONS)
+@pytest.mark.parametrize("order", [2, 5])
+@pytest.mark.parametrize("method,dob", VARIANTS)
+def test_compiled_run_is_the_sosfilt_chain_bit_for_bit(method, dob, disc, order):
+    """run (one compiled pass) gives the numbers of run_filters (scipy.signal.sosfilt per block and
+    for 1 / (1 - Q)) exactly: the same operations in the same order, also with scalar inputs."""
+    spec = spec_for(method, dob, disc, order)
+    ctl = build_controller(spec)
+    u = signals(n=3000, seed=3)
+    assert np.array_equal(ctl.run(*u), ctl.run_filters(*u))
+    half = (0.0, u[1], 0.25, u[3])
+    assert np.array_equal(ctl.run(*half), ctl.run_filters(*half))
+    assert np.array_equal(ctl.run(*u), ctl.run(*u))  # no state kept between runs
+
+
 @pytest.mark.parametrize("method,dob", VARIANTS)
 def test_gear_ratio_cobot(method, dob):
     """R = 101 nominal: the three forms still agree (T_S/R, K_n/R and the F filter scale with R)."""
