@@ -203,12 +203,33 @@ def _sample(values, sample: int) -> np.ndarray:
     return v
 
 
+def _constant_spacing(values: np.ndarray, digits: int, decimals: int | None) -> float | None:
+    """``10 ** -decimals`` when that is the resolution of :func:`_spacing` at every nonzero value,
+    else None.
+
+    It is when every value is below half of ``10 ** (digits - decimals)``: the significant-digit
+    grid is then nowhere coarser than the fixed one (``floor(log10 |v|) <= digits - decimals - 1``,
+    with the margin for a ``log10`` rounded up).
+    """
+    if digits < 17 and decimals is not None and values.size:
+        fixed = 10.0**-decimals
+        top = float(np.maximum(np.max(values), -np.min(values)))  # NaN: not constant
+        if top < 0.5 * 10.0 ** (digits - decimals) and float(np.power(10.0, float(-decimals))) == fixed:
+            return fixed
+    return None
+
+
 def _spacing(values: np.ndarray, digits: int, decimals: int | None) -> np.ndarray:
     """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid.
 
-    (In place on one work array: ``10 ** (floor(log10 |v|) - digits + 1)``, 0 at zeros.)
+    (In place on one work array: ``10 ** (floor(log10 |v|) - digits + 1)``, 0 at zeros; a constant
+    without a logarithm per sample where :func:`_constant_spacing` says so.)
     """
-    a = np.abs(np.asarray(values, dtype=float))
+    values = np.asarray(values, dtype=float)
+    c = _constant_spacing(values, digits, decimals)
+    if c is not None:
+        return np.full(values.shape, c)
+    a = np.abs(values)
     if digits < 17:
         zero = ~(a > 0)  # zeros and NaNs: no grid
         sp = np.where(zero, 1.0, a)
@@ -261,7 +282,6 @@ def _sorted_draws(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The draws of :func:`_value_draws` for the values ``v`` (which it may overwrite)."""
     perm = np.argsort(v, kind="quicksort")
     aux = v[perm]
-    del v
     n = len(aux)
     mask = np.empty(n, dtype=bool)
     mask[:1] = True
@@ -272,14 +292,16 @@ def _sorted_draws(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         mask[first + 1 :] = False
     else:
         np.not_equal(aux[1:], aux[:-1], out=mask[1:])
-    del aux
-    starts = np.flatnonzero(mask)  # where each distinct value starts in sorted order
+    # each sample's distinct value, numbered in sorted order: the draws in sorted order are
+    # u[ids], written over the sorted values; spread back over the input array, which is free now
+    ids = np.cumsum(mask, dtype=np.int32 if n < 2**31 else np.intp)
     del mask
-    u = rng.uniform(-0.5, 0.5, len(starts))
-    aux = np.repeat(u, np.diff(starts, append=n))  # the draws in sorted order
-    draw = np.empty_like(aux)
-    draw[perm] = aux
-    return draw
+    ids -= 1
+    u = rng.uniform(-0.5, 0.5, int(ids[-1]) + 1 if n else 0)
+    np.take(u, ids, out=aux)
+    del ids, u
+    v[perm] = aux
+    return v
 
 
 _KIND = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
@@ -333,13 +355,25 @@ def rounding_floor(
     for k, v in cols.items():
         d, dec = significant_digits(v), fixed_decimals(v)
         digits[k] = (d, dec)
-        sp = _spacing(v, d, dec)
         r = res.get(_KIND[k])
-        if isinstance(r, (int, float)) and math.isfinite(r) and r > 0:
-            np.maximum(sp, float(r), out=sp)
+        r = float(r) if isinstance(r, (int, float)) and math.isfinite(r) and r > 0 else None
+        c = 0.0 if not v.any() else _constant_spacing(v, d, dec)  # all zeros: written exactly
+        if c is not None:  # one number for the column (0 at its zeros, see below)
+            spacing[k] = c if r is None or c == 0.0 else max(c, r)
+            continue
+        sp = _spacing(v, d, dec)
+        if r is not None:
+            np.maximum(sp, r, out=sp)
         sp[v == 0.0] = 0.0  # a zero is written exactly
         spacing[k] = sp
-    r_tm = float(np.sqrt(np.mean(spacing.pop("tau_m") ** 2) / 12.0)) if len(x) else 0.0
+    sp = spacing.pop("tau_m")
+    if not len(x):
+        r_tm = 0.0
+    elif isinstance(sp, float):
+        r_tm = math.sqrt(sp * sp * np.count_nonzero(x.tau_m) / len(x) / 12.0)
+    else:
+        r_tm = float(np.sqrt(np.mean(sp**2) / 12.0))
+    del sp
     rng = np.random.default_rng(seed)
     ctl = build_controller(spec)
     base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l) if command is None else command
@@ -355,10 +389,16 @@ def rounding_floor(
         at = 0
         for k in group:
             n_k = len(cols[k])
-            sp = spacing.pop(k)  # becomes the perturbed column: cols[k] + draw * spacing, in place
-            sp *= draw[at : at + n_k]
-            sp += cols[k]
-            pert[k] = sp
+            sp = spacing.pop(k)
+            if isinstance(sp, float):  # the draws become the perturbed column, in place
+                p = draw[at : at + n_k]
+                p *= sp
+                p[cols[k] == 0.0] *= 0.0  # a zero is written exactly (0 * draw, as below)
+            else:  # the spacing becomes the perturbed column: cols[k] + draw * spacing, in place
+                p = sp
+                p *= draw[at : at + n_k]
+            p += cols[k]
+            pert[k] = p
             at += n_k
         del draw
     pert = [pert.pop(k) for k in names]

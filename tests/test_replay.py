@@ -262,6 +262,54 @@ def test_rounding_floor_fast_path_equals_the_plain_one():
         assert np.array_equal(_value_draws(cols, np.random.default_rng(7)), want)
 
 
+def _plain_rounding_floor(spec, x, resolution, seed=0):
+    """The rounding floor by its definition, with no shortcut: each column's spacing from the
+    formula at every sample, np.unique's one draw per distinct value of a kind, the controller as
+    the chain of scipy sosfilt calls."""
+    cols = {"tau_ref": x.tau_ref, "tau_s": x.tau_s, "theta_m": x.theta_m, "theta_l": x.theta_l, "tau_m": x.tau_m}
+    kind = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
+    sp = {}
+    for k, v in cols.items():
+        d, dec = significant_digits(v), fixed_decimals(v)
+        a = np.abs(v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
+        s = np.where(a > 0, 10.0 ** (e - d + 1), 0.0) if d < 17 else np.spacing(a)
+        if dec is not None:
+            s = np.maximum(s, 10.0**-dec)
+        s = np.maximum(s, resolution[kind[k]])
+        sp[k] = np.where(v == 0.0, 0.0, s)
+    r_tm = np.sqrt(np.mean(sp["tau_m"] ** 2) / 12.0)
+    rng = np.random.default_rng(seed)
+    pert = {}
+    for group in (("tau_ref", "tau_s"), ("theta_m", "theta_l")):
+        u, inv = np.unique(np.concatenate([cols[k] for k in group]), return_inverse=True)
+        draw = rng.uniform(-0.5, 0.5, len(u))[inv]
+        for i, k in enumerate(group):
+            pert[k] = cols[k] + sp[k] * draw[i * len(x) : (i + 1) * len(x)]
+    ctl = build_controller(spec)
+    base = ctl.run_filters(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
+    out = ctl.run_filters(*(pert[k] for k in ("tau_ref", "tau_s", "theta_m", "theta_l"))) - base
+    return float(np.hypot(np.sqrt(np.mean(out**2)), r_tm))
+
+
+@pytest.mark.parametrize("method,mdob", [("conv1", False), ("prop", True), ("conv2", False)])
+def test_rounding_floor_is_its_plain_definition(method, mdob, tmp_path):
+    """rounding_floor (constant spacings without a logarithm per sample, the draws written in place
+    over the sorted values, the compiled controller) gives the floor of the plain definition: the
+    same to the last bits (a column of one spacing sums its squares in closed form)."""
+    from experiments.replay import rounding_floor
+
+    spec = paper_spec(method, mdob, 1.0)
+    path = tmp_path / "log.csv.gz"
+    write_csv(path, sim.round_log(_bench_log(spec).frame))
+    rl = read_log(path)
+    x = replay_inputs(rl.data, rl.dt, "log")
+    for res in (RES, {"angle": 1e-12, "torque": 1e-12}, {"angle": 1e-6, "torque": 1e-3}):
+        want = _plain_rounding_floor(spec, x, res)
+        assert rounding_floor(spec, x, res)[0] == pytest.approx(want, rel=1e-14, abs=0)
+
+
 def _sse(t, y, f):
     """Residual sum of squares of the least-squares sine at ``f``, by the plain n x 3 lstsq."""
     return _fit_sine_lstsq(t, y, f)[3]
