@@ -455,15 +455,22 @@ def linear_response(
     n = int(n)
     if n < 1:
         raise InputError("linear_response: give tau_ref, d_l or n (at least one sample)")
-    ref = np.zeros(n) if tau_ref is None else np.asarray(tau_ref, dtype=float)
-    dl = np.zeros(n) if d_l is None else np.asarray(d_l, dtype=float)
-    if ref.shape != (n,) or dl.shape != (n,):
+    ref = None if tau_ref is None else np.asarray(tau_ref, dtype=float)
+    dl = None if d_l is None else np.asarray(d_l, dtype=float)
+    if (ref is not None and ref.shape != (n,)) or (dl is not None and dl.shape != (n,)):
         raise InputError(f"linear_response: tau_ref and d_l must have {n} samples")
     cl = closed_loop(plant, spec)
     if cl.C.shape[0] != 2 or cl.B.shape[1] != 2:
         raise InputError(f"linear_response: the closed loop has {cl.B.shape[1]} inputs and {cl.C.shape[0]} outputs, expected 2 and 2")
+    # an input that is absent (zero throughout) is left out with its column of B and D: its terms
+    # add exact zeros to every sum, so the numbers are those with it
+    given = [j for j, u in enumerate((ref, dl)) if u is not None]
+    if not given:  # no input: the zero response
+        given, dl = [1], np.zeros(n)
+    us = [u for u in (ref, dl) if u is not None]
     y0, y1 = np.empty(n), np.empty(n)  # written up to where the run stops; the rest is set to NaN below
-    k = _lsim_cols(_stacked_t(cl.A, cl.B, cl.C, cl.D), _inputs(ref, dl), _limit(ref, dl), (y0, y1))
+    limit = _limit(np.zeros(1) if ref is None else ref, np.zeros(1) if dl is None else dl)
+    k = _lsim_cols(_stacked_t(cl.A, cl.B[:, given], cl.C, cl.D[:, given]), _inputs(*us), limit, (y0, y1))
     diverged = k < n
     if diverged:
         y0[k:] = np.nan

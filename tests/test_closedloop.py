@@ -150,6 +150,14 @@ def test_linear_response_kernel_is_the_dense_recursion(method, mdob, kn):
     if not got.diverged:
         assert got.rms_tau_s == pytest.approx(np.sqrt(np.mean(Y[:, 0] ** 2)), rel=1e-14)
         assert got.peak_tau_s == np.max(np.abs(Y[:, 0]))
+    # without a reference (the evaluation's variants) the kernel leaves that input out: the same
+    # numbers as the dense recursion on a reference of zeros
+    got = linear_response(P, spec, None, d)
+    k = _lsim(np.ascontiguousarray(cl.A), np.ascontiguousarray(cl.B), np.ascontiguousarray(cl.C),
+              np.ascontiguousarray(cl.D), np.ascontiguousarray(np.column_stack([np.zeros(n), d])), limit, Y)
+    Y[k:] = np.nan
+    assert got.diverged == (k < n)
+    assert np.array_equal(got.tau_s, Y[:, 0], equal_nan=True) and np.array_equal(got.tau_m, Y[:, 1], equal_nan=True)
 
 
 def test_response_for_figures_keeps_what_the_figure_draws():
