@@ -24,16 +24,19 @@ from __future__ import annotations
 import math
 import weakref
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from experiments.analysis import closed_loop
 from experiments.controllers import ControllerSpec, Nominal, PIDGains, build_controller
-from sysid import simulator as sim
 from sysid.decimate import MAX_POINTS, envelope_index
 from sysid.errors import InputError
 from sysid.model import TwoMassParams
+
+if TYPE_CHECKING:  # the simulator is imported where a bench runs: the linear path does without it
+    from sysid import simulator as sim
 
 __all__ = [
     "DIVERGED",
@@ -153,6 +156,8 @@ def spec_for_bench(spec: ControllerSpec, config: sim.BenchConfig) -> ControllerS
 
 
 def _closed_loop_log(config, spec, n, tau_ref, d_l, scenario, extra):
+    from sysid import simulator as sim
+
     spec = spec_for_bench(spec, config)
     ctrl = build_controller(spec).lti()
     res = sim.simulate(config, n, controller=ctrl, tau_ref=tau_ref, d_l=d_l)
@@ -493,6 +498,8 @@ def bench_response(
     The joint torque is the true transmitted torque (no sensor noise or offset);
     ``spec`` runs at the bench's sample time with the bench's delay.
     """
+    from sysid import simulator as sim
+
     if n is None:
         n = len(tau_ref) if tau_ref is not None else (len(d_l) if d_l is not None else 0)
     n = int(n)

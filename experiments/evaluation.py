@@ -28,7 +28,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -45,9 +45,11 @@ from experiments.replay import (
     replay,
     replay_inputs,
 )
-from sysid import simulator as sim
 from sysid.errors import InputError
 from sysid.model import TwoMassParams
+
+if TYPE_CHECKING:  # the simulator is imported where a bench runs: the linear path does without it
+    from sysid import simulator as sim
 
 __all__ = [
     "DEFAULT_KN_RATIOS",
@@ -658,6 +660,8 @@ def evaluate_paper(
     integrators and Q filters left out). ``pid`` (a :class:`PIDGains`) replaces the
     documented gains, e.g. :data:`experiments.paper.HIGH_MARGIN_PID`.
     """
+    from sysid import simulator as sim
+
     plant = _paper.PAPER_PLANT
     base = _paper.paper_spec("conv1", False, 1.0)
     if pid is not None:
@@ -719,6 +723,8 @@ def curve_from_stiffness_table(table: dict, where: str = "[stiffness]") -> sim.S
     ``three-segment`` K1 K2 K3 T1 T2); for any other model (e.g. ``spline``) a cubic is
     fitted by least squares to the table's ``dtheta``/``tau`` points.
     """
+    from sysid import simulator as sim
+
     if not isinstance(table, dict):
         raise InputError(f"{where}: expected a table")
     model = table.get("model", table.get("selected"))
@@ -923,6 +929,8 @@ def _filtered_error(pred: np.ndarray, logged: np.ndarray, fs: float, cutoff_hz: 
 
 def _twin_bench(plant: TwoMassParams, curve: sim.StiffnessCurve | None, spec: ControllerSpec) -> sim.BenchConfig:
     """An ideal bench (no friction, noise, quantization) with the identified plant and curve."""
+    from sysid import simulator as sim
+
     return sim.BenchConfig(
         plant=plant.replace(delay=0.0),
         curve=curve,
