@@ -268,9 +268,8 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
         w = np.empty(len(v) - n_zero + 1)
         w[:-1] = v[keep]  # (numpy's compress into an out array is 20 times slower)
         w[-1] = 0.0
-        del v
         dw = _sorted_draws(w, rng)
-        draw = np.empty(len(zero))
+        draw = v  # free: the draws go there
         draw[keep] = dw[:-1]
         draw[zero] = dw[-1]
         return draw
@@ -278,29 +277,51 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
     return _sorted_draws(v, rng)
 
 
+#: Samples per block of :func:`_sorted_draws`' passes over the sorted order.
+_DRAW_BLOCK = 1 << 18
+
+
 def _sorted_draws(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The draws of :func:`_value_draws` for the values ``v`` (which it may overwrite)."""
+    """The draws of :func:`_value_draws` for the values ``v`` (which it overwrites with them).
+
+    One sort permutation of the record's size and one flag per sample (where a distinct value
+    starts in sorted order); the sorted values are gathered a block at a time, so that no other
+    array of the record's size is made: fresh memory costs system time on a long record as
+    much as the arithmetic.
+    """
+    n = len(v)
+    if n == 0:
+        return v
     perm = np.argsort(v, kind="quicksort")
-    aux = v[perm]
-    n = len(aux)
+    last = v[perm[-1]]
+    nan_from = int(np.searchsorted(v, last, side="left", sorter=perm)) if np.isnan(last) else n  # NaNs: one value
+    step = min(_DRAW_BLOCK, n)
+    buf = np.empty(step + 1)
     mask = np.empty(n, dtype=bool)
-    mask[:1] = True
-    if n and np.isnan(aux[-1]):  # every NaN is one value
-        first = int(np.searchsorted(aux, aux[-1], side="left"))
-        np.not_equal(aux[1:first], aux[: max(first - 1, 0)], out=mask[1:first])
-        mask[first] = True
-        mask[first + 1 :] = False
-    else:
-        np.not_equal(aux[1:], aux[:-1], out=mask[1:])
-    # each sample's distinct value, numbered in sorted order: the draws in sorted order are
-    # u[ids], written over the sorted values; spread back over the input array, which is free now
-    ids = np.cumsum(mask, dtype=np.int32 if n < 2**31 else np.intp)
-    del mask
-    ids -= 1
-    u = rng.uniform(-0.5, 0.5, int(ids[-1]) + 1 if n else 0)
-    np.take(u, ids, out=aux)
-    del ids, u
-    v[perm] = aux
+    mask[0] = True
+    for i in range(0, n, step):  # mask[k]: the k-th sorted value differs from the one before
+        j = min(i + step, n)
+        b = buf[: j - i + 1]
+        if i:
+            np.take(v, perm[i - 1 : j], out=b)
+            np.not_equal(b[1:], b[:-1], out=mask[i:j])
+        else:
+            np.take(v, perm[:j], out=b[1:])
+            np.not_equal(b[2:], b[1:-1], out=mask[1:j])
+    if nan_from < n:  # every NaN after the first continues its value
+        mask[nan_from] = True
+        mask[nan_from + 1 :] = False
+    del buf
+    u = rng.uniform(-0.5, 0.5, int(np.count_nonzero(mask)))
+    ids = np.empty(step, dtype=np.intp)
+    at = -1  # number of the distinct value before the block
+    for i in range(0, n, step):  # the values are no longer read: their array takes the draws
+        j = min(i + step, n)
+        k = ids[: j - i]
+        np.cumsum(mask[i:j], out=k)
+        k += at
+        at = int(k[-1])
+        v[perm[i:j]] = u[k]
     return v
 
 

@@ -236,11 +236,15 @@ def test_bad_input():
         estimate_disturbance(np.arange(100) / 1e4, np.zeros(100), np.zeros(100), 1.0, 0.0, cutoff_hz=6000.0)
 
 
-def test_rounding_floor_fast_path_equals_the_plain_one():
+@pytest.mark.parametrize("block", [None, 7])
+def test_rounding_floor_fast_path_equals_the_plain_one(block, monkeypatch):
     """The rounding floor's in-place resolutions and its one-draw-per-value map against the plain
     formulas and np.unique, bit for bit (so the floor itself is the one of the plain code)."""
+    from experiments import replay as rp
     from experiments.replay import _spacing, _value_draws
 
+    if block is not None:  # the sorted order visited in blocks of 7 (NaN runs and zeros across blocks)
+        monkeypatch.setattr(rp, "_DRAW_BLOCK", block)
     rng = np.random.default_rng(2)
     for v in (np.round(rng.normal(size=5000), 4), rng.normal(size=5000) * 1e-7,
               np.array([0.0, -0.0, 1e-300, -5e20, 3.3, np.nan, np.inf, -np.inf])):
@@ -256,6 +260,7 @@ def test_rounding_floor_fast_path_equals_the_plain_one():
                  [np.zeros(4000), np.where(rng.uniform(size=3000) < 0.3, -0.0, np.round(rng.normal(size=3000), 3)),
                   np.array([np.nan, 0.0, 2.5])],  # mostly zeros: sorted as one zero
                  [np.array([0.0, -0.0, 1.0, np.nan, -1.0, np.nan, 2.0]), np.array([1.0, np.nan, 0.0])],
+                 [np.r_[np.round(rng.normal(size=50), 1), np.full(17, np.nan)], np.array([np.nan, 0.5])],
                  [np.array([]), np.array([])]):
         u, inv = np.unique(np.concatenate(cols), return_inverse=True)
         want = np.random.default_rng(7).uniform(-0.5, 0.5, len(u))[inv]
