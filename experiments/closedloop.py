@@ -50,6 +50,8 @@ __all__ = [
     "reference_experiment",
     "Response",
     "linear_response",
+    "SineGrid",
+    "sine_response",
     "lti_output",
     "bench_response",
 ]
@@ -483,6 +485,137 @@ def linear_response(
     t = _time_axis(n, spec.sample_time)
     rms, peak = _stats(y0, window, diverged)
     return Response(t, y0, y1, bool(diverged), rms, peak, window)
+
+
+class SineGrid:
+    """The sines of :func:`disturbance_signal`: ``sin`` and ``cos`` of ``2 pi freq_hz t + phase``
+    at ``t = k / fs``, ``k < n``, computed by the same expression (``amplitude * sin`` is that
+    signal, bit for bit). The variants of one evaluation share them (:func:`sine_response`)."""
+
+    def __init__(self, n: int, fs: float, freq_hz: float, phase: float = 0.0):
+        t = np.arange(int(n)) / float(fs)
+        arg = 2.0 * np.pi * float(freq_hz) * t + float(phase)
+        del t
+        self.sin = np.sin(arg)
+        self.cos = np.cos(arg, out=arg)
+        self.n, self.fs, self.freq_hz, self.phase = int(n), float(fs), float(freq_hz), float(phase)
+
+    def signal(self, amplitude: float, stop: int | None = None) -> np.ndarray:
+        """``disturbance_signal(n, fs, amplitude, freq_hz, phase)`` (its first ``stop`` samples)."""
+        return float(amplitude) * self.sin[:stop]
+
+
+#: :func:`sine_response` runs the recursion until the start transient's decaying part is below
+#: this fraction of its initial size at the slowest decaying pole's rate, times
+#: :data:`_TRANSIENT_MARGIN` (for the growth a non-normal loop can have before it decays), then
+#: compares it with the steady state over one more period (at least :data:`_SEAM` samples).
+_TRANSIENT_TOL = 1e-20
+_TRANSIENT_MARGIN = 1.5
+_SEAM = 2000
+#: Over that period the recursion's difference from the steady state must be below this fraction
+#: of the amplitude sample by sample (it is the recursion's rounding: 7e-8 of T_S, whose
+#: K (theta_M - theta_L) cancels digits of two large angles), and its component at the frequency
+#: below :data:`_SEAM_PHASOR` (the rounding averages to about 1e-9 over a period).
+_SEAM_RTOL = 1e-6
+_SEAM_PHASOR = 1e-8
+#: A pole this close to z = 1 is held (the loop's rigid-body mode: the angles' common drift, which
+#: no torque feeds back); farther from 1 and not below :data:`_DECAYING`, none is allowed.
+_HELD = 1e-12
+_DECAYING = 1.0 - 1e-9
+
+
+def _steady_state(A, b, C, d, w: float) -> np.ndarray:
+    """``C (e^{jw} I - A)^{-1} b + d``: the outputs' phasors of ``x+ = A x + b u``, ``y = C x + d u``
+    under ``u = Im(e^{jwk})``, solved in float64 and refined with residuals in extended precision
+    (``numpy.longdouble``) until the float64 result stops changing: ``e^{jw} I - A`` is ill
+    conditioned where a pole is near the unit circle, and ``C x`` of T_S cancels digits."""
+    n = A.shape[0]
+    zl = np.exp(1j * np.clongdouble(w))
+    Ml = zl * np.eye(n, dtype=np.clongdouble) - np.asarray(A, dtype=np.clongdouble)
+    M = Ml.astype(complex)
+    bl = np.asarray(b, dtype=np.clongdouble)
+    Cl = np.asarray(C, dtype=np.clongdouble)
+    X = np.linalg.solve(M, b.astype(complex)).astype(np.clongdouble)
+    Y = (Cl @ X + d).astype(complex)
+    for _ in range(10):
+        X = X + np.linalg.solve(M, (bl - Ml @ X).astype(complex))
+        Y_new = (Cl @ X + d).astype(complex)
+        if np.array_equal(Y_new, Y):
+            break
+        Y = Y_new
+    return Y
+
+
+def sine_response(plant: TwoMassParams, spec: ControllerSpec, amplitude: float, grid: SineGrid,
+                  window: slice = slice(None)) -> Response:
+    """:func:`linear_response` to the load disturbance ``grid.signal(amplitude)`` alone (no
+    reference), for a long record: the recursion while the start transient lasts, then the
+    loop's steady state to that sine.
+
+    A loop whose poles are inside the unit circle, but for a pole at z = 1 (the rigid-body mode:
+    held, not decaying), driven by ``amplitude sin(w k + phase)`` settles to
+    ``Im(Y exp(j (w k + phase))) + c`` per output (``w = 2 pi freq_hz / fs`` per sample, ``Y``
+    from :func:`_steady_state`, ``c`` what the held mode keeps of the start); what is left of the
+    decaying transient after ``m`` samples is of the order ``rho^m`` (``rho`` the largest
+    decaying pole). The response is the recursion's (the numbers of :func:`linear_response`) for
+    ``k < m`` (:data:`_TRANSIENT_TOL`), and the steady state after it, ``c`` the mean difference
+    over one period after ``m``, where the two are compared (:data:`_SEAM_RTOL`,
+    :data:`_SEAM_PHASOR`). Where the loop has other poles, the record is too short for the saving
+    or the comparison fails, it is :func:`linear_response` on the whole record.
+
+    The steady state is the exact one of the recursion's matrices (to float64); the recursion run
+    on carries its rounding besides (7e-8 of the joint torque's amplitude per sample on the
+    benches' loops), which the RMS and the sine fit of a long record average away: they agree
+    to about 1e-11 (tested).
+    """
+    n = grid.n
+    whole = lambda: linear_response(plant, spec, None, grid.signal(amplitude), window=window)  # noqa: E731
+    cl = closed_loop(plant, spec)
+    lam = np.linalg.eigvals(cl.A) if cl.A.size else np.zeros(0)
+    held = np.abs(lam - 1.0) < _HELD
+    mag = np.abs(lam[~held])
+    if not (np.all(mag < _DECAYING) and amplitude and math.isfinite(amplitude) and grid.freq_hz > 0):
+        return whole()
+    rho = float(mag.max()) if mag.size else 0.0
+    m = _SEAM if rho == 0.0 else int(math.ceil(_TRANSIENT_MARGIN * math.log(_TRANSIENT_TOL) / math.log(rho))) + _SEAM
+    period = max(_SEAM, int(round(grid.fs / grid.freq_hz)))
+    if m + period > n // 4:
+        return whole()
+    w = 2.0 * np.pi * grid.freq_hz / grid.fs
+    Y = _steady_state(cl.A, cl.B[:, 1], cl.C, cl.D[:, 1], w) * float(amplitude)
+    limit = _limit(np.zeros(1), np.array([float(amplitude)]))
+    if not np.all(np.isfinite(Y)) or not np.max(np.abs(Y)) < limit / 10.0:
+        return whole()
+    head = linear_response(plant, spec, None, grid.signal(amplitude, m + period))
+    if head.diverged:
+        return whole()
+    seam = slice(m, m + period)
+    S, Cs = grid.sin[seam], grid.cos[seam]
+    G = np.array([[S @ S, S @ Cs], [S @ Cs, Cs @ Cs]])
+    offsets = []
+    for rec, Yi in ((head.tau_s, Y[0]), (head.tau_m, Y[1])):
+        r = rec[seam] - (Yi.real * S + Yi.imag * Cs)
+        c = float(r.mean()) if held.any() else 0.0
+        r -= c
+        ab = np.linalg.solve(G, np.array([S @ r, Cs @ r]))  # what of the difference is at the frequency
+        if not (np.max(np.abs(r)) <= _SEAM_RTOL * abs(Yi) and np.hypot(*ab) <= _SEAM_PHASOR * abs(Yi)
+                and abs(c) < limit / 10.0):
+            return whole()
+        offsets.append(c)
+    y0, y1 = np.empty(n), np.empty(n)
+    step = 1 << 16
+    for y, Yi, c in ((y0, Y[0], offsets[0]), (y1, Y[1], offsets[1])):
+        a, b = float(Yi.real), float(Yi.imag)
+        for i in range(m, n, step):  # in blocks: no temporary of the record's size
+            j = min(i + step, n)
+            np.multiply(grid.sin[i:j], a, out=y[i:j])
+            y[i:j] += b * grid.cos[i:j]
+            if c:
+                y[i:j] += c
+    y0[:m], y1[:m] = head.tau_s[:m], head.tau_m[:m]
+    del head
+    rms, peak = _stats(y0, window, False)
+    return Response(_time_axis(n, spec.sample_time), y0, y1, False, rms, peak, window)
 
 
 def bench_response(

@@ -34,7 +34,14 @@ import numpy as np
 
 from experiments import paper as _paper
 from experiments.analysis import LoopAnalysis, analyze, default_grid
-from experiments.closedloop import Response, bench_response, disturbance_signal, linear_response
+from experiments.closedloop import (
+    Response,
+    SineGrid,
+    bench_response,
+    disturbance_signal,
+    linear_response,
+    sine_response,
+)
 from experiments.controllers import ControllerSpec
 from experiments.replay import (
     DisturbanceEstimate,
@@ -502,6 +509,7 @@ def evaluate_variants(
     amplitude: float | None = None,
     sine_basis: SineBasis | None = None,
     keep_samples: int | None = None,
+    sine_grid: SineGrid | None = None,
 ) -> tuple[VariantResult, ...]:
     """Every variant with ``plant``: linear analysis plus the time response to ``d_l``.
 
@@ -534,18 +542,36 @@ def evaluate_variants(
     keep_samples : int, optional
         Responses longer than this keep only the samples their figures draw
         (:meth:`~experiments.closedloop.Response.for_figures`), once their figures are taken.
+    sine_grid : SineGrid, optional
+        ``d_l`` is ``sine_grid.signal(amplitude)`` (then ``d_l`` may be None): the linear loops
+        without a reference run by :func:`~experiments.closedloop.sine_response` (the recursion
+        through the start transient, the loop's steady state after it).
     """
-    amp = float(np.max(np.abs(d_l))) if amplitude is None and len(d_l) else (amplitude or 0.0)
+    if sine_grid is not None and d_l is None:
+        if amplitude is None:
+            raise ValueError("evaluate_variants: a sine_grid needs its amplitude")
+        n_d = sine_grid.n
+    else:
+        n_d = len(d_l)
+    amp = float(np.max(np.abs(d_l))) if amplitude is None and n_d else (amplitude or 0.0)
     f = default_grid(base.sample_time) if f_hz is None else f_hz
     out = []
     basis = sine_basis
     specs = variant_specs(base, plant, kn_ratios)
     model = "linear" if bench is None else "bench"
-    if bench is None:
-        run = lambda spec: linear_response(plant, spec, tau_ref, d_l, window=window)  # noqa: E731
+    parallel = bench is None and n_d >= PARALLEL_SAMPLES
+    if bench is None and tau_ref is None and sine_grid is not None:
+        # a few transients' worth of recursion each: one after the other, holding one record at a time
+        run = lambda spec: sine_response(plant, spec, amp, sine_grid, window=window)  # noqa: E731
+        parallel = False
     else:
-        run = lambda spec: bench_response(bench, spec, tau_ref, d_l, window=window)  # noqa: E731
-    workers = min(len(specs), os.cpu_count() or 1) if bench is None and len(d_l) >= PARALLEL_SAMPLES else 1
+        if d_l is None:
+            d_l = sine_grid.signal(amp)
+        if bench is None:
+            run = lambda spec: linear_response(plant, spec, tau_ref, d_l, window=window)  # noqa: E731
+        else:
+            run = lambda spec: bench_response(bench, spec, tau_ref, d_l, window=window)  # noqa: E731
+    workers = min(len(specs), os.cpu_count() or 1) if parallel else 1
     with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
         # the linear loops' runs release the GIL: on a long record they run side by side, in order
         runs = [pool.submit(run, spec) for spec, _ in specs] if pool is not None else None
@@ -872,12 +898,18 @@ def evaluate_logs(
     le0 = evals[0]
     n0 = len(log0.data)
     fs0 = 1.0 / spec0.sample_time
-    d0 = disturbance_signal(n0, fs0, le0.disturbance_amplitude, le0.disturbance_hz)
     bench = _twin_bench(plant, curve, spec0) if curve is not None else None
+    if bench is None and n0 >= PARALLEL_SAMPLES:  # the linear loops' steady state after their transient
+        grid = SineGrid(n0, fs0, le0.disturbance_hz)
+        d0 = None
+    else:
+        grid = None
+        d0 = disturbance_signal(n0, fs0, le0.disturbance_amplitude, le0.disturbance_hz)
     variants = evaluate_variants(
         plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench, amplitude=le0.disturbance_amplitude,
-        sine_basis=basis, keep_samples=KEEP_SAMPLES,
+        sine_basis=basis, keep_samples=KEEP_SAMPLES, sine_grid=grid,
     )
+    del grid
     tick(len(variants))
     notes = []
     hz = {round(le.disturbance_hz, 6) for le in evals}

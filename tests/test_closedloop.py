@@ -198,3 +198,48 @@ def test_envelope_of_a_diverged_signal():
     assert np.all(np.diff(te) >= 0)
     assert np.nanmax(ye) == np.nanmax(y) and np.nanmin(ye) == np.nanmin(y)
     assert np.isnan(ye[-1]) and np.isfinite(ye[te < 7.0]).all()
+
+
+@pytest.mark.parametrize("phase", [0.0, 0.7])
+def test_sine_response_is_the_recursion_to_its_rounding(phase):
+    """sine_response (the recursion through the start transient, then the loop's steady state)
+    against linear_response on the whole record, on every variant of an evaluation: the same
+    samples through the transient, the same peak, RMS and sine-fit amplitude to 1e-10 (the
+    recursion's rounding, which a long record averages), every sample within 1e-7 of the
+    amplitude; the diverging loop (K_n = 5 K) is the recursion itself."""
+    from experiments.closedloop import SineGrid, sine_response
+    from experiments.evaluation import variant_specs
+
+    n, amp = 300_000, 0.5
+    grid = SineGrid(n, FS, 1.0, phase)
+    d = disturbance_signal(n, FS, amp, 1.0, phase)
+    assert np.array_equal(grid.signal(amp), d)
+    fast_paths = 0
+    for spec, _ in variant_specs(paper_spec("conv1", False, 1.0), P, (0.2, 1.0, 5.0)):
+        want = linear_response(P, spec, None, d)
+        got = sine_response(P, spec, amp, grid)
+        assert got.diverged == want.diverged
+        if want.diverged:
+            assert np.array_equal(got.tau_s, want.tau_s, equal_nan=True)
+            continue
+        fast_paths += not np.array_equal(got.tau_s, want.tau_s)
+        scale = np.max(np.abs(want.tau_s))
+        assert np.max(np.abs(got.tau_s - want.tau_s)) <= 1e-7 * scale
+        assert np.max(np.abs(got.tau_m - want.tau_m)) <= 1e-7 * np.max(np.abs(want.tau_m))
+        assert np.array_equal(got.tau_s[:40000], want.tau_s[:40000])  # the transient is the recursion's
+        assert got.peak_tau_s == want.peak_tau_s
+        assert got.rms_tau_s == pytest.approx(want.rms_tau_s, rel=1e-10)
+        a_got = fit_sine(got.t, got.tau_s, 1.0)[1]
+        a_want = fit_sine(want.t, want.tau_s, 1.0)[1]
+        assert a_got == pytest.approx(a_want, rel=1e-10)
+    assert fast_paths == 6  # every stable variant took the steady state
+
+
+def test_sine_response_falls_back_on_a_short_record():
+    from experiments.closedloop import SineGrid, sine_response
+
+    spec = paper_spec("prop", False, 1.0)
+    grid = SineGrid(20_000, FS, 1.0)
+    got = sine_response(P, spec, 0.5, grid)
+    want = linear_response(P, spec, None, disturbance_signal(20_000, FS, 0.5, 1.0))
+    assert np.array_equal(got.tau_s, want.tau_s) and got.rms_tau_s == want.rms_tau_s
