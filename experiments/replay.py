@@ -1238,14 +1238,47 @@ def _frequency_search(t, yc, k: int, df: float, buffers, work) -> float:
         w = 1e-4 * df + 1e-7 * abs(res.x)  # beyond the search's tolerance (it adds sqrt(eps) |f|)
         a, b = max(lo, res.x - w), min(hi, res.x + w)
         if ex(a)[1] > 0 > ex(b)[1]:
-            return float(brentq(lambda f: ex(f)[1], a, b, xtol=1e-15 * b, rtol=4.0 * np.finfo(float).eps, maxiter=200))
+            f = float(brentq(lambda f: ex(f)[1], a, b, xtol=1e-15 * b, rtol=4.0 * np.finfo(float).eps, maxiter=200))
+            return f, g
     res = minimize_scalar(
         lambda f: SineBasis(t, f, buffers).fit(yc, 0.0, centred=True, work=work)[3],
         bounds=(lo, hi),
         method="bounded",
         options={"xatol": 1e-10 * df},
     )
-    return float(res.x)
+    return float(res.x), None
+
+
+def _grid_fit(g: _GridSums, w: float, n: int, y_sum: float):
+    """``(a, b, mean sin, mean cos)`` of the least-squares ``a sin + b cos + offset`` of ``y``
+    (the grid sums' signal) at the angular frequency ``w``, in closed form from the grid sums as
+    in :func:`_explained` (the numbers of :meth:`SineBasis.fit` to the sums' rounding), or None
+    where :class:`SineBasis` would take its ``lstsq`` (a nearly singular system)."""
+    Q, _ = g.signal(w)
+    Z0, _ = g.ones(w)
+    Z2, _ = g.ones(2.0 * w)
+    Sc, Ss = Z0.real, Z0.imag
+    cc, ss, sc = 0.5 * (n + Z2.real), 0.5 * (n - Z2.real), 0.5 * Z2.imag
+    sss, scc, ssc = ss - Ss * Ss / n, cc - Sc * Sc / n, sc - Ss * Sc / n
+    det = sss * scc - ssc * ssc
+    if not det > 1e-6 * sss * scc:
+        return None
+    ssy, scy = Q.imag - Ss * y_sum / n, Q.real - Sc * y_sum / n
+    return (scc * ssy - ssc * scy) / det, (sss * scy - ssc * ssy) / det, Ss / n, Sc / n
+
+
+def _hanning(n: int) -> np.ndarray:
+    """``numpy.hanning(n)``, its formula ``0.5 + 0.5 cos(pi k / (n - 1))`` (``k = 1 - n, 3 - n, ...,
+    n - 1``) computed in place in one array (numpy's makes four temporaries of the record's size)."""
+    if n <= 1:
+        return np.hanning(n)
+    w = np.arange(1 - n, n, 2).astype(float)
+    w *= np.pi
+    w /= n - 1
+    np.cos(w, out=w)
+    w *= 0.5
+    w += 0.5
+    return w
 
 
 def fit_sine(
@@ -1270,7 +1303,7 @@ def fit_sine(
         dt = float(np.median(np.diff(t)))
         y_mean = float(y.mean())
         yc = y - y_mean
-        yw = np.hanning(n)
+        yw = _hanning(n)
         yw *= yc
         k = _peak_bin(yw)
         del yw
@@ -1279,9 +1312,15 @@ def fit_sine(
             return 0.0, 0.0, 0.0, y_mean
         buffers = (np.empty_like(t), np.empty_like(t))
         work = np.empty_like(t)
-        freq_hz = _frequency_search(t, yc, k, df, buffers, work)
+        freq_hz, g = _frequency_search(t, yc, k, df, buffers, work)
         del work
-        a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
+        # on a uniform grid the coefficients come from the search's grid sums: no sines of the record
+        fit = None if g is None else _grid_fit(g, 2.0 * np.pi * freq_hz, n, float(yc.sum()))
+        if fit is not None:
+            a, b, ms, mc = fit
+            c = y_mean - a * ms - b * mc
+        else:
+            a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
     else:
         if basis is None or basis.freq_hz != float(freq_hz) or basis.t is not t and not np.array_equal(basis.t, t):
             basis = SineBasis(t, freq_hz)

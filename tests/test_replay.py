@@ -338,7 +338,7 @@ def test_fit_sine_frequency_is_the_least_squares_one(n, freq, monkeypatch):
     monkeypatch.setattr(SineBasis, "__init__", lambda self, *a, **k: built.append(1) or init(self, *a, **k))
     f, a, ph, off = fit_sine(t, y)
     monkeypatch.setattr(SineBasis, "__init__", init)
-    assert len(built) == 1  # the final fit's sines only: the search ran on the grid sums
+    assert len(built) == 0  # no sines of the record: the search and the final fit ran on the grid sums
     df = 1.0 / (n * 1e-4)
     assert abs(f - freq) < 0.1 * df
     yc = y - y.mean()
