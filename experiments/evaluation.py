@@ -879,9 +879,14 @@ def evaluate_logs(
         pred = resp.tau_s
         err = pred - logged
         ok = np.isfinite(err) & log.present  # dropped samples' slots hold interpolated values: not compared
-        rms_err = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.inf
-        centered = (pred[ok] - pred[ok].mean()) - (logged[ok] - logged[ok].mean())
-        rms_c = float(np.sqrt(np.mean(centered**2))) if ok.any() else math.inf
+        any_ok = bool(ok.any())
+        if ok.all():  # the same numbers without the copies of the record that indexing by ok makes
+            ok = slice(None)
+        rms_err = float(np.sqrt(np.mean(err[ok] ** 2))) if any_ok else math.inf
+        p_ok, l_ok = pred[ok], logged[ok]
+        centered = (p_ok - p_ok.mean()) - (l_ok - l_ok.mean())
+        del p_ok, l_ok
+        rms_c = float(np.sqrt(np.mean(centered**2))) if any_ok else math.inf
         if not np.isfinite(err).all():
             rms_err = rms_c = math.inf
         rms_logged = float(np.std(logged))
