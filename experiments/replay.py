@@ -195,12 +195,35 @@ def fixed_decimals(values: np.ndarray, sample: int = 400) -> int | None:
     return None
 
 
+#: Samples per block of :func:`_sample`'s search for the ranks it takes.
+_SAMPLE_BLOCK = 1 << 16
+
+
 def _sample(values, sample: int) -> np.ndarray:
+    """``sample`` of the finite nonzero values, evenly spread over them (all when fewer): the
+    ranks ``linspace(0, count - 1, sample)`` among them, found block by block (no copy of a
+    long record's finite nonzero values)."""
     v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v) & (v != 0.0)]
-    if v.size > sample:
-        v = v[np.linspace(0, v.size - 1, sample).astype(int)]
-    return v
+    if v.size <= 4 * _SAMPLE_BLOCK:
+        v = v[np.isfinite(v) & (v != 0.0)]
+        if v.size > sample:
+            v = v[np.linspace(0, v.size - 1, sample).astype(int)]
+        return v
+    counts = np.array([np.count_nonzero(np.isfinite(b) & (b != 0.0))
+                       for b in (v[i : i + _SAMPLE_BLOCK] for i in range(0, v.size, _SAMPLE_BLOCK))])
+    total = int(counts.sum())
+    if total <= sample:
+        return v[np.isfinite(v) & (v != 0.0)]
+    ranks = np.linspace(0, total - 1, sample).astype(int)
+    before = np.cumsum(counts) - counts  # finite nonzero values before each block
+    block = np.searchsorted(before, ranks, side="right") - 1
+    out = np.empty(sample)
+    for b in np.unique(block):
+        chunk = v[b * _SAMPLE_BLOCK : (b + 1) * _SAMPLE_BLOCK]
+        keep = np.flatnonzero(np.isfinite(chunk) & (chunk != 0.0))
+        sel = block == b
+        out[sel] = chunk[keep[ranks[sel] - before[b]]]
+    return out
 
 
 def _constant_spacing(values: np.ndarray, digits: int, decimals: int | None) -> float | None:

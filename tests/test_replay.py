@@ -83,6 +83,22 @@ def test_format_detection():
     assert significant_digits(np.random.default_rng(3).normal(size=100)) == 17
 
 
+def test_format_sample_block_by_block_is_the_plain_one(monkeypatch):
+    """The values the format detection looks at (evenly spread over the finite nonzero ones),
+    found block by block on a long record, are those of the plain selection."""
+    from experiments import replay as rp
+
+    monkeypatch.setattr(rp, "_SAMPLE_BLOCK", 64)
+    rng = np.random.default_rng(4)
+    for v in (rng.normal(size=5000), np.r_[np.zeros(4000), rng.normal(size=30)], np.zeros(3000),
+              np.where(rng.uniform(size=6000) < 0.6, 0.0, np.round(rng.normal(size=6000), 3)),
+              np.r_[np.full(900, np.nan), rng.normal(size=2000), np.full(700, np.inf), np.zeros(500)]):
+        plain = v[np.isfinite(v) & (v != 0.0)]
+        for k in (400, 7, 1):
+            want = plain[np.linspace(0, plain.size - 1, k).astype(int)] if plain.size > k else plain
+            assert np.array_equal(rp._sample(v, k), want)
+
+
 def _diag(spec_sidecar, frame):
     r = replay(spec_sidecar, _inputs(frame), "log")
     assert not r.match
