@@ -156,7 +156,9 @@ def residual_stats(logged: np.ndarray, command: np.ndarray, present=None) -> tup
         r = r[np.asarray(present, dtype=bool)]
     if r.size == 0 or not np.all(np.isfinite(r)):
         return math.inf, math.inf
-    return float(np.sqrt(np.mean(r * r))), float(np.max(np.abs(r)))
+    peak = float(max(np.max(r), -np.min(r)))  # max |r| without the temporary of np.abs
+    r *= r  # in place: the squares np.mean(r * r) would make
+    return float(np.sqrt(np.mean(r))), peak
 
 
 def _scale(tau_m: np.ndarray) -> float:
