@@ -1398,9 +1398,19 @@ def estimate_disturbance(
     ts = lp(tau_s)
     vel = np.gradient(th, dt)
     acc = np.empty_like(th)
-    acc[1:-1] = (th[2:] - 2.0 * th[1:-1] + th[:-2]) / (dt * dt)
+    a = acc[1:-1]  # (th[2:] - 2 th[1:-1] + th[:-2]) / dt^2, in place (no temporaries of the record)
+    np.multiply(th[1:-1], 2.0, out=a)
+    np.subtract(th[2:], a, out=a)
+    a += th[:-2]
+    a /= dt * dt
     acc[0], acc[-1] = acc[1], acc[-2]
-    d_hat = ts - J_L * acc - D_L * vel
+    # d_hat = ts - J_L acc - D_L vel, in place over the filtered torque
+    acc *= J_L
+    d_hat = ts
+    d_hat -= acc
+    vel *= D_L
+    d_hat -= vel
+    del acc, vel, a
     tt = t - t[0]
     edge = min(int(2 * fs / cutoff_hz), n // 4)
     valid = slice(edge, n - edge)
