@@ -156,7 +156,9 @@ def residual_stats(logged: np.ndarray, command: np.ndarray, present=None) -> tup
         r = r[np.asarray(present, dtype=bool)]
     if r.size == 0 or not np.all(np.isfinite(r)):
         return math.inf, math.inf
-    return float(np.sqrt(np.mean(r * r))), float(np.max(np.abs(r)))
+    peak = float(max(np.max(r), -np.min(r)))  # max |r| without the temporary of np.abs
+    r *= r  # in place: the squares np.mean(r * r) would make
+    return float(np.sqrt(np.mean(r))), peak
 
 
 def _scale(tau_m: np.ndarray) -> float:
@@ -195,20 +197,64 @@ def fixed_decimals(values: np.ndarray, sample: int = 400) -> int | None:
     return None
 
 
+#: Samples per block of :func:`_sample`'s search for the ranks it takes.
+_SAMPLE_BLOCK = 1 << 16
+
+
 def _sample(values, sample: int) -> np.ndarray:
+    """``sample`` of the finite nonzero values, evenly spread over them (all when fewer): the
+    ranks ``linspace(0, count - 1, sample)`` among them, found block by block (no copy of a
+    long record's finite nonzero values)."""
     v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v) & (v != 0.0)]
-    if v.size > sample:
-        v = v[np.linspace(0, v.size - 1, sample).astype(int)]
-    return v
+    if v.size <= 4 * _SAMPLE_BLOCK:
+        v = v[np.isfinite(v) & (v != 0.0)]
+        if v.size > sample:
+            v = v[np.linspace(0, v.size - 1, sample).astype(int)]
+        return v
+    counts = np.array([np.count_nonzero(np.isfinite(b) & (b != 0.0))
+                       for b in (v[i : i + _SAMPLE_BLOCK] for i in range(0, v.size, _SAMPLE_BLOCK))])
+    total = int(counts.sum())
+    if total <= sample:
+        return v[np.isfinite(v) & (v != 0.0)]
+    ranks = np.linspace(0, total - 1, sample).astype(int)
+    before = np.cumsum(counts) - counts  # finite nonzero values before each block
+    block = np.searchsorted(before, ranks, side="right") - 1
+    out = np.empty(sample)
+    for b in np.unique(block):
+        chunk = v[b * _SAMPLE_BLOCK : (b + 1) * _SAMPLE_BLOCK]
+        keep = np.flatnonzero(np.isfinite(chunk) & (chunk != 0.0))
+        sel = block == b
+        out[sel] = chunk[keep[ranks[sel] - before[b]]]
+    return out
+
+
+def _constant_spacing(values: np.ndarray, digits: int, decimals: int | None) -> float | None:
+    """``10 ** -decimals`` when that is the resolution of :func:`_spacing` at every nonzero value,
+    else None.
+
+    It is when every value is below half of ``10 ** (digits - decimals)``: the significant-digit
+    grid is then nowhere coarser than the fixed one (``floor(log10 |v|) <= digits - decimals - 1``,
+    with the margin for a ``log10`` rounded up).
+    """
+    if digits < 17 and decimals is not None and values.size:
+        fixed = 10.0**-decimals
+        top = float(np.maximum(np.max(values), -np.min(values)))  # NaN: not constant
+        if top < 0.5 * 10.0 ** (digits - decimals) and float(np.power(10.0, float(-decimals))) == fixed:
+            return fixed
+    return None
 
 
 def _spacing(values: np.ndarray, digits: int, decimals: int | None) -> np.ndarray:
     """Resolution at each value: the coarser of the significant-digit and the fixed-decimal grid.
 
-    (In place on one work array: ``10 ** (floor(log10 |v|) - digits + 1)``, 0 at zeros.)
+    (In place on one work array: ``10 ** (floor(log10 |v|) - digits + 1)``, 0 at zeros; a constant
+    without a logarithm per sample where :func:`_constant_spacing` says so.)
     """
-    a = np.abs(np.asarray(values, dtype=float))
+    values = np.asarray(values, dtype=float)
+    c = _constant_spacing(values, digits, decimals)
+    if c is not None:
+        return np.full(values.shape, c)
+    a = np.abs(values)
     if digits < 17:
         zero = ~(a > 0)  # zeros and NaNs: no grid
         sp = np.where(zero, 1.0, a)
@@ -247,9 +293,8 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
         w = np.empty(len(v) - n_zero + 1)
         w[:-1] = v[keep]  # (numpy's compress into an out array is 20 times slower)
         w[-1] = 0.0
-        del v
         dw = _sorted_draws(w, rng)
-        draw = np.empty(len(zero))
+        draw = v  # free: the draws go there
         draw[keep] = dw[:-1]
         draw[zero] = dw[-1]
         return draw
@@ -257,29 +302,52 @@ def _value_draws(columns, rng: np.random.Generator) -> np.ndarray:
     return _sorted_draws(v, rng)
 
 
+#: Samples per block of :func:`_sorted_draws`' passes over the sorted order.
+_DRAW_BLOCK = 1 << 18
+
+
 def _sorted_draws(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The draws of :func:`_value_draws` for the values ``v`` (which it may overwrite)."""
+    """The draws of :func:`_value_draws` for the values ``v`` (which it overwrites with them).
+
+    One sort permutation of the record's size and one flag per sample (where a distinct value
+    starts in sorted order); the sorted values are gathered a block at a time, so that no other
+    array of the record's size is made: fresh memory costs system time on a long record as
+    much as the arithmetic.
+    """
+    n = len(v)
+    if n == 0:
+        return v
     perm = np.argsort(v, kind="quicksort")
-    aux = v[perm]
-    del v
-    n = len(aux)
+    last = v[perm[-1]]
+    nan_from = int(np.searchsorted(v, last, side="left", sorter=perm)) if np.isnan(last) else n  # NaNs: one value
+    step = min(_DRAW_BLOCK, n)
+    buf = np.empty(step + 1)
     mask = np.empty(n, dtype=bool)
-    mask[:1] = True
-    if n and np.isnan(aux[-1]):  # every NaN is one value
-        first = int(np.searchsorted(aux, aux[-1], side="left"))
-        np.not_equal(aux[1:first], aux[: max(first - 1, 0)], out=mask[1:first])
-        mask[first] = True
-        mask[first + 1 :] = False
-    else:
-        np.not_equal(aux[1:], aux[:-1], out=mask[1:])
-    del aux
-    starts = np.flatnonzero(mask)  # where each distinct value starts in sorted order
-    del mask
-    u = rng.uniform(-0.5, 0.5, len(starts))
-    aux = np.repeat(u, np.diff(starts, append=n))  # the draws in sorted order
-    draw = np.empty_like(aux)
-    draw[perm] = aux
-    return draw
+    mask[0] = True
+    for i in range(0, n, step):  # mask[k]: the k-th sorted value differs from the one before
+        j = min(i + step, n)
+        b = buf[: j - i + 1]
+        if i:
+            np.take(v, perm[i - 1 : j], out=b)
+            np.not_equal(b[1:], b[:-1], out=mask[i:j])
+        else:
+            np.take(v, perm[:j], out=b[1:])
+            np.not_equal(b[2:], b[1:-1], out=mask[1:j])
+    if nan_from < n:  # every NaN after the first continues its value
+        mask[nan_from] = True
+        mask[nan_from + 1 :] = False
+    del buf
+    u = rng.uniform(-0.5, 0.5, int(np.count_nonzero(mask)))
+    ids = np.empty(step, dtype=np.intp)
+    at = -1  # number of the distinct value before the block
+    for i in range(0, n, step):  # the values are no longer read: their array takes the draws
+        j = min(i + step, n)
+        k = ids[: j - i]
+        np.cumsum(mask[i:j], out=k)
+        k += at
+        at = int(k[-1])
+        v[perm[i:j]] = u[k]
+    return v
 
 
 _KIND = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
@@ -333,13 +401,25 @@ def rounding_floor(
     for k, v in cols.items():
         d, dec = significant_digits(v), fixed_decimals(v)
         digits[k] = (d, dec)
-        sp = _spacing(v, d, dec)
         r = res.get(_KIND[k])
-        if isinstance(r, (int, float)) and math.isfinite(r) and r > 0:
-            np.maximum(sp, float(r), out=sp)
+        r = float(r) if isinstance(r, (int, float)) and math.isfinite(r) and r > 0 else None
+        c = 0.0 if not v.any() else _constant_spacing(v, d, dec)  # all zeros: written exactly
+        if c is not None:  # one number for the column (0 at its zeros, see below)
+            spacing[k] = c if r is None or c == 0.0 else max(c, r)
+            continue
+        sp = _spacing(v, d, dec)
+        if r is not None:
+            np.maximum(sp, r, out=sp)
         sp[v == 0.0] = 0.0  # a zero is written exactly
         spacing[k] = sp
-    r_tm = float(np.sqrt(np.mean(spacing.pop("tau_m") ** 2) / 12.0)) if len(x) else 0.0
+    sp = spacing.pop("tau_m")
+    if not len(x):
+        r_tm = 0.0
+    elif isinstance(sp, float):
+        r_tm = math.sqrt(sp * sp * np.count_nonzero(x.tau_m) / len(x) / 12.0)
+    else:
+        r_tm = float(np.sqrt(np.mean(sp**2) / 12.0))
+    del sp
     rng = np.random.default_rng(seed)
     ctl = build_controller(spec)
     base = ctl.run(x.tau_ref, x.tau_s, x.theta_m, x.theta_l) if command is None else command
@@ -355,10 +435,16 @@ def rounding_floor(
         at = 0
         for k in group:
             n_k = len(cols[k])
-            sp = spacing.pop(k)  # becomes the perturbed column: cols[k] + draw * spacing, in place
-            sp *= draw[at : at + n_k]
-            sp += cols[k]
-            pert[k] = sp
+            sp = spacing.pop(k)
+            if isinstance(sp, float):  # the draws become the perturbed column, in place
+                p = draw[at : at + n_k]
+                p *= sp
+                p[cols[k] == 0.0] *= 0.0  # a zero is written exactly (0 * draw, as below)
+            else:  # the spacing becomes the perturbed column: cols[k] + draw * spacing, in place
+                p = sp
+                p *= draw[at : at + n_k]
+            p += cols[k]
+            pert[k] = p
             at += n_k
         del draw
     pert = [pert.pop(k) for k in names]
@@ -1177,14 +1263,47 @@ def _frequency_search(t, yc, k: int, df: float, buffers, work) -> float:
         w = 1e-4 * df + 1e-7 * abs(res.x)  # beyond the search's tolerance (it adds sqrt(eps) |f|)
         a, b = max(lo, res.x - w), min(hi, res.x + w)
         if ex(a)[1] > 0 > ex(b)[1]:
-            return float(brentq(lambda f: ex(f)[1], a, b, xtol=1e-15 * b, rtol=4.0 * np.finfo(float).eps, maxiter=200))
+            f = float(brentq(lambda f: ex(f)[1], a, b, xtol=1e-15 * b, rtol=4.0 * np.finfo(float).eps, maxiter=200))
+            return f, g
     res = minimize_scalar(
         lambda f: SineBasis(t, f, buffers).fit(yc, 0.0, centred=True, work=work)[3],
         bounds=(lo, hi),
         method="bounded",
         options={"xatol": 1e-10 * df},
     )
-    return float(res.x)
+    return float(res.x), None
+
+
+def _grid_fit(g: _GridSums, w: float, n: int, y_sum: float):
+    """``(a, b, mean sin, mean cos)`` of the least-squares ``a sin + b cos + offset`` of ``y``
+    (the grid sums' signal) at the angular frequency ``w``, in closed form from the grid sums as
+    in :func:`_explained` (the numbers of :meth:`SineBasis.fit` to the sums' rounding), or None
+    where :class:`SineBasis` would take its ``lstsq`` (a nearly singular system)."""
+    Q, _ = g.signal(w)
+    Z0, _ = g.ones(w)
+    Z2, _ = g.ones(2.0 * w)
+    Sc, Ss = Z0.real, Z0.imag
+    cc, ss, sc = 0.5 * (n + Z2.real), 0.5 * (n - Z2.real), 0.5 * Z2.imag
+    sss, scc, ssc = ss - Ss * Ss / n, cc - Sc * Sc / n, sc - Ss * Sc / n
+    det = sss * scc - ssc * ssc
+    if not det > 1e-6 * sss * scc:
+        return None
+    ssy, scy = Q.imag - Ss * y_sum / n, Q.real - Sc * y_sum / n
+    return (scc * ssy - ssc * scy) / det, (sss * scy - ssc * ssy) / det, Ss / n, Sc / n
+
+
+def _hanning(n: int) -> np.ndarray:
+    """``numpy.hanning(n)``, its formula ``0.5 + 0.5 cos(pi k / (n - 1))`` (``k = 1 - n, 3 - n, ...,
+    n - 1``) computed in place in one array (numpy's makes four temporaries of the record's size)."""
+    if n <= 1:
+        return np.hanning(n)
+    w = np.arange(1 - n, n, 2).astype(float)
+    w *= np.pi
+    w /= n - 1
+    np.cos(w, out=w)
+    w *= 0.5
+    w += 0.5
+    return w
 
 
 def fit_sine(
@@ -1209,7 +1328,7 @@ def fit_sine(
         dt = float(np.median(np.diff(t)))
         y_mean = float(y.mean())
         yc = y - y_mean
-        yw = np.hanning(n)
+        yw = _hanning(n)
         yw *= yc
         k = _peak_bin(yw)
         del yw
@@ -1218,9 +1337,15 @@ def fit_sine(
             return 0.0, 0.0, 0.0, y_mean
         buffers = (np.empty_like(t), np.empty_like(t))
         work = np.empty_like(t)
-        freq_hz = _frequency_search(t, yc, k, df, buffers, work)
+        freq_hz, g = _frequency_search(t, yc, k, df, buffers, work)
         del work
-        a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
+        # on a uniform grid the coefficients come from the search's grid sums: no sines of the record
+        fit = None if g is None else _grid_fit(g, 2.0 * np.pi * freq_hz, n, float(yc.sum()))
+        if fit is not None:
+            a, b, ms, mc = fit
+            c = y_mean - a * ms - b * mc
+        else:
+            a, b, c, _ = SineBasis(t, freq_hz, buffers).fit(yc, y_mean, centred=True)
     else:
         if basis is None or basis.freq_hz != float(freq_hz) or basis.t is not t and not np.array_equal(basis.t, t):
             basis = SineBasis(t, freq_hz)
@@ -1273,9 +1398,19 @@ def estimate_disturbance(
     ts = lp(tau_s)
     vel = np.gradient(th, dt)
     acc = np.empty_like(th)
-    acc[1:-1] = (th[2:] - 2.0 * th[1:-1] + th[:-2]) / (dt * dt)
+    a = acc[1:-1]  # (th[2:] - 2 th[1:-1] + th[:-2]) / dt^2, in place (no temporaries of the record)
+    np.multiply(th[1:-1], 2.0, out=a)
+    np.subtract(th[2:], a, out=a)
+    a += th[:-2]
+    a /= dt * dt
     acc[0], acc[-1] = acc[1], acc[-2]
-    d_hat = ts - J_L * acc - D_L * vel
+    # d_hat = ts - J_L acc - D_L vel, in place over the filtered torque
+    acc *= J_L
+    d_hat = ts
+    d_hat -= acc
+    vel *= D_L
+    d_hat -= vel
+    del acc, vel, a
     tt = t - t[0]
     edge = min(int(2 * fs / cutoff_hz), n // 4)
     valid = slice(edge, n - edge)
