@@ -28,13 +28,20 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from experiments import paper as _paper
 from experiments.analysis import LoopAnalysis, analyze, default_grid
-from experiments.closedloop import Response, bench_response, disturbance_signal, linear_response
+from experiments.closedloop import (
+    Response,
+    SineGrid,
+    bench_response,
+    disturbance_signal,
+    linear_response,
+    sine_response,
+)
 from experiments.controllers import ControllerSpec
 from experiments.replay import (
     DisturbanceEstimate,
@@ -45,9 +52,11 @@ from experiments.replay import (
     replay,
     replay_inputs,
 )
-from sysid import simulator as sim
 from sysid.errors import InputError
 from sysid.model import TwoMassParams
+
+if TYPE_CHECKING:  # the simulator is imported where a bench runs: the linear path does without it
+    from sysid import simulator as sim
 
 __all__ = [
     "DEFAULT_KN_RATIOS",
@@ -500,6 +509,7 @@ def evaluate_variants(
     amplitude: float | None = None,
     sine_basis: SineBasis | None = None,
     keep_samples: int | None = None,
+    sine_grid: SineGrid | None = None,
 ) -> tuple[VariantResult, ...]:
     """Every variant with ``plant``: linear analysis plus the time response to ``d_l``.
 
@@ -532,18 +542,36 @@ def evaluate_variants(
     keep_samples : int, optional
         Responses longer than this keep only the samples their figures draw
         (:meth:`~experiments.closedloop.Response.for_figures`), once their figures are taken.
+    sine_grid : SineGrid, optional
+        ``d_l`` is ``sine_grid.signal(amplitude)`` (then ``d_l`` may be None): the linear loops
+        without a reference run by :func:`~experiments.closedloop.sine_response` (the recursion
+        through the start transient, the loop's steady state after it).
     """
-    amp = float(np.max(np.abs(d_l))) if amplitude is None and len(d_l) else (amplitude or 0.0)
+    if sine_grid is not None and d_l is None:
+        if amplitude is None:
+            raise ValueError("evaluate_variants: a sine_grid needs its amplitude")
+        n_d = sine_grid.n
+    else:
+        n_d = len(d_l)
+    amp = float(np.max(np.abs(d_l))) if amplitude is None and n_d else (amplitude or 0.0)
     f = default_grid(base.sample_time) if f_hz is None else f_hz
     out = []
     basis = sine_basis
     specs = variant_specs(base, plant, kn_ratios)
     model = "linear" if bench is None else "bench"
-    if bench is None:
-        run = lambda spec: linear_response(plant, spec, tau_ref, d_l, window=window)  # noqa: E731
+    parallel = bench is None and n_d >= PARALLEL_SAMPLES
+    if bench is None and tau_ref is None and sine_grid is not None:
+        # a few transients' worth of recursion each: one after the other, holding one record at a time
+        run = lambda spec: sine_response(plant, spec, amp, sine_grid, window=window)  # noqa: E731
+        parallel = False
     else:
-        run = lambda spec: bench_response(bench, spec, tau_ref, d_l, window=window)  # noqa: E731
-    workers = min(len(specs), os.cpu_count() or 1) if bench is None and len(d_l) >= PARALLEL_SAMPLES else 1
+        if d_l is None:
+            d_l = sine_grid.signal(amp)
+        if bench is None:
+            run = lambda spec: linear_response(plant, spec, tau_ref, d_l, window=window)  # noqa: E731
+        else:
+            run = lambda spec: bench_response(bench, spec, tau_ref, d_l, window=window)  # noqa: E731
+    workers = min(len(specs), os.cpu_count() or 1) if parallel else 1
     with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
         # the linear loops' runs release the GIL: on a long record they run side by side, in order
         runs = [pool.submit(run, spec) for spec, _ in specs] if pool is not None else None
@@ -658,6 +686,8 @@ def evaluate_paper(
     integrators and Q filters left out). ``pid`` (a :class:`PIDGains`) replaces the
     documented gains, e.g. :data:`experiments.paper.HIGH_MARGIN_PID`.
     """
+    from sysid import simulator as sim
+
     plant = _paper.PAPER_PLANT
     base = _paper.paper_spec("conv1", False, 1.0)
     if pid is not None:
@@ -719,6 +749,8 @@ def curve_from_stiffness_table(table: dict, where: str = "[stiffness]") -> sim.S
     ``three-segment`` K1 K2 K3 T1 T2); for any other model (e.g. ``spline``) a cubic is
     fitted by least squares to the table's ``dtheta``/``tau`` points.
     """
+    from sysid import simulator as sim
+
     if not isinstance(table, dict):
         raise InputError(f"{where}: expected a table")
     model = table.get("model", table.get("selected"))
@@ -858,9 +890,14 @@ def evaluate_logs(
         pred = resp.tau_s
         err = pred - logged
         ok = np.isfinite(err) & log.present  # dropped samples' slots hold interpolated values: not compared
-        rms_err = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.inf
-        centered = (pred[ok] - pred[ok].mean()) - (logged[ok] - logged[ok].mean())
-        rms_c = float(np.sqrt(np.mean(centered**2))) if ok.any() else math.inf
+        any_ok = bool(ok.any())
+        if ok.all():  # the same numbers without the copies of the record that indexing by ok makes
+            ok = slice(None)
+        rms_err = float(np.sqrt(np.mean(err[ok] ** 2))) if any_ok else math.inf
+        p_ok, l_ok = pred[ok], logged[ok]
+        centered = (p_ok - p_ok.mean()) - (l_ok - l_ok.mean())
+        del p_ok, l_ok
+        rms_c = float(np.sqrt(np.mean(centered**2))) if any_ok else math.inf
         if not np.isfinite(err).all():
             rms_err = rms_c = math.inf
         rms_logged = float(np.std(logged))
@@ -877,12 +914,18 @@ def evaluate_logs(
     le0 = evals[0]
     n0 = len(log0.data)
     fs0 = 1.0 / spec0.sample_time
-    d0 = disturbance_signal(n0, fs0, le0.disturbance_amplitude, le0.disturbance_hz)
     bench = _twin_bench(plant, curve, spec0) if curve is not None else None
+    if bench is None and n0 >= PARALLEL_SAMPLES:  # the linear loops' steady state after their transient
+        grid = SineGrid(n0, fs0, le0.disturbance_hz)
+        d0 = None
+    else:
+        grid = None
+        d0 = disturbance_signal(n0, fs0, le0.disturbance_amplitude, le0.disturbance_hz)
     variants = evaluate_variants(
         plant, spec0, kn_ratios, d0, le0.disturbance_hz, bench=bench, amplitude=le0.disturbance_amplitude,
-        sine_basis=basis, keep_samples=KEEP_SAMPLES,
+        sine_basis=basis, keep_samples=KEEP_SAMPLES, sine_grid=grid,
     )
+    del grid
     tick(len(variants))
     notes = []
     hz = {round(le.disturbance_hz, 6) for le in evals}
@@ -934,6 +977,8 @@ def _filtered_error(pred: np.ndarray, logged: np.ndarray, fs: float, cutoff_hz: 
 
 def _twin_bench(plant: TwoMassParams, curve: sim.StiffnessCurve | None, spec: ControllerSpec) -> sim.BenchConfig:
     """An ideal bench (no friction, noise, quantization) with the identified plant and curve."""
+    from sysid import simulator as sim
+
     return sim.BenchConfig(
         plant=plant.replace(delay=0.0),
         curve=curve,

@@ -83,6 +83,22 @@ def test_format_detection():
     assert significant_digits(np.random.default_rng(3).normal(size=100)) == 17
 
 
+def test_format_sample_block_by_block_is_the_plain_one(monkeypatch):
+    """The values the format detection looks at (evenly spread over the finite nonzero ones),
+    found block by block on a long record, are those of the plain selection."""
+    from experiments import replay as rp
+
+    monkeypatch.setattr(rp, "_SAMPLE_BLOCK", 64)
+    rng = np.random.default_rng(4)
+    for v in (rng.normal(size=5000), np.r_[np.zeros(4000), rng.normal(size=30)], np.zeros(3000),
+              np.where(rng.uniform(size=6000) < 0.6, 0.0, np.round(rng.normal(size=6000), 3)),
+              np.r_[np.full(900, np.nan), rng.normal(size=2000), np.full(700, np.inf), np.zeros(500)]):
+        plain = v[np.isfinite(v) & (v != 0.0)]
+        for k in (400, 7, 1):
+            want = plain[np.linspace(0, plain.size - 1, k).astype(int)] if plain.size > k else plain
+            assert np.array_equal(rp._sample(v, k), want)
+
+
 def _diag(spec_sidecar, frame):
     r = replay(spec_sidecar, _inputs(frame), "log")
     assert not r.match
@@ -236,11 +252,15 @@ def test_bad_input():
         estimate_disturbance(np.arange(100) / 1e4, np.zeros(100), np.zeros(100), 1.0, 0.0, cutoff_hz=6000.0)
 
 
-def test_rounding_floor_fast_path_equals_the_plain_one():
+@pytest.mark.parametrize("block", [None, 7])
+def test_rounding_floor_fast_path_equals_the_plain_one(block, monkeypatch):
     """The rounding floor's in-place resolutions and its one-draw-per-value map against the plain
     formulas and np.unique, bit for bit (so the floor itself is the one of the plain code)."""
+    from experiments import replay as rp
     from experiments.replay import _spacing, _value_draws
 
+    if block is not None:  # the sorted order visited in blocks of 7 (NaN runs and zeros across blocks)
+        monkeypatch.setattr(rp, "_DRAW_BLOCK", block)
     rng = np.random.default_rng(2)
     for v in (np.round(rng.normal(size=5000), 4), rng.normal(size=5000) * 1e-7,
               np.array([0.0, -0.0, 1e-300, -5e20, 3.3, np.nan, np.inf, -np.inf])):
@@ -256,10 +276,59 @@ def test_rounding_floor_fast_path_equals_the_plain_one():
                  [np.zeros(4000), np.where(rng.uniform(size=3000) < 0.3, -0.0, np.round(rng.normal(size=3000), 3)),
                   np.array([np.nan, 0.0, 2.5])],  # mostly zeros: sorted as one zero
                  [np.array([0.0, -0.0, 1.0, np.nan, -1.0, np.nan, 2.0]), np.array([1.0, np.nan, 0.0])],
+                 [np.r_[np.round(rng.normal(size=50), 1), np.full(17, np.nan)], np.array([np.nan, 0.5])],
                  [np.array([]), np.array([])]):
         u, inv = np.unique(np.concatenate(cols), return_inverse=True)
         want = np.random.default_rng(7).uniform(-0.5, 0.5, len(u))[inv]
         assert np.array_equal(_value_draws(cols, np.random.default_rng(7)), want)
+
+
+def _plain_rounding_floor(spec, x, resolution, seed=0):
+    """The rounding floor by its definition, with no shortcut: each column's spacing from the
+    formula at every sample, np.unique's one draw per distinct value of a kind, the controller as
+    the chain of scipy sosfilt calls."""
+    cols = {"tau_ref": x.tau_ref, "tau_s": x.tau_s, "theta_m": x.theta_m, "theta_l": x.theta_l, "tau_m": x.tau_m}
+    kind = {"tau_ref": "torque", "tau_s": "torque", "tau_m": "torque", "theta_m": "angle", "theta_l": "angle"}
+    sp = {}
+    for k, v in cols.items():
+        d, dec = significant_digits(v), fixed_decimals(v)
+        a = np.abs(v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = np.floor(np.log10(np.where(a > 0, a, 1.0)))
+        s = np.where(a > 0, 10.0 ** (e - d + 1), 0.0) if d < 17 else np.spacing(a)
+        if dec is not None:
+            s = np.maximum(s, 10.0**-dec)
+        s = np.maximum(s, resolution[kind[k]])
+        sp[k] = np.where(v == 0.0, 0.0, s)
+    r_tm = np.sqrt(np.mean(sp["tau_m"] ** 2) / 12.0)
+    rng = np.random.default_rng(seed)
+    pert = {}
+    for group in (("tau_ref", "tau_s"), ("theta_m", "theta_l")):
+        u, inv = np.unique(np.concatenate([cols[k] for k in group]), return_inverse=True)
+        draw = rng.uniform(-0.5, 0.5, len(u))[inv]
+        for i, k in enumerate(group):
+            pert[k] = cols[k] + sp[k] * draw[i * len(x) : (i + 1) * len(x)]
+    ctl = build_controller(spec)
+    base = ctl.run_filters(x.tau_ref, x.tau_s, x.theta_m, x.theta_l)
+    out = ctl.run_filters(*(pert[k] for k in ("tau_ref", "tau_s", "theta_m", "theta_l"))) - base
+    return float(np.hypot(np.sqrt(np.mean(out**2)), r_tm))
+
+
+@pytest.mark.parametrize("method,mdob", [("conv1", False), ("prop", True), ("conv2", False)])
+def test_rounding_floor_is_its_plain_definition(method, mdob, tmp_path):
+    """rounding_floor (constant spacings without a logarithm per sample, the draws written in place
+    over the sorted values, the compiled controller) gives the floor of the plain definition: the
+    same to the last bits (a column of one spacing sums its squares in closed form)."""
+    from experiments.replay import rounding_floor
+
+    spec = paper_spec(method, mdob, 1.0)
+    path = tmp_path / "log.csv.gz"
+    write_csv(path, sim.round_log(_bench_log(spec).frame))
+    rl = read_log(path)
+    x = replay_inputs(rl.data, rl.dt, "log")
+    for res in (RES, {"angle": 1e-12, "torque": 1e-12}, {"angle": 1e-6, "torque": 1e-3}):
+        want = _plain_rounding_floor(spec, x, res)
+        assert rounding_floor(spec, x, res)[0] == pytest.approx(want, rel=1e-14, abs=0)
 
 
 def _sse(t, y, f):
@@ -285,7 +354,7 @@ def test_fit_sine_frequency_is_the_least_squares_one(n, freq, monkeypatch):
     monkeypatch.setattr(SineBasis, "__init__", lambda self, *a, **k: built.append(1) or init(self, *a, **k))
     f, a, ph, off = fit_sine(t, y)
     monkeypatch.setattr(SineBasis, "__init__", init)
-    assert len(built) == 1  # the final fit's sines only: the search ran on the grid sums
+    assert len(built) == 0  # no sines of the record: the search and the final fit ran on the grid sums
     df = 1.0 / (n * 1e-4)
     assert abs(f - freq) < 0.1 * df
     yc = y - y.mean()
