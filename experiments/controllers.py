@@ -702,6 +702,17 @@ def _run_network(u0, u1, u2, u3, t_start, t_idx, t_coef, s_start, sos, gains, lo
         out[k] = acc
 
 
+
+def _sensor_arrays(*signals):
+    """The sensor inputs of :meth:`Controller.run` as 1-D float arrays and their common length
+    (scalars broadcast); ValueError for other shapes."""
+    arrays = [np.atleast_1d(np.asarray(a, dtype=float)) for a in signals]
+    sizes = {a.size for a in arrays if a.size != 1}
+    if len(sizes) > 1 or any(a.ndim != 1 for a in arrays):
+        raise ValueError(f"run: inputs must be 1-D of one length (or scalars), got sizes {[a.size for a in arrays]}")
+    return arrays, (sizes.pop() if sizes else 1)
+
+
 class Controller:
     """A discretized controller (see :func:`build_controller`).
 
@@ -771,11 +782,7 @@ class Controller:
         of :meth:`run_filters`, bit for bit, in one compiled pass over the samples (no
         temporary of the record's size per block and filter).
         """
-        arrays = [np.atleast_1d(np.asarray(a, dtype=float)) for a in (tau_ref, tau_s, theta_m, theta_l)]
-        sizes = {a.size for a in arrays if a.size != 1}
-        if len(sizes) > 1 or any(a.ndim != 1 for a in arrays):
-            raise ValueError(f"run: inputs must be 1-D of one length (or scalars), got sizes {[a.size for a in arrays]}")
-        n = sizes.pop() if sizes else 1
+        arrays, n = _sensor_arrays(tau_ref, tau_s, theta_m, theta_l)
         if n == 0:
             return np.zeros(0)
         cols = []
@@ -827,11 +834,7 @@ class Controller:
         reference :meth:`run` is tested against)."""
         from scipy import signal as _signal
 
-        arrays = [np.atleast_1d(np.asarray(a, dtype=float)) for a in (tau_ref, tau_s, theta_m, theta_l)]
-        sizes = {a.size for a in arrays if a.size != 1}
-        if len(sizes) > 1 or any(a.ndim != 1 for a in arrays):
-            raise ValueError(f"run: inputs must be 1-D of one length (or scalars), got sizes {[a.size for a in arrays]}")
-        n = sizes.pop() if sizes else 1
+        arrays, n = _sensor_arrays(tau_ref, tau_s, theta_m, theta_l)
         if n == 0:
             return np.zeros(0)
         values = {k: np.broadcast_to(a, (n,)) for k, a in zip(INPUTS, arrays)}
