@@ -702,7 +702,6 @@ def _run_network(u0, u1, u2, u3, t_start, t_idx, t_coef, s_start, sos, gains, lo
         out[k] = acc
 
 
-
 def _sensor_arrays(*signals):
     """The sensor inputs of :meth:`Controller.run` as 1-D float arrays and their common length
     (scalars broadcast); ValueError for other shapes."""
