@@ -144,9 +144,12 @@ def progress(description: str, total: float | None = None, quiet: bool = False):
 
 
 def check_outputs_differ(inputs, outputs, folders: bool = False) -> None:
-    """Refuse to write an output onto one of the inputs (inputs are never modified), or (unless
-    the outputs are ``folders``) onto a folder, before any work is done."""
-    ins = {Path(p).resolve() for p in inputs}
+    """Refuse to write an output onto one of the inputs or a log's sidecar (inputs are never
+    modified), or (unless the outputs are ``folders``) onto a folder, before any work is done."""
+    from sysid.logs import sidecar_path
+
+    # a log's sidecar (LOG.toml beside it) is read with it: an input too
+    ins = {q.resolve() for p in inputs for q in (Path(p), sidecar_path(Path(p))) if q == Path(p) or q.is_file()}
     for out in outputs:
         if out is not None and Path(out).resolve() in ins:
             raise InputError(f"{out}: output would overwrite an input file; choose another --out")
@@ -726,7 +729,7 @@ def fit_cmd(
 
     options.check()
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
-    check_outputs_differ(inputs, [out, report])
+    check_outputs_differ(list(inputs) + ([Path(options.meta)] if options.meta else []), [out, report])
     with progress("reading and fitting", total=len(inputs), quiet=quiet) as advance:
         run = fit(inputs, options=options, progress=advance)
     res, pf = run.result, run.paramfile
@@ -921,7 +924,7 @@ def stiffness_cmd(
     stiffness_options(model, points, tau_s, range_)  # bad flags fail before anything is read
     if meta is not None and len(logs) > 1:
         raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
-    inputs = list(logs) + [p for p in (params, range_log) if p is not None]
+    inputs = list(logs) + [p for p in (params, range_log, meta) if p is not None]
     check_outputs_differ(inputs, [out, report])
     fitfile = read_params(params) if params is not None else None
     read = _read_logs(logs, map_, meta, joint, torque_constant, quiet or json_, fs=fs)

@@ -27,6 +27,23 @@ def test_an_output_that_cannot_be_written_is_one_line(tmp_path, cli_run, where):
     assert sorted(p.name for p in tmp_path.rglob("*")) == before  # no temporary file left
 
 
+@pytest.mark.parametrize("cmd,name,meta", [("fit", "paper_multisine", False), ("fit", "paper_multisine", True),
+                                           ("stiffness", "stiffness_sweep", False)])
+def test_an_output_onto_the_sidecar_read_is_refused(tmp_path, cli_run, cmd, name, meta):
+    """--out naming the sidecar the command reads (LOG.toml beside the log, or --meta's) would
+    overwrite an input: refused before any work, the sidecar untouched."""
+    for suffix in (".csv.gz", ".toml"):
+        (tmp_path / f"{name}{suffix}").write_bytes((SAMPLES / f"{name}{suffix}").read_bytes())
+    sidecar = tmp_path / f"{name}.toml"
+    if meta:
+        sidecar = sidecar.rename(tmp_path / "side.toml")
+    before = sidecar.read_bytes()
+    args = [cmd, tmp_path / f"{name}.csv.gz", "--out", sidecar] + (["--meta", sidecar] if meta else [])
+    code, _out, err = cli_run(args)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "would overwrite an input file" in err, err
+    assert sidecar.read_bytes() == before
+
+
 def test_a_gear_ratio_that_is_no_number_names_the_sidecar(tmp_path, cli_run):
     log = tmp_path / "bench.csv.gz"
     log.write_bytes(LOG.read_bytes())
