@@ -1153,7 +1153,7 @@ def export_cmd(
     check_outputs_differ([params], [out])
     pf = read_params(params)
     spec = export_spec(
-        pf.two_mass(), sample_time, controller, gains, kn, motor_dob, tau_q, order, discretization, delay_samples
+        pf.si_plant(str(params)), sample_time, controller, gains, kn, motor_dob, tau_q, order, discretization, delay_samples
     )
     doc = export_document(spec, {"R": pf.R, **pf.parameters}, provenance([params]))
     text = to_json(doc) if fmt == "json" else to_c_header(doc)

@@ -29,7 +29,7 @@ def _plant(params):
 
     if isinstance(params, TwoMassParams):
         return params
-    return _paramfile(params).two_mass()
+    return _paramfile(params).si_plant(str(params) if isinstance(params, (str, Path)) else "--params")
 
 
 def _curve(stiffness, plant, params=None):

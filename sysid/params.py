@@ -53,6 +53,22 @@ class ParamFile:
     def has_model(self) -> bool:
         return all(k in self.parameters for k in PARAMETER_NAMES)
 
+    @property
+    def per_amp(self) -> bool:
+        """True when the parameters are per N m/A (``[units] torque`` is a current: fitted from a
+        torque logged in A without a torque constant)."""
+        units = self.tables.get("units")
+        return isinstance(units, dict) and str(units.get("torque", "")).startswith("A")
+
+    def si_plant(self, source: str = "parameter file") -> TwoMassParams:
+        """:meth:`two_mass` for a controller, which needs SI values; InputError when :attr:`per_amp`."""
+        if self.per_amp:
+            raise InputError(
+                f"{source}: the parameters are per N m/A ([units] torque: a current fitted without a torque "
+                "constant), the controllers need them in SI; refit with --torque-constant KT [N m/A]"
+            )
+        return self.two_mass()
+
     def to_doc(self) -> dict:
         doc: dict = {"schema": SCHEMA, "model": {"structure": self.structure, "R": float(self.R)}}
         if self.parameters:

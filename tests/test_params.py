@@ -88,3 +88,25 @@ def test_write_refuses_invalid_and_leaves_nothing(tmp_path):
     with pytest.raises(InputError):
         write_params(p, bad)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_parameters_per_amp_are_refused_where_a_controller_needs_si(tmp_path, cli_run):
+    """A fit of a current logged without a torque constant has its parameters per N m/A
+    ([units] torque in A): export and evaluate, whose controllers act in N m, refuse them in one
+    line; the same file marked N m is accepted."""
+    from pathlib import Path
+
+    body = ('schema = "sysid.params/1"\n[model]\nstructure = "two-mass"\nR = 1.0\n[parameters]\n'
+            "J_M = 0.002\nJ_L = 0.0057\nD_M = 0.006\nD_L = 0.0859\nK = 93.6\n[units]\n")
+    amp, si = tmp_path / "amp.params.toml", tmp_path / "si.params.toml"
+    amp.write_text(body + 'torque = "A (a current, no torque constant: K_t = 1, the parameters are per N m/A)"\n')
+    si.write_text(body + 'torque = "N m"\n')
+    assert read_params(amp).per_amp and not read_params(si).per_amp
+    export = ["export", None, "--sample-time", "1e-4", "--controller", "prop", "--pid", "2,100,0.002,0.001"]
+    code, out, err = cli_run([amp if a is None else a for a in export])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "per N m/A" in err and "--torque-constant" in err, err
+    code, out, err = cli_run([si if a is None else a for a in export])
+    assert code == 0, err
+    log = Path(__file__).resolve().parents[1] / "sample_logs" / "disturbance_prop.csv.gz"
+    code, out, err = cli_run(["evaluate", log, "--params", amp])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "per N m/A" in err, err
