@@ -211,7 +211,7 @@ class Uncertainty:
             what = f"; it is mostly what {self.extension.label} would make ({100 * self.extension.share:.0f} % of the excess)"
         return (f"the model explains the data to {self.noise_ratio:.3g} times the noise; the misfit is at {where} "
                 f"({100 * share:.0f} % of the excess){what}; uncertainty with the model error included: {rel} "
-                f"(1 stddev; the noise alone would give {noise})")
+                f"(1 stddev; its random part alone, noise and distortion, would give {noise})")
 
     def to_dict(self) -> dict:
         out = {
