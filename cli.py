@@ -274,10 +274,9 @@ def excite_cmd(
     }
     if json_:
         emit_json(summary)
-    else:
-        say(f"wrote {csv_path} ({n_periods} x {ms.samples_per_period} samples) and {sidecar_path(Path(csv_path))}: "
-            f"{ms.lines.size} lines {ms.f[0]:.6g}-{ms.f[-1]:.6g} Hz, rms {ms.rms:.6g} N m, crest factor {ms.crest_factor:.3f}",
-            quiet)
+    say(f"wrote {csv_path} ({n_periods} x {ms.samples_per_period} samples) and {sidecar_path(Path(csv_path))}: "
+        f"{ms.lines.size} lines {ms.f[0]:.6g}-{ms.f[-1]:.6g} Hz, rms {ms.rms:.6g} N m, crest factor {ms.crest_factor:.3f}",
+        quiet)
 
 
 # ---------------------------------------------------------------- simulate (foundation, evaluation)
@@ -368,9 +367,8 @@ def _simulate(make, out: Path, json_: bool, quiet: bool, inputs=()) -> None:
     summary = {"log": str(path), "sidecar": str(side), **simlog.to_dict()}
     if json_:
         emit_json(summary)
-    else:
-        say(f"wrote {path} ({summary['samples']} samples, {summary['duration']:.6g} s at {summary['fs']:g} Hz, "
-            f"scenario {summary['scenario']}) and {side}", quiet)
+    say(f"wrote {path} ({summary['samples']} samples, {summary['duration']:.6g} s at {summary['fs']:g} Hz, "
+        f"scenario {summary['scenario']}) and {side}", quiet)
 
 
 @simulate_app.command("multisine")
@@ -650,7 +648,7 @@ def frf_cmd(
                        transient_periods=transient_periods, R=gear_ratio)
     write_frf_csv(out, frf)
     used = list(dict.fromkeys(list(logs) + [lg.meta_path for lg in read if lg.meta_path is not None]))
-    _report_hook(report, inputs=used, quiet=quiet or json_, frf=frf, title="Frequency response functions")
+    _report_hook(report, inputs=used, quiet=quiet, frf=frf, title="Frequency response functions")
     summary = frf.to_dict()
     if json_:
         emit_json({**summary, "out": str(out)})
@@ -734,7 +732,7 @@ def fit_cmd(
         run = fit(inputs, options=options, progress=advance)
     res, pf = run.result, run.paramfile
     write_params(out, pf)
-    _report_hook(report, inputs=run.used, quiet=quiet or json_, logs=run.logs, fit=res, params=pf, title="Two-mass fit")
+    _report_hook(report, inputs=run.used, quiet=quiet, logs=run.logs, fit=res, params=pf, title="Two-mass fit")
     if json_:
         emit_json({**run.to_dict(), "out": str(out)})
     say(fit_text(res, res.interval95()), quiet)
@@ -927,23 +925,23 @@ def stiffness_cmd(
     inputs = list(logs) + [p for p in (params, range_log, meta) if p is not None]
     check_outputs_differ(inputs, [out, report])
     fitfile = read_params(params) if params is not None else None
-    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet or json_, fs=fs)
-    with progress("stiffness", total=1, quiet=quiet or json_) as advance:
+    read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
+    with progress("stiffness", total=1, quiet=quiet) as advance:
         result = analyse(read, R=gear_ratio, model=model, params=params, dtheta_range=range_, range_log=range_log,
                          points=points, kinematic_error=not no_kinematic_error, tau_s=tau_s)
         advance()
     r_note = ""
     if gear_ratio is None and all(log_gear_ratio(lg) is None for lg in read):
         r_note = f" (no --gear-ratio, no R in the sidecar: {'from ' + params.name if fitfile else 'assumed'})"
-    _warn_conventions(read, result.R, quiet or json_)
+    _warn_conventions(read, result.R, quiet)
     check = result.cross_check
     if fitfile is not None and abs(fitfile.R - result.R) > 1e-9 * result.R:
         if out is not None:  # one parameter file holds one joint: nothing is written
             raise InputError(f"{params}: R = {fitfile.R:g}, but the sweep's R = {result.R:g}; a parameter file holds "
                              "one joint (give the sweep's --gear-ratio, or write the curve without --params)")
-        say(f"stiffness: warning: {params.name} has R = {fitfile.R:g}, the sweep R = {result.R:g}", quiet or json_)
+        say(f"stiffness: warning: {params.name} has R = {fitfile.R:g}, the sweep R = {result.R:g}", quiet)
     if fitfile is not None and check is None:
-        say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet or json_)
+        say("stiffness: no torsion range for the cross-check with the fitted K (give --range LO:HI or --range-log LOG)", quiet)
     if out is not None:
         table = result.to_table(points)
         prov = provenance(inputs, hashes={str(lg.path): lg.sha256 for lg in read})
@@ -954,10 +952,9 @@ def stiffness_cmd(
         else:
             pf = ParamFile(R=result.R, provenance=prov, tables={"stiffness": table})
         write_params(out, pf)
-    _report_hook(report, inputs=inputs, quiet=quiet or json_, logs=read, stiffness=result, params=fitfile)
+    _report_hook(report, inputs=inputs, quiet=quiet, logs=read, stiffness=result, params=fitfile)
     if json_:
         emit_json(result.to_dict())
-        return result
     say(stiffness_text(result, len(logs), r_note, check, out), quiet)
     return result  # for callers such as demo; the console ignores it
 
@@ -1016,7 +1013,7 @@ def evaluate_cmd(
             extra["stiffness_params"] = read_params(stiffness, require_model=False)
     else:
         extra = {}
-    _report_hook(report, inputs=files, quiet=quiet or json_, evaluation=ev, **extra)
+    _report_hook(report, inputs=files, quiet=quiet, evaluation=ev, **extra)
     if json_:
         emit_json(ev.to_dict())
     say(ev.table(), quiet)

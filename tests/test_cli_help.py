@@ -52,3 +52,22 @@ def test_flags_show_no_value_type(cli_run):
             code, out, err = cli_run(path + ["--help"])
             rows = [line for line in out.splitlines() if "<bool>" in line and "--help" not in line]
             assert code == 0 and not rows, (path, rows)
+
+
+def test_json_keeps_the_messages_on_stderr(tmp_path, cli_run):
+    """--json puts one JSON object on stdout; the usual messages (the summary, the 'wrote' line)
+    still go to stderr, for every command that writes a file."""
+    import json
+    from pathlib import Path
+
+    samples = Path(__file__).resolve().parents[1] / "sample_logs"
+    runs = [
+        ["stiffness", samples / "stiffness_sweep.csv.gz", "--out", tmp_path / "k.toml"],
+        ["excite", "--out", tmp_path / "ms.csv", "--fs", "1000", "--period", "1", "--fmin", "1", "--fmax", "100"],
+        ["simulate", "multisine", "--out", tmp_path / "sim.csv.gz", "--periods", "2", "--samples", "4000"],
+    ]
+    for args in runs:
+        code, out, err = cli_run(args + ["--json"])
+        assert code == 0, (args, err)
+        json.loads(out)
+        assert "wrote" in err, (args, err)
