@@ -47,8 +47,9 @@ RATIO_TOLERANCE = 0.05
 _MAJORITY = 0.75
 #: Fewest excited lines for the FRF sign tests (a majority of one or two lines says little).
 _MIN_LINES = 4
-#: Sample rates [Hz] a controller's log plausibly has.
-_PLAUSIBLE_FS = (1.0, 1e6)
+#: Sample rates [Hz] a controller's log plausibly has (LARA8 robot logs 250-500 Hz, drives and
+#: benches 1-20 kHz); outside, the time column's unit is named (a column in ms read as s).
+_PLAUSIBLE_FS = (10.0, 1e5)
 _LIKELY_FS = (10.0, 1e5)
 
 

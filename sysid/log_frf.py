@@ -264,7 +264,22 @@ def frf_from_log(log, outputs=None, transient_periods=None, method: str = "auto"
                                          sources=(log.path.name,), meta=meta, **opts), band, exclude)
 
 
+def _check_rate(log) -> None:
+    """An FRF of a log whose stamps give a rate no controller logs at (a time column in ms read as
+    s: 2.5 Hz for 2.5 kHz) is refused, unless ``--fs`` or ``[experiment] fs`` declares that rate:
+    its lines and the fitted parameters would be off by the unit's factor."""
+    from .conventions import time_unit_note
+
+    clock = getattr(log, "clock", None)
+    if clock is None or clock.declared_fs is not None:
+        return
+    note = time_unit_note(log)
+    if note is not None:
+        raise InputError(f"{log.path.name}: {note} (if the rate is right, declare it with --fs HZ)")
+
+
 def _log_parts(log, outputs, transient_periods, method, options):
+    _check_rate(log)
     plan = _plan(log, method, transient_periods, options)
     meta = _log_meta(log, plan, options)
     friction = options.pop("measured_friction", True)

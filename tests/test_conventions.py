@@ -276,6 +276,25 @@ def test_time_without_its_unit_names_the_likely_one():
     assert time_unit_note(read_log(KUL, maps=KUL_MAP)) is None
 
 
+def test_a_kilohertz_log_with_its_time_a_thousand_times_off_is_refused_by_the_fits(tmp_path, cli_run):
+    """The KU Leuven bench's integer microseconds read as ms give 2.5 Hz, within the old 1 Hz -
+    1 MHz window: info names the likely unit; frf and fit refuse in one line and write nothing
+    (their lines and parameters would be off by 1000); --fs confirming the rate lets them run."""
+    maps = [x for m in _kul_map(t="t=time_us:ms") for x in ("--map", m)]
+    code, out, err = cli_run(["info", KUL] + maps)
+    assert code == 0 and "2.5 Hz, which no controller logs at" in out + err and "--map t=time_us:us" in out + err
+    for cmd, name in (("frf", "frf.csv"), ("fit", "p.toml")):
+        code, out, err = cli_run([cmd, KUL, "--gear-ratio", "1", "--out", tmp_path / name] + maps)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "time_us:us" in err and "--fs" in err, err
+        assert not (tmp_path / name).exists()
+    code, out, err = cli_run(["frf", KUL, "--gear-ratio", "1", "--fs", "2.5", "--out", tmp_path / "frf.csv"] + maps)
+    assert code == 0, err
+    # the reverse: LARA8 stamps in s read as ms (250 kHz) are named too
+    log = read_log(DATA / "lara8_jogging.csv.gz", maps=[m.replace("Timestamp:s", "Timestamp:ms") for m in LARA8_MAP],
+                   joint=1)
+    assert "which no controller logs at" in (time_unit_note(log) or "")
+
+
 def test_measured_current_alone_suggests_the_reference(kul):
     log = replace(kul, data=kul.data.drop(columns="r"), sources={k: v for k, v in kul.sources.items() if k != "r"})
     frf = frf_from_logs([log])
