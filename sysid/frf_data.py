@@ -255,9 +255,10 @@ def frf_summary(frf: FRFData) -> dict:
     if frf.dist_var is not None:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = frf.dist_var / frf.noise_var
+        # np.nanmean without its warning for a column of NaN (no line with a noise estimate)
+        means = [float(np.mean(r[~np.isnan(r)])) if (~np.isnan(r)).any() else float("nan") for r in ratio.T]
         out["distortion_to_noise_db"] = {
-            o: (float(10 * np.log10(np.nanmean(ratio[:, j]))) if np.nanmean(ratio[:, j]) > 0 else None)
-            for j, o in enumerate(frf.outputs)
+            o: (float(10 * np.log10(m)) if m > 0 else None) for o, m in zip(frf.outputs, means)
         }
         out["distortion_in_cov"] = bool(m.get("distortion", {}).get("distortion_in_cov", False))
     return out

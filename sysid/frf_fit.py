@@ -182,8 +182,14 @@ def fit_two_mass(
     if len(f) == 0 or np.any(~np.isfinite(f)) or np.any(f <= 0) or np.any(np.diff(f) <= 0):
         raise InputError("FRF frequencies: expected positive, finite, strictly increasing lines (no DC)")
     if not np.all(np.isfinite(frf.G)) or np.any(frf.G == 0):
-        k = int(np.argmax(~np.isfinite(frf.G).all(axis=1) | (frf.G == 0).any(axis=1)))
-        raise InputError(f"FRF at {f[k]:.6g} Hz: value {frf.G[k].tolist()} is not finite and nonzero")
+        bad = ~np.isfinite(frf.G) | (frf.G == 0)
+        k, j = (int(i) for i in np.argwhere(bad)[0])
+        src = f"{', '.join(frf.sources)}: " if frf.sources else ""
+        out, zero = frf.outputs[j], int(np.count_nonzero(frf.G[:, j] == 0))
+        why = (f" at {zero} of {len(f)} lines: is {out} logged, and does it move (a held load's angle does not)?"
+               if zero else "")
+        raise InputError(f"{src}FRF {out}/tau_m at {f[k]:.6g} Hz is {complex(frf.G[k, j]):.6g}; expected finite and "
+                         f"nonzero{why}")
     if 2 * len(f) * ny <= len(free) + 1:
         raise InputError(f"FRF: {len(f)} lines x {ny} outputs are too few to fit {len(free)} parameters")
     # a BLA whose realizations scatter beyond the noise: noise weights, covariance from the residuals;

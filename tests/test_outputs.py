@@ -98,3 +98,14 @@ def test_a_declared_period_off_is_refused(tmp_path, cli_run, declared):
     code, _out, err = cli_run(["frf", log, "--out", out])
     assert code == 2 and not out.exists() and len(err.strip().splitlines()) == 1, err
     assert f"samples_per_period: {declared}" in err and "repeats every 20000 samples" in err, err
+
+
+def test_a_log_whose_load_does_not_move_is_named_by_the_fit(tmp_path, cli_run):
+    """The stiffness sweep holds the load: its theta_l FRF is zero at every line. The fit names
+    the file, the output and the likely cause in one line; frf writes without a warning line."""
+    log = SAMPLES / "stiffness_sweep.csv.gz"
+    code, _out, err = cli_run(["fit", log, "--out", tmp_path / "p.toml"])
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "stiffness_sweep.csv.gz: FRF theta_l/tau_m" in err and "does it move" in err, err
+    code, _out, err = cli_run(["frf", log, "--out", tmp_path / "frf.csv", "--quiet"])
+    assert code == 0 and err == "", err
