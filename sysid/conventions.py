@@ -28,6 +28,7 @@ __all__ = [
     "gear_ratio_note",
     "time_unit_note",
     "current_note",
+    "closed_loop_note",
     "log_notes",
     "logs_notes",
     "reference_candidates",
@@ -438,11 +439,22 @@ def sidecar_note(log: Log) -> str | None:
     return f"{log.sidecar_name}: {', '.join(typos)} not read: ignored"
 
 
+def closed_loop_note(log: Log) -> str | None:
+    """A closed-loop log with no excitation (a ``[controller]`` table, no ``[excitation]``, no
+    ``r``): an FRF of it is the controller's loop's, not the joint's, and sysid evaluate is its use."""
+    if not log.table("controller") or log.table("excitation") or log.has("r"):
+        return None
+    return ("a closed-loop log ([controller] table) with no excitation ([excitation] table or r): its FRF is of "
+            "the loop's response to the disturbance and noise, not the joint's; it is for sysid evaluate "
+            "(identify the joint from a multisine log)")
+
+
 def log_notes(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:
     """Every convention remark on one log (strings), for ``info``, ``frf`` and ``fit``."""
     R = R if R is not None else log.gear_ratio
     travel = travel if travel is not None else travel_ratio(log)
-    notes = [sidecar_note(log), time_unit_note(log), gear_ratio_note(travel, R), current_note(log)]
+    notes = [sidecar_note(log), closed_loop_note(log), time_unit_note(log), gear_ratio_note(travel, R),
+             current_note(log)]
     notes += [c.message for c in sign_checks(log, R, frf, travel)]
     return tuple(n for n in notes if n)
 

@@ -86,10 +86,11 @@ def fit_logs(
         result = _fit_logs(logs, frf, R, fix, estimate_delay, friction, estimate_lag, estimate_ground, orders,
                            scan_cogging, frf_options)
     except ConvergenceError as exc:
-        signs = [n for n in notes if "sign: " in n]
-        if not signs:
+        # the remarks that explain a failed fit: the signs, or a log that is no identification log
+        why = [n for n in notes if "sign: " in n or "closed-loop log" in n]
+        if not why:
             raise
-        raise ConvergenceError(f"{exc}; {'; '.join(signs)}") from None
+        raise ConvergenceError(f"{exc}; {'; '.join(why)}") from None
     if model_error:
         result = with_model_error(result)
     return _replace(result, warnings=notes + list(result.warnings))

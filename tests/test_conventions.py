@@ -530,3 +530,17 @@ def test_the_low_band_of_listed_signals_is_that_of_their_stacked_rows():
     for n, dt in ((40_003, 1e-4), (5000, 1e-3), (100, 1e-2), (10, 1e-3)):
         a, b = np.cumsum(rng.normal(size=n)), rng.normal(size=n) + 3.0
         assert np.array_equal(_low_band([a, b], dt, 2.0), _low_band(np.stack([a, b]), dt, 2.0))
+
+
+def test_a_closed_loop_log_without_excitation_is_named_for_evaluate(cli_run, tmp_path):
+    """The disturbance sample log (a [controller] table, no excitation): frf warns that its FRF is
+    the loop's, and a failed fit says so; the multisine log gets no such remark."""
+    from sysid.conventions import closed_loop_note
+
+    samples = Path(__file__).resolve().parents[1] / "sample_logs"
+    assert "sysid evaluate" in closed_loop_note(read_log(samples / "disturbance_prop.csv.gz"))
+    assert closed_loop_note(read_log(samples / "paper_multisine.csv.gz")) is None
+    code, _out, err = cli_run(["frf", samples / "disturbance_prop.csv.gz", "--out", tmp_path / "f.csv"])
+    assert code == 0 and "closed-loop log ([controller] table) with no excitation" in err, err
+    code, _out, err = cli_run(["fit", samples / "disturbance_prop.csv.gz", "--out", tmp_path / "p.toml"])
+    assert code == 1 and "closed-loop log" in err and len(err.strip().splitlines()) == 1, err
