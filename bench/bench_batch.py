@@ -51,7 +51,7 @@ def main() -> None:
     root.mkdir(parents=True, exist_ok=True)
     # a user's machine keeps compiled bytecode (some shells set PYTHONDONTWRITEBYTECODE)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    sysid = [sys.executable, "-c", "import cli; cli.main()"]
+    sysid = [sys.executable, "-c", "import sysid_cli; sysid_cli.main()"]
     fleet = root / "fleet"
     robots = max(args.logs // 8, 1)
     if not fleet.exists():

@@ -67,7 +67,7 @@ def main() -> None:
     # modules it imports (some shells and sandboxes set PYTHONDONTWRITEBYTECODE, which makes every
     # run compile the editable install's sources again); a first run, not timed, writes it
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    cmd = [sys.executable, "-c", "import cli; cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
+    cmd = [sys.executable, "-c", "import sysid_cli; sysid_cli.main()", "fit", str(log), "--out", str(folder / "long.params.toml"), "--quiet"]
     subprocess.run(cmd, check=True, env=env)
     # the fit and the process that only reads the CSV (a fresh Python that imports pandas and
     # reads it) alternate, so that a machine whose speed drifts affects both alike
@@ -85,7 +85,7 @@ def main() -> None:
         cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-c", "import cli, sysid.log_fit, sysid.log_frf, sysid.logs, sysid.frfio"], check=True, env=env)
+    subprocess.run([sys.executable, "-c", "import sysid_cli, sysid.log_fit, sysid.log_frf, sysid.logs, sysid.frfio"], check=True, env=env)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     c_import = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     wall = min(walls)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 def _sysid() -> list[str]:
     exe = Path(sys.executable).with_name("sysid")
-    return [str(exe)] if exe.exists() else [sys.executable, "-c", "import cli; cli.main()"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-c", "import sysid_cli; sysid_cli.main()"]
 
 
 def _run(args: list[str]) -> tuple[float, float]:

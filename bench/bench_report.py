@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import cli
+import sysid_cli as cli
 
 
 def run(args):

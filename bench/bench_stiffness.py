@@ -56,7 +56,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--format", choices=("csv", "parquet"), default="csv")
     args = ap.parse_args()
-    import cli
+    import sysid_cli as cli
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)

@@ -4,7 +4,7 @@
 ``sysid.simulate`` (re-exported by the package) read their inputs, call the pure computation of
 the modules by subject and return frozen dataclasses whose ``.to_dict()`` is the object the
 command's ``--json`` prints (without ``out``, the file the command wrote) and whose ``.plot()``
-returns ``(fig, axes)``. The command line (``cli.py``) is argument parsing, progress, messages
+returns ``(fig, axes)``. The command line (``sysid_cli.py``) is argument parsing, progress, messages
 and file writing around these calls. Bad input raises :class:`sysid.errors.InputError` with the
 one-line message the command prints; messages name the command-line flag of a parameter
 (``--gear-ratio`` for ``R``). Heavy modules are imported inside the functions, so that

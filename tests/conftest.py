@@ -22,7 +22,7 @@ def run_cli(args, monkeypatch=None):
     import io
     import sys
 
-    import cli
+    import sysid_cli as cli
 
     out, err = io.StringIO(), io.StringIO()
     argv = sys.argv

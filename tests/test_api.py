@@ -39,7 +39,7 @@ def _cli_json(args, cwd, quiet=True) -> dict:
 
 def _as_printed(obj):
     """``obj`` as ``--json`` prints it (non-finite floats null, tuples lists)."""
-    from cli import _json_safe
+    from sysid_cli import _json_safe
 
     return json.loads(json.dumps(_json_safe(obj)))
 

@@ -3,7 +3,7 @@
 import typer.main
 from rich.text import Text
 
-import cli
+import sysid_cli as cli
 
 
 def _commands(command, path):

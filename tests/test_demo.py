@@ -33,7 +33,7 @@ def test_demo_runs_the_pipeline_and_prints_the_report(tmp_path, cli_run):
 
 def test_sample_logs_are_package_data():
     """The sample logs are found through importlib.resources as the package sysid.sample_logs (the
-    top-level sample_logs/ folder mapped by pyproject.toml), not next to cli.py; CI checks the same
+    top-level sample_logs/ folder mapped by pyproject.toml), not next to sysid_cli.py; CI checks the same
     from a wheel installed outside the checkout."""
     from importlib import resources
 

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from cli import app
+from sysid_cli import app
 from experiments.controllers import ControllerSpec, PIDGains, build_controller
 from experiments.export import export_document, export_spec, parse_pid, to_c_header, to_json
 from sysid.errors import InputError
@@ -234,7 +234,7 @@ def test_cli_export_error_is_one_line_exit_2(tmp_path):
     """Through the console entry point: one line on stderr, exit code 2, nothing written."""
     out = tmp_path / "x.json"
     res = subprocess.run(
-        [sys.executable, "-c", "import cli; cli.main()", "export", str(tmp_path / "missing.toml"),
+        [sys.executable, "-c", "import sysid_cli; sysid_cli.main()", "export", str(tmp_path / "missing.toml"),
          "--sample-time", "1e-4", "--kp", "1", "--out", str(out)],
         capture_output=True,
         text=True,

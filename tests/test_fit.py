@@ -376,7 +376,7 @@ from pathlib import Path  # noqa: E402
 
 from sysid.fileio import write_csv, write_toml  # noqa: E402
 
-SYSID = [sys.executable, "-c", "import cli; cli.main()"]
+SYSID = [sys.executable, "-c", "import sysid_cli; sysid_cli.main()"]
 COBOT_SIM = TwoMassParams(J_M=1.0e-4, J_L=1.0, D_M=3e-4, D_L=1.5, K=1.0e4, R=100.0)
 
 
@@ -389,7 +389,7 @@ def _invoke(args, cwd, monkeypatch):
     """The typer app in-process (faster); InputError surfaces as ``result.exception``."""
     from typer.testing import CliRunner
 
-    import cli
+    import sysid_cli as cli
 
     monkeypatch.chdir(cwd)
     return CliRunner().invoke(cli.app, [str(a) for a in args])

@@ -162,12 +162,12 @@ import sys  # noqa: E402
 
 def _sysid(*args, cwd):
     """The installed entry point in a fresh process (exit codes, one-line errors)."""
-    return subprocess.run([sys.executable, "-m", "cli", *map(str, args)], cwd=cwd, capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "sysid_cli", *map(str, args)], cwd=cwd, capture_output=True, text=True)
 
 
 def _main(monkeypatch, capsys, *args):
     """``cli.main()`` in this process (faster than a subprocess): (exit code, stdout, stderr)."""
-    import cli
+    import sysid_cli as cli
 
     monkeypatch.setattr(sys, "argv", ["sysid", *map(str, args)])
     with pytest.raises(SystemExit) as exc:

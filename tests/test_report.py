@@ -307,7 +307,7 @@ def test_every_figure_of_a_full_report_is_labelled(fitted, swept, paper_eval, sm
 
 def test_report_hook_of_the_analysis_commands(tmp_path, fitted, small_log):
     """cli._report_hook: the --report FILE.pdf path of frf/fit/stiffness/evaluate."""
-    import cli
+    import sysid_cli as cli
     from sysid.errors import InputError
 
     out = tmp_path / "hook.pdf"

@@ -575,7 +575,7 @@ def test_cli_stiffness_and_bad_input_is_one_line(tmp_path):
     # the other cases in-process (faster): the InputError that main() turns into that line
     from typer.testing import CliRunner
 
-    import cli
+    import sysid_cli as cli
 
     for args, needle in (
         (["simulate", "multisine", "--out", "x.csv", "--plant", "robot"], "--plant"),
