@@ -272,7 +272,7 @@ def to_c_header(doc: dict, prefix: str = "sysid") -> str:
     for b in doc["blocks"]:
         name = _ident(b["name"])
         lines.append(f"/* block {b['name']}: {b['description']} */")
-        lines.append(f"/*   input = " + " + ".join(f"({_c(v)}) * {k}" for k, v in b["input"].items()) + " */")
+        lines.append("/*   input = " + " + ".join(f"({_c(v)}) * {k}" for k, v in b["input"].items()) + " */")
         lines.append(f"#define {U}_{name.upper()}_NSEC {len(b['sections'])}")
         rows = ",\n".join(
             "    {" + ", ".join(_c(x) for x in sec["b"] + sec["a"]) + "}" for sec in b["sections"]
@@ -284,7 +284,7 @@ def to_c_header(doc: dict, prefix: str = "sysid") -> str:
     lines.append("")
     # ---- reference implementation
     lines += [
-        f"typedef struct {{",
+        "typedef struct {",
     ]
     for b in doc["blocks"]:
         lines.append(f"    double {_ident(b['name'])}[{len(b['sections'])}][2];")

@@ -23,7 +23,7 @@ from scipy import stats
 
 from .decimate import envelope
 from .frf_data import FRFData
-from .model import TwoMassParams, antiresonance_hz, frf as model_frf, resonance_hz
+from .model import TwoMassParams, antiresonance_hz, resonance_hz
 from .stiffness_models import cubic_torque, three_segment_tangent, three_segment_torque
 
 __all__ = [

@@ -1,15 +1,12 @@
 """Uncertainty with model error: correlated-residual covariance, band sensitivity, the verdict in words."""
 
-import gzip
 import math
 
 import numpy as np
 import pytest
-from scipy.signal import lfilter
 
 from sysid.frf_data import FRFData
 from sysid.frf_fit import fit_two_mass, synthetic_frf, with_model_error
-from sysid.log_fit import fit_logs
 from sysid.model import PAPER_TABLE1
 from sysid.uncertainty import hac_lags, misfit_ranges, white_meat
 
