@@ -9,7 +9,7 @@ single fit. An option added to the fit goes into :class:`FitOptions` (and its us
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace as _replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -283,6 +283,10 @@ def fit_data(data, options: FitOptions = FitOptions(), used: Sequence[Path] = ()
     if not logs:
         res = with_model_error(fit_two_mass(frf, float(R), fix=fixed, estimate_delay=not options.no_delay,
                                             estimate_lag=options.lag, estimate_ground=options.ground))
+        if not options.no_friction:  # the friction and cogging terms are measured from the logs' time signals
+            res = _replace(res, warnings=["friction not estimated: an FRF holds no time signals, which the friction "
+                                          "terms need (fit the logs themselves to model it)"]
+                           + list(res.warnings))
     else:
         res = fit_logs(list(logs), float(R), fix=fixed, estimate_delay=not options.no_delay,
                        friction=not options.no_friction, estimate_lag=options.lag, estimate_ground=options.ground,

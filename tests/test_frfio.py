@@ -237,3 +237,18 @@ def test_cli_frf_refuses_to_overwrite_the_log(sim_log, tmp_path, monkeypatch, ca
     assert sim_log.read_bytes() == before
     code, _out, err = _main(monkeypatch, capsys, "frf", tmp_path / "missing.csv")
     assert code == 2 and "missing.csv" in err and "not found" in err
+
+
+def test_a_fit_of_an_frf_file_says_it_models_no_friction(tmp_path, cli_run):
+    """An FRF file carries no time signals: the fit of it models no friction and says so (as the
+    fit of logs does when it skips the friction estimate); --no-friction asks for that, silently."""
+    from pathlib import Path
+
+    log = Path(__file__).resolve().parents[1] / "sample_logs" / "paper_multisine.csv.gz"
+    frf = tmp_path / "pm.frf.csv"
+    code, _out, err = cli_run(["frf", log, "--out", frf, "--quiet"])
+    assert code == 0, err
+    code, _out, err = cli_run(["fit", frf, "--out", tmp_path / "p.toml"])
+    assert code == 0 and "friction not estimated: an FRF holds no time signals" in err, err
+    code, _out, err = cli_run(["fit", frf, "--out", tmp_path / "q.toml", "--no-friction"])
+    assert code == 0 and "friction not estimated" not in err, err
