@@ -24,6 +24,11 @@ __all__ = ["atomic_path", "write_text", "write_bytes", "write_toml", "write_csv"
 
 
 def _unwritable(target: Path, err: OSError) -> InputError:
+    for parent in Path(target).parents:  # a file where a folder of the path should be (OS: "File exists")
+        if parent.exists():
+            if not parent.is_dir():
+                return InputError(f"{target}: cannot write the output there ({parent} is a file, not a folder)")
+            break
     return InputError(f"{target}: cannot write the output there ({err.strerror or err})")
 
 

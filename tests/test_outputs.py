@@ -18,7 +18,7 @@ def test_an_output_that_cannot_be_written_is_one_line(tmp_path, cli_run, where):
     else:
         (tmp_path / "file").write_text("x")
         out = tmp_path / "file" / "params.toml"
-        needle = "cannot write the output there"
+        needle = "is a file, not a folder"
     before = sorted(p.name for p in tmp_path.rglob("*"))
     code, _out, err = cli_run(["fit", LOG, "--out", out])
     assert code == 2, err
