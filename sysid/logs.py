@@ -364,6 +364,12 @@ def _nearest(column: str, names: Sequence[str], n: int = 3) -> str:
 
 def _resolve_sources(path: Path, header: Sequence[str], mapping: dict[str, SignalSource]) -> dict[str, SignalSource]:
     names = [h.strip() for h in header]
+    if len(names) == 1:  # one column: another separator (a European ';' CSV, a tab-separated export)?
+        sep = next((c for c in (";", "\t", "|") if c in names[0]), None)
+        if sep is not None:
+            shown = "tab" if sep == "\t" else repr(sep)
+            raise InputError(f"{path}: the header is one column holding {shown} ({names[0][:60]!r}); expected "
+                             "comma-separated values (convert the file, e.g. pandas.read_csv(sep=...).to_csv)")
     sources: dict[str, SignalSource] = {}
     for signal in SIGNAL_KIND:
         if signal in names:

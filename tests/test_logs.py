@@ -246,8 +246,14 @@ def _case_empty(tmp_path):
     return p, [], "empty file"
 
 
+def _case_semicolons(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("t;tau_m;theta_m\n0;1;2\n0.001;1;2\n")
+    return p, [], "the header is one column holding ';'"
+
+
 BAD = [
-    _case_missing_file, _case_missing_column, _case_duplicate_column, _case_non_numeric, _case_nan, _case_inf,
+    _case_semicolons, _case_missing_file, _case_missing_column, _case_duplicate_column, _case_non_numeric, _case_nan, _case_inf,
     _case_time_repeating, _case_time_backwards, _case_gap, _case_row_with_a_field_more, _case_row_with_a_field_less,
     _case_row_with_a_field_less_every_column_used, _case_first_row_with_a_trailing_comma,
     _case_time_negated, _case_too_few, _case_unknown_unit, _case_bad_map, _case_no_time,
