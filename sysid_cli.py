@@ -143,6 +143,12 @@ def progress(description: str, total: float | None = None, quiet: bool = False):
         yield lambda n=1: bar.advance(task, n)
 
 
+def check_pdf(path: Optional[Path], flag: str = "--report") -> None:
+    """A report's file name must end in .pdf (a PDF written as report.txt opens as nothing)."""
+    if path is not None and Path(path).suffix.lower() != ".pdf":
+        raise InputError(f"{flag} {path}: expected a file name ending in .pdf (the report is a PDF)")
+
+
 def check_outputs_differ(inputs, outputs, folders: bool = False) -> None:
     """Refuse to write an output onto one of the inputs or a log's sidecar (inputs are never
     modified), or (unless the outputs are ``folders``) onto a folder, before any work is done."""
@@ -642,6 +648,7 @@ def frf_cmd(
     if not out.name.endswith((".csv", ".csv.gz")):
         raise InputError(f"--out {out}: expected a file name ending in .csv or .csv.gz")
     check_outputs_differ(logs + ([meta] if meta else []), [out, report])
+    check_pdf(report)
     band_options(band, exclude)  # a bad flag fails before the logs are read
     read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
     frf = estimate_frf(read, band=band, exclude=exclude, method=method, outputs=outputs,
@@ -728,6 +735,7 @@ def fit_cmd(
     options.check()
     out = out if out is not None else Path(inputs[0].name.split(".")[0] + ".params.toml")
     check_outputs_differ(list(inputs) + ([Path(options.meta)] if options.meta else []), [out, report])
+    check_pdf(report)
     with progress("reading and fitting", total=len(inputs), quiet=quiet) as advance:
         run = fit(inputs, options=options, progress=advance)
     res, pf = run.result, run.paramfile
@@ -826,9 +834,8 @@ def batch_cmd(
     n_jobs = _flag_number("--jobs", jobs, int) if jobs is not None else None
     if n_jobs is not None and n_jobs < 1:
         raise InputError(f"--jobs {jobs}: expected an integer >= 1")
-    if report is not None and report.suffix.lower() != ".pdf":
-        raise InputError(f"--report {report}: expected a file name ending in .pdf")
     check_outputs_differ([p for p in inputs if p.is_file()], [out / "results.csv", out / "results.parquet", report])
+    check_pdf(report)
     command = ["sysid", *sys.argv[1:]]
     bars: list = []
 
@@ -924,6 +931,7 @@ def stiffness_cmd(
         raise InputError("--meta applies to one log; give each log its own sidecar LOG.toml")
     inputs = list(logs) + [p for p in (params, range_log, meta) if p is not None]
     check_outputs_differ(inputs, [out, report])
+    check_pdf(report)
     fitfile = read_params(params) if params is not None else None
     read = _read_logs(logs, map_, meta, joint, torque_constant, quiet, fs=fs)
     with progress("stiffness", total=1, quiet=quiet) as advance:
@@ -1003,6 +1011,7 @@ def evaluate_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
+    check_pdf(report)
     ev, files = _evaluate(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
                           duration, amplitude, freq, map_, meta, quiet, joint, torque_constant, fs=fs)
     if report is not None and params is not None:
@@ -1085,6 +1094,7 @@ def report_cmd(
         raise InputError("report: give --evaluation LOG... or --scenario paper, not both")
     inputs = [p for p in (frf, params, stiffness) if p is not None]
     check_outputs_differ(inputs + list(logs or []) + list(evaluation or []), [out])
+    check_pdf(out, "--out")
     pages = []
     if evaluation or scenario is not None:
         from experiments.plots import pages_from_evaluation

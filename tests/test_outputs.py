@@ -109,3 +109,13 @@ def test_a_log_whose_load_does_not_move_is_named_by_the_fit(tmp_path, cli_run):
     assert "stiffness_sweep.csv.gz: FRF theta_l/tau_m" in err and "does it move" in err, err
     code, _out, err = cli_run(["frf", log, "--out", tmp_path / "frf.csv", "--quiet"])
     assert code == 0 and err == "", err
+
+
+@pytest.mark.parametrize("args", [["fit", LOG, "--report", "r.png"], ["frf", LOG, "--report", "r.txt"],
+                                  ["report", "--params", "p.toml", "--out", "r4.txt"]])
+def test_a_report_not_named_pdf_is_refused(tmp_path, cli_run, args):
+    """A report is a PDF: a file name with another ending is refused before any work."""
+    args = [tmp_path / a if isinstance(a, str) and "." in a and "/" not in a else a for a in args]
+    code, _out, err = cli_run(args)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "ending in .pdf" in err, err
+    assert not any(tmp_path.iterdir())
