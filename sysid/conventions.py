@@ -450,11 +450,12 @@ def closed_loop_note(log: Log) -> str | None:
 
 
 def log_notes(log: Log, R: float | None = None, frf=None, travel: TravelRatio | None = None) -> tuple:
-    """Every convention remark on one log (strings), for ``info``, ``frf`` and ``fit``."""
+    """Every convention remark on one log (strings), for ``info``, ``frf`` and ``fit`` (with ``frf``,
+    the FRF of the log: then also whether the log holds an identification experiment at all)."""
     R = R if R is not None else log.gear_ratio
     travel = travel if travel is not None else travel_ratio(log)
-    notes = [sidecar_note(log), closed_loop_note(log), time_unit_note(log), gear_ratio_note(travel, R),
-             current_note(log)]
+    notes = [sidecar_note(log), closed_loop_note(log) if frf is not None else None, time_unit_note(log),
+             gear_ratio_note(travel, R), current_note(log)]
     notes += [c.message for c in sign_checks(log, R, frf, travel)]
     return tuple(n for n in notes if n)
 

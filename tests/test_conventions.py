@@ -544,3 +544,7 @@ def test_a_closed_loop_log_without_excitation_is_named_for_evaluate(cli_run, tmp
     assert code == 0 and "closed-loop log ([controller] table) with no excitation" in err, err
     code, _out, err = cli_run(["fit", samples / "disturbance_prop.csv.gz", "--out", tmp_path / "p.toml"])
     assert code == 1 and "closed-loop log" in err and len(err.strip().splitlines()) == 1, err
+    # a closed-loop log is what evaluate and a moving joint's stiffness read: no remark outside an FRF
+    assert not any("closed-loop log" in n for n in log_notes(read_log(samples / "disturbance_prop.csv.gz")))
+    code, out, err = cli_run(["info", samples / "disturbance_prop.csv.gz"])
+    assert code == 0 and "closed-loop log" not in out + err
