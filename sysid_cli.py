@@ -31,6 +31,10 @@ app = typer.Typer(
 )
 
 
+def Flag(*decls, **kw):
+    """``typer.Option`` for a flag: no value type in its help row (typer would print ``<bool>``)."""
+    return typer.Option(*decls, metavar="", **kw)
+
 
 def _version(value: bool) -> None:
     """``--version``: the installed package's version, then exit."""
@@ -42,9 +46,9 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def _root(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                                metavar="", help="Print the installed version and exit.")] = False) -> None:
-    """Identify and evaluate elastic robot joints (two-mass model, stiffness curve, DOB joint-torque control)."""
+def _root(version: Annotated[bool, Flag("--version", callback=_version, is_eager=True,
+                                        help="Print the installed version and exit.")] = False) -> None:
+    """The program's own options (--version); its help is the app's."""
 
 
 # ---------------------------------------------------------------- common options
@@ -63,8 +67,8 @@ BandOpt = Annotated[Optional[str], typer.Option("--band", metavar="FMIN:FMAX",
                                                  help="Use only the lines from FMIN to FMAX [Hz] (either may be empty).")]
 ExcludeOpt = Annotated[Optional[list[str]], typer.Option("--exclude", metavar="FMIN:FMAX",
                                                          help="Leave out the lines from FMIN to FMAX [Hz], repeatable.")]
-JsonOpt = Annotated[bool, typer.Option("--json", metavar="", help="Print one JSON object on stdout.")]
-QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", metavar="", help="No progress bar or messages on stderr.")]
+JsonOpt = Annotated[bool, Flag("--json", help="Print one JSON object on stdout.")]
+QuietOpt = Annotated[bool, Flag("--quiet", "-q", help="No progress bar or messages on stderr.")]
 LogFsOpt = Annotated[Optional[str], typer.Option(
     "--fs", metavar="HZ", help="The controller's sample rate [Hz] behind the log's stamps (overrides \\[experiment] fs); "
                                "default: the rate the stamps follow.")]
@@ -154,8 +158,11 @@ def check_outputs_differ(inputs, outputs, folders: bool = False) -> None:
     modified), or (unless the outputs are ``folders``) onto a folder, before any work is done."""
     from sysid.logs import sidecar_path
 
-    # a log's sidecar (LOG.toml beside it) is read with it: an input too
-    ins = {q.resolve() for p in inputs for q in (Path(p), sidecar_path(Path(p))) if q == Path(p) or q.is_file()}
+    ins = set()
+    for p in map(Path, inputs):
+        ins.add(p.resolve())
+        if sidecar_path(p).is_file():  # a log's sidecar (LOG.toml beside it) is read with it: an input too
+            ins.add(sidecar_path(p).resolve())
     for out in outputs:
         if out is not None and Path(out).resolve() in ins:
             raise InputError(f"{out}: output would overwrite an input file; choose another --out")
@@ -317,10 +324,10 @@ SIM_FLAGS = (
                                            "logging thread: late-early stamp pairs, heavy-tailed jitter, dropped samples).")], "uniform", "stamps"),
     ("drop_rate", Annotated[Optional[str], typer.Option("--drop-rate", metavar="FRAC", help="--stamps logger: fraction of "
                                                          "the clock's slots without a sample (default 0.015).")], None, "drop_rate"),
-    ("ideal_", Annotated[bool, typer.Option("--ideal", metavar="", help="Every non-ideal effect off: the model's equations only.")], False, "ideal"),
+    ("ideal_", Annotated[bool, Flag("--ideal", help="Every non-ideal effect off: the model's equations only.")], False, "ideal"),
     ("columns", Annotated[str, typer.Option("--columns", help="canonical (SI, canonical names) | vendor (q[0] counts, ms, mNm, 100 columns).")], "canonical", "columns"),
     ("angle_unit", Annotated[str, typer.Option("--angle-unit", help="vendor columns: counts (24-bit multi-turn) | deg.")], "counts", "angle_unit"),
-    ("no_signals_table", Annotated[bool, typer.Option("--no-signals-table", metavar="", help="vendor columns: leave the signals table out of the sidecar (read with --map).")], False, "no_signals_table"),
+    ("no_signals_table", Annotated[bool, Flag("--no-signals-table", help="vendor columns: leave the signals table out of the sidecar (read with --map).")], False, "no_signals_table"),
     ("torque_decimals", Annotated[str, typer.Option("--torque-decimals", metavar="N", help="Logger resolution of torques: decimals in N m.")], "6", "torque_decimals"),
     ("angle_decimals", Annotated[str, typer.Option("--angle-decimals", metavar="N", help="Logger resolution of angles: decimals in rad.")], "9", "angle_decimals"),
 )
@@ -497,7 +504,7 @@ def simulate_moving_joint_cmd(
     gravity: Annotated[str, typer.Option("--gravity", metavar="NM", help="Gravity torque amplitude on the load \\[N m].")] = "65",
     gravity_phase: Annotated[str, typer.Option("--gravity-phase", metavar="RAD", help="Gravity torque G sin(theta_L + phase): the pose of the proximal joints.")] = "0",
     tau_s: Annotated[str, typer.Option("--tau-s", help="current (joint torque from the motor current) | sensor (torque sensor at the output).")] = "current",
-    no_kinematic_error: Annotated[bool, typer.Option("--no-kinematic-error", metavar="", help="A gear without kinematic error.")] = False,
+    no_kinematic_error: Annotated[bool, Flag("--no-kinematic-error", help="A gear without kinematic error.")] = False,
     json_: JsonOpt = False,
     quiet: QuietOpt = False,
     *,
@@ -513,7 +520,7 @@ def simulate_moving_joint_cmd(
 
 # simulate disturbance / reference (evaluation): closed loop with the joint-torque controllers
 CtrlOpt = Annotated[str, typer.Option("--controller", help="conv1 (PID) | conv2 (torsion-angle DOB) | prop (filtered DOB).")]
-MotorDobOpt = Annotated[bool, typer.Option("--motor-dob", metavar="", help="Add the motor-side DOB (conv1, prop).")]
+MotorDobOpt = Annotated[bool, Flag("--motor-dob", help="Add the motor-side DOB (conv1, prop).")]
 KnRatioOpt = Annotated[str, typer.Option("--kn-ratio", metavar="X", help="Conv2's nominal stiffness K_n = X * K.")]
 DurationOpt = Annotated[str, typer.Option("--duration", metavar="S", help="Length of the log \\[s].")]
 PidOpt = Annotated[Optional[str], typer.Option("--pid", metavar="KP,KI,KD,TAU_D", help="PID gains (default: the paper setting's, experiments/paper.py).")]
@@ -589,7 +596,7 @@ def simulate_fleet_cmd(
     outlier: Annotated[Optional[list[str]], typer.Option("--outlier", metavar="ROBOT:JOINT:PARAM=FACTOR",
                                                          help="Plant an outlier (PARAM: K, D_M, D_L, coulomb_m), repeatable; "
                                                          "default: R02:1:K=0.8 and the last robot's last joint coulomb_m=2.")] = None,
-    no_outliers: Annotated[bool, typer.Option("--no-outliers", metavar="", help="Plant no outlier.")] = False,
+    no_outliers: Annotated[bool, Flag("--no-outliers", help="Plant no outlier.")] = False,
     periods: Annotated[str, typer.Option("--periods", metavar="N", help="Multisine periods per log (the first transient).")] = "5",
     fmt: Annotated[str, typer.Option("--format", help="csv.gz | csv | parquet.")] = "csv.gz",
     seed: SeedOpt = "0",
@@ -672,22 +679,22 @@ def frf_cmd(
 #: FitOptions and its use in fit_files.
 FIT_FLAGS = (
     ("gear_ratio", GearOpt, None, "gear_ratio"),
-    ("no_delay", Annotated[bool, typer.Option("--no-delay", metavar="", help="Do not estimate the input delay (fix it at 0).")], False, "no_delay"),
-    ("no_friction", Annotated[bool, typer.Option("--no-friction",
-                                                 metavar="", help="Logs: do not estimate and model the motor and load friction.")], False, "no_friction"),
-    ("lag", Annotated[Optional[bool], typer.Option("--lag/--no-lag", metavar="", help="Estimate a first-order actuator (current-loop) "
-                                                   "lag 1/(1 + s lag) or not; default: kept when the data call for it "
-                                                   "(likelihood ratio); or give it with --fix lag=SECONDS.")], None, "lag"),
-    ("ground", Annotated[Optional[bool], typer.Option("--ground/--no-ground", metavar="", help="Estimate a motor stiffness to ground "
-                                                      "k_ground (the linear part of cogging torque) or not; default: kept "
-                                                      "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")], None, "ground"),
+    ("no_delay", Annotated[bool, Flag("--no-delay", help="Do not estimate the input delay (fix it at 0).")], False, "no_delay"),
+    ("no_friction", Annotated[bool, Flag("--no-friction",
+                                         help="Logs: do not estimate and model the motor and load friction.")], False, "no_friction"),
+    ("lag", Annotated[Optional[bool], Flag("--lag/--no-lag", help="Estimate a first-order actuator (current-loop) "
+                                           "lag 1/(1 + s lag) or not; default: kept when the data call for it "
+                                           "(likelihood ratio); or give it with --fix lag=SECONDS.")], None, "lag"),
+    ("ground", Annotated[Optional[bool], Flag("--ground/--no-ground", help="Estimate a motor stiffness to ground "
+                                              "k_ground (the linear part of cogging torque) or not; default: kept "
+                                              "when the data call for it (likelihood ratio); or --fix k_ground=N_M_PER_RAD.")], None, "ground"),
     ("cogging", Annotated[Optional[list[int]], typer.Option("--cogging", metavar="ORDER",
                                                             help="Logs: model a cogging torque of this order per motor "
                                                             "revolution (data sheet: slots and poles), repeatable.")], None, "cogging"),
-    ("scan_cogging", Annotated[bool, typer.Option("--scan-cogging/--no-scan-cogging",
-                                                  metavar="", help="Logs: look for cogging orders up to 24 per motor revolution "
-                                                  "(those of which the motor travels 3 periods) and model those the "
-                                                  "data call for.")], True, "scan_cogging"),
+    ("scan_cogging", Annotated[bool, Flag("--scan-cogging/--no-scan-cogging",
+                                          help="Logs: look for cogging orders up to 24 per motor revolution "
+                                          "(those of which the motor travels 3 periods) and model those the "
+                                          "data call for.")], True, "scan_cogging"),
     ("fix", Annotated[Optional[list[str]], typer.Option("--fix", metavar="NAME=VALUE",
                                                         help="Hold a parameter (SI units, delay in s), repeatable.")], None, "fix"),
     ("map_", MapOpt, None, "maps"),
@@ -815,8 +822,8 @@ def batch_cmd(
                                                 help="Run on Dask distributed: a local cluster of --jobs workers, or "
                                                 "the scheduler at ADDRESS (its workers must see the logs' paths). "
                                                 "Needs the \\[dask] extra.")] = None,
-    resume: Annotated[bool, typer.Option("--resume", metavar="", help="Skip logs whose SHA-256 has an ok row in --out's results; "
-                                         "keep those rows.")] = False,
+    resume: Annotated[bool, Flag("--resume", help="Skip logs whose SHA-256 has an ok row in --out's results; "
+                                 "keep those rows.")] = False,
     report: Annotated[Optional[Path], typer.Option("--report", help="Also write the fleet report (PDF): parameters "
                                                    "per joint over the dates, the fleet's distribution, outliers.")] = None,
     json_: JsonOpt = False,
@@ -903,7 +910,7 @@ def stiffness_cmd(
     ] = None,
     points: Annotated[int, typer.Option("--points", help="Points of the dtheta/tau/k lookup table (11-1001).")] = 61,
     no_kinematic_error: Annotated[
-        bool, typer.Option("--no-kinematic-error", metavar="", help="Moving joint: leave the gear's kinematic error in the torsion.")
+        bool, Flag("--no-kinematic-error", help="Moving joint: leave the gear's kinematic error in the torsion.")
     ] = False,
     tau_s: Annotated[
         Optional[str], typer.Option("--tau-s", help="sensor (torque sensor at the output) | current (from the motor current); overrides \\[experiment] tau_s.")
@@ -997,7 +1004,7 @@ def evaluate_cmd(
     kn_ratios: Annotated[str, typer.Option("--kn-ratios", metavar="R1,R2,...", help="Conv2 variants: K_n / K ratios.")] = "0.2,1,5",
     scenario: Annotated[Optional[str], typer.Option("--scenario", help="paper: the paper's setting without a log (Table 1, documented gains).")] = None,
     dl_cutoff: Annotated[str, typer.Option("--dl-cutoff", metavar="HZ", help="Low-pass of the d_L recovery [Hz].")] = "30",
-    no_diagnose: Annotated[bool, typer.Option("--no-diagnose", metavar="", help="Do not search for the change that explains a mismatching replay.")] = False,
+    no_diagnose: Annotated[bool, Flag("--no-diagnose", help="Do not search for the change that explains a mismatching replay.")] = False,
     duration: Annotated[str, typer.Option("--duration", metavar="S", help="--scenario paper: length of the time responses \\[s].")] = "3",
     amplitude: Annotated[str, typer.Option("--amplitude", metavar="NM", help="--scenario paper: load disturbance amplitude [N m].")] = "0.5",
     freq: Annotated[str, typer.Option("--freq", metavar="HZ", help="--scenario paper: load disturbance frequency [Hz].")] = "1",
@@ -1125,7 +1132,7 @@ def export_cmd(
     controller: Annotated[
         str, typer.Option("--controller", help="conv1 | conv2 | prop | motor-dob (= conv1 with the motor-side DOB).")
     ] = "prop",
-    motor_dob: Annotated[bool, typer.Option("--motor-dob", metavar="", help="Add the motor-side DOB (conv1, prop).")] = False,
+    motor_dob: Annotated[bool, Flag("--motor-dob", help="Add the motor-side DOB (conv1, prop).")] = False,
     kn: Annotated[
         Optional[float], typer.Option("--kn", help="Conv2's nominal stiffness K_n, N m/rad (default: K of PARAMS).")
     ] = None,
