@@ -136,12 +136,11 @@ def _peak(x: np.ndarray) -> float:
 _PIECE = 1 << 16
 
 
-def _pieces(slots: np.ndarray | None, x: np.ndarray, scale: float, line: tuple[float, float, float] | None = None):
-    """``(s, d, r)`` a piece at a time: the slots as floats (``None``: slots ``0 .. n - 1``)
-    centred on ``line``'s ``s0`` (on 0 without a line), the stamps' distances from their slots
-    ``d = x / scale - slot``, and (with ``line = (s0, a, c)``) the residuals ``d - a - c (slot - s0)``."""
+def _pieces(slots: np.ndarray | None, x: np.ndarray, scale: float, s0: float, line: tuple[float, float] | None = None):
+    """``(s, d, r)`` a piece at a time: the slots as floats (``None``: slots ``0 .. n - 1``) less
+    ``s0``, the stamps' distances from their slots ``d = x / scale - slot``, and (with ``line =
+    (a, c)``) the residuals ``d - a - c (slot - s0)`` (else None)."""
     n = x.size
-    s0 = line[0] if line is not None else 0.0
     for i in range(0, n, _PIECE):
         j = min(n, i + _PIECE)
         s = np.arange(i, j, dtype=float) if slots is None else slots[i:j].astype(float)
@@ -150,8 +149,8 @@ def _pieces(slots: np.ndarray | None, x: np.ndarray, scale: float, line: tuple[f
         s -= s0
         r = None
         if line is not None:
-            r = d - line[1]
-            r -= line[2] * s
+            r = d - line[0]
+            r -= line[1] * s
         yield s, d, r
 
 
@@ -196,39 +195,42 @@ def _line(slots: np.ndarray | None, x: np.ndarray, scale: float = 1.0) -> tuple[
     """
     n = x.size
     s_mean = (n - 1) / 2.0 if slots is None else float(slots.mean())
-    centre = (s_mean, 0.0, 0.0)
-    sxx = math.fsum(float(np.dot(s, s)) for s, _, _ in _pieces(slots, x, scale, centre))
-    prev = None  # the previous line (s_mean, a, c) whose residuals give the weights; None: unit weights
+    sxx = math.fsum(float(np.dot(s, s)) for s, _, _ in _pieces(slots, x, scale, s_mean))
+    prev = None  # the previous line (a, c) whose residuals give the weights; None: unit weights
     a = c = 0.0
     for _ in range(50):
         sw, sws, swd = [], [], []
-        for s, d, r in _pieces(slots, x, scale, prev or centre):
-            w = _weights(r) if prev is not None else None
-            sw.append(float(np.sum(w)) if w is not None else float(s.size))
-            sws.append(float(np.dot(w, s) if w is not None else np.sum(s)))
-            swd.append(float(np.dot(w, d) if w is not None else np.sum(d)))
+        for s, d, r in _pieces(slots, x, scale, s_mean, prev):
+            if r is None:
+                sw.append(float(s.size))
+                sws.append(float(np.sum(s)))
+                swd.append(float(np.sum(d)))
+            else:
+                w = _weights(r)
+                sw.append(float(np.sum(w)))
+                sws.append(float(np.dot(w, s)))
+                swd.append(float(np.dot(w, d)))
         sw = math.fsum(sw)
         ms, md = math.fsum(sws) / sw, math.fsum(swd) / sw
         num, den = [], []
-        for s, d, r in _pieces(slots, x, scale, prev or centre):
+        for s, d, r in _pieces(slots, x, scale, s_mean, prev):
             s -= ms
-            ws = s * _weights(r) if prev is not None else s
+            ws = s if r is None else s * _weights(r)
             num.append(float(np.dot(ws, d - md)))
             den.append(float(np.dot(ws, s)))
         c_new = math.fsum(num) / math.fsum(den)
         a_new = md - c_new * ms
         done = abs(c_new - c) <= 1e-15 * abs(1.0 + c_new) and abs(a_new - a) <= 1e-12
         a, c = a_new, c_new
-        line = (s_mean, a, c)
-        if max(_peak(r) for _, _, r in _pieces(slots, x, scale, line)) <= _HUBER:
+        if max(_peak(r) for _, _, r in _pieces(slots, x, scale, s_mean, (a, c))) <= _HUBER:
             prev = None  # all weights 1: the next iteration would return this line
             break
-        prev = line
+        prev = (a, c)
         if done:
             break
     # the Huber M-estimate's variance: E[psi^2] / E[psi']^2 / Sxx, at the final line's residuals
     psi2, inside = [], []
-    for _, _, r in _pieces(slots, x, scale, (s_mean, a, c)):
+    for _, _, r in _pieces(slots, x, scale, s_mean, (a, c)):
         psi = r if prev is None else np.clip(r, -_HUBER, _HUBER)  # every residual inside: psi = r
         psi2.append(float(np.dot(psi, psi)))
         inside.append(r.size if prev is None else int(np.count_nonzero(np.abs(r) <= _HUBER)))
