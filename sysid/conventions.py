@@ -384,7 +384,7 @@ def current_note(log: Log) -> str | None:
     """What a torque logged as a current means for the results."""
     cur = log.current_signals
     if not cur:
-        kt = getattr(log, "torque_constant_unused", None)
+        kt = log.torque_constant_unused
         if kt is None:
             return None
         return (f"a torque constant K_t = {kt:g} N m/A is given (--torque-constant or [experiment] torque_constant), "

@@ -256,7 +256,7 @@ def frf_summary(frf: FRFData) -> dict:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = frf.dist_var / frf.noise_var
         # np.nanmean without its warning for a column of NaN (no line with a noise estimate)
-        means = [float(np.mean(r[~np.isnan(r)])) if (~np.isnan(r)).any() else float("nan") for r in ratio.T]
+        means = [float(v.mean()) if v.size else float("nan") for v in (r[~np.isnan(r)] for r in ratio.T)]
         out["distortion_to_noise_db"] = {
             o: (float(10 * np.log10(m)) if m > 0 else None) for o, m in zip(frf.outputs, means)
         }
