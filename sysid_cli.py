@@ -1018,6 +1018,7 @@ def evaluate_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Replay logged experiments through each controller's reconstruction and compare the controllers."""
+    check_outputs_differ([p for p in (*(logs or []), params, stiffness, meta) if p is not None], [report])
     check_pdf(report)
     ev, files = _evaluate(logs, params, stiffness, kn_ratios, scenario, dl_cutoff, not no_diagnose,
                           duration, amplitude, freq, map_, meta, quiet, joint, torque_constant, fs=fs)

@@ -119,3 +119,18 @@ def test_a_report_not_named_pdf_is_refused(tmp_path, cli_run, args):
     code, _out, err = cli_run(args)
     assert code == 2 and len(err.strip().splitlines()) == 1 and "ending in .pdf" in err, err
     assert not any(tmp_path.iterdir())
+
+
+def test_an_evaluate_report_onto_its_sidecar_is_refused_before_the_replay(tmp_path, cli_run):
+    """evaluate checks its --report against the logs and their sidecars before it replays (its
+    report hook ran the check only after the work)."""
+    for suffix in (".csv.gz", ".toml"):
+        (tmp_path / f"disturbance_prop{suffix}").write_bytes((SAMPLES / f"disturbance_prop{suffix}").read_bytes())
+    params = tmp_path / "p.params.toml"
+    params.write_text('schema = "sysid.params/1"\n[model]\nR = 1.0\n[parameters]\n'
+                      "J_M = 0.002\nJ_L = 0.0057\nD_M = 0.006\nD_L = 0.0859\nK = 93.6\n")
+    sidecar = tmp_path / "disturbance_prop.toml"
+    before = sidecar.read_bytes()
+    code, _out, err = cli_run(["evaluate", tmp_path / "disturbance_prop.csv.gz", "--params", params, "--report", sidecar])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "would overwrite an input file" in err, err
+    assert sidecar.read_bytes() == before
